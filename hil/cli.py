@@ -1,0 +1,99 @@
+"""The ``hil`` command line.
+
+Each subcommand lives in its own module, which provides ``HELP`` (one line),
+``add_arguments(parser)`` and ``main(args) -> int``. Modules keep their top level
+light (heavy imports such as pybullet or zenoh go inside ``main``) so that
+``hil --help`` stays fast. A subcommand appears only once its module exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import logging
+import sys
+
+# name -> module, or name -> {subname -> module} for command groups.
+COMMANDS: dict[str, str | dict[str, str]] = {
+    "demo": "hil.demo",
+    "run": "hil.launch",
+    "learn": "hil.learn",
+    "report": "hil.report",
+    "vbus": "hil.vbus",
+    "experiment": {
+        "policies": "hil.experiments.policies",
+        "model-gap": "hil.experiments.model_gap",
+        "cargo": "hil.experiments.cargo",
+        "rendezvous": "hil.experiments.rendezvous",
+        "quadruped": "hil.experiments.quadruped",
+    },
+    "bench": {
+        "policies": "hil.bench.policies",
+        "plants": "hil.bench.plants",
+        "transport": "hil.bench.transport",
+        "loop": "hil.bench.loop",
+    },
+}
+
+GROUP_HELP = {
+    "experiment": "reproduce the papers' experiments",
+    "bench": "measure speed (ratios against a baseline in the same run)",
+}
+
+
+def _exists(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _add(subparsers, name: str, module_name: str) -> None:
+    module = importlib.import_module(module_name)
+    parser = subparsers.add_parser(name, help=module.HELP, description=module.HELP)
+    module.add_arguments(parser)
+    parser.set_defaults(_main=module.main)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hil",
+        description="Learned control, tested the way it will fly: PyBullet plant and "
+        "real-time controller processes over Zenoh and virtual CAN.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, target in COMMANDS.items():
+        if isinstance(target, str):
+            if _exists(target):
+                _add(subparsers, name, target)
+            continue
+        present = {sub: mod for sub, mod in target.items() if _exists(mod)}
+        if not present:
+            continue
+        group = subparsers.add_parser(name, help=GROUP_HELP[name], description=GROUP_HELP[name])
+        group_sub = group.add_subparsers(dest="subcommand", metavar="WHAT")
+        group.set_defaults(_main=lambda args, g=group: (g.print_help(), 2)[1])
+        for sub, mod in present.items():
+            _add(group_sub, sub, mod)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    if not getattr(args, "_main", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._main(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
