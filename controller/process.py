@@ -1,0 +1,234 @@
+"""The controller process's loop: receive state, decide within the deadline, send, log.
+
+Event-driven, as a controller triggered by its sensor: every new ``State`` starts a
+tick whose deadline is ``deadline_s`` after the state was received. If several
+states are waiting, the newest is used and the others are counted as skipped.
+
+Overrun policy (``ControllerLoopConfig.overrun``), applied when the compute of a tick
+ends after its deadline:
+
+- ``"late"``: send the command anyway, late (action ``"late"``).
+- ``"skip"``: withhold it; the plant holds the previous command (action ``"skip"``).
+- ``"fallback"``: send the late command, then run the cheap fallback controller for
+  the next ``fallback_ticks`` ticks before retrying the main one (action
+  ``"fallback"`` on those ticks).
+
+A controller that raises, or returns a command of the wrong shape or with NaN/inf,
+is logged per tick with action ``"error"`` and the command withheld. An
+out-of-range command is clamped to the bounds (``out_of_range="clamp"``) or withheld
+(``"withhold"``); either way the tick's ``error`` column says so.
+
+In lockstep the plant waits for an answer to every state, so a withheld command is
+sent as an explicit empty command (``u = ()``); in realtime nothing is sent.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controller.api import Controller, check_command
+from transport import Command, State
+from transport.tick_log import TickLog
+
+log = logging.getLogger(__name__)
+
+OVERRUN_POLICIES = ("late", "skip", "fallback")
+
+
+@dataclass(frozen=True)
+class ControllerLoopConfig:
+    rate_hz: float
+    deadline_s: float
+    mode: str = "realtime"  # or "lockstep"
+    overrun: str = "late"
+    fallback_ticks: int = 10
+    out_of_range: str = "clamp"  # or "withhold"
+    idle_timeout_s: float = 30.0  # exit after this long with no state at all
+    max_ticks: int | None = None
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate_hz={self.rate_hz!r}: expected > 0")
+        if not self.deadline_s > 0:
+            raise ValueError(f"deadline_s={self.deadline_s!r}: expected > 0")
+        if self.mode not in ("realtime", "lockstep"):
+            raise ValueError(f"mode={self.mode!r}: expected 'realtime' or 'lockstep'")
+        if self.overrun not in OVERRUN_POLICIES:
+            raise ValueError(f"overrun={self.overrun!r}: expected one of {OVERRUN_POLICIES}")
+        if self.out_of_range not in ("clamp", "withhold"):
+            raise ValueError(f"out_of_range={self.out_of_range!r}: expected 'clamp' or 'withhold'")
+
+
+def log_columns(cmd_names: list[str]) -> dict[str, str]:
+    cols = {
+        "tick": "int64",
+        "state_seq": "int64",
+        "t_state_sent_ns": "int64",
+        "t_state_rx_ns": "int64",
+        "t_compute_start_ns": "int64",
+        "t_compute_end_ns": "int64",
+        "compute_ns": "int64",
+        "deadline_ns": "int64",
+        "deadline_met": "bool",
+        "t_cmd_sent_ns": "int64",
+        "cmd_seq": "int64",
+        "action": "string",
+        "states_skipped": "int64",
+        "state_age_ns": "int64",
+        "error": "string",
+    }
+    cols.update({f"u_{n}": "float64" for n in cmd_names})
+    return cols
+
+
+def run_controller(
+    controller: Controller,
+    fallback: Controller,
+    link,
+    cfg: ControllerLoopConfig,
+    info: dict,
+    log_path: Path,
+    header: dict,
+    stop: threading.Event | None = None,
+) -> dict:
+    """Run until ``stop`` is set (SIGTERM/SIGINT set it too), the link goes idle or
+    ``max_ticks`` ticks are done. Returns a summary dict (also stored in the log header)."""
+    stop = stop or threading.Event()
+    _install_stop_signals(stop)
+    cmd_names = list(info["cmd_names"])
+    n_cmd = len(cmd_names)
+    lo = np.asarray(info["cmd_lo"], dtype=float)
+    hi = np.asarray(info["cmd_hi"], dtype=float)
+    controller.reset(info)
+    fallback.reset(info)
+    deadline_ns = int(cfg.deadline_s * 1e9)
+    tick_log = TickLog(Path(log_path), log_columns(cmd_names), header)
+    counts = {"ticks": 0, "deadline_misses": 0, "errors": 0, "withheld": 0, "states_skipped": 0, "old_states_ignored": 0}
+    last_seq = -1
+    cmd_seq = 0
+    fallback_left = 0
+    last_state_ns = time.monotonic_ns()
+    stopped_by = "stop"
+    try:
+        while not stop.is_set():
+            if cfg.max_ticks is not None and counts["ticks"] >= cfg.max_ticks:
+                stopped_by = "max_ticks"
+                break
+            msg = link.recv(timeout_s=0.05)
+            if msg is None:
+                if time.monotonic_ns() - last_state_ns > cfg.idle_timeout_s * 1e9:
+                    stopped_by = "idle"
+                    break
+                continue
+            t_rx = time.monotonic_ns()
+            if not isinstance(msg, State):
+                continue
+            skipped = 0
+            while True:  # newest state wins
+                newer = link.recv(timeout_s=0)
+                if newer is None:
+                    break
+                if isinstance(newer, State) and newer.seq > msg.seq:
+                    msg, skipped = newer, skipped + 1
+                    t_rx = time.monotonic_ns()
+            if msg.seq <= last_seq:
+                counts["old_states_ignored"] += 1
+                continue
+            last_seq = msg.seq
+            last_state_ns = t_rx
+
+            use_fallback = fallback_left > 0
+            active = fallback if use_fallback else controller
+            t0 = time.monotonic_ns()
+            error = ""
+            try:
+                raw = active.act(np.array(msg.x), msg.t_sim_ns / 1e9)
+                u, error, out_of_range = check_command(raw, n_cmd, lo, hi)
+            except Exception as exc:  # a user's controller must not crash the run
+                u, error, out_of_range = None, f"{type(exc).__name__}: {exc}", False
+            t1 = time.monotonic_ns()
+            met = t1 <= t_rx + deadline_ns
+
+            action = "fallback" if use_fallback else "policy"
+            if use_fallback:
+                fallback_left -= 1
+            if u is None:
+                action = "error"
+                counts["errors"] += 1
+            elif out_of_range:
+                if cfg.out_of_range == "clamp":
+                    error = f"out of range {u.tolist()}, clamped"
+                    u = np.clip(u, lo, hi)
+                else:
+                    error = f"out of range {u.tolist()}, withheld"
+                    u, action = None, "error"
+                    counts["errors"] += 1
+            if not met:
+                counts["deadline_misses"] += 1
+                if action != "error":
+                    if cfg.overrun == "skip":
+                        u, action = None, "skip"
+                    else:
+                        action = "late"
+                        if cfg.overrun == "fallback" and not use_fallback:
+                            fallback_left = cfg.fallback_ticks
+
+            t_sent = -1
+            sent_seq = -1
+            if u is not None:
+                t_sent = time.monotonic_ns()
+                link.send(Command(seq=cmd_seq, t_mono_ns=t_sent, state_seq=msg.seq, u=tuple(u.tolist())))
+                sent_seq, cmd_seq = cmd_seq, cmd_seq + 1
+            else:
+                counts["withheld"] += 1
+                if cfg.mode == "lockstep":  # the plant waits for an answer to every state
+                    t_sent = time.monotonic_ns()
+                    link.send(Command(seq=cmd_seq, t_mono_ns=t_sent, state_seq=msg.seq, u=()))
+                    sent_seq, cmd_seq = cmd_seq, cmd_seq + 1
+            counts["states_skipped"] += skipped
+            row = {
+                "tick": counts["ticks"],
+                "state_seq": msg.seq,
+                "t_state_sent_ns": msg.t_mono_ns,
+                "t_state_rx_ns": t_rx,
+                "t_compute_start_ns": t0,
+                "t_compute_end_ns": t1,
+                "compute_ns": t1 - t0,
+                "deadline_ns": t_rx + deadline_ns,
+                "deadline_met": met,
+                "t_cmd_sent_ns": t_sent,
+                "cmd_seq": sent_seq,
+                "action": action,
+                "states_skipped": skipped,
+                "state_age_ns": t0 - msg.t_mono_ns,
+                "error": error,
+            }
+            for i, name in enumerate(cmd_names):
+                row[f"u_{name}"] = float(u[i]) if u is not None else float("nan")
+            tick_log.append(row)
+            counts["ticks"] += 1
+    finally:
+        summary = dict(counts, stopped_by=stopped_by, link_stats=_stats(link))
+        tick_log.close({"summary": summary, "link_stats": summary["link_stats"]})
+    return summary
+
+
+def _stats(link) -> dict:
+    try:
+        return link.stats()
+    except Exception as exc:  # stats are diagnostics; never lose the log over them
+        return {"error": str(exc)}
+
+
+def _install_stop_signals(stop: threading.Event) -> None:
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())

@@ -1,0 +1,144 @@
+"""Run configuration: one frozen dataclass, read from a scenario file (TOML or JSON) and
+command-line options, validated once, written to the run folder as ``config.json`` so
+a run can be repeated exactly (``hil run --scenario RUN/config.json``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+TASKS = ("cargo", "ground", "rendezvous", "quadruped")
+POLICIES = ("convex-sum", "manhattan", "axial-sum", "discrete", "hoot", "zero")
+MODES = ("realtime", "lockstep")
+LINKS = ("zenoh", "can", "both")
+OVERRUNS = ("late", "skip", "fallback")
+
+
+class ConfigError(ValueError):
+    """A scenario or command-line option is invalid."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a two-process run needs. Times in seconds, rates in Hz."""
+
+    task: str = "cargo"
+    policy: str = "convex-sum"  # built-in policy; ignored when ``controller`` is set
+    controller: str | None = None  # plug-in "package.module:Name"
+    params: str | None = None  # learned parameters (hil learn output); None: learn or use the cache
+    mode: str = "realtime"
+    rate_hz: float = 50.0
+    duration_s: float = 15.0
+    link: str = "zenoh"
+    faults: str = ""  # "latency=2ms,jitter=1ms,drop=0.01"
+    seed: int = 0
+    deadline_s: float | None = None  # None: one control period
+    overrun: str = "late"
+    fallback_policy: str = "zero"
+    fallback_ticks: int = 10
+    out_of_range: str = "clamp"
+    failsafe_silence_ticks: int = 3
+    physics_hz: float = 1000.0
+    realtime_sched: bool = True  # ask for SCHED_FIFO where permitted
+    stop_on_success: bool = False
+    gui: bool = False
+    start_state: tuple[float, ...] | None = None  # None: the task's start sampler with ``seed``
+    zenoh_port: int = 0  # 0: pick a free port
+    zenoh_config: str | None = None  # a user's Zenoh JSON5 file, overriding the loopback default
+    can_interface: str = "socketcand"  # "socketcand" with no can_port starts the virtual bus
+    can_channel: str = "vcan0"
+    can_port: int = 0
+    can_bitrate: int = 1_000_000
+    lockstep_timeout_s: float = 2.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _one_of("task", self.task, TASKS)
+        if self.controller is None:
+            _one_of("policy", self.policy, POLICIES)
+        _one_of("mode", self.mode, MODES)
+        _one_of("link", self.link, LINKS)
+        _one_of("overrun", self.overrun, OVERRUNS)
+        _one_of("fallback_policy", self.fallback_policy, POLICIES)
+        _one_of("out_of_range", self.out_of_range, ("clamp", "withhold"))
+        for name in ("rate_hz", "duration_s", "physics_hz", "lockstep_timeout_s"):
+            if not float(getattr(self, name)) > 0:
+                raise ConfigError(f"{name}={getattr(self, name)!r}: expected a number > 0")
+        if self.deadline_s is not None and not self.deadline_s > 0:
+            raise ConfigError(f"deadline_s={self.deadline_s!r}: expected a number > 0 (or none for one period)")
+        ratio = self.physics_hz / self.rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError(
+                f"physics_hz={self.physics_hz} / rate_hz={self.rate_hz} = {ratio:g}: expected an integer number of physics substeps per control period"
+            )
+        if self.failsafe_silence_ticks < 1:
+            raise ConfigError(f"failsafe_silence_ticks={self.failsafe_silence_ticks!r}: expected an integer >= 1")
+        for name in ("zenoh_port", "can_port"):
+            if not 0 <= getattr(self, name) <= 65535:
+                raise ConfigError(f"{name}={getattr(self, name)!r}: expected a TCP port 0..65535")
+        if self.start_state is not None:
+            object.__setattr__(self, "start_state", tuple(float(v) for v in self.start_state))
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def effective_deadline_s(self) -> float:
+        return self.deadline_s if self.deadline_s is not None else self.period_s
+
+    def replace(self, **changes: Any) -> RunConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        if d["start_state"] is not None:
+            d["start_state"] = list(d["start_state"])
+        return d
+
+    def write(self, path: Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+
+def _one_of(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ConfigError(f"{name}={value!r}: expected one of {', '.join(allowed)}")
+
+
+FIELDS = {f.name for f in dataclasses.fields(RunConfig)}
+
+
+def from_mapping(data: dict[str, Any], source: str = "config") -> RunConfig:
+    """Build a RunConfig from a mapping, naming unknown keys and bad values."""
+    unknown = sorted(set(data) - FIELDS)
+    if unknown:
+        raise ConfigError(f"{source}: unknown option(s) {unknown}; known options: {sorted(FIELDS)}")
+    try:
+        return RunConfig(**data)
+    except TypeError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def load_scenario(path: str | Path) -> RunConfig:
+    """Read a scenario file: TOML (``.toml``) or JSON (``.json``, e.g. a run's config.json)."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"scenario file {str(path)!r} does not exist")
+    text = path.read_text()
+    try:
+        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"scenario file {str(path)!r} is not valid {path.suffix[1:].upper()}: {exc}") from None
+    data.pop("run", None)
+    return from_mapping(data, source=str(path))
+
+
+def builtin_scenario(name: str) -> Path:
+    path = Path(__file__).parent / "scenarios" / f"{name}.toml"
+    if not path.exists():
+        raise ConfigError(f"no built-in scenario {name!r}")
+    return path

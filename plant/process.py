@@ -1,0 +1,388 @@
+"""The plant process's loop: step the world, publish the state, hold the command.
+
+Time is owned here, never by a policy.
+
+**Start.** The plant sends State 0 and re-sends it every ``handshake_resend_s`` until
+the first command arrives (the controller may still be starting); the re-sends are
+counted in the log header (``handshake_resends``) since the link sees them as
+duplicates.
+
+**realtime.** Tick k starts at wall time T_k = T_0 + k·P. At T_k the plant integrates
+the period [T_(k-1), T_k) with the commands that arrived during it, each taking effect
+at the first physics substep after its arrival; then it observes and sends State k,
+and waits for commands until T_(k+1) (sleep, then spin on the clock). Simulated time
+therefore tracks the wall clock with the physics computed one period behind, and a
+command's ``t_applied_ns`` is the wall time of the substep where it took effect.
+
+**lockstep.** After sending State k the plant waits (wall clock) for the command that
+answers it, then integrates period k. Link faults are then applied here in
+*simulated* time, seeded: the command takes effect at t_k + latency + jitter, or never
+if dropped or corrupted. A given seed gives the same run every time.
+
+**Zero-order hold and failsafe.** The newest command in force is held. When the
+command in force is older than ``failsafe_silence_ticks`` control periods (or none has
+arrived), the world's failsafe input is applied instead and the tick is flagged. The
+plant keeps running when the controller dies; in lockstep it then waits only
+``lost_wait_s`` per tick once one wait has timed out.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from transport import Command, State
+from transport.pacing import sleep_until
+from transport.tick_log import TickLog
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SimChannel:
+    """Link faults applied in simulated time (lockstep). Units: seconds and probabilities."""
+
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    drop: float = 0.0
+    corrupt: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class PlantLoopConfig:
+    rate_hz: float
+    duration_s: float
+    mode: str = "realtime"
+    failsafe_silence_ticks: int = 3
+    lockstep_timeout_s: float = 2.0
+    lost_wait_s: float = 0.05
+    handshake_resend_s: float = 0.1
+    handshake_timeout_s: float = 60.0
+    stop_on_success: bool = False
+    channel: SimChannel = field(default_factory=SimChannel)
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate_hz={self.rate_hz!r}: expected > 0")
+        if not self.duration_s > 0:
+            raise ValueError(f"duration_s={self.duration_s!r}: expected > 0")
+        if self.mode not in ("realtime", "lockstep"):
+            raise ValueError(f"mode={self.mode!r}: expected 'realtime' or 'lockstep'")
+        if self.failsafe_silence_ticks < 1:
+            raise ValueError(f"failsafe_silence_ticks={self.failsafe_silence_ticks!r}: expected >= 1")
+
+
+def log_columns(obs_names: list[str], cmd_names: list[str]) -> dict[str, str]:
+    cols = {"tick": "int64", "state_seq": "int64", "t_sim_s": "float64", "t_tick_ns": "int64", "t_state_sent_ns": "int64"}
+    cols.update({f"x_{n}": "float64" for n in obs_names})
+    cols.update({f"u_{n}": "float64" for n in cmd_names})
+    cols.update({"cmd_state_seq": "int64", "new_cmds": "int64", "failsafe": "bool", "clipped": "bool", "silence_ticks": "int64"})
+    return cols
+
+
+RX_COLUMNS = {
+    "cmd_seq": "int64",
+    "state_seq": "int64",
+    "t_cmd_sent_ns": "int64",
+    "t_rx_ns": "int64",
+    "t_applied_ns": "int64",
+    "t_applied_sim_s": "float64",
+    "status": "string",
+}
+
+
+class _Rx:
+    """One received command and what became of it."""
+
+    __slots__ = ("cmd", "t_rx_ns", "t_eff_sim_s", "t_applied_ns", "t_applied_sim_s", "status")
+
+    def __init__(self, cmd: Command, t_rx_ns: int) -> None:
+        self.cmd = cmd
+        self.t_rx_ns = t_rx_ns
+        self.t_eff_sim_s = math.nan
+        self.t_applied_ns = -1
+        self.t_applied_sim_s = math.nan
+        self.status = "pending"
+
+    def row(self) -> dict:
+        return {
+            "cmd_seq": self.cmd.seq,
+            "state_seq": self.cmd.state_seq,
+            "t_cmd_sent_ns": self.cmd.t_mono_ns,
+            "t_rx_ns": self.t_rx_ns,
+            "t_applied_ns": self.t_applied_ns,
+            "t_applied_sim_s": self.t_applied_sim_s,
+            "status": self.status,
+        }
+
+
+def run_plant(
+    world,
+    link,
+    cfg: PlantLoopConfig,
+    log_dir: Path,
+    header: dict,
+    done: Callable[[np.ndarray], bool] | None = None,
+    stop: threading.Event | None = None,
+) -> dict:
+    """Run the plant loop; write ``plant.parquet`` and ``plant_rx.parquet`` in ``log_dir``."""
+    return _PlantLoop(world, link, cfg, Path(log_dir), header, done, stop).run()
+
+
+class _PlantLoop:
+    def __init__(self, world, link, cfg, log_dir, header, done, stop) -> None:
+        self.world, self.link, self.cfg, self.done = world, link, cfg, done
+        self.stop = stop or threading.Event()
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, lambda *_: self.stop.set())
+        self.period_s = 1.0 / cfg.rate_hz
+        self.n_sub = world.physics_hz / cfg.rate_hz
+        if abs(self.n_sub - round(self.n_sub)) > 1e-9:
+            raise ValueError(
+                f"physics rate {world.physics_hz} Hz / control rate {cfg.rate_hz} Hz = {self.n_sub}: "
+                "expected an integer number of physics substeps per control period"
+            )
+        self.n_sub = int(round(self.n_sub))
+        self.dt_phys = 1.0 / world.physics_hz
+        self.obs_names = list(world.obs_names)
+        self.cmd_names = list(world.cmd_names)
+        self.failsafe_u = np.asarray(world.failsafe_command(), dtype=float)
+        self.tick_log = TickLog(log_dir / "plant", log_columns(self.obs_names, self.cmd_names), header)
+        self.rx_log = TickLog(log_dir / "plant_rx", RX_COLUMNS, header)
+        self.rng = np.random.default_rng(cfg.channel.seed)
+        self.pending: list[_Rx] = []  # received, not yet in force
+        self.in_force: _Rx | None = None
+        self.newest_state_seq_applied = -1
+        self.lost_controller = False
+        self.answered_seq = -1
+        self.counts = {"ticks": 0, "failsafe_ticks": 0, "clipped_ticks": 0, "handshake_resends": 0, "lockstep_timeouts": 0, "commands_rx": 0, "withheld_rx": 0, "channel_dropped": 0, "channel_corrupted": 0}
+
+    # -- receiving -----------------------------------------------------------------
+    def _receive(self, timeout_s: float, t_sim_now: float) -> list[_Rx]:
+        got = []
+        msg = self.link.recv(timeout_s=max(timeout_s, 0.0))
+        while msg is not None:
+            if isinstance(msg, Command):
+                rx = _Rx(msg, time.monotonic_ns())
+                self.counts["commands_rx"] += 1
+                self.answered_seq = max(self.answered_seq, msg.state_seq)
+                got.append(rx)
+                self._admit(rx, t_sim_now)
+            msg = self.link.recv(timeout_s=0)
+        return got
+
+    def _admit(self, rx: _Rx, t_sim_now: float) -> None:
+        if len(rx.cmd.u) == 0:
+            rx.status = "withheld"
+            self.counts["withheld_rx"] += 1
+            self.rx_log.append(rx.row())
+            return
+        if len(rx.cmd.u) != len(self.cmd_names):
+            rx.status = "rejected"
+            log.warning("command %d has %d values, expected %d: rejected", rx.cmd.seq, len(rx.cmd.u), len(self.cmd_names))
+            self.rx_log.append(rx.row())
+            return
+        if self.cfg.mode == "lockstep":
+            ch = self.cfg.channel
+            draw_drop, draw_corrupt, draw_jitter = self.rng.random(3)
+            if draw_drop < ch.drop:
+                rx.status = "dropped"
+                self.counts["channel_dropped"] += 1
+                self.rx_log.append(rx.row())
+                return
+            if draw_corrupt < ch.corrupt:
+                rx.status = "corrupted"
+                self.counts["channel_corrupted"] += 1
+                self.rx_log.append(rx.row())
+                return
+            t_state = rx.cmd.state_seq * self.period_s
+            rx.t_eff_sim_s = t_state + ch.latency_s + ch.jitter_s * (2 * draw_jitter - 1) if ch.jitter_s else t_state + ch.latency_s
+            rx.t_eff_sim_s = max(rx.t_eff_sim_s, t_state)
+        self.pending.append(rx)
+
+    # -- integrating one period ------------------------------------------------------
+    def _integrate(self, k: int, t_tick_ns: int, arrival_substep) -> dict:
+        """Advance period k (sim time [kP, (k+1)P]). ``arrival_substep(rx)`` gives the substep
+        index in 0..n_sub at which a pending command takes effect (n_sub: not this period)."""
+        schedule = sorted(((arrival_substep(rx), rx) for rx in self.pending), key=lambda e: (e[0], e[1].cmd.state_seq))
+        self.pending = [rx for j, rx in schedule if j >= self.n_sub]
+        changes = [(j, rx) for j, rx in schedule if j < self.n_sub]
+        silence_limit_s = self.cfg.failsafe_silence_ticks * self.period_s
+        t0_sim = k * self.period_s
+        failsafe = clipped = False
+        new_count = 0
+        j = 0
+        while j < self.n_sub:
+            batch = []
+            while changes and changes[0][0] <= j:
+                batch.append(changes.pop(0)[1])
+            if batch:
+                newest = max(batch, key=lambda rx: rx.cmd.state_seq)
+                for rx in batch:
+                    if rx.cmd.state_seq <= self.newest_state_seq_applied:
+                        rx.status = "stale"
+                    elif rx is not newest:
+                        rx.status = "superseded"
+                    else:
+                        self.in_force = rx
+                        rx.t_applied_sim_s = t0_sim + j * self.dt_phys
+                        if self.cfg.mode == "realtime":
+                            rx.t_applied_ns = t_tick_ns + int(round(j * self.dt_phys * 1e9))
+                        else:
+                            rx.t_applied_ns = time.monotonic_ns()
+                        rx.status = "applied"
+                        self.newest_state_seq_applied = rx.cmd.state_seq
+                        new_count += 1
+                    self.rx_log.append(rx.row())
+            # hold until the next change, the failsafe boundary or the period's end
+            j_end = changes[0][0] if changes else self.n_sub
+            t_j = t0_sim + j * self.dt_phys
+            if self.in_force is None or t_j - self.in_force.t_applied_sim_s >= silence_limit_s - 1e-12:
+                u = self.failsafe_u
+                failsafe = True
+            else:
+                u = np.asarray(self.in_force.cmd.u)
+                boundary = self.in_force.t_applied_sim_s + silence_limit_s
+                j_fs = math.ceil((boundary - t0_sim) / self.dt_phys - 1e-9)
+                if j < j_fs < j_end:
+                    j_end = j_fs
+            result = self.world.step(u, (j_end - j) * self.dt_phys)
+            clipped = clipped or bool(getattr(result, "clipped", False))
+            j = j_end
+        return {"u": u, "new_cmds": new_count, "failsafe": failsafe, "clipped": clipped}
+
+    def _log_tick(self, k: int, t_tick_ns: int, t_sent_ns: int, obs: np.ndarray, res: dict) -> None:
+        row = {"tick": k, "state_seq": k, "t_sim_s": k * self.period_s, "t_tick_ns": t_tick_ns, "t_state_sent_ns": t_sent_ns}
+        for name, v in zip(self.obs_names, obs):
+            row[f"x_{name}"] = float(v)
+        for name, v in zip(self.cmd_names, res["u"]):
+            row[f"u_{name}"] = float(v)
+        in_force = self.in_force
+        row["cmd_state_seq"] = in_force.cmd.state_seq if in_force is not None else -1
+        row["new_cmds"] = int(res["new_cmds"])
+        row["failsafe"] = bool(res["failsafe"])
+        row["clipped"] = bool(res["clipped"])
+        silence = (k + 1) * self.period_s - (in_force.t_applied_sim_s if in_force else 0.0)
+        row["silence_ticks"] = int(math.floor(silence / self.period_s + 1e-9)) if in_force else k + 1
+        self.counts["failsafe_ticks"] += int(res["failsafe"])
+        self.counts["clipped_ticks"] += int(res["clipped"])
+        self.tick_log.append(row)
+
+    def _send_state(self, k: int, obs: np.ndarray, failsafe: bool) -> int:
+        t = time.monotonic_ns()
+        self.link.send(State(seq=k, t_mono_ns=t, t_sim_ns=round(k * self.period_s * 1e9), x=tuple(obs.tolist()), failsafe=failsafe))
+        return t
+
+    # -- the loop --------------------------------------------------------------------
+    def run(self) -> dict:
+        n_ticks = max(1, int(round(self.cfg.duration_s * self.cfg.rate_hz)))
+        stopped_by = "duration"
+        try:
+            obs = np.asarray(self.world.observe(), dtype=float)
+            t_tick = time.monotonic_ns()
+            t_sent = self._handshake(obs)
+            if t_sent is None:
+                stopped_by = "no_controller" if not self.stop.is_set() else "stop"
+                return self._finish(stopped_by)
+            last_failsafe = False
+            period_ns = int(round(self.period_s * 1e9))
+            t_origin = time.monotonic_ns()  # realtime: T_0
+            for k in range(n_ticks):
+                if k > 0:
+                    obs = np.asarray(self.world.observe(), dtype=float)
+                    t_sent = self._send_state(k, obs, last_failsafe)
+                if self.cfg.mode == "realtime":
+                    t_tick_k = t_origin + k * period_ns
+                    t_next = t_tick_k + period_ns
+                    while True:
+                        remaining = t_next - time.monotonic_ns() - 400_000
+                        if remaining <= 0:
+                            break
+                        self._receive(remaining / 1e9, k * self.period_s)
+                    sleep_until(t_next)
+                    self._receive(0, k * self.period_s)
+
+                    def substep(rx, t_k=t_tick_k):
+                        return min(self.n_sub, max(0, math.ceil((rx.t_rx_ns - t_k) / (self.dt_phys * 1e9))))
+                else:
+                    t_tick_k = t_tick if k == 0 else t_sent
+                    self._await_answer(k)
+
+                    def substep(rx, t0=k * self.period_s):
+                        return min(self.n_sub, max(0, math.ceil((rx.t_eff_sim_s - t0) / self.dt_phys - 1e-9)))
+
+                res = self._integrate(k, t_tick_k, substep)
+                self._log_tick(k, t_tick_k if k else t_tick, t_sent, obs, res)
+                last_failsafe = res["failsafe"]
+                self.counts["ticks"] += 1
+                if self.stop.is_set():
+                    stopped_by = "stop"
+                    break
+                if self.done is not None and self.cfg.stop_on_success and self.done(obs):
+                    stopped_by = "completed"
+                    break
+            return self._finish(stopped_by)
+        except BaseException:
+            self._finish("error")
+            raise
+
+    def _handshake(self, obs: np.ndarray) -> int | None:
+        deadline = time.monotonic_ns() + int(self.cfg.handshake_timeout_s * 1e9)
+        t_sent = self._send_state(0, obs, False)
+        next_resend = t_sent + int(self.cfg.handshake_resend_s * 1e9)
+        while not self.stop.is_set():
+            got = self._receive(0.01, 0.0)
+            if got or self.pending:
+                return t_sent
+            now = time.monotonic_ns()
+            if now > deadline:
+                log.error("no command within %.1f s of start: is the controller running?", self.cfg.handshake_timeout_s)
+                return None
+            if now >= next_resend:
+                t_sent = self._send_state(0, obs, False)
+                self.counts["handshake_resends"] += 1
+                next_resend = t_sent + int(self.cfg.handshake_resend_s * 1e9)
+        return None
+
+    def _await_answer(self, k: int) -> None:
+        """Lockstep: wait until a command answering state k has arrived (or give up)."""
+        def answered() -> bool:
+            return self.answered_seq >= k
+
+        wait_s = self.cfg.lost_wait_s if self.lost_controller else self.cfg.lockstep_timeout_s
+        deadline = time.monotonic_ns() + int(wait_s * 1e9)
+        while not answered() and not self.stop.is_set():
+            remaining = (deadline - time.monotonic_ns()) / 1e9
+            if remaining <= 0:
+                self.counts["lockstep_timeouts"] += 1
+                if not self.lost_controller:
+                    log.warning("lockstep: no answer to state %d within %.2f s; holding and waiting less from now on", k, wait_s)
+                self.lost_controller = True
+                return
+            self._receive(min(remaining, 0.05), k * self.period_s)
+        if answered():
+            self.lost_controller = False
+
+    def _finish(self, stopped_by: str) -> dict:
+        for rx in self.pending:
+            rx.status = "unapplied"
+            self.rx_log.append(rx.row())
+        self.pending = []
+        try:
+            link_stats = self.link.stats()
+        except Exception as exc:
+            link_stats = {"error": str(exc)}
+        summary = dict(self.counts, stopped_by=stopped_by, controller_lost=self.lost_controller)
+        self.rx_log.close({"summary": summary})
+        self.tick_log.close({"summary": summary, "link_stats": link_stats})
+        return summary

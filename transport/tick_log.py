@@ -1,0 +1,121 @@
+"""Per-tick logs that survive a crash.
+
+A process appends one row per control tick. Rows are buffered and flushed as Arrow
+record batches to an IPC *stream* file (``NAME.arrows``) at least every
+``flush_s`` seconds, so a process killed mid-run loses at most that much. On
+``close`` the stream is rewritten as ``NAME.parquet`` with the header JSON in the
+Parquet key-value metadata (key ``hil.header``) and the stream file removed.
+:func:`recover` turns a stream left behind by a dead process into the Parquet file,
+marking the header ``"recovered": true``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.ipc as ipc
+import pyarrow.parquet as pq
+
+HEADER_KEY = b"hil.header"
+
+_TYPES = {
+    "int64": pa.int64(),
+    "float64": pa.float64(),
+    "bool": pa.bool_(),
+    "string": pa.string(),
+}
+
+
+class TickLog:
+    """Column buffer -> Arrow stream -> Parquet. ``columns`` maps name -> dtype name."""
+
+    def __init__(self, path: Path, columns: dict[str, str], header: dict, flush_s: float = 0.25) -> None:
+        unknown = {c: t for c, t in columns.items() if t not in _TYPES}
+        if unknown:
+            raise ValueError(f"unknown column types {unknown}: expected one of {sorted(_TYPES)}")
+        self.parquet_path = Path(path).with_suffix(".parquet")
+        self.stream_path = Path(path).with_suffix(".arrows")
+        self.header = dict(header)
+        self.schema = pa.schema([(c, _TYPES[t]) for c, t in columns.items()])
+        self._columns = list(columns)
+        self._buffer: dict[str, list] = {c: [] for c in self._columns}
+        self._rows = 0
+        self._flush_ns = int(flush_s * 1e9)
+        self._last_flush_ns = time.monotonic_ns()
+        self._writer = ipc.new_stream(str(self.stream_path), self.schema.with_metadata({HEADER_KEY: json.dumps(self.header)}))
+        self._closed = False
+
+    def append(self, row: dict) -> None:
+        for c in self._columns:
+            self._buffer[c].append(row[c])
+        self._rows += 1
+        if time.monotonic_ns() - self._last_flush_ns >= self._flush_ns:
+            self.flush()
+
+    @property
+    def rows(self) -> int:
+        return self._rows
+
+    def flush(self) -> None:
+        if self._buffer[self._columns[0]]:
+            batch = pa.record_batch([pa.array(self._buffer[c], type=self.schema.field(c).type) for c in self._columns], schema=self.schema)
+            self._writer.write_batch(batch)
+            self._buffer = {c: [] for c in self._columns}
+        self._last_flush_ns = time.monotonic_ns()
+
+    def close(self, header_update: dict | None = None) -> Path:
+        """Flush, write the Parquet file with the (updated) header and remove the stream."""
+        if self._closed:
+            return self.parquet_path
+        self.flush()
+        self._writer.close()
+        self._closed = True
+        if header_update:
+            self.header.update(header_update)
+        _stream_to_parquet(self.stream_path, self.parquet_path, self.header)
+        self.stream_path.unlink(missing_ok=True)
+        return self.parquet_path
+
+
+def _stream_to_parquet(stream_path: Path, parquet_path: Path, header: dict) -> int:
+    batches = []
+    schema = None
+    try:
+        with ipc.open_stream(str(stream_path)) as reader:
+            schema = reader.schema
+            while True:
+                try:
+                    batches.append(reader.read_next_batch())
+                except StopIteration:
+                    break
+    except (pa.ArrowInvalid, OSError):
+        # A stream cut off mid-batch: keep the complete batches read so far.
+        if schema is None:
+            raise
+    table = pa.Table.from_batches(batches, schema=schema.remove_metadata())
+    table = table.replace_schema_metadata({HEADER_KEY: json.dumps(header)})
+    pq.write_table(table, str(parquet_path))
+    return table.num_rows
+
+
+def recover(stream_path: Path, note: str) -> Path | None:
+    """Turn the stream file of a process that died into its Parquet file; None if there is none."""
+    stream_path = Path(stream_path)
+    if not stream_path.exists():
+        return None
+    with ipc.open_stream(str(stream_path)) as reader:
+        meta = reader.schema.metadata or {}
+    header = json.loads(meta.get(HEADER_KEY, b"{}"))
+    header.update({"recovered": True, "recovered_note": note})
+    parquet_path = stream_path.with_suffix(".parquet")
+    _stream_to_parquet(stream_path, parquet_path, header)
+    stream_path.unlink()
+    return parquet_path
+
+
+def read_header(parquet_path: Path) -> dict:
+    meta = pq.read_schema(str(parquet_path)).metadata or {}
+    return json.loads(meta.get(HEADER_KEY, b"{}"))
