@@ -133,14 +133,18 @@ def run_plant(
     header: dict,
     done: Callable[[np.ndarray], bool] | None = None,
     stop: threading.Event | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict:
-    """Run the plant loop; write ``plant.parquet`` and ``plant_rx.parquet`` in ``log_dir``."""
-    return _PlantLoop(world, link, cfg, Path(log_dir), header, done, stop).run()
+    """Run the plant loop; write ``plant.parquet`` and ``plant_rx.parquet`` in ``log_dir``.
+
+    ``progress(tick, n_ticks)`` is called about twice a second, from the loop, if given."""
+    return _PlantLoop(world, link, cfg, Path(log_dir), header, done, stop, progress).run()
 
 
 class _PlantLoop:
-    def __init__(self, world, link, cfg, log_dir, header, done, stop) -> None:
+    def __init__(self, world, link, cfg, log_dir, header, done, stop, progress) -> None:
         self.world, self.link, self.cfg, self.done = world, link, cfg, done
+        self.progress = progress
         self.stop = stop or threading.Event()
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
@@ -297,6 +301,7 @@ class _PlantLoop:
             last_failsafe = False
             period_ns = int(round(self.period_s * 1e9))
             t_origin = time.monotonic_ns()  # realtime: T_0
+            next_progress = t_origin
             for k in range(n_ticks):
                 if k > 0:
                     obs = np.asarray(self.world.observe(), dtype=float)
@@ -325,6 +330,9 @@ class _PlantLoop:
                 self._log_tick(k, t_tick_k if k else t_tick, t_sent, obs, res)
                 last_failsafe = res["failsafe"]
                 self.counts["ticks"] += 1
+                if self.progress is not None and time.monotonic_ns() >= next_progress:
+                    self.progress(k + 1, n_ticks)
+                    next_progress = time.monotonic_ns() + 500_000_000
                 if self.stop.is_set():
                     stopped_by = "stop"
                     break

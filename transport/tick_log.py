@@ -36,6 +36,7 @@ class TickLog:
         unknown = {c: t for c, t in columns.items() if t not in _TYPES}
         if unknown:
             raise ValueError(f"unknown column types {unknown}: expected one of {sorted(_TYPES)}")
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
         self.parquet_path = Path(path).with_suffix(".parquet")
         self.stream_path = Path(path).with_suffix(".arrows")
         self.header = dict(header)

@@ -1,0 +1,270 @@
+"""``hil run``: start the plant and controller processes (and the virtual CAN bus when the
+run needs one), supervise them, stop everything cleanly, and leave a complete run folder.
+
+Run folder: ``config.json`` (re-run it with ``hil run --scenario DIR/config.json``),
+``ports.json``, ``plant_info.json`` (the plant's declared interface), ``params.json``
+(learned parameters, when the policy has any), ``plant.parquet``, ``plant_rx.parquet``,
+``controller.parquet``, ``plant.log`` / ``controller.log`` (each process's stderr),
+``run.json`` (how it ended), then what ``hil report`` writes (``metrics.json``, plots,
+``report.md``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from hil.config import FIELDS, ConfigError, RunConfig, from_mapping, load_scenario
+
+log = logging.getLogger(__name__)
+
+HELP = "run a plant process and a controller process over Zenoh / CAN, then write the report"
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def plant_info(cfg: RunConfig) -> dict:
+    """The plant's declared interface (names, units, bounds): what a datasheet or DBC tells."""
+    from plant import make_world
+
+    with make_world(cfg.task, physics_hz=cfg.physics_hz) as world:
+        return {
+            "task": cfg.task,
+            "obs_names": list(world.obs_names),
+            "obs_units": list(world.obs_units),
+            "cmd_names": list(world.cmd_names),
+            "cmd_units": list(world.cmd_units),
+            "cmd_lo": [float(v) for v in world.cmd_lo],
+            "cmd_hi": [float(v) for v in world.cmd_hi],
+            "rate_hz": cfg.rate_hz,
+        }
+
+
+@dataclass(frozen=True)
+class RunResult:
+    run_dir: Path
+    exit_codes: dict
+    stopped_by: str
+    controller_died: bool
+    wall_s: float
+    metrics: dict | None
+
+
+def needs_vbus(cfg: RunConfig) -> bool:
+    return cfg.link in ("can", "both") and cfg.can_interface == "socketcand" and cfg.can_port == 0
+
+
+def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False, report: bool = True,
+           kill_controller_after_s: float | None = None, timeout_s: float | None = None) -> RunResult:
+    """Run one two-process experiment into ``run_dir``.
+
+    ``kill_controller_after_s`` SIGKILLs the controller that long after the plant starts
+    ticking (to test the failsafe); ``timeout_s`` bounds the whole run's wall time.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for stale in ("run.json", "metrics.json", "progress", "controller.ready"):
+        (run_dir / stale).unlink(missing_ok=True)
+    cfg.write(run_dir / "config.json")
+    if params is not None:
+        (run_dir / "params.json").write_text(json.dumps(params) + "\n")
+    (run_dir / "plant_info.json").write_text(json.dumps(plant_info(cfg), indent=2) + "\n")
+    ports = {"rig": f"r{os.getpid()}x{time.monotonic_ns() % 100000}", "zenoh_port": cfg.zenoh_port or free_port()}
+    if timeout_s is None:
+        timeout_s = 120.0 + (cfg.duration_s * 3 if cfg.mode == "realtime" else cfg.duration_s * 20)
+
+    t_start = time.monotonic()
+    stopped_by = "completed"
+    codes: dict[str, int | None] = {"plant": None, "controller": None}
+    controller_died = False
+    with contextlib.ExitStack() as stack:
+        if needs_vbus(cfg):
+            from transport.vbus import VirtualCanBus
+
+            bus = stack.enter_context(VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate))
+            ports["can_port"] = bus.port
+        (run_dir / "ports.json").write_text(json.dumps(ports) + "\n")
+        procs = {
+            "plant": _spawn("plant", run_dir),
+            "controller": _spawn("controller", run_dir),
+        }
+        stack.callback(_stop_all, procs)
+        bar = _progress_bar(progress)
+        killed_at = None
+        try:
+            while True:
+                time.sleep(0.05)
+                codes = {name: p.poll() for name, p in procs.items()}
+                _update_bar(bar, run_dir)
+                if codes["plant"] is not None:
+                    stopped_by = "completed" if codes["plant"] == 0 else "child_crash"
+                    break
+                if codes["controller"] is not None and not controller_died:
+                    controller_died = True
+                    log.warning("controller process exited with %s; the plant keeps running (failsafe)", codes["controller"])
+                if kill_controller_after_s is not None and killed_at is None and (run_dir / "progress").exists():
+                    if time.monotonic() - t_start > 0 and _ticks(run_dir) * cfg.period_s >= kill_controller_after_s:
+                        procs["controller"].kill()
+                        killed_at = time.monotonic()
+                if time.monotonic() - t_start > timeout_s:
+                    stopped_by = "timeout"
+                    log.error("run exceeded %.0f s of wall time; stopping it", timeout_s)
+                    break
+        except KeyboardInterrupt:
+            stopped_by = "interrupt"
+        finally:
+            if bar is not None:
+                bar.close()
+        _stop_all(procs)
+        codes = {name: p.returncode for name, p in procs.items()}
+        if codes["controller"] not in (0, None) and stopped_by == "completed":
+            controller_died = True
+        if ports.get("can_port"):
+            (run_dir / "vbus.json").write_text(json.dumps(bus.stats(), default=str, indent=2) + "\n")
+
+    _recover_logs(run_dir)
+    wall_s = time.monotonic() - t_start
+    run_info = {"exit": codes, "controller_died": controller_died, "stopped_by": stopped_by, "wall_s": wall_s}
+    plant_summary = _plant_summary(run_dir)
+    if plant_summary:
+        run_info["plant_stopped_by"] = plant_summary.get("stopped_by")
+    (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
+    metrics = None
+    if report and (run_dir / "plant.parquet").exists():
+        from hil.report import build
+
+        metrics = build(run_dir)
+    if stopped_by == "interrupt":
+        raise KeyboardInterrupt
+    return RunResult(run_dir, codes, stopped_by, controller_died, wall_s, metrics)
+
+
+def _spawn(role: str, run_dir: Path) -> subprocess.Popen:
+    err = open(run_dir / f"{role}.log", "wb")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen(
+        [sys.executable, "-m", "hil.proc", role, str(run_dir)],
+        stdin=subprocess.DEVNULL, stdout=err, stderr=subprocess.STDOUT, env=env,
+        start_new_session=True,  # Ctrl-C reaches the launcher only; it stops the children in order
+    )
+
+
+def _stop_all(procs: dict[str, subprocess.Popen]) -> None:
+    """SIGTERM (both processes flush their logs on it), then SIGKILL after a grace period."""
+    for name in ("controller", "plant"):
+        p = procs[name]
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + 10.0
+    for p in procs.values():
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5)
+
+
+def _recover_logs(run_dir: Path) -> None:
+    from transport.tick_log import recover
+
+    for stream in run_dir.glob("*.arrows"):
+        recover(stream, "the process ended without closing its log")
+
+
+def _plant_summary(run_dir: Path) -> dict:
+    from transport.tick_log import read_header
+
+    path = run_dir / "plant.parquet"
+    return read_header(path).get("summary", {}) if path.exists() else {}
+
+
+def _ticks(run_dir: Path) -> int:
+    try:
+        return int((run_dir / "progress").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+def _progress_bar(enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=1, unit="tick", desc="run", leave=False, file=sys.stderr)
+
+
+def _update_bar(bar, run_dir: Path) -> None:
+    if bar is None:
+        return
+    try:
+        k, n = (int(v) for v in (run_dir / "progress").read_text().split())
+    except (OSError, ValueError):
+        return
+    bar.total = n
+    bar.n = k
+    bar.refresh()
+
+
+# -- CLI -------------------------------------------------------------------------------
+def add_run_options(parser) -> None:
+    parser.add_argument("--scenario", help="TOML scenario (or a run's config.json); options below override it")
+    parser.add_argument("--task", choices=("cargo", "ground", "rendezvous", "quadruped"))
+    parser.add_argument("--policy", help="built-in policy: convex-sum, manhattan, axial-sum, discrete, hoot, zero")
+    parser.add_argument("--controller", help="plug-in controller 'package.module:Name'")
+    parser.add_argument("--params", help="learned parameters (JSON from `hil learn`); default: learn or use the cache")
+    parser.add_argument("--mode", choices=("realtime", "lockstep"))
+    parser.add_argument("--rate", dest="rate_hz", type=float, help="control rate, Hz")
+    parser.add_argument("--duration", dest="duration_s", type=float, help="simulated seconds")
+    parser.add_argument("--link", choices=("zenoh", "can", "both"), help="both: state over Zenoh, commands over CAN")
+    parser.add_argument("--fault", dest="faults", help="e.g. latency=2ms,jitter=1ms,drop=0.01")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--deadline", dest="deadline_s", type=float, help="controller deadline, s (default: one period)")
+    parser.add_argument("--overrun", choices=("late", "skip", "fallback"))
+    parser.add_argument("--stop-on-success", dest="stop_on_success", action="store_const", const=True)
+    parser.add_argument("--gui", action="store_const", const=True)
+    parser.add_argument("--zenoh-config", dest="zenoh_config", help="Zenoh JSON5 config overriding the loopback default")
+
+
+def config_from_args(args, base: RunConfig | None = None) -> RunConfig:
+    cfg = load_scenario(args.scenario) if getattr(args, "scenario", None) else (base or RunConfig())
+    overrides = {k: v for k, v in vars(args).items() if k in FIELDS and v is not None}
+    return from_mapping({**cfg.to_dict(), **overrides}, source="command line")
+
+
+def add_arguments(parser) -> None:
+    add_run_options(parser)
+    parser.add_argument("--out", required=True, help="run folder to create")
+    parser.add_argument("--no-report", action="store_true", help="skip `hil report` at the end")
+
+
+def main(args) -> int:
+    from hil.learn import params_for
+
+    try:
+        cfg = config_from_args(args)
+        params = params_for(cfg, progress=True)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    result = launch(cfg, Path(args.out), params=params, progress=True, report=not args.no_report)
+    print(f"run folder: {result.run_dir}  (stopped: {result.stopped_by}, wall {result.wall_s:.1f} s)")
+    if result.controller_died:
+        print("the controller process died during the run; the plant entered failsafe (see plant.parquet)")
+    if result.metrics:
+        from hil.report import summary_text
+
+        print(summary_text(result.metrics))
+    return 0 if result.stopped_by == "completed" else 1
