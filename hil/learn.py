@@ -1,0 +1,183 @@
+"""``hil learn``: CAFVI (Algorithm 1) on a task's generative model, producing the
+parameters a run flies with.
+
+The parameters file (JSON) holds the task, the policy, θ, the stability verdict and
+the learning history. Runs that need parameters and were given none use a cache in
+``$HIL_CACHE`` (default ``~/.cache/hil``), keyed by task, policy and learning
+settings, and learn once when it is empty.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+HELP = "learn a controller's parameters with CAFVI on the task's generative model"
+
+CAFVI_POLICIES = ("convex-sum", "manhattan", "axial-sum", "discrete", "hoot")
+LEARNABLE_TASKS = ("cargo", "rendezvous")
+
+
+@dataclass(frozen=True)
+class LearnSettings:
+    """CAFVI settings; the defaults are DESIGN.md's measured cargo recipe (γ = 0.99, Δt = 0.02 s,
+    3,000 fresh states per iteration, moving-average stopping)."""
+
+    gamma: float = 0.99
+    states_per_iteration: int = 3000
+    max_iterations: int = 1500
+    tol: float = 1e-3
+    window: int = 20
+    seed: int = 0
+
+    def key(self) -> str:
+        return json.dumps(self.__dict__, sort_keys=True)
+
+
+def policy_name(policy: str) -> str:
+    """CLI name (``convex-sum``) to :mod:`controller.policies` name (``convex_sum``)."""
+    return policy.replace("-", "_")
+
+
+def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSettings(), progress=None) -> dict:
+    from controller.cafvi import learn
+    from plant.tasks import get_task
+
+    if task_name not in LEARNABLE_TASKS:
+        raise ValueError(f"task={task_name!r}: CAFVI learning is defined for {', '.join(LEARNABLE_TASKS)}")
+    if policy not in CAFVI_POLICIES:
+        raise ValueError(f"policy={policy!r}: expected one of {', '.join(CAFVI_POLICIES)}")
+    task = get_task(task_name)
+    t0 = time.perf_counter()
+    result = learn(
+        task.model_step, task.reward, task.features, task.sample_states, policy_name(policy),
+        task.cmd_lo, task.cmd_hi, settings.gamma,
+        states_per_iteration=settings.states_per_iteration, max_iterations=settings.max_iterations,
+        tol=settings.tol, window=settings.window, rng=settings.seed, progress=progress,
+    )
+    return {
+        "task": task_name,
+        "policy": policy,
+        "theta": [float(t) for t in result.theta],
+        "feature_names": list(task.feature_names),
+        "stable": bool(result.stable),
+        "converged": bool(result.converged),
+        "verdict": result.verdict,
+        "iterations": result.iterations,
+        "learn_s": time.perf_counter() - t0,
+        "model_samples": int(result.model_samples),
+        "settings": dict(settings.__dict__),
+        "history": [
+            {"iteration": r.iteration, "delta_theta": r.delta_theta, "elapsed_s": r.elapsed_s,
+             "states": r.states, "model_samples": r.model_samples, "theta": list(r.theta)}
+            for r in result.history
+        ],
+    }
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("HIL_CACHE", Path.home() / ".cache" / "hil"))
+
+
+def cached_params(task_name: str, policy: str, settings: LearnSettings = LearnSettings(), progress: bool = False, announce=None) -> dict:
+    """Parameters from the cache, learning them (once) when the cache has none."""
+    from controller import cafvi, policies
+
+    code = hashlib.sha256(Path(cafvi.__file__).read_bytes() + Path(policies.__file__).read_bytes()).hexdigest()[:12]
+    key = hashlib.sha256(f"{task_name}|{policy}|{settings.key()}|{code}".encode()).hexdigest()[:16]
+    path = cache_dir() / f"{task_name}-{policy}-{key}.json"
+    if path.exists():
+        if announce:
+            announce(f"using cached {policy} parameters for {task_name}: {path}")
+        return json.loads(path.read_text())
+    if announce:
+        announce(f"learning {policy} parameters for {task_name} with CAFVI (cached afterwards in {path.parent})...")
+    params = learn_params(task_name, policy, settings, progress=_bar(progress, settings.max_iterations))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(params) + "\n")
+    os.replace(tmp, path)
+    if announce:
+        announce(f"learned in {params['learn_s']:.1f} s, {params['iterations']} iterations; {params['verdict']}")
+    return params
+
+
+def params_for(cfg, progress: bool = False, announce=None) -> dict | None:
+    """The parameters a run's config needs: its ``params`` file, the cache, or none."""
+    if cfg.controller or cfg.policy == "zero":
+        return None
+    if cfg.params:
+        return load_params(cfg.params, cfg.task, cfg.policy)
+    return cached_params(cfg.task, cfg.policy, LearnSettings(), progress=progress, announce=announce)
+
+
+def load_params(path: str | Path, task_name: str, policy: str) -> dict:
+    path = Path(path)
+    try:
+        params = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"params file {str(path)!r}: cannot read it as JSON ({exc})") from None
+    for key in ("task", "theta"):
+        if key not in params:
+            raise ValueError(f"params file {str(path)!r}: missing {key!r} (is it `hil learn` output?)")
+    if params["task"] != task_name:
+        raise ValueError(f"params file {str(path)!r} was learned for task {params['task']!r}, not {task_name!r}")
+    return params
+
+
+def policy_controller(task_name: str, policy: str, params: dict):
+    """The built-in controller: ``policy`` on Q(x, u) = θᵀF(model(x, u)), as a controller.api.Controller."""
+    from controller.api import CallableController
+    from controller.cafvi import make_policy
+    from plant.tasks import get_task
+
+    task = get_task(task_name)
+    act = make_policy(task.model_step, task.features, np.asarray(params["theta"], dtype=float), policy_name(policy), task.cmd_lo, task.cmd_hi)
+    return CallableController(lambda obs, t_s: act(np.asarray(obs, dtype=float)))
+
+
+def _bar(enabled: bool, total: int):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit="it", desc="CAFVI", leave=False, file=sys.stderr)
+
+    def progress(record) -> None:
+        bar.update(1)
+        if record.average_change == record.average_change:  # not NaN
+            bar.set_postfix(change=f"{record.average_change:.2%}")
+
+    return progress
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--task", default="cargo", choices=LEARNABLE_TASKS)
+    parser.add_argument("--policy", default="convex-sum", choices=CAFVI_POLICIES)
+    parser.add_argument("--out", help="parameters file to write (default: the cache)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--gamma", type=float, default=LearnSettings.gamma)
+    parser.add_argument("--states", type=int, default=LearnSettings.states_per_iteration, help="fresh states per iteration")
+    parser.add_argument("--max-iterations", type=int, default=LearnSettings.max_iterations)
+
+
+def main(args) -> int:
+    settings = LearnSettings(gamma=args.gamma, states_per_iteration=args.states, max_iterations=args.max_iterations, seed=args.seed)
+    if args.out:
+        params = learn_params(args.task, args.policy, settings, progress=_bar(True, settings.max_iterations))
+        Path(args.out).write_text(json.dumps(params, indent=1) + "\n")
+        where = args.out
+    else:
+        params = cached_params(args.task, args.policy, settings, progress=True, announce=print)
+        where = "the cache"
+    print(f"{args.task} / {args.policy}: theta = {params['theta']}")
+    print(params["verdict"])
+    print(f"{params['iterations']} iterations in {params['learn_s']:.1f} s; written to {where}")
+    return 0 if params["stable"] else 1
