@@ -1,0 +1,652 @@
+"""A run folder as typed pandas DataFrames, and the usual questions asked of it.
+
+``load(run_dir)`` reads the three Parquet logs a run leaves behind (``plant.parquet``,
+``plant_rx.parquet``, ``controller.parquet``), its ``config.json`` and, when the
+launcher lived to write it, ``run.json``; it checks every column against the schema
+documented in ``docs/logs.md`` and returns a :class:`Run`. The helpers below answer
+the questions ``hil report`` answers: latency percentiles, deadline misses over time,
+dropouts (periods with no new command at the plant, like pyulog's dropout summary),
+lost messages and the task metrics of the CAFVI paper's Table III.
+
+All timestamps are ``CLOCK_MONOTONIC`` nanoseconds (shared by every process on one
+Linux host, so stamps from the two processes can be subtracted); simulated times are
+seconds since reset.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+log = logging.getLogger(__name__)
+
+HEADER_KEY = b"hil.header"
+
+PLANT_FILE = "plant.parquet"
+PLANT_RX_FILE = "plant_rx.parquet"
+CONTROLLER_FILE = "controller.parquet"
+CONFIG_FILE = "config.json"
+RUN_FILE = "run.json"
+
+# Fixed columns of each log, name -> dtype. Plant logs add ``x_<obs_name>`` and
+# ``u_<cmd_name>`` float64 columns, the controller log ``u_<cmd_name>``, in the
+# order of the names in the file's ``hil.header``.
+PLANT_COLUMNS: dict[str, str] = {
+    "tick": "int64",
+    "state_seq": "int64",
+    "t_sim_s": "float64",
+    "t_tick_ns": "int64",
+    "t_state_sent_ns": "int64",
+    "cmd_state_seq": "int64",
+    "new_cmds": "int64",
+    "failsafe": "bool",
+    "clipped": "bool",
+    "silence_ticks": "int64",
+}
+PLANT_RX_COLUMNS: dict[str, str] = {
+    "cmd_seq": "int64",
+    "state_seq": "int64",
+    "t_cmd_sent_ns": "int64",
+    "t_rx_ns": "int64",
+    "t_applied_ns": "int64",
+    "t_applied_sim_s": "float64",
+    "status": "string",
+}
+CONTROLLER_COLUMNS: dict[str, str] = {
+    "tick": "int64",
+    "state_seq": "int64",
+    "t_state_sent_ns": "int64",
+    "t_state_rx_ns": "int64",
+    "t_compute_start_ns": "int64",
+    "t_compute_end_ns": "int64",
+    "compute_ns": "int64",
+    "deadline_ns": "int64",
+    "deadline_met": "bool",
+    "t_cmd_sent_ns": "int64",
+    "cmd_seq": "int64",
+    "action": "string",
+    "states_skipped": "int64",
+    "state_age_ns": "int64",
+    "error": "string",
+}
+
+# plant_rx ``status`` values meaning the command never reached the plant's input:
+# lockstep runs apply link faults in simulated time at the plant and log the victims.
+LOST_STATUSES = ("dropped", "corrupted")
+
+# The stages of state-sent -> command-applied, in order; they sum to ``latency_ns``.
+STAGES: tuple[tuple[str, str], ...] = (
+    ("uplink_ns", "plant sent the state -> controller received it"),
+    ("wait_ns", "controller received the state -> compute started"),
+    ("compute_ns", "compute"),
+    ("send_ns", "compute ended -> command sent"),
+    ("downlink_ns", "controller sent the command -> plant received it"),
+    ("apply_ns", "plant received the command -> it took effect"),
+)
+
+# Keys every task's ``metrics(t_s, X)`` returns (CAFVI Table III).
+TASK_METRIC_KEYS = ("completed", "time_to_goal_s", "final_distance_m", "final_swing_deg", "max_swing_deg")
+
+
+class LogError(ValueError):
+    """A run folder, one of its files or one of its columns is missing or malformed."""
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One run folder, loaded and checked.
+
+    plant:       one row per control tick (``plant.parquet``).
+    plant_rx:    one row per command the plant received (``plant_rx.parquet``).
+    controller:  one row per state the controller acted on (``controller.parquet``).
+    joined:      one row per plant tick, with the controller tick that acted on its
+                 state, the command that answered it and the latency stages.
+    meta:        ``config`` (config.json), ``run`` (run.json or None),
+                 ``plant_header``, ``plant_rx_header``, ``controller_header``.
+    Column by column: ``docs/logs.md``.
+    """
+
+    run_dir: Path
+    plant: pd.DataFrame
+    plant_rx: pd.DataFrame
+    controller: pd.DataFrame
+    joined: pd.DataFrame
+    meta: dict
+
+    @property
+    def config(self) -> dict:
+        return self.meta["config"]
+
+    @property
+    def obs_names(self) -> list[str]:
+        return list(self.meta["plant_header"]["obs_names"])
+
+    @property
+    def obs_units(self) -> list[str]:
+        return list(self.meta["plant_header"]["obs_units"])
+
+    @property
+    def cmd_names(self) -> list[str]:
+        return list(self.meta["plant_header"]["cmd_names"])
+
+    @property
+    def cmd_units(self) -> list[str]:
+        return list(self.meta["plant_header"]["cmd_units"])
+
+    @property
+    def period_s(self) -> float | None:
+        """The control period: 1 / ``rate_hz`` of the config, else the median step of ``t_sim_s``."""
+        return self.meta["period_s"]
+
+    @property
+    def X(self) -> np.ndarray:
+        """The observations, shape (ticks, len(obs_names)), columns in ``obs_names`` order."""
+        return self.plant[[f"x_{n}" for n in self.obs_names]].to_numpy(dtype=float)
+
+
+# -- loading ---------------------------------------------------------------------------
+
+
+def load(run_dir: str | Path) -> Run:
+    """Load and check a run folder; raise :class:`LogError` naming what is wrong."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise LogError(f"run folder {str(run_dir)!r}: not a directory")
+    config = _read_json(run_dir / CONFIG_FILE, required=True)
+    run_json = _read_json(run_dir / RUN_FILE, required=False)
+
+    plant_table, plant_header = _read_parquet(run_dir / PLANT_FILE, header_required=True)
+    obs_names = _header_names(plant_header, "obs_names", run_dir / PLANT_FILE)
+    cmd_names = _header_names(plant_header, "cmd_names", run_dir / PLANT_FILE)
+    for key, names in (("obs_units", obs_names), ("cmd_units", cmd_names)):
+        plant_header[key] = _header_units(plant_header, key, len(names), run_dir / PLANT_FILE)
+    plant = _to_frame(plant_table, run_dir / PLANT_FILE, _with_vectors(PLANT_COLUMNS, obs_names, cmd_names))
+
+    rx_table, rx_header = _read_parquet(run_dir / PLANT_RX_FILE, header_required=False)
+    plant_rx = _to_frame(rx_table, run_dir / PLANT_RX_FILE, dict(PLANT_RX_COLUMNS))
+
+    ctrl_table, ctrl_header = _read_parquet(run_dir / CONTROLLER_FILE, header_required=True)
+    ctrl_cmd_names = _header_names(ctrl_header, "cmd_names", run_dir / CONTROLLER_FILE)
+    controller = _to_frame(ctrl_table, run_dir / CONTROLLER_FILE, _with_vectors(CONTROLLER_COLUMNS, [], ctrl_cmd_names))
+
+    _check_rows(plant, plant_rx, controller, run_dir)
+    meta = {
+        "run_dir": str(run_dir),
+        "config": config,
+        "run": run_json,
+        "plant_header": plant_header,
+        "plant_rx_header": rx_header,
+        "controller_header": ctrl_header,
+        "period_s": _period_s(config, plant_header, plant),
+    }
+    joined = _join(plant, plant_rx, controller, ctrl_cmd_names)
+    return Run(run_dir=run_dir, plant=plant, plant_rx=plant_rx, controller=controller, joined=joined, meta=meta)
+
+
+def _read_json(path: Path, required: bool) -> dict | None:
+    if not path.is_file():
+        if required:
+            raise LogError(f"{path}: missing (every run folder holds the config it ran with)")
+        return None
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LogError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise LogError(f"{path}: holds a {type(value).__name__}, expected a JSON object")
+    return value
+
+
+def _read_parquet(path: Path, header_required: bool) -> tuple[pa.Table, dict | None]:
+    if not path.is_file():
+        raise LogError(f"{path}: missing (expected the {path.stem} log of the run)")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as exc:
+        raise LogError(f"{path}: not a readable Parquet file ({exc})") from None
+    raw = (table.schema.metadata or {}).get(HEADER_KEY)
+    if raw is None:
+        if header_required:
+            raise LogError(f"{path}: no {HEADER_KEY.decode()!r} key in the Parquet key-value metadata")
+        return table, None
+    try:
+        header = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LogError(f"{path}: metadata {HEADER_KEY.decode()!r} is not valid JSON ({exc})") from None
+    if not isinstance(header, dict):
+        raise LogError(f"{path}: metadata {HEADER_KEY.decode()!r} holds a {type(header).__name__}, expected a JSON object")
+    return table, header
+
+
+def _header_names(header: dict, key: str, path: Path) -> list[str]:
+    names = header.get(key)
+    if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
+        raise LogError(f"{path}: header {key}={names!r}: expected a list of non-empty strings")
+    if len(set(names)) != len(names):
+        raise LogError(f"{path}: header {key}={names!r}: expected distinct names")
+    return names
+
+
+def _header_units(header: dict, key: str, n: int, path: Path) -> list[str]:
+    units = header.get(key)
+    if units is None:
+        log.warning("%s: header has no %s; plots will show no units", path, key)
+        return [""] * n
+    if not isinstance(units, list) or len(units) != n or not all(isinstance(u, str) for u in units):
+        raise LogError(f"{path}: header {key}={units!r}: expected a list of {n} strings (one per name)")
+    return units
+
+
+def _with_vectors(fixed: dict[str, str], obs_names: list[str], cmd_names: list[str]) -> dict[str, str]:
+    cols = dict(fixed)
+    cols.update({f"x_{n}": "float64" for n in obs_names})
+    cols.update({f"u_{n}": "float64" for n in cmd_names})
+    return cols
+
+
+def _to_frame(table: pa.Table, path: Path, columns: dict[str, str]) -> pd.DataFrame:
+    """Check ``table`` against ``columns`` (name -> dtype) and convert it, columns in that order."""
+    present = set(table.column_names)
+    missing = [c for c in columns if c not in present]
+    if missing:
+        raise LogError(f"{path}: missing column(s) {missing}: expected {list(columns)}")
+    undeclared = [c for c in table.column_names if c[:2] in ("x_", "u_") and c not in columns]
+    if undeclared:
+        raise LogError(f"{path}: column(s) {undeclared} are not named in the header's obs_names/cmd_names")
+    data = {}
+    for name in table.column_names:  # in the file's order
+        if name in columns:
+            data[name] = _convert(table.column(name), name, columns[name], path)
+        else:  # a column a newer writer added: kept, not checked
+            data[name] = table.column(name).to_pandas()
+    return pd.DataFrame(data)
+
+
+def _convert(col: pa.ChunkedArray, name: str, dtype: str, path: Path):
+    t = col.type
+    where = f"{path}: column {name!r}"
+    if dtype == "float64":
+        if not (pa.types.is_floating(t) or pa.types.is_integer(t)):
+            raise LogError(f"{where} has type {t}: expected float64")
+        return col.cast(pa.float64()).to_numpy()  # nulls become NaN
+    if col.null_count:
+        first = int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
+        raise LogError(f"{where} has {col.null_count} null value(s), first at row {first}: expected no nulls ({dtype})")
+    if dtype == "int64":
+        if not pa.types.is_integer(t):
+            raise LogError(f"{where} has type {t}: expected int64")
+        try:
+            return col.cast(pa.int64(), safe=True).to_numpy()
+        except pa.ArrowInvalid as exc:
+            raise LogError(f"{where}: values do not fit int64 ({exc})") from None
+    if dtype == "bool":
+        if not pa.types.is_boolean(t):
+            raise LogError(f"{where} has type {t}: expected bool")
+        return col.to_numpy(zero_copy_only=False).astype(bool)
+    if dtype == "string":
+        if not (pa.types.is_string(t) or pa.types.is_large_string(t)):
+            raise LogError(f"{where} has type {t}: expected string")
+        return pd.array(col.to_pylist(), dtype="string")
+    raise AssertionError(f"unknown schema dtype {dtype!r}")
+
+
+def _check_rows(plant: pd.DataFrame, rx: pd.DataFrame, ctrl: pd.DataFrame, run_dir: Path) -> None:
+    for frame, file in ((plant, PLANT_FILE), (ctrl, CONTROLLER_FILE)):
+        ticks = frame["tick"].to_numpy()
+        bad = np.flatnonzero(ticks != np.arange(len(ticks)))
+        if bad.size:
+            i = int(bad[0])
+            raise LogError(f"{run_dir / file}: column 'tick' is {int(ticks[i])} at row {i}: expected 0, 1, 2, ... (one row per tick)")
+        dup = frame["state_seq"].duplicated()
+        if dup.any():
+            i = int(np.flatnonzero(dup.to_numpy())[0])
+            raise LogError(
+                f"{run_dir / file}: column 'state_seq' repeats {int(frame['state_seq'].iat[i])} at row {i}: "
+                "expected each state at most once"
+            )
+    applied = rx["status"] == "applied"
+    bad = applied & (rx["t_applied_ns"] < 0)
+    if bad.any():
+        i = int(np.flatnonzero(bad.to_numpy())[0])
+        raise LogError(f"{run_dir / PLANT_RX_FILE}: row {i} has status 'applied' but t_applied_ns={int(rx['t_applied_ns'].iat[i])}: expected >= 0")
+    bad = ~applied & (rx["t_applied_ns"] >= 0)
+    if bad.any():
+        i = int(np.flatnonzero(bad.to_numpy())[0])
+        raise LogError(f"{run_dir / PLANT_RX_FILE}: row {i} has status {rx['status'].iat[i]!r} but t_applied_ns={int(rx['t_applied_ns'].iat[i])}: expected -1 (never applied)")
+
+
+def _period_s(config: dict, plant_header: dict, plant: pd.DataFrame) -> float | None:
+    for source, cfg in ((CONFIG_FILE, config), (f"{PLANT_FILE} header config", plant_header.get("config") or {})):
+        rate = cfg.get("rate_hz") if isinstance(cfg, dict) else None
+        if rate is None:
+            continue
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0:
+            raise LogError(f"{source}: rate_hz={rate!r}: expected a positive number (Hz)")
+        return 1.0 / float(rate)
+    steps = np.diff(plant["t_sim_s"].to_numpy())
+    steps = steps[np.isfinite(steps) & (steps > 0)]
+    return float(np.median(steps)) if steps.size else None
+
+
+def _nullable(frame: pd.DataFrame, sentinel_cols: Iterable[str] = ()) -> pd.DataFrame:
+    """int64 -> Int64 and bool -> boolean, so a join can say <NA>; -1 sentinels -> <NA>."""
+    out = frame.astype({c: "Int64" for c, d in frame.dtypes.items() if d == "int64"})
+    out = out.astype({c: "boolean" for c, d in frame.dtypes.items() if d == "bool"})
+    for c in sentinel_cols:
+        out[c] = out[c].mask(out[c] < 0)
+    return out
+
+
+def _join(plant: pd.DataFrame, rx: pd.DataFrame, ctrl: pd.DataFrame, ctrl_cmd_names: list[str]) -> pd.DataFrame:
+    joined = _nullable(plant, ["cmd_state_seq"])
+
+    c = ctrl.rename(columns={"tick": "ctrl_tick", "t_state_sent_ns": "t_state_sent_acted_ns"})
+    c = c.rename(columns={f"u_{n}": f"ctrl_u_{n}" for n in ctrl_cmd_names})
+    c = _nullable(c, ["t_cmd_sent_ns", "cmd_seq"])
+    joined = joined.merge(c, on="state_seq", how="left", validate="one_to_one")
+
+    # Per state, the command that answered it: the one applied if any, else the first received.
+    r = rx.assign(_unapplied=rx["t_applied_ns"] < 0).sort_values(["state_seq", "_unapplied", "t_rx_ns"], kind="stable")
+    counts = r.groupby("state_seq").size().rename("cmd_rx_count")
+    r = r.drop_duplicates("state_seq", keep="first").drop(columns="_unapplied")
+    r = r.rename(columns={"cmd_seq": "rx_cmd_seq", "t_cmd_sent_ns": "rx_t_cmd_sent_ns", "t_rx_ns": "t_cmd_rx_ns", "status": "cmd_status"})
+    r = _nullable(r, ["t_applied_ns"]).join(counts, on="state_seq")
+    joined = joined.merge(r, on="state_seq", how="left", validate="one_to_one")
+    joined["cmd_rx_count"] = joined["cmd_rx_count"].fillna(0).astype("int64")
+
+    # The send stamp on the copy of the state the controller acted on (the plant re-sends
+    # state 0 until the controller answers, and its log keeps the last send).
+    stamp = joined["t_state_sent_acted_ns"].fillna(joined["t_state_sent_ns"].astype("Int64"))
+    t_cmd_sent = joined["rx_t_cmd_sent_ns"].fillna(joined["t_cmd_sent_ns"])
+    joined["t_state_sent_acted_ns"] = stamp
+    joined["latency_ns"] = joined["t_applied_ns"] - stamp
+    joined["uplink_ns"] = joined["t_state_rx_ns"] - stamp
+    joined["wait_ns"] = joined["t_compute_start_ns"] - joined["t_state_rx_ns"]
+    joined["send_ns"] = joined["t_cmd_sent_ns"] - joined["t_compute_end_ns"]
+    joined["downlink_ns"] = joined["t_cmd_rx_ns"] - t_cmd_sent
+    joined["apply_ns"] = joined["t_applied_ns"] - joined["t_cmd_rx_ns"]
+    return joined.drop(columns="rx_t_cmd_sent_ns")
+
+
+# -- questions ----------------------------------------------------------------------------
+
+
+def latency_percentiles(run: Run, q: Iterable[float] = (50, 99, 100)) -> pd.DataFrame:
+    """Percentiles (linear interpolation) of the per-state latency and of each stage, in µs.
+
+    Index ``q``; columns ``latency_us`` (state sent -> command applied) and one
+    ``<stage>_us`` per entry of :data:`STAGES`. Each is taken over the states for which
+    it exists (``latency_us``: states whose command was applied); NaN when none.
+    """
+    qs = _check_q(q)
+    out = {}
+    for col in ["latency_ns", *(name for name, _ in STAGES)]:
+        values = run.joined[col].dropna().to_numpy(dtype=float) / 1e3
+        out[col[:-3] + "_us"] = np.percentile(values, qs) if values.size else np.full(len(qs), np.nan)
+    return pd.DataFrame(out, index=pd.Index(qs, name="q"))
+
+
+def _check_q(q: Iterable[float]) -> list[float]:
+    try:
+        qs = [float(v) for v in q]
+    except (TypeError, ValueError):
+        raise LogError(f"q={q!r}: expected an iterable of percentiles in [0, 100]") from None
+    if not qs or not all(0.0 <= v <= 100.0 for v in qs):
+        raise LogError(f"q={q!r}: expected one or more percentiles in [0, 100]")
+    return qs
+
+
+def controller_t_s(run: Run, clock: str = "sim") -> pd.Series:
+    """Time of each controller tick, in seconds.
+
+    ``clock="sim"``: simulated time of the state acted on (the plant's ``t_sim_s``; for a
+    state missing from the plant log, extrapolated at one period per sequence number).
+    ``clock="mono"``: compute start on the monotonic clock, from the plant's first tick.
+    """
+    ctrl, plant = run.controller, run.plant
+    if clock == "mono":
+        t0 = plant["t_tick_ns"].iat[0] if len(plant) else (ctrl["t_state_rx_ns"].min() if len(ctrl) else 0)
+        return ((ctrl["t_compute_start_ns"] - t0) / 1e9).rename("t_s")
+    if clock != "sim":
+        raise LogError(f"clock={clock!r}: expected 'sim' or 'mono'")
+    t = ctrl["state_seq"].map(plant.set_index("state_seq")["t_sim_s"])
+    if t.isna().any():
+        if run.period_s is None:
+            raise LogError(f"{run.run_dir}: cannot place controller ticks in simulated time: no rate_hz in {CONFIG_FILE} and too few plant ticks to infer it")
+        seq0, t0 = (int(plant["state_seq"].iat[0]), float(plant["t_sim_s"].iat[0])) if len(plant) else (0, 0.0)
+        t = t.fillna(t0 + (ctrl["state_seq"] - seq0) * run.period_s)
+    return t.astype("float64").rename("t_s")
+
+
+def deadline_misses(run: Run, window_s: float = 1.0, clock: str = "sim") -> pd.DataFrame:
+    """Deadline misses of the controller over time, in windows of ``window_s`` seconds.
+
+    One row per window from t = 0 to the last controller tick (empty windows included):
+    ``t_start_s``, ``t_end_s``, ``ticks`` (controller ticks in the window), ``misses``
+    (ticks with ``deadline_met`` false) and ``miss_rate`` (NaN for an empty window).
+    ``clock`` as in :func:`controller_t_s`.
+    """
+    if isinstance(window_s, bool) or not isinstance(window_s, (int, float)) or not math.isfinite(window_s) or window_s <= 0:
+        raise LogError(f"window_s={window_s!r}: expected a positive number of seconds")
+    columns = {"t_start_s": "float64", "t_end_s": "float64", "ticks": "int64", "misses": "int64", "miss_rate": "float64"}
+    if run.controller.empty:
+        return pd.DataFrame({c: pd.Series(dtype=d) for c, d in columns.items()})
+    t = controller_t_s(run, clock).to_numpy()
+    # A tick on a window boundary belongs to the later window (1e-9 absorbs float error in k·P).
+    k = np.floor(np.clip(t, 0.0, None) / window_s + 1e-9).astype(np.int64)
+    n = int(k.max()) + 1
+    ticks = np.bincount(k, minlength=n)
+    misses = np.bincount(k, weights=(~run.controller["deadline_met"]).to_numpy(dtype=float), minlength=n).astype(np.int64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rate = np.where(ticks > 0, misses / np.maximum(ticks, 1), np.nan)
+    start = np.arange(n) * float(window_s)
+    return pd.DataFrame({"t_start_s": start, "t_end_s": start + window_s, "ticks": ticks, "misses": misses, "miss_rate": rate}).astype(columns)
+
+
+def dropouts(run: Run, min_ticks: int = 1) -> pd.DataFrame:
+    """Intervals in which no new command took effect at the plant (``new_cmds == 0``).
+
+    One row per maximal run of at least ``min_ticks`` such ticks: ``start_tick``,
+    ``end_tick`` (last tick of the run, inclusive), ``ticks``, ``start_s`` and ``end_s``
+    (simulated time: start of the first period, end of the last), ``duration_s``,
+    ``wall_s`` (the same span on the monotonic clock), ``failsafe_ticks`` (ticks of the
+    run with the failsafe input applied) and ``at_end`` (the run lasted to the last tick).
+    """
+    if isinstance(min_ticks, bool) or not isinstance(min_ticks, (int, np.integer)) or min_ticks < 1:
+        raise LogError(f"min_ticks={min_ticks!r}: expected an integer >= 1")
+    plant = run.plant
+    columns = {"start_tick": "int64", "end_tick": "int64", "ticks": "int64", "start_s": "float64", "end_s": "float64",
+               "duration_s": "float64", "wall_s": "float64", "failsafe_ticks": "int64", "at_end": "bool"}
+    silent = (plant["new_cmds"] == 0).to_numpy()
+    edges = np.diff(np.concatenate([[0], silent.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    keep = (ends - starts + 1) >= min_ticks
+    starts, ends = starts[keep], ends[keep]
+    if not starts.size:
+        return pd.DataFrame({c: pd.Series(dtype=d) for c, d in columns.items()})
+    period = run.period_s if run.period_s is not None else 0.0
+    t_sim = plant["t_sim_s"].to_numpy()
+    t_mono = plant["t_tick_ns"].to_numpy()
+    n = len(plant)
+    nxt = ends + 1
+    at_end = nxt >= n
+    end_s = np.where(at_end, t_sim[np.minimum(ends, n - 1)] + period, t_sim[np.minimum(nxt, n - 1)])
+    end_ns = np.where(at_end, t_mono[np.minimum(ends, n - 1)] + period * 1e9, t_mono[np.minimum(nxt, n - 1)])
+    failsafe = np.concatenate([[0], np.cumsum(plant["failsafe"].to_numpy(dtype=np.int64))])
+    return pd.DataFrame({
+        "start_tick": plant["tick"].to_numpy()[starts],
+        "end_tick": plant["tick"].to_numpy()[ends],
+        "ticks": ends - starts + 1,
+        "start_s": t_sim[starts],
+        "end_s": end_s,
+        "duration_s": end_s - t_sim[starts],
+        "wall_s": (end_ns - t_mono[starts]) / 1e9,
+        "failsafe_ticks": failsafe[ends + 1] - failsafe[starts],
+        "at_end": at_end,
+    }).astype(columns)
+
+
+def dropout_summary(run: Run, min_ticks: int = 1) -> dict:
+    """pyulog-style summary of :func:`dropouts`: count, total, max and mean duration (s)."""
+    d = dropouts(run, min_ticks)
+    if d.empty:
+        return {"count": 0, "total_s": 0.0, "max_s": 0.0, "mean_s": 0.0}
+    return {"count": len(d), "total_s": float(d["duration_s"].sum()), "max_s": float(d["duration_s"].max()), "mean_s": float(d["duration_s"].mean())}
+
+
+@dataclass(frozen=True)
+class LostMessages:
+    """Messages sent and never received, per direction.
+
+    states_sent:              plant ticks (one State each; start-up re-sends of state 0 not counted).
+    states_processed:         states the controller acted on (a controller row each).
+    states_skipped:           states received but passed over for a newer one (sum of ``states_skipped``).
+    states_lost:              states sent while the controller was alive, never received:
+                              not processed and not accounted for as skipped.
+    states_unanswered_at_end: states sent after the controller's last logged activity (it
+                              had stopped or died): not counted as lost.
+    commands_sent:            commands the controller sent (rows with ``cmd_seq >= 0``).
+    commands_received:        distinct commands in ``plant_rx`` that reached the plant's
+                              input (status not in :data:`LOST_STATUSES`).
+    commands_lost:            commands sent while the plant was running, never received
+                              (including those a lockstep run's simulated link dropped).
+    commands_after_plant_end: commands sent after the plant's last period ended.
+    lost_command_seqs:        the ``cmd_seq`` of each lost command.
+    """
+
+    states_sent: int
+    states_processed: int
+    states_skipped: int
+    states_lost: int
+    states_unanswered_at_end: int
+    commands_sent: int
+    commands_received: int
+    commands_lost: int
+    commands_after_plant_end: int
+    lost_command_seqs: tuple[int, ...]
+
+    @property
+    def total(self) -> int:
+        return self.states_lost + self.commands_lost
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["lost_command_seqs"] = list(self.lost_command_seqs)
+        d["total"] = self.total
+        return d
+
+
+def lost_messages(run: Run) -> LostMessages:
+    """Count states the controller never received and commands the plant never received."""
+    plant, ctrl, rx = run.plant, run.controller, run.plant_rx
+
+    if len(ctrl):
+        ctrl_last_ns = max(ctrl["t_state_rx_ns"].max(), ctrl["t_compute_end_ns"].max(), ctrl["t_cmd_sent_ns"].max())
+    else:  # no sign of life at all: lost if it was meant to be running, else unanswered
+        ctrl_last_ns = -math.inf if _controller_died(run) else math.inf
+    in_life = plant["t_state_sent_ns"] <= ctrl_last_ns
+    missing = int((in_life & ~plant["state_seq"].isin(ctrl["state_seq"])).sum())
+    skipped = int(ctrl["states_skipped"].sum())
+    if skipped > missing:
+        log.warning("%s: controller reports %d skipped states but only %d sent states are unprocessed", run.run_dir, skipped, missing)
+
+    sent = ctrl.loc[ctrl["cmd_seq"] >= 0, ["cmd_seq", "t_cmd_sent_ns"]].drop_duplicates("cmd_seq")
+    received = rx.loc[~rx["status"].isin(LOST_STATUSES), "cmd_seq"].unique()
+    plant_end_ns = -math.inf
+    if len(plant):
+        plant_end_ns = plant["t_tick_ns"].max() + (run.period_s or 0.0) * 1e9
+    if len(rx):
+        plant_end_ns = max(plant_end_ns, rx["t_rx_ns"].max(), rx["t_applied_ns"].max())
+    not_received = sent[~sent["cmd_seq"].isin(received)]
+    late = not_received["t_cmd_sent_ns"] > plant_end_ns
+    return LostMessages(
+        states_sent=len(plant),
+        states_processed=len(ctrl),
+        states_skipped=skipped,
+        states_lost=max(0, missing - skipped),
+        states_unanswered_at_end=int((~in_life).sum()),
+        commands_sent=len(sent),
+        commands_received=int(len(received)),
+        commands_lost=int((~late).sum()),
+        commands_after_plant_end=int(late.sum()),
+        lost_command_seqs=tuple(int(s) for s in not_received.loc[~late, "cmd_seq"]),
+    )
+
+
+def _controller_died(run: Run) -> bool:
+    info = run.meta.get("run") or {}
+    code = (info.get("exit") or {}).get("controller") if isinstance(info.get("exit"), dict) else None
+    return bool(info.get("controller_died")) or (code not in (None, 0))
+
+
+def task_metrics(run: Run, task: Any = None) -> dict:
+    """The task's own metrics of the run plus ``compute_s`` (total controller compute time).
+
+    ``task``: an object with ``metrics(t_s, X) -> dict``; by default
+    ``plant.tasks.get_task(config["task"])``. ``X`` holds the observations in
+    ``obs_names`` order, ``t_s`` their simulated times. Returns the keys of
+    :data:`TASK_METRIC_KEYS` (None when unavailable), ``compute_s``, ``task_extra``
+    (any further keys the task returned) and ``task_metrics_note`` (None, or why the
+    task metrics are missing: no task named, unknown task, a task without metrics).
+    """
+    out: dict[str, Any] = {k: None for k in TASK_METRIC_KEYS}
+    out["compute_s"] = float(run.controller["compute_ns"].sum()) / 1e9
+    out["task_extra"] = {}
+    out["task_metrics_note"] = None
+    if task is None:
+        task, note = _find_task(run.config)
+        if task is None:
+            out["task_metrics_note"] = note
+            return out
+    metrics = getattr(task, "metrics", None)
+    name = getattr(task, "name", None) or run.config.get("task") or type(task).__name__
+    if metrics is None:
+        out["task_metrics_note"] = f"task {name!r} defines no metrics"
+        return out
+    if run.plant.empty:
+        out["task_metrics_note"] = "no plant ticks were logged"
+        return out
+    try:
+        result = metrics(run.plant["t_sim_s"].to_numpy(dtype=float), run.X)
+    except NotImplementedError:
+        out["task_metrics_note"] = f"task {name!r} defines no metrics"
+        return out
+    except Exception as exc:  # the report still reports everything else
+        log.exception("metrics of task %r failed", name)
+        out["task_metrics_note"] = f"metrics of task {name!r} failed: {type(exc).__name__}: {exc}"
+        return out
+    if not isinstance(result, Mapping):
+        out["task_metrics_note"] = f"metrics of task {name!r} returned a {type(result).__name__}, expected a dict"
+        return out
+    absent = [k for k in TASK_METRIC_KEYS if k not in result]
+    for k, v in result.items():
+        if k in TASK_METRIC_KEYS:
+            out[k] = v
+        elif k != "compute_s":
+            out["task_extra"][k] = v
+    if absent:
+        out["task_metrics_note"] = f"task {name!r} does not report {absent}"
+    return out
+
+
+def _find_task(config: dict) -> tuple[Any, str | None]:
+    name = config.get("task")
+    if not isinstance(name, str) or not name:
+        return None, f"{CONFIG_FILE} names no task (task={name!r})"
+    try:
+        from plant.tasks import get_task
+    except ImportError as exc:
+        return None, f"task metrics unavailable: cannot import plant.tasks.get_task ({exc})"
+    try:
+        return get_task(name), None
+    except (KeyError, ValueError, LookupError) as exc:
+        return None, f"unknown task {name!r}: {exc}"

@@ -1,0 +1,384 @@
+"""``hil report RUN_DIR``: metrics.json, plots and a Markdown summary of one run.
+
+Built on :mod:`hil.logs`. :func:`build` is what the launcher and ``hil demo`` call; it
+writes into the run folder
+
+- ``metrics.json``: the figures below (NaN and missing values as null);
+- ``trajectory.png``: observations grouped by unit, and the inputs, against simulated time;
+- ``swing.png``: load angles in degrees (tasks whose observations have theta/phi angles);
+- ``latency.png``: histogram of state-sent -> command-applied latency;
+- ``compute.png``: compute time per controller tick against the deadline budget;
+- ``report.md``: a short summary linking the plots.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+HELP = "summarise a run folder: metrics.json, plots and report.md"
+
+METRICS_FILE = "metrics.json"
+REPORT_FILE = "report.md"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("run_dir", metavar="RUN_DIR", help="run folder written by `hil run`")
+    parser.add_argument("--no-plots", action="store_true", help="write metrics.json and report.md only")
+    parser.add_argument("--json", action="store_true", help="print metrics.json to stdout instead of the summary")
+
+
+def main(args) -> int:
+    import sys
+
+    from hil.logs import LogError
+
+    try:
+        metrics = build(args.run_dir, plots=not args.no_plots)
+    except LogError as exc:
+        print(f"hil report: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(_jsonable(metrics), indent=2, allow_nan=False))
+    else:
+        print(summary_text(metrics))
+        print(f"report: {Path(args.run_dir) / REPORT_FILE}")
+    return 0
+
+
+def build(run_dir: str | Path, plots: bool = True, task: Any = None) -> dict:
+    """Load ``run_dir``, write metrics.json, the plots (unless ``plots=False``) and
+    report.md into it, and return the metrics (as written: NaN -> None).
+
+    ``task`` overrides the task object whose ``metrics(t_s, X)`` is used (default:
+    ``plant.tasks.get_task(config["task"])``). Raises :class:`hil.logs.LogError` for a
+    bad run folder.
+    """
+    from hil import logs
+
+    run = logs.load(run_dir)
+    result = metrics(run, task=task)
+    result["plots"] = write_plots(run, result) if plots else []
+    result = _jsonable(result)
+    _write_atomic(run.run_dir / METRICS_FILE, json.dumps(result, indent=2, allow_nan=False) + "\n")
+    _write_atomic(run.run_dir / REPORT_FILE, markdown(result))
+    return result
+
+
+def metrics(run, task: Any = None) -> dict:
+    """The figures of metrics.json for a loaded :class:`hil.logs.Run` (may hold NaN)."""
+    from hil import logs
+
+    cfg, plant, ctrl = run.config, run.plant, run.controller
+    info = run.meta.get("run") or {}
+    n = len(plant)
+    lat = logs.latency_percentiles(run, (50, 99, 100))
+    stage_names = ["latency_us"] + [name[:-3] + "_us" for name, _ in logs.STAGES]
+    sent = plant["t_state_sent_ns"].to_numpy()[1:]  # tick 0's stamp is the start-up handshake's
+    rate = (len(sent) - 1) / ((sent[-1] - sent[0]) / 1e9) if len(sent) > 1 and sent[-1] > sent[0] else math.nan
+    t_sim = plant["t_sim_s"].to_numpy()
+    t_tick = plant["t_tick_ns"].to_numpy()
+    rtf = (t_sim[-1] - t_sim[0]) / ((t_tick[-1] - t_tick[0]) / 1e9) if n > 1 and t_tick[-1] > t_tick[0] else math.nan
+    misses = int((~ctrl["deadline_met"]).sum())
+    lost = logs.lost_messages(run)
+    out: dict[str, Any] = {
+        "run_dir": str(run.run_dir),
+        "task": cfg.get("task"),
+        "policy": cfg.get("policy"),
+        "mode": cfg.get("mode"),
+        "link": cfg.get("link"),
+        "seed": cfg.get("seed"),
+        "stopped_by": info.get("stopped_by"),
+        "controller_died": info.get("controller_died"),
+        "exit": info.get("exit"),
+        "run_json_present": run.meta.get("run") is not None,
+        "recovered_logs": [p for p in ("plant", "plant_rx", "controller") if (run.meta.get(f"{p}_header") or {}).get("recovered")],
+        "ticks": n,
+        "controller_ticks": len(ctrl),
+        "rate_hz": (1.0 / run.period_s) if run.period_s else None,
+        "control_rate_hz": rate,
+        "real_time_factor": rtf,
+        "duration_sim_s": (t_sim[-1] - t_sim[0] + (run.period_s or 0.0)) if n else 0.0,
+        "wall_s": info.get("wall_s"),
+        "deadline_s": cfg.get("deadline_s"),
+        "deadline_misses": misses,
+        "deadline_miss_rate": misses / len(ctrl) if len(ctrl) else math.nan,
+        "latency_us": {"p50": lat.at[50.0, "latency_us"], "p99": lat.at[99.0, "latency_us"],
+                       "max": lat.at[100.0, "latency_us"], "count": int(run.joined["latency_ns"].notna().sum())},
+        "stage_latency_us": {s[:-3]: {"p50": lat.at[50.0, s], "p99": lat.at[99.0, s], "max": lat.at[100.0, s]} for s in stage_names[1:]},
+        "jitter_us": _jitter_us(sent, run.period_s) if cfg.get("mode", "realtime") == "realtime" else None,
+        "lost_messages": lost.total,
+        "lost": lost.as_dict(),
+        "failsafe_ticks": int(plant["failsafe"].sum()),
+        "clipped_ticks": int(plant["clipped"].sum()),
+        "dropouts": logs.dropout_summary(run),
+        "actions": {str(k): int(v) for k, v in ctrl["action"].value_counts().sort_index().items()},
+        "controller_errors": int((ctrl["error"] != "").sum()),
+        "states_skipped": int(ctrl["states_skipped"].sum()),
+        "state_age_us": {"p50": _pct(ctrl["state_age_ns"], 50) / 1e3, "p99": _pct(ctrl["state_age_ns"], 99) / 1e3},
+        "compute_us": {"p50": _pct(ctrl["compute_ns"], 50) / 1e3, "p99": _pct(ctrl["compute_ns"], 99) / 1e3,
+                       "max": _pct(ctrl["compute_ns"], 100) / 1e3},
+    }
+    out.update(logs.task_metrics(run, task=task))
+    return out
+
+
+def _pct(series, q: float) -> float:
+    import numpy as np
+
+    values = series.to_numpy(dtype=float)
+    return float(np.percentile(values, q)) if values.size else math.nan
+
+
+def _jitter_us(sent_ns, period_s: float | None) -> dict | None:
+    """State-send interval against the nominal period (realtime runs), µs."""
+    import numpy as np
+
+    if period_s is None or len(sent_ns) < 3:
+        return None
+    dev = np.diff(sent_ns) / 1e3 - period_s * 1e6
+    return {"std": float(np.std(dev)), "p99_abs": float(np.percentile(np.abs(dev), 99)), "max_abs": float(np.max(np.abs(dev)))}
+
+
+def summary_text(m: dict) -> str:
+    """A few lines for a terminal."""
+    lat = m["latency_us"]
+    lines = [
+        f"{m.get('task')} / {m.get('policy')} / {m.get('mode')} over {m.get('link')}: {m['ticks']} ticks at "
+        f"{_fmt(m.get('rate_hz'), '.1f')} Hz (measured {_fmt(m.get('control_rate_hz'), '.1f')} Hz), "
+        f"stopped by {m.get('stopped_by') or 'unknown (no run.json)'}",
+        f"deadline misses {m['deadline_misses']} / {m['controller_ticks']} ({_fmt(_times(m['deadline_miss_rate'], 100), '.2f')}%); "
+        f"latency p50 {_fmt(lat['p50'], '.0f')} µs, p99 {_fmt(lat['p99'], '.0f')} µs, max {_fmt(lat['max'], '.0f')} µs",
+        f"lost messages {m['lost_messages']} (states {m['lost']['states_lost']}, commands {m['lost']['commands_lost']}); "
+        f"failsafe ticks {m['failsafe_ticks']}; dropouts {m['dropouts']['count']} (max {_fmt(m['dropouts']['max_s'], '.3f')} s)",
+    ]
+    if m.get("task_metrics_note"):
+        lines.append(f"task metrics: {m['task_metrics_note']}; compute {_fmt(m['compute_s'], '.3f')} s")
+    else:
+        lines.append(
+            f"task: completed {'yes' if m['completed'] else 'no'}, time to goal {_fmt(m['time_to_goal_s'], '.2f')} s, "
+            f"final distance {_fmt(_times(m['final_distance_m'], 100), '.2f')} cm, final swing {_fmt(m['final_swing_deg'], '.2f')}°, "
+            f"max swing {_fmt(m['max_swing_deg'], '.2f')}°, compute {_fmt(m['compute_s'], '.3f')} s"
+        )
+    return "\n".join(lines)
+
+
+def _times(value, k: float):
+    return None if value is None or (isinstance(value, float) and math.isnan(value)) else value * k
+
+
+def _fmt(value, spec: str) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "n/a"
+    return format(value, spec)
+
+
+def markdown(m: dict) -> str:
+    """report.md for metrics ``m`` (as returned by :func:`build`)."""
+    lat, lost = m["latency_us"], m["lost"]
+    rows = [
+        ("ticks", f"{m['ticks']} plant, {m['controller_ticks']} controller"),
+        ("control rate", f"{_fmt(m.get('rate_hz'), '.1f')} Hz configured, {_fmt(m.get('control_rate_hz'), '.1f')} Hz measured"
+                         f" (real-time factor {_fmt(m.get('real_time_factor'), '.2f')})"),
+        ("deadline misses", f"{m['deadline_misses']} ({_fmt(_times(m['deadline_miss_rate'], 100), '.3f')}%)"),
+        ("latency, state sent -> command applied", f"p50 {_fmt(lat['p50'], '.0f')} µs, p99 {_fmt(lat['p99'], '.0f')} µs, "
+                                                   f"max {_fmt(lat['max'], '.0f')} µs ({lat['count']} states)"),
+        ("lost messages", f"{m['lost_messages']}: {lost['states_lost']} states, {lost['commands_lost']} commands "
+                          f"({lost['states_unanswered_at_end']} states unanswered and {lost['commands_after_plant_end']} "
+                          "commands sent after the other side stopped, not counted)"),
+        ("failsafe ticks", str(m["failsafe_ticks"])),
+        ("dropouts", f"{m['dropouts']['count']}, total {_fmt(m['dropouts']['total_s'], '.3f')} s, max {_fmt(m['dropouts']['max_s'], '.3f')} s"),
+        ("controller actions", ", ".join(f"{k} {v}" for k, v in m["actions"].items()) or "none"),
+        ("compute time (total)", f"{_fmt(m['compute_s'], '.3f')} s"),
+    ]
+    if m.get("task_metrics_note"):
+        rows.append(("task metrics", m["task_metrics_note"]))
+    for key, label, spec in (("completed", "completed", ""), ("time_to_goal_s", "time to goal (s)", ".2f"),
+                             ("final_distance_m", "final distance (m)", ".4f"), ("final_swing_deg", "final swing (°)", ".2f"),
+                             ("max_swing_deg", "max swing (°)", ".2f")):
+        if m.get(key) is not None:
+            rows.append((label, str(m[key]) if not spec else _fmt(m[key], spec)))
+    title = f"# Run report: {m.get('task')} / {m.get('policy')} / {m.get('mode')} over {m.get('link')}"
+    head = [title, "", f"Run folder `{m['run_dir']}`, stopped by {m.get('stopped_by') or 'unknown (no run.json: the launcher did not finish)'}"]
+    if m.get("controller_died"):
+        head.append("The controller died during the run.")
+    if m.get("recovered_logs"):
+        head.append(f"Recovered after a crash: {', '.join(m['recovered_logs'])} log(s).")
+    table = ["", "| | |", "|---|---|"] + [f"| {a} | {b} |" for a, b in rows]
+    pics = ["", *(f"![{p[:-4]}]({p})" for p in m.get("plots", []))]
+    return "\n".join(head + table + pics) + "\n"
+
+
+# -- plots -----------------------------------------------------------------------------
+
+
+def write_plots(run, m: dict) -> list[str]:
+    """Write the PNG plots into the run folder; return their file names."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for name, draw in (("trajectory.png", _plot_trajectory), ("swing.png", _plot_swing),
+                       ("latency.png", _plot_latency), ("compute.png", _plot_compute)):
+        fig = draw(run, m, plt)
+        if fig is None:
+            continue
+        fig.savefig(run.run_dir / name, dpi=100)
+        plt.close(fig)
+        written.append(name)
+    return written
+
+
+def _plot_trajectory(run, m, plt):
+    plant = run.plant
+    t = plant["t_sim_s"].to_numpy()
+    groups: dict[str, list[str]] = {}
+    for name, unit in zip(run.obs_names, run.obs_units):
+        groups.setdefault(unit, []).append(name)
+    n_axes = len(groups) + 1
+    fig, axes = plt.subplots(n_axes, 1, sharex=True, figsize=(8, 1.9 * n_axes + 0.6), squeeze=False)
+    axes = axes[:, 0]
+    for ax, (unit, names) in zip(axes, groups.items()):
+        for name in names:
+            ax.plot(t, plant[f"x_{name}"].to_numpy(), label=name, lw=1)
+        ax.set_ylabel(unit or "(no unit)")
+        ax.legend(loc="upper right", fontsize=7, ncol=min(len(names), 5))
+        ax.grid(alpha=0.3)
+    ax = axes[-1]
+    for name, unit in zip(run.cmd_names, run.cmd_units):
+        ax.step(t, plant[f"u_{name}"].to_numpy(), where="post", label=f"{name} [{unit}]", lw=1)
+    _shade(ax, t, plant["failsafe"].to_numpy(), run.period_s, "failsafe")
+    ax.set_ylabel("input held")
+    ax.set_xlabel("simulated time (s)")
+    ax.legend(loc="upper right", fontsize=7, ncol=min(len(run.cmd_names) + 1, 5))
+    ax.grid(alpha=0.3)
+    fig.suptitle(f"{m.get('task')} / {m.get('policy')}: observations and inputs")
+    fig.tight_layout()
+    return fig
+
+
+def _shade(ax, t, flags, period_s, label) -> None:
+    import numpy as np
+
+    if not flags.any():
+        return
+    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    dt = period_s or 0.0
+    for i, (a, b) in enumerate(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1)):
+        ax.axvspan(t[a], t[b] + dt, color="tab:red", alpha=0.15, label=label if i == 0 else None)
+
+
+def swing_names(run) -> list[str]:
+    """Observations that are load angles: named theta/phi, in rad or deg."""
+    return [n for n, u in zip(run.obs_names, run.obs_units)
+            if any(k in n.lower() for k in ("theta", "phi")) and u.strip().lower() in ("rad", "deg", "°")]
+
+
+def _plot_swing(run, m, plt):
+    import numpy as np
+
+    names = swing_names(run)
+    if not names:
+        return None
+    units = dict(zip(run.obs_names, run.obs_units))
+    t = run.plant["t_sim_s"].to_numpy()
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    for name in names:
+        v = run.plant[f"x_{name}"].to_numpy()
+        ax.plot(t, np.degrees(v) if units[name].strip().lower() == "rad" else v, label=name, lw=1)
+    if m.get("max_swing_deg") is not None:
+        ax.set_title(f"load swing (max {_fmt(m['max_swing_deg'], '.2f')}°, final {_fmt(m.get('final_swing_deg'), '.2f')}°)")
+    else:
+        ax.set_title("load swing")
+    ax.set_xlabel("simulated time (s)")
+    ax.set_ylabel("angle (°)")
+    ax.legend(loc="upper right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_latency(run, m, plt):
+    lat = run.joined["latency_ns"].dropna().to_numpy(dtype=float) / 1e3
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    if lat.size:
+        import numpy as np
+
+        n_bins = min(100, max(10, lat.size // 10))
+        if lat.min() > 0 and lat.max() / lat.min() > 20:  # stalls far out: log bins keep the bulk readable
+            ax.hist(lat, bins=np.geomspace(lat.min(), lat.max(), n_bins + 1), color="tab:blue", alpha=0.8)
+            ax.set_xscale("log")
+        else:
+            ax.hist(lat, bins=n_bins, color="tab:blue", alpha=0.8)
+        for key, style in (("p50", "--"), ("p99", ":")):
+            ax.axvline(m["latency_us"][key], color="k", ls=style, label=f"{key} {_fmt(m['latency_us'][key], '.0f')} µs")
+        ax.legend()
+        ax.set_yscale("log")
+    else:
+        ax.text(0.5, 0.5, "no command was applied", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("state sent -> command applied (µs)")
+    ax.set_ylabel("states")
+    ax.set_title(f"latency over {lat.size} states")
+    fig.tight_layout()
+    return fig
+
+
+def _plot_compute(run, m, plt):
+    ctrl = run.controller
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    if ctrl.empty:
+        ax.text(0.5, 0.5, "the controller logged no ticks", ha="center", va="center", transform=ax.transAxes)
+    else:
+        k = ctrl["tick"].to_numpy()
+        compute = ctrl["compute_ns"].to_numpy() / 1e3
+        budget = (ctrl["deadline_ns"] - ctrl["t_compute_start_ns"]).to_numpy() / 1e3
+        missed = ~ctrl["deadline_met"].to_numpy()
+        ax.plot(k, compute, lw=0.8, label="compute")
+        ax.plot(k, budget, lw=0.8, color="tab:orange", label="deadline (from compute start)")
+        if missed.any():
+            ax.scatter(k[missed], compute[missed], s=10, color="tab:red", zorder=3, label=f"missed ({int(missed.sum())})")
+        if compute.min() > 0 and max(compute.max(), budget.max()) / compute.min() > 50:
+            ax.set_yscale("log")
+        ax.legend(loc="upper right", fontsize=8)
+    ax.set_xlabel("controller tick")
+    ax.set_ylabel("µs")
+    ax.set_title("compute time per tick against the deadline")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+# -- output ----------------------------------------------------------------------------
+
+
+def _jsonable(value: Any) -> Any:
+    """Plain JSON types: numpy scalars -> Python, NaN/inf/<NA> -> None."""
+    import numpy as np
+    import pandas as pd
+
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_jsonable(v) for v in value]
+    if value is None or value is pd.NA:
+        return None
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, (str, Path)):
+        return str(value)
+    return str(value)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
