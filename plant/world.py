@@ -116,6 +116,8 @@ class World(abc.ABC):
         self.gui = bool(gui)
         self._n_steps = 0
         self._closed = False
+        self._substeps: dict[float, int] = {}  # dt_s -> substeps, for the accepted durations
+        self._bounds: tuple[list[float], list[float]] | None = None  # cmd_lo, cmd_hi as lists
 
     # ------------------------------------------------------------------ public
 
@@ -151,19 +153,52 @@ class World(abc.ABC):
 
     def step(self, command: object, dt_s: float) -> StepResult:
         """Hold ``command`` for ``dt_s`` s of simulated time (a whole number of substeps)."""
-        self._check_open()
-        n = substeps_for(dt_s, self.physics_hz)
-        u = as_vector("command", command, self.cmd_names)
-        applied = np.minimum(np.maximum(u, self.cmd_lo), self.cmd_hi)
-        clipped = bool(np.any(applied != u))
+        if self._closed:
+            self._check_open()
+        n = self._substeps.get(dt_s) if type(dt_s) is float else None
+        if n is None:
+            n = substeps_for(dt_s, self.physics_hz)
+            if len(self._substeps) < 64:
+                self._substeps[float(dt_s)] = n
+        u = self._fast_command(command)
+        if u is None:  # not a plain finite vector of the right length: say why
+            u = as_vector("command", command, self.cmd_names).tolist()
+        if self._bounds is None:
+            self._bounds = ([float(v) for v in self.cmd_lo], [float(v) for v in self.cmd_hi])
+        los, his = self._bounds
+        applied = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(u, los, his)]
+        clipped = applied != u
+        applied = np.array(applied)
         self._apply(applied)
         self._advance(n)
         self._n_steps += n
         return StepResult(clipped=clipped, command=applied, substeps=n, t_sim_s=self.t_sim_s)
 
+    def _fast_command(self, command: object) -> list[float] | None:
+        """``command`` as a list of finite floats of the right length, or None (then
+        :func:`as_vector` explains the problem). Pure Python: numpy's per-call overhead
+        dominates for 2-5 entries, and ``step`` runs at up to the physics rate."""
+        if isinstance(command, (str, bytes)):
+            return None
+        if type(command) is np.ndarray:
+            if command.ndim != 1:
+                return None
+            command = command.tolist()
+        try:
+            u = [float(c) for c in command]  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            return None
+        if len(u) != len(self.cmd_names):
+            return None
+        total = sum(u)
+        if total - total != 0.0:  # NaN or +-inf somewhere
+            return None
+        return u
+
     def observe(self) -> np.ndarray:
         """The state vector the controller may see, in ``obs_names`` order and ``obs_units``."""
-        self._check_open()
+        if self._closed:
+            self._check_open()
         return self._read()
 
     def failsafe_command(self) -> np.ndarray:
@@ -187,6 +222,10 @@ class World(abc.ABC):
             self.close()
         except Exception:
             pass
+
+    def render_rgb(self, width: int = 320, height: int = 240) -> np.ndarray:
+        """An RGB picture of the world, shape (height, width, 3), uint8 (optional)."""
+        raise NotImplementedError(f"{type(self).__name__} does not render pictures")
 
     def units(self) -> dict[str, str]:
         """``{name: unit}`` for observations then commands (for logs and reports)."""

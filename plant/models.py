@@ -1,0 +1,177 @@
+"""Simplified generative models for learning: pure numpy, vectorised over batches.
+
+A learner uses these as black boxes ``step(x, u) -> x'`` (see :mod:`plant.tasks`),
+never their equations; the PyBullet worlds are the "real robots" they approximate.
+
+Batching: ``x`` has shape ``(..., n)`` and ``u`` shape ``(..., d)``; the leading
+dimensions broadcast against each other (numpy rules), so one call can step a
+batch of states under one input, one state under a batch of inputs, or
+``x[:, None, :]`` against ``u[None, :, :]`` (every state under every input).
+Inputs are *not* clipped here: the model extrapolates linearly in ``u``.
+
+Models
+------
+:func:`cargo_step`
+    The quadrotor with a suspended load, CAFVI eq. (16): a second-order Taylor
+    step of a point-mass body that realises the commanded acceleration exactly,
+    and a pendulum on that accelerating pivot.
+:func:`ground_step`
+    The ground robot: a planar double integrator (exact for a held input).
+:func:`rendezvous_step`
+    Both side by side (CAFVI Section IV-C): 16-D state, 5-D input.
+
+Load angles (θ, φ): the load sits at ``L·(sinθ cosφ, sinφ, −cosθ cosφ)`` from the
+body, so θ = φ = 0 is hanging straight down, θ swings it towards +x and φ
+towards +y.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+G_MPS2 = 9.81  # gravitational acceleration (the worlds use the same value)
+TETHER_M = 0.62  # the paper's experiment: a 62 cm tether ...
+LOAD_KG = 0.045  # ... and a 45 g load
+CARGO_DT_S = 0.02  # 50 Hz; at 0.2 s the Taylor step grows the swing (DESIGN.md)
+
+CARGO_DIM, CARGO_INPUTS = 10, 3
+GROUND_DIM, GROUND_INPUTS = 4, 2
+GROUND3_DIM = 6  # the ground robot inside the rendezvous state (see rendezvous_step)
+RENDEZVOUS_DIM, RENDEZVOUS_INPUTS = CARGO_DIM + GROUND3_DIM, CARGO_INPUTS + GROUND_INPUTS
+
+
+def _batch(
+    x: object, u: object, n: int, d: int, model: str, dt_s: float
+) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    if not (isinstance(dt_s, (int, float, np.floating)) and np.isfinite(dt_s) and dt_s > 0):
+        raise ValueError(f"{model}: dt_s={dt_s!r}: expected a finite step > 0 s")
+    xa = np.asarray(x, dtype=float)
+    ua = np.asarray(u, dtype=float)
+    if xa.ndim == 0 or xa.shape[-1] != n:
+        raise ValueError(f"{model}: x has shape {xa.shape}: expected (..., {n})")
+    if ua.ndim == 0 or ua.shape[-1] != d:
+        raise ValueError(f"{model}: u has shape {ua.shape}: expected (..., {d})")
+    try:
+        lead = np.broadcast_shapes(xa.shape[:-1], ua.shape[:-1])
+    except ValueError:
+        raise ValueError(
+            f"{model}: batch shapes of x {xa.shape[:-1]} and u {ua.shape[:-1]} do not broadcast"
+        ) from None
+    return xa, ua, lead
+
+
+def load_angular_acceleration(
+    eta: np.ndarray,
+    eta_dot: np.ndarray,
+    u: np.ndarray,
+    tether_m: float = TETHER_M,
+    velocity_terms: bool = False,
+) -> np.ndarray:
+    """η̈ of a pendulum whose pivot accelerates at ``u`` (m/s^2), shape (..., 2).
+
+    Projecting the load's equation of motion on the two tangent directions, with
+    w = u − g = (u_x, u_y, u_z + g) (DESIGN.md, "Facts measured"):
+
+        θ̈ = −(cosθ w_x + sinθ w_z) / (L cosφ)               [+ 2 tanφ θ̇ φ̇]
+        φ̈ = (sinθ sinφ w_x − cosφ w_y − cosθ sinφ w_z) / L    [− sinφ cosφ θ̇²]
+
+    This is CAFVI eq. (16)'s η̈ = G(η)(u − g'), linear in u; the bracketed
+    velocity-squared terms are the exact pendulum's and are off by default.
+    """
+    theta, phi = eta[..., 0], eta[..., 1]
+    wx, wy, wz = u[..., 0], u[..., 1], u[..., 2] + G_MPS2
+    st, ct, sp, cp = np.sin(theta), np.cos(theta), np.sin(phi), np.cos(phi)
+    theta_dd = -(ct * wx + st * wz) / (tether_m * cp)
+    phi_dd = (st * sp * wx - cp * wy - ct * sp * wz) / tether_m
+    if velocity_terms:
+        td, pd = eta_dot[..., 0], eta_dot[..., 1]
+        theta_dd = theta_dd + 2.0 * (sp / cp) * td * pd
+        phi_dd = phi_dd - sp * cp * td * td
+    return np.stack((theta_dd, phi_dd), axis=-1)
+
+
+def cargo_step(
+    x: object,
+    u: object,
+    dt_s: float = CARGO_DT_S,
+    *,
+    tether_m: float = TETHER_M,
+    velocity_terms: bool = False,
+) -> np.ndarray:
+    """One step of the simplified quadrotor-load model, CAFVI eq. (16).
+
+    x = [p (3), v (3), η (2), η̇ (2)] (m, m/s, rad, rad/s), u = body acceleration (m/s^2):
+
+        v' = v + Δt u                 p' = p + Δt v + Δt²/2 u
+        η̇' = η̇ + Δt η̈                η' = η + Δt η̇ + Δt²/2 η̈
+
+    with η̈ from :func:`load_angular_acceleration` at (η, η̇, u). The body ignores
+    the load's pull (the model's main simplification; the PyBullet world has it).
+    """
+    xa, ua, lead = _batch(x, u, CARGO_DIM, CARGO_INPUTS, "cargo_step", dt_s)
+    xa = np.broadcast_to(xa, lead + (CARGO_DIM,))
+    ua = np.broadcast_to(ua, lead + (CARGO_INPUTS,))
+    p, v, eta, eta_dot = xa[..., 0:3], xa[..., 3:6], xa[..., 6:8], xa[..., 8:10]
+    eta_dd = load_angular_acceleration(eta, eta_dot, ua, tether_m, velocity_terms)
+    half_dt2 = 0.5 * dt_s * dt_s
+    out = np.empty(lead + (CARGO_DIM,))
+    out[..., 0:3] = p + dt_s * v + half_dt2 * ua
+    out[..., 3:6] = v + dt_s * ua
+    out[..., 6:8] = eta + dt_s * eta_dot + half_dt2 * eta_dd
+    out[..., 8:10] = eta_dot + dt_s * eta_dd
+    return out
+
+
+def _double_integrator(p: np.ndarray, v: np.ndarray, a: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    return p + dt_s * v + 0.5 * dt_s * dt_s * a, v + dt_s * a
+
+
+def ground_step(x: object, u: object, dt_s: float = CARGO_DT_S) -> np.ndarray:
+    """The ground robot as a planar double integrator, exact for an input held over Δt.
+
+    x = [p_x, p_y, v_x, v_y] (m, m/s), u = [a_x, a_y] (m/s^2).
+    """
+    xa, ua, lead = _batch(x, u, GROUND_DIM, GROUND_INPUTS, "ground_step", dt_s)
+    xa = np.broadcast_to(xa, lead + (GROUND_DIM,))
+    ua = np.broadcast_to(ua, lead + (GROUND_INPUTS,))
+    out = np.empty(lead + (GROUND_DIM,))
+    out[..., 0:2], out[..., 2:4] = _double_integrator(xa[..., 0:2], xa[..., 2:4], ua, dt_s)
+    return out
+
+
+def rendezvous_step(
+    x: object,
+    u: object,
+    dt_s: float = CARGO_DT_S,
+    *,
+    tether_m: float = TETHER_M,
+    velocity_terms: bool = False,
+) -> np.ndarray:
+    """Quadrotor-load and ground robot side by side (CAFVI Section IV-C).
+
+    x = [quadrotor's 10 (as :func:`cargo_step`), ground robot's 6], u = [a_q (3), a_g (2)].
+    The ground robot's 6 components are its hand-over point's position and
+    velocity in the same 3-D frame as the quadrotor's, [g_x, g_y, g_z, g_vx, g_vy, g_vz]:
+    it moves in the plane z = g_z with g_vz = 0, so load-to-robot offsets are plain
+    3-D differences (10 + 6 = 16, as in the paper). The two robots do not interact.
+    """
+    xa, ua, lead = _batch(x, u, RENDEZVOUS_DIM, RENDEZVOUS_INPUTS, "rendezvous_step", dt_s)
+    xa = np.broadcast_to(xa, lead + (RENDEZVOUS_DIM,))
+    ua = np.broadcast_to(ua, lead + (RENDEZVOUS_INPUTS,))
+    out = np.empty(lead + (RENDEZVOUS_DIM,))
+    out[..., :CARGO_DIM] = cargo_step(
+        xa[..., :CARGO_DIM], ua[..., :CARGO_INPUTS], dt_s, tether_m=tether_m, velocity_terms=velocity_terms
+    )
+    g = xa[..., CARGO_DIM:]
+    a_g = np.zeros(lead + (3,))
+    a_g[..., 0:2] = ua[..., CARGO_INPUTS:]
+    out[..., 10:13], out[..., 13:16] = _double_integrator(g[..., 0:3], g[..., 3:6], a_g, dt_s)
+    return out
+
+
+def load_position(x: np.ndarray, tether_m: float = TETHER_M) -> np.ndarray:
+    """The load's position p + L·(sinθ cosφ, sinφ, −cosθ cosφ) from a cargo state (..., ≥8)."""
+    p, theta, phi = x[..., 0:3], x[..., 6], x[..., 7]
+    cp = np.cos(phi)
+    offset = np.stack((np.sin(theta) * cp, np.sin(phi), -np.cos(theta) * cp), axis=-1)
+    return p + tether_m * offset

@@ -1,0 +1,445 @@
+"""Task definitions for learning and for judging runs: cargo delivery, ground robot, rendezvous.
+
+A :class:`Task` bundles what a learner may use (the generative model as a black box
+``model_step(x, u) -> x'``, the reward ρ(x), the value basis F(x), a state sampler)
+with what a run is judged by (start states, the goal test, Table III's metrics).
+Everything here is pure numpy and batched over leading dimensions: ``x`` has shape
+``(..., n)`` and per-state results have shape ``(...)``. This module does not import
+pybullet.
+
+Numbers follow CAFVI Section IV-B/C and the recipe in DESIGN.md ("Facts measured"):
+Δt = 0.02 s, ρ = −‖p‖² − c‖η‖² with c = 5 (3 to 10 worked), learning states uniform
+in |p_i| <= 4 m, |v_i| <= 3 m/s, |η_i| <= 30°, |η̇_i| <= 120°/s, starts 3 m from the
+goal at rest with the load hanging, and the paper's strict success set
+‖p‖ <= 0.010 m, ‖v‖ <= 0.025 m/s, ‖η‖ <= 1°, ‖η̇‖ <= 5°/s.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from plant import models
+
+DEG = math.pi / 180.0
+
+CARGO_OBS = ("px", "py", "pz", "vx", "vy", "vz", "theta", "phi", "dtheta", "dphi")
+CARGO_UNITS = ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 2 + ("rad/s",) * 2
+CARGO_CMD = ("ax", "ay", "az")
+QUADROTOR_ACCEL_MPS2 = 3.0  # |u_i| <= 3 m/s^2 (CAFVI Section IV-B)
+
+GROUND_OBS = ("px", "py", "vx", "vy")
+GROUND_UNITS = ("m", "m", "m/s", "m/s")
+GROUND_CMD = ("ax", "ay")
+# The paper says only that the ground robot's acceleration limit is lower than the
+# quadrotor's; we use half of it.
+GROUND_ACCEL_MPS2 = 1.5
+
+RENDEZVOUS_OBS = CARGO_OBS + ("gx", "gy", "gz", "gvx", "gvy", "gvz")
+RENDEZVOUS_UNITS = CARGO_UNITS + ("m",) * 3 + ("m/s",) * 3
+RENDEZVOUS_CMD = CARGO_CMD + ("gax", "gay")
+HANDOVER_Z_M = 0.0  # height of the ground robot's hand-over point (g_z is fixed there)
+
+# Success sets (CAFVI Section IV-B, the stricter set).
+GOAL_POSITION_M = 0.010
+GOAL_SPEED_MPS = 0.025
+GOAL_SWING_RAD = 1.0 * DEG
+GOAL_SWING_RATE_RADPS = 5.0 * DEG
+
+SWING_WEIGHT = 5.0  # c in ρ = −‖p‖² − c‖η‖²
+# The rendezvous reward also penalises the robots' speeds (CAFVI Section IV-C), lightly:
+# a numpy CAFVI prototype with Convex Sum on the model completed 100 of 100 trials from
+# 3 m with 0.01 (12.5 s on average) and with 0 (10.7 s), but only 11 within 30 s with 0.1.
+RENDEZVOUS_SPEED_WEIGHT = 0.01
+START_DISTANCE_M = 3.0
+HORIZON_S = 30.0
+
+
+@dataclass(frozen=True, eq=False)
+class Task:
+    """One control task: model, reward, basis, samplers, goal test, metrics.
+
+    name:          "cargo", "ground" or "rendezvous".
+    obs_names:     state components, in order (the world's ``obs_names``).
+    obs_units:     their units.
+    cmd_names:     input components; ``cmd_lo`` / ``cmd_hi`` bound them (box).
+    control_dt_s:  the control period, s; ``model_step`` advances by exactly this.
+    horizon_s:     longest trajectory a run should fly before giving up, s.
+    model_step:    generative model ``(x (..., n), u (..., d)) -> x' (..., n)`` (black box).
+    reward:        ρ(x), ``(..., n) -> (...)``.
+    features:      value basis F(x), ``(..., n) -> (..., k)``, named by ``feature_names``.
+    sample_states: ``(rng, count) -> (count, n)``, states to learn on.
+    sample_start:  ``(rng, count) -> (count, n)``, start states of trials.
+    success:       goal test, ``(..., n) -> bool (...)``.
+    metrics:       ``(t_s (T,), X (T, n)) -> dict`` of Table III's columns, see :func:`trajectory_metrics`.
+    """
+
+    name: str
+    obs_names: tuple[str, ...]
+    obs_units: tuple[str, ...]
+    cmd_names: tuple[str, ...]
+    cmd_lo: np.ndarray
+    cmd_hi: np.ndarray
+    control_dt_s: float
+    horizon_s: float
+    model_step: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    reward: Callable[[np.ndarray], np.ndarray]
+    features: Callable[[np.ndarray], np.ndarray]
+    feature_names: tuple[str, ...]
+    sample_states: Callable[[np.random.Generator, int], np.ndarray]
+    sample_start: Callable[[np.random.Generator, int], np.ndarray]
+    success: Callable[[np.ndarray], np.ndarray]
+    metrics: Callable[[np.ndarray, np.ndarray], dict]
+
+    @property
+    def obs_dim(self) -> int:
+        return len(self.obs_names)
+
+    @property
+    def cmd_dim(self) -> int:
+        return len(self.cmd_names)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _states(x: object, n: int, task: str) -> np.ndarray:
+    xa = np.asarray(x, dtype=float)
+    if xa.ndim == 0 or xa.shape[-1] != n:
+        raise ValueError(f"{task}: x has shape {xa.shape}: expected (..., {n})")
+    return xa
+
+
+def _count(count: int) -> int:
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 0:
+        raise ValueError(f"count={count!r}: expected an integer >= 0")
+    return int(count)
+
+
+def _sq(x: np.ndarray) -> np.ndarray:
+    return np.sum(x * x, axis=-1)
+
+
+def _norm(x: np.ndarray) -> np.ndarray:
+    return np.sqrt(_sq(x))
+
+
+def _uniform(rng: np.random.Generator, count: int, half_widths: list[float]) -> np.ndarray:
+    h = np.asarray(half_widths, dtype=float)
+    return rng.uniform(-h, h, size=(_count(count), h.size))
+
+
+def _directions(rng: np.random.Generator, count: int, upper_half: bool = False) -> np.ndarray:
+    """Unit vectors uniform on the sphere (or on its z >= 0 half), shape (count, 3)."""
+    d = rng.normal(size=(_count(count), 3))
+    norms = np.linalg.norm(d, axis=1, keepdims=True)
+    d = d / np.where(norms > 0, norms, 1.0)
+    if upper_half:
+        d[:, 2] = np.abs(d[:, 2])
+    return d
+
+
+def trajectory_metrics(
+    t_s: object,
+    X: object,
+    *,
+    n: int,
+    task: str,
+    success: Callable[[np.ndarray], np.ndarray],
+    distance_m: Callable[[np.ndarray], np.ndarray],
+    swing_rad: Callable[[np.ndarray], np.ndarray] | None,
+) -> dict:
+    """Table III's columns for one trajectory (states ``X[k]`` at times ``t_s[k]``).
+
+    completed:       the trajectory entered the success set.
+    time_to_goal_s:  time of the first state in the success set, measured from
+                     ``t_s[0]``; NaN if never.
+    final_distance_m, final_swing_deg: at the last state.
+    max_swing_deg:   largest ‖η‖ along the trajectory.
+    Swing entries are NaN for a task without a load.
+    """
+    t = np.asarray(t_s, dtype=float)
+    Xa = np.asarray(X, dtype=float)
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError(f"{task} metrics: t_s has shape {t.shape}: expected (T,) with T >= 1")
+    if Xa.shape != (t.size, n):
+        raise ValueError(f"{task} metrics: X has shape {Xa.shape}: expected ({t.size}, {n}) to match t_s")
+    if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+        raise ValueError(f"{task} metrics: t_s must be finite and strictly increasing")
+    inside = np.flatnonzero(success(Xa))
+    completed = bool(inside.size)
+    swing = swing_rad(Xa) / DEG if swing_rad is not None else np.full(t.size, math.nan)
+    return {
+        "completed": completed,
+        "time_to_goal_s": float(t[inside[0]] - t[0]) if completed else math.nan,
+        "final_distance_m": float(distance_m(Xa[-1])),
+        "final_swing_deg": float(swing[-1]),
+        "max_swing_deg": float(np.max(swing)) if swing_rad is not None else math.nan,
+    }
+
+
+# ----------------------------------------------------------------------------- cargo
+
+
+def _cargo_reward(x: object) -> np.ndarray:
+    """ρ(x) = −‖p‖² − c‖η‖², c = SWING_WEIGHT."""
+    x = _states(x, 10, "cargo")
+    return -_sq(x[..., 0:3]) - SWING_WEIGHT * _sq(x[..., 6:8])
+
+
+def _cargo_features(x: object) -> np.ndarray:
+    """F(x) = [‖p‖², ‖v‖², ‖η‖², ‖η̇‖²] (CAFVI Section IV-B)."""
+    x = _states(x, 10, "cargo")
+    return np.stack((_sq(x[..., 0:3]), _sq(x[..., 3:6]), _sq(x[..., 6:8]), _sq(x[..., 8:10])), axis=-1)
+
+
+def _cargo_sample_states(rng: np.random.Generator, count: int) -> np.ndarray:
+    return _uniform(rng, count, [4.0] * 3 + [3.0] * 3 + [30 * DEG] * 2 + [120 * DEG] * 2)
+
+
+def _cargo_sample_start(rng: np.random.Generator, count: int) -> np.ndarray:
+    """3 m from the goal in a uniformly random direction, at rest, load hanging."""
+    x = np.zeros((_count(count), 10))
+    x[:, 0:3] = START_DISTANCE_M * _directions(rng, count)
+    return x
+
+
+def _cargo_success(x: object) -> np.ndarray:
+    x = _states(x, 10, "cargo")
+    return (
+        (_norm(x[..., 0:3]) <= GOAL_POSITION_M)
+        & (_norm(x[..., 3:6]) <= GOAL_SPEED_MPS)
+        & (_norm(x[..., 6:8]) <= GOAL_SWING_RAD)
+        & (_norm(x[..., 8:10]) <= GOAL_SWING_RATE_RADPS)
+    )
+
+
+def _swing(x: np.ndarray) -> np.ndarray:
+    return _norm(x[..., 6:8])
+
+
+def _cargo_distance(x: np.ndarray) -> np.ndarray:
+    return _norm(x[..., 0:3])
+
+
+def _cargo_task() -> Task:
+    lim = np.full(3, QUADROTOR_ACCEL_MPS2)
+    return Task(
+        name="cargo",
+        obs_names=CARGO_OBS,
+        obs_units=CARGO_UNITS,
+        cmd_names=CARGO_CMD,
+        cmd_lo=-lim,
+        cmd_hi=lim,
+        control_dt_s=models.CARGO_DT_S,
+        horizon_s=HORIZON_S,
+        model_step=functools.partial(models.cargo_step, dt_s=models.CARGO_DT_S),
+        reward=_cargo_reward,
+        features=_cargo_features,
+        feature_names=("|p|^2", "|v|^2", "|eta|^2", "|eta_dot|^2"),
+        sample_states=_cargo_sample_states,
+        sample_start=_cargo_sample_start,
+        success=_cargo_success,
+        metrics=functools.partial(
+            trajectory_metrics,
+            n=10,
+            task="cargo",
+            success=_cargo_success,
+            distance_m=_cargo_distance,
+            swing_rad=_swing,
+        ),
+    )
+
+
+# ----------------------------------------------------------------------------- ground
+
+
+def _ground_reward(x: object) -> np.ndarray:
+    """ρ(x) = −‖p‖²."""
+    return -_sq(_states(x, 4, "ground")[..., 0:2])
+
+
+def _ground_features(x: object) -> np.ndarray:
+    """F(x) = [‖p‖², ‖v‖²]."""
+    x = _states(x, 4, "ground")
+    return np.stack((_sq(x[..., 0:2]), _sq(x[..., 2:4])), axis=-1)
+
+
+def _ground_sample_states(rng: np.random.Generator, count: int) -> np.ndarray:
+    return _uniform(rng, count, [4.0, 4.0, 2.0, 2.0])
+
+
+def _ground_sample_start(rng: np.random.Generator, count: int) -> np.ndarray:
+    """3 m from the goal in a uniformly random planar direction, at rest."""
+    angle = rng.uniform(0.0, 2 * math.pi, size=_count(count))
+    x = np.zeros((angle.size, 4))
+    x[:, 0], x[:, 1] = START_DISTANCE_M * np.cos(angle), START_DISTANCE_M * np.sin(angle)
+    return x
+
+
+def _ground_success(x: object) -> np.ndarray:
+    x = _states(x, 4, "ground")
+    return (_norm(x[..., 0:2]) <= GOAL_POSITION_M) & (_norm(x[..., 2:4]) <= GOAL_SPEED_MPS)
+
+
+def _ground_distance(x: np.ndarray) -> np.ndarray:
+    return _norm(x[..., 0:2])
+
+
+def _ground_task() -> Task:
+    lim = np.full(2, GROUND_ACCEL_MPS2)
+    return Task(
+        name="ground",
+        obs_names=GROUND_OBS,
+        obs_units=GROUND_UNITS,
+        cmd_names=GROUND_CMD,
+        cmd_lo=-lim,
+        cmd_hi=lim,
+        control_dt_s=models.CARGO_DT_S,
+        horizon_s=HORIZON_S,
+        model_step=functools.partial(models.ground_step, dt_s=models.CARGO_DT_S),
+        reward=_ground_reward,
+        features=_ground_features,
+        feature_names=("|p|^2", "|v|^2"),
+        sample_states=_ground_sample_states,
+        sample_start=_ground_sample_start,
+        success=_ground_success,
+        metrics=functools.partial(
+            trajectory_metrics,
+            n=4,
+            task="ground",
+            success=_ground_success,
+            distance_m=_ground_distance,
+            swing_rad=None,
+        ),
+    )
+
+
+# ----------------------------------------------------------------------------- rendezvous
+
+
+def handover_offset(x: np.ndarray) -> np.ndarray:
+    """Δ = p_q − L e_z − p_g: where the quadrotor is relative to the spot above the ground
+    robot from which its hanging load rests on the hand-over point (0 at the goal)."""
+    d = x[..., 0:3] - x[..., 10:13]
+    d[..., 2] -= models.TETHER_M
+    return d
+
+
+def _rendezvous_reward(x: object) -> np.ndarray:
+    """ρ(x) = −‖p_load − p_g‖² − c‖η‖² − c_v (‖v_q‖² + ‖v_g‖²): load-to-robot distance,
+    swing and the robots' speeds (CAFVI Section IV-C)."""
+    x = _states(x, 16, "rendezvous")
+    gap = models.load_position(x) - x[..., 10:13]
+    speeds = _sq(x[..., 3:6]) + _sq(x[..., 13:16])
+    return -_sq(gap) - SWING_WEIGHT * _sq(x[..., 6:8]) - RENDEZVOUS_SPEED_WEIGHT * speeds
+
+
+def _rendezvous_features(x: object) -> np.ndarray:
+    """F(x) = [‖Δ‖², ‖v_q‖², ‖η‖², ‖η̇‖², ‖v_g‖²] with Δ from :func:`handover_offset`."""
+    x = _states(x, 16, "rendezvous")
+    return np.stack(
+        (
+            _sq(handover_offset(x)),
+            _sq(x[..., 3:6]),
+            _sq(x[..., 6:8]),
+            _sq(x[..., 8:10]),
+            _sq(x[..., 13:16]),
+        ),
+        axis=-1,
+    )
+
+
+def _rendezvous_from_parts(ground: np.ndarray, offset: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """Assemble 16-D states from ground [gx, gy, gvx, gvy], Δ (3) and [v_q, η, η̇] (7)."""
+    x = np.zeros((ground.shape[0], 16))
+    x[:, 10:12], x[:, 12] = ground[:, 0:2], HANDOVER_Z_M
+    x[:, 13:15] = ground[:, 2:4]
+    x[:, 0:3] = x[:, 10:13] + offset
+    x[:, 2] += models.TETHER_M
+    x[:, 3:10] = rest
+    return x
+
+
+def _rendezvous_sample_states(rng: np.random.Generator, count: int) -> np.ndarray:
+    ground = _uniform(rng, count, [4.0, 4.0, 2.0, 2.0])
+    offset = _uniform(rng, count, [4.0] * 3)
+    rest = _uniform(rng, count, [3.0] * 3 + [30 * DEG] * 2 + [120 * DEG] * 2)
+    return _rendezvous_from_parts(ground, offset, rest)
+
+
+def _rendezvous_sample_start(rng: np.random.Generator, count: int) -> np.ndarray:
+    """Ground robot at the origin, the quadrotor 3 m from its hand-over position in a
+    uniformly random direction of the upper half space, both at rest, load hanging."""
+    n = _count(count)
+    offset = START_DISTANCE_M * _directions(rng, n, upper_half=True)
+    return _rendezvous_from_parts(np.zeros((n, 4)), offset, np.zeros((n, 7)))
+
+
+def _rendezvous_success(x: object) -> np.ndarray:
+    """The cargo success set, relative to the ground robot, with the ground robot at rest too."""
+    x = _states(x, 16, "rendezvous")
+    return (
+        (_norm(handover_offset(x)) <= GOAL_POSITION_M)
+        & (_norm(x[..., 3:6]) <= GOAL_SPEED_MPS)
+        & (_norm(x[..., 13:16]) <= GOAL_SPEED_MPS)
+        & (_norm(x[..., 6:8]) <= GOAL_SWING_RAD)
+        & (_norm(x[..., 8:10]) <= GOAL_SWING_RATE_RADPS)
+    )
+
+
+def _rendezvous_distance(x: np.ndarray) -> np.ndarray:
+    return _norm(handover_offset(x))
+
+
+def _rendezvous_task() -> Task:
+    lim = np.array([QUADROTOR_ACCEL_MPS2] * 3 + [GROUND_ACCEL_MPS2] * 2)
+    return Task(
+        name="rendezvous",
+        obs_names=RENDEZVOUS_OBS,
+        obs_units=RENDEZVOUS_UNITS,
+        cmd_names=RENDEZVOUS_CMD,
+        cmd_lo=-lim,
+        cmd_hi=lim,
+        control_dt_s=models.CARGO_DT_S,
+        horizon_s=HORIZON_S,
+        model_step=functools.partial(models.rendezvous_step, dt_s=models.CARGO_DT_S),
+        reward=_rendezvous_reward,
+        features=_rendezvous_features,
+        feature_names=("|delta|^2", "|v_q|^2", "|eta|^2", "|eta_dot|^2", "|v_g|^2"),
+        sample_states=_rendezvous_sample_states,
+        sample_start=_rendezvous_sample_start,
+        success=_rendezvous_success,
+        metrics=functools.partial(
+            trajectory_metrics,
+            n=16,
+            task="rendezvous",
+            success=_rendezvous_success,
+            distance_m=_rendezvous_distance,
+            swing_rad=_swing,
+        ),
+    )
+
+
+_TASKS: dict[str, Callable[[], Task]] = {
+    "cargo": _cargo_task,
+    "ground": _ground_task,
+    "rendezvous": _rendezvous_task,
+}
+TASK_NAMES = tuple(_TASKS)
+
+
+@functools.cache
+def _build(name: str) -> Task:
+    return _TASKS[name]()
+
+
+def get_task(name: str) -> Task:
+    """The task called ``name`` (one of :data:`TASK_NAMES`)."""
+    if not isinstance(name, str) or name not in _TASKS:
+        raise ValueError(f"task={name!r}: expected one of {', '.join(TASK_NAMES)}")
+    return _build(name)
