@@ -338,8 +338,9 @@ def _period_s(config: dict, plant_header: dict, plant: pd.DataFrame) -> float | 
 
 
 def _nullable(frame: pd.DataFrame, sentinel_cols: Iterable[str] = ()) -> pd.DataFrame:
-    """int64 -> Int64 and bool -> boolean, so a join can say <NA>; -1 sentinels -> <NA>."""
-    out = frame.astype({c: "Int64" for c, d in frame.dtypes.items() if d == "int64"})
+    """int64 -> Int64 and bool -> boolean (but the join key), so a join can say <NA>;
+    -1 sentinels -> <NA>."""
+    out = frame.astype({c: "Int64" for c, d in frame.dtypes.items() if d == "int64" and c != "state_seq"})
     out = out.astype({c: "boolean" for c, d in frame.dtypes.items() if d == "bool"})
     for c in sentinel_cols:
         out[c] = out[c].mask(out[c] < 0)
@@ -347,7 +348,8 @@ def _nullable(frame: pd.DataFrame, sentinel_cols: Iterable[str] = ()) -> pd.Data
 
 
 def _join(plant: pd.DataFrame, rx: pd.DataFrame, ctrl: pd.DataFrame, ctrl_cmd_names: list[str]) -> pd.DataFrame:
-    joined = _nullable(plant, ["cmd_state_seq"])
+    joined = plant.copy()  # the plant's own columns keep their dtypes: every tick has them
+    joined["cmd_state_seq"] = joined["cmd_state_seq"].astype("Int64").mask(joined["cmd_state_seq"] < 0)
 
     c = ctrl.rename(columns={"tick": "ctrl_tick", "t_state_sent_ns": "t_state_sent_acted_ns"})
     c = c.rename(columns={f"u_{n}": f"ctrl_u_{n}" for n in ctrl_cmd_names})

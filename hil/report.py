@@ -103,7 +103,7 @@ def metrics(run, task: Any = None) -> dict:
         "real_time_factor": rtf,
         "duration_sim_s": (t_sim[-1] - t_sim[0] + (run.period_s or 0.0)) if n else 0.0,
         "wall_s": info.get("wall_s"),
-        "deadline_s": cfg.get("deadline_s"),
+        "deadline_s": (run.meta.get("controller_header") or {}).get("deadline_s", cfg.get("deadline_s")),
         "deadline_misses": misses,
         "deadline_miss_rate": misses / len(ctrl) if len(ctrl) else math.nan,
         "latency_us": {"p50": lat.at[50.0, "latency_us"], "p99": lat.at[99.0, "latency_us"],

@@ -22,7 +22,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-OBS_NAMES = ["px", "py", "pz", "vx", "vy", "vz", "theta", "phi", "theta_dot", "phi_dot"]
+OBS_NAMES = ["px", "py", "pz", "vx", "vy", "vz", "theta", "phi", "dtheta", "dphi"]
 OBS_UNITS = ["m", "m", "m", "m/s", "m/s", "m/s", "rad", "rad", "rad/s", "rad/s"]
 CMD_NAMES = ["ax", "ay", "az"]
 CMD_UNITS = ["m/s^2", "m/s^2", "m/s^2"]

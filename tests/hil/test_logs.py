@@ -322,7 +322,7 @@ CASES = [
     ("bad header json", lambda d: setattr(d, "controller", d.controller.replace_schema_metadata({b"hil.header": b"{not json"})), r"controller\.parquet: metadata 'hil\.header' is not valid JSON"),
     ("no obs_names", lambda d: setattr(d, "plant", rf.with_header(d.plant, obs_names=None)), r"plant\.parquet: header obs_names=None"),
     ("short obs_units", lambda d: setattr(d, "plant", rf.with_header(d.plant, obs_units=["m"])), r"header obs_units=\['m'\]: expected a list of 10 strings"),
-    ("undeclared x column", lambda d: setattr(d, "plant", rf.with_header(d.plant, obs_names=rf.OBS_NAMES[:-1], obs_units=rf.OBS_UNITS[:-1])), r"\['x_phi_dot'\] are not named in the header"),
+    ("undeclared x column", lambda d: setattr(d, "plant", rf.with_header(d.plant, obs_names=rf.OBS_NAMES[:-1], obs_units=rf.OBS_UNITS[:-1])), r"\['x_dphi'\] are not named in the header"),
     ("tick gap", lambda d: setattr(d, "plant", _replace(d.plant, "tick", [0, 1, 2, 4, 5, 6, 7, 8, 9, 10])), r"plant\.parquet: column 'tick' is 4 at row 3"),
     ("state twice", lambda d: setattr(d, "controller", _replace(d.controller, "state_seq", [0, 1, 2, 3, 3, 5, 6, 7, 8, 9])), r"controller\.parquet: column 'state_seq' repeats 3 at row 4"),
     ("applied without time", lambda d: setattr(d, "plant_rx", _replace(d.plant_rx, "t_applied_ns", [-1] * 10)), r"row 0 has status 'applied' but t_applied_ns=-1"),
@@ -372,3 +372,17 @@ def test_joined_is_written_by_load_and_files_are_untouched(clean):
     assert {p.name: p.read_bytes() for p in clean.iterdir()} == before
     assert json.loads((clean / "config.json").read_text())["task"] == "cargo"
     assert pq.read_table(clean / "plant.parquet").num_rows == 100
+
+
+def test_docs_name_every_column(clean):
+    from pathlib import Path
+
+    doc = (Path(__file__).parents[2] / "docs" / "logs.md").read_text()
+    run = logs.load(clean)
+    columns = set(run.joined.columns) | set(run.plant_rx.columns) | set(run.controller.columns)
+    vectors = {c for c in columns if c.startswith(("x_", "u_", "ctrl_u_"))}
+    undocumented = sorted(c for c in columns - vectors if f"`{c}`" not in doc)
+    assert undocumented == []
+    assert all(f"`{p}<" in doc for p in ("x_", "u_", "ctrl_u_"))
+    j = run.joined
+    assert j["t_tick_ns"].dtype == np.int64 and j["failsafe"].dtype == bool and str(j["cmd_state_seq"].dtype) == "Int64"

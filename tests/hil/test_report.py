@@ -137,3 +137,11 @@ def test_string_columns_with_unknown_actions_are_counted(tmp_path):
     data.controller = data.controller.set_column(i, "action", pa.array(actions, pa.string()))
     m = report.build(rf.write(tmp_path / "run", data), plots=False)
     assert m["actions"] == {"clamped": 1, "policy": 9}
+
+
+def test_docs_name_every_metric(tmp_path):
+    from pathlib import Path
+
+    doc = (Path(__file__).parents[2] / "docs" / "logs.md").read_text()
+    m = report.build(rf.make_run(tmp_path / "run", ticks=10, **EXACT), plots=False)
+    assert sorted(k for k in m if f"`{k}`" not in doc) == []
