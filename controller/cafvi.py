@@ -1,0 +1,465 @@
+"""Continuous action fitted value iteration (CAFVI, Algorithm 1).
+
+CAFVI learns a state-value function ``V(x) = theta^T F(x)`` (eq. 7) whose features
+``F`` are quadratic forms of state subspaces (eq. 6), from a *generative model*: a
+black box ``step(x, u) -> x'``, never its equations. At each iteration it
+
+1. samples fresh states ``x_i`` and observes their rewards ``rho(x_i)`` (line 5);
+2. at each state, selects an input with an axial policy on the action value
+   ``Q(x, u) = V(D(x, u)) = theta^T F(step(x, u))`` (eq. 4; lines 6-8: three
+   input samples per axis, Lagrange interpolation, eq. 12);
+3. applies it, ``x'_i = step(x_i, u_i)``, and forms the target
+   ``v_i = rho(x_i) + gamma theta^T F(x'_i)`` (lines 9-10, the Bellman equation 3);
+4. fits the new ``theta`` by least squares, ``argmin sum_i (v_i - theta^T F(x_i))^2``
+   (line 12),
+
+until ``theta`` stops changing. A controller is then ``u = policy(Q(x, .))`` at each
+state (:func:`make_policy`). Theorem III.2 needs every component of ``theta``
+negative: :func:`learn` checks that and says so plainly in ``CafviResult.verdict``.
+
+Stopping rules (``stop=``):
+
+- ``"moving_average"`` (default): stop once the mean of the last ``window`` iterates
+  has moved by at most ``tol`` (relative) over the last ``window`` iterations;
+  return that mean. With fresh states every iteration the iterates are noisy and
+  approach the fixed point slowly (a contraction by about ``gamma`` per iteration),
+  so a small step does not mean a small distance to the fixed point: on the cargo
+  task the paper's rule stopped 10-40% short of it (``shared/DESIGN.md``).
+- ``"paper"``: Algorithm 1's rule, stop once ``||theta_l - theta_(l-1)|| <= eps``
+  with ``eps = tol * ||theta_l||`` (relative, so that ``tol`` means the same for both
+  rules); return the last iterate.
+
+Array conventions (all batched, so one call handles thousands of states):
+
+- ``step(X, U) -> X'``: ``X`` of shape (n, dx), ``U`` of shape (n, du), returns
+  (n, dx). It must not write to its arguments (they may be read-only views).
+- ``reward(X) -> (n,)`` and ``features(X) -> (n, k)``.
+- ``sample_states(rng, n) -> (n, dx)`` with ``rng`` a ``numpy.random.Generator``.
+
+The numeric core neither prints nor sleeps; pass ``progress`` to watch it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from controller import policies as _policies
+
+__all__ = [
+    "CafviResult",
+    "IterationRecord",
+    "check_stability",
+    "learn",
+    "make_policy",
+    "q_function",
+    "quadratic_basis",
+    "uniform_states",
+]
+
+Step = Callable[[np.ndarray, np.ndarray], np.ndarray]
+Reward = Callable[[np.ndarray], np.ndarray]
+Features = Callable[[np.ndarray], np.ndarray]
+Sampler = Callable[[np.random.Generator, int], np.ndarray]
+
+STOP_RULES = ("moving_average", "paper")
+DIVERGED = 1e100  # |theta| beyond this is divergence, long before floats overflow
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """One CAFVI iteration.
+
+    iteration:        1-based iteration number l.
+    theta:            theta_l after this iteration's regression.
+    delta_theta:      ||theta_l - theta_(l-1)|| (Euclidean).
+    average_change:   relative change of the moving average of the iterates over the
+                      last ``window`` iterations (NaN until 2 windows exist).
+    elapsed_s:        wall time since learning started.
+    iteration_s:      wall time of this iteration.
+    states:           states sampled this iteration.
+    model_samples:    generative-model transitions (rows through ``step``) this iteration.
+    accumulated_reward: mean undiscounted reward summed along the evaluation rollouts,
+                      or None when not evaluated at this iteration.
+    """
+
+    iteration: int
+    theta: tuple[float, ...]
+    delta_theta: float
+    average_change: float
+    elapsed_s: float
+    iteration_s: float
+    states: int
+    model_samples: int
+    accumulated_reward: float | None = None
+
+
+@dataclass(frozen=True)
+class CafviResult:
+    """What :func:`learn` found.
+
+    theta:       the learned parametrisation (read-only array of shape (k,)).
+    history:     one :class:`IterationRecord` per iteration.
+    stable:      True when every component of theta is negative (Theorem III.2).
+    converged:   True when the stopping rule was met before ``max_iterations``.
+    verdict:     the two findings above in plain words.
+    stop_rule:   "moving_average" or "paper".
+    policy:      name of the action selector used while learning.
+    gamma:       the discount.
+    elapsed_s:   total wall time.
+    model_samples: total generative-model transitions used.
+    """
+
+    theta: np.ndarray
+    history: tuple[IterationRecord, ...]
+    stable: bool
+    converged: bool
+    verdict: str
+    stop_rule: str
+    policy: str
+    gamma: float
+    elapsed_s: float
+    model_samples: int
+
+    @property
+    def iterations(self) -> int:
+        return len(self.history)
+
+
+# --------------------------------------------------------------------------- bases and samplers
+
+
+def quadratic_basis(groups: Sequence[Sequence[int]]) -> Features:
+    """The basis of eq. 6 with A selecting state subspaces: ``F_j(x) = ||x[groups[j]]||^2``.
+
+    For the cargo task, ``quadratic_basis([(0, 1, 2), (3, 4, 5), (6, 7), (8, 9)])`` gives
+    ``F(x) = [||p||^2, ||v||^2, ||eta||^2, ||eta_dot||^2]``.
+    """
+    try:
+        idx = [np.asarray(g, dtype=np.intp).reshape(-1) for g in groups]
+    except (TypeError, ValueError):
+        raise ValueError(f"groups={groups!r}: expected a sequence of sequences of state indices") from None
+    if not idx or any(g.size == 0 for g in idx):
+        raise ValueError(f"groups={groups!r}: expected at least one non-empty group of state indices")
+    if any((g < 0).any() for g in idx):
+        raise ValueError(f"groups={groups!r}: expected non-negative state indices")
+    width = int(max(g.max() for g in idx)) + 1
+    selector = np.zeros((width, len(idx)))
+    for j, g in enumerate(idx):
+        selector[g, j] = 1.0
+
+    def features(X: np.ndarray) -> np.ndarray:
+        return (X[..., :width] ** 2) @ selector
+
+    features.__doc__ = f"F(x) = [||x[g]||^2 for g in {[g.tolist() for g in idx]}]"
+    return features
+
+
+def uniform_states(lo: Sequence[float], hi: Sequence[float]) -> Sampler:
+    """A state sampler drawing uniformly from the box ``[lo, hi]`` (shape (dx,))."""
+    lo_a, hi_a = _policies.check_box(lo, hi)
+
+    def sample(rng: np.random.Generator, n: int) -> np.ndarray:
+        return rng.uniform(lo_a, hi_a, size=(n, lo_a.size))
+
+    return sample
+
+
+# --------------------------------------------------------------------------- Q and the controller
+
+
+def _check_theta(theta: object) -> np.ndarray:
+    try:
+        th = np.array(theta, dtype=float).reshape(-1) if np.ndim(theta) <= 1 else None
+    except (TypeError, ValueError):
+        th = None
+    if th is None or th.size == 0:
+        raise ValueError(f"theta={theta!r}: expected a non-empty 1-D array of feature weights")
+    if not np.all(np.isfinite(th)):
+        raise ValueError(f"theta={th.tolist()}: expected finite weights")
+    th.flags.writeable = False
+    return th
+
+
+def _check_output(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
+    arr = value if value.__class__ is np.ndarray else np.asarray(value, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{name} returned shape {arr.shape}: expected {shape}")
+    return arr
+
+
+def _values_of(features: Features, theta: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """V(X) = F(X) theta for states X of shape (n, dx)."""
+    Phi = features(X)
+    if Phi.__class__ is not np.ndarray or Phi.shape != (X.shape[0], theta.size):
+        Phi = _check_output("features", Phi, (X.shape[0], theta.size))
+    return Phi @ theta
+
+
+def q_function(step: Step, features: Features, theta, x) -> Callable[[np.ndarray], np.ndarray]:
+    """The action value at state ``x`` as the batched callable the policies take.
+
+    ``Q(x, u) = V(D(x, u)) = theta^T F(step(x, u))`` (eq. 4 with eq. 7): the value of the
+    state the generative model reaches from ``x`` under ``u``. The returned ``q`` maps
+    inputs ``U`` of shape (n, du) to values of shape (n,). With theta all negative and a
+    control-affine ``step`` it is a concave quadratic in u (Proposition III.1).
+    """
+    theta = _check_theta(theta)
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 1:
+        raise ValueError(f"x has shape {x.shape}: expected one state of shape (dx,)")
+
+    def q(U: np.ndarray) -> np.ndarray:
+        n = U.shape[0]
+        Xn = step(np.broadcast_to(x, (n, x.size)), U)
+        return _values_of(features, theta, Xn)
+
+    return q
+
+
+def _batched_q(step: Step, features: Features, theta: np.ndarray, X: np.ndarray, counter: list[int]):
+    """Q at many states at once for the policies' batch mode: U (S, n, du) -> (S, n)."""
+    S, dx = X.shape
+
+    def q(U: np.ndarray) -> np.ndarray:
+        n, du = U.shape[-2], U.shape[-1]
+        Xn = step(np.repeat(X, n, axis=0), U.reshape(S * n, du))
+        if Xn.__class__ is not np.ndarray or Xn.shape != (S * n, dx):
+            Xn = _check_output("step", Xn, (S * n, dx))
+        counter[0] += S * n
+        return _values_of(features, theta, Xn).reshape(S, n)
+
+    return q
+
+
+def make_policy(step: Step, features: Features, theta, policy, lo, hi, **options) -> Callable[[np.ndarray], np.ndarray]:
+    """The learned controller: ``act(x) -> u``, the input ``policy`` selects on
+    ``Q(x, .)`` (see :func:`q_function`) inside the box ``[lo, hi]``.
+
+    ``policy`` is one of :mod:`controller.policies`' functions or its name; ``options``
+    go to it (e.g. ``weights=`` for Convex Sum). Arguments are checked once, here.
+    """
+    theta = _check_theta(theta)
+    select = _policies.get_policy(policy)
+    lo, hi = _policies.check_box(lo, hi)
+
+    def act(x: np.ndarray) -> np.ndarray:
+        return select(q_function(step, features, theta, x), lo, hi, **options)
+
+    act.__doc__ = f"u = {getattr(select, '__name__', select)}(Q(x, .)) with theta = {theta.tolist()}"
+    return act
+
+
+def check_stability(theta) -> tuple[bool, str]:
+    """Theorem III.2's condition on theta: every component negative. Returns the finding
+    and a sentence saying it plainly."""
+    th = np.asarray(theta, dtype=float).reshape(-1)
+    shown = "[" + ", ".join(f"{t:+.4g}" for t in th) + "]"
+    if not np.all(np.isfinite(th)):
+        return False, f"NOT STABLE: theta = {shown} is not finite (learning diverged)."
+    bad = np.flatnonzero(th >= 0)
+    if bad.size == 0:
+        return True, (
+            f"stable: all {th.size} components of theta = {shown} are negative, so Theorem III.2 applies "
+            "(with an admissible policy the system progresses to the goal)."
+        )
+    which = ", ".join(f"theta[{i}] = {th[i]:+.4g}" for i in bad)
+    return False, (
+        f"NOT STABLE: {which} {'is' if bad.size == 1 else 'are'} not negative (theta = {shown}); Theorem III.2 "
+        "needs every component negative, so this controller is not guaranteed to reach the goal."
+    )
+
+
+# --------------------------------------------------------------------------- Algorithm 1
+
+
+def _rollout_reward(step, reward, features, theta, select, lo, hi, options, X0, steps):
+    """Mean over start states of the reward summed along ``steps`` steps of the greedy policy."""
+    X = X0
+    total = np.zeros(X.shape[0])
+    counter = [0]
+    for _ in range(steps):
+        total += reward(X)
+        U = select(_batched_q(step, features, theta, X, counter), lo, hi, batch=X.shape[0], **options)
+        X = step(X, U)
+    return float(total.mean())
+
+
+def learn(
+    step: Step,
+    reward: Reward,
+    features: Features,
+    sample_states: Sampler,
+    policy,
+    lo,
+    hi,
+    gamma: float,
+    *,
+    states_per_iteration: int = 3000,
+    max_iterations: int = 1000,
+    min_iterations: int | None = None,
+    stop: str = "moving_average",
+    tol: float = 1e-3,
+    window: int = 20,
+    rng: np.random.Generator | int | None = None,
+    theta0=None,
+    policy_options: dict | None = None,
+    eval_states: np.ndarray | None = None,
+    eval_steps: int = 0,
+    eval_every: int = 1,
+    progress: Callable[[IterationRecord], None] | None = None,
+) -> CafviResult:
+    """Learn theta with CAFVI (Algorithm 1); see the module docstring for the steps.
+
+    step, reward, features, sample_states: the batched generative model, state reward
+        rho(x), basis F(x) and state sampler (module docstring).
+    policy: the action selector, a :mod:`controller.policies` function or its name
+        (it must accept ``batch=``); ``policy_options`` go to it.
+    lo, hi: input box, shape (du,). gamma: discount in (0, 1).
+    states_per_iteration: fresh states sampled at each iteration (the paper's n_s).
+    max_iterations, min_iterations: bounds on the iteration count (min defaults to
+        2 * window for the moving-average rule, 2 for the paper's).
+    stop, tol, window: stopping rule (module docstring).
+    rng: a numpy Generator, or a seed for one; the same seed gives the same theta.
+    theta0: starting theta (default zeros, as in Algorithm 1).
+    eval_states, eval_steps, eval_every: when given, every ``eval_every`` iterations roll
+        the current greedy policy out from ``eval_states`` (m, dx) for ``eval_steps`` steps
+        and record the mean accumulated reward (the learning curve of CAFVI Fig. 5b).
+    progress: called with each :class:`IterationRecord` as it is made.
+    """
+    if not all(callable(f) for f in (step, reward, features, sample_states)):
+        names = [n for n, f in zip(("step", "reward", "features", "sample_states"),
+                                   (step, reward, features, sample_states)) if not callable(f)]
+        raise ValueError(f"{names[0]} is not callable: expected a function (see controller.cafvi docs)")
+    select = _policies.get_policy(policy)
+    policy_name = getattr(select, "__name__", repr(select))
+    lo, hi = _policies.check_box(lo, hi)
+    if not (isinstance(gamma, (int, float)) and 0.0 < gamma < 1.0):
+        raise ValueError(f"gamma={gamma!r}: expected a discount in (0, 1)")
+    if stop not in STOP_RULES:
+        raise ValueError(f"stop={stop!r}: expected one of {STOP_RULES}")
+    if not (isinstance(tol, (int, float)) and tol > 0 and math.isfinite(tol)):
+        raise ValueError(f"tol={tol!r}: expected a positive number")
+    n = _policies._check_int("states_per_iteration", states_per_iteration, 1)
+    max_iterations = _policies._check_int("max_iterations", max_iterations, 1)
+    window = _policies._check_int("window", window, 1)
+    if min_iterations is None:
+        min_iterations = 2 * window if stop == "moving_average" else 2
+    min_iterations = _policies._check_int("min_iterations", min_iterations, 1)
+    eval_steps = _policies._check_int("eval_steps", eval_steps, 0)
+    eval_every = _policies._check_int("eval_every", eval_every, 1)
+    options = dict(policy_options or {})
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    if eval_steps and eval_states is None:
+        raise ValueError("eval_steps > 0 needs eval_states: an array of start states of shape (m, dx)")
+
+    X = np.asarray(sample_states(rng, n), dtype=float)
+    if X.ndim != 2 or X.shape[0] != n:
+        raise ValueError(f"sample_states(rng, {n}) returned shape {X.shape}: expected ({n}, dx)")
+    dx = X.shape[1]
+    Phi1 = np.asarray(features(X[:1]), dtype=float)
+    if Phi1.ndim != 2 or Phi1.shape[0] != 1:
+        raise ValueError(f"features returned shape {Phi1.shape} for 1 state: expected (1, k)")
+    k = Phi1.shape[1]
+    theta = np.zeros(k) if theta0 is None else np.array(_check_theta(theta0))
+    if theta.shape != (k,):
+        raise ValueError(f"theta0 has {theta.size} components: features returns {k}")
+    if eval_states is not None:
+        eval_states = np.asarray(eval_states, dtype=float)
+        if eval_states.ndim != 2 or eval_states.shape[1] != dx:
+            raise ValueError(f"eval_states has shape {eval_states.shape}: expected (m, {dx})")
+
+    history: list[IterationRecord] = []
+    iterates: list[np.ndarray] = []
+    start = time.perf_counter()
+    converged = False
+    failure = ""
+    total_samples = 0
+    for l in range(1, max_iterations + 1):
+        t0 = time.perf_counter()
+        if l > 1:
+            X = _check_output("sample_states", sample_states(rng, n), (n, dx))
+        rho = _check_output("reward", reward(X), (n,))
+        Phi = _check_output("features", features(X), (n, k))
+        counter = [0]
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                U = select(_batched_q(step, features, theta, X, counter), lo, hi, batch=n, **options)
+                Xn = _check_output("step", step(X, U), (n, dx))
+                counter[0] += n
+                v = rho + gamma * _values_of(features, theta, Xn)
+        except _policies.NonFiniteValueError as exc:
+            failure = f"stopped at iteration {l}: Q became non-finite ({exc}); theta is diverging or the model returned NaN"
+            break
+        theta_new = np.linalg.lstsq(Phi, v, rcond=None)[0]
+        if not np.all(np.isfinite(theta_new)) or np.abs(theta_new).max() > DIVERGED:
+            failure = (f"stopped at iteration {l}: |theta| reached {np.abs(theta_new).max():.3g} > {DIVERGED:.0e} "
+                       "(learning diverged: the basis cannot represent this task's value, or gamma is too large)")
+            break
+        delta = float(np.linalg.norm(theta_new - theta))
+        theta = theta_new
+        iterates.append(theta)
+        average_change = math.nan
+        if len(iterates) >= 2 * window:
+            recent = np.mean(iterates[-window:], axis=0)
+            before = np.mean(iterates[-2 * window : -window], axis=0)
+            average_change = float(np.linalg.norm(recent - before) / max(np.linalg.norm(recent), 1e-300))
+        accumulated = None
+        if eval_steps and (l % eval_every == 0 or l == 1):
+            accumulated = _rollout_reward(step, reward, features, theta, select, lo, hi, options, eval_states, eval_steps)
+        total_samples += counter[0]
+        now = time.perf_counter()
+        record = IterationRecord(
+            iteration=l,
+            theta=tuple(float(t) for t in theta),
+            delta_theta=delta,
+            average_change=average_change,
+            elapsed_s=now - start,
+            iteration_s=now - t0,
+            states=n,
+            model_samples=counter[0],
+            accumulated_reward=accumulated,
+        )
+        history.append(record)
+        if progress is not None:
+            progress(record)
+        if l >= min_iterations:
+            if stop == "paper" and delta <= tol * max(float(np.linalg.norm(theta)), 1e-300):
+                converged = True
+                break
+            if stop == "moving_average" and average_change <= tol:
+                converged = True
+                break
+
+    if stop == "moving_average" and len(iterates) >= window and not failure:
+        theta = np.mean(iterates[-window:], axis=0)
+    theta = np.array(theta, dtype=float)
+    theta.flags.writeable = False
+    stable, stability = check_stability(theta)
+    if failure:
+        stable = False
+        stability = f"NOT STABLE: learning failed, theta = {np.round(theta, 6).tolist()} is not a usable estimate."
+        ending = failure + "."
+    elif converged:
+        rule = (f"the mean of the last {window} iterates moved {average_change:.2%} <= {tol:.2%}"
+                if stop == "moving_average" else f"||delta theta|| = {delta:.3g} <= {tol:g} * ||theta||")
+        ending = f"converged after {len(history)} iterations ({stop.replace('_', '-')} rule: {rule})."
+    else:
+        ending = (f"did NOT converge within {max_iterations} iterations ({stop.replace('_', '-')} rule, tol {tol:g}); "
+                  "theta is the last estimate.")
+    return CafviResult(
+        theta=theta,
+        history=tuple(history),
+        stable=stable,
+        converged=converged,
+        verdict=f"{stability} Learning {ending}",
+        stop_rule=stop,
+        policy=policy_name,
+        gamma=float(gamma),
+        elapsed_s=time.perf_counter() - start,
+        model_samples=total_samples,
+    )
