@@ -1,0 +1,21 @@
+"""Plug-in controllers used by the two-process tests (loaded by the controller process)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+class SlowEveryFifth:
+    """Hover (zero input), but on every fifth tick (k = 5, 10, ...) sleep 3 deadlines (0.06 s at 50 Hz)."""
+
+    def reset(self, info):
+        self.rate_hz = float(info["rate_hz"])
+        self.n = len(info["cmd_names"])
+
+    def act(self, observation, t_s):
+        k = round(t_s * self.rate_hz)
+        if k > 0 and k % 5 == 0:
+            time.sleep(3.0 / self.rate_hz)
+        return np.zeros(self.n)

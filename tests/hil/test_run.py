@@ -1,0 +1,91 @@
+"""Two-process runs through the real links: the plant and controller processes started by the
+launcher, exactly as `hil run` does. Lockstep where the outcome must be exact."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hil.config import RunConfig
+from hil.launch import launch
+from transport.tick_log import read_header
+
+PD = "examples.pd_hover:PDHover"
+START = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
+
+
+def cfg(**kw) -> RunConfig:
+    base = dict(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=2.0, link="zenoh",
+                start_state=START, seed=3, realtime_sched=False)
+    base.update(kw)
+    return RunConfig(**base)
+
+
+def pids_gone(run_dir) -> None:
+    for name in ("plant", "controller"):
+        pid = read_header(run_dir / f"{name}.parquet")["pid"]
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+
+
+def sim_columns(df: pd.DataFrame) -> list[str]:
+    """Columns that depend on simulated time only (not wall-clock stamps)."""
+    return [c for c in df.columns if not c.endswith("_ns")]
+
+
+@pytest.mark.parametrize("link", ["zenoh", "can", "both"])
+def test_lockstep_runs_over_each_link_and_repeats_exactly(tmp_path, link):
+    a = launch(cfg(link=link), tmp_path / "a")
+    b = launch(cfg(link=link), tmp_path / "b")
+    for r in (a, b):
+        assert r.stopped_by == "completed" and not r.controller_died
+        assert r.exit_codes == {"plant": 0, "controller": 0}
+        pids_gone(r.run_dir)
+    pa, pb = (pd.read_parquet(r.run_dir / "plant.parquet") for r in (a, b))
+    assert len(pa) == 100
+    pd.testing.assert_frame_equal(pa[sim_columns(pa)], pb[sim_columns(pb)])
+    ca, cb = (pd.read_parquet(r.run_dir / "controller.parquet") for r in (a, b))
+    np.testing.assert_array_equal(ca["u_ax"], cb["u_ax"])
+    assert (pa["cmd_state_seq"] == pa["tick"]).all()  # every tick ran on the answer to its own state
+    assert a.metrics["lost_messages"] == 0 and a.metrics["failsafe_ticks"] == 0
+
+
+def test_slow_policy_misses_exactly_the_slow_ticks(tmp_path):
+    r = launch(cfg(controller="tests.hil.slow_controller:SlowEveryFifth", overrun="skip", duration_s=1.0), tmp_path)
+    ctl = pd.read_parquet(r.run_dir / "controller.parquet")
+    assert ctl.loc[~ctl["deadline_met"], "state_seq"].tolist() == [5, 10, 15, 20, 25, 30, 35, 40, 45]
+    assert r.metrics["deadline_misses"] == 9
+    pids_gone(r.run_dir)
+
+
+def test_killed_controller_sends_plant_to_failsafe(tmp_path):
+    c = cfg(mode="realtime", duration_s=3.0, failsafe_silence_ticks=3)
+    r = launch(c, tmp_path, kill_controller_after_s=1.0)
+    assert r.controller_died
+    plant = pd.read_parquet(r.run_dir / "plant.parquet")  # both logs readable
+    ctl = pd.read_parquet(r.run_dir / "controller.parquet")
+    assert len(plant) == 150  # the plant ran to the end
+    last = int(plant.loc[plant["new_cmds"] > 0, "tick"].max())
+    fs = plant.loc[plant["failsafe"], "tick"]
+    # failsafe within the configured silence after the last command took effect, and from then on
+    assert last < 149 and fs.min() <= last + 3 + 1
+    assert plant.loc[plant["tick"] > last + 4, "failsafe"].all()
+    assert ctl["state_seq"].max() <= last + 1
+    pids_gone(r.run_dir)
+
+
+def test_injected_drop_shows_in_lost_messages(tmp_path):
+    r = launch(cfg(mode="realtime", duration_s=3.0, faults="drop=0.1"), tmp_path)
+    m = r.metrics
+    assert m["lost_messages"] > 0
+    plant = pd.read_parquet(r.run_dir / "plant.parquet")
+    ctl = pd.read_parquet(r.run_dir / "controller.parquet")
+    rx = pd.read_parquet(r.run_dir / "plant_rx.parquet")
+    states_lost = len(set(plant["state_seq"]) - set(ctl["state_seq"]))
+    cmds_sent = set(ctl.loc[ctl["cmd_seq"] >= 0, "cmd_seq"])
+    cmds_lost = len(cmds_sent - set(rx["cmd_seq"]))
+    assert m["lost_messages"] == states_lost + cmds_lost
+    assert states_lost > 0 and cmds_lost > 0
