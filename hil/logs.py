@@ -208,6 +208,10 @@ def _read_json(path: Path, required: bool) -> dict | None:
 
 def _read_parquet(path: Path, header_required: bool) -> tuple[pa.Table, dict | None]:
     if not path.is_file():
+        stream = path.with_suffix(".arrows")
+        if stream.is_file():
+            raise LogError(f"{path}: missing, but {stream.name} is there: the process died before closing its log "
+                           "(transport.tick_log.recover turns the stream into the Parquet file)")
         raise LogError(f"{path}: missing (expected the {path.stem} log of the run)")
     try:
         table = pq.read_table(path)
@@ -623,7 +627,8 @@ def task_metrics(run: Run, task: Any = None) -> dict:
         out["task_metrics_note"] = f"task {name!r} defines no metrics"
         return out
     except Exception as exc:  # the report still reports everything else
-        log.exception("metrics of task %r failed", name)
+        log.warning("metrics of task %r failed: %s: %s", name, type(exc).__name__, exc)
+        log.debug("metrics of task %r failed", name, exc_info=True)
         out["task_metrics_note"] = f"metrics of task {name!r} failed: {type(exc).__name__}: {exc}"
         return out
     if not isinstance(result, Mapping):

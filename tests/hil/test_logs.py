@@ -346,6 +346,10 @@ def test_missing_or_garbled_files(clean, name):
     path.unlink()
     with pytest.raises(LogError, match=rf"{name}: missing"):
         logs.load(clean)
+    if name.endswith(".parquet"):
+        path.with_suffix(".arrows").write_bytes(b"")
+        with pytest.raises(LogError, match=rf"{name}: missing, but {path.stem}\.arrows is there: the process died"):
+            logs.load(clean)
 
 
 def test_other_bad_folders(tmp_path, clean):

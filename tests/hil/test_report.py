@@ -145,3 +145,51 @@ def test_docs_name_every_metric(tmp_path):
     doc = (Path(__file__).parents[2] / "docs" / "logs.md").read_text()
     m = report.build(rf.make_run(tmp_path / "run", ticks=10, **EXACT), plots=False)
     assert sorted(k for k in m if f"`{k}`" not in doc) == []
+
+
+def test_report_on_logs_written_by_the_real_loops(tmp_path):
+    """The plant and controller loops write the logs (in one process, lockstep, the real
+    cargo world); the plant's simulated link drops 10% of the commands."""
+    import threading
+
+    import numpy as np
+
+    from controller.api import ZeroController
+    from controller.process import ControllerLoopConfig, run_controller
+    from plant import make_world
+    from plant.process import PlantLoopConfig, SimChannel, run_plant
+    from transport.inproc import inproc_pair
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    cfg = {"task": "cargo", "policy": "zero", "mode": "lockstep", "rate_hz": 50.0, "duration_s": 2.0, "link": "inproc",
+           "seed": 3, "deadline_s": 0.5, "failsafe_silence_ticks": 3}
+    (run_dir / "config.json").write_text(json.dumps(cfg))
+    world = make_world("cargo")
+    names = {"obs_names": list(world.obs_names), "obs_units": list(world.obs_units),
+             "cmd_names": list(world.cmd_names), "cmd_units": list(world.cmd_units)}
+    info = {**names, "cmd_lo": np.asarray(world.cmd_lo).tolist(), "cmd_hi": np.asarray(world.cmd_hi).tolist(), "rate_hz": 50.0}
+    plant_end, ctrl_end = inproc_pair()
+    stop = threading.Event()
+    ctrl = threading.Thread(target=run_controller, args=(
+        ZeroController(), ZeroController(), ctrl_end, ControllerLoopConfig(rate_hz=50.0, deadline_s=0.5, mode="lockstep"),
+        info, run_dir / "controller", {"process": "controller", **names, "config": cfg}, stop))
+    ctrl.start()
+    try:
+        summary = run_plant(world, plant_end, PlantLoopConfig(rate_hz=50.0, duration_s=2.0, mode="lockstep",
+                                                              channel=SimChannel(drop=0.1, seed=3)),
+                            run_dir, {"process": "plant", **names, "config": cfg})
+    finally:
+        stop.set()
+        ctrl.join(timeout=10)
+        world.close()
+    assert not ctrl.is_alive()
+    assert summary["channel_dropped"] > 0
+
+    m = report.build(run_dir, plots=False)
+    assert m["ticks"] == 100 and m["controller_ticks"] == 100 and m["deadline_misses"] == 0
+    assert m["lost"]["commands_lost"] == summary["channel_dropped"] and m["lost"]["states_lost"] == 0
+    assert m["failsafe_ticks"] == summary["failsafe_ticks"] and m["task_metrics_note"] is None
+    run = logs.load(run_dir)
+    applied = run.joined["cmd_status"] == "applied"
+    assert applied.sum() == 100 - summary["channel_dropped"] and (run.joined.loc[applied, "latency_ns"] > 0).all()
