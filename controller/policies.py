@@ -20,9 +20,11 @@ policy                what it returns                              batched ``q``
                       ``axial_composition`` (eq. 15)
 ``axial_composition`` sum_i (axis-i maximum) e_i, the plain         1
                       composition ASAP selects (eq. 15, h_n)
-``discrete``          best of a grid, 13 values per axis            ceil(13**d / max_rows)
-``hoot``              best of 3 grid levels, each a tenth of the    3 (more if a level
-                      previous level's width (scheme below)         exceeds max_rows)
+``discrete``          best of a grid, 13 values per axis            ceil(13**d / max_rows),
+                                                                    1 for d <= 3
+``hoot``              best of 3 grid levels, each a tenth of the    3 for d <= 4 (more
+                      previous level's width (scheme below)         once a level exceeds
+                                                                    ``max_rows``)
 ===================== ============================================ ===================
 
 Axis maxima (eq. 12). The restriction of ``Q`` to axis ``i`` through the origin,
@@ -102,8 +104,10 @@ QFunction = Callable[[np.ndarray], np.ndarray]
 SAMPLES = (0.0, 0.5, 1.0)
 """Default axis samples, as fractions of ``[lo_i, hi_i]``: both ends and the midpoint."""
 
-MAX_ROWS = 2**18
-"""Default bound on the rows of one ``q`` call for the grid policies (memory, not speed)."""
+MAX_ROWS = 2**14
+"""Default bound on the rows of one ``q`` call for the grid policies. Larger batches were
+slower here (cache misses and page faults on big temporaries): ``discrete`` at d = 5 took
+about 45 ms per decision with 16,384 rows per call against about 270 ms with 262,144."""
 
 
 class NonFiniteValueError(ValueError):

@@ -1,0 +1,94 @@
+"""``hil experiment policies --quick`` writes its tables and figures, and they say what the
+papers and the theory predict; plus the exact 2-D box maximiser the study relies on."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hil import cli
+from hil.experiments import policies as E
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory):
+    path = tmp_path_factory.mktemp("policies")
+    assert cli.main(["experiment", "policies", "--quick", "--out", str(path)]) == 0
+    return path
+
+
+def test_every_file_is_written(out):
+    for name in ("table2.csv", "table2.md", "gain_ratio.csv", "decision_time.csv", "decision_time.md",
+                 "asap_maps.csv", "asap_summary.csv", "asap_summary.md", "policies.md"):
+        assert (out / name).stat().st_size > 0, name
+    for name in ("fig3_gain_ratio.png", "fig4_decision_time.png", "asap_maps.png"):
+        data = (out / name).read_bytes()
+        assert data.startswith(PNG) and len(data) > 10_000, name
+
+
+def test_table2_axial_policies_are_admissible_and_no_policy_beats_the_optimum(out):
+    table = pd.read_csv(out / "table2.csv").set_index("policy")
+    assert set(table.index) == set(E.TABLE2_POLICIES)
+    for name in ("manhattan", "axial_sum", "convex_sum"):
+        assert table.loc[name, "min_dQ"] > 0
+        assert table.loc[name, "share_dQ_le_0"] == 0
+    assert table.loc["discrete", "min_dQ"] >= 0  # the grid contains the origin
+    long = pd.read_csv(out / "gain_ratio.csv")
+    assert (long.gain_ratio <= 1 + 1e-9).all()  # u* really is the box maximiser
+    assert ((long.u1.abs() <= E.BOX) & (long.u2.abs() <= E.BOX)).all()
+    # CAFVI: Manhattan and Axial Sum are optimal on round paraboloids (eccentricity 0)
+    round_ = long[(long.eccentricity == 0) & long.policy.isin(["manhattan", "axial_sum"])]
+    np.testing.assert_allclose(round_.du, 0, atol=1e-9)
+    assert "| policy |" in (out / "table2.md").read_text()
+
+
+def test_decision_time_covers_all_policies_and_dimensions(out):
+    df = pd.read_csv(out / "decision_time.csv")
+    assert set(df.policy) == set(E.P.POLICIES)
+    assert sorted(df.d.unique()) == [1, 2, 3, 4]
+    assert (df.median_us > 0).all()
+    calls = df.set_index(["policy", "d"]).q_calls_per_decision
+    assert calls["convex_sum", 4] == 1 and calls["axial_sum", 4] == 2 and calls["manhattan", 4] == 4
+    # the grids grow as 13**d: more decisions' worth of work at d = 4 than at d = 1
+    med = df.set_index(["policy", "d"]).median_us
+    assert med["discrete", 4] > med["discrete", 1]
+
+
+def test_asap_maps_grid_never_loses_value_and_summary_has_a_sentence_per_a(out):
+    maps = pd.read_csv(out / "asap_maps.csv")
+    assert sorted(maps.a.unique()) == sorted(E.ASAP_A)
+    grids = maps[maps.policy.isin(["discrete", "discrete_fine"])]
+    assert (grids.dQ >= -1e-9).all()
+    assert not maps[maps.a > 0].concave.any()  # a > 0 is never concave
+    concave = maps[maps.concave & maps.policy.isin(["convex_sum", "axial_sum", "manhattan"])]
+    assert len(concave) > 0 and (concave.dQ > 0).all()
+    assert (maps.dM >= 0).all()
+    text = (out / "asap_summary.md").read_text()
+    for a in E.ASAP_A:
+        assert f"a = {a:+g}:" in text
+    report = (out / "policies.md").read_text()
+    assert "fig3_gain_ratio.png" in report and "asap_maps.png" in report
+
+
+def test_box_maximiser_2d_matches_a_fine_search():
+    rng = np.random.default_rng(5)
+    S = 200
+    H = rng.normal(size=(S, 2, 2)) * 3
+    H = (H + H.transpose(0, 2, 1)) / 2  # any curvature
+    g = rng.normal(size=(S, 2)) * 5
+    u = E.box_maximiser_2d(H, g, -3.0, 3.0)
+    grid = np.array(list(itertools.product(np.linspace(-3, 3, 241), repeat=2)))
+    values = np.einsum("nj,sjk,nk->sn", grid, H, grid) + g @ grid.T
+    best = E.quadratic_values(H, g, 0.0, u)
+    assert np.all(best >= values.max(axis=1) - 1e-9)
+    assert np.all(np.abs(u) <= 3.0)
+
+
+def test_bad_arguments_are_refused(tmp_path, capsys):
+    assert cli.main(["experiment", "policies", "--out", str(tmp_path), "--max-d", "0"]) == 2
+    assert "--max-d=0" in capsys.readouterr().out
