@@ -130,6 +130,12 @@ class CafviResult:
         return len(self.history)
 
 
+def _count(name: str, value: object, least: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        raise ValueError(f"{name}={value!r}: expected an integer >= {least}")
+    return int(value)
+
+
 # --------------------------------------------------------------------------- bases and samplers
 
 
@@ -344,15 +350,17 @@ def learn(
         raise ValueError(f"stop={stop!r}: expected one of {STOP_RULES}")
     if not (isinstance(tol, (int, float)) and tol > 0 and math.isfinite(tol)):
         raise ValueError(f"tol={tol!r}: expected a positive number")
-    n = _policies._check_int("states_per_iteration", states_per_iteration, 1)
-    max_iterations = _policies._check_int("max_iterations", max_iterations, 1)
-    window = _policies._check_int("window", window, 1)
+    n = _count("states_per_iteration", states_per_iteration, 1)
+    max_iterations = _count("max_iterations", max_iterations, 1)
+    window = _count("window", window, 1)
     if min_iterations is None:
         min_iterations = 2 * window if stop == "moving_average" else 2
-    min_iterations = _policies._check_int("min_iterations", min_iterations, 1)
-    eval_steps = _policies._check_int("eval_steps", eval_steps, 0)
-    eval_every = _policies._check_int("eval_every", eval_every, 1)
+    min_iterations = _count("min_iterations", min_iterations, 1)
+    eval_steps = _count("eval_steps", eval_steps, 0)
+    eval_every = _count("eval_every", eval_every, 1)
     options = dict(policy_options or {})
+    if "batch" in options:
+        raise ValueError("policy_options must not set 'batch': learn selects inputs for all sampled states at once")
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     if eval_steps and eval_states is None:
         raise ValueError("eval_steps > 0 needs eval_states: an array of start states of shape (m, dx)")

@@ -260,16 +260,12 @@ def _check_samples(samples: object) -> tuple[float, float, float]:
 
 
 def _axial_plan(lo: object, hi: object, samples: object) -> _AxialPlan:
+    """The cached plan for this box; checks the box once per distinct box."""
     if samples is not SAMPLES:
         samples = _check_samples(samples)
-    try:
-        lo_a = np.asarray(lo, dtype=float)
-        hi_a = np.asarray(hi, dtype=float)
-    except (TypeError, ValueError):
-        _as_bounds(lo, hi)  # raises the descriptive error
-        raise
+    lo_a, hi_a = _as_bounds(lo, hi)
     if lo_a.ndim != 1 or hi_a.shape != lo_a.shape:
-        _validate_box(lo_a, hi_a, True)
+        _validate_box(lo_a, hi_a, need_origin=True)  # raises: the bytes below would not tell the shapes apart
     return _axial_plan_cached(lo_a.tobytes(), hi_a.tobytes(), samples)
 
 
