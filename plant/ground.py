@@ -25,7 +25,7 @@ import numpy as np
 import pybullet as p
 
 from plant import _bullet, tasks
-from plant.world import World
+from plant.world import World, readonly
 
 GROUND_KG = 20.0
 CARRIAGE_KG = 1e-3  # the massless-in-spirit link between the two prismatic joints
@@ -105,8 +105,8 @@ class GroundWorld(World):
     obs_units = tasks.GROUND_UNITS
     cmd_names = tasks.GROUND_CMD
     cmd_units = ("m/s^2",) * 2
-    cmd_lo = np.full(2, -tasks.GROUND_ACCEL_MPS2)
-    cmd_hi = np.full(2, tasks.GROUND_ACCEL_MPS2)
+    cmd_lo = readonly(np.full(2, -tasks.GROUND_ACCEL_MPS2))
+    cmd_hi = readonly(np.full(2, tasks.GROUND_ACCEL_MPS2))
 
     def __init__(self, *, physics_hz: float = 1000.0, gui: bool = False, mass_kg: float = GROUND_KG) -> None:
         super().__init__(physics_hz=physics_hz, gui=gui)

@@ -38,7 +38,7 @@ import pybullet as p
 
 from plant import _bullet, tasks
 from plant.models import G_MPS2, LOAD_KG, TETHER_M
-from plant.world import World
+from plant.world import World, readonly
 
 BODY_KG = 0.5
 _ORIGIN = (0.0, 0.0, 0.0)
@@ -161,8 +161,8 @@ class QuadrotorWorld(World):
     obs_units = tasks.CARGO_UNITS
     cmd_names = tasks.CARGO_CMD
     cmd_units = ("m/s^2",) * 3
-    cmd_lo = np.full(3, -tasks.QUADROTOR_ACCEL_MPS2)
-    cmd_hi = np.full(3, tasks.QUADROTOR_ACCEL_MPS2)
+    cmd_lo = readonly(np.full(3, -tasks.QUADROTOR_ACCEL_MPS2))
+    cmd_hi = readonly(np.full(3, tasks.QUADROTOR_ACCEL_MPS2))
 
     def __init__(
         self,

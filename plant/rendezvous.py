@@ -28,7 +28,7 @@ from plant import _bullet, tasks
 from plant.ground import GROUND_KG, GroundParams, GroundRobot
 from plant.models import LOAD_KG, TETHER_M
 from plant.quadrotor import _ORIGIN, BODY_KG, QuadrotorLoad, QuadrotorParams
-from plant.world import World
+from plant.world import World, readonly
 
 _Z_TOL_M = 1e-9
 
@@ -43,8 +43,8 @@ class RendezvousWorld(World):
     obs_units = tasks.RENDEZVOUS_UNITS
     cmd_names = tasks.RENDEZVOUS_CMD
     cmd_units = ("m/s^2",) * 5
-    cmd_lo = np.array([-tasks.QUADROTOR_ACCEL_MPS2] * 3 + [-tasks.GROUND_ACCEL_MPS2] * 2)
-    cmd_hi = -cmd_lo
+    cmd_lo = readonly([-tasks.QUADROTOR_ACCEL_MPS2] * 3 + [-tasks.GROUND_ACCEL_MPS2] * 2)
+    cmd_hi = readonly(-cmd_lo)
 
     def __init__(
         self,

@@ -120,6 +120,12 @@ def _count(count: int) -> int:
     return int(count)
 
 
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
 def _sq(x: np.ndarray) -> np.ndarray:
     return np.sum(x * x, axis=-1)
 
@@ -233,8 +239,8 @@ def _cargo_task() -> Task:
         obs_names=CARGO_OBS,
         obs_units=CARGO_UNITS,
         cmd_names=CARGO_CMD,
-        cmd_lo=-lim,
-        cmd_hi=lim,
+        cmd_lo=_readonly(-lim),
+        cmd_hi=_readonly(lim),
         control_dt_s=models.CARGO_DT_S,
         horizon_s=HORIZON_S,
         model_step=functools.partial(models.cargo_step, dt_s=models.CARGO_DT_S),
@@ -297,8 +303,8 @@ def _ground_task() -> Task:
         obs_names=GROUND_OBS,
         obs_units=GROUND_UNITS,
         cmd_names=GROUND_CMD,
-        cmd_lo=-lim,
-        cmd_hi=lim,
+        cmd_lo=_readonly(-lim),
+        cmd_hi=_readonly(lim),
         control_dt_s=models.CARGO_DT_S,
         horizon_s=HORIZON_S,
         model_step=functools.partial(models.ground_step, dt_s=models.CARGO_DT_S),
@@ -403,8 +409,8 @@ def _rendezvous_task() -> Task:
         obs_names=RENDEZVOUS_OBS,
         obs_units=RENDEZVOUS_UNITS,
         cmd_names=RENDEZVOUS_CMD,
-        cmd_lo=-lim,
-        cmd_hi=lim,
+        cmd_lo=_readonly(-lim),
+        cmd_hi=_readonly(lim),
         control_dt_s=models.CARGO_DT_S,
         horizon_s=HORIZON_S,
         model_step=functools.partial(models.rendezvous_step, dt_s=models.CARGO_DT_S),

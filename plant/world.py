@@ -50,6 +50,13 @@ class StepResult:
     t_sim_s: float
 
 
+def readonly(values: object) -> np.ndarray:
+    """A float array that cannot be modified in place (for class-level bounds)."""
+    a = np.array(values, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
 def substeps_for(dt_s: float, physics_hz: float) -> int:
     """Number of physics steps in ``dt_s``; ValueError unless it is a whole number >= 1."""
     try:
@@ -138,8 +145,8 @@ class World(abc.ABC):
         """Put the world in ``state`` (in ``obs_names`` order), or in a start state
         drawn from the world's start distribution with ``seed``; returns the observation.
 
-        Simulated time restarts at 0. A state the world cannot represent raises
-        ValueError and leaves the world unchanged.
+        ``seed`` is used only when ``state`` is None. Simulated time restarts at 0. A
+        state the world cannot represent raises ValueError and leaves the world unchanged.
         """
         self._check_open()
         if state is None:
