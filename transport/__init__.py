@@ -3,6 +3,6 @@
 ``transport`` imports neither ``plant`` nor ``controller``: both of those import it.
 """
 
-from transport.messages import Command, MessageError, State
+from transport.messages import Command, DecodeError, MessageError, State
 
-__all__ = ["Command", "MessageError", "State"]
+__all__ = ["Command", "DecodeError", "MessageError", "State"]

@@ -23,6 +23,18 @@ class MessageError(ValueError):
     """A message field or an encoded payload is malformed."""
 
 
+class DecodeError(MessageError):
+    """An encoded payload or frame is malformed; ``reason`` is a short key for counting.
+
+    Receivers count rejections by ``reason`` (``truncated``, ``bad_crc``, ``unknown_id``...)
+    so a run's statistics say *what* went wrong, not just how often.
+    """
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
 def _check_uint(name: str, value: object, hi: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= hi:
         raise MessageError(f"{name}={value!r}: expected an integer in [0, {hi}]")

@@ -1,0 +1,318 @@
+"""Fault injection on the send side of a link: latency, jitter, drop, duplicate, reorder, corrupt.
+
+Configured by :class:`FaultConfig` (all zero: no faults) or from a string such as
+``"latency=2ms,jitter=1ms,drop=0.01,duplicate=0.01,reorder=0.01,corrupt=0.001"``
+(:func:`parse_faults`). Per message sent, in this order:
+
+* **drop** with probability ``drop``: the message is not transmitted at all;
+* **corrupt** with probability ``corrupt``: one bit of what goes on the wire is
+  flipped (a bit of the Zenoh payload, or a bit of one CAN frame); the receiver's
+  CRC catches it and the message is rejected, never applied;
+* **duplicate** with probability ``duplicate``: an uncorrupted copy follows it;
+* **latency / jitter**: it is transmitted ``latency_s + U(-jitter_s, +jitter_s)``
+  (at least 0) after ``send`` by a delay thread; jitter never reorders (a message
+  leaves no earlier than the one before it), that is what ``reorder`` is for;
+* **reorder** with probability ``reorder``: it is held back and transmitted right
+  after the next message (or after ``reorder_hold_s`` if no next message comes).
+
+Decisions come from ``random.Random`` seeded by ``seed`` and the link direction, and
+every message draws the same number of random values whatever the probabilities,
+so a run with a given seed injects the same faults into the same messages.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import math
+import random
+import re
+import threading
+import time
+from dataclasses import dataclass, fields
+from typing import Callable
+
+from transport.timer_slack import reduce_timer_slack
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class FaultConfig:
+    """What goes wrong on a link, by configuration. All zero: nothing.
+
+    latency_s:       added one-way delay, seconds.
+    jitter_s:        half-width of the uniform spread around ``latency_s``, seconds.
+    drop:            probability a message is lost.
+    duplicate:       probability a message is delivered twice.
+    reorder:         probability a message swaps places with the next one.
+    corrupt:         probability one bit of a message is flipped on the wire.
+    seed:            seed of the fault decisions (non-negative integer).
+    reorder_hold_s:  longest a reordered message waits for a successor, seconds.
+    """
+
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    drop: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    corrupt: float = 0.0
+    seed: int = 0
+    reorder_hold_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("latency_s", "jitter_s", "reorder_hold_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v <= 60:
+                raise ValueError(f"{name}={v!r}: expected seconds in [0, 60]")
+        for name in ("drop", "duplicate", "reorder", "corrupt"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
+                raise ValueError(f"{name}={v!r}: expected a probability in [0, 1]")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed={self.seed!r}: expected a non-negative integer")
+
+    @property
+    def active(self) -> bool:
+        """True when any fault is configured."""
+        return any((self.latency_s, self.jitter_s, self.drop, self.duplicate, self.reorder, self.corrupt))
+
+    @property
+    def needs_delay_thread(self) -> bool:
+        return bool(self.latency_s or self.jitter_s or self.reorder)
+
+
+_DURATION = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(s|ms|us|µs|ns)?\s*$")
+_UNIT_S = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "ns": 1e-9}
+_KEYS = {
+    "latency": "latency_s",
+    "jitter": "jitter_s",
+    "drop": "drop",
+    "duplicate": "duplicate",
+    "reorder": "reorder",
+    "corrupt": "corrupt",
+    "seed": "seed",
+    "reorder_hold": "reorder_hold_s",
+}
+
+
+def _duration(key: str, text: str) -> float:
+    m = _DURATION.match(text)
+    if not m:
+        raise ValueError(f"faults: {key}={text!r}: expected a duration such as 2ms, 500us or 0.002s")
+    value, unit = m.groups()
+    if unit is None and float(value) != 0:
+        raise ValueError(f"faults: {key}={text!r}: give a unit (s, ms, us or ns), e.g. {key}={value}ms")
+    return float(value) * _UNIT_S[unit or "s"]
+
+
+def _probability(key: str, text: str) -> float:
+    t = text.strip()
+    try:
+        p = float(t[:-1]) / 100 if t.endswith("%") else float(t)
+    except ValueError:
+        raise ValueError(f"faults: {key}={text!r}: expected a probability such as 0.01 or 1%") from None
+    if not 0 <= p <= 1:
+        raise ValueError(f"faults: {key}={text!r}: expected a probability in [0, 1]")
+    return p
+
+
+def parse_faults(spec: str | None, seed: int | None = None) -> FaultConfig:
+    """Parse ``"key=value,..."`` into a FaultConfig.
+
+    Keys: latency, jitter, reorder_hold (durations with a unit: s, ms, us, ns), drop,
+    duplicate, reorder, corrupt (probabilities, ``0.01`` or ``1%``) and seed (an
+    integer; overrides the ``seed`` argument). An empty string or ``none`` means no
+    faults. Raises ValueError naming the bad key or value.
+    """
+    values: dict[str, object] = {}
+    if seed is not None:
+        values["seed"] = seed
+    text = (spec or "").strip()
+    if text.lower() in ("", "none", "off"):
+        return FaultConfig(**values)
+    seen: set[str] = set()
+    for part in text.split(","):
+        if not part.strip():
+            continue
+        if "=" not in part:
+            raise ValueError(f"faults: {part.strip()!r} in {spec!r}: expected key=value")
+        key, _, value = (s.strip() for s in part.partition("="))
+        if key not in _KEYS:
+            raise ValueError(f"faults: unknown key {key!r} in {spec!r}: expected one of {', '.join(_KEYS)}")
+        if key in seen:
+            raise ValueError(f"faults: key {key!r} given twice in {spec!r}")
+        seen.add(key)
+        if key in ("latency", "jitter", "reorder_hold"):
+            values[_KEYS[key]] = _duration(key, value)
+        elif key == "seed":
+            try:
+                values["seed"] = int(value)
+            except ValueError:
+                raise ValueError(f"faults: seed={value!r}: expected a non-negative integer") from None
+        else:
+            values[_KEYS[key]] = _probability(key, value)
+    try:
+        return FaultConfig(**values)
+    except ValueError as exc:
+        raise ValueError(f"faults: {exc} (in {spec!r})") from None
+
+
+def format_faults(cfg: FaultConfig) -> str:
+    """The inverse of :func:`parse_faults` (non-default fields only)."""
+    default = FaultConfig()
+    parts = []
+    for f in fields(cfg):
+        v = getattr(cfg, f.name)
+        if v == getattr(default, f.name):
+            continue
+        key = f.name[:-2] if f.name.endswith("_s") else f.name
+        parts.append(f"{key}={v * 1e3:g}ms" if f.name.endswith("_s") else f"{key}={v}")
+    return ",".join(parts)
+
+
+@dataclass(frozen=True, slots=True)
+class Transmission:
+    """One thing to put on the wire.
+
+    item:       the message.
+    corrupt:    None, or a random 32-bit value the link uses to pick the bit to flip.
+    duplicate:  True for the injected copy of a duplicated message.
+    """
+
+    item: object
+    corrupt: int | None = None
+    duplicate: bool = False
+
+
+class FaultInjector:
+    """Applies a FaultConfig to a stream of messages and hands them to ``transmit``.
+
+    Without latency, jitter or reorder, ``transmit`` runs in the caller's thread inside
+    :meth:`submit`; otherwise a delay thread runs it at each message's due time, so
+    ``submit`` never blocks either way (beyond the transmit call itself).
+    """
+
+    def __init__(self, cfg: FaultConfig, transmit: Callable[[Transmission], None], *, stream: str) -> None:
+        self.cfg = cfg
+        self._transmit = transmit
+        self._rng = random.Random(f"{cfg.seed}/{stream}")
+        self.counts = {"fault_dropped": 0, "fault_duplicated": 0, "fault_corrupted": 0, "fault_reordered": 0,
+                       "fault_delayed": 0, "transmit_errors": 0}
+        self._cond = threading.Condition()
+        self._heap: list[tuple[int, int, Transmission]] = []
+        self._order = 0
+        self._last_due_ns = 0
+        self._held: tuple[list[Transmission], int] | None = None  # (transmissions, release-by ns)
+        self._closing = False
+        self._thread: threading.Thread | None = None
+        if cfg.needs_delay_thread:
+            self._thread = threading.Thread(target=self._run, name=f"faults:{stream}", daemon=True)
+            self._thread.start()
+
+    def submit(self, item: object) -> None:
+        cfg, rng = self.cfg, self._rng
+        u_drop, u_corrupt, u_dup, u_reorder, u_jitter = rng.random(), rng.random(), rng.random(), rng.random(), rng.random()
+        bits = rng.getrandbits(32)
+        if u_drop < cfg.drop:
+            self.counts["fault_dropped"] += 1
+            return
+        corrupt = None
+        if u_corrupt < cfg.corrupt:
+            corrupt = bits
+            self.counts["fault_corrupted"] += 1
+        txs = [Transmission(item, corrupt, False)]
+        if u_dup < cfg.duplicate:
+            txs.append(Transmission(item, None, True))
+            self.counts["fault_duplicated"] += 1
+        if self._thread is None:
+            for tx in txs:
+                self._send(tx)
+            return
+        delay_s = max(0.0, cfg.latency_s + cfg.jitter_s * (2.0 * u_jitter - 1.0))
+        with self._cond:
+            if self._closing:
+                raise RuntimeError("send on a closed link")
+            due = max(time.monotonic_ns() + round(delay_s * 1e9), self._last_due_ns)
+            self._last_due_ns = due
+            if delay_s > 0:
+                self.counts["fault_delayed"] += 1
+            if self._held is not None:
+                held, _ = self._held
+                self._held = None
+                self._push(due, txs)
+                self._push(due, held)
+                self.counts["fault_reordered"] += 1
+            elif u_reorder < cfg.reorder:
+                self._held = (txs, due + round(cfg.reorder_hold_s * 1e9))
+            else:
+                self._push(due, txs)
+            self._cond.notify()
+
+    def _push(self, due_ns: int, txs: list[Transmission]) -> None:
+        for tx in txs:
+            self._order += 1
+            heapq.heappush(self._heap, (due_ns, self._order, tx))
+
+    def _send(self, tx: Transmission) -> None:
+        try:
+            self._transmit(tx)
+        except Exception as exc:  # the link is closing or its socket failed: count, keep going
+            self.counts["transmit_errors"] += 1
+            log.warning("transmit failed: %s", exc)
+
+    def _run(self) -> None:
+        reduce_timer_slack()
+        with self._cond:
+            while True:
+                now = time.monotonic_ns()
+                if self._held is not None and now >= self._held[1]:
+                    held, release = self._held
+                    self._held = None
+                    self._push(release, held)
+                due = [self._heap[0][0]] if self._heap else []
+                if self._held is not None:
+                    due.append(self._held[1])
+                if not due:
+                    if self._closing:
+                        return
+                    self._cond.wait()
+                    continue
+                wait_ns = min(due) - now
+                if wait_ns > 0:
+                    self._cond.wait(wait_ns / 1e9)
+                    continue
+                ready = []
+                while self._heap and self._heap[0][0] <= now:
+                    ready.append(heapq.heappop(self._heap)[2])
+                self._cond.release()
+                try:
+                    for tx in ready:
+                        self._send(tx)
+                finally:
+                    self._cond.acquire()
+
+    def pending(self) -> int:
+        with self._cond:
+            return len(self._heap) + (len(self._held[0]) if self._held else 0)
+
+    def close(self, timeout_s: float | None = None) -> None:
+        """Deliver what is still in flight (at its due time), then stop the delay thread."""
+        if self._thread is None:
+            return
+        if timeout_s is None:
+            timeout_s = self.cfg.latency_s + self.cfg.jitter_s + self.cfg.reorder_hold_s + 1.0
+        with self._cond:
+            self._closing = True
+            if self._held is not None:  # nothing will follow it now
+                held, _ = self._held
+                self._held = None
+                self._push(self._last_due_ns, held)
+            self._cond.notify()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            log.warning("fault delay thread still delivering after %.2f s; %d messages abandoned", timeout_s, self.pending())
+        self._thread = None
+
+
+__all__ = ["FaultConfig", "FaultInjector", "Transmission", "format_faults", "parse_faults"]

@@ -1,0 +1,70 @@
+"""Receiver-side sequence tracking: what sequence numbers say about the link.
+
+Every sender numbers its messages 0, 1, 2, ... (``seq``). The receiver keeps the
+highest seq seen and which of the last ``window`` seqs arrived, and classifies each
+arrival:
+
+* ``new``:        above every seq seen so far; seqs skipped on the way count as ``gaps``
+                  and as ``missing`` until (if ever) they arrive;
+* ``late``:       below the highest but not seen before: delivered, counted as
+                  ``reordered`` (and no longer ``missing``);
+* ``duplicate``:  seen before: dropped, counted;
+* ``restart``:    more than ``window`` below the highest: the sender started over
+                  (a new process), tracking restarts from it, counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+NEW, LATE, DUPLICATE, RESTART = "new", "late", "duplicate", "restart"
+
+
+@dataclass
+class SeqTracker:
+    """Classifies arriving sequence numbers; see the module docstring."""
+
+    window: int = 4096
+    highest: int | None = None
+    gaps: int = 0
+    missing: int = 0
+    reordered: int = 0
+    duplicates: int = 0
+    restarts: int = 0
+
+    def __post_init__(self) -> None:
+        self._seen: set[int] = set()
+
+    def accept(self, seq: int) -> str:
+        """Classify ``seq``; the caller delivers it unless the answer is ``duplicate``."""
+        top = self.highest
+        if top is None:
+            self.highest = seq
+            self._seen = {seq}
+            return NEW
+        if seq > top:
+            skipped = seq - top - 1
+            self.gaps += skipped
+            self.missing += skipped
+            self.highest = seq
+            self._seen.add(seq)
+            if len(self._seen) > 2 * self.window:
+                floor = seq - self.window
+                self._seen = {s for s in self._seen if s > floor}
+            return NEW
+        if seq in self._seen:
+            self.duplicates += 1
+            return DUPLICATE
+        if seq > top - self.window:
+            self._seen.add(seq)
+            self.reordered += 1
+            self.missing = max(0, self.missing - 1)
+            return LATE
+        self.restarts += 1
+        self.highest = seq
+        self._seen = {seq}
+        return RESTART
+
+    def counts(self) -> dict[str, int]:
+        return {"gaps": self.gaps, "missing": self.missing, "reordered": self.reordered,
+                "duplicates": self.duplicates, "restarts": self.restarts}

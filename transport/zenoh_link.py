@@ -1,0 +1,252 @@
+"""The Zenoh link: State and Command as :mod:`transport.zenoh_codec` payloads over Zenoh pub/sub.
+
+Sessions are peers on loopback by default: the plant listens on
+``tcp/127.0.0.1:PORT``, the controller connects to it and listens on nothing;
+multicast and gossip scouting are off and ``scouting.delay`` is 0 (without it
+``open()`` can block 500 ms). The unicast transport runs in low-latency mode with
+QoS off (measured here: pub/sub round trip p50 99 -> 72 µs). A user's JSON5 config
+file replaces all of this (``ZenohConfig.config_file``). Either side may start first:
+the connecting side retries in the background.
+
+Key expressions: ``hil/<rig>/state`` (plant -> controller), ``hil/<rig>/cmd``
+(controller -> plant), and ``hil/<rig>/control``: a queryable on the plant side that
+answers ``start`` / ``stop`` / ``reset`` requests (``request_control``) and queues them
+for the plant loop (``control_requests``).
+
+Receiving uses the subscriber's FIFO channel and its blocking ``recv()``: measured
+here it beat callbacks by 30-50 µs per round trip. The Python API has no
+``recv(timeout)``, so a waker thread delivers an empty sample tagged with a random
+attachment to our own subscriber (session-local) when a wait's deadline passes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import threading
+import time
+from pathlib import Path
+
+from transport import zenoh_codec
+from transport.faults import Transmission
+from transport.links import LinkBase, LinkConfig, ZenohConfig
+from transport.messages import DecodeError
+
+log = logging.getLogger(__name__)
+
+CONTROL_ACTIONS = ("start", "stop", "reset")
+
+
+def loopback_config(port: int, listen: bool) -> dict:
+    """The loopback-only peer configuration (as a dict for ``zenoh.Config.from_json5``)."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    return {
+        "mode": "peer",
+        "listen": {"endpoints": [endpoint] if listen else []},
+        "connect": {"endpoints": [] if listen else [endpoint]},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}, "delay": 0},
+        "transport": {"unicast": {"lowlatency": True, "qos": {"enabled": False}}},
+    }
+
+
+def session_config(cfg: ZenohConfig, listen: bool):
+    """The ``zenoh.Config`` for one side: the user's file, or the loopback default."""
+    import zenoh
+
+    if cfg.config_file is not None:
+        path = Path(cfg.config_file)
+        if not path.is_file():
+            raise ValueError(f"zenoh.config_file={str(path)!r}: no such file")
+        try:
+            return zenoh.Config.from_file(str(path))
+        except Exception as exc:  # zenoh raises its own ZError for bad JSON5 / unknown keys
+            raise ValueError(f"zenoh.config_file={str(path)!r}: not a valid Zenoh config ({exc})") from None
+    return zenoh.Config.from_json5(json.dumps(loopback_config(cfg.port, listen)))
+
+
+def keys(rig: str) -> dict[str, str]:
+    return {"state": f"hil/{rig}/state", "cmd": f"hil/{rig}/cmd", "control": f"hil/{rig}/control"}
+
+
+class _Waker:
+    """Ends a blocking ``Subscriber.recv()`` at a deadline by publishing a tagged empty sample locally."""
+
+    def __init__(self, session, key: str) -> None:
+        import zenoh
+
+        self.tag = os.urandom(16)
+        self._pub = session.declare_publisher(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        self._cond = threading.Condition()
+        self._deadline: float | None = None
+        self._waiting_until: float | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"zenoh-waker:{key}", daemon=True)
+        self._thread.start()
+
+    def arm(self, deadline: float) -> None:
+        with self._cond:
+            self._deadline = deadline
+            if self._waiting_until is None or deadline < self._waiting_until:
+                self._cond.notify()
+
+    def disarm(self) -> None:
+        self._deadline = None
+
+    def is_wake(self, sample) -> bool:
+        att = sample.attachment
+        return att is not None and att.to_bytes() == self.tag
+
+    def _run(self) -> None:
+        with self._cond:
+            while not self._closed:
+                deadline = self._deadline
+                if deadline is None:
+                    self._waiting_until = None
+                    self._cond.wait()
+                    continue
+                now = time.monotonic()
+                if now >= deadline:
+                    self._deadline = None
+                    try:
+                        self._pub.put(b"", attachment=self.tag)
+                    except Exception as exc:  # session closing
+                        log.debug("waker put failed: %s", exc)
+                    continue
+                self._waiting_until = deadline
+                self._cond.wait(deadline - now)
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        self._thread.join(2.0)
+
+
+class ZenohLink(LinkBase):
+    """One end of the Zenoh link (see the module docstring)."""
+
+    kind = "zenoh"
+
+    def __init__(self, cfg: LinkConfig, role: str, *, tx: bool = True, rx: bool = True) -> None:
+        super().__init__(cfg, role, tx=tx, rx=rx)
+        import zenoh
+
+        self._keys = keys(cfg.rig)
+        send_key, recv_key = (("state", "cmd") if role == "plant" else ("cmd", "state"))
+        self.counts["bytes_transmitted"] = 0
+        self._pub = self._sub = self._waker = self._queryable = None
+        self._control: queue.SimpleQueue[str] = queue.SimpleQueue()
+        try:
+            conf = session_config(cfg.zenoh, listen=(role == "plant"))
+            try:
+                self._session = zenoh.open(conf)
+            except Exception as exc:
+                where = cfg.zenoh.config_file or f"tcp/127.0.0.1:{cfg.zenoh.port}"
+                raise ConnectionError(f"Zenoh session ({role}, {where}) cannot open: {exc}") from None
+            if tx:
+                self._pub = self._session.declare_publisher(self._keys[send_key], express=True,
+                                                            congestion_control=zenoh.CongestionControl.DROP)
+            if rx:
+                self._sub = self._session.declare_subscriber(self._keys[recv_key])
+                self._waker = _Waker(self._session, self._keys[recv_key])
+            if role == "plant":
+                self._queryable = self._session.declare_queryable(
+                    self._keys["control"], zenoh.handlers.Callback(self._on_control))
+        except BaseException:
+            self._closed = True
+            if self._injector is not None:
+                self._injector.close()
+            self._close()
+            raise
+        log.info("zenoh link %s: %s -> %s, <- %s", role, cfg.zenoh.config_file or f"port {cfg.zenoh.port}",
+                 self._keys[send_key] if tx else "-", self._keys[recv_key] if rx else "-")
+
+    # -- LinkBase hooks --------------------------------------------------------------
+    def _prepare(self, msg) -> bytes:
+        return zenoh_codec.encode(msg)
+
+    def _transmit(self, tx: Transmission) -> None:
+        payload = tx.item
+        if tx.corrupt is not None:
+            corrupted = bytearray(payload)
+            bit = tx.corrupt % (8 * len(corrupted))
+            corrupted[bit // 8] ^= 1 << (bit % 8)
+            payload = bytes(corrupted)
+        self._pub.put(payload)
+        self.counts["bytes_transmitted"] += len(payload)
+
+    def _recv_one(self, deadline: float | None):
+        sub = self._sub
+        while True:
+            sample = sub.try_recv()
+            if sample is None:
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                if deadline is not None:
+                    self._waker.arm(deadline)
+                try:
+                    sample = sub.recv()
+                except Exception as exc:  # the session was closed under us
+                    raise ConnectionError(f"zenoh subscriber failed: {exc}") from None
+                finally:
+                    self._waker.disarm()
+            payload = sample.payload.to_bytes()
+            if not payload and self._waker.is_wake(sample):
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                continue  # a wake-up meant for an earlier wait
+            try:
+                return zenoh_codec.decode(payload, expect=self.recv_type)
+            except DecodeError as exc:
+                self._reject(exc.reason, str(exc))
+
+    def _close(self) -> None:
+        if self._waker is not None:
+            self._waker.close()
+        for entity in (self._queryable, self._sub, self._pub):
+            if entity is not None:
+                try:
+                    entity.undeclare()
+                except Exception as exc:
+                    log.debug("undeclare failed: %s", exc)
+        session = getattr(self, "_session", None)
+        if session is not None:
+            try:
+                session.close()
+            except Exception as exc:
+                log.debug("zenoh session close failed: %s", exc)
+
+    # -- control queryable -----------------------------------------------------------
+    def _on_control(self, query) -> None:
+        action = (query.payload.to_bytes().decode("utf-8", "replace") if query.payload is not None
+                  else str(query.parameters)).strip()
+        if action in CONTROL_ACTIONS:
+            self._control.put(action)
+            query.reply(query.key_expr, b"ok " + action.encode())
+        else:
+            query.reply_err(f"unknown action {action!r}: expected one of {', '.join(CONTROL_ACTIONS)}".encode())
+
+    def control_requests(self) -> list[str]:
+        """Plant side: the control actions received since the last call, oldest first."""
+        out = []
+        while True:
+            try:
+                out.append(self._control.get_nowait())
+            except queue.Empty:
+                return out
+
+    def request_control(self, action: str, timeout_s: float = 1.0) -> str:
+        """Ask the plant to ``start``, ``stop`` or ``reset``; returns its reply text.
+
+        Raises ValueError for an unknown action and TimeoutError when no plant answers.
+        """
+        if action not in CONTROL_ACTIONS:
+            raise ValueError(f"action={action!r}: expected one of {', '.join(CONTROL_ACTIONS)}")
+        replies = self._session.get(self._keys["control"], payload=action.encode(), timeout=timeout_s)
+        for reply in replies:
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes().decode()
+            raise ValueError(f"plant refused {action!r}: {reply.err.payload.to_bytes().decode()}")
+        raise TimeoutError(f"no plant answered {action!r} on {self._keys['control']} within {timeout_s} s")
