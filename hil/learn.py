@@ -46,7 +46,16 @@ def policy_name(policy: str) -> str:
     return policy.replace("-", "_")
 
 
-def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSettings(), progress=None) -> dict:
+def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSettings(), progress=None, *,
+                 eval_states=None, eval_steps: int = 0, eval_every: int = 1) -> dict:
+    """Learn θ for ``policy`` on ``task_name``'s generative model (CAFVI, Algorithm 1).
+
+    ``eval_states`` (m, dx), ``eval_steps`` and ``eval_every`` add the learning curve of
+    CAFVI Fig. 5b: every ``eval_every`` iterations the current greedy policy is rolled out
+    from ``eval_states`` for ``eval_steps`` steps on the model, and the mean accumulated
+    reward is stored in ``history[i]["accumulated_reward"]`` (None where not evaluated).
+    The roll-outs draw no random numbers, so θ is the same with or without them.
+    """
     from controller.cafvi import learn
     from plant.tasks import get_task
 
@@ -61,6 +70,7 @@ def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSet
         task.cmd_lo, task.cmd_hi, settings.gamma,
         states_per_iteration=settings.states_per_iteration, max_iterations=settings.max_iterations,
         tol=settings.tol, window=settings.window, rng=settings.seed, progress=progress,
+        eval_states=eval_states, eval_steps=eval_steps, eval_every=eval_every,
     )
     return {
         "task": task_name,
@@ -76,7 +86,8 @@ def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSet
         "settings": dict(settings.__dict__),
         "history": [
             {"iteration": r.iteration, "delta_theta": r.delta_theta, "elapsed_s": r.elapsed_s,
-             "states": r.states, "model_samples": r.model_samples, "theta": list(r.theta)}
+             "iteration_s": r.iteration_s, "states": r.states, "model_samples": r.model_samples,
+             "theta": list(r.theta), "accumulated_reward": r.accumulated_reward}
             for r in result.history
         ],
     }
@@ -86,13 +97,34 @@ def cache_dir() -> Path:
     return Path(os.environ.get("HIL_CACHE", Path.home() / ".cache" / "hil"))
 
 
+def code_version() -> str:
+    """A hash of the code learned parameters depend on: the learner, the policies, and the
+    task (reward, basis, samplers) and its generative model."""
+    from controller import cafvi, policies
+    from plant import models, tasks
+
+    blob = b"".join(Path(m.__file__).read_bytes() for m in (cafvi, policies, tasks, models))
+    return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def cache_path(task_name: str, policy: str, settings: LearnSettings = LearnSettings()) -> Path:
+    """Where :func:`cached_params` keeps the parameters for these arguments."""
+    key = hashlib.sha256(f"{task_name}|{policy}|{settings.key()}|{code_version()}".encode()).hexdigest()[:16]
+    return cache_dir() / f"{task_name}-{policy}-{key}.json"
+
+
+def store_params(path: Path, params: dict) -> None:
+    """Write ``params`` to ``path`` atomically (concurrent learners may race for one file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(params) + "\n")
+    os.replace(tmp, path)
+
+
 def cached_params(task_name: str, policy: str, settings: LearnSettings = LearnSettings(), progress: bool = False, announce=None) -> dict:
     """Parameters from the cache, learning them (once) when the cache has none."""
-    from controller import cafvi, policies
-
-    code = hashlib.sha256(Path(cafvi.__file__).read_bytes() + Path(policies.__file__).read_bytes()).hexdigest()[:12]
-    key = hashlib.sha256(f"{task_name}|{policy}|{settings.key()}|{code}".encode()).hexdigest()[:16]
-    path = cache_dir() / f"{task_name}-{policy}-{key}.json"
+    path = cache_path(task_name, policy, settings)
     if path.exists():
         if announce:
             announce(f"using cached {policy} parameters for {task_name}: {path}")
@@ -100,10 +132,7 @@ def cached_params(task_name: str, policy: str, settings: LearnSettings = LearnSe
     if announce:
         announce(f"learning {policy} parameters for {task_name} with CAFVI (cached afterwards in {path.parent})...")
     params = learn_params(task_name, policy, settings, progress=_bar(progress, settings.max_iterations))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(params) + "\n")
-    os.replace(tmp, path)
+    store_params(path, params)
     if announce:
         announce(f"learned in {params['learn_s']:.1f} s, {params['iterations']} iterations; {params['verdict']}")
     return params
