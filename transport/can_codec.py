@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 DBC_PATH = Path(__file__).with_name("hil.dbc")
 FRAME_BYTES = 8
 MAX_PARTIALS = 4  # messages being reassembled at once; older ones are given up as incomplete
+STALE_AFTER = 2  # a partial message is given up once this many others completed after it began
 
 
 def _crc8_table() -> tuple[int, ...]:
@@ -296,7 +297,9 @@ class Reassembler:
         self._other_ids = frozenset(other.ids)
         self._value_index = {fid: k for k, fid in enumerate(self.layout.value_ids)}
         self._last_counter: dict[int, int] = {}
-        self._partials: collections.OrderedDict[int, dict[int, int]] = collections.OrderedDict()
+        # seq fragment -> (messages completed when it began, frame ID -> word)
+        self._partials: collections.OrderedDict[int, tuple[int, dict[int, int]]] = collections.OrderedDict()
+        self._completed = 0
         self.rejected: collections.Counter[str] = collections.Counter()
         self.frames_ok = 0
         self.counter_jumps = 0
@@ -343,14 +346,15 @@ class Reassembler:
         self.frames_ok += 1
 
         frag = self.codec.seq_frag.get(word)
-        partial = self._partials.get(frag)
-        if partial is not None and frame_id in partial:
+        entry = self._partials.get(frag)
+        if entry is not None and frame_id in entry[1]:
             self._give_up(frag)  # a newer message with the same seq fragment: the old one never completed
-            partial = None
-        if partial is None:
-            partial = self._partials[frag] = {}
+            entry = None
+        if entry is None:
+            entry = self._partials[frag] = (self._completed, {})
             while len(self._partials) > MAX_PARTIALS:
                 self._give_up(next(iter(self._partials)))
+        partial = entry[1]
         partial[frame_id] = word
         lay = self.layout
         hdr = partial.get(lay.hdr_id)
@@ -369,6 +373,10 @@ class Reassembler:
         if len(partial) < 3 + n_value_frames or lay.tmono_id not in partial or lay.third_id not in partial:
             return None
         del self._partials[frag]
+        self._completed += 1
+        # one sender's frames arrive in order: a message begun before two later ones completed lost frames
+        for old in [f for f, (born, _) in self._partials.items() if self._completed - born >= STALE_AFTER]:
+            self._give_up(old)
         return self._build(partial, hdr, n, frag)
 
     def _build(self, partial: dict[int, int], hdr: int, n: int, frag: int):

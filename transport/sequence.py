@@ -7,7 +7,8 @@ arrival:
 * ``new``:        above every seq seen so far; seqs skipped on the way count as ``gaps``
                   and as ``missing`` until (if ever) they arrive;
 * ``late``:       below the highest but not seen before: delivered, counted as
-                  ``reordered`` (and no longer ``missing``);
+                  ``reordered`` (and no longer ``missing``; ``missing`` only counts seqs
+                  between the first and the highest seen);
 * ``duplicate``:  seen before: dropped, counted;
 * ``restart``:    more than ``window`` below the highest: the sender started over
                   (a new process), tracking restarts from it, counted.
@@ -25,6 +26,7 @@ class SeqTracker:
     """Classifies arriving sequence numbers; see the module docstring."""
 
     window: int = 4096
+    first: int | None = None
     highest: int | None = None
     gaps: int = 0
     missing: int = 0
@@ -39,7 +41,7 @@ class SeqTracker:
         """Classify ``seq``; the caller delivers it unless the answer is ``duplicate``."""
         top = self.highest
         if top is None:
-            self.highest = seq
+            self.first = self.highest = seq
             self._seen = {seq}
             return NEW
         if seq > top:
@@ -58,10 +60,11 @@ class SeqTracker:
         if seq > top - self.window:
             self._seen.add(seq)
             self.reordered += 1
-            self.missing = max(0, self.missing - 1)
+            if seq > self.first:  # it had been counted missing when a later seq overtook it
+                self.missing -= 1
             return LATE
         self.restarts += 1
-        self.highest = seq
+        self.first = self.highest = seq
         self._seen = {seq}
         return RESTART
 
