@@ -45,7 +45,7 @@ on PyBullet's friction model: it varies by about ±25 % with the heading relativ
 the world axes (its friction directions are fixed in the world).
 
 Physics rate: the knee and head springs are explicit torques, stable for
-``physics_hz`` >= :meth:`QuadrupedWorld.min_physics_hz` (about 120 Hz with the
+``physics_hz`` >= :meth:`QuadrupedWorld.min_physics_hz` (about 145 Hz with the
 defaults); the gait above holds at 240 Hz and 1 kHz.
 """
 
@@ -60,7 +60,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import gymnasium
 import numpy as np
+from gymnasium import spaces
 
 from plant.world import World, readonly
 
@@ -175,17 +177,17 @@ class HopfCPG:
                 f"HopfCPG.dt_s={dt_s!r}: too coarse for alpha={c.alpha} and ω up to "
                 f"{max(c.omega_stance, c.omega_swing):.3g} rad/s (need α·dt and ω·dt <= 0.5)"
             )
-        self._k = tuple(tuple(c.coupling * v for v in row) for row in TROT_COUPLING)
-        self._x = [1.0] * 4
-        self._y = [0.0] * 4
-        half = round(0.5 / (c.gait_hz * self.dt_s))
-        self._k, k = tuple((0.0,) * 4 for _ in range(4)), self._k  # uncoupled: find the half-stride point
-        for _ in range(half):
+        steps_per_stride = 1.0 / (c.gait_hz * self.dt_s)
+        # Half a stride of one uncoupled oscillator from (1, 0) gives fr and hl's start ...
+        self._k = ((0.0,) * 4,) * 4
+        self._x, self._y = [1.0] * 4, [0.0] * 4
+        for _ in range(round(steps_per_stride / 2)):
             self.step()
-        self._k = k
         self._x = [1.0, self._x[1], self._x[2], 1.0]
         self._y = [0.0, self._y[1], self._y[2], 0.0]
-        for _ in range(round(_SETTLE_CYCLES / (c.gait_hz * self.dt_s))):
+        # ... then the coupled CPG settles onto its steady trot.
+        self._k = tuple(tuple(c.coupling * v for v in row) for row in TROT_COUPLING)
+        for _ in range(round(_SETTLE_CYCLES * steps_per_stride)):
             self.step()
         self._start = (tuple(self._x), tuple(self._y))
 
@@ -346,10 +348,13 @@ def spring_dog_urdf(config: SpringDogConfig | None = None) -> str:
         sy = half_y if leg[1] == "l" else -half_y
         splay = -c.hip_splay_rad if front else c.hip_splay_rad  # rotation about +y: -a puts the foot forward
         foot = f"""
-    <collision><origin xyz="0 0 {-c.shank_length_m}"/><geometry><sphere radius="{c.foot_radius_m}"/></geometry></collision>
-    <visual><origin xyz="0 0 {-c.shank_length_m}"/><geometry><sphere radius="{c.foot_radius_m}"/></geometry></visual>
+    <collision><origin xyz="0 0 {-c.shank_length_m}"/>
+      <geometry><sphere radius="{c.foot_radius_m}"/></geometry></collision>
+    <visual><origin xyz="0 0 {-c.shank_length_m}"/>
+      <geometry><sphere radius="{c.foot_radius_m}"/></geometry></visual>
     <contact><lateral_friction value="{c.foot_friction}"/></contact>"""
-        parts.append(_link(f"thigh_{leg}", c.thigh_mass_kg, (LEG_WIDTH_M, LEG_WIDTH_M, c.thigh_length_m), -c.thigh_length_m / 2))
+        thigh = (LEG_WIDTH_M, LEG_WIDTH_M, c.thigh_length_m)
+        parts.append(_link(f"thigh_{leg}", c.thigh_mass_kg, thigh, -c.thigh_length_m / 2))
         parts.append(
             _link(
                 f"shank_{leg}", c.shank_mass_kg, (0.8 * LEG_WIDTH_M, 0.8 * LEG_WIDTH_M, c.shank_length_m),
@@ -408,7 +413,8 @@ class QuadrupedWorld(World):
     hips at state[0:4] (|θ| <= ``hip_limit_rad``) and the CPG at its steady-trot start;
     ``reset(seed=s)`` starts at the origin with hips at θ_CPG, perturbed by up to
     ``start_pos_noise_m`` per axis in position and ``start_yaw_noise_rad`` in heading
-    (uniform, drawn from ``s``; the heading is not part of x). Every reset rebuilds the
+    (uniform, drawn from ``s``; the heading is not part of x); ``reset()`` without a
+    seed draws a fresh random start, as the other worlds do. Every reset rebuilds the
     simulation, so equal starts and commands give bit-identical runs.
 
     Options: ``u_max_rad``, ``landmarks_m`` (default :data:`DEFAULT_LANDMARKS_M`, shown
@@ -484,6 +490,10 @@ class QuadrupedWorld(World):
         self._u = [0.0] * 4
         self._start_yaw = 0.0
         self.reset(seed=0)
+        log.debug(
+            "quadruped world: %g Hz physics, %d solver iterations, client %d",
+            self.physics_hz, self._solver_iterations, self._cid,
+        )
 
     @staticmethod
     def min_physics_hz(robot: SpringDogConfig | None = None) -> float:
@@ -601,7 +611,8 @@ class QuadrupedWorld(World):
                 body, hips, position, targetPositions=[u0 + t0, u1 + t1, u2 + t2, u3 + t3],
                 forces=forces, positionGains=kp, velocityGains=kd, physicsClientId=cid,
             )
-            tau = [k * (q0 - s[0]) - c * s[1] for s, k, c, q0 in zip(states(body, springs, physicsClientId=cid), ks, cs, q0s)]
+            joints = states(body, springs, physicsClientId=cid)
+            tau = [k * (q0 - s[0]) - c * s[1] for s, k, c, q0 in zip(joints, ks, cs, q0s)]
             motors(body, springs, torque, forces=tau, physicsClientId=cid)
             step(physicsClientId=cid)
 
@@ -648,9 +659,6 @@ class QuadrupedWorld(World):
 
 
 # ------------------------------------------------------------------ Gymnasium env
-
-import gymnasium  # noqa: E402  (after the world: the env is an optional layer on it)
-from gymnasium import spaces  # noqa: E402
 
 
 class SpringDogEnv(gymnasium.Env):
