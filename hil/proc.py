@@ -28,7 +28,7 @@ def _link_config(cfg: RunConfig, ports: dict, *, with_faults: bool):
     from transport.links import CanConfig, LinkConfig, ZenohConfig
 
     faults = parse_faults(cfg.faults, seed=cfg.seed) if (with_faults and cfg.faults) else FaultConfig()
-    can_port = ports.get("can_port") or cfg.can_port
+    can_port = ports.get("can_port") or cfg.can_port or CanConfig.port  # socketcand's usual 29536
     return LinkConfig(
         kind=cfg.link,
         rig=ports.get("rig", "default"),

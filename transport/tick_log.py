@@ -48,6 +48,17 @@ class TickLog:
         self._last_flush_ns = time.monotonic_ns()
         self._writer = ipc.new_stream(str(self.stream_path), self.schema.with_metadata({HEADER_KEY: json.dumps(self.header)}))
         self._closed = False
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Build and serialise one throw-away batch now, so the first real flush inside the
+        control loop does not pay pyarrow's one-time set-up (measured ~190 ms here)."""
+        defaults = {"int64": 0, "float64": 0.0, "bool": False, "string": ""}
+        names = {str(t): n for n, t in _TYPES.items()}
+        arrays = [pa.array([defaults[names[str(f.type)]]], type=f.type) for f in self.schema]
+        sink = pa.BufferOutputStream()
+        with ipc.new_stream(sink, self.schema) as writer:
+            writer.write_batch(pa.record_batch(arrays, schema=self.schema))
 
     def append(self, row: dict) -> None:
         for c in self._columns:

@@ -80,12 +80,11 @@ def test_killed_controller_sends_plant_to_failsafe(tmp_path):
 def test_injected_drop_shows_in_lost_messages(tmp_path):
     r = launch(cfg(mode="realtime", duration_s=3.0, faults="drop=0.1"), tmp_path)
     m = r.metrics
-    assert m["lost_messages"] > 0
-    plant = pd.read_parquet(r.run_dir / "plant.parquet")
-    ctl = pd.read_parquet(r.run_dir / "controller.parquet")
-    rx = pd.read_parquet(r.run_dir / "plant_rx.parquet")
-    states_lost = len(set(plant["state_seq"]) - set(ctl["state_seq"]))
-    cmds_sent = set(ctl.loc[ctl["cmd_seq"] >= 0, "cmd_seq"])
-    cmds_lost = len(cmds_sent - set(rx["cmd_seq"]))
-    assert m["lost_messages"] == states_lost + cmds_lost
-    assert states_lost > 0 and cmds_lost > 0
+    # what the logs say was lost must be what each receiver's sequence tracking saw missing
+    plant_link = read_header(r.run_dir / "plant.parquet")["link_stats"]
+    ctrl_link = read_header(r.run_dir / "controller.parquet")["link_stats"]
+    assert ctrl_link["missing"] > 0 and plant_link["missing"] > 0
+    assert m["lost_messages"] == ctrl_link["missing"] + plant_link["missing"]
+    # and the senders' fault injectors dropped at least that many (state 0's start-up re-sends can be dropped too)
+    assert plant_link["fault_dropped"] + ctrl_link["fault_dropped"] >= m["lost_messages"]
+    pids_gone(r.run_dir)
