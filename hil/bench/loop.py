@@ -4,7 +4,8 @@
    controller, so the loop and the link are measured, not the policy), each for
    ``--seconds`` of wall time; the highest rate whose deadline-miss rate stays
    <= ``--max-miss`` (default 0.1%) is reported, with state-to-command-applied
-   latency percentiles at each rate.
+   latency percentiles at each rate. Physics runs at >= 5 kHz so that the substep
+   at which a command takes effect adds at most 0.2 ms.
 2. The lockstep real-time factor of the cargo task: simulated seconds per wall
    second of one full lockstep run, end to end (process start to report).
 
@@ -33,7 +34,9 @@ def add_arguments(parser) -> None:
 
 
 def _physics_hz(rate: float) -> float:
-    n = max(1, round(1000.0 / rate))
+    """At least 5 kHz physics: a command takes effect at the next physics substep, so the
+    physics step bounds the latency's resolution (0.2 ms here)."""
+    n = max(1, -(-5000 // int(rate)))
     return rate * n
 
 
