@@ -82,6 +82,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed-trials", type=int, default=None,
                         help="model trials flown with each further learning seed's θ (default: --trials)")
     parser.add_argument("--states", type=int, default=LearnSettings.states_per_iteration, help="CAFVI states per iteration")
+    parser.add_argument("--window", type=int, default=LearnSettings.window,
+                        help="CAFVI moving-average window: stop when the mean of the last WINDOW iterates moves <= 0.1%%")
     parser.add_argument("--max-iterations", type=int, default=LearnSettings.max_iterations, help="CAFVI iteration cap")
     parser.add_argument("--eval-trials", type=int, default=10, help="start states of the learning curve (0: no curve)")
     parser.add_argument("--eval-steps", type=int, default=750, help="steps of each learning-curve roll-out (750 = 15 s)")
@@ -89,6 +91,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params-from", type=Path, default=None,
                         help="reuse θ learned by an earlier run of this experiment (its DIR/learning/*.json, same "
                              "learning settings) even if the code has changed since; the report names their code version")
+    parser.add_argument("--fresh", action="store_true",
+                        help="fly every trial again (default: reuse the trials already flown into DIR/trials with the same "
+                             "θ, start state, seed, horizon and faults, so a long run resumes)")
     parser.add_argument("--keep", type=int, default=3, help="trials per plant and policy whose trajectories are kept and plotted")
     parser.add_argument("--results-page", type=Path, default=None,
                         help="also write the results page (e.g. docs/results.md) from this and --rendezvous-dir")
@@ -159,12 +164,14 @@ def settings_from_args(args) -> dict:
         "grid_learn_seeds": T.parse_seeds("--grid-learn-seeds", args.grid_learn_seeds),
         "seed_trials": T.positive_int("--seed-trials", args.seed_trials if args.seed_trials is not None else args.trials),
         "states": args.states,
+        "window": T.positive_int("--window", args.window),
         "max_iterations": args.max_iterations,
         "eval_trials": args.eval_trials,
         "eval_steps": args.eval_steps,
         "eval_every": args.eval_every,
         "keep": args.keep,
         "params_from": args.params_from,
+        "fresh": args.fresh,
         "progress": not args.no_progress,
         "command": "hil experiment cargo " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["experiment", "cargo"] else None,
     }
@@ -228,7 +235,8 @@ def learn_all(settings: dict, say) -> dict[tuple[str, int], dict]:
         for seed in seeds_for(policy, settings):
             jobs.append(T.LearnJob(
                 task=TASK, policy=policy, seed=seed, states_per_iteration=settings["states"],
-                max_iterations=settings["max_iterations"], eval_trials=settings["eval_trials"],
+                max_iterations=settings["max_iterations"], window=settings["window"],
+                eval_trials=settings["eval_trials"],
                 eval_steps=settings["eval_steps"], eval_every=settings["eval_every"],
                 progress_file=str(learn_dir / f"{policy}-seed{seed}.progress"),
             ))
@@ -288,13 +296,21 @@ def fly(plant: str, settings: dict, params: dict, starts, say) -> list[dict]:
                 x0=tuple(float(v) for v in x0), seed=trial_seed(settings["seed"], i), horizon_s=settings["horizon_s"],
                 keep=i < settings["keep"], run_dir=run_dir,
                 faults={"realtime": settings["faults"], "lockstep": settings["lockstep_faults"]}.get(plant, ""),
-                params=_flight_params(p) if plant != "model" else None,
+                params=_flight_params(p) if plant != "model" else None, store=_store(settings),
             ))
     workers = settings["workers"] if plant != "realtime" else min(settings["workers"], settings["realtime_workers"])
     say(f"{plant}: {len(jobs)} trials ({len(settings['policies'])} policies x {len(starts)} start states) "
         f"on {settings['executor']} with {workers} worker(s)")
-    return T.run_jobs(T.run_trial, jobs, executor=settings["executor"], workers=workers,
-                      desc=f"{plant} trials", unit="trial", progress=settings["progress"])
+    rows, reused = T.run_trials(jobs, executor=settings["executor"], workers=workers,
+                                desc=f"{plant} trials", unit="trial", progress=settings["progress"])
+    if reused:
+        say(f"  {reused} of {len(jobs)} {plant} trials were already flown in {settings['out'] / 'trials'} and are reused"
+            " (--fresh flies them again)")
+    return rows
+
+
+def _store(settings: dict) -> str | None:
+    return None if settings.get("fresh") else str(settings["out"] / "trials")
 
 
 def _flight_params(p: dict) -> dict:
@@ -317,12 +333,13 @@ def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dic
             p = params[(policy, seed)]
             for i, x0 in enumerate(starts):
                 jobs.append(T.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
-                                    x0=tuple(float(v) for v in x0), seed=seed, horizon_s=settings["horizon_s"]))
+                                    x0=tuple(float(v) for v in x0), seed=seed, horizon_s=settings["horizon_s"],
+                                    store=None if _store(settings) is None else _store(settings) + "/seeds"))
     flown = []
     if jobs:
         say(f"learning-seed spread: {len(jobs)} model trials with the other seeds' θ")
-        flown = T.run_jobs(T.run_trial, jobs, executor=settings["executor"], workers=settings["workers"],
-                           desc="seed trials", unit="trial", progress=settings["progress"])
+        flown, _ = T.run_trials(jobs, executor=settings["executor"], workers=settings["workers"],
+                                desc="seed trials", unit="trial", progress=settings["progress"])
     out = []
     for policy in settings["policies"]:
         for k, seed in enumerate(seeds_for(policy, settings)):

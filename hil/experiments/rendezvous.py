@@ -59,10 +59,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--horizon", type=float, default=None, help="longest trajectory, s (default: the task's, 30 s)")
     parser.add_argument("--learn-seeds", default="0", help="Convex Sum learning seeds; the first one's θ is flown")
     parser.add_argument("--states", type=int, default=LearnSettings.states_per_iteration)
+    parser.add_argument("--window", type=int, default=LearnSettings.window,
+                        help="CAFVI moving-average window: stop when the mean of the last WINDOW iterates moves <= 0.1%%")
     parser.add_argument("--max-iterations", type=int, default=LearnSettings.max_iterations)
     parser.add_argument("--eval-trials", type=int, default=10, help="start states of the learning curve (0: none)")
     parser.add_argument("--eval-steps", type=int, default=750)
     parser.add_argument("--eval-every", type=int, default=20)
+    parser.add_argument("--fresh", action="store_true", help="fly every trajectory again (default: reuse DIR/trials)")
     parser.add_argument("--results-page", type=Path, default=None, help="also write the results page from this and --cargo-dir")
     parser.add_argument("--cargo-dir", type=Path, default=None, help="a `hil experiment cargo` output for the results page")
     parser.add_argument("--no-progress", action="store_true")
@@ -108,10 +111,12 @@ def settings_from_args(args) -> dict:
         "horizon_s": float(horizon),
         "learn_seeds": T.parse_seeds("--learn-seeds", args.learn_seeds),
         "states": T.positive_int("--states", args.states),
+        "window": T.positive_int("--window", args.window),
         "max_iterations": T.positive_int("--max-iterations", args.max_iterations),
         "eval_trials": args.eval_trials,
         "eval_steps": args.eval_steps,
         "eval_every": T.positive_int("--eval-every", args.eval_every),
+        "fresh": args.fresh,
         "progress": not args.no_progress,
         "command": "hil experiment rendezvous " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["experiment", "rendezvous"] else None,
     }
@@ -126,7 +131,8 @@ def run(settings: dict, say=lambda msg: None) -> dict:
     timings = {}
     t0 = time.perf_counter()
     jobs = [T.LearnJob(task=TASK, policy=LEARN_POLICY, seed=s, states_per_iteration=settings["states"],
-                       max_iterations=settings["max_iterations"], eval_trials=settings["eval_trials"],
+                       max_iterations=settings["max_iterations"], window=settings["window"],
+                eval_trials=settings["eval_trials"],
                        eval_steps=settings["eval_steps"], eval_every=settings["eval_every"],
                        progress_file=str(out / "learning" / f"{LEARN_POLICY}-seed{s}.progress"))
             for s in settings["learn_seeds"]]
@@ -153,13 +159,16 @@ def run(settings: dict, say=lambda msg: None) -> dict:
                     keep=True, run_dir=str(out / "runs" / plant / policy / f"trial-{i:03d}") if plant != "model" else None,
                     faults=settings["faults"] if plant == "realtime" else "",
                     params={k: v for k, v in params.items() if k != "history"} if plant != "model" else None,
+                    store=None if settings["fresh"] else str(out / "trials"),
                 ))
         # the slow policies first, so the fast ones fill in around them
         order = sorted(range(len(trial_jobs)), key=lambda k: trial_jobs[k].policy == "convex-sum")
         say(f"{plant}: {len(trial_jobs)} trajectories; discrete and HOOT take minutes each (13^5 and 3 x 11^5 inputs per decision)")
-        flown = T.run_jobs(T.run_trial, [trial_jobs[k] for k in order], executor=settings["executor"],
-                           workers=settings["workers"], desc=f"{plant} trajectories", unit="trajectory",
-                           progress=settings["progress"])
+        flown, reused = T.run_trials([trial_jobs[k] for k in order], executor=settings["executor"],
+                                     workers=settings["workers"], desc=f"{plant} trajectories", unit="trajectory",
+                                     progress=settings["progress"])
+        if reused:
+            say(f"  {reused} trajectories were already flown into {out / 'trials'} and are reused (--fresh flies them again)")
         back = [None] * len(flown)
         for k, r in zip(order, flown):
             back[k] = r

@@ -271,6 +271,7 @@ class LearnJob:
     states_per_iteration: int = 3000
     max_iterations: int = 1500
     gamma: float = 0.99
+    window: int = 20
     eval_trials: int = 10
     eval_steps: int = 750
     eval_every: int = 20
@@ -281,7 +282,7 @@ class LearnJob:
         from hil.learn import LearnSettings
 
         return LearnSettings(gamma=self.gamma, states_per_iteration=self.states_per_iteration,
-                             max_iterations=self.max_iterations, seed=self.seed)
+                             max_iterations=self.max_iterations, window=self.window, seed=self.seed)
 
     def curve_key(self) -> dict:
         return {"eval_trials": self.eval_trials, "eval_steps": self.eval_steps, "eval_every": self.eval_every,
@@ -413,6 +414,22 @@ class Trial:
     params: dict | None = field(default=None, compare=False)
     physics_hz: float = 1000.0
     realtime_sched: bool = True
+    store: str | None = field(default=None, compare=False)
+
+    def key(self) -> str:
+        """What determines the trial's outcome (not where it is written): a short hash."""
+        import hashlib
+
+        what = {"task": self.task, "plant": self.plant, "policy": self.policy, "theta": list(self.theta),
+                "x0": list(self.x0), "seed": self.seed, "horizon_s": self.horizon_s, "faults": self.faults,
+                "physics_hz": self.physics_hz, "keep": self.keep}
+        return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:12]
+
+    def store_path(self) -> Path | None:
+        """Where the finished trial's row is kept, under ``store`` (None: not kept)."""
+        if self.store is None:
+            return None
+        return Path(self.store) / self.plant / self.policy / f"trial-{self.trial:03d}-{self.key()}.json"
 
 
 def start_states(task_name: str, n: int, seed: int) -> np.ndarray:
@@ -435,12 +452,60 @@ def _policy(task_name: str, policy: str, theta: tuple[float, ...]):
 
 def run_trial(trial: Trial) -> dict:
     """Fly one :class:`Trial`; returns its row (Table III's quantities and run figures) and,
-    with ``keep``, the trajectory under ``"trajectory"`` (t_s, X, U, reward)."""
+    with ``keep``, the trajectory under ``"trajectory"`` (t_s, X, U, reward). With ``store``
+    set, the row is also written there (see :func:`run_trials`)."""
     if trial.plant == "model":
-        return model_trial(trial)
-    if trial.plant in ("lockstep", "realtime"):
-        return plant_trial(trial)
-    raise ValueError(f"plant={trial.plant!r}: expected one of {', '.join(PLANTS)}")
+        row = model_trial(trial)
+    elif trial.plant in ("lockstep", "realtime"):
+        row = plant_trial(trial)
+    else:
+        raise ValueError(f"plant={trial.plant!r}: expected one of {', '.join(PLANTS)}")
+    path = trial.store_path()
+    if path is not None:
+        from hil.learn import code_version
+
+        row["code_version"] = code_version()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(json.dumps(row, default=_plain))
+        os.replace(tmp, path)
+    return row
+
+
+def _plain(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"cannot store {type(o).__name__}")
+
+
+def load_stored(trial: Trial) -> dict | None:
+    """The stored row of ``trial`` (same :meth:`Trial.key`), or None."""
+    path = trial.store_path()
+    if path is None or not path.exists():
+        return None
+    row = json.loads(path.read_text())
+    for k, v in row.items():
+        if v is None and k in ("time_to_goal_s", "final_distance_m", "final_swing_deg", "max_swing_deg", "compute_s"):
+            row[k] = math.nan
+    tr = row.get("trajectory")
+    if tr is not None:
+        row["trajectory"] = {k: np.asarray(v, dtype=float) for k, v in tr.items()}
+    row["reused"] = True
+    return row
+
+
+def run_trials(jobs: Sequence[Trial], **kwargs) -> tuple[list[dict], int]:
+    """:func:`run_jobs` of :func:`run_trial` that skips the trials already stored (a long
+    experiment resumes where it stopped). Returns the rows in job order and how many
+    were reused."""
+    rows: list[dict | None] = [load_stored(j) for j in jobs]
+    todo = [i for i, r in enumerate(rows) if r is None]
+    fresh = run_jobs(run_trial, [jobs[i] for i in todo], **kwargs)
+    for i, r in zip(todo, fresh):
+        rows[i] = r
+    return rows, len(jobs) - len(todo)  # type: ignore[return-value]
 
 
 def model_trial(trial: Trial) -> dict:
@@ -537,10 +602,6 @@ def run_config(trial: Trial):
         stop_on_success=True,
         physics_hz=trial.physics_hz,
         realtime_sched=trial.realtime_sched,
-        # Work-around: hil.proc builds a CanConfig even for Zenoh-only runs, and
-        # transport.links rejects its default port 0. Any valid port does for a run that
-        # opens no CAN link (reported to the lead; drop this once hil.proc is fixed).
-        can_port=1,
     )
 
 

@@ -100,6 +100,20 @@ def test_outputs_plots_and_results_page_are_written_from_the_outputs(convex_run)
     assert (page.parent / "results" / "cargo_fig6_model.png").exists()
 
 
+def test_a_second_run_resumes_from_the_trials_already_flown(convex_run, monkeypatch, tmp_path_factory):
+    out, _ = convex_run
+    before = pd.read_csv(out / "table3.csv")
+    (out / "trajectories.parquet").unlink()
+    monkeypatch.setenv("HIL_CACHE", str(tmp_path_factory.getbasetemp() / "hil-cache"))
+    assert hil_main(["experiment", "cargo", "--out", str(out), "--trials", "3", "--plants", "model",
+                     "--policies", "convex-sum", "--learn-seeds", "0,1", "--keep", "1", "--no-progress", *SHORT]) == 0
+    trials = pd.read_csv(out / "trials.csv")
+    assert trials["reused"].eq(True).all() and len(trials) == 3
+    pd.testing.assert_frame_equal(pd.read_csv(out / "table3.csv"), before)
+    traj = pd.read_parquet(out / "trajectories.parquet")  # the kept trajectory came back from the store too
+    assert set(traj["trial"]) == {0} and len(traj) > 100
+
+
 def test_convex_sum_completes_from_a_fixed_start():
     params = T.learn_job(T.LearnJob(task="cargo", policy="convex-sum", seed=0, states_per_iteration=1000,
                                     max_iterations=150, eval_trials=0))
