@@ -68,7 +68,7 @@ def needs_vbus(cfg: RunConfig) -> bool:
 
 
 def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False, report: bool = True,
-           kill_controller_after_s: float | None = None, timeout_s: float | None = None) -> RunResult:
+           plots: bool = True, kill_controller_after_s: float | None = None, timeout_s: float | None = None) -> RunResult:
     """Run one two-process experiment into ``run_dir``.
 
     ``kill_controller_after_s`` SIGKILLs the controller that long after the plant starts
@@ -146,7 +146,7 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     if report and (run_dir / "plant.parquet").exists():
         from hil.report import build
 
-        metrics = build(run_dir)
+        metrics = build(run_dir, plots=plots)
     if stopped_by == "interrupt":
         raise KeyboardInterrupt
     return RunResult(run_dir, codes, stopped_by, controller_died, wall_s, metrics)
