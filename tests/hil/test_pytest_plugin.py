@@ -66,4 +66,4 @@ def test_keep_runs_keeps_the_folder(pytester):
     pytester.makepyfile(my_ctrl=USER_CONTROLLER, test_user=USER_TESTS)
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--hil-keep-runs", "-k", "holds", timeout=300)
     result.assert_outcomes(passed=1, deselected=1)
-    assert len(list(pytester.path.glob("**/hil-run*/plant.parquet"))) == 1
+    assert len(list(pytester.path.glob("**/hil-run[0-9]*/plant.parquet"))) == 1
