@@ -102,7 +102,7 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
             "controller": _spawn("controller", run_dir),
         }
         stack.callback(_stop_all, procs)
-        bar = _progress_bar(progress)
+        bar = _progress_bar(progress and sys.stderr.isatty())
         killed_at = None
         try:
             while True:
@@ -212,6 +212,8 @@ def _update_bar(bar, run_dir: Path) -> None:
     try:
         k, n = (int(v) for v in (run_dir / "progress").read_text().split())
     except (OSError, ValueError):
+        return
+    if bar.n == k and bar.total == n:
         return
     bar.total = n
     bar.n = k

@@ -87,7 +87,7 @@ def metrics(run, task: Any = None) -> dict:
     out: dict[str, Any] = {
         "run_dir": str(run.run_dir),
         "task": cfg.get("task"),
-        "policy": cfg.get("policy"),
+        "policy": cfg.get("controller") or cfg.get("policy"),
         "mode": cfg.get("mode"),
         "link": cfg.get("link"),
         "seed": cfg.get("seed"),
@@ -108,6 +108,7 @@ def metrics(run, task: Any = None) -> dict:
         "deadline_miss_rate": misses / len(ctrl) if len(ctrl) else math.nan,
         "latency_us": {"p50": lat.at[50.0, "latency_us"], "p99": lat.at[99.0, "latency_us"],
                        "max": lat.at[100.0, "latency_us"], "count": int(run.joined["latency_ns"].notna().sum())},
+        "sim_latency_us": _sim_latency_us(run.joined),
         "stage_latency_us": {s[:-3]: {"p50": lat.at[50.0, s], "p99": lat.at[99.0, s], "max": lat.at[100.0, s]} for s in stage_names[1:]},
         "jitter_us": _jitter_us(sent, run.period_s) if cfg.get("mode", "realtime") == "realtime" else None,
         "lost_messages": lost.total,
@@ -124,6 +125,19 @@ def metrics(run, task: Any = None) -> dict:
     }
     out.update(logs.task_metrics(run, task=task))
     return out
+
+
+def _sim_latency_us(joined) -> dict:
+    """State observed -> command in force, in *simulated* time (µs). In lockstep this is the
+    link latency the run simulated; in realtime it equals the wall-clock latency rounded up
+    to the physics substep at which the command took effect."""
+    import numpy as np
+
+    lat = (joined["t_applied_sim_s"].astype(float) - joined["t_sim_s"].astype(float)).to_numpy() * 1e6
+    lat = lat[np.isfinite(lat)]
+    if lat.size == 0:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan, "count": 0}
+    return {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()), "count": int(lat.size)}
 
 
 def _pct(series, q: float) -> float:
@@ -151,7 +165,9 @@ def summary_text(m: dict) -> str:
         f"{_fmt(m.get('rate_hz'), '.1f')} Hz (measured {_fmt(m.get('control_rate_hz'), '.1f')} Hz), "
         f"stopped by {m.get('stopped_by') or 'unknown (no run.json)'}",
         f"deadline misses {m['deadline_misses']} / {m['controller_ticks']} ({_fmt(_times(m['deadline_miss_rate'], 100), '.2f')}%); "
-        f"latency p50 {_fmt(lat['p50'], '.0f')} µs, p99 {_fmt(lat['p99'], '.0f')} µs, max {_fmt(lat['max'], '.0f')} µs",
+        f"latency (wall clock) p50 {_fmt(lat['p50'], '.0f')} µs, p99 {_fmt(lat['p99'], '.0f')} µs, max {_fmt(lat['max'], '.0f')} µs"
+        + (f"; in simulated time p50 {_fmt(m['sim_latency_us']['p50'], '.0f')} µs, max {_fmt(m['sim_latency_us']['max'], '.0f')} µs"
+           if m.get("mode") == "lockstep" and m.get("sim_latency_us") else ""),
         f"lost messages {m['lost_messages']} (states {m['lost']['states_lost']}, commands {m['lost']['commands_lost']}); "
         f"failsafe ticks {m['failsafe_ticks']}; dropouts {m['dropouts']['count']} (max {_fmt(m['dropouts']['max_s'], '.3f')} s)",
     ]

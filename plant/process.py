@@ -20,8 +20,11 @@ answers it, then integrates period k. Link faults are then applied here in
 if dropped or corrupted. A given seed gives the same run every time.
 
 **Zero-order hold and failsafe.** The newest command in force is held. When the
-command in force is older than ``failsafe_silence_ticks`` control periods (or none has
-arrived), the world's failsafe input is applied instead and the tick is flagged. The
+command in force is older than ``failsafe_silence_ticks`` control periods, the world's
+failsafe input is applied instead and the tick is flagged ``failsafe``. Before the
+first command takes effect (lockstep with a simulated link latency) the failsafe input
+is held too, but that is start-up, not a failsafe: it is counted in the summary as
+``startup_hold_substeps`` and the ``u_*`` columns show the input. The
 plant keeps running when the controller dies; in lockstep it then waits only
 ``lost_wait_s`` per tick once one wait has timed out.
 """
@@ -169,7 +172,7 @@ class _PlantLoop:
         self.newest_state_seq_applied = -1
         self.lost_controller = False
         self.answered_seq = -1
-        self.counts = {"ticks": 0, "failsafe_ticks": 0, "clipped_ticks": 0, "handshake_resends": 0, "lockstep_timeouts": 0, "commands_rx": 0, "withheld_rx": 0, "channel_dropped": 0, "channel_corrupted": 0}
+        self.counts = {"ticks": 0, "failsafe_ticks": 0, "clipped_ticks": 0, "handshake_resends": 0, "lockstep_timeouts": 0, "commands_rx": 0, "withheld_rx": 0, "channel_dropped": 0, "channel_corrupted": 0, "startup_hold_substeps": 0}
 
     # -- receiving -----------------------------------------------------------------
     def _receive(self, timeout_s: float, t_sim_now: float) -> list[_Rx]:
@@ -251,7 +254,10 @@ class _PlantLoop:
             # hold until the next change, the failsafe boundary or the period's end
             j_end = changes[0][0] if changes else self.n_sub
             t_j = t0_sim + j * self.dt_phys
-            if self.in_force is None or t_j - self.in_force.t_applied_sim_s >= silence_limit_s - 1e-12:
+            if self.in_force is None:  # no command yet (lockstep with link latency): hold the failsafe input
+                u = self.failsafe_u
+                self.counts["startup_hold_substeps"] += j_end - j
+            elif t_j - self.in_force.t_applied_sim_s >= silence_limit_s - 1e-12:
                 u = self.failsafe_u
                 failsafe = True
             else:

@@ -97,7 +97,7 @@ def test_cli_prints_a_summary(tmp_path, capsys):
     run_dir = rf.make_run(tmp_path / "run", ticks=50, **EXACT)
     assert cli.main(["report", str(run_dir), "--no-plots"]) == 0
     out = capsys.readouterr().out
-    assert "50 ticks at 50.0 Hz" in out and "deadline misses 0 / 50" in out and "latency p50 700 µs" in out
+    assert "50 ticks at 50.0 Hz" in out and "deadline misses 0 / 50" in out and "latency (wall clock) p50 700 µs" in out
     assert f"report: {run_dir / 'report.md'}" in out
     assert cli.main(["report", str(run_dir), "--no-plots", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["ticks"] == 50
