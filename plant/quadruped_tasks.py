@@ -1,0 +1,177 @@
+"""Navigation tasks on the quadruped: the LMDP paper's three primitives and their composite.
+
+Sec. IV-A of the LMDP paper: three landmarks stand in front of the robot; primitive task i
+is "walk to landmark i", characterised only by its terminal cost g_i (the state cost q and
+the horizon are shared, which is what makes the desirabilities superpose, eq. 8, 14-15);
+the composite task "go between landmarks 1 and 2" has exp(-g') = Σ w_i exp(-g_i) with
+w = (0.86, 0.86, 0) (eq. 14).
+
+Choices made here (the paper gives none of these numbers):
+
+* **Terminal cost** g_i(p) = ‖p - l_i‖² / (2 w²) with width w = 0.24 m, so exp(-g_i) is a
+  bump of height 1 on landmark i. The width is what makes the paper's weights meaningful:
+  with w = 0.24 m and the landmarks 0.5 m apart, 0.86·(exp(-g_1) + exp(-g_2)) = 1.000 at
+  the midpoint, i.e. the composite's terminal cost is 0 at its target, like each
+  primitive's at its landmark (:func:`composite_peak`).
+* **Episodes end at the landmark row** (first exit): when p_x reaches the landmarks' x
+  (the robot cannot stop: the CPG always walks), or at a time limit (then the terminal
+  cost is evaluated where the robot is). A first-exit episode
+  makes the time-invariant desirability of ``controller.lmdp`` exact (no c_i(t)).
+* **State cost** q = 0.1 per second (the paper's 0.95 is :data:`PAPER_Q_PER_S`), applied as
+  exp(-q h) per LMDP step of h seconds (eq. 11). Our robot walks about 0.14 m/s, so an
+  episode lasts about 11 s and q = 0.95/s would scale z near the start by exp(-10), below
+  the error of the linear approximator: measured on 60 passive episodes, z <= 0 (ln z
+  undefined, the policy falls back to its base) at 36 % of the visited states with
+  q = 0.95/s against 0.4-4.5 % with q = 0.1/s. Since the CPG sets the walking speed, the
+  time to the landmark row hardly depends on the policy and q has little to select;
+  0.1/s still discounts the walk by about exp(-1.1).
+* **Distance to the target** (the learning curves' y axis): to landmark i for primitive i,
+  to the weighted mean of the landmarks, Σ w_i l_i / Σ w_i, for a composite (the point
+  halfway between landmarks 1 and 2).
+
+Numpy only (no physics): the same task serves the learner, the plots and the tests.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant.quadruped import DEFAULT_LANDMARKS_M
+
+__all__ = [
+    "TERMINAL_WIDTH_M",
+    "Q_PER_S",
+    "PAPER_Q_PER_S",
+    "COMPOSITE_WEIGHTS",
+    "NavigationTask",
+    "primitive_terminal_costs",
+    "primitive_tasks",
+    "composite_task",
+    "composite_peak",
+]
+
+TERMINAL_WIDTH_M = 0.24
+Q_PER_S = 0.1
+PAPER_Q_PER_S = 0.95
+COMPOSITE_WEIGHTS = (0.86, 0.86, 0.0)
+
+
+def _landmarks(landmarks_m) -> np.ndarray:
+    L = np.asarray(landmarks_m, dtype=float)
+    if L.ndim != 2 or L.shape[1] != 2 or L.shape[0] < 1 or not np.all(np.isfinite(L)):
+        raise ValueError(f"landmarks_m={landmarks_m!r}: expected a sequence of finite (x, y) pairs in m")
+    return L
+
+
+def _positions(P) -> tuple[np.ndarray, bool]:
+    arr = np.asarray(P, dtype=float)
+    single = arr.ndim == 1
+    arr2 = arr[None, :] if single else arr
+    if arr2.ndim != 2 or arr2.shape[1] < 2:
+        raise ValueError(f"P: expected positions (n, 2) (or states whose first two entries are p_x, p_y), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr2[:, :2])):
+        raise ValueError("P: expected finite positions")
+    return arr2[:, :2], single
+
+
+def primitive_terminal_costs(P, landmarks_m=DEFAULT_LANDMARKS_M, width_m: float = TERMINAL_WIDTH_M) -> np.ndarray:
+    """g_i(p) = ‖p - l_i‖² / (2 width²) for every landmark: (n, N), or (N,) for one position.
+
+    ``P``: positions (n, 2), or states (n, ≥2) whose first two entries are p."""
+    L = _landmarks(landmarks_m)
+    width = float(width_m)
+    if not (math.isfinite(width) and width > 0):
+        raise ValueError(f"width_m={width_m!r}: expected a positive width in m")
+    P2, single = _positions(P)
+    G = np.sum((P2[:, None, :] - L[None]) ** 2, axis=2) / (2 * width**2)
+    return G[0] if single else G
+
+
+@dataclass(frozen=True, eq=False)
+class NavigationTask:
+    """One task: walk from the start to ``target_m``, scored by the terminal cost
+    g(p) = -ln Σ_i w_i exp(-g_i(p)) (eq. 14; a primitive has one-hot ``weights``).
+
+    ``goal_line_x_m``: the episode ends at the first state with p_x >= it (first exit).
+    ``q_per_s``: the state cost rate q (per LMDP step: q·h).
+    """
+
+    name: str
+    weights: tuple[float, ...]
+    landmarks_m: tuple[tuple[float, float], ...] = DEFAULT_LANDMARKS_M
+    width_m: float = TERMINAL_WIDTH_M
+    q_per_s: float = Q_PER_S
+
+    def __post_init__(self) -> None:
+        L = _landmarks(self.landmarks_m)
+        w = np.asarray(self.weights, dtype=float)
+        if w.shape != (L.shape[0],) or not np.all(np.isfinite(w)) or np.any(w < 0) or not np.sum(w) > 0:
+            raise ValueError(
+                f"weights={self.weights!r}: expected {L.shape[0]} finite weights >= 0 (one per landmark), not all zero"
+            )
+        if not (math.isfinite(self.width_m) and self.width_m > 0):
+            raise ValueError(f"width_m={self.width_m!r}: expected a positive width in m")
+        if not (math.isfinite(self.q_per_s) and self.q_per_s >= 0):
+            raise ValueError(f"q_per_s={self.q_per_s!r}: expected a state cost rate >= 0 per second")
+        object.__setattr__(self, "weights", tuple(float(v) for v in w))
+        object.__setattr__(self, "landmarks_m", tuple((float(x), float(y)) for x, y in L))
+
+    @property
+    def goal_line_x_m(self) -> float:
+        """The x of the landmark row (the nearest landmark's x if they are not in a row)."""
+        return float(min(x for x, _ in self.landmarks_m))
+
+    @property
+    def target_m(self) -> np.ndarray:
+        """Σ w_i l_i / Σ w_i: the landmark of a primitive, the weighted midpoint of a composite."""
+        w = np.asarray(self.weights)
+        return (w @ np.asarray(self.landmarks_m)) / w.sum()
+
+    def terminal_cost(self, P) -> np.ndarray:
+        """g(p) = -ln Σ w_i exp(-g_i(p)) (eq. 14), evaluated stably: (n,), or a float for one p."""
+        G = np.atleast_2d(primitive_terminal_costs(P, self.landmarks_m, self.width_m))
+        w = np.asarray(self.weights)
+        active = w > 0
+        a = -G[:, active] + np.log(w[active])
+        m = a.max(axis=1)
+        g = -(m + np.log(np.exp(a - m[:, None]).sum(axis=1)))
+        return float(g[0]) if np.ndim(P) == 1 else g
+
+    def distance_m(self, P) -> np.ndarray:
+        """‖p - target‖: (n,), or a float for one position."""
+        P2, single = _positions(P)
+        d = np.linalg.norm(P2 - self.target_m, axis=1)
+        return float(d[0]) if single else d
+
+    def reached(self, p) -> bool:
+        """True once p_x >= the landmark row (the first-exit terminal set)."""
+        return bool(float(np.asarray(p, dtype=float)[0]) >= self.goal_line_x_m)
+
+    def q_step(self, dt_s: float) -> float:
+        """The per-step cost q·dt of eq. (11), the log of the discount exp(-q·dt)."""
+        return self.q_per_s * float(dt_s)
+
+
+def primitive_tasks(landmarks_m=DEFAULT_LANDMARKS_M, width_m: float = TERMINAL_WIDTH_M, q_per_s: float = Q_PER_S) -> tuple[NavigationTask, ...]:
+    """Primitive task i = reach landmark i (one-hot weights), i = 1..N."""
+    L = _landmarks(landmarks_m)
+    n = L.shape[0]
+    return tuple(
+        NavigationTask(f"landmark {i + 1}", tuple(1.0 if j == i else 0.0 for j in range(n)), tuple(map(tuple, L)), width_m, q_per_s)
+        for i in range(n)
+    )
+
+
+def composite_task(weights=COMPOSITE_WEIGHTS, landmarks_m=DEFAULT_LANDMARKS_M, width_m: float = TERMINAL_WIDTH_M,
+                   q_per_s: float = Q_PER_S) -> NavigationTask:
+    """The composite task of eq. (14), by default w = (0.86, 0.86, 0): between landmarks 1 and 2."""
+    L = _landmarks(landmarks_m)
+    return NavigationTask("composite", tuple(weights), tuple(map(tuple, L)), width_m, q_per_s)
+
+
+def composite_peak(task: NavigationTask) -> float:
+    """exp(-g') at the composite's target: 1.000 for the defaults (g' = 0 there)."""
+    return float(math.exp(-task.terminal_cost(task.target_m)))
