@@ -3,8 +3,10 @@
 The DBC is the contract: it is read once with cantools and the frame IDs and signal
 positions, lengths, signedness and scales used here all come from it (a test checks
 that every frame this module builds decodes identically with cantools). Encoding
-and decoding then use plain integer bit operations, about 5x faster than going
-through cantools' message objects, which matters at several frames per message.
+and decoding then use plain integer bit operations: measured here, encoding and
+decoding a cargo State's 8 frames (CRCs, counters and reassembly included) took
+about half the time cantools' default ``encode``/``decode`` take for the same frames
+without any of that, and about as long as cantools with ``strict=False``.
 
 Every frame is 8 bytes::
 

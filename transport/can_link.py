@@ -18,7 +18,6 @@ import logging
 import time
 
 from transport.can_codec import Reassembler, default_codec
-from transport.faults import Transmission
 from transport.links import LinkBase, LinkConfig
 
 log = logging.getLogger(__name__)
@@ -54,15 +53,15 @@ class CanLink(LinkBase):
     def _prepare(self, msg) -> list[tuple[int, int]]:
         return self._codec.payloads(msg)
 
-    def _transmit(self, tx: Transmission) -> None:
+    def _transmit(self, payloads: list[tuple[int, int]], corrupt: int | None) -> None:
         frames = []
-        for frame_id, word in tx.item:
+        for frame_id, word in payloads:
             counter = (self._counters.get(frame_id, -1) + 1) & 0xF
             self._counters[frame_id] = counter
             frames.append((frame_id, self._codec.seal(frame_id, word, counter)))
-        if tx.corrupt is not None:
-            k = tx.corrupt % len(frames)
-            bit = (tx.corrupt // len(frames)) % 64
+        if corrupt is not None:
+            k = corrupt % len(frames)
+            bit = (corrupt // len(frames)) % 64
             frame_id, data = frames[k]
             flipped = bytearray(data)
             flipped[bit // 8] ^= 1 << (bit % 8)

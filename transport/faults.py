@@ -175,25 +175,24 @@ def format_faults(cfg: FaultConfig) -> str:
 class Transmission:
     """One thing to put on the wire.
 
-    item:       the message.
+    item:       the (prepared) message.
     corrupt:    None, or a random 32-bit value the link uses to pick the bit to flip.
-    duplicate:  True for the injected copy of a duplicated message.
     """
 
     item: object
     corrupt: int | None = None
-    duplicate: bool = False
 
 
 class FaultInjector:
-    """Applies a FaultConfig to a stream of messages and hands them to ``transmit``.
+    """Applies a FaultConfig to a stream of messages and hands them to ``transmit(item, corrupt)``
+    (``corrupt``: None, or a random 32-bit value choosing the bit to flip).
 
     Without latency, jitter or reorder, ``transmit`` runs in the caller's thread inside
     :meth:`submit`; otherwise a delay thread runs it at each message's due time, so
     ``submit`` never blocks either way (beyond the transmit call itself).
     """
 
-    def __init__(self, cfg: FaultConfig, transmit: Callable[[Transmission], None], *, stream: str) -> None:
+    def __init__(self, cfg: FaultConfig, transmit: Callable[[object, int | None], None], *, stream: str) -> None:
         self.cfg = cfg
         self._transmit = transmit
         self._rng = random.Random(f"{cfg.seed}/{stream}")
@@ -221,9 +220,9 @@ class FaultInjector:
         if u_corrupt < cfg.corrupt:
             corrupt = bits
             self.counts["fault_corrupted"] += 1
-        txs = [Transmission(item, corrupt, False)]
+        txs = [Transmission(item, corrupt)]
         if u_dup < cfg.duplicate:
-            txs.append(Transmission(item, None, True))
+            txs.append(Transmission(item, None))  # a clean copy
             self.counts["fault_duplicated"] += 1
         if self._thread is None:
             for tx in txs:
@@ -256,7 +255,7 @@ class FaultInjector:
 
     def _send(self, tx: Transmission) -> None:
         try:
-            self._transmit(tx)
+            self._transmit(tx.item, tx.corrupt)
         except Exception as exc:  # the link is closing or its socket failed: count, keep going
             self.counts["transmit_errors"] += 1
             log.warning("transmit failed: %s", exc)

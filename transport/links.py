@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from transport.faults import FaultConfig, FaultInjector, Transmission
+from transport.faults import FaultConfig, FaultInjector
 from transport.messages import Command, MessageError, State
 from transport.sequence import DUPLICATE, SeqTracker
 
@@ -161,7 +161,8 @@ class LinkBase:
     """Shared machinery: type checks, faults on send, decoding and seq tracking on receive.
 
     A subclass provides ``_prepare(msg)`` (encode in the caller's thread; may raise
-    MessageError), ``_transmit(tx)`` (put one Transmission on the wire) and
+    MessageError), ``_transmit(item, corrupt)`` (put one prepared message on the wire,
+    flipping the bit ``corrupt`` selects unless it is None) and
     ``_recv_one(deadline_s)`` (the next decoded message before the monotonic deadline,
     None on timeout; rejected input is counted in ``self.rejected``).
     """
@@ -178,6 +179,7 @@ class LinkBase:
         self.tracker = SeqTracker()
         self.counts = {"sent": 0, "transmitted": 0, "received": 0}
         self._injector = FaultInjector(cfg.faults, self._transmit_counted, stream=f"{role}/{self.kind}") if tx else None
+        self._faulty = cfg.faults.active
 
     # -- sending -----------------------------------------------------------------------
     def send(self, msg: State | Command) -> None:
@@ -190,10 +192,14 @@ class LinkBase:
             raise MessageError(f"msg={type(msg).__name__}: the {self.role} sends {self.send_type.__name__} messages")
         prepared = self._prepare(msg)
         self.counts["sent"] += 1
-        self._injector.submit(prepared)
+        if self._faulty:
+            self._injector.submit(prepared)
+        else:  # the common case, kept short: straight onto the wire
+            self._transmit(prepared, None)
+            self.counts["transmitted"] += 1
 
-    def _transmit_counted(self, tx: Transmission) -> None:
-        self._transmit(tx)
+    def _transmit_counted(self, item, corrupt: int | None) -> None:
+        self._transmit(item, corrupt)
         self.counts["transmitted"] += 1
 
     # -- receiving ---------------------------------------------------------------------
@@ -249,7 +255,7 @@ class LinkBase:
     def _prepare(self, msg):  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _transmit(self, tx: Transmission) -> None:  # pragma: no cover - abstract
+    def _transmit(self, item, corrupt: int | None) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def _recv_one(self, deadline: float | None):  # pragma: no cover - abstract

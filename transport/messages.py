@@ -36,20 +36,22 @@ class DecodeError(MessageError):
 
 
 def _check_uint(name: str, value: object, hi: int) -> None:
+    if type(value) is int and 0 <= value <= hi:  # the common case, checked first: messages are built per tick
+        return
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= hi:
         raise MessageError(f"{name}={value!r}: expected an integer in [0, {hi}]")
 
 
 def _check_vector(name: str, values: object) -> tuple[float, ...]:
     try:
-        vec = tuple(float(v) for v in values)  # type: ignore[union-attr]
+        vec = tuple(map(float, values))  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
         raise MessageError(f"{name}={values!r}: expected a sequence of floats ({exc})") from None
     if len(vec) > MAX_VECTOR:
         raise MessageError(f"{name} has {len(vec)} entries: expected at most {MAX_VECTOR}")
-    bad = [i for i, v in enumerate(vec) if not math.isfinite(v)]
-    if bad:
-        raise MessageError(f"{name}[{bad[0]}]={vec[bad[0]]!r}: expected a finite float")
+    if not all(map(math.isfinite, vec)):
+        bad = next(i for i, v in enumerate(vec) if not math.isfinite(v))
+        raise MessageError(f"{name}[{bad}]={vec[bad]!r}: expected a finite float")
     return vec
 
 
@@ -102,3 +104,30 @@ class Command:
 
 
 Message = State | Command
+
+_set = object.__setattr__
+
+
+def trusted_state(seq: int, t_mono_ns: int, t_sim_ns: int, x: tuple[float, ...], failsafe: bool) -> State:
+    """A State from fields a decoder has already validated (skips ``__post_init__``).
+
+    For codecs only: every field must already hold what ``State`` would accept (``x`` a
+    tuple of finite floats). Saves about half the cost of decoding a message.
+    """
+    msg = object.__new__(State)
+    _set(msg, "seq", seq)
+    _set(msg, "t_mono_ns", t_mono_ns)
+    _set(msg, "t_sim_ns", t_sim_ns)
+    _set(msg, "x", x)
+    _set(msg, "failsafe", failsafe)
+    return msg
+
+
+def trusted_command(seq: int, t_mono_ns: int, state_seq: int, u: tuple[float, ...]) -> Command:
+    """A Command from fields a decoder has already validated (see :func:`trusted_state`)."""
+    msg = object.__new__(Command)
+    _set(msg, "seq", seq)
+    _set(msg, "t_mono_ns", t_mono_ns)
+    _set(msg, "state_seq", state_seq)
+    _set(msg, "u", u)
+    return msg

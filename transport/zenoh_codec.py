@@ -14,16 +14,20 @@ Layout (``struct`` notation, little-endian, no padding)::
     24+8n   4     crc32          I   zlib.crc32 of bytes [0, 24 + 8n)
 
 A cargo State (10 values) is 108 bytes. :func:`decode` checks, in order, the
-length, version, CRC, kind and flags, then builds the message (which validates its
-fields); anything wrong raises :class:`DecodeError` with a ``reason`` key.
+length, version, CRC, kind, flags, expected type and the field ranges the layout
+does not already guarantee, then builds the message without validating it a second
+time; anything wrong raises :class:`DecodeError` with a ``reason`` key.
 """
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 
-from transport.messages import MAX_VECTOR, Command, DecodeError, MessageError, State
+from transport.messages import MAX_VECTOR, UINT32_MAX, Command, DecodeError, State, trusted_command, trusted_state
+
+T_MAX = 2**63 - 1
 
 VERSION = 1
 KIND_STATE = 1
@@ -77,21 +81,29 @@ def decode(payload: bytes, expect: type | None = None) -> State | Command:
     if zlib.crc32(memoryview(payload)[: want - CRC_BYTES]) != crc:
         raise DecodeError("bad_crc", "CRC-32 mismatch: the payload was corrupted")
     values = _VALUES[n].unpack_from(payload, HEADER_BYTES)
-    try:
-        if kind == KIND_STATE:
-            if flags & ~1:
-                raise DecodeError("bad_flags", f"flags 0x{flags:02X}: only bit 0 (failsafe) is defined")
-            msg: State | Command = State(seq=seq, t_mono_ns=t_mono_ns, t_sim_ns=third, x=values, failsafe=bool(flags & 1))
-        elif kind == KIND_COMMAND:
-            if flags:
-                raise DecodeError("bad_flags", f"flags 0x{flags:02X}: a Command defines none")
-            msg = Command(seq=seq, t_mono_ns=t_mono_ns, state_seq=third, u=values)
-        else:
-            raise DecodeError("bad_kind", f"message kind {kind}: expected 1 (State) or 2 (Command)")
-    except DecodeError:
-        raise
-    except MessageError as exc:
-        raise DecodeError("bad_field", str(exc)) from None
-    if expect is not None and type(msg) is not expect:
-        raise DecodeError("wrong_type", f"got a {_KIND_NAMES[kind]}, this end receives {expect.__name__}")
-    return msg
+    if kind == KIND_STATE:
+        if flags & ~1:
+            raise DecodeError("bad_flags", f"flags 0x{flags:02X}: only bit 0 (failsafe) is defined")
+        if expect is not None and expect is not State:
+            raise DecodeError("wrong_type", f"got a State, this end receives {expect.__name__}")
+        _check_fields(t_mono_ns, third, T_MAX, "t_sim_ns", values)
+        return trusted_state(seq, t_mono_ns, third, values, bool(flags & 1))
+    if kind == KIND_COMMAND:
+        if flags:
+            raise DecodeError("bad_flags", f"flags 0x{flags:02X}: a Command defines none")
+        if expect is not None and expect is not Command:
+            raise DecodeError("wrong_type", f"got a Command, this end receives {expect.__name__}")
+        _check_fields(t_mono_ns, third, UINT32_MAX, "state_seq", values)
+        return trusted_command(seq, t_mono_ns, third, values)
+    raise DecodeError("bad_kind", f"message kind {kind}: expected 1 (State) or 2 (Command)")
+
+
+def _check_fields(t_mono_ns: int, third: int, third_max: int, third_name: str, values: tuple[float, ...]) -> None:
+    """What the struct layout does not already guarantee (seq is a uint32 by construction)."""
+    if t_mono_ns > T_MAX:
+        raise DecodeError("bad_field", f"t_mono_ns={t_mono_ns}: expected an integer in [0, {T_MAX}]")
+    if third > third_max:
+        raise DecodeError("bad_field", f"{third_name}={third}: expected an integer in [0, {third_max}]")
+    if not all(map(math.isfinite, values)):
+        bad = next(i for i, v in enumerate(values) if not math.isfinite(v))
+        raise DecodeError("bad_field", f"value [{bad}]={values[bad]!r}: expected a finite float")

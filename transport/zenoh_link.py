@@ -30,7 +30,6 @@ import time
 from pathlib import Path
 
 from transport import zenoh_codec
-from transport.faults import Transmission
 from transport.links import LinkBase, LinkConfig, ZenohConfig
 from transport.messages import DecodeError
 
@@ -167,31 +166,31 @@ class ZenohLink(LinkBase):
     def _prepare(self, msg) -> bytes:
         return zenoh_codec.encode(msg)
 
-    def _transmit(self, tx: Transmission) -> None:
-        payload = tx.item
-        if tx.corrupt is not None:
+    def _transmit(self, payload: bytes, corrupt: int | None) -> None:
+        if corrupt is not None:
             corrupted = bytearray(payload)
-            bit = tx.corrupt % (8 * len(corrupted))
+            bit = corrupt % (8 * len(corrupted))
             corrupted[bit // 8] ^= 1 << (bit % 8)
             payload = bytes(corrupted)
         self._pub.put(payload)
         self.counts["bytes_transmitted"] += len(payload)
 
     def _recv_one(self, deadline: float | None):
-        sub = self._sub
+        sub, waker = self._sub, self._waker
         while True:
-            sample = sub.try_recv()
-            if sample is None:
-                if deadline is not None and time.monotonic() >= deadline:
+            if deadline is not None and time.monotonic() >= deadline:
+                sample = sub.try_recv()  # timeout 0, or the deadline passed: only what is queued
+                if sample is None:
                     return None
+            else:
                 if deadline is not None:
-                    self._waker.arm(deadline)
+                    waker.arm(deadline)
                 try:
-                    sample = sub.recv()
+                    sample = sub.recv()  # returns at once when a sample is queued
                 except Exception as exc:  # the session was closed under us
                     raise ConnectionError(f"zenoh subscriber failed: {exc}") from None
                 finally:
-                    self._waker.disarm()
+                    waker.disarm()
             payload = sample.payload.to_bytes()
             if not payload and self._waker.is_wake(sample):
                 if deadline is not None and time.monotonic() >= deadline:

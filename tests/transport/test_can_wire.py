@@ -13,6 +13,7 @@ from transport.can_wire import (
     count_stuff_bits,
     crc15,
     frame_bits,
+    frame_bits_reference,
     unstuffed_bits,
 )
 
@@ -124,3 +125,11 @@ def test_lowest_arbitration_field_wins():
     assert arbitration_key(0x100, False) < arbitration_key(0x100 << 18, True)
     # but the base ID is compared first
     assert arbitration_key(0x0FF << 18 | 0x3FFFF, True) < arbitration_key(0x100, False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.booleans(), st.integers(0, 0x1FFFFFFF), st.one_of(st.binary(max_size=8),
+       st.lists(st.sampled_from([0x00, 0xFF, 0x55, 0xF0, 0x0F]), max_size=8).map(bytes)))
+def test_fast_frame_bits_equals_the_reference(extended, can_id, data):
+    can_id = can_id if extended else can_id & 0x7FF
+    assert frame_bits(can_id, data, extended) == frame_bits_reference(can_id, data, extended)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from transport.faults import FaultConfig, FaultInjector, format_faults, parse_faults
+from transport.faults import FaultConfig, FaultInjector, Transmission, format_faults, parse_faults
 
 
 def test_parse_the_documented_example():
@@ -68,9 +68,9 @@ def collect(cfg: FaultConfig, n: int, stream: str = "s"):
     out = []
     lock = threading.Lock()
 
-    def transmit(tx):
+    def transmit(item, corrupt):
         with lock:
-            out.append((time.monotonic_ns(), tx))
+            out.append((time.monotonic_ns(), Transmission(item, corrupt)))
 
     inj = FaultInjector(cfg, transmit, stream=stream)
     sent_at = {}
@@ -84,7 +84,7 @@ def collect(cfg: FaultConfig, n: int, stream: str = "s"):
 def test_no_faults_transmits_inline_in_order():
     inj, out, _ = collect(FaultConfig(), 50)
     assert [tx.item for _, tx in out] == list(range(50))
-    assert all(tx.corrupt is None and not tx.duplicate for _, tx in out)
+    assert all(tx.corrupt is None for _, tx in out)
     assert inj._thread is None
 
 
@@ -94,14 +94,12 @@ def test_counts_match_what_was_transmitted():
     c = inj.counts
     items = [tx.item for _, tx in out]
     assert len(set(items)) == 2000 - c["fault_dropped"]
-    assert sum(tx.duplicate for _, tx in out) == c["fault_duplicated"]
+    copies = [(a, b) for (_, a), (_, b) in zip(out, out[1:]) if a.item == b.item]
+    assert len(copies) == c["fault_duplicated"]
+    assert all(b.corrupt is None for a, b in copies)  # a duplicate is a clean copy right after its original
     assert sum(tx.corrupt is not None for _, tx in out) == c["fault_corrupted"]
     for name in ("fault_dropped", "fault_duplicated", "fault_corrupted"):
         assert 120 < c[name] < 290  # ~200 expected at p = 0.1
-    # a duplicate is a clean copy right after its original
-    for (_, a), (_, b) in zip(out, out[1:]):
-        if b.duplicate:
-            assert a.item == b.item and b.corrupt is None
 
 
 def test_same_seed_same_faults_and_probabilities_do_not_shift_each_other():
@@ -109,7 +107,7 @@ def test_same_seed_same_faults_and_probabilities_do_not_shift_each_other():
     b = collect(FaultConfig(drop=0.2, seed=11), 500)[1]
     c = collect(FaultConfig(drop=0.2, duplicate=0.3, seed=11), 500)[1]
     d = collect(FaultConfig(drop=0.2, seed=12), 500)[1]
-    kept = lambda out: [tx.item for _, tx in out if not tx.duplicate]  # noqa: E731
+    kept = lambda out: list(dict.fromkeys(tx.item for _, tx in out))  # noqa: E731  (duplicates removed)
     assert kept(a) == kept(b) == kept(c)  # adding duplicates does not change which are dropped
     assert kept(a) != kept(d)
     other_stream = collect(FaultConfig(drop=0.2, seed=11), 500, stream="t")[1]
@@ -136,7 +134,7 @@ def test_reorder_swaps_with_the_next_message():
 
 def test_a_held_message_is_released_without_a_successor():
     out = []
-    inj = FaultInjector(FaultConfig(reorder=1.0, reorder_hold_s=0.02), lambda tx: out.append(tx.item), stream="x")
+    inj = FaultInjector(FaultConfig(reorder=1.0, reorder_hold_s=0.02), lambda item, corrupt: out.append(item), stream="x")
     inj.submit("only")
     t_end = time.monotonic() + 5
     while not out and time.monotonic() < t_end:
@@ -146,7 +144,7 @@ def test_a_held_message_is_released_without_a_successor():
 
 
 def test_transmit_errors_are_counted_not_raised():
-    def broken(tx):
+    def broken(item, corrupt):
         raise OSError("socket gone")
 
     inj = FaultInjector(FaultConfig(), broken, stream="x")

@@ -1,0 +1,569 @@
+"""``hil bench transport``: round trips between two processes, harness links against raw libraries.
+
+Every row is a ping-pong between this process and an echo process (spawned fresh),
+measured with ``perf_counter_ns`` from send to the answer's arrival, after a
+handshake and a warm-up. The payloads are the harness's own: a cargo State
+(10 values, 108 Zenoh bytes or 8 CAN frames) answered by a Command (3 values,
+52 bytes or 5 frames). The raw rows move the same bytes or frames without the
+harness (no codec, sequence tracking or fault layer), in the same run:
+
+* ``zenoh raw``: plain zenoh pub/sub with ``Subscriber.recv()``, same session config;
+* ``zenoh raw+codec``: the same, both ends also building, encoding and decoding the
+  State and Command (what typed, validated messages cost, without the link);
+* ``zenoh link``: ``open_link(kind="zenoh")`` on both sides;
+* ``socketcand echo``: python-can's socketcand client to a bare echo server (one
+  frame each way, no wire model): the floor of the TCP + python-can path;
+* ``vbus raw 1+1``: one frame each way through the virtual bus (in its own process);
+* ``vbus raw 8+5``: the State's 8 frames and the Command's 5 frames, plain python-can;
+* ``can link``: ``open_link(kind="can")`` on both sides over the same virtual bus.
+
+``wire us`` is the time the modelled wire needs for the frames of one round trip
+(stuffing included, at ``--bitrate``); the bus honours the bitrate when no round
+trip is shorter than that. Ratios compare p50 (and p99) with the row's baseline.
+
+Re-run: ``hil bench transport [--n 2000] [--bitrate 1000000] [--out results.json]``.
+The machine is shared with other work: absolute numbers move from run to run; the
+ratios, measured in the same run, move less.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import sys
+import time
+
+HELP = "round-trip latency of the Zenoh and CAN links against the raw libraries (two processes)"
+
+STATE_X = tuple(0.25 * i - 1.0 for i in range(10))  # cargo state: 10 values
+CMD_N = 3
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--n", type=int, default=2000, help="measured round trips per row (default 2000)")
+    parser.add_argument("--warmup", type=int, default=200, help="round trips discarded first (default 200)")
+    parser.add_argument("--bitrate", type=int, default=1_000_000, help="virtual CAN bus bitrate, bit/s")
+    parser.add_argument("--block", type=int, default=100, help="round trips per row before switching rows (default 100)")
+    parser.add_argument("--rows", default="zenoh,can,codec", help="which groups to run: zenoh, can, codec")
+    parser.add_argument("--realtime", action="store_true",
+                        help="run this process and the echo processes under SCHED_FIFO (less noise from other load)")
+    parser.add_argument("--out", help="write the results as JSON here")
+
+
+# -- helpers ---------------------------------------------------------------------------
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ctx():
+    import multiprocessing as mp
+
+    return mp.get_context("spawn")
+
+
+def _summary(rtt_ns: list[int]) -> dict:
+    import numpy as np
+
+    a = np.asarray(rtt_ns, dtype=float) / 1e3
+    return {"n": int(a.size), "p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
+            "max_us": float(a.max()), "min_us": float(a.min()), "mean_us": float(a.mean())}
+
+
+def _wait_ready(ready, proc, timeout_s: float = 60.0) -> None:
+    t_end = time.monotonic() + timeout_s
+    while not ready.wait(0.1):
+        if not proc.is_alive() or time.monotonic() > t_end:
+            raise RuntimeError(f"echo process {proc.name} did not start (exit code {proc.exitcode})")
+
+
+def _measure(roundtrip, n: int, warmup: int) -> list[int]:
+    perf = time.perf_counter_ns
+    out = []
+    for k in range(warmup + n):
+        t0 = perf()
+        roundtrip(k)
+        dt = perf() - t0
+        if k >= warmup:
+            out.append(dt)
+    return out
+
+
+def _cargo_messages():
+    from transport.messages import Command, State
+
+    state = State(seq=0, t_mono_ns=time.monotonic_ns(), t_sim_ns=0, x=STATE_X)
+    cmd = Command(seq=0, t_mono_ns=time.monotonic_ns(), state_seq=0, u=STATE_X[:CMD_N])
+    return state, cmd
+
+
+def _cargo_frames():
+    from transport.can_codec import default_codec
+
+    state, cmd = _cargo_messages()
+    codec = default_codec()
+    return codec.encode(state, {}), codec.encode(cmd, {})
+
+
+def _link_cfg(kind: str, zenoh_port: int, can_port: int, rig: str, channel: str):
+    from transport.links import CanConfig, LinkConfig, ZenohConfig
+
+    return LinkConfig(kind=kind, rig=rig, zenoh=ZenohConfig(port=zenoh_port),
+                      can=CanConfig(interface="socketcand", channel=channel, host="127.0.0.1", port=can_port))
+
+
+# -- echo processes (spawned) ------------------------------------------------------------
+def _zenoh_raw_echo(port: int, key: str, codec: bool, ready) -> None:
+    """Plain zenoh: answer every 108-byte ping with a 52-byte pong (a Command's size);
+    with ``codec``, decode the State and encode a Command as the link does, no link."""
+    import zenoh
+
+    from transport import zenoh_codec
+    from transport.messages import Command
+    from transport.zenoh_link import loopback_config
+
+    session = zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config(port, listen=False))))
+    pub = session.declare_publisher(f"{key}/pong", express=True)
+    sub = session.declare_subscriber(f"{key}/ping")
+    pong = bytes(52)
+    ready.set()
+    while True:
+        payload = sub.recv().payload.to_bytes()
+        if payload == b"stop":
+            break
+        if codec:
+            state = zenoh_codec.decode(payload)
+            pong = zenoh_codec.encode(Command(seq=state.seq, t_mono_ns=time.monotonic_ns(), state_seq=state.seq,
+                                              u=state.x[:CMD_N]))
+        pub.put(pong)
+    session.close()
+
+
+def _link_echo(cfg, stop, ready) -> None:
+    from transport.links import open_link
+    from transport.messages import Command
+
+    with open_link(cfg, role="controller") as link:
+        ready.set()
+        seq = 0
+        while not stop.is_set():
+            state = link.recv(timeout_s=0.1)
+            if state is None:
+                continue
+            link.send(Command(seq=seq, t_mono_ns=time.monotonic_ns(), state_seq=state.seq, u=state.x[:CMD_N]))
+            seq += 1
+
+
+def _bare_socketcand_echo(conn) -> None:
+    """A minimal socketcand server: handshake, then every sent frame straight back to its sender."""
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    conn.send(listener.getsockname()[1])
+    sock, _ = listener.accept()
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    sock.sendall(b"< hi >")
+    buf = b""
+    while True:
+        chunk = sock.recv(4096)
+        if not chunk:
+            break
+        buf += chunk
+        while b">" in buf:
+            element, _, buf = buf.partition(b">")
+            words = element.strip(b"< ").split()
+            if not words:
+                continue
+            if words[0] in (b"open", b"rawmode"):
+                sock.sendall(b"< ok >")
+            elif words[0] == b"send":
+                data = bytes(int(b, 16) for b in words[3:]).hex().upper()
+                sock.sendall(b"< frame %s %.6f %s >" % (words[1].upper().zfill(3), time.time(), data.encode()))
+    sock.close()
+    listener.close()
+
+
+def _vbus_process(conn, bitrate: int) -> None:
+    from transport.vbus import VirtualCanBus
+
+    with VirtualCanBus(host="127.0.0.1", port=0, bitrate=bitrate) as vbus:
+        conn.send(vbus.port)
+        conn.recv()  # told to stop
+        conn.send(vbus.stats())
+
+
+def _can_raw_echo(port: int, channel: str, n_in: int, frames_out, stop, ready) -> None:
+    import can
+
+    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel=channel, tcp_tune=True)
+    msgs = [can.Message(arbitration_id=fid, data=data, is_extended_id=False) for fid, data in frames_out]
+    ready.set()
+    got = 0
+    while not stop.is_set():
+        if bus.recv(timeout=0.1) is None:
+            continue
+        got += 1
+        if got == n_in:
+            got = 0
+            for m in msgs:
+                bus.send(can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False))
+    bus.shutdown()
+
+
+# -- rows ----------------------------------------------------------------------------------
+class _Row:
+    """One kind of round trip: ``start`` spawns its echo and warms up, ``roundtrip`` does one."""
+
+    name = ""
+    baseline: str | None = None
+    wire_frames: list | None = None
+
+    def __init__(self) -> None:
+        self.procs: list = []
+        self.stop_event = None
+
+    def _spawn(self, target, *args) -> None:
+        ctx = _ctx()
+        ready = ctx.Event()
+        proc = ctx.Process(target=target, args=(*args, ready), name=self.name, daemon=True)
+        proc.start()
+        self.procs.append(proc)
+        _wait_ready(ready, proc)
+
+    def start(self) -> None:
+        raise NotImplementedError
+
+    def roundtrip(self, k: int) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        if self.stop_event is not None:
+            self.stop_event.set()
+        for proc in self.procs:
+            proc.join(5)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(5)
+
+
+class _ZenohRaw(_Row):
+    """Plain zenoh pub/sub; with ``codec`` both ends also build, encode and decode the messages."""
+
+    def __init__(self, codec: bool = False) -> None:
+        super().__init__()
+        self.codec = codec
+        self.name = "zenoh raw+codec" if codec else "zenoh raw"
+        self.baseline = "zenoh raw" if codec else None
+
+    def start(self) -> None:
+        import zenoh
+
+        from transport.zenoh_link import loopback_config
+
+        port = _free_port()
+        key = "bench/codec" if self.codec else "bench/raw"
+        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config(port, listen=True))))
+        self.pub = self.session.declare_publisher(f"{key}/ping", express=True)
+        self.sub = self.session.declare_subscriber(f"{key}/pong")
+        self._spawn(_zenoh_raw_echo, port, key, self.codec)
+        t_end = time.monotonic() + 30
+        while not self.pub.matching_status.matching:
+            if time.monotonic() > t_end or not self.procs[0].is_alive():
+                raise RuntimeError("zenoh raw echo never subscribed")
+            time.sleep(0.01)
+        time.sleep(0.2)
+        self.ping = bytes(108)
+
+    def roundtrip(self, k: int) -> None:
+        if self.codec:
+            from transport import zenoh_codec
+            from transport.messages import State
+
+            self.pub.put(zenoh_codec.encode(State(seq=k, t_mono_ns=time.monotonic_ns(), t_sim_ns=k, x=STATE_X)))
+            zenoh_codec.decode(self.sub.recv().payload.to_bytes())
+        else:
+            self.pub.put(self.ping)
+            self.sub.recv()
+
+    def stop(self) -> None:
+        self.pub.put(b"stop")
+        super().stop()
+        self.session.close()
+
+
+class _LinkRow(_Row):
+    def __init__(self, kind: str, can_port: int = 29536, channel: str = "vcan0", baseline: str | None = None) -> None:
+        super().__init__()
+        self.kind = kind
+        self.name = f"{kind} link"
+        self.baseline = baseline
+        self.cfg = _link_cfg(kind, zenoh_port=_free_port(), can_port=can_port, rig=f"bench{kind}", channel=channel)
+        if kind == "can":
+            self.wire_frames = [f for pair in _cargo_frames() for f in pair]
+
+    def start(self) -> None:
+        from transport.links import open_link
+        from transport.messages import State
+
+        self.link = open_link(self.cfg, role="plant")
+        self.stop_event = _ctx().Event()
+        self._spawn(_link_echo, self.cfg, self.stop_event)
+        seq = 0
+        t_end = time.monotonic() + 30
+        while True:  # handshake: the far end may still be connecting
+            if time.monotonic() > t_end:
+                raise RuntimeError(f"{self.name}: the echo process never answered")
+            self.link.send(State(seq=seq, t_mono_ns=time.monotonic_ns(), t_sim_ns=0, x=STATE_X))
+            seq += 1
+            if self.link.recv(timeout_s=0.2) is not None:
+                break
+        while self.link.recv(timeout_s=0.3) is not None:
+            pass
+        self.base = seq
+
+    def roundtrip(self, k: int) -> None:
+        from transport.messages import State
+
+        s = self.base + k
+        self.link.send(State(seq=s, t_mono_ns=time.monotonic_ns(), t_sim_ns=s, x=STATE_X))
+        while True:
+            cmd = self.link.recv(timeout_s=2.0)
+            if cmd is None:
+                raise RuntimeError(f"{self.name}: no answer to state {s}")
+            if cmd.state_seq == s:
+                return
+
+    def stop(self) -> None:
+        self.stats = self.link.stats()
+        super().stop()
+        self.link.close()
+
+
+class _BareEcho(_Row):
+    name = "socketcand echo"
+
+    def start(self) -> None:
+        import can
+
+        ctx = _ctx()
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_bare_socketcand_echo, args=(child,), name=self.name, daemon=True)
+        proc.start()
+        self.procs.append(proc)
+        if not parent.poll(60):
+            raise RuntimeError("bare socketcand echo did not start")
+        self.bus = can.Bus(interface="socketcand", host="127.0.0.1", port=parent.recv(), channel="vcan0", tcp_tune=True)
+        self.frame = _cargo_frames()[0][0]
+        self.can = can
+
+    def roundtrip(self, k: int) -> None:
+        fid, data = self.frame
+        self.bus.send(self.can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        if self.bus.recv(timeout=2.0) is None:
+            raise RuntimeError("bare socketcand echo: no answer")
+
+    def stop(self) -> None:
+        self.bus.shutdown()
+        super().stop()
+
+
+class _VbusRaw(_Row):
+    def __init__(self, name: str, port: int, channel: str, frames_out, frames_back, baseline: str | None) -> None:
+        super().__init__()
+        self.name, self.port, self.channel, self.baseline = name, port, channel, baseline
+        self.frames_out, self.frames_back = frames_out, frames_back
+        self.wire_frames = frames_out + frames_back
+
+    def start(self) -> None:
+        import can
+
+        self.can = can
+        self.bus = can.Bus(interface="socketcand", host="127.0.0.1", port=self.port, channel=self.channel, tcp_tune=True)
+        self.stop_event = _ctx().Event()
+        self._spawn(_can_raw_echo, self.port, self.channel, len(self.frames_out), self.frames_back, self.stop_event)
+        time.sleep(0.3)  # both nodes past the bus's join grace
+
+    def roundtrip(self, k: int) -> None:
+        Message = self.can.Message
+        for fid, data in self.frames_out:
+            self.bus.send(Message(arbitration_id=fid, data=data, is_extended_id=False))
+        for _ in self.frames_back:
+            if self.bus.recv(timeout=2.0) is None:
+                raise RuntimeError(f"{self.name}: no answer")
+
+    def stop(self) -> None:
+        super().stop()
+        self.bus.shutdown()
+
+
+def _run_interleaved(rows: list[_Row], n: int, warmup: int, block: int) -> dict[str, list[int]]:
+    """Round trips of every row in alternating blocks, so load drift on a shared machine hits all alike."""
+    samples: dict[str, list[int]] = {r.name: [] for r in rows}
+    for row in rows:
+        _measure(row.roundtrip, 0, warmup)
+    done = 0
+    k = warmup
+    while done < n:
+        size = min(block, n - done)
+        for row in rows:
+            samples[row.name] += _measure(lambda j: row.roundtrip(k + j), size, 0)
+        k += size
+        done += size
+    return samples
+
+
+def _codec_rows(n: int = 3000) -> dict:
+    """In-process cost of encoding and decoding one cargo State (µs per message)."""
+    from transport import zenoh_codec
+    from transport.can_codec import Reassembler, default_codec
+    from transport.messages import State
+
+    state, _ = _cargo_messages()
+    codec = default_codec()
+    perf = time.perf_counter_ns
+
+    t0 = perf()
+    for _ in range(n):
+        zenoh_codec.decode(zenoh_codec.encode(state))
+    zenoh_us = (perf() - t0) / n / 1e3
+
+    counters: dict[int, int] = {}
+    reasm = Reassembler(codec, State)
+    t0 = perf()
+    for k in range(n):
+        msg = State(seq=k, t_mono_ns=state.t_mono_ns, t_sim_ns=k, x=STATE_X)
+        for fid, data in codec.encode(msg, counters):
+            reasm.feed(fid, data)
+    ours_us = (perf() - t0) / n / 1e3
+
+    frames = codec.encode(state, {})
+    db = codec.db
+    decoded = [(fid, db.decode_message(fid, data)) for fid, data in frames]
+    t0 = perf()
+    for _ in range(n // 3):
+        for fid, fields in decoded:
+            db.decode_message(fid, db.encode_message(fid, fields))
+    cantools_us = (perf() - t0) / (n // 3) / 1e3
+    return {"zenoh_codec_us": zenoh_us, "can_codec_us": ours_us, "cantools_us": cantools_us, "frames": len(frames)}
+
+
+def _realtime(enable: bool) -> str:
+    """SCHED_FIFO for this process (the spawned echo processes inherit it)."""
+    if not enable:
+        return "off"
+    from transport.pacing import try_realtime
+
+    return try_realtime(True).sched
+
+
+def _wire_us(frames, bitrate: int) -> float:
+    from transport.can_wire import frame_bits
+
+    return sum(frame_bits(fid, data).total for fid, data in frames) / bitrate * 1e6
+
+
+# -- main ----------------------------------------------------------------------------------
+def main(args) -> int:
+    if args.n < 10 or args.warmup < 0:
+        print("hil bench transport: --n must be >= 10 and --warmup >= 0", file=sys.stderr)
+        return 2
+    groups = {g.strip() for g in args.rows.split(",") if g.strip()}
+    unknown = groups - {"zenoh", "can", "codec"}
+    if unknown:
+        print(f"hil bench transport: unknown --rows {sorted(unknown)}: expected zenoh, can, codec", file=sys.stderr)
+        return 2
+    results: dict = {"n": args.n, "warmup": args.warmup, "block": args.block, "bitrate_bps": args.bitrate,
+                      "realtime": _realtime(args.realtime), "rows": {}}
+    rows = results["rows"]
+    state_frames, cmd_frames = _cargo_frames()
+
+    vproc = parent = None
+    groups_rows: list[list[_Row]] = []
+    if "zenoh" in groups:
+        groups_rows.append([_ZenohRaw(), _ZenohRaw(codec=True), _LinkRow("zenoh", baseline="zenoh raw")])
+    if "can" in groups:
+        ctx = _ctx()
+        parent, child = ctx.Pipe()
+        vproc = ctx.Process(target=_vbus_process, args=(child, args.bitrate), name="vbus", daemon=True)
+        vproc.start()
+        if not parent.poll(60):
+            raise RuntimeError("virtual CAN bus process did not start")
+        port = parent.recv()
+        one = state_frames[:1]
+        groups_rows.append([  # each on its own channel: its own wire
+            _BareEcho(),
+            _VbusRaw("vbus raw 1+1", port, "vcan1", one, one, baseline="socketcand echo"),
+            _VbusRaw("vbus raw 8+5", port, "vcan2", state_frames, cmd_frames, baseline=None),
+            _LinkRow("can", can_port=port, channel="vcan0", baseline="vbus raw 8+5"),
+        ])
+    try:
+        for group in groups_rows:
+            print("starting: " + ", ".join(r.name for r in group), flush=True)
+            started = []
+            try:
+                for row in group:
+                    row.start()
+                    started.append(row)
+                print(f"measuring {args.n} round trips each, interleaved in blocks of {args.block} ...", flush=True)
+                samples = _run_interleaved(group, args.n, args.warmup, args.block)
+            finally:
+                for row in reversed(started):
+                    row.stop()
+            for row in group:
+                rows[row.name] = _summary(samples[row.name]) | {
+                    "baseline": row.baseline,
+                    "wire_us": _wire_us(row.wire_frames, args.bitrate) if row.wire_frames else None}
+                if isinstance(row, _LinkRow):
+                    rows[row.name]["link_rejected"] = row.stats["rejected_total"]
+        if vproc is not None:
+            parent.send("stop")
+            results["vbus_stats"] = parent.recv()
+    finally:
+        if vproc is not None:
+            vproc.join(5)
+            if vproc.is_alive():
+                vproc.kill()
+
+    for row in rows.values():
+        base = rows.get(row["baseline"]) if row["baseline"] else None
+        if base:
+            row["ratio_p50"] = row["p50_us"] / base["p50_us"]
+            row["ratio_p99"] = row["p99_us"] / base["p99_us"]
+        if row["wire_us"] is not None:
+            row["over_wire_p50_us"] = row["p50_us"] - row["wire_us"]
+            row["honours_bitrate"] = row["min_us"] >= row["wire_us"]
+
+    print()
+    print(f"round trips between two processes, n={args.n} per row after {args.warmup} warm-up, rows interleaved in "
+          f"blocks of {args.block}, CAN at {args.bitrate} bit/s, scheduling {results['realtime']}")
+    print(f"{'row':16} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'min us':>8} {'wire us':>8} {'p50-wire':>9} "
+          f"{'x p50':>6} {'x p99':>6}  baseline")
+    for name, r in rows.items():
+        wire = f"{r['wire_us']:8.0f}" if r["wire_us"] is not None else f"{'-':>8}"
+        over = f"{r['over_wire_p50_us']:9.0f}" if r["wire_us"] is not None else f"{'-':>9}"
+        ratio = (f"{r['ratio_p50']:6.2f} {r['ratio_p99']:6.2f}" if "ratio_p50" in r else f"{'-':>6} {'-':>6}")
+        print(f"{name:16} {r['p50_us']:8.1f} {r['p99_us']:8.1f} {r['max_us']:9.0f} {r['min_us']:8.1f} {wire} {over} "
+              f"{ratio}  {r['baseline'] or ''}")
+    if "vbus raw 1+1" in rows and "socketcand echo" in rows:
+        r, b = rows["vbus raw 1+1"], rows["socketcand echo"]
+        results["vbus_overhead_ratio"] = r["over_wire_p50_us"] / b["p50_us"]
+        print(f"virtual bus beyond the wire time, 1+1 frames: (p50 - wire) / bare echo p50 = "
+              f"{results['vbus_overhead_ratio']:.2f}")
+    for name in ("vbus raw 1+1", "vbus raw 8+5", "can link"):
+        if name in rows:
+            print(f"{name}: bitrate honoured (no round trip shorter than the wire time): {rows[name]['honours_bitrate']}")
+
+    if "codec" in groups:
+        c = _codec_rows()
+        results["codec"] = c
+        print()
+        print(f"codec, one cargo State encoded + decoded in-process: zenoh {c['zenoh_codec_us']:.1f} us; "
+              f"CAN ({c['frames']} frames) {c['can_codec_us']:.1f} us vs cantools {c['cantools_us']:.1f} us "
+              f"({c['cantools_us'] / c['can_codec_us']:.1f}x)")
+    print("\n(the machine is shared: absolute figures vary between runs; re-run with `hil bench transport`)")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(results, f, indent=2, default=str)
+            f.write("\n")
+    return 0
