@@ -2,16 +2,20 @@
 
 Every sender numbers its messages 0, 1, 2, ... (``seq``). The receiver keeps the
 highest seq seen and which of the last ``window`` seqs arrived, and classifies each
-arrival:
+arrival (``start`` is the first seq expected: 0 by the message contract, so losses
+before the first arrival count too; ``start=None`` lets the first arrival define it,
+for a receiver joining a stream late):
 
 * ``new``:        above every seq seen so far; seqs skipped on the way count as ``gaps``
                   and as ``missing`` until (if ever) they arrive;
 * ``late``:       below the highest but not seen before: delivered, counted as
-                  ``reordered`` (and no longer ``missing``; ``missing`` only counts seqs
-                  between the first and the highest seen);
+                  ``reordered`` (and no longer ``missing``);
 * ``duplicate``:  seen before: dropped, counted;
 * ``restart``:    more than ``window`` below the highest: the sender started over
                   (a new process), tracking restarts from it, counted.
+
+A receiver cannot see losses after the last message it received: ``missing`` counts
+the seqs between ``start`` and the highest seen that never arrived.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ class SeqTracker:
     """Classifies arriving sequence numbers; see the module docstring."""
 
     window: int = 4096
+    start: int | None = 0
     first: int | None = None
     highest: int | None = None
     gaps: int = 0
@@ -41,7 +46,9 @@ class SeqTracker:
         """Classify ``seq``; the caller delivers it unless the answer is ``duplicate``."""
         top = self.highest
         if top is None:
-            self.first = self.highest = seq
+            first = seq if self.start is None or seq < self.start else self.start
+            self.gaps = self.missing = seq - first
+            self.first, self.highest = first, seq
             self._seen = {seq}
             return NEW
         if seq > top:
@@ -60,7 +67,7 @@ class SeqTracker:
         if seq > top - self.window:
             self._seen.add(seq)
             self.reordered += 1
-            if seq > self.first:  # it had been counted missing when a later seq overtook it
+            if seq >= self.first:  # it had been counted missing when a later seq overtook it
                 self.missing -= 1
             return LATE
         self.restarts += 1

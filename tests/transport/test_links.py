@@ -206,7 +206,7 @@ def test_malformed_can_frames_are_rejected_and_counted(vbus):
                                                          channel="vcan0", tcp_tune=True) as raw:
         time.sleep(0.2)  # both nodes past the join grace
         counters: dict[int, int] = {}
-        good = codec.encode(Command(seq=1, t_mono_ns=10, state_seq=0, u=(0.5, -0.25, 3.0)), counters)
+        good = codec.encode(Command(seq=0, t_mono_ns=10, state_seq=0, u=(0.5, -0.25, 3.0)), counters)
         for fid, data in good:
             raw.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
         assert plant.recv(timeout_s=5).u == (0.5, -0.25, 3.0)
@@ -218,20 +218,20 @@ def test_malformed_can_frames_are_rejected_and_counted(vbus):
             can.Message(arbitration_id=good[0][0], data=good[0][1], is_extended_id=False),    # replay: same counter
             can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False),           # a State frame
         ]
-        nxt = codec.encode(Command(seq=2, t_mono_ns=20, state_seq=1, u=(1.0, 1.0, 1.0)), counters)
+        nxt = codec.encode(Command(seq=1, t_mono_ns=20, state_seq=1, u=(1.0, 1.0, 1.0)), counters)
         corrupted = bytearray(nxt[1][1])
         corrupted[2] ^= 0x04
         bad.append(can.Message(arbitration_id=nxt[1][0], data=bytes(corrupted), is_extended_id=False))
         for msg in bad:
             raw.send(msg)
-        final = codec.encode(Command(seq=3, t_mono_ns=30, state_seq=2, u=(2.0, 2.0, 2.0)), counters)
+        final = codec.encode(Command(seq=2, t_mono_ns=30, state_seq=2, u=(2.0, 2.0, 2.0)), counters)
         for fid, data in final:
             raw.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
         msg = plant.recv(timeout_s=5)
-        assert msg is not None and msg.seq == 3 and msg.u == (2.0, 2.0, 2.0)
+        assert msg is not None and msg.seq == 2 and msg.u == (2.0, 2.0, 2.0)
         stats = plant.stats()
     assert stats["rejected"] == {"unknown_id": 2, "bad_dlc": 1, "bad_counter": 1, "wrong_direction": 1, "bad_crc": 1}
-    assert stats["received"] == 2 and stats["gaps"] == 1  # seq 2 never completed
+    assert stats["received"] == 2 and stats["gaps"] == 1  # seq 1 never completed
 
 
 def test_nothing_binds_to_a_non_loopback_address(vbus):

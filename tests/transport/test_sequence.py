@@ -8,6 +8,14 @@ from hypothesis import strategies as st
 from transport.sequence import DUPLICATE, LATE, NEW, RESTART, SeqTracker
 
 
+def test_losses_before_the_first_arrival_count_from_seq_0():
+    t = SeqTracker()
+    assert t.accept(3) == NEW and t.missing == 3
+    assert t.accept(1) == LATE and t.missing == 2
+    late_joiner = SeqTracker(start=None)
+    assert late_joiner.accept(3) == NEW and late_joiner.missing == 0
+
+
 def test_classifies_each_arrival():
     t = SeqTracker(window=100)
     verdicts = [t.accept(s) for s in (0, 1, 2, 5, 3, 3, 6, 6, 4)]
@@ -26,15 +34,16 @@ def test_a_sender_restart_is_not_a_flood_of_duplicates():
 @settings(max_examples=150, deadline=None)
 @given(st.lists(st.integers(0, 200), min_size=1, max_size=300))
 def test_counts_are_consistent(seqs):
-    t = SeqTracker(window=1000)
-    verdicts = [t.accept(s) for s in seqs]
-    delivered = [s for s, v in zip(seqs, verdicts) if v != DUPLICATE]
-    distinct = set(seqs)
-    assert sorted(delivered) == sorted(distinct)
-    assert t.duplicates == len(seqs) - len(distinct)
-    first, top = seqs[0], max(seqs)
-    assert t.missing == (top - first + 1) - len({s for s in distinct if s >= first})
-    assert t.reordered == verdicts.count(LATE)
-    late_inside = [s for s, v in zip(seqs, verdicts) if v == LATE and s > first]
-    assert t.gaps == t.missing + len(late_inside)
-    assert t.restarts == 0
+    for start in (0, None):
+        t = SeqTracker(window=1000, start=start)
+        verdicts = [t.accept(s) for s in seqs]
+        delivered = [s for s, v in zip(seqs, verdicts) if v != DUPLICATE]
+        distinct = set(seqs)
+        assert sorted(delivered) == sorted(distinct)
+        assert t.duplicates == len(seqs) - len(distinct)
+        first, top = (seqs[0] if start is None else 0), max(seqs)
+        assert t.missing == (top - first + 1) - len({s for s in distinct if s >= first})
+        assert t.reordered == verdicts.count(LATE)
+        late_inside = [s for s, v in zip(seqs, verdicts) if v == LATE and s >= first]
+        assert t.gaps == t.missing + len(late_inside)
+        assert t.restarts == 0
