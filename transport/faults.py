@@ -198,7 +198,7 @@ class FaultInjector:
         self._rng = random.Random(f"{cfg.seed}/{stream}")
         self.counts = {"fault_dropped": 0, "fault_duplicated": 0, "fault_corrupted": 0, "fault_reordered": 0,
                        "fault_delayed": 0, "transmit_errors": 0}
-        self._cond = threading.Condition()
+        self._cond = threading.Condition(threading.Lock())  # a plain lock: cheaper than the default RLock
         self._heap: list[tuple[int, int, Transmission]] = []
         self._order = 0
         self._last_due_ns = 0

@@ -77,7 +77,7 @@ class _Waker:
 
         self.tag = os.urandom(16)
         self._pub = session.declare_publisher(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
-        self._cond = threading.Condition()
+        self._cond = threading.Condition(threading.Lock())  # a plain lock: cheaper than the default RLock
         self._deadline: float | None = None
         self._waiting_until: float | None = None
         self._closed = False
