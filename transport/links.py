@@ -183,7 +183,9 @@ class LinkBase:
 
     # -- sending -----------------------------------------------------------------------
     def send(self, msg: State | Command) -> None:
-        """Send ``msg`` (non-blocking). Raises MessageError for a message this end cannot send."""
+        """Send ``msg`` (non-blocking). Raises MessageError for a message this end cannot send
+        (wrong type, a value outside the CAN layout) and ConnectionError when the transport
+        fails; with faults configured, transport failures are counted as transmit_errors."""
         if self._closed:
             raise RuntimeError(f"send on a closed {self.kind} link")
         if self._injector is None:
@@ -195,7 +197,10 @@ class LinkBase:
         if self._faulty:
             self._injector.submit(prepared)
         else:  # the common case, kept short: straight onto the wire
-            self._transmit(prepared, None)
+            try:
+                self._transmit(prepared, None)
+            except Exception as exc:  # a socket or bus failure, named once here
+                raise ConnectionError(f"{self.kind} link ({self.role}): send failed: {exc}") from exc
             self.counts["transmitted"] += 1
 
     def _transmit_counted(self, item, corrupt: int | None) -> None:

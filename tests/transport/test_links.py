@@ -349,3 +349,14 @@ def test_control_queryable_reaches_the_plant():
         assert "reset" in plant.control_requests()
         with pytest.raises(ValueError, match="action='explode'"):
             ctrl.request_control("explode")
+
+
+def test_send_on_a_dead_bus_is_a_connection_error(vbus):
+    cfg = make_cfg("can", vbus)
+    link = open_link(cfg, role="plant")
+    try:
+        link._bus.shutdown()  # the bus goes away under the link (a cable pulled)
+        with pytest.raises(ConnectionError, match="can link \\(plant\\): send failed"):
+            link.send(state(0))
+    finally:
+        link.close()
