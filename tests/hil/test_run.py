@@ -88,3 +88,37 @@ def test_injected_drop_shows_in_lost_messages(tmp_path):
     # and the senders' fault injectors dropped at least that many (state 0's start-up re-sends can be dropped too)
     assert plant_link["fault_dropped"] + ctrl_link["fault_dropped"] >= m["lost_messages"]
     pids_gone(r.run_dir)
+
+
+def test_ctrl_c_stops_both_processes_and_leaves_a_complete_folder(tmp_path):
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hil", "run", "--task", "cargo", "--controller", PD, "--mode", "realtime",
+         "--duration", "60", "--link", "both", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "progress").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert (out / "progress").exists(), "the run never started ticking"
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    info = json.loads((out / "run.json").read_text())
+    assert info["stopped_by"] == "interrupt"
+    plant = pd.read_parquet(out / "plant.parquet")
+    ctl = pd.read_parquet(out / "controller.parquet")
+    assert 0 < len(plant) < 3000 and len(ctl) > 0
+    assert (out / "metrics.json").exists()
+    pids_gone(out)
