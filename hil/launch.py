@@ -141,6 +141,8 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     plant_summary = _plant_summary(run_dir)
     if plant_summary:
         run_info["plant_stopped_by"] = plant_summary.get("stopped_by")
+        if stopped_by == "completed" and plant_summary.get("stopped_by") in ("no_controller", "state_unsendable", "error"):
+            stopped_by = run_info["stopped_by"] = plant_summary["stopped_by"]
     (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
     metrics = None
     if report and (run_dir / "plant.parquet").exists():

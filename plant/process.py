@@ -42,7 +42,7 @@ from typing import Callable
 
 import numpy as np
 
-from transport import Command, State
+from transport import Command, MessageError, State
 from transport.pacing import sleep_until
 from transport.tick_log import TickLog
 
@@ -101,6 +101,10 @@ RX_COLUMNS = {
     "t_applied_sim_s": "float64",
     "status": "string",
 }
+
+
+class _Unsendable(Exception):
+    """The plant's observation can no longer be sent: the run ends, logged as such."""
 
 
 class _Rx:
@@ -290,7 +294,11 @@ class _PlantLoop:
 
     def _send_state(self, k: int, obs: np.ndarray, failsafe: bool) -> int:
         t = time.monotonic_ns()
-        self.link.send(State(seq=k, t_mono_ns=t, t_sim_ns=round(k * self.period_s * 1e9), x=tuple(obs.tolist()), failsafe=failsafe))
+        try:
+            msg = State(seq=k, t_mono_ns=t, t_sim_ns=round(k * self.period_s * 1e9), x=tuple(obs.tolist()), failsafe=failsafe)
+            self.link.send(msg)
+        except MessageError as exc:  # e.g. NaN from diverged physics, or a value the CAN signals cannot carry
+            raise _Unsendable(f"state {k} cannot be sent ({exc}); the plant stops the run") from exc
         return t
 
     # -- the loop --------------------------------------------------------------------
@@ -346,6 +354,10 @@ class _PlantLoop:
                     stopped_by = "completed"
                     break
             return self._finish(stopped_by)
+        except _Unsendable as exc:
+            log.error("%s", exc)
+            self.counts["unsendable"] = str(exc)
+            return self._finish("state_unsendable")
         except BaseException:
             self._finish("error")
             raise

@@ -207,3 +207,25 @@ def test_plugin_errors_are_logged_not_fatal(tmp_path):
     assert by.loc[5, "action"] == "error" and "shape" in by.loc[5, "error"]
     assert by.loc[6, "action"] == "policy" and "clamped" in by.loc[6, "error"] and by.loc[6, "u_a"] == 1.0
     assert len(plant) == 30
+
+
+def test_a_state_that_cannot_be_sent_ends_the_run_cleanly(tmp_path):
+    class Diverging(DoubleIntegrator):
+        def _read(self):
+            x = self.x.copy()
+            if self.t_sim_s >= 1.0:
+                x[0] = np.nan  # physics blew up
+            return x
+
+    world = Diverging()
+    world.reset(state=[0.0, 0.0])
+    plant_end, ctrl_end = inproc_pair()
+    stop = threading.Event()
+    t = threading.Thread(target=run_controller, args=(Echo(), ZeroController(), ctrl_end, ctrl_lockstep(), INFO, tmp_path / "controller", {}), kwargs={"stop": stop}, daemon=True)
+    t.start()
+    summary = run_plant(world, plant_end, lockstep(), tmp_path, {})
+    stop.set()
+    t.join(timeout=10)
+    assert summary["stopped_by"] == "state_unsendable" and "x[0]=nan" in summary["unsendable"]
+    plant = pd.read_parquet(tmp_path / "plant.parquet")
+    assert len(plant) == 10  # ticks 0..9 completed and logged
