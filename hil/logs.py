@@ -27,6 +27,10 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from controller.process import log_columns as _controller_log_columns
+from plant.process import RX_COLUMNS as _PLANT_RX_COLUMNS
+from plant.process import log_columns as _plant_log_columns
+
 log = logging.getLogger(__name__)
 
 HEADER_KEY = b"hil.header"
@@ -40,44 +44,10 @@ RUN_FILE = "run.json"
 # Fixed columns of each log, name -> dtype. Plant logs add ``x_<obs_name>`` and
 # ``u_<cmd_name>`` float64 columns, the controller log ``u_<cmd_name>``, in the
 # order of the names in the file's ``hil.header``.
-PLANT_COLUMNS: dict[str, str] = {
-    "tick": "int64",
-    "state_seq": "int64",
-    "t_sim_s": "float64",
-    "t_tick_ns": "int64",
-    "t_state_sent_ns": "int64",
-    "cmd_state_seq": "int64",
-    "new_cmds": "int64",
-    "failsafe": "bool",
-    "clipped": "bool",
-    "silence_ticks": "int64",
-}
-PLANT_RX_COLUMNS: dict[str, str] = {
-    "cmd_seq": "int64",
-    "state_seq": "int64",
-    "t_cmd_sent_ns": "int64",
-    "t_rx_ns": "int64",
-    "t_applied_ns": "int64",
-    "t_applied_sim_s": "float64",
-    "status": "string",
-}
-CONTROLLER_COLUMNS: dict[str, str] = {
-    "tick": "int64",
-    "state_seq": "int64",
-    "t_state_sent_ns": "int64",
-    "t_state_rx_ns": "int64",
-    "t_compute_start_ns": "int64",
-    "t_compute_end_ns": "int64",
-    "compute_ns": "int64",
-    "deadline_ns": "int64",
-    "deadline_met": "bool",
-    "t_cmd_sent_ns": "int64",
-    "cmd_seq": "int64",
-    "action": "string",
-    "states_skipped": "int64",
-    "state_age_ns": "int64",
-    "error": "string",
-}
+# The writers (the two process loops) own the schema; the reader takes it from them.
+PLANT_COLUMNS: dict[str, str] = _plant_log_columns([], [])
+PLANT_RX_COLUMNS: dict[str, str] = dict(_PLANT_RX_COLUMNS)
+CONTROLLER_COLUMNS: dict[str, str] = _controller_log_columns([])
 
 # plant_rx ``status`` values meaning the command never reached the plant's input:
 # lockstep runs apply link faults in simulated time at the plant and log the victims.
