@@ -92,8 +92,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="reuse θ learned by an earlier run of this experiment (its DIR/learning/*.json, same "
                              "learning settings) even if the code has changed since; the report names their code version")
     parser.add_argument("--fresh", action="store_true",
-                        help="fly every trial again (default: reuse the trials already flown into DIR/trials with the same "
-                             "θ, start state, seed, horizon and faults, so a long run resumes)")
+                        help="fly every trial again and overwrite DIR/trials (default: reuse the trials already flown there "
+                             "with the same θ, start state, seed, horizon and faults, so a long run resumes)")
     parser.add_argument("--keep", type=int, default=3, help="trials per plant and policy whose trajectories are kept and plotted")
     parser.add_argument("--results-page", type=Path, default=None,
                         help="also write the results page (e.g. docs/results.md) from this and --rendezvous-dir")
@@ -210,11 +210,21 @@ def run(settings: dict, say=lambda msg: None) -> dict:
 
     starts = T.start_states(TASK, settings["trials"], settings["seed"])
     rows: list[dict] = []
+    stages = _read_stage_times(out)
     for plant in settings["plants"]:
         t1 = time.perf_counter()
-        rows += fly(plant, settings, params, starts, say)
+        flown, reused = fly(plant, settings, params, starts, say)
+        rows += flown
         timings[f"{plant}_s"] = time.perf_counter() - t1
+        if reused == 0:  # a clean measurement of this stage: keep it for runs that reuse these trials
+            stages[plant] = {"wall_s": timings[f"{plant}_s"], "trials": settings["trials"],
+                             "policies": list(settings["policies"]), "workers": settings["workers"],
+                             "machine": T.machine_note()}
+        elif reused < len(flown):
+            stages.pop(plant, None)  # resumed part-way: no whole-stage time exists
         _write_trials(out, rows)
+    (out / "stage_times.json").write_text(json.dumps(stages, indent=2) + "\n")
+    settings = dict(settings, stage_times=stages)
 
     t1 = time.perf_counter()
     spread = seed_spread(settings, params, rows, say)
@@ -222,6 +232,13 @@ def run(settings: dict, say=lambda msg: None) -> dict:
     summary = write_outputs(settings, params, rows, spread, timings)
     say(f"outputs in {out}")
     return summary
+
+
+def _read_stage_times(out: Path) -> dict:
+    try:
+        return json.loads((out / "stage_times.json").read_text())
+    except (OSError, ValueError):
+        return {}
 
 
 def learn_all(settings: dict, say) -> dict[tuple[str, int], dict]:
@@ -280,8 +297,8 @@ def trial_seed(seed: int, i: int) -> int:
     return int(np.random.SeedSequence([seed, i]).generate_state(1)[0] & 0x7FFFFFFF)
 
 
-def fly(plant: str, settings: dict, params: dict, starts, say) -> list[dict]:
-    """All trials of every policy on ``plant``."""
+def fly(plant: str, settings: dict, params: dict, starts, say) -> tuple[list[dict], int]:
+    """All trials of every policy on ``plant``; returns their rows and how many were reused."""
     from hil.experiments import trials as T
 
     jobs = []
@@ -296,21 +313,18 @@ def fly(plant: str, settings: dict, params: dict, starts, say) -> list[dict]:
                 x0=tuple(float(v) for v in x0), seed=trial_seed(settings["seed"], i), horizon_s=settings["horizon_s"],
                 keep=i < settings["keep"], run_dir=run_dir,
                 faults={"realtime": settings["faults"], "lockstep": settings["lockstep_faults"]}.get(plant, ""),
-                params=_flight_params(p) if plant != "model" else None, store=_store(settings),
+                params=_flight_params(p) if plant != "model" else None, store=str(settings["out"] / "trials"),
             ))
     workers = settings["workers"] if plant != "realtime" else min(settings["workers"], settings["realtime_workers"])
     say(f"{plant}: {len(jobs)} trials ({len(settings['policies'])} policies x {len(starts)} start states) "
         f"on {settings['executor']} with {workers} worker(s)")
-    rows, reused = T.run_trials(jobs, executor=settings["executor"], workers=workers,
+    rows, reused = T.run_trials(jobs, reuse=not settings["fresh"], executor=settings["executor"], workers=workers,
                                 desc=f"{plant} trials", unit="trial", progress=settings["progress"])
     if reused:
         say(f"  {reused} of {len(jobs)} {plant} trials were already flown in {settings['out'] / 'trials'} and are reused"
             " (--fresh flies them again)")
-    return rows
+    return rows, reused
 
-
-def _store(settings: dict) -> str | None:
-    return None if settings.get("fresh") else str(settings["out"] / "trials")
 
 
 def _flight_params(p: dict) -> dict:
@@ -334,11 +348,11 @@ def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dic
             for i, x0 in enumerate(starts):
                 jobs.append(T.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
                                     x0=tuple(float(v) for v in x0), seed=seed, horizon_s=settings["horizon_s"],
-                                    store=None if _store(settings) is None else _store(settings) + "/seeds"))
+                                    store=str(settings["out"] / "trials" / "seeds")))
     flown = []
     if jobs:
         say(f"learning-seed spread: {len(jobs)} model trials with the other seeds' θ")
-        flown, _ = T.run_trials(jobs, executor=settings["executor"], workers=settings["workers"],
+        flown, _ = T.run_trials(jobs, reuse=not settings["fresh"], executor=settings["executor"], workers=settings["workers"],
                                 desc="seed trials", unit="trial", progress=settings["progress"])
     out = []
     for policy in settings["policies"]:
@@ -387,6 +401,8 @@ def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[d
     traj = T.trajectories_frame(rows, task.obs_names, task.cmd_names)
     if not traj.empty:
         traj.to_parquet(out / "trajectories.parquet", index=False)
+    harness = T.harness_summary(rows)
+    harness.to_csv(out / "harness.csv", index=False)
     curves = curve_table(settings, params)
     curves.to_csv(out / "learning_curves.csv", index=False)
     plots = write_plots(settings, params, rows, curves)
@@ -410,17 +426,37 @@ def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[d
         "paper": PAPER_TABLE3,
     }
     T.write_json(out / "cargo.json", summary)
-    text = report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, summary["failures"])
+    summary["harness"] = harness.to_dict(orient="records")
+    harness_md = harness_markdown(harness)
+    (out / "harness.md").write_text(harness_md + "\n")
+    text = report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, summary["failures"],
+                           harness_md)
     (out / "cargo.md").write_text(text)
     summary["text"] = terminal_text(table, checks, timings, out)
     return summary
 
 
 def failures(rows: list[dict]) -> list[dict]:
-    """Every trial that did not complete, with where it ended (nothing is dropped)."""
-    return [{k: r.get(k) for k in ("plant", "policy", "trial", "final_distance_m", "final_swing_deg", "duration_s",
+    """Every trial that did not complete, with where it ended (nothing is dropped). For the
+    kept trajectories also the range of the distance to the goal over their last 10 s,
+    which tells a limit cycle (bounded, not shrinking) from a slow approach or divergence."""
+    import numpy as np
+
+    out = []
+    for r in rows:
+        if r["completed"]:
+            continue
+        f = {k: r.get(k) for k in ("plant", "policy", "trial", "final_distance_m", "final_swing_deg", "duration_s",
                                    "diverged", "stopped_by", "error")}
-            for r in rows if not r["completed"]]
+        tr = r.get("trajectory")
+        if tr is not None and len(tr["t_s"]) > 1:
+            late = tr["t_s"] >= tr["t_s"][-1] - 10.0
+            d = np.linalg.norm(tr["X"][late, 0:3], axis=1)
+            d = d[np.isfinite(d)]
+            if d.size:
+                f["last_10s_distance_m"] = [float(d.min()), float(d.max())]
+        out.append(f)
+    return out
 
 
 def decision_times(rows: list[dict]) -> dict:
@@ -541,16 +577,35 @@ def target_checks(table, settings: dict, timings: dict) -> list[dict]:
                                   ("max_swing_deg_mean", 9.52, "maximum swing (°)")):
             checks.append({"target": f"Convex Sum {label} in lockstep no worse than the paper's {paper}",
                            "measured": f"{ls[key]:.3g}", "ok": bool(ls[key] <= paper)})
-    if "model_s" in timings:
-        full = settings["trials"] >= 100 and set(settings["policies"]) == set(POLICIES)
-        checks.append({"target": "the 100-trial, 5-policy model experiment in under 10 minutes (trials only, θ learned)",
-                       "measured": f"{timings['model_s']:.0f} s for {settings['trials']} trials x {len(settings['policies'])} policies"
-                                   + ("" if full else " (not the full experiment)"),
-                       "ok": bool(timings["model_s"] < MODEL_BUDGET_S) if full else None})
+    stage = (settings.get("stage_times") or {}).get("model")
+    if "model" in settings["plants"]:
+        target = "the 100-trial, 5-policy model experiment in under 10 minutes (trials only, θ learned)"
+        if stage is None:
+            checks.append({"target": target, "measured": "not measured: the model trials were resumed part-way", "ok": None})
+        else:
+            full = stage["trials"] >= 100 and set(stage["policies"]) == set(POLICIES)
+            checks.append({"target": target,
+                           "measured": f"{stage['wall_s']:.0f} s for {stage['trials']} trials x {len(stage['policies'])} "
+                                       f"policies on {stage['workers']} workers" + ("" if full else " (not the full experiment)"),
+                           "ok": bool(stage["wall_s"] < MODEL_BUDGET_S) if full else None})
     return checks
 
 
-def report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, fails) -> str:
+def harness_markdown(harness) -> str:
+    from hil.experiments.trials import LABEL, fmt, markdown_table
+
+    if harness.empty:
+        return "No lockstep or realtime trials in this run."
+    return markdown_table(
+        ["plant", "Method", "trials", "latency p50 µs (median)", "latency p99 µs (worst)", "deadline misses",
+         "failsafe ticks (trials)", "lost messages", "runs with errors"],
+        [[r["plant"], LABEL[r["policy"]], r["trials"], fmt(r["latency_p50_us_median"], ".0f"),
+          fmt(r["latency_p99_us_max"], ".0f"), f"{r['deadline_misses']} of {r['decisions']}",
+          f"{r['failsafe_ticks']} ({r['trials_with_failsafe']})", r["lost_messages"], r["errors"]]
+         for _, r in harness.iterrows()])
+
+
+def report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, fails, harness_md="") -> str:
     from hil.experiments.trials import LABEL, fmt, machine_note, markdown_table
 
     lines = ["# Cargo delivery: CAFVI Table III, Fig. 5 and Fig. 6 through the harness", ""]
@@ -566,6 +621,10 @@ def report_markdown(settings, table3_md, learning_md, checks, timings, decision,
         lines += ["## Targets", "", markdown_table(["target", "measured", "met"],
                                                   [[c["target"], c["measured"], {True: "yes", False: "**no**", None: "n/a"}[c["ok"]]]
                                                    for c in checks]), ""]
+    if harness_md:
+        lines += ["## What the harness did (lockstep and realtime trials)", "", harness_md, "",
+                  "Latency: state sent by the plant to the command applied; failsafe ticks: periods in which the plant "
+                  "applied its failsafe input because the command in force was too old.", ""]
     lines += ["## Learning (Fig. 5) and learning-seed spread", "", learning_md, "",
               "Each row is one learning seed; the first seed of each policy is the one Table III flies. "
               "Completion on the model is over the same start states as Table III.", ""]
@@ -574,7 +633,14 @@ def report_markdown(settings, table3_md, learning_md, checks, timings, decision,
                   markdown_table(["Policy", "decisions", "mean ms", "worst ms"],
                                  [[LABEL[p], d["decisions"], fmt(d["mean_ms"], ".3f"), fmt(d["max_ms"], ".2f")]
                                   for p, d in decision.items()]), ""]
-    lines += ["## Wall time", "", markdown_table(["stage", "s"], [[k[:-2], fmt(v, ".1f")] for k, v in timings.items()]), ""]
+    lines += ["## Wall time", "", "This run (stages whose trials were reused from DIR/trials take only the time to read them):", "",
+              markdown_table(["stage", "s"], [[k[:-2], fmt(v, ".1f")] for k, v in timings.items()]), ""]
+    stages = settings.get("stage_times") or {}
+    if stages:
+        lines += ["When each plant's trials were flown (whole stages only):", "",
+                  markdown_table(["plant", "wall s", "trials x policies", "workers", "machine"],
+                                 [[k, fmt(v["wall_s"], ".0f"), f"{v['trials']} x {len(v['policies'])}", v["workers"], v["machine"]]
+                                  for k, v in stages.items()]), ""]
     by = {}
     for f in fails:
         by.setdefault((f["plant"], f["policy"]), []).append(f)
@@ -637,7 +703,8 @@ COLORS = {"discrete": "tab:red", "hoot": "tab:orange", "manhattan": "tab:purple"
 
 def plot_learning(settings, params, curves, plt):
     """Fig. 5: (a) time to learn per policy (bar: mean over seeds, ticks: each seed);
-    (b) learning curve, mean accumulated reward over the learning seeds (log of its magnitude)."""
+    (b) learning curve: the accumulated reward of the greedy policy (mean over the evaluation
+    start states), one thin line per learning seed and their median, log of its magnitude."""
     import numpy as np
 
     from hil.experiments.trials import LABEL
@@ -656,8 +723,11 @@ def plot_learning(settings, params, curves, plt):
         c = curves[curves["policy"] == pol]
         if c.empty:
             continue
-        mean = c.groupby("iteration")["accumulated_reward"].mean()
-        ax2.plot(mean.index, -mean.to_numpy(), color=COLORS[pol], label=f"{LABEL[pol]} ({c['seed'].nunique()} seeds)")
+        for _, one in c.groupby("seed"):
+            ax2.plot(one["iteration"], -one["accumulated_reward"].to_numpy(), color=COLORS[pol], lw=0.5, alpha=0.35)
+        # the median over the seeds still learning at each iteration (seeds stop at different iterations)
+        med = c.groupby("iteration")["accumulated_reward"].median()
+        ax2.plot(med.index, -med.to_numpy(), color=COLORS[pol], lw=1.6, label=f"{LABEL[pol]} (median of {c['seed'].nunique()} seeds)")
     ax2.set_yscale("log")
     ax2.set_xlabel("iteration")
     ax2.set_ylabel("−accumulated reward (log)")

@@ -159,12 +159,12 @@ def run(settings: dict, say=lambda msg: None) -> dict:
                     keep=True, run_dir=str(out / "runs" / plant / policy / f"trial-{i:03d}") if plant != "model" else None,
                     faults=settings["faults"] if plant == "realtime" else "",
                     params={k: v for k, v in params.items() if k != "history"} if plant != "model" else None,
-                    store=None if settings["fresh"] else str(out / "trials"),
+                    store=str(out / "trials"),
                 ))
         # the slow policies first, so the fast ones fill in around them
         order = sorted(range(len(trial_jobs)), key=lambda k: trial_jobs[k].policy == "convex-sum")
         say(f"{plant}: {len(trial_jobs)} trajectories; discrete and HOOT take minutes each (13^5 and 3 x 11^5 inputs per decision)")
-        flown, reused = T.run_trials([trial_jobs[k] for k in order], executor=settings["executor"],
+        flown, reused = T.run_trials([trial_jobs[k] for k in order], reuse=not settings["fresh"], executor=settings["executor"],
                                      workers=settings["workers"], desc=f"{plant} trajectories", unit="trajectory",
                                      progress=settings["progress"])
         if reused:

@@ -119,6 +119,8 @@ def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
             mark = {True: "met", False: "**not met**", None: "not measured in this run"}[k["ok"]]
             lines.append(f"- {k['target']}: {k['measured']} ({mark})")
         lines.append("")
+    if (src / "harness.md").exists():
+        lines += ["### What the harness did in the lockstep and realtime trials", "", _md(src, "harness.md"), ""]
     lines += ["### Learning (Fig. 5) and the spread across learning seeds", "", _md(src, "learning.md"), ""]
     lines += compare_cargo(c)
     if c.get("decision_ms"):
@@ -202,6 +204,21 @@ def compare_cargo(c: dict) -> list[str]:
         if parts:
             lines.append("- Completion on the model across learning seeds: " + "; ".join(parts)
                          + ". The paper reports one learning run per policy.")
+    shapes = [x for x in c.get("failures", []) if x.get("last_10s_distance_m")]
+    if shapes:
+        lines.append("- Shape of the failed trials whose trajectories were kept (distance to the goal over their last 10 s): "
+                     + "; ".join(f"{x['plant']} / {LABEL[x['policy']]} #{x['trial']}: {x['last_10s_distance_m'][0]:.3f}-"
+                                 f"{x['last_10s_distance_m'][1]:.3f} m" for x in shapes[:12])
+                     + ". A range that neither shrinks to 0 nor grows is a limit cycle around the goal.")
+    thetas = {}
+    for l in learning:
+        th = [l[k] for k in sorted(l) if k.startswith("theta_")]
+        if l.get("completed_pct") is not None and math.isfinite(l["completed_pct"]):
+            thetas.setdefault(l["policy"], []).append((th, l["completed_pct"]))
+    for pol, v in thetas.items():
+        if len(v) > 1:
+            lines.append(f"- {LABEL[pol]}, θ against completion on the model: "
+                         + "; ".join("[" + ", ".join(f"{t:.3g}" for t in th) + f"] → {pct:.0f}%" for th, pct in sorted(v, key=lambda a: -a[1])))
     f = c.get("failures", [])
     if f:
         counts: dict[tuple, int] = {}

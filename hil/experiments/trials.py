@@ -486,6 +486,10 @@ def load_stored(trial: Trial) -> dict | None:
     if path is None or not path.exists():
         return None
     row = json.loads(path.read_text())
+    if trial.keep and row.get("trajectory") is None:
+        return None  # stored without its trajectory, which is wanted now: fly it again
+    if not trial.keep:
+        row.pop("trajectory", None)
     for k, v in row.items():
         if v is None and k in ("time_to_goal_s", "final_distance_m", "final_swing_deg", "max_swing_deg", "compute_s"):
             row[k] = math.nan
@@ -496,11 +500,11 @@ def load_stored(trial: Trial) -> dict | None:
     return row
 
 
-def run_trials(jobs: Sequence[Trial], **kwargs) -> tuple[list[dict], int]:
+def run_trials(jobs: Sequence[Trial], reuse: bool = True, **kwargs) -> tuple[list[dict], int]:
     """:func:`run_jobs` of :func:`run_trial` that skips the trials already stored (a long
-    experiment resumes where it stopped). Returns the rows in job order and how many
-    were reused."""
-    rows: list[dict | None] = [load_stored(j) for j in jobs]
+    experiment resumes where it stopped) unless ``reuse`` is False. Returns the rows in job
+    order and how many were reused."""
+    rows: list[dict | None] = [load_stored(j) if reuse else None for j in jobs]
     todo = [i for i, r in enumerate(rows) if r is None]
     fresh = run_jobs(run_trial, [jobs[i] for i in todo], **kwargs)
     for i, r in zip(todo, fresh):
@@ -715,6 +719,33 @@ def summarise(rows: Sequence[dict], keys: Sequence[str] = ("plant", "policy")):
         )
         out.append(rec)
     return pd.DataFrame(out, columns=list(keys) + [c for c in SUMMARY_COLUMNS if c not in keys])
+
+
+def harness_summary(rows: Sequence[dict]):
+    """Per plant and policy, what the harness itself did in the lockstep/realtime trials: latency
+    (state sent -> command applied), deadline misses, failsafe ticks, lost messages, errors."""
+    import pandas as pd
+
+    df = pd.DataFrame([{k: v for k, v in r.items() if k != "trajectory"} for r in rows if r["plant"] != "model"])
+    cols = ["plant", "policy", "trials", "latency_p50_us_median", "latency_p99_us_max", "deadline_misses",
+            "decisions", "failsafe_ticks", "trials_with_failsafe", "lost_messages", "errors"]
+    if df.empty:
+        return pd.DataFrame(columns=cols)
+    out = []
+    for (plant, policy), g in df.groupby(["plant", "policy"], sort=False):
+        num = lambda c: pd.to_numeric(g.get(c), errors="coerce")  # noqa: E731
+        out.append({
+            "plant": plant, "policy": policy, "trials": len(g),
+            "latency_p50_us_median": num("latency_p50_us").median(),
+            "latency_p99_us_max": num("latency_p99_us").max(),
+            "deadline_misses": int(num("deadline_misses").fillna(0).sum()),
+            "decisions": int(num("decisions").fillna(0).sum()),
+            "failsafe_ticks": int(num("failsafe_ticks").fillna(0).sum()),
+            "trials_with_failsafe": int((num("failsafe_ticks").fillna(0) > 0).sum()),
+            "lost_messages": int(num("lost_messages").fillna(0).sum()),
+            "errors": int((g.get("error", pd.Series([""] * len(g))).fillna("") != "").sum()),
+        })
+    return pd.DataFrame(out, columns=cols)
 
 
 def trials_frame(rows: Sequence[dict]):
