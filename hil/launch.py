@@ -94,7 +94,11 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
         if needs_vbus(cfg):
             from transport.vbus import VirtualCanBus
 
-            bus = stack.enter_context(VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate))
+            # The bus is part of the wire: in realtime its thread gets SCHED_FIFO like the two
+            # processes (threads inherit the policy of the thread that creates them); the
+            # launcher's own thread goes back to normal scheduling right after.
+            with _fifo_for_new_threads(cfg.mode == "realtime" and cfg.realtime_sched):
+                bus = stack.enter_context(VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate))
             ports["can_port"] = bus.port
         (run_dir / "ports.json").write_text(json.dumps(ports) + "\n")
         procs = {
@@ -152,6 +156,24 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     if stopped_by == "interrupt":
         raise KeyboardInterrupt
     return RunResult(run_dir, codes, stopped_by, controller_died, wall_s, metrics)
+
+
+@contextlib.contextmanager
+def _fifo_for_new_threads(enable: bool):
+    """Threads started inside this block run under SCHED_FIFO where the OS allows it."""
+    if not enable or not hasattr(os, "sched_setscheduler"):
+        yield
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+    except OSError as exc:
+        log.info("SCHED_FIFO for the virtual CAN bus refused (%s)", exc)
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def _spawn(role: str, run_dir: Path) -> subprocess.Popen:

@@ -173,7 +173,7 @@ def policy_controller(task_name: str, policy: str, params: dict):
 
 
 def _bar(enabled: bool, total: int):
-    if not enabled:
+    if not enabled or not sys.stderr.isatty():
         return None
     from tqdm import tqdm
 
