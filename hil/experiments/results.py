@@ -124,8 +124,9 @@ def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
     lines += ["### Learning (Fig. 5) and the spread across learning seeds", "", _md(src, "learning.md"), ""]
     lines += compare_cargo(c)
     if c.get("decision_ms"):
-        lines += ["Time per decision on the model (ms, mean / worst): " + "; ".join(
-            f"{LABEL[p]} {fmt(d['mean_ms'], '.3f')} / {fmt(d['max_ms'], '.1f')}" for p, d in c["decision_ms"].items()) + ".", ""]
+        lines += ["Time per decision on the model (ms: mean wall / mean CPU / worst wall): " + "; ".join(
+            f"{LABEL[p]} {fmt(d['mean_ms'], '.3f')} / {fmt(d.get('cpu_mean_ms'), '.3f')} / {fmt(d['max_ms'], '.1f')}"
+            for p, d in c["decision_ms"].items()) + ".", ""]
     lines += _copy_figs(c.get("plots", []), src, figs, page_dir, "cargo") + [""]
     return lines
 
@@ -159,7 +160,9 @@ def compare_cargo(c: dict) -> list[str]:
             unit = "cm" if pk == "p_cm" else "°"
             verdict = "no worse" if v <= pp[pk][0] else "**worse**"
             parts.append(f"{label} {fmt(v)} {unit} vs {pp[pk][0]} ({verdict})")
-        comp = r.get("compute_s_mean")
+        comp = r.get("compute_cpu_s_mean")
+        if comp is None or not math.isfinite(comp):
+            comp = r.get("compute_s_mean")
         if comp is not None and math.isfinite(comp):
             ratio = pp["compute"][0] / comp if comp > 0 else math.inf
             parts.append(f"compute {fmt(comp, '.3f')} s vs {pp['compute'][0]} s ("
@@ -169,7 +172,11 @@ def compare_cargo(c: dict) -> list[str]:
         ranks = sorted(model.values(), key=lambda r: r["max_swing_deg_mean"])
         lines.append(f"- Ordering of maximum swing on the model: {' < '.join(LABEL[r['policy']] for r in ranks)} "
                      f"(paper: Convex Sum < Discrete < Manhattan < Axial Sum < HOOT).")
-        comp = sorted(model.values(), key=lambda r: r["compute_s_mean"])
+        def compute_of(r):
+            cpu = r.get("compute_cpu_s_mean")
+            return cpu if cpu is not None and math.isfinite(cpu) else r["compute_s_mean"]
+
+        comp = sorted(model.values(), key=compute_of)
         lines.append(f"- Ordering of compute time on the model: {' < '.join(LABEL[r['policy']] for r in comp)} "
                      f"(paper: Convex Sum < Axial Sum < Manhattan < HOOT < Discrete).")
     for plant in ("lockstep", "realtime"):

@@ -237,8 +237,9 @@ def _run_dask(fn, jobs, workers, bar) -> list[Any]:
     if address:
         client = Client(address)
     else:
+        # loopback only: the scheduler, the workers and the diagnostics server (any free port)
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None)
+                               dashboard_address="127.0.0.1:0")
         client = Client(cluster)
     try:
         futures = client.map(fn, jobs, pure=False)
@@ -491,7 +492,8 @@ def load_stored(trial: Trial) -> dict | None:
     if not trial.keep:
         row.pop("trajectory", None)
     for k, v in row.items():
-        if v is None and k in ("time_to_goal_s", "final_distance_m", "final_swing_deg", "max_swing_deg", "compute_s"):
+        if v is None and k in ("time_to_goal_s", "final_distance_m", "final_swing_deg", "max_swing_deg", "compute_s",
+                               "compute_cpu_s"):
             row[k] = math.nan
     tr = row.get("trajectory")
     if tr is not None:
@@ -516,7 +518,8 @@ def model_trial(trial: Trial) -> dict:
     """A trajectory planned on the generative model: at each period the policy decides on
     the current state and the model advances; stop at the first state in the success set
     or after ``horizon_s``. ``compute_s`` is the summed decision time (the paper's
-    "time to compute the trajectory")."""
+    "time to compute the trajectory"), wall clock; ``compute_cpu_s`` the same in CPU time of
+    the deciding thread, which neighbours on a shared machine do not inflate."""
     from plant.tasks import get_task
 
     task = get_task(trial.task)
@@ -527,13 +530,16 @@ def model_trial(trial: Trial) -> dict:
     X = [x]
     U = []
     compute_s = 0.0
+    cpu_s = 0.0
     worst_s = 0.0
     for _ in range(n_steps):
         if task.success(x):
             break
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         u = act(x)
         took = time.perf_counter() - t0
+        cpu_s += time.thread_time() - c0
         compute_s += took
         worst_s = max(worst_s, took)
         U.append(u)
@@ -544,7 +550,7 @@ def model_trial(trial: Trial) -> dict:
     Xa = np.asarray(X)
     t_s = dt * np.arange(len(Xa))
     row = _row(trial, task, t_s, Xa)
-    row.update(compute_s=compute_s, decisions=len(U), decision_max_ms=worst_s * 1e3,
+    row.update(compute_s=compute_s, compute_cpu_s=cpu_s, decisions=len(U), decision_max_ms=worst_s * 1e3,
                decision_mean_ms=(compute_s / len(U) * 1e3) if U else math.nan)
     if trial.keep:
         Ua = np.asarray(U).reshape(-1, task.cmd_dim)
@@ -682,7 +688,7 @@ SUMMARY_COLUMNS = (
     "final_distance_cm_mean", "final_distance_cm_std",
     "final_swing_deg_mean", "final_swing_deg_std",
     "max_swing_deg_mean", "max_swing_deg_std",
-    "compute_s_mean", "compute_s_std",
+    "compute_s_mean", "compute_s_std", "compute_cpu_s_mean", "compute_cpu_s_std",
 )
 
 
@@ -716,6 +722,8 @@ def summarise(rows: Sequence[dict], keys: Sequence[str] = ("plant", "policy")):
             max_swing_deg_std=g["max_swing_deg"].std(),
             compute_s_mean=g["compute_s"].mean(),
             compute_s_std=g["compute_s"].std(),
+            compute_cpu_s_mean=g["compute_cpu_s"].mean() if "compute_cpu_s" in g else math.nan,
+            compute_cpu_s_std=g["compute_cpu_s"].std() if "compute_cpu_s" in g else math.nan,
         )
         out.append(rec)
     return pd.DataFrame(out, columns=list(keys) + [c for c in SUMMARY_COLUMNS if c not in keys])

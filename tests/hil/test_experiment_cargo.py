@@ -126,6 +126,25 @@ def test_convex_sum_completes_from_a_fixed_start():
     assert row["decisions"] == len(X) - 1
 
 
+def test_discrete_stalls_outside_the_strict_set_and_the_table_says_so():
+    """The paper's explanation of discrete's 30% failures, on one start: with 13 values per
+    axis (steps of 0.5 m/s^2) it comes to rest just outside the 1 cm set, where no grid
+    input improves Q, while Convex Sum with the same θ gets in."""
+    params = T.learn_job(T.LearnJob(task="cargo", policy="convex-sum", seed=0, states_per_iteration=1000,
+                                    max_iterations=150, eval_trials=0))
+    rows = [T.model_trial(T.Trial(task="cargo", plant="model", policy=pol, theta=tuple(params["theta"]), trial=0,
+                                  x0=FIXED_START, seed=0, horizon_s=30.0, keep=True))
+            for pol in ("convex-sum", "discrete")]
+    convex, disc = rows
+    assert convex["completed"] and not disc["completed"]
+    X = disc["trajectory"]["X"]
+    assert disc["decisions"] == 1500  # it kept trying until the horizon
+    assert 0.010 < np.linalg.norm(X[-1, :3]) < 0.05 and np.linalg.norm(X[-1, 3:6]) < 0.025  # at rest, just outside
+    table = T.summarise(rows).set_index("policy")
+    assert table.loc["discrete", "completed_pct"] == 0.0 and table.loc["convex-sum", "completed_pct"] == 100.0
+    assert math.isnan(table.loc["discrete", "time_to_goal_s_mean"])
+
+
 def test_discrete_failures_are_reported_not_hidden(tmp_path):
     """A discrete run that cannot finish (a 2 s horizon) shows up as 0% completed, in every output."""
     out = tmp_path / "d"
@@ -172,7 +191,7 @@ def test_results_are_identical_whichever_executor_runs_them():
             for pol in ("convex-sum", "manhattan") for i, x in enumerate(starts)]
     serial = T.run_jobs(T.run_trial, jobs, executor="serial", progress=False)
     parallel = T.run_jobs(T.run_trial, jobs, executor="process", workers=2, progress=False)
-    timing = {"compute_s", "decision_max_ms", "decision_mean_ms"}
+    timing = {"compute_s", "compute_cpu_s", "decision_max_ms", "decision_mean_ms"}
     assert len(serial) == len(parallel) == 8
     def same(row):  # NaN equals NaN here: json writes both as NaN
         return json.dumps({k: v for k, v in row.items() if k not in timing}, sort_keys=True)
