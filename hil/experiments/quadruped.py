@@ -216,7 +216,7 @@ def _int_at_least(name: str, v: Any, lo: int) -> None:
         raise ValueError(f"{name}={v!r}: expected an integer >= {lo}")
 
 
-QUICK = dict(runs=2, passive_episodes=6, eval_every=3, eval_episodes=1, composite_episodes=4, final_episodes=2,
+QUICK = dict(runs=2, passive_episodes=5, eval_every=5, eval_episodes=1, composite_episodes=3, final_episodes=1,
              value_scales=(1.0,), value_search_episodes=1)
 
 
@@ -252,6 +252,22 @@ class Episode:
     @property
     def end_position(self) -> np.ndarray:
         return self.X[-1, 4:6]
+
+
+def plant_info_dict(rate_hz: float = 10.0) -> dict:
+    """The quadruped's declared interface (what ``plant_info.json`` holds), without a physics client."""
+    from plant.quadruped import CMD_NAMES, CMD_UNITS, OBS_NAMES, OBS_UNITS, U_MAX_RAD
+
+    return {
+        "task": "quadruped",
+        "obs_names": list(OBS_NAMES),
+        "obs_units": list(OBS_UNITS),
+        "cmd_names": list(CMD_NAMES),
+        "cmd_units": list(CMD_UNITS),
+        "cmd_lo": [-float(U_MAX_RAD)] * len(CMD_NAMES),
+        "cmd_hi": [float(U_MAX_RAD)] * len(CMD_NAMES),
+        "rate_hz": rate_hz,
+    }
 
 
 def plant_info(cfg: ExperimentConfig, world) -> dict:
@@ -290,6 +306,21 @@ def finish_episode(cfg: ExperimentConfig, spec: EpisodeSpec, X: np.ndarray, U: n
         )
     before = [d for d in decisions if d.tick < n - 1]
     return Episode(X=X, U=U, reached=bool(hit.size), decisions=decision_arrays(before), wall_s=wall_s)
+
+
+def _signal_handlers() -> dict | None:
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def _restore_signal_handlers(handlers: dict | None) -> None:
+    import signal
+
+    for sig, handler in (handlers or {}).items():
+        signal.signal(sig, handler)
 
 
 class InprocRunner:
@@ -336,6 +367,7 @@ class InprocRunner:
 
         thread = threading.Thread(target=controller_thread, name="quadruped-controller", daemon=True)
         thread.start()
+        handlers = _signal_handlers()  # run_plant installs its own (they set its stop event)
         try:
             summary = run_plant(
                 self.world, plant_end,
@@ -344,6 +376,7 @@ class InprocRunner:
                 log_dir, {"process": "plant"}, done=lambda obs: bool(obs[4] >= self.goal_x),
             )
         finally:
+            _restore_signal_handlers(handlers)
             stop.set()
             plant_end.send(State(seq=0, t_mono_ns=time.monotonic_ns(), t_sim_ns=0, x=(0.0,) * 6))  # wakes the loop
             thread.join(timeout=10)
@@ -571,19 +604,28 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
         dyn = None
         learn_s = 0.0
         for n, (start, noise) in enumerate(passive_seeds, start=1):
+            t_learn = time.perf_counter()
             ep = runner.run(EpisodeSpec(None, int(start), int(noise), cfg.noise_std))
             tick()
             tr = transitions(ep, walker)
             samples.append(tr)
             learner.add(tr)
+            learn_s += time.perf_counter() - t_learn
             for i, task in enumerate(prims):
                 out["primitive_curves"].append({"run": run, "primitive": i + 1, "passive_episodes": 0, "eval": n - 1,
                                                 "distance_m": task.distance_m(ep.end_position), "source": "passive"})
             if n not in checkpoints:
                 continue
+            t_learn = time.perf_counter()
             fit = learner.solve()
-            dyn = fit_input_matrix(samples, walker.h_s)
-            learn_s = time.perf_counter() - t0
+            try:
+                dyn = fit_input_matrix(samples, walker.h_s)
+            except ValueError as exc:  # too few full-length steps yet, or a degenerate design
+                if n == cfg.passive_episodes:
+                    raise ExperimentError(f"run {run}: B (eq. 22) cannot be estimated from {n} passive episodes: {exc}") from None
+                log.warning("run %d: B not estimable after %d passive episodes (%s); primitives not evaluated", run, n, exc)
+                continue
+            learn_s += time.perf_counter() - t_learn
             if fit is None:
                 log.warning("run %d: A is still degenerate after %d passive episodes; primitives not evaluated", run, n)
                 continue
@@ -600,7 +642,7 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
                         out["primitive_positions"].append({"run": run, "primitive": i + 1, "eval": e,
                                                            "x_m": float(ev.end_position[0]), "y_m": float(ev.end_position[1]),
                                                            "reached": ev.reached})
-        out["primitive_learning_s"] = learn_s
+        out["primitive_learning_s"] = learn_s  # passive episodes, LSTD updates and solves, B: no evaluation episodes
         out["primitive_episodes_s"] = time.perf_counter() - t0
         if learner.fit is None or dyn is None:
             raise ExperimentError(f"run {run}: the primitives could not be learned from {cfg.passive_episodes} passive episodes "
@@ -948,7 +990,9 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         f"mean ± std over runs. Improvement: per-run first - last (paired), with its standard error. \"Episodes to "
         f"reach\": the first episode whose trailing {summary['smoothing_window_episodes']}-episode mean over runs is at "
         f"or below the from-scratch final level, {summary['scratch_final_m']:.3f} m. The exploration noise on the "
-        f"stride gains has std {cfg.noise_std}; the policy's own action is the mean abs(a) column.",
+        f"stride gains has std {cfg.noise_std}; the policy's own action is the mean abs(a) column. All four policies "
+        f"run episode e of a run from the same start and with the same noise (paired), which is why their curves "
+        f"share their ups and downs.",
         "",
         "Final differences to the composite policy (paired per run): "
         + "; ".join(f"{name}: {_diff(d)}" for name, d in summary["final_differences_m"].items()) + ".",
@@ -1021,10 +1065,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, help="runs in parallel worker processes (default 1)")
 
 
+_OPTIONS = (("runs", "--runs"), ("passive_episodes", "--passive-episodes"), ("eval_every", "--eval-every"),
+            ("eval_episodes", "--eval-episodes"), ("composite_episodes", "--composite-episodes"),
+            ("final_episodes", "--final-episodes"), ("noise_std", "--noise"), ("q_per_s", "--q"), ("seed", "--seed"),
+            ("jobs", "--jobs"))
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The command that repeats this run (for the Markdown summary)."""
+    parts = ["hil experiment quadruped", f"--out {args.out}"]
+    if args.quick:
+        parts.append("--quick")
+    parts += [f"{flag} {getattr(args, name)}" for name, flag in _OPTIONS if getattr(args, name, None) is not None]
+    if args.two_process:
+        parts.append("--two-process")
+    return " ".join(parts)
+
+
 def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
     values: dict[str, Any] = dict(QUICK) if args.quick else {}
-    for name in ("runs", "passive_episodes", "eval_every", "eval_episodes", "composite_episodes", "final_episodes",
-                 "noise_std", "q_per_s", "seed", "jobs"):
+    for name, _ in _OPTIONS:
         v = getattr(args, name, None)
         if v is not None:
             values[name] = v
@@ -1084,8 +1144,7 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    command = "hil experiment quadruped " + " ".join(a for a in sys.argv[3:]) if len(sys.argv) > 3 else "hil experiment quadruped"
-    summary = run_experiment(cfg, args.out, command=command, progress=True)
+    summary = run_experiment(cfg, args.out, command=command_line(args), progress=True)
     P = summary["policies"]
     print(f"wrote {args.out}/quadruped.md (+ CSV, PNG, summary.json) in {summary['elapsed_s']:.0f} s, {summary['mode']}")
     for name in POLICIES:

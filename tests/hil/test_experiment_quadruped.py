@@ -1,0 +1,263 @@
+"""``hil experiment quadruped``: the quick version end to end, the modes, the bookkeeping."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from controller import lmdp
+from controller.lmdp_quadruped import PolicyTerm, WalkerController, WalkerPolicy, decision_arrays, replay
+from hil.experiments import quadruped as Q
+from plant.quadruped_tasks import composite_task
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """One `hil experiment quadruped --quick` run through the CLI (2 runs, a few episodes)."""
+    from hil.cli import main
+
+    out = tmp_path_factory.mktemp("quadruped")
+    assert main(["experiment", "quadruped", "--quick", "--out", str(out)]) == 0
+    return out, json.loads((out / "summary.json").read_text())
+
+
+def test_quick_run_writes_every_output(quick):
+    out, summary = quick
+    for name in ("learning_curves.csv", "final_positions.csv", "primitive_curves.csv", "primitive_final_positions.csv",
+                 "runs.csv", "summary.json", "quadruped.md"):
+        assert (out / name).stat().st_size > 0, name
+    for name in summary["figures"]:
+        assert (out / name).read_bytes()[:8] == PNG, name
+    assert len(summary["figures"]) == 4
+    md = (out / "quadruped.md").read_text()
+    for label in (p["label"] for p in summary["policies"].values()):
+        assert label in md
+    assert "**Claim**" in md and "Reproduce:" in md
+
+
+def test_quick_learning_curves_are_consistent(quick):
+    out, summary = quick
+    cfg = Q.ExperimentConfig(**Q.QUICK)
+    ep = pd.read_csv(out / "learning_curves.csv")
+    # every policy, every run, every episode, once
+    assert len(ep) == cfg.runs * len(Q.POLICIES) * cfg.composite_episodes
+    assert set(ep.policy) == set(Q.POLICIES)
+    for _, grp in ep.groupby(["run", "policy"]):
+        assert sorted(grp.episode) == list(range(1, cfg.composite_episodes + 1))
+    # the distance is the distance of the logged end position to the composite target
+    target = composite_task().target_m
+    np.testing.assert_allclose(ep.distance_m, np.hypot(ep.x_m - target[0], ep.y_m - target[1]), rtol=1e-12)
+    # reaching the landmark row is the first exit; otherwise the time limit ended the episode
+    assert (ep.x_m[ep.reached] >= 1.5).all()
+    assert np.allclose(ep.t_end_s[~ep.reached], cfg.max_episode_s - 1 / cfg.rate_hz)
+    assert ((ep.fallback_share >= 0) & (ep.fallback_share <= 1)).all()
+    # summary numbers are the CSV's numbers
+    k = cfg.final_episodes
+    for name, p in summary["policies"].items():
+        per_run = ep[(ep.policy == name) & (ep.episode > cfg.composite_episodes - k)].groupby("run").distance_m.mean()
+        assert p["final_m"]["mean"] == pytest.approx(per_run.mean())
+        assert p["final_m"]["std"] == pytest.approx(per_run.std(ddof=0))
+    fp = pd.read_csv(out / "final_positions.csv")
+    assert len(fp) == cfg.runs * len(Q.POLICIES) * k
+
+
+def test_quick_primitives_and_model(quick):
+    out, summary = quick
+    cfg = Q.ExperimentConfig(**Q.QUICK)
+    pc = pd.read_csv(out / "primitive_curves.csv")
+    passive = pc[pc.source == "passive"]
+    assert len(passive) == cfg.runs * cfg.passive_episodes * 3  # every passive episode, scored for every landmark
+    evals = pc[pc.source == "policy"]
+    assert sorted(evals.passive_episodes.unique()) == list(range(cfg.eval_every, cfg.passive_episodes + 1, cfg.eval_every))
+    assert set(summary["primitives"]) == {"1", "2", "3"}
+    assert summary["primitive_learning_wall_s"]["max"] < 300  # the issue's target, here on a few episodes
+    B = np.array(summary["B_mean"])
+    assert B.shape == (3, 2) and np.all(np.isfinite(B))
+    assert math.isfinite(summary["A_condition_max"]) and summary["A_condition_max"] >= 1
+    assert summary["composite_peak_exp_minus_g"] == pytest.approx(1.0, abs=1e-3)
+
+
+# --------------------------------------------------------------------------- modes
+
+
+def _episode_specs(cfg: Q.ExperimentConfig):
+    basis = cfg.basis()
+    W = np.abs(np.random.default_rng(0).normal(size=(3, basis.n_features))) + 0.05
+    B = np.array([[0.01, 0.02], [0.0, 0.0], [0.5, -0.5]])  # large enough that the policy visibly acts
+    policy = WalkerPolicy(basis, np.asfortranarray(B), cfg.sigma, base=(PolicyTerm("composite", W, [0.86, 0.86, 0.0]),))
+    return [Q.EpisodeSpec(None, 3, 4, cfg.noise_std), Q.EpisodeSpec(policy, 5, 6, cfg.noise_std)]
+
+
+def test_inprocess_episodes_are_deterministic_and_reset_cleanly():
+    cfg = Q.ExperimentConfig(max_episode_s=2.0)
+    specs = _episode_specs(cfg)
+    runner = Q.InprocRunner(cfg)
+    try:
+        a = [runner.run(s) for s in specs]
+        b = [runner.run(s) for s in reversed(specs)][::-1]  # other order: no state carried over
+    finally:
+        runner.close()
+    for x, y in zip(a, b):
+        assert np.array_equal(x.X, y.X) and np.array_equal(x.U, y.U)
+    assert not np.array_equal(a[0].U, a[1].U)
+    assert np.abs(a[1].decisions["base"]).max() > 0.01  # the policy episode really used the policy
+
+
+def test_two_process_episodes_match_inprocess_bit_for_bit(tmp_path):
+    pytest.importorskip("zenoh")
+    pytest.importorskip("transport.links")
+    cfg = Q.ExperimentConfig(max_episode_s=2.0)
+    specs = _episode_specs(cfg)
+    inproc = Q.InprocRunner(cfg)
+    try:
+        a = [inproc.run(s) for s in specs]
+    finally:
+        inproc.close()
+    two = Q.TwoProcessRunner(cfg, keep_dir=tmp_path)
+    b = [two.run(s) for s in specs]
+    for x, y in zip(a, b):
+        assert x.X.shape == y.X.shape == (20, 6)
+        assert np.array_equal(x.X, y.X) and np.array_equal(x.U, y.U)
+        for key in x.decisions:
+            assert np.array_equal(x.decisions[key], y.decisions[key])
+    assert (tmp_path / "ep1" / "controller.parquet").exists()  # it really ran as two processes
+
+
+# --------------------------------------------------------------------------- bookkeeping
+
+
+def test_a_log_the_controller_cannot_have_written_is_refused():
+    cfg = Q.ExperimentConfig()
+    X = np.zeros((12, 6))
+    X[:, 0:4] = 0.3
+    X[:, 4] = np.linspace(0, 0.5, 12)
+    spec = Q.EpisodeSpec(None, 0, 1, cfg.noise_std)
+    _, U = replay(Q.controller_for(spec, cfg.spec), X, Q.plant_info_dict())
+    ep = Q.finish_episode(cfg, spec, X, U, Q.plant_info_dict(), 1.5, 0.0)
+    assert not ep.reached and len(ep.X) == 12
+    U_bad = U.copy()
+    U_bad[7, 2] += 1e-12
+    with pytest.raises(Q.ExperimentError, match="tick 7"):
+        Q.finish_episode(cfg, spec, X, U_bad, Q.plant_info_dict(), 1.5, 0.0)
+    # the log is cut at the first exit, and the command of the terminal tick is ignored
+    X2 = X.copy()
+    X2[5:, 4] = 1.6
+    U2 = U.copy()
+    U2[5:] = 9.0
+    ep2 = Q.finish_episode(cfg, spec, X2, U2, Q.plant_info_dict(), 1.5, 0.0)
+    assert ep2.reached and len(ep2.X) == 6
+
+
+def test_transitions_and_importance_ratios():
+    cfg = Q.ExperimentConfig()
+    n = 25
+    X = np.zeros((n, 6))
+    X[:, 4] = np.arange(n) * 0.015
+    X[:, 5] = np.arange(n) * 0.003
+    spec = Q.EpisodeSpec(None, 0, 1, cfg.noise_std)
+    decisions, _ = replay(Q.controller_for(spec, cfg.spec), X, Q.plant_info_dict())
+    ep = Q.Episode(X=X, U=np.zeros((n, 4)), reached=False,
+                   decisions=decision_arrays([d for d in decisions if d.tick < n - 1]), wall_s=0.0)
+    tr = Q.transitions(ep, cfg.spec)
+    assert tr.S.shape == (4, 3)  # decisions at ticks 0, 10, 20, then the terminal state at tick 24
+    np.testing.assert_allclose(tr.dt_s, [1.0, 1.0, 0.4])
+    assert tr.full.tolist() == [True, True, False]
+    np.testing.assert_allclose(tr.S[-1], [X[24, 4], X[24, 5], math.atan2(0.03, 0.15)])
+    assert np.all(Q.importance_ratios(tr, cfg.sigma, cfg.spec.h_s) == 1.0)  # passive: no correction
+    corr = Q.Transitions(tr.S, tr.dt_s, tr.applied, tr.base, np.full_like(tr.applied, 0.2), tr.full)
+    rho = Q.importance_ratios(corr, cfg.sigma, cfg.spec.h_s)
+    expect = lmdp.passive_likelihood_ratio(corr.correction, corr.applied, cfg.sigma, cfg.spec.h_s)
+    np.testing.assert_allclose(rho, expect)
+    assert np.all(rho > 0) and not np.allclose(rho, 1.0)
+
+
+def _records(curves: dict[str, np.ndarray], runs: int = 4, noise: float = 0.01) -> list[dict]:
+    rng = np.random.default_rng(0)
+    results = []
+    for r in range(runs):
+        episodes = [
+            {"run": r, "policy": name, "episode": e + 1, "distance_m": float(c[e] + noise * rng.standard_normal()),
+             "x_m": 1.5, "y_m": 0.0, "reached": True, "t_end_s": 10.0, "fallback_share": 0.0, "mean_abs_policy_a": 0.1}
+            for name, c in curves.items() for e in range(len(c))
+        ]
+        prim = [{"run": r, "primitive": i, "passive_episodes": n, "eval": 0, "distance_m": 0.5 - 0.01 * n, "source": "x"}
+                for i in (1, 2, 3) for n in (0, 10)]
+        results.append({"episodes": episodes, "primitive_curves": prim, "primitive_learning_s": 12.0, "value_scale": 1.0,
+                        "B": [[0, 0], [0, 0], [0.02, -0.02]], "B_condition": 3.0, "A_condition": 1e5,
+                        "episode_wall_s": 0.5, "episode_count": 100})
+    return results
+
+
+def test_summary_judges_the_claim_from_the_curves():
+    cfg = Q.ExperimentConfig(runs=4, composite_episodes=40, final_episodes=10)
+    e = np.arange(40)
+    scratch = np.maximum(0.2, 0.6 - 0.02 * e)  # reaches its final 0.2 at episode 21
+    fast = np.maximum(0.15, 0.4 - 0.04 * e)  # below 0.2 from episode 6 on
+    flat = np.full(40, 0.45)
+    s = Q.summarise(cfg, _records({"composite": flat, "composite+learning": fast, "scratch": scratch, "value-weighted": flat}))
+    P = s["policies"]
+    assert P["scratch"]["improved"] and not P["composite"]["improved"]
+    assert P["composite+learning"]["episodes_to_scratch_final"] < 12 < P["scratch"]["episodes_to_scratch_final"]
+    assert s["claim_half_the_episodes"] is True
+    slow = np.maximum(0.15, 0.7 - 0.02 * e)  # below 0.2 only from episode 26
+    s2 = Q.summarise(cfg, _records({"composite": flat, "composite+learning": slow, "scratch": scratch, "value-weighted": flat}))
+    assert s2["claim_half_the_episodes"] is False
+    s3 = Q.summarise(cfg, _records({"composite": flat, "composite+learning": flat, "scratch": flat, "value-weighted": flat}))
+    assert s3["claim_half_the_episodes"] is None and "did not improve" in s3["claim_reason"]
+    assert s["primitives"]["1"]["improvement_m"]["mean"] == pytest.approx(0.1)
+
+
+def test_moving_average_and_episodes_to_reach():
+    np.testing.assert_allclose(Q.moving_average(np.array([4.0, 2.0, 0.0, 2.0]), 2), [4.0, 3.0, 1.0, 1.0])
+    assert Q.episodes_to_reach(np.array([4.0, 2.0, 0.0, 2.0]), 1.0, 2) == 3
+    assert Q.episodes_to_reach(np.array([4.0, 2.0]), 1.0, 2) is None
+
+
+def test_configuration_errors_name_the_option():
+    with pytest.raises(ValueError, match="runs"):
+        Q.ExperimentConfig(runs=0)
+    with pytest.raises(ValueError, match="final_episodes"):
+        Q.ExperimentConfig(composite_episodes=4, final_episodes=5)
+    with pytest.raises(ValueError, match="physics_hz"):
+        Q.ExperimentConfig(physics_hz=255.0)
+    with pytest.raises(ValueError, match="noise_std"):
+        Q.ExperimentConfig(noise_std=0.0)
+    with pytest.raises(ValueError, match="action"):
+        Q.ExperimentConfig(action="hop")
+    parser = argparse.ArgumentParser()
+    Q.add_arguments(parser)
+    args = parser.parse_args(["--out", "x", "--quick", "--runs", "3", "--two-process"])
+    cfg = Q.config_from_args(args)
+    assert cfg.runs == 3 and cfg.passive_episodes == Q.QUICK["passive_episodes"] and cfg.two_process
+    assert Q.command_line(args) == "hil experiment quadruped --out x --quick --runs 3 --two-process"
+    cfg = Q.config_from_args(parser.parse_args(["--out", "x", "--composite-episodes", "8"]))
+    assert cfg.composite_episodes == 8 and cfg.final_episodes == 2
+    assert Q.main(parser.parse_args(["--out", "x", "--runs", "0"])) == 2
+
+
+def test_the_plug_in_refuses_to_start_without_its_episode_file(monkeypatch, tmp_path):
+    monkeypatch.delenv(Q.EPISODE_ENV, raising=False)
+    with pytest.raises(ValueError, match=Q.EPISODE_ENV):
+        Q.EpisodeController()
+    monkeypatch.setenv(Q.EPISODE_ENV, str(tmp_path / "missing.json"))
+    with pytest.raises(ValueError, match="cannot read"):
+        Q.EpisodeController()
+    cfg = Q.ExperimentConfig()
+    spec = _episode_specs(cfg)[1]
+    (tmp_path / "ep.json").write_text(json.dumps(Q.episode_payload(spec, cfg.spec)))
+    monkeypatch.setenv(Q.EPISODE_ENV, str(tmp_path / "ep.json"))
+    plug = Q.EpisodeController()
+    X = np.zeros((3, 6))
+    X[:, :4] = 0.3
+    plug.reset(Q.plant_info_dict())
+    ref = WalkerController(spec.policy, cfg.spec, noise_std=spec.noise_std, noise_seed=spec.noise_seed)
+    ref.reset(Q.plant_info_dict())
+    for k, x in enumerate(X):
+        assert np.array_equal(plug.act(x, k / 10.0), ref.act(x, k / 10.0))
