@@ -17,7 +17,7 @@ What it does, per run (``--runs``, default 10, each with its own seeds):
      desirability is learned on the composite cost from the episodes it runs;
    - ``scratch``: u*_z, learned on the composite cost from the CPG-only base;
    - ``value-weighted``: u'_v of eq. (18), with the scale of its weights chosen by an
-     exhaustive search over ``--value-scales`` as the paper did.
+     exhaustive search over ``ExperimentConfig.value_scales`` as the paper did.
 
    Learning policies run their current policy plus exploration noise; their samples are
    reweighted to their base's dynamics with the per-step likelihood ratio ρ
@@ -826,10 +826,11 @@ def summarise(cfg: ExperimentConfig, results: list[dict]) -> dict:
 
 
 def _landmark_artists(ax, weights=None) -> None:
+    from matplotlib.patches import Circle
+
     marks = primitive_tasks()[0].landmarks_m
     for i, (x, y) in enumerate(marks):
-        ax.add_patch(__import__("matplotlib.patches", fromlist=["Circle"]).Circle((x, y), 0.05, fill=False, lw=2,
-                                                                                  color=PRIMITIVE_COLORS[i % 3]))
+        ax.add_patch(Circle((x, y), 0.05, fill=False, lw=2, color=PRIMITIVE_COLORS[i % 3]))
         ax.annotate(f"L{i + 1}", (x, y), xytext=(6, 6), textcoords="offset points", color=PRIMITIVE_COLORS[i % 3])
     if weights is not None:
         t = composite_task(weights).target_m
