@@ -8,7 +8,8 @@ A controller is anything with
 or a plain callable ``f(observation, t_s) -> command``. ``info`` carries the
 observation and command names and units, the command bounds, the control rate
 and the task name, so a controller can check it is plugged into the plant it
-expects. The built-in policies (CAFVI with any action selector) are wrapped in
+expects, and ``params`` (the parsed JSON of ``hil run --params FILE``) when the run
+was given parameters. The built-in policies (CAFVI with any action selector) are wrapped in
 the same interface, so a user's controller gets exactly the same deadline
 accounting, overrun policy and logging.
 """

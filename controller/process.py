@@ -101,7 +101,7 @@ def run_controller(
     """Run until ``stop`` is set (SIGTERM/SIGINT set it too), the link goes idle or
     ``max_ticks`` ticks are done. Returns a summary dict (also stored in the log header)."""
     stop = stop or threading.Event()
-    _install_stop_signals(stop)
+    old_handlers = _install_stop_signals(stop)
     cmd_names = list(info["cmd_names"])
     n_cmd = len(cmd_names)
     lo = np.asarray(info["cmd_lo"], dtype=float)
@@ -217,6 +217,8 @@ def run_controller(
     finally:
         summary = dict(counts, stopped_by=stopped_by, link_stats=_stats(link))
         tick_log.close({"summary": summary, "link_stats": summary["link_stats"]})
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
     return summary
 
 
@@ -227,8 +229,8 @@ def _stats(link) -> dict:
         return {"error": str(exc)}
 
 
-def _install_stop_signals(stop: threading.Event) -> None:
+def _install_stop_signals(stop: threading.Event) -> dict:
+    """SIGTERM / SIGINT set ``stop``; returns the handlers they replaced (main thread only)."""
     if threading.current_thread() is not threading.main_thread():
-        return
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+        return {}
+    return {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}

@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.config import FIELDS, ConfigError, RunConfig, from_mapping, load_scenario
+from hil.config import FIELDS, RunConfig, from_mapping, load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -282,7 +282,7 @@ def main(args) -> int:
     try:
         cfg = config_from_args(args)
         params = params_for(cfg, progress=True)
-    except ConfigError as exc:
+    except ValueError as exc:  # ConfigError, or a params file that is not what it should be
         print(f"error: {exc}", file=sys.stderr)
         return 2
     result = launch(cfg, Path(args.out), params=params, progress=True, report=not args.no_report)

@@ -140,19 +140,29 @@ def cached_params(task_name: str, policy: str, settings: LearnSettings = LearnSe
 
 def params_for(cfg, progress: bool = False, announce=None) -> dict | None:
     """The parameters a run's config needs: its ``params`` file, the cache, or none."""
-    if cfg.controller or cfg.policy == "zero":
+    if cfg.controller:  # a plug-in's parameters are its own: passed through as given
+        return _read_json(cfg.params) if cfg.params else None
+    if cfg.policy == "zero":
         return None
     if cfg.params:
         return load_params(cfg.params, cfg.task, cfg.policy)
     return cached_params(cfg.task, cfg.policy, LearnSettings(), progress=progress, announce=announce)
 
 
-def load_params(path: str | Path, task_name: str, policy: str) -> dict:
+def _read_json(path: str | Path) -> dict:
     path = Path(path)
     try:
         params = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"params file {str(path)!r}: cannot read it as JSON ({exc})") from None
+    if not isinstance(params, dict):
+        raise ValueError(f"params file {str(path)!r}: expected a JSON object, got {type(params).__name__}")
+    return params
+
+
+def load_params(path: str | Path, task_name: str, policy: str) -> dict:
+    path = Path(path)
+    params = _read_json(path)
     for key in ("task", "theta"):
         if key not in params:
             raise ValueError(f"params file {str(path)!r}: missing {key!r} (is it `hil learn` output?)")

@@ -154,6 +154,8 @@ def controller_main(run_dir: Path, cfg: RunConfig, ports: dict) -> int:
     params = None
     if (run_dir / "params.json").exists():
         params = json.loads((run_dir / "params.json").read_text())
+    if params is not None:
+        info = dict(info, params=params)  # plug-ins get their parameters in reset(info)
     main_ctrl = build_controller(cfg, info, params)
     fallback = builtin_policy(cfg.fallback_policy, cfg.task, params)
     loop_cfg = ControllerLoopConfig(

@@ -153,9 +153,10 @@ class _PlantLoop:
         self.world, self.link, self.cfg, self.done = world, link, cfg, done
         self.progress = progress
         self.stop = stop or threading.Event()
+        self._old_handlers = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
-                signal.signal(sig, lambda *_: self.stop.set())
+                self._old_handlers[sig] = signal.signal(sig, lambda *_: self.stop.set())
         self.period_s = 1.0 / cfg.rate_hz
         self.n_sub = world.physics_hz / cfg.rate_hz
         if abs(self.n_sub - round(self.n_sub)) > 1e-9:
@@ -411,4 +412,6 @@ class _PlantLoop:
         summary = dict(self.counts, stopped_by=stopped_by, controller_lost=self.lost_controller)
         self.rx_log.close({"summary": summary})
         self.tick_log.close({"summary": summary, "link_stats": link_stats})
+        for sig, handler in self._old_handlers.items():  # a caller running many episodes keeps its own
+            signal.signal(sig, handler)
         return summary

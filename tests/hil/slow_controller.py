@@ -19,3 +19,13 @@ class SlowEveryFifth:
         if k > 0 and k % 5 == 0:
             time.sleep(3.0 / self.rate_hz)
         return np.zeros(self.n)
+
+
+class ParamHold:
+    """Commands ax = params["ax"] (from `hil run --params FILE`), to show plug-ins get their parameters."""
+
+    def reset(self, info):
+        self.ax = float(info["params"]["ax"])
+
+    def act(self, observation, t_s):
+        return np.array([self.ax, 0.0, 0.0])

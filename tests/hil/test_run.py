@@ -122,3 +122,16 @@ def test_ctrl_c_stops_both_processes_and_leaves_a_complete_folder(tmp_path):
     assert 0 < len(plant) < 3000 and len(ctl) > 0
     assert (out / "metrics.json").exists()
     pids_gone(out)
+
+
+def test_plugin_receives_its_params_file(tmp_path):
+    import json
+
+    from hil.learn import params_for
+
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps({"ax": 0.25}))
+    c = cfg(controller="tests.hil.slow_controller:ParamHold", params=str(path), duration_s=0.2)
+    r = launch(c, tmp_path / "run", params=params_for(c), plots=False)
+    ctl = pd.read_parquet(r.run_dir / "controller.parquet")
+    assert len(ctl) == 10 and (ctl["u_ax"] == 0.25).all() and (ctl["action"] == "policy").all()
