@@ -17,7 +17,9 @@ accounting, overrun policy and logging.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
@@ -69,14 +71,27 @@ def as_controller(obj: Any) -> Controller:
 
 
 def load_controller(spec: str) -> Controller:
-    """Load ``package.module:Name`` (a class, an instance or a callable) as a :class:`Controller`."""
-    module_name, sep, attr = spec.partition(":")
+    """Load ``package.module:Name`` or ``path/to/file.py:Name`` (a class, an instance or a
+    callable) as a :class:`Controller`."""
+    module_name, sep, attr = spec.rpartition(":")
     if not sep or not module_name or not attr:
-        raise ValueError(f"controller spec {spec!r}: expected 'package.module:Name'")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise ValueError(f"controller spec {spec!r}: cannot import module {module_name!r} ({exc})") from None
+        raise ValueError(f"controller spec {spec!r}: expected 'package.module:Name' or 'path/to/file.py:Name'")
+    if module_name.endswith(".py"):
+        path = Path(module_name).expanduser().resolve()
+        if not path.is_file():
+            raise ValueError(f"controller spec {spec!r}: no such file {str(path)!r}")
+        mod_spec = importlib.util.spec_from_file_location(f"hil_plugin_{path.stem}", path)
+        module = importlib.util.module_from_spec(mod_spec)
+        try:
+            mod_spec.loader.exec_module(module)
+        except Exception as exc:
+            raise ValueError(f"controller spec {spec!r}: importing {str(path)!r} failed ({type(exc).__name__}: {exc})") from None
+    else:
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as exc:
+            raise ValueError(f"controller spec {spec!r}: cannot import module {module_name!r} ({exc}); "
+                             "is it on the controller process's sys.path (the current folder is)?") from None
     try:
         obj = getattr(module, attr)
     except AttributeError:

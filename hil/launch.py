@@ -116,6 +116,12 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
                 if codes["plant"] is not None:
                     stopped_by = "completed" if codes["plant"] == 0 else "child_crash"
                     break
+                if codes["controller"] is not None and not (run_dir / "progress").exists():
+                    controller_died = True
+                    stopped_by = "controller_failed_to_start"
+                    log.error("the controller process exited with %s before the run started; see %s",
+                              codes["controller"], run_dir / "controller.log")
+                    break
                 if codes["controller"] is not None and not controller_died:
                     controller_died = True
                     log.warning("controller process exited with %s; the plant keeps running (failsafe)", codes["controller"])
@@ -150,9 +156,15 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
     metrics = None
     if report and (run_dir / "plant.parquet").exists():
+        from hil.logs import LogError
         from hil.report import build
 
-        metrics = build(run_dir, plots=plots)
+        try:
+            metrics = build(run_dir, plots=plots)
+        except LogError as exc:  # e.g. the controller died before it opened its log
+            log.error("no report for %s: %s (see controller.log / plant.log there)", run_dir, exc)
+            run_info["report_error"] = str(exc)
+            (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
     if stopped_by == "interrupt":
         raise KeyboardInterrupt
     return RunResult(run_dir, codes, stopped_by, controller_died, wall_s, metrics)

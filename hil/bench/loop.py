@@ -1,7 +1,7 @@
 """``hil bench loop``: what the two-process loop sustains on this machine.
 
-1. For each link, realtime runs at increasing control rates (a cheap PD plug-in
-   controller, so the loop and the link are measured, not the policy), each for
+1. For each link, realtime runs at increasing control rates (the built-in zero-input
+   controller, so the loop and the link are measured, not a policy), each for
    ``--seconds`` of wall time; the highest rate whose deadline-miss rate stays
    <= ``--max-miss`` (default 0.1%) is reported, with state-to-command-applied
    latency percentiles at each rate. Physics runs at >= 5 kHz so that the substep
@@ -54,7 +54,7 @@ def main(args) -> int:
         best = None
         rows = []
         for rate in rates:
-            cfg = RunConfig(task="cargo", controller="examples.pd_hover:PDHover", mode="realtime", rate_hz=rate,
+            cfg = RunConfig(task="cargo", policy="zero", mode="realtime", rate_hz=rate,
                             physics_hz=_physics_hz(rate), duration_s=args.seconds, link=link, start_state=start)
             r = launch(cfg, root / f"{link}-{int(rate)}")
             m = r.metrics or {}
@@ -72,7 +72,7 @@ def main(args) -> int:
         results["realtime"][link] = {"highest_sustained_hz": best, "runs": rows}
         print(f"{link}: highest sustained rate {best if best else 'none of the tried'} Hz (miss rate <= {100 * args.max_miss:g}%)")
 
-    cfg = RunConfig(task="cargo", controller="examples.pd_hover:PDHover", mode="lockstep", rate_hz=50.0,
+    cfg = RunConfig(task="cargo", policy="zero", mode="lockstep", rate_hz=50.0,
                     duration_s=args.lockstep_duration, link="zenoh", start_state=start, realtime_sched=False)
     t0 = time.monotonic()
     r = launch(cfg, root / "lockstep")

@@ -135,3 +135,14 @@ def test_plugin_receives_its_params_file(tmp_path):
     r = launch(c, tmp_path / "run", params=params_for(c), plots=False)
     ctl = pd.read_parquet(r.run_dir / "controller.parquet")
     assert len(ctl) == 10 and (ctl["u_ax"] == 0.25).all() and (ctl["action"] == "policy").all()
+
+
+def test_controller_by_file_path_and_a_controller_that_cannot_load(tmp_path):
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[2] / "examples" / "pd_hover.py"
+    r = launch(cfg(controller=f"{example}:PDHover", duration_s=0.2), tmp_path / "ok", plots=False)
+    assert r.stopped_by == "completed" and r.metrics["controller_ticks"] == 10
+    bad = launch(cfg(controller="no_such_module:X", duration_s=0.2), tmp_path / "bad", plots=False, timeout_s=60)
+    assert bad.stopped_by == "controller_failed_to_start" and bad.controller_died
+    assert "cannot import module 'no_such_module'" in (bad.run_dir / "controller.log").read_text()
