@@ -8,14 +8,18 @@ duplication and reordering visible at the receiver.
 
 Validation happens once, here, at construction: a bad field raises
 :class:`MessageError` naming the field, the bad value and what was expected.
+Decoders that have checked the fields themselves build messages with
+:func:`trusted_state` / :func:`trusted_command` instead.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from collections.abc import Iterable
+from dataclasses import dataclass, fields
+from math import isfinite
 
 UINT32_MAX = 2**32 - 1
+T_MAX = 2**63 - 1  # timestamps: non-negative int64 nanoseconds
 MAX_VECTOR = 32  # longest state or command vector a message may carry
 
 
@@ -47,15 +51,30 @@ def _check_vector(name: str, values: object) -> tuple[float, ...]:
         vec = tuple(map(float, values))  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
         raise MessageError(f"{name}={values!r}: expected a sequence of floats ({exc})") from None
-    if len(vec) > MAX_VECTOR:
-        raise MessageError(f"{name} has {len(vec)} entries: expected at most {MAX_VECTOR}")
-    if not all(map(math.isfinite, vec)):
-        bad = next(i for i, v in enumerate(vec) if not math.isfinite(v))
-        raise MessageError(f"{name}[{bad}]={vec[bad]!r}: expected a finite float")
+    # A float sum is finite only if every term is (inf and nan propagate), so one C-level
+    # sum replaces ten isfinite calls; a long vector or a sum that overflowed looks closer.
+    if len(vec) > MAX_VECTOR or not isfinite(sum(vec)):
+        _check_finite_vector(name, vec)
     return vec
 
 
-@dataclass(frozen=True, slots=True)
+def _check_finite_vector(name: str, vec: tuple[float, ...]) -> None:
+    if len(vec) > MAX_VECTOR:
+        raise MessageError(f"{name} has {len(vec)} entries: expected at most {MAX_VECTOR}")
+    if not all(map(isfinite, vec)):
+        bad = next(i for i, v in enumerate(vec) if not isfinite(v))
+        raise MessageError(f"{name}[{bad}]={vec[bad]!r}: expected a finite float")
+
+
+# State and Command write their own __init__ (init=False) instead of the generated
+# __init__ + __post_init__: a message is built on every tick at both ends of a link, and
+# the generated one stores each field through object.__setattr__ (frozen) and checks it
+# through a further call. Here each field is checked inline, in declaration order (so
+# the first bad field is the one named, as before), with the general checks called only
+# for what the fast test does not pass, and stored through its slot's descriptor.
+
+
+@dataclass(frozen=True, slots=True, init=False)
 class State:
     """Plant -> controller: the observed state at one control tick.
 
@@ -72,16 +91,20 @@ class State:
     x: tuple[float, ...]
     failsafe: bool = False
 
-    def __post_init__(self) -> None:
-        _check_uint("seq", self.seq, UINT32_MAX)
-        _check_uint("t_mono_ns", self.t_mono_ns, 2**63 - 1)
-        _check_uint("t_sim_ns", self.t_sim_ns, 2**63 - 1)
-        object.__setattr__(self, "x", _check_vector("x", self.x))
-        if not isinstance(self.failsafe, bool):
-            raise MessageError(f"failsafe={self.failsafe!r}: expected a bool")
+    def __init__(self, seq: int, t_mono_ns: int, t_sim_ns: int, x: Iterable[float], failsafe: bool = False) -> None:
+        if not (type(seq) is int and 0 <= seq <= UINT32_MAX):
+            _check_uint("seq", seq, UINT32_MAX)
+        if not (type(t_mono_ns) is int and 0 <= t_mono_ns <= T_MAX):
+            _check_uint("t_mono_ns", t_mono_ns, T_MAX)
+        if not (type(t_sim_ns) is int and 0 <= t_sim_ns <= T_MAX):
+            _check_uint("t_sim_ns", t_sim_ns, T_MAX)
+        x = _check_vector("x", x)
+        if type(failsafe) is not bool:  # bool cannot be subclassed: the same test as isinstance
+            raise MessageError(f"failsafe={failsafe!r}: expected a bool")
+        _fill_state(self, seq, t_mono_ns, t_sim_ns, x, failsafe)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class Command:
     """Controller -> plant: the input computed for one state.
 
@@ -96,38 +119,58 @@ class Command:
     state_seq: int
     u: tuple[float, ...]
 
-    def __post_init__(self) -> None:
-        _check_uint("seq", self.seq, UINT32_MAX)
-        _check_uint("t_mono_ns", self.t_mono_ns, 2**63 - 1)
-        _check_uint("state_seq", self.state_seq, UINT32_MAX)
-        object.__setattr__(self, "u", _check_vector("u", self.u))
+    def __init__(self, seq: int, t_mono_ns: int, state_seq: int, u: Iterable[float]) -> None:
+        if not (type(seq) is int and 0 <= seq <= UINT32_MAX):
+            _check_uint("seq", seq, UINT32_MAX)
+        if not (type(t_mono_ns) is int and 0 <= t_mono_ns <= T_MAX):
+            _check_uint("t_mono_ns", t_mono_ns, T_MAX)
+        if not (type(state_seq) is int and 0 <= state_seq <= UINT32_MAX):
+            _check_uint("state_seq", state_seq, UINT32_MAX)
+        _fill_command(self, seq, t_mono_ns, state_seq, _check_vector("u", u))
+
+
+def _slot_setters(cls: type) -> tuple:
+    """Each field's slot ``__set__``, in field order: stores that bypass the frozen ``__setattr__``."""
+    return tuple(cls.__dict__[f.name].__set__ for f in fields(cls))
+
+
+_STATE_SLOTS = _slot_setters(State)
+_COMMAND_SLOTS = _slot_setters(Command)
+
+
+def _fill_state(msg: State, seq: int, t_mono_ns: int, t_sim_ns: int, x: tuple[float, ...], failsafe: bool) -> State:
+    set_seq, set_t_mono, set_t_sim, set_x, set_failsafe = _STATE_SLOTS
+    set_seq(msg, seq)
+    set_t_mono(msg, t_mono_ns)
+    set_t_sim(msg, t_sim_ns)
+    set_x(msg, x)
+    set_failsafe(msg, failsafe)
+    return msg
+
+
+def _fill_command(msg: Command, seq: int, t_mono_ns: int, state_seq: int, u: tuple[float, ...]) -> Command:
+    set_seq, set_t_mono, set_state_seq, set_u = _COMMAND_SLOTS
+    set_seq(msg, seq)
+    set_t_mono(msg, t_mono_ns)
+    set_state_seq(msg, state_seq)
+    set_u(msg, u)
+    return msg
 
 
 Message = State | Command
 
-_set = object.__setattr__
+_new = object.__new__
 
 
 def trusted_state(seq: int, t_mono_ns: int, t_sim_ns: int, x: tuple[float, ...], failsafe: bool) -> State:
-    """A State from fields a decoder has already validated (skips ``__post_init__``).
+    """A State from fields a decoder has already validated (skips the checks in ``__init__``).
 
     For codecs only: every field must already hold what ``State`` would accept (``x`` a
     tuple of finite floats). Saves about half the cost of decoding a message.
     """
-    msg = object.__new__(State)
-    _set(msg, "seq", seq)
-    _set(msg, "t_mono_ns", t_mono_ns)
-    _set(msg, "t_sim_ns", t_sim_ns)
-    _set(msg, "x", x)
-    _set(msg, "failsafe", failsafe)
-    return msg
+    return _fill_state(_new(State), seq, t_mono_ns, t_sim_ns, x, failsafe)
 
 
 def trusted_command(seq: int, t_mono_ns: int, state_seq: int, u: tuple[float, ...]) -> Command:
     """A Command from fields a decoder has already validated (see :func:`trusted_state`)."""
-    msg = object.__new__(Command)
-    _set(msg, "seq", seq)
-    _set(msg, "t_mono_ns", t_mono_ns)
-    _set(msg, "state_seq", state_seq)
-    _set(msg, "u", u)
-    return msg
+    return _fill_command(_new(Command), seq, t_mono_ns, state_seq, u)

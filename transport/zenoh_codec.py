@@ -21,13 +21,12 @@ time; anything wrong raises :class:`DecodeError` with a ``reason`` key.
 
 from __future__ import annotations
 
-import math
 import struct
-import zlib
+from math import isfinite
+from zlib import crc32
 
-from transport.messages import MAX_VECTOR, UINT32_MAX, Command, DecodeError, State, trusted_command, trusted_state
-
-T_MAX = 2**63 - 1
+from transport.messages import (MAX_VECTOR, T_MAX, UINT32_MAX, Command, DecodeError, State, trusted_command,
+                                trusted_state)
 
 VERSION = 1
 KIND_STATE = 1
@@ -38,6 +37,9 @@ CRC_BYTES = 4
 MIN_BYTES = HEADER_BYTES + CRC_BYTES
 _CRC = struct.Struct("<I")
 _VALUES = [struct.Struct(f"<{n}d") for n in range(MAX_VECTOR + 1)]
+_BODY = [struct.Struct(f"<BBBBIQQ{n}d") for n in range(MAX_VECTOR + 1)]  # header and values, no CRC
+_BODY_BY_SIZE = {body.size + CRC_BYTES: body for body in _BODY}
+_CRC_RESIDUE = 0x2144DF1C  # zlib.crc32(data + struct.pack("<I", zlib.crc32(data))), for any data
 _KIND_NAMES = {KIND_STATE: "State", KIND_COMMAND: "Command"}
 
 
@@ -50,14 +52,16 @@ def encode(msg: State | Command) -> bytes:
     """The payload bytes of ``msg``."""
     if type(msg) is State:
         values = msg.x
-        head = _HEADER.pack(VERSION, KIND_STATE, 1 if msg.failsafe else 0, len(values), msg.seq, msg.t_mono_ns, msg.t_sim_ns)
+        n = len(values)
+        body = _BODY[n].pack(VERSION, KIND_STATE, 1 if msg.failsafe else 0, n, msg.seq, msg.t_mono_ns, msg.t_sim_ns,
+                             *values)
     elif type(msg) is Command:
         values = msg.u
-        head = _HEADER.pack(VERSION, KIND_COMMAND, 0, len(values), msg.seq, msg.t_mono_ns, msg.state_seq)
+        n = len(values)
+        body = _BODY[n].pack(VERSION, KIND_COMMAND, 0, n, msg.seq, msg.t_mono_ns, msg.state_seq, *values)
     else:
         raise TypeError(f"expected a State or a Command, got {type(msg).__name__}")
-    body = head + _VALUES[len(values)].pack(*values)
-    return body + _CRC.pack(zlib.crc32(body))
+    return body + _CRC.pack(crc32(body))
 
 
 def decode(payload: bytes, expect: type | None = None) -> State | Command:
@@ -65,6 +69,25 @@ def decode(payload: bytes, expect: type | None = None) -> State | Command:
 
     Raises :class:`DecodeError` (a ``MessageError``) naming what is wrong.
     """
+    # Fast path: a well-formed payload passes every check of _decode_checked in a few
+    # C calls (one unpack of header and values; the CRC-32 of a record that ends in its
+    # own CRC is a constant). Anything it does not accept takes the full path, which
+    # finds the first thing wrong, so the result and the error are the same either way.
+    body = _BODY_BY_SIZE.get(len(payload))
+    if body is not None and crc32(payload) == _CRC_RESIDUE:
+        fields = body.unpack_from(payload)
+        version, kind, flags, n, seq, t_mono_ns, third = fields[:7]
+        values = fields[7:]
+        if version == VERSION and n == len(values) and t_mono_ns <= T_MAX and isfinite(sum(values)):
+            if kind == KIND_STATE and flags <= 1 and third <= T_MAX and (expect is None or expect is State):
+                return trusted_state(seq, t_mono_ns, third, values, flags == 1)
+            if kind == KIND_COMMAND and not flags and third <= UINT32_MAX and (expect is None or expect is Command):
+                return trusted_command(seq, t_mono_ns, third, values)
+    return _decode_checked(payload, expect)
+
+
+def _decode_checked(payload: bytes, expect: type | None) -> State | Command:
+    """:func:`decode` one check at a time, in the order the layout reads: the first problem is the one named."""
     size = len(payload)
     if size < MIN_BYTES:
         raise DecodeError("truncated", f"payload has {size} bytes, a message has at least {MIN_BYTES}")
@@ -78,7 +101,7 @@ def decode(payload: bytes, expect: type | None = None) -> State | Command:
         reason = "truncated" if size < want else "bad_length"
         raise DecodeError(reason, f"payload has {size} bytes, {want} expected for {n} values")
     (crc,) = _CRC.unpack_from(payload, want - CRC_BYTES)
-    if zlib.crc32(memoryview(payload)[: want - CRC_BYTES]) != crc:
+    if crc32(memoryview(payload)[: want - CRC_BYTES]) != crc:
         raise DecodeError("bad_crc", "CRC-32 mismatch: the payload was corrupted")
     values = _VALUES[n].unpack_from(payload, HEADER_BYTES)
     if kind == KIND_STATE:
@@ -104,6 +127,6 @@ def _check_fields(t_mono_ns: int, third: int, third_max: int, third_name: str, v
         raise DecodeError("bad_field", f"t_mono_ns={t_mono_ns}: expected an integer in [0, {T_MAX}]")
     if third > third_max:
         raise DecodeError("bad_field", f"{third_name}={third}: expected an integer in [0, {third_max}]")
-    if not all(map(math.isfinite, values)):
-        bad = next(i for i, v in enumerate(values) if not math.isfinite(v))
+    if not all(map(isfinite, values)):
+        bad = next(i for i, v in enumerate(values) if not isfinite(v))
         raise DecodeError("bad_field", f"value [{bad}]={values[bad]!r}: expected a finite float")
