@@ -164,7 +164,8 @@ class LinkBase:
     MessageError), ``_transmit(item, corrupt)`` (put one prepared message on the wire,
     flipping the bit ``corrupt`` selects unless it is None) and
     ``_recv_one(deadline_s)`` (the next decoded message before the monotonic deadline,
-    None on timeout; rejected input is counted in ``self.rejected``).
+    None on timeout; rejected input is counted in ``self.rejected``). A subclass may
+    instead override ``send`` / ``recv`` with an equivalent fast path (ZenohLink does).
     """
 
     kind = "base"

@@ -45,6 +45,14 @@ class SeqTracker:
     def accept(self, seq: int) -> str:
         """Classify ``seq``; the caller delivers it unless the answer is ``duplicate``."""
         top = self.highest
+        if top is not None and seq == top + 1:  # the next one, as almost always: ``new`` with no gap
+            self.highest = seq
+            seen = self._seen
+            seen.add(seq)
+            if len(seen) > 2 * self.window:
+                floor = seq - self.window
+                self._seen = {s for s in seen if s > floor}
+            return NEW
         if top is None:
             first = seq if self.start is None or seq < self.start else self.start
             self.gaps = self.missing = seq - first

@@ -13,10 +13,19 @@ Key expressions: ``hil/<rig>/state`` (plant -> controller), ``hil/<rig>/cmd``
 answers ``start`` / ``stop`` / ``reset`` requests (``request_control``) and queues them
 for the plant loop (``control_requests``).
 
-Receiving uses the subscriber's FIFO channel and its blocking ``recv()``: measured
-here it beat callbacks by 30-50 µs per round trip. The Python API has no
-``recv(timeout)``, so a waker thread delivers an empty sample tagged with a random
-attachment to our own subscriber (session-local) when a wait's deadline passes.
+Receiving uses the subscriber's FIFO channel and its blocking ``recv()``. The Python
+API has no ``recv(timeout)``, so a waker thread delivers an empty sample tagged with
+a random attachment to our own subscriber (session-local) when a wait's deadline
+passes. Measured here (round trips of raw bytes between two processes, both ends
+alike, interleaved): a callback into a ``queue.SimpleQueue`` with ``get(timeout=)``
+was 1.25-1.45x plain ``recv()``; a ``RingChannel`` the same as the FIFO;
+``try_recv()`` plus 20 µs sleeps kept a core busy while idle and slowed everything
+else on the machine; the waker adds 1-7% to plain ``recv()`` (``hil bench transport``
+has the link's figures).
+
+Sending and receiving without faults are the hot path of every control tick, so
+:meth:`ZenohLink.send` and :meth:`ZenohLink.recv` do LinkBase's work in one frame each
+(same checks, counters and errors); anything else goes through LinkBase.
 """
 
 from __future__ import annotations
@@ -29,9 +38,10 @@ import threading
 import time
 from pathlib import Path
 
-from transport import zenoh_codec
 from transport.links import LinkBase, LinkConfig, ZenohConfig
-from transport.messages import DecodeError
+from transport.messages import Command, DecodeError, State
+from transport.sequence import DUPLICATE
+from transport.zenoh_codec import decode, encode
 
 log = logging.getLogger(__name__)
 
@@ -70,14 +80,22 @@ def keys(rig: str) -> dict[str, str]:
 
 
 class _Waker:
-    """Ends a blocking ``Subscriber.recv()`` at a deadline by publishing a tagged empty sample locally."""
+    """Ends a blocking ``Subscriber.recv()`` at a deadline by publishing a tagged empty sample locally.
+
+    ``arm(deadline)`` before each blocking wait; there is no disarm: a deadline that
+    passes after its wait returned leaves one stale wake-up in the queue, which the next
+    wait skips. Waits arm later and later deadlines, so the thread sleeps until the
+    earliest one it was told of, finds a later one and sleeps again (about one wake-up
+    per timeout period), and is notified only when a deadline comes earlier than that.
+    """
 
     def __init__(self, session, key: str) -> None:
         import zenoh
 
         self.tag = os.urandom(16)
         self._pub = session.declare_publisher(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
-        self._cond = threading.Condition(threading.Lock())  # a plain lock: cheaper than the default RLock
+        self._lock = threading.Lock()  # a plain lock: cheaper than the default RLock
+        self._cond = threading.Condition(self._lock)
         self._deadline: float | None = None
         self._waiting_until: float | None = None
         self._closed = False
@@ -85,13 +103,10 @@ class _Waker:
         self._thread.start()
 
     def arm(self, deadline: float) -> None:
-        with self._cond:
+        with self._lock:  # the condition's own lock, taken directly: Condition.__enter__ is Python code
             self._deadline = deadline
             if self._waiting_until is None or deadline < self._waiting_until:
                 self._cond.notify()
-
-    def disarm(self) -> None:
-        self._deadline = None
 
     def is_wake(self, sample) -> bool:
         att = sample.attachment
@@ -136,6 +151,7 @@ class ZenohLink(LinkBase):
         send_key, recv_key = (("state", "cmd") if role == "plant" else ("cmd", "state"))
         self.counts["bytes_transmitted"] = 0
         self._pub = self._sub = self._waker = self._queryable = None
+        self._direct = False  # send() may skip LinkBase: set once open, sending and unfaulted
         self._control: queue.SimpleQueue[str] = queue.SimpleQueue()
         try:
             conf = session_config(cfg.zenoh, listen=(role == "plant"))
@@ -159,24 +175,32 @@ class ZenohLink(LinkBase):
                 self._injector.close()
             self._close()
             raise
+        self._direct = tx and not self._faulty
         log.info("zenoh link %s: %s -> %s, <- %s", role, cfg.zenoh.config_file or f"port {cfg.zenoh.port}",
                  self._keys[send_key] if tx else "-", self._keys[recv_key] if rx else "-")
 
-    # -- LinkBase hooks --------------------------------------------------------------
-    def _prepare(self, msg) -> bytes:
-        return zenoh_codec.encode(msg)
+    # -- the hot path ------------------------------------------------------------------
+    def send(self, msg: State | Command) -> None:
+        """See :meth:`LinkBase.send`; without faults, done here in one frame."""
+        if not self._direct or type(msg) is not self.send_type:  # faults, closed, receive-only, wrong type
+            return super().send(msg)
+        payload = encode(msg)
+        counts = self.counts
+        counts["sent"] += 1
+        try:
+            self._pub.put(payload)
+        except Exception as exc:  # as LinkBase.send names it
+            raise ConnectionError(f"zenoh link ({self.role}): send failed: {exc}") from exc
+        counts["transmitted"] += 1
+        counts["bytes_transmitted"] += len(payload)
 
-    def _transmit(self, payload: bytes, corrupt: int | None) -> None:
-        if corrupt is not None:
-            corrupted = bytearray(payload)
-            bit = corrupt % (8 * len(corrupted))
-            corrupted[bit // 8] ^= 1 << (bit % 8)
-            payload = bytes(corrupted)
-        self._pub.put(payload)
-        self.counts["bytes_transmitted"] += len(payload)
-
-    def _recv_one(self, deadline: float | None):
-        sub, waker = self._sub, self._waker
+    def recv(self, timeout_s: float | None = None) -> State | Command | None:
+        """See :meth:`LinkBase.recv` (the same loop, with ``_recv_one`` written in)."""
+        sub = self._sub
+        if self._closed or sub is None:
+            return super().recv(timeout_s)  # raises what LinkBase raises
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        waker, expect = self._waker, self.recv_type
         while True:
             if deadline is not None and time.monotonic() >= deadline:
                 sample = sub.try_recv()  # timeout 0, or the deadline passed: only what is queued
@@ -189,19 +213,34 @@ class ZenohLink(LinkBase):
                     sample = sub.recv()  # returns at once when a sample is queued
                 except Exception as exc:  # the session was closed under us
                     raise ConnectionError(f"zenoh subscriber failed: {exc}") from None
-                finally:
-                    waker.disarm()
             payload = sample.payload.to_bytes()
-            if not payload and self._waker.is_wake(sample):
-                if deadline is not None and time.monotonic() >= deadline:
-                    return None
-                continue  # a wake-up meant for an earlier wait
+            if not payload and waker.is_wake(sample):
+                continue  # ours: the loop's first test returns None if the deadline has passed
             try:
-                return zenoh_codec.decode(payload, expect=self.recv_type)
+                msg = decode(payload, expect)
             except DecodeError as exc:
                 self._reject(exc.reason, str(exc))
+                continue
+            if self.tracker.accept(msg.seq) == DUPLICATE:
+                continue
+            self.counts["received"] += 1
+            return msg
+
+    # -- LinkBase hooks (the faulted send path) ------------------------------------------
+    def _prepare(self, msg) -> bytes:
+        return encode(msg)
+
+    def _transmit(self, payload: bytes, corrupt: int | None) -> None:
+        if corrupt is not None:
+            corrupted = bytearray(payload)
+            bit = corrupt % (8 * len(corrupted))
+            corrupted[bit // 8] ^= 1 << (bit % 8)
+            payload = bytes(corrupted)
+        self._pub.put(payload)
+        self.counts["bytes_transmitted"] += len(payload)
 
     def _close(self) -> None:
+        self._direct = False
         if self._waker is not None:
             self._waker.close()
         for entity in (self._queryable, self._sub, self._pub):
