@@ -91,9 +91,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params-from", type=Path, default=None,
                         help="reuse θ learned by an earlier run of this experiment (its DIR/learning/*.json, same "
                              "learning settings) even if the code has changed since; the report names their code version")
-    parser.add_argument("--fresh", action="store_true",
-                        help="fly every trial again and overwrite DIR/trials (default: reuse the trials already flown there "
-                             "with the same θ, start state, seed, horizon and faults, so a long run resumes)")
+    parser.add_argument("--fresh", nargs="?", const="model,lockstep,realtime", default="", metavar="PLANTS",
+                        help="fly the trials of these plants (default: all) again and overwrite DIR/trials (without it: "
+                             "reuse the trials already flown there with the same θ, start state, seed, horizon and faults, "
+                             "so a long run resumes)")
+    parser.add_argument("--shared-theta", default="convex-sum", choices=POLICIES + ("none",),
+                        help="also fly every policy with this policy's θ on the model (default convex-sum; none: skip)")
     parser.add_argument("--keep", type=int, default=3, help="trials per plant and policy whose trajectories are kept and plotted")
     parser.add_argument("--results-page", type=Path, default=None,
                         help="also write the results page (e.g. docs/results.md) from this and --rendezvous-dir")
@@ -171,7 +174,8 @@ def settings_from_args(args) -> dict:
         "eval_every": args.eval_every,
         "keep": args.keep,
         "params_from": args.params_from,
-        "fresh": args.fresh,
+        "shared_theta": args.shared_theta,
+        "fresh": T.parse_list("--fresh", args.fresh, T.PLANTS) if args.fresh else (),
         "progress": not args.no_progress,
         "command": "hil experiment cargo " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["experiment", "cargo"] else None,
     }
@@ -229,7 +233,14 @@ def run(settings: dict, say=lambda msg: None) -> dict:
     t1 = time.perf_counter()
     spread = seed_spread(settings, params, rows, say)
     timings["seed_spread_s"] = time.perf_counter() - t1
-    summary = write_outputs(settings, params, rows, spread, timings)
+    shared = []
+    if settings["shared_theta"] not in ("none", *settings["policies"]):
+        say(f"shared θ: skipped, {settings['shared_theta']} is not among --policies")
+    elif settings["shared_theta"] != "none":
+        t1 = time.perf_counter()
+        shared = shared_theta_trials(settings, params, starts, say)
+        timings["shared_theta_s"] = time.perf_counter() - t1
+    summary = write_outputs(settings, params, rows, spread, timings, shared)
     say(f"outputs in {out}")
     return summary
 
@@ -318,7 +329,7 @@ def fly(plant: str, settings: dict, params: dict, starts, say) -> tuple[list[dic
     workers = settings["workers"] if plant != "realtime" else min(settings["workers"], settings["realtime_workers"])
     say(f"{plant}: {len(jobs)} trials ({len(settings['policies'])} policies x {len(starts)} start states) "
         f"on {settings['executor']} with {workers} worker(s)")
-    rows, reused = T.run_trials(jobs, reuse=not settings["fresh"], executor=settings["executor"], workers=workers,
+    rows, reused = T.run_trials(jobs, reuse=plant not in settings["fresh"], executor=settings["executor"], workers=workers,
                                 desc=f"{plant} trials", unit="trial", progress=settings["progress"])
     if reused:
         say(f"  {reused} of {len(jobs)} {plant} trials were already flown in {settings['out'] / 'trials'} and are reused"
@@ -330,6 +341,23 @@ def fly(plant: str, settings: dict, params: dict, starts, say) -> tuple[list[dic
 def _flight_params(p: dict) -> dict:
     """What a run's params.json needs (θ and its provenance), without the learning history."""
     return {k: v for k, v in p.items() if k not in ("history",)}
+
+
+def shared_theta_trials(settings: dict, params: dict, starts, say) -> list[dict]:
+    """Every policy flying one θ (the first learning seed of ``--shared-theta``) on the model,
+    from the same start states: the action selectors compared with learning taken out."""
+    from hil.experiments import trials as T
+
+    owner = settings["shared_theta"]
+    p = primary(owner, settings, params)
+    jobs = [T.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
+                    x0=tuple(float(v) for v in x0), seed=trial_seed(settings["seed"], i), horizon_s=settings["horizon_s"],
+                    store=str(settings["out"] / "trials" / "shared"))
+            for policy in settings["policies"] for i, x0 in enumerate(starts)]
+    say(f"shared θ: {len(jobs)} model trials, every policy flying {T.LABEL[owner]}'s θ")
+    rows, _ = T.run_trials(jobs, reuse="model" not in settings["fresh"], executor=settings["executor"],
+                           workers=settings["workers"], desc="shared-θ trials", unit="trial", progress=settings["progress"])
+    return rows
 
 
 def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dict]:
@@ -352,7 +380,8 @@ def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dic
     flown = []
     if jobs:
         say(f"learning-seed spread: {len(jobs)} model trials with the other seeds' θ")
-        flown, _ = T.run_trials(jobs, reuse=not settings["fresh"], executor=settings["executor"], workers=settings["workers"],
+        flown, _ = T.run_trials(jobs, reuse="model" not in settings["fresh"], executor=settings["executor"],
+                                workers=settings["workers"],
                                 desc="seed trials", unit="trial", progress=settings["progress"])
     out = []
     for policy in settings["policies"]:
@@ -385,7 +414,8 @@ def _write_trials(out: Path, rows: list[dict]) -> None:
     T.trials_frame(rows).to_csv(out / "trials.csv", index=False)
 
 
-def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[dict], timings: dict) -> dict:
+def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[dict], timings: dict,
+                  shared: list[dict] = ()) -> dict:
     import pandas as pd
 
     from hil.experiments import trials as T
@@ -398,6 +428,14 @@ def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[d
     table.to_csv(out / "table3.csv", index=False)
     spread_df = pd.DataFrame(spread)
     spread_df.to_csv(out / "learning.csv", index=False)
+    shared_md = ""
+    if shared:
+        shared_table = T.summarise(shared)
+        shared_table.to_csv(out / "table3_shared_theta.csv", index=False)
+        shared_md = (f"Every policy flying {T.LABEL[settings['shared_theta']]}'s θ "
+                     f"{[round(t, 4) for t in primary(settings['shared_theta'], settings, params)['theta']]} on the model:\n\n"
+                     + table3_markdown(shared_table, dict(settings, plants=("model",))).split("\n\n", 1)[1])
+        (out / "table3_shared_theta.md").write_text(shared_md + "\n")
     traj = T.trajectories_frame(rows, task.obs_names, task.cmd_names)
     if not traj.empty:
         traj.to_parquet(out / "trajectories.parquet", index=False)
@@ -429,8 +467,9 @@ def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[d
     summary["harness"] = harness.to_dict(orient="records")
     harness_md = harness_markdown(harness)
     (out / "harness.md").write_text(harness_md + "\n")
+    summary["table3_shared_theta"] = T.summarise(shared).to_dict(orient="records") if shared else []
     text = report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, summary["failures"],
-                           harness_md)
+                           harness_md, shared_md)
     (out / "cargo.md").write_text(text)
     summary["text"] = terminal_text(table, checks, timings, out)
     return summary
@@ -613,7 +652,8 @@ def harness_markdown(harness) -> str:
          for _, r in harness.iterrows()])
 
 
-def report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, fails, harness_md="") -> str:
+def report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, fails, harness_md="",
+                    shared_md="") -> str:
     from hil.experiments.trials import LABEL, fmt, machine_note, markdown_table
 
     lines = ["# Cargo delivery: CAFVI Table III, Fig. 5 and Fig. 6 through the harness", ""]
@@ -635,6 +675,10 @@ def report_markdown(settings, table3_md, learning_md, checks, timings, decision,
         lines += ["## What the harness did (lockstep and realtime trials)", "", harness_md, "",
                   "Latency: state sent by the plant to the command applied; failsafe ticks: periods in which the plant "
                   "applied its failsafe input because the command in force was too old.", ""]
+    if shared_md:
+        lines += ["## The action selectors with one θ", "", shared_md, "",
+                  "Table III compares policies that each learned their own θ, so it mixes the action selector with "
+                  "the learning run; here the θ is the same for all, so only the selector differs.", ""]
     lines += ["## Learning (Fig. 5) and learning-seed spread", "", learning_md, "",
               "Each row is one learning seed; the first seed of each policy is the one Table III flies. "
               "Completion on the model is over the same start states as Table III.", ""]

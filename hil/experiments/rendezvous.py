@@ -300,13 +300,14 @@ def write_plots(settings: dict, rows: list[dict]) -> list[str]:
 
 def plot_fig9(kept: list[dict], plant: str, plt):
     """Fig. 9 for trial 0: (a) the robots' positions in the plane (purple: the quadrotor's
-    load, green: the ground robot; line style: policy), (b) load swing, (c) accumulated reward."""
+    load, x its start; green: the ground robot's hand-over point, o where it ends; line
+    style: policy) and their heights, (b) load swing, (c) accumulated reward."""
     import numpy as np
 
     from hil.experiments.trials import LABEL
     from plant.models import load_position
 
-    fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(14, 4.2))
+    fig, (ax1, ax1z, ax2, ax3) = plt.subplots(1, 4, figsize=(18, 4.2))
     for r in kept:
         tr = r["trajectory"]
         t, X = tr["t_s"], tr["X"]
@@ -318,6 +319,9 @@ def plot_fig9(kept: list[dict], plant: str, plt):
         ax1.plot(load[:, 0], load[:, 1], ls, color="tab:purple", label=f"{tag}: aerial (load)")
         ax1.plot(X[:, 10], X[:, 11], ls, color="tab:green", label=f"{tag}: ground")
         ax1.plot(X[-1, 10], X[-1, 11], "o", color="tab:green", ms=4)
+        ax1.plot(load[0, 0], load[0, 1], "x", color="tab:purple", ms=6)
+        ax1z.plot(t, load[:, 2], ls, color="tab:purple", label=f"{tag}: load height")
+        ax1z.plot(t, X[:, 12], ls, color="tab:green", label=f"{tag}: hand-over point")
         ax2.plot(t, np.degrees(np.hypot(X[:, 6], X[:, 7])), ls, color="k", label=tag)
         ax3.plot(t, np.cumsum(reward), ls, color="k", label=tag)
     ax1.set_xlabel("x (m)")
@@ -325,6 +329,10 @@ def plot_fig9(kept: list[dict], plant: str, plt):
     ax1.set_title("(a) positions")
     ax1.axis("equal")
     ax1.legend(fontsize=7)
+    ax1z.set_xlabel("time (s)")
+    ax1z.set_ylabel("z (m)")
+    ax1z.set_title("(a) heights")
+    ax1z.legend(fontsize=7)
     ax2.set_xlabel("time (s)")
     ax2.set_ylabel("‖η‖ (°)")
     ax2.set_title("(b) load swing")
@@ -333,7 +341,7 @@ def plot_fig9(kept: list[dict], plant: str, plt):
     ax3.set_ylabel("accumulated reward")
     ax3.set_title("(c) accumulated reward")
     ax3.legend(fontsize=7)
-    for ax in (ax1, ax2, ax3):
+    for ax in (ax1, ax1z, ax2, ax3):
         ax.grid(alpha=0.3)
     fig.suptitle(f"rendezvous, trial 0, {plant} plant")
     fig.tight_layout()

@@ -38,7 +38,8 @@ METHOD_DIFFERENCES = [
      "does not say how its 100 start states were drawn."),
     ("Statistics", "Time to goal is averaged over the completed trials; final distance, final swing, maximum swing "
      "and compute time over all trials, failed ones included (their values at the 30 s horizon). The paper does "
-     "not say which trials its columns average."),
+     "not say which trials its columns average. A completed trajectory ends at its first state inside the success "
+     "set, so its final distance sits just under 1 cm by construction, in the paper (0.83-0.98 cm) as here."),
     ("Compute time", "Summed decision time of one trajectory in Python/numpy on a shared 2-core machine, trials "
      "running in parallel; the paper's is Matlab on one core of an Intel Core i7. Only ratios between policies "
      "are comparable."),
@@ -119,6 +120,8 @@ def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
             mark = {True: "met", False: "**not met**", None: "not measured in this run"}[k["ok"]]
             lines.append(f"- {k['target']}: {k['measured']} ({mark})")
         lines.append("")
+    if (src / "table3_shared_theta.md").exists():
+        lines += ["### The action selectors with one θ (learning taken out)", "", _md(src, "table3_shared_theta.md"), ""]
     if (src / "harness.md").exists():
         lines += ["### What the harness did in the lockstep and realtime trials", "", _md(src, "harness.md"), ""]
     lines += ["### Learning (Fig. 5) and the spread across learning seeds", "", _md(src, "learning.md"), ""]
@@ -158,8 +161,8 @@ def compare_cargo(c: dict) -> list[str]:
             if v is None or not math.isfinite(v):
                 continue
             unit = "cm" if pk == "p_cm" else "°"
-            verdict = "no worse" if v <= pp[pk][0] else "**worse**"
-            parts.append(f"{label} {fmt(v)} {unit} vs {pp[pk][0]} ({verdict})")
+            verdict = "no worse" if v <= pp[pk][0] else f"**worse** by {v - pp[pk][0]:.3g}"
+            parts.append(f"{label} {v:.3g} {unit} vs {pp[pk][0]} ({verdict})")
         comp = r.get("compute_cpu_s_mean")
         if comp is None or not math.isfinite(comp):
             comp = r.get("compute_s_mean")

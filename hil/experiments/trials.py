@@ -148,11 +148,7 @@ def run_jobs(fn: Callable[[Any], Any], jobs: Sequence[Any], *, executor: str = "
     bar.poll = (lambda: bar.set_postfix_str(status(), refresh=True)) if (status and progress) else (lambda: None)
     try:
         if executor == "serial" or (executor == "process" and (workers == 1 or len(jobs) == 1)):
-            results = []
-            for job in jobs:
-                results.append(fn(job))
-                bar.update(1)
-            return results
+            return _run_here(fn, jobs, bar, live=status is not None and progress)
         if executor == "process":
             return _run_process(fn, jobs, workers, bar)
         if executor == "ray":
@@ -167,6 +163,27 @@ def _bar(enabled: bool, total: int, desc: str, unit: str):
 
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, disable=not enabled, dynamic_ncols=True, leave=False,
                 mininterval=1.0)
+
+
+def _run_here(fn, jobs, bar, live: bool) -> list[Any]:
+    """In this process, one job after another; with ``live``, each job runs on a helper
+    thread so that the bar's status keeps being polled while it works."""
+    results = []
+    if not live:
+        for job in jobs:
+            results.append(fn(job))
+            bar.update(1)
+        return results
+    from concurrent.futures import ThreadPoolExecutor, wait
+
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        for job in jobs:
+            future = pool.submit(fn, job)
+            while not wait([future], timeout=0.5).done:
+                bar.poll()
+            results.append(future.result())
+            bar.update(1)
+    return results
 
 
 def _run_process(fn, jobs, workers, bar) -> list[Any]:
