@@ -65,6 +65,7 @@ def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSet
         raise ValueError(f"policy={policy!r}: expected one of {', '.join(CAFVI_POLICIES)}")
     task = get_task(task_name)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     result = learn(
         task.model_step, task.reward, task.features, task.sample_states, policy_name(policy),
         task.cmd_lo, task.cmd_hi, settings.gamma,
@@ -82,6 +83,7 @@ def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSet
         "verdict": result.verdict,
         "iterations": result.iterations,
         "learn_s": time.perf_counter() - t0,
+        "learn_cpu_s": time.process_time() - c0,  # unlike learn_s, not inflated by other processes
         "model_samples": int(result.model_samples),
         "settings": dict(settings.__dict__),
         "history": [

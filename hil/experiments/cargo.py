@@ -396,8 +396,8 @@ def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dic
                 "policy": policy, "seed": seed, "flown_in_table3": k == 0,
                 **{f"theta_{i}": t for i, t in enumerate(p["theta"])},
                 "all_negative": bool(all(t < 0 for t in p["theta"])), "stable": p["stable"], "converged": p["converged"],
-                "iterations": p["iterations"], "learn_s": p["learn_s"], "cached": bool(p.get("cached")),
-                "code_version": p.get("code_version"), "reused_from": p.get("reused_from"),
+                "iterations": p["iterations"], "learn_s": p["learn_s"], "learn_cpu_s": p.get("learn_cpu_s", math.nan),
+                "cached": bool(p.get("cached")), "code_version": p.get("code_version"), "reused_from": p.get("reused_from"),
                 "model_trials": len(mine), "completed_pct": 100.0 * len(done) / len(mine) if mine else math.nan,
                 "time_to_goal_s_mean": (sum(r["time_to_goal_s"] for r in done) / len(done)) if done else math.nan,
                 "max_swing_deg_mean": (sum(r["max_swing_deg"] for r in mine) / len(mine)) if mine else math.nan,
@@ -576,13 +576,13 @@ def learning_markdown(spread_df, settings: dict, params: dict) -> str:
             "[" + ", ".join(f"{t:.4g}" for t in theta if t == t) + "]",
             "yes" if r["all_negative"] else "**NO**",
             f"{r['iterations']}" + ("" if r["converged"] else " (not converged)"),
-            fmt(r["learn_s"], ".1f") + (" (cached)" if r["cached"] else "")
+            fmt(r["learn_s"], ".1f") + f" ({fmt(r.get('learn_cpu_s'), '.1f')})" + (" (cached)" if r["cached"] else "")
             + (f" (reused, code {r['code_version']})" if isinstance(r.get("reused_from"), str) else ""),
             f"{fmt(r['completed_pct'], '.0f')}% of {r['model_trials']}",
             fmt(r["time_to_goal_s_mean"]), fmt(r["max_swing_deg_mean"]),
         ])
     header = ["Policy", "seed", "θ (" + ", ".join(n.replace("|", "‖") for n in _feature_names()) + ")", "all negative", "iterations",
-              "learn s", "completed % on model", "t to goal s", "max ‖η‖ °"]
+              "learn s wall (CPU)", "completed % on model", "t to goal s", "max ‖η‖ °"]
     return markdown_table(header, rows)
 
 
@@ -766,13 +766,18 @@ def plot_learning(settings, params, curves, plt):
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     pols = list(settings["policies"])
     for i, pol in enumerate(pols):
-        ts = [params[(pol, s)]["learn_s"] for s in seeds_for(pol, settings)]
-        ax1.bar(i, np.mean(ts), color=COLORS[pol], alpha=0.7)
-        ax1.plot([i] * len(ts), ts, "k_", ms=14)
+        ps = [params[(pol, s)] for s in seeds_for(pol, settings)]
+        wall = [p["learn_s"] for p in ps]
+        cpu = [p.get("learn_cpu_s", math.nan) for p in ps]
+        ax1.bar(i, np.mean(wall), color=COLORS[pol], alpha=0.35, label="wall" if i == 0 else None)
+        ax1.plot([i - 0.2] * len(wall), wall, "k_", ms=10)
+        if np.all(np.isfinite(cpu)):
+            ax1.bar(i + 0.15, np.mean(cpu), width=0.3, color=COLORS[pol], alpha=0.9, label="CPU" if i == 0 else None)
     ax1.set_xticks(range(len(pols)), [LABEL[p] for p in pols], rotation=20)
     ax1.set_ylabel("time to learn (s)")
+    ax1.legend(fontsize=8)
     ax1.set_yscale("log")
-    ax1.set_title("(a) time to learn (bar: mean over seeds; ticks: seeds)")
+    ax1.set_title("(a) time to learn: wall (light; ticks: seeds) and CPU (dark)")
     for pol in pols:
         c = curves[curves["policy"] == pol]
         if c.empty:
