@@ -56,6 +56,7 @@ PAPER_TABLE3 = {
     "convex-sum": {"completed_pct": 100.0, "t": (9.61, 1.62), "p_cm": (0.97, 0.07), "eta": (0.03, 0.06),
                    "max_eta": (9.52, 1.29), "compute": (0.14, 0.02)},
 }
+FRESH = ("model", "lockstep", "realtime", "seeds", "shared")  # stages --fresh can fly again
 MODEL_BUDGET_S = 600.0  # the issue's target: the 100-trial, 5-policy model experiment in 10 minutes
 
 
@@ -91,10 +92,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params-from", type=Path, default=None,
                         help="reuse θ learned by an earlier run of this experiment (its DIR/learning/*.json, same "
                              "learning settings) even if the code has changed since; the report names their code version")
-    parser.add_argument("--fresh", nargs="?", const="model,lockstep,realtime", default="", metavar="PLANTS",
-                        help="fly the trials of these plants (default: all) again and overwrite DIR/trials (without it: "
-                             "reuse the trials already flown there with the same θ, start state, seed, horizon and faults, "
-                             "so a long run resumes)")
+    parser.add_argument("--fresh", nargs="?", const=",".join(FRESH), default="", metavar="STAGES",
+                        help=f"fly the trials of these stages (comma list of {', '.join(FRESH)}; default: all) again and "
+                             "overwrite DIR/trials (without it: reuse the trials already flown there with the same θ, start "
+                             "state, seed, horizon and faults, so a long run resumes)")
     parser.add_argument("--shared-theta", default="convex-sum", choices=POLICIES + ("none",),
                         help="also fly every policy with this policy's θ on the model (default convex-sum; none: skip)")
     parser.add_argument("--keep", type=int, default=3, help="trials per plant and policy whose trajectories are kept and plotted")
@@ -175,7 +176,7 @@ def settings_from_args(args) -> dict:
         "keep": args.keep,
         "params_from": args.params_from,
         "shared_theta": args.shared_theta,
-        "fresh": T.parse_list("--fresh", args.fresh, T.PLANTS) if args.fresh else (),
+        "fresh": T.parse_list("--fresh", args.fresh, FRESH) if args.fresh else (),
         "progress": not args.no_progress,
         "command": "hil experiment cargo " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["experiment", "cargo"] else None,
     }
@@ -355,7 +356,7 @@ def shared_theta_trials(settings: dict, params: dict, starts, say) -> list[dict]
                     store=str(settings["out"] / "trials" / "shared"))
             for policy in settings["policies"] for i, x0 in enumerate(starts)]
     say(f"shared θ: {len(jobs)} model trials, every policy flying {T.LABEL[owner]}'s θ")
-    rows, _ = T.run_trials(jobs, reuse="model" not in settings["fresh"], executor=settings["executor"],
+    rows, _ = T.run_trials(jobs, reuse="shared" not in settings["fresh"], executor=settings["executor"],
                            workers=settings["workers"], desc="shared-θ trials", unit="trial", progress=settings["progress"])
     return rows
 
@@ -380,7 +381,7 @@ def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dic
     flown = []
     if jobs:
         say(f"learning-seed spread: {len(jobs)} model trials with the other seeds' θ")
-        flown, _ = T.run_trials(jobs, reuse="model" not in settings["fresh"], executor=settings["executor"],
+        flown, _ = T.run_trials(jobs, reuse="seeds" not in settings["fresh"], executor=settings["executor"],
                                 workers=settings["workers"],
                                 desc="seed trials", unit="trial", progress=settings["progress"])
     out = []
