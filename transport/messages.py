@@ -71,7 +71,8 @@ def _check_finite_vector(name: str, vec: tuple[float, ...]) -> None:
 # the generated one stores each field through object.__setattr__ (frozen) and checks it
 # through a further call. Here each field is checked inline, in declaration order (so
 # the first bad field is the one named, as before), with the general checks called only
-# for what the fast test does not pass, and stored through its slot's descriptor.
+# for what the fast test does not pass, and stored through its slot's descriptor
+# (written out at each use: a helper call costs as much as two stores).
 
 
 @dataclass(frozen=True, slots=True, init=False)
@@ -101,7 +102,12 @@ class State:
         x = _check_vector("x", x)
         if type(failsafe) is not bool:  # bool cannot be subclassed: the same test as isinstance
             raise MessageError(f"failsafe={failsafe!r}: expected a bool")
-        _fill_state(self, seq, t_mono_ns, t_sim_ns, x, failsafe)
+        set_seq, set_t_mono, set_t_sim, set_x, set_failsafe = _STATE_SLOTS
+        set_seq(self, seq)
+        set_t_mono(self, t_mono_ns)
+        set_t_sim(self, t_sim_ns)
+        set_x(self, x)
+        set_failsafe(self, failsafe)
 
 
 @dataclass(frozen=True, slots=True, init=False)
@@ -126,7 +132,12 @@ class Command:
             _check_uint("t_mono_ns", t_mono_ns, T_MAX)
         if not (type(state_seq) is int and 0 <= state_seq <= UINT32_MAX):
             _check_uint("state_seq", state_seq, UINT32_MAX)
-        _fill_command(self, seq, t_mono_ns, state_seq, _check_vector("u", u))
+        u = _check_vector("u", u)
+        set_seq, set_t_mono, set_state_seq, set_u = _COMMAND_SLOTS
+        set_seq(self, seq)
+        set_t_mono(self, t_mono_ns)
+        set_state_seq(self, state_seq)
+        set_u(self, u)
 
 
 def _slot_setters(cls: type) -> tuple:
@@ -136,25 +147,6 @@ def _slot_setters(cls: type) -> tuple:
 
 _STATE_SLOTS = _slot_setters(State)
 _COMMAND_SLOTS = _slot_setters(Command)
-
-
-def _fill_state(msg: State, seq: int, t_mono_ns: int, t_sim_ns: int, x: tuple[float, ...], failsafe: bool) -> State:
-    set_seq, set_t_mono, set_t_sim, set_x, set_failsafe = _STATE_SLOTS
-    set_seq(msg, seq)
-    set_t_mono(msg, t_mono_ns)
-    set_t_sim(msg, t_sim_ns)
-    set_x(msg, x)
-    set_failsafe(msg, failsafe)
-    return msg
-
-
-def _fill_command(msg: Command, seq: int, t_mono_ns: int, state_seq: int, u: tuple[float, ...]) -> Command:
-    set_seq, set_t_mono, set_state_seq, set_u = _COMMAND_SLOTS
-    set_seq(msg, seq)
-    set_t_mono(msg, t_mono_ns)
-    set_state_seq(msg, state_seq)
-    set_u(msg, u)
-    return msg
 
 
 Message = State | Command
@@ -168,9 +160,22 @@ def trusted_state(seq: int, t_mono_ns: int, t_sim_ns: int, x: tuple[float, ...],
     For codecs only: every field must already hold what ``State`` would accept (``x`` a
     tuple of finite floats). Saves about half the cost of decoding a message.
     """
-    return _fill_state(_new(State), seq, t_mono_ns, t_sim_ns, x, failsafe)
+    msg = _new(State)
+    set_seq, set_t_mono, set_t_sim, set_x, set_failsafe = _STATE_SLOTS
+    set_seq(msg, seq)
+    set_t_mono(msg, t_mono_ns)
+    set_t_sim(msg, t_sim_ns)
+    set_x(msg, x)
+    set_failsafe(msg, failsafe)
+    return msg
 
 
 def trusted_command(seq: int, t_mono_ns: int, state_seq: int, u: tuple[float, ...]) -> Command:
     """A Command from fields a decoder has already validated (see :func:`trusted_state`)."""
-    return _fill_command(_new(Command), seq, t_mono_ns, state_seq, u)
+    msg = _new(Command)
+    set_seq, set_t_mono, set_state_seq, set_u = _COMMAND_SLOTS
+    set_seq(msg, seq)
+    set_t_mono(msg, t_mono_ns)
+    set_state_seq(msg, state_seq)
+    set_u(msg, u)
+    return msg
