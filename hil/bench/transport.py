@@ -147,9 +147,11 @@ def _link_echo(cfg, stop, ready) -> None:
     with open_link(cfg, role="controller") as link:
         ready.set()
         seq = 0
-        while not stop.is_set():
+        while True:
             state = link.recv(timeout_s=0.1)
-            if state is None:
+            if state is None:  # the bench stops sending before it sets stop: look only when idle, as the raw echo
+                if stop.is_set():
+                    break
                 continue
             link.send(Command(seq=seq, t_mono_ns=time.monotonic_ns(), state_seq=state.seq, u=state.x[:CMD_N]))
             seq += 1
@@ -274,17 +276,18 @@ class _ZenohRaw(_Row):
             time.sleep(0.01)
         time.sleep(0.2)
         self.ping = bytes(108)
+        from transport import zenoh_codec
+        from transport.messages import State
+
+        self.encode, self.decode, self.State = zenoh_codec.encode, zenoh_codec.decode, State
 
     def roundtrip(self, k: int) -> None:
         if self.codec:
-            from transport import zenoh_codec
-            from transport.messages import State
-
-            self.pub.put(zenoh_codec.encode(State(seq=k, t_mono_ns=time.monotonic_ns(), t_sim_ns=k, x=STATE_X)))
-            zenoh_codec.decode(self.sub.recv().payload.to_bytes())
-        else:
+            self.pub.put(self.encode(self.State(seq=k, t_mono_ns=time.monotonic_ns(), t_sim_ns=k, x=STATE_X)))
+            self.decode(self.sub.recv().payload.to_bytes())
+        else:  # the payload read as bytes, as any receiver must (and as the echo does)
             self.pub.put(self.ping)
-            self.sub.recv()
+            self.sub.recv().payload.to_bytes()
 
     def stop(self) -> None:
         self.pub.put(b"stop")
@@ -321,12 +324,11 @@ class _LinkRow(_Row):
         while self.link.recv(timeout_s=0.3) is not None:
             pass
         self.base = seq
+        self.State = State  # not imported per round trip: an import statement costs as much as a check
 
     def roundtrip(self, k: int) -> None:
-        from transport.messages import State
-
         s = self.base + k
-        self.link.send(State(seq=s, t_mono_ns=time.monotonic_ns(), t_sim_ns=s, x=STATE_X))
+        self.link.send(self.State(seq=s, t_mono_ns=time.monotonic_ns(), t_sim_ns=s, x=STATE_X))
         while True:
             cmd = self.link.recv(timeout_s=2.0)
             if cmd is None:
