@@ -220,8 +220,8 @@ def write_outputs(settings: dict, learned: list[dict], rows: list[dict], timings
 def table_markdown(table, settings: dict) -> str:
     from hil.experiments.trials import LABEL, fmt, markdown_table, mean_std
 
-    header = ["plant", "Method", "solved", "trajectory time s", "compute s", "final distance cm", "max ‖η‖ °",
-              "paper"]
+    header = ["plant", "Method", "solved", "trajectory time s", "compute s wall", "compute s CPU", "final distance cm",
+              "max ‖η‖ °", "paper"]
     lines = []
     for _, r in table.iterrows():
         pp = PAPER[r["policy"]]
@@ -230,6 +230,7 @@ def table_markdown(table, settings: dict) -> str:
         lines.append([r["plant"], LABEL[r["policy"]], f"{r['completed']} of {r['trials']}",
                       mean_std(r["time_to_goal_s_mean"], r["time_to_goal_s_std"]),
                       mean_std(r["compute_s_mean"], r["compute_s_std"], ".3f"),
+                      mean_std(r.get("compute_cpu_s_mean"), r.get("compute_cpu_s_std"), ".3f"),
                       mean_std(r["final_distance_cm_mean"], r["final_distance_cm_std"]),
                       mean_std(r["max_swing_deg_mean"], r["max_swing_deg_std"]), paper])
     return markdown_table(header, lines)
@@ -252,10 +253,12 @@ def report_markdown(settings, md_table, learning, timings, plots, rows) -> str:
                                "yes" if r["all_negative"] else "**NO**", r["iterations"], fmt(r["learn_s"], ".1f"),
                                r["verdict"]] for _, r in learning.iterrows()]), "",
               "## Every trajectory", "",
-              markdown_table(["plant", "Method", "trial", "solved", "time s", "duration s", "compute s", "decision ms (mean)",
+              markdown_table(["plant", "Method", "trial", "solved", "time s", "duration s", "compute s wall",
+                              "compute s CPU", "decision ms (mean wall)",
                               "final distance cm", "max ‖η‖ °", "accumulated reward"],
                              [[r["plant"], LABEL[r["policy"]], r["trial"], "yes" if r["completed"] else "**no**",
                                fmt(r["time_to_goal_s"]), fmt(r["duration_s"]), fmt(r["compute_s"], ".3f"),
+                               fmt(r.get("compute_cpu_s"), ".3f"),
                                fmt(r.get("decision_mean_ms"), ".2f"), fmt(100 * r["final_distance_m"]),
                                fmt(r["max_swing_deg"]), fmt(r["accumulated_reward"], ".1f")] for r in rows]), "",
               "## Wall time", "", markdown_table(["stage", "s"], [[k[:-2], fmt(v, ".1f")] for k, v in timings.items()]), "",

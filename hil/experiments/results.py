@@ -311,7 +311,9 @@ def rendezvous_section(r: dict, src: Path, figs: Path, page_dir: Path) -> list[s
         agree = (pp["solved"] and solved) or (not pp["solved"] and none)
         extra = ""
         if not none:
-            extra = f", trajectory {fmt(row['time_to_goal_s_mean'])} s, compute {fmt(row['compute_s_mean'], '.3f')} s"
+            cpu = row.get("compute_cpu_s_mean")
+            extra = (f", trajectory {fmt(row['time_to_goal_s_mean'])} s, compute {fmt(row['compute_s_mean'], '.3f')} s wall"
+                     + (f" ({fmt(cpu, '.3f')} s CPU)" if cpu is not None and math.isfinite(cpu) else ""))
         ref = (f"solves it, {pp['trajectory_s']} s trajectory in {pp['compute_s']} s" if pp["solved"] else "fails")
         lines.append(f"- {row['plant']}, {LABEL[row['policy']]}: {ours}{extra}; paper: {ref} "
                      f"({'agrees' if agree else '**differs**'}).")
