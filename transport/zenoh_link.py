@@ -16,12 +16,13 @@ for the plant loop (``control_requests``).
 Receiving uses the subscriber's FIFO channel and its blocking ``recv()``. The Python
 API has no ``recv(timeout)``, so a waker thread delivers an empty sample tagged with
 a random attachment to our own subscriber (session-local) when a wait's deadline
-passes. Measured here (round trips of raw bytes between two processes, both ends
-alike, interleaved): a callback into a ``queue.SimpleQueue`` with ``get(timeout=)``
-was 1.25-1.45x plain ``recv()``; a ``RingChannel`` the same as the FIFO;
-``try_recv()`` plus 20 µs sleeps kept a core busy while idle and slowed everything
-else on the machine; the waker adds 1-7% to plain ``recv()`` (``hil bench transport``
-has the link's figures).
+passes. Measured here (p50 of round trips of raw bytes between two processes, both
+ends alike, blocks in shuffled order, 4 runs): the waker 1.01-1.09x plain ``recv()``;
+a ``RingChannel`` 0.99-1.02x; a callback into a ``queue.SimpleQueue`` with
+``get(timeout=)`` 1.25-1.30x; spinning on ``try_recv()`` + ``sched_yield`` for up to
+150 µs before blocking 0.83-0.93x, but with a worse p99 and a core kept busy while
+waiting; ``try_recv()`` plus 20 µs sleeps kept a core busy even when idle and slowed
+everything else on the machine.
 
 Sending and receiving without faults are the hot path of every control tick, so
 :meth:`ZenohLink.send` and :meth:`ZenohLink.recv` do LinkBase's work in one frame each

@@ -11,6 +11,8 @@ harness (no codec, sequence tracking or fault layer), in the same run:
 * ``zenoh raw+codec``: the same, both ends also building, encoding and decoding the
   State and Command (what typed, validated messages cost, without the link);
 * ``zenoh link``: ``open_link(kind="zenoh")`` on both sides;
+* ``rx ...`` (``--rows rx``, not run by default): raw bytes over plain zenoh with both
+  ends receiving by one mechanism each (see ``_ZenohRx``), against ``rx recv``;
 * ``socketcand echo``: python-can's socketcand client to a bare echo server (one
   frame each way, no wire model): the floor of the TCP + python-can path;
 * ``vbus raw 1+1``: one frame each way through the virtual bus (in its own process);
@@ -21,7 +23,8 @@ harness (no codec, sequence tracking or fault layer), in the same run:
 (stuffing included, at ``--bitrate``); the bus honours the bitrate when no round
 trip is shorter than that. Ratios compare p50 (and p99) with the row's baseline.
 
-Re-run: ``hil bench transport [--n 2000] [--bitrate 1000000] [--out results.json]``.
+Re-run: ``hil bench transport [--realtime] [--n 2000] [--rows zenoh,can,codec,rx] [--bitrate 1000000]
+[--out results.json]``.
 The machine is shared with other work: absolute numbers move from run to run; the
 ratios, measured in the same run, move less.
 """
@@ -44,7 +47,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--warmup", type=int, default=200, help="round trips discarded first (default 200)")
     parser.add_argument("--bitrate", type=int, default=1_000_000, help="virtual CAN bus bitrate, bit/s")
     parser.add_argument("--block", type=int, default=100, help="round trips per row before switching rows (default 100)")
-    parser.add_argument("--rows", default="zenoh,can,codec", help="which groups to run: zenoh, can, codec")
+    parser.add_argument("--rows", default="zenoh,can,codec",
+                        help="which groups to run: zenoh, can, codec, rx (Zenoh receive mechanisms on raw bytes)")
     parser.add_argument("--realtime", action="store_true",
                         help="run this process and the echo processes under SCHED_FIFO (less noise from other load)")
     parser.add_argument("--out", help="write the results as JSON here")
@@ -136,6 +140,84 @@ def _zenoh_raw_echo(port: int, key: str, codec: bool, ready) -> None:
             state = zenoh_codec.decode(payload)
             pong = zenoh_codec.encode(Command(seq=state.seq, t_mono_ns=time.monotonic_ns(), state_seq=state.seq,
                                               u=state.x[:CMD_N]))
+        pub.put(pong)
+    session.close()
+
+
+RX_MECHANISMS = ("recv", "waker", "ring", "callback", "spin150")
+
+
+def _rx_receiver(session, key: str, mech: str):
+    """``receive(timeout_s) -> bytes | None`` on ``key`` by one of RX_MECHANISMS (see _ZenohRx)."""
+    import os
+    import queue
+
+    import zenoh
+
+    if mech == "ring":
+        sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(64))
+    elif mech == "callback":
+        q: queue.SimpleQueue = queue.SimpleQueue()
+        sub = session.declare_subscriber(key, (q.put, q))
+    else:
+        sub = session.declare_subscriber(key)
+
+    if mech in ("recv", "ring"):
+        return lambda timeout_s: sub.recv().payload.to_bytes()
+    if mech == "callback":
+        def receive(timeout_s):
+            try:
+                return q.get(timeout=timeout_s).payload.to_bytes()
+            except queue.Empty:
+                return None
+        receive.subscriber = sub  # held: a dropped subscriber is undeclared
+        return receive
+    if mech == "waker":
+        from transport.zenoh_link import _Waker  # the link's own mechanism, measured on raw bytes
+
+        waker = _Waker(session, key)
+
+        def receive(timeout_s):
+            deadline = time.monotonic() + timeout_s
+            waker.arm(deadline)
+            while True:
+                sample = sub.recv()
+                payload = sample.payload.to_bytes()
+                if payload or not waker.is_wake(sample):
+                    return payload
+                if time.monotonic() >= deadline:
+                    return None
+        return receive
+    if mech == "spin150":
+        def receive(timeout_s):
+            t_spin = time.perf_counter() + 150e-6
+            while time.perf_counter() < t_spin:
+                sample = sub.try_recv()
+                if sample is not None:
+                    return sample.payload.to_bytes()
+                os.sched_yield()
+            return sub.recv().payload.to_bytes()  # no timeout here: the bench always answers
+        return receive
+    raise ValueError(f"mech={mech!r}: expected one of {', '.join(RX_MECHANISMS)}")
+
+
+def _zenoh_rx_echo(port: int, key: str, mech: str, ready) -> None:
+    """Plain zenoh, receiving by ``mech``: answer every 108-byte ping with 52 bytes."""
+    import zenoh
+
+    from transport.zenoh_link import loopback_config
+
+    session = zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config(port, listen=False))))
+    pub = session.declare_publisher(f"{key}/pong", express=True)
+    receive = _rx_receiver(session, f"{key}/ping", mech)
+    pong = bytes(52)
+    ready.set()
+    while True:
+        payload = receive(0.1)
+        if payload is None:
+            continue
+        if payload == b"stop":
+            break
         pub.put(pong)
     session.close()
 
@@ -295,6 +377,49 @@ class _ZenohRaw(_Row):
         self.session.close()
 
 
+class _ZenohRx(_Row):
+    """Raw bytes (108 out, 52 back) over plain zenoh, both ends receiving by one mechanism:
+    ``recv`` (FIFO, blocking, no timeout possible), ``waker`` (the link's: FIFO + a thread
+    that ends the wait at a deadline), ``ring`` (RingChannel), ``callback`` (a Python
+    callback into a queue.SimpleQueue, ``get(timeout=)``), ``spin150`` (try_recv +
+    sched_yield for up to 150 µs, then block: keeps a core busy while it waits)."""
+
+    def __init__(self, mech: str) -> None:
+        super().__init__()
+        self.mech = mech
+        self.name = f"rx {mech}"
+        self.baseline = None if mech == "recv" else "rx recv"
+
+    def start(self) -> None:
+        import zenoh
+
+        from transport.zenoh_link import loopback_config
+
+        port = _free_port()
+        key = f"bench/rx{self.mech}"
+        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config(port, listen=True))))
+        self.pub = self.session.declare_publisher(f"{key}/ping", express=True)
+        self.receive = _rx_receiver(self.session, f"{key}/pong", self.mech)
+        self._spawn(_zenoh_rx_echo, port, key, self.mech)
+        t_end = time.monotonic() + 30
+        while not self.pub.matching_status.matching:
+            if time.monotonic() > t_end or not self.procs[0].is_alive():
+                raise RuntimeError(f"{self.name}: the echo never subscribed")
+            time.sleep(0.01)
+        time.sleep(0.2)
+        self.ping = bytes(108)
+
+    def roundtrip(self, k: int) -> None:
+        self.pub.put(self.ping)
+        if self.receive(2.0) is None:
+            raise RuntimeError(f"{self.name}: no answer")
+
+    def stop(self) -> None:
+        self.pub.put(b"stop")
+        super().stop()
+        self.session.close()
+
+
 class _LinkRow(_Row):
     def __init__(self, kind: str, can_port: int = 29536, channel: str = "vcan0", baseline: str | None = None) -> None:
         super().__init__()
@@ -400,15 +525,22 @@ class _VbusRaw(_Row):
 
 
 def _run_interleaved(rows: list[_Row], n: int, warmup: int, block: int) -> dict[str, list[int]]:
-    """Round trips of every row in alternating blocks, so load drift on a shared machine hits all alike."""
+    """Round trips of every row in alternating blocks, so load drift on a shared machine hits all alike.
+
+    The rows take their turns in a freshly shuffled (seeded) order each round: a fixed
+    order gave a row's p50 a bias of up to ~10% from its place alone (which row ran
+    just before it), measured with identical rows."""
+    import random
+
     samples: dict[str, list[int]] = {r.name: [] for r in rows}
     for row in rows:
         _measure(row.roundtrip, 0, warmup)
+    order = random.Random(0)
     done = 0
     k = warmup
     while done < n:
         size = min(block, n - done)
-        for row in rows:
+        for row in order.sample(rows, len(rows)):
             samples[row.name] += _measure(lambda j: row.roundtrip(k + j), size, 0)
         k += size
         done += size
@@ -471,9 +603,9 @@ def main(args) -> int:
         print("hil bench transport: --n must be >= 10 and --warmup >= 0", file=sys.stderr)
         return 2
     groups = {g.strip() for g in args.rows.split(",") if g.strip()}
-    unknown = groups - {"zenoh", "can", "codec"}
+    unknown = groups - {"zenoh", "can", "codec", "rx"}
     if unknown:
-        print(f"hil bench transport: unknown --rows {sorted(unknown)}: expected zenoh, can, codec", file=sys.stderr)
+        print(f"hil bench transport: unknown --rows {sorted(unknown)}: expected zenoh, can, codec, rx", file=sys.stderr)
         return 2
     results: dict = {"n": args.n, "warmup": args.warmup, "block": args.block, "bitrate_bps": args.bitrate,
                       "realtime": _realtime(args.realtime), "rows": {}}
@@ -484,6 +616,8 @@ def main(args) -> int:
     groups_rows: list[list[_Row]] = []
     if "zenoh" in groups:
         groups_rows.append([_ZenohRaw(), _ZenohRaw(codec=True), _LinkRow("zenoh", baseline="zenoh raw")])
+    if "rx" in groups:
+        groups_rows.append([_ZenohRx(mech) for mech in RX_MECHANISMS])
     if "can" in groups:
         ctx = _ctx()
         parent, child = ctx.Pipe()
