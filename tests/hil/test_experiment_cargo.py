@@ -202,6 +202,22 @@ def test_results_are_identical_whichever_executor_runs_them():
 
 
 @pytest.mark.parametrize("engine", ["ray", "dask"])
+def test_an_installed_distributed_engine_gives_the_same_trials(engine):
+    pytest.importorskip(engine)
+    theta = (-98.9, -1.86, -335.9, -2.55)
+    starts = T.start_states("cargo", 3, seed=4)
+    jobs = [T.Trial(task="cargo", plant="model", policy="convex-sum", theta=theta, trial=i, x0=tuple(x), seed=i,
+                    horizon_s=3.0) for i, x in enumerate(starts)]
+    timing = {"compute_s", "compute_cpu_s", "decision_max_ms", "decision_mean_ms"}
+
+    def same(rows):
+        return [json.dumps({k: v for k, v in r.items() if k not in timing}, sort_keys=True) for r in rows]
+
+    assert same(T.run_jobs(T.run_trial, jobs, executor=engine, workers=2, progress=False)) == \
+        same(T.run_jobs(T.run_trial, jobs, executor="serial", progress=False))
+
+
+@pytest.mark.parametrize("engine", ["ray", "dask"])
 def test_a_missing_distributed_engine_is_named_with_how_to_install_it(engine, tmp_path, capsys):
     if importlib.util.find_spec(engine) is not None:
         pytest.skip(f"{engine} is installed here")
