@@ -96,8 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"fly the trials of these stages (comma list of {', '.join(FRESH)}; default: all) again and "
                              "overwrite DIR/trials (without it: reuse the trials already flown there with the same θ, start "
                              "state, seed, horizon and faults, so a long run resumes)")
-    parser.add_argument("--shared-theta", default="convex-sum", choices=POLICIES + ("none",),
-                        help="also fly every policy with this policy's θ on the model (default convex-sum; none: skip)")
+    parser.add_argument("--shared-theta", default="convex-sum,discrete", metavar="POLICIES",
+                        help="also fly every policy on the model with each of these policies' θ (comma list; default "
+                             "convex-sum,discrete: the θ that flies and the one that does not; none: skip)")
     parser.add_argument("--keep", type=int, default=3, help="trials per plant and policy whose trajectories are kept and plotted")
     parser.add_argument("--results-page", type=Path, default=None,
                         help="also write the results page (e.g. docs/results.md) from this and --rendezvous-dir")
@@ -175,7 +176,7 @@ def settings_from_args(args) -> dict:
         "eval_every": args.eval_every,
         "keep": args.keep,
         "params_from": args.params_from,
-        "shared_theta": args.shared_theta,
+        "shared_theta": () if args.shared_theta == "none" else T.parse_list("--shared-theta", args.shared_theta, POLICIES),
         "fresh": T.parse_list("--fresh", args.fresh, FRESH) if args.fresh else (),
         "progress": not args.no_progress,
         "command": "hil experiment cargo " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["experiment", "cargo"] else None,
@@ -235,11 +236,13 @@ def run(settings: dict, say=lambda msg: None) -> dict:
     spread = seed_spread(settings, params, rows, say)
     timings["seed_spread_s"] = time.perf_counter() - t1
     shared = []
-    if settings["shared_theta"] not in ("none", *settings["policies"]):
-        say(f"shared θ: skipped, {settings['shared_theta']} is not among --policies")
-    elif settings["shared_theta"] != "none":
-        t1 = time.perf_counter()
-        shared = shared_theta_trials(settings, params, starts, say)
+    t1 = time.perf_counter()
+    for owner in settings["shared_theta"]:
+        if owner not in settings["policies"]:
+            say(f"shared θ: {owner} skipped, it is not among --policies")
+        else:
+            shared += shared_theta_trials(owner, settings, params, starts, say)
+    if shared:
         timings["shared_theta_s"] = time.perf_counter() - t1
     summary = write_outputs(settings, params, rows, spread, timings, shared)
     say(f"outputs in {out}")
@@ -344,12 +347,12 @@ def _flight_params(p: dict) -> dict:
     return {k: v for k, v in p.items() if k not in ("history",)}
 
 
-def shared_theta_trials(settings: dict, params: dict, starts, say) -> list[dict]:
-    """Every policy flying one θ (the first learning seed of ``--shared-theta``) on the model,
-    from the same start states: the action selectors compared with learning taken out."""
+def shared_theta_trials(owner: str, settings: dict, params: dict, starts, say) -> list[dict]:
+    """Every policy flying one θ (the first learning seed of ``owner``, one of
+    ``--shared-theta``) on the model, from the same start states: the action selectors
+    compared with learning taken out. Each row says whose θ it flew (``theta_of``)."""
     from hil.experiments import trials as T
 
-    owner = settings["shared_theta"]
     p = primary(owner, settings, params)
     jobs = [T.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
                     x0=tuple(float(v) for v in x0), seed=trial_seed(settings["seed"], i), horizon_s=settings["horizon_s"],
@@ -358,7 +361,7 @@ def shared_theta_trials(settings: dict, params: dict, starts, say) -> list[dict]
     say(f"shared θ: {len(jobs)} model trials, every policy flying {T.LABEL[owner]}'s θ")
     rows, _ = T.run_trials(jobs, reuse="shared" not in settings["fresh"], executor=settings["executor"],
                            workers=settings["workers"], desc="shared-θ trials", unit="trial", progress=settings["progress"])
-    return rows
+    return [dict(r, theta_of=owner) for r in rows]
 
 
 def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dict]:
@@ -430,12 +433,15 @@ def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[d
     spread_df = pd.DataFrame(spread)
     spread_df.to_csv(out / "learning.csv", index=False)
     shared_md = ""
+    shared_table = T.summarise(shared, keys=("theta_of", "plant", "policy")) if shared else None
     if shared:
-        shared_table = T.summarise(shared)
         shared_table.to_csv(out / "table3_shared_theta.csv", index=False)
-        shared_md = (f"Every policy flying {T.LABEL[settings['shared_theta']]}'s θ "
-                     f"{[round(t, 4) for t in primary(settings['shared_theta'], settings, params)['theta']]} on the model:\n\n"
-                     + table3_markdown(shared_table, dict(settings, plants=("model",))).split("\n\n", 1)[1])
+        parts = []
+        for owner, sub in shared_table.groupby("theta_of", sort=False):
+            theta = [round(t, 4) for t in primary(owner, settings, params)["theta"]]
+            parts.append(f"Every policy flying {T.LABEL[owner]}'s θ {theta} on the model:\n\n"
+                         + table3_markdown(sub.drop(columns="theta_of"), dict(settings, plants=("model",))).split("\n\n", 1)[1])
+        shared_md = "\n\n".join(parts)
         (out / "table3_shared_theta.md").write_text(shared_md + "\n")
     traj = T.trajectories_frame(rows, task.obs_names, task.cmd_names)
     if not traj.empty:
@@ -463,12 +469,12 @@ def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[d
         "plots": plots,
         "failures": failures(rows),
         "paper": PAPER_TABLE3,
+        "table3_shared_theta": shared_table.to_dict(orient="records") if shared else [],
     }
     T.write_json(out / "cargo.json", summary)
     summary["harness"] = harness.to_dict(orient="records")
     harness_md = harness_markdown(harness)
     (out / "harness.md").write_text(harness_md + "\n")
-    summary["table3_shared_theta"] = T.summarise(shared).to_dict(orient="records") if shared else []
     text = report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, summary["failures"],
                            harness_md, shared_md)
     (out / "cargo.md").write_text(text)

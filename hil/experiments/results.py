@@ -112,15 +112,19 @@ def summary_section(cargo: dict | None, rdv: dict | None) -> list[str]:
             own = ", ".join(f"{LABEL[p]} {fmt(by[('model', p)]['completed_pct'], '.0f')}%" for p in others)
             lines.append(f"- Cargo, the other policies with their own θ (first learning seed) on the model: {own} "
                          "(paper: Discrete 70%, the rest 100%).")
-        shared = {r["policy"]: r for r in cargo.get("table3_shared_theta") or []}
-        if shared:
-            owner = LABEL[cargo["settings"].get("shared_theta", "convex-sum")]
-            text = (f"- Cargo, every policy flying {owner}'s θ on the model: "
+        by_owner: dict[str, dict] = {}
+        for r in cargo.get("table3_shared_theta") or []:
+            by_owner.setdefault(r.get("theta_of", "convex-sum"), {})[r["policy"]] = r
+        for owner, shared in by_owner.items():
+            text = (f"- Cargo, every policy flying {LABEL[owner]}'s θ on the model: "
                     + ", ".join(f"{LABEL[p]} {fmt(r['completed_pct'], '.0f')}%" for p, r in shared.items()))
-            gains = [shared[p]["completed_pct"] - by[("model", p)]["completed_pct"] for p in others if p in shared]
+            mates = [p for p in shared if p != owner and ("model", p) in by]
+            gains = [shared[p]["completed_pct"] - by[("model", p)]["completed_pct"] for p in mates]
             if gains and all(g >= 20 for g in gains):
                 text += ("; every other policy completes far more often with this θ than with its own, so what "
                          "separates the policies in Table III here is mostly the θ each learned, not how it selects inputs")
+            elif gains and all(g <= -20 for g in gains):
+                text += "; every other policy completes far less often with this θ than with its own: this θ fails whoever flies it"
             lines.append(text + ".")
         spread = {}
         for l in cargo.get("learning", []):

@@ -234,10 +234,34 @@ def test_a_missing_distributed_engine_is_named_with_how_to_install_it(engine, tm
     (["--trials", "0"], "--trials=0: expected an integer >= 1"),
     (["--learn-seeds", "3-1"], "--learn-seeds='3-1'"),
     (["--horizon", "-1"], "--horizon=-1.0"),
+    (["--shared-theta", "convex-sum,moon"], "--shared-theta='convex-sum,moon': 'moon' is not one of discrete"),
 ])
 def test_bad_options_are_named(argv, needle, tmp_path, capsys):
     assert hil_main(["experiment", "cargo", "--out", str(tmp_path), "--no-progress", *argv]) == 2
     assert needle in capsys.readouterr().err
+
+
+def test_every_policy_flies_each_shared_theta_and_its_own_matches_table3(tmp_path):
+    """--shared-theta A,B: every policy also flies A's θ and B's θ on the model; a policy
+    flying its own θ there is the same trial as its Table III row."""
+    out = tmp_path / "cargo"
+    code = hil_main(["experiment", "cargo", "--out", str(out), "--trials", "2", "--plants", "model",
+                     "--policies", "manhattan,convex-sum", "--learn-seeds", "0", "--shared-theta", "convex-sum,manhattan",
+                     "--keep", "0", "--no-progress", *SHORT])
+    assert code == 0
+    shared = pd.read_csv(out / "table3_shared_theta.csv")
+    assert sorted(zip(shared["theta_of"], shared["policy"])) == [
+        ("convex-sum", "convex-sum"), ("convex-sum", "manhattan"), ("manhattan", "convex-sum"), ("manhattan", "manhattan")]
+    assert (shared["trials"] == 2).all() and (shared["plant"] == "model").all()
+    own = pd.read_csv(out / "table3.csv").set_index("policy")
+    for policy in ("manhattan", "convex-sum"):
+        mine = shared[(shared["theta_of"] == policy) & (shared["policy"] == policy)].iloc[0]
+        assert mine["completed_pct"] == own.loc[policy, "completed_pct"]
+        assert mine["final_distance_cm_mean"] == pytest.approx(own.loc[policy, "final_distance_cm_mean"])
+    md = (out / "table3_shared_theta.md").read_text()
+    assert "Every policy flying Convex Sum's θ" in md and "Every policy flying Manhattan's θ" in md
+    summary = json.loads((out / "cargo.json").read_text())
+    assert {r["theta_of"] for r in summary["table3_shared_theta"]} == {"convex-sum", "manhattan"}
 
 
 def test_lockstep_trial_flies_through_the_harness(tmp_path):
