@@ -135,6 +135,12 @@ def summary_section(cargo: dict | None, rdv: dict | None) -> list[str]:
         if wide:
             lines.append(f"- Cargo, completion on the model across learning seeds: {', '.join(wide)}: one learning run per "
                          "policy, as in the paper, is not enough to rank the policies.")
+        same = same_theta_groups(cargo.get("learning", []))
+        for group in same:
+            lines.append(f"- Cargo, {_and([LABEL[p] for p in group])} learned the same θ from the same samples "
+                         f"(first learning seed, every component within {SAME_THETA_REL:.1%}): their Bellman backups agree, "
+                         "so learning reached the same fixed point; a θ is learned with its selector, and the selectors "
+                         "that fly it badly here are the ones that learned it.")
     if rdv:
         parts = [f"{LABEL[r['policy']]} {'solved' if r['completed'] == r['trials'] else 'failed' if r['completed'] == 0 else 'solved ' + str(r['completed']) + ' of ' + str(r['trials'])}"
                  + (f" in {fmt(r['time_to_goal_s_mean'])} s" if r["completed"] else "")
@@ -144,6 +150,34 @@ def summary_section(cargo: dict | None, rdv: dict | None) -> list[str]:
                          "discrete fail).")
     lines.append("")
     return lines if len(lines) > 3 else []
+
+
+SAME_THETA_REL = 0.005  # θ components this close (relative) count as the same fixed point
+
+
+def _and(names: list[str]) -> str:
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
+def same_theta_groups(learning: list[dict]) -> list[list[str]]:
+    """Policies whose flown θ (first learning seed) agree component by component within
+    :data:`SAME_THETA_REL`, as groups of two or more, in the order they first appear."""
+    thetas = {}
+    for row in learning:
+        if row.get("flown_in_table3") and row["policy"] not in thetas:
+            th = [row[k] for k in sorted(k for k in row if k.startswith("theta_"))]
+            if th and all(isinstance(t, (int, float)) and math.isfinite(t) for t in th):
+                thetas[row["policy"]] = th
+    groups: list[list[str]] = []
+    for pol, th in thetas.items():
+        for g in groups:
+            ref = thetas[g[0]]
+            if all(abs(a - b) <= SAME_THETA_REL * max(abs(a), abs(b)) for a, b in zip(th, ref)):
+                g.append(pol)
+                break
+        else:
+            groups.append([pol])
+    return [g for g in groups if len(g) > 1]
 
 
 def _copy_figs(plots, src: Path, figs: Path, page_dir: Path, prefix: str) -> list[str]:
