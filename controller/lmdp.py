@@ -595,13 +595,28 @@ def learn_desirability(
     return DesirabilityLearning(fit=fit, stats=stats, history=tuple(history))
 
 
-def passive_likelihood_ratio(u_policy, u_applied, sigma: float, h_s: float) -> np.ndarray:
+def _log_upper_tail(x: np.ndarray) -> np.ndarray:
+    """ln P(N(0, 1) >= x), finite for |x| up to about 37 (clamped beyond)."""
+    x = np.clip(np.asarray(x, dtype=float), -37.0, 37.0)
+    q = np.array([0.5 * math.erfc(v / math.sqrt(2.0)) for v in x.ravel()]).reshape(x.shape)
+    return np.log(np.maximum(q, 1e-300))
+
+
+def passive_likelihood_ratio(u_policy, u_applied, sigma: float, h_s: float, *, lo=None, hi=None) -> np.ndarray:
     """ρ = p⁰(x'|x) / pᵘ(x'|x) for one step of eq. (2) discretised as eq. (3).
 
     Under a policy u the applied input over a step is ũ = u + σ Δω/h with Δω ~ N(0, h I)
     (the noise enters through B, eq. 2), so ũ ~ N(u, σ²/h I); under the passive dynamics
     ũ ~ N(0, σ²/h I). When B has full column rank x' determines ũ and
     ρ = exp(-(h / 2σ²)(2 uᵀũ - ‖u‖²)). ``u_policy``, ``u_applied``: (n, N_u) or (N_u,).
+
+    ``lo``, ``hi`` (optional, broadcastable to ``u_applied``): the bounds the applied input was
+    clipped to, ũ = clip(u + noise, lo, hi), in the same coordinates. A component at a bound
+    is censored: its factor is the ratio of the probabilities of reaching the bound,
+    P⁰(ũ ≥ hi) / Pᵘ(ũ ≥ hi) (or the lower tails), not of Gaussian densities. Without this,
+    a policy far outside the box (|u| ≫ bound, where z is small and ∂ ln z large) gets
+    ratios of 1e6 and more for samples that both policies produce at the bound alike, and
+    one such episode made A (eq. 20) singular in a measured run.
     Not in the paper: it lets :func:`accumulate_episode` use samples taken under a policy.
     """
     sigma = _positive("sigma", sigma)
@@ -610,7 +625,22 @@ def passive_likelihood_ratio(u_policy, u_applied, sigma: float, h_s: float) -> n
     ua = _array("u_applied", u_applied, (1, 2))
     if u.shape != ua.shape:
         raise ValueError(f"u_applied: expected the shape of u_policy {u.shape}, got {ua.shape}")
-    log_rho = -(h_s / (2 * sigma**2)) * (2 * np.sum(u * ua, axis=-1) - np.sum(u * u, axis=-1))
+    s = sigma / math.sqrt(h_s)  # std of the applied input's noise
+    per = -(2 * u * ua - u * u) / (2 * s * s)  # log density ratio per component
+    for name, bound, sign in (("lo", lo, -1.0), ("hi", hi, 1.0)):
+        if bound is None:
+            continue
+        try:
+            b = np.broadcast_to(_array(name, bound, (0, 1, 2)), ua.shape)
+        except ValueError as exc:
+            raise ValueError(f"{name}: expected bounds broadcastable to u_applied {ua.shape} ({exc})") from None
+        at = sign * (ua - b) >= -1e-12 * np.maximum(1.0, np.abs(b))
+        if np.any(at):
+            # upper: ln Q(hi/s) - ln Q((hi - u)/s); lower: ln Q(-lo/s) - ln Q((u - lo)/s)
+            tail = _log_upper_tail(sign * b[at] / s) - _log_upper_tail(sign * (b[at] - u[at]) / s)
+            per = per.copy()
+            per[at] = tail
+    log_rho = np.sum(per, axis=-1)
     return np.exp(np.minimum(log_rho, 700.0))
 
 

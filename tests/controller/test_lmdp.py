@@ -11,6 +11,8 @@ References used:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -393,6 +395,32 @@ def test_passive_likelihood_ratio_is_the_density_ratio_and_has_unit_mean():
     # E_pu[p0/pu] = 1; the ratio's std here is ~0.08, so the mean of 2e5 is within ~2e-4
     assert rho.mean() == pytest.approx(1.0, abs=2e-3)
 
+
+
+def test_clipped_inputs_are_censored_samples_so_the_ratio_stays_an_expectation_reweighting():
+    """ũ = clip(u + noise, -1, 1): at a bound ρ is the ratio of tail probabilities, and
+    E_u[ρ f(ũ)] = E_0[f(ũ)] still holds (here f = ũ and f = [ũ at the upper bound])."""
+    rng = np.random.default_rng(5)
+    sigma, h = 0.8, 1.0
+    n = 200_000
+    for u0 in (0.3, 1.2, -6.0):  # inside the box, beyond it, far beyond it
+        u = np.full((n, 1), u0)
+        applied = np.clip(u + sigma * rng.standard_normal((n, 1)), -1.0, 1.0)
+        passive = np.clip(sigma * rng.standard_normal((n, 1)), -1.0, 1.0)
+        rho = lmdp.passive_likelihood_ratio(u, applied, sigma, h, lo=-1.0, hi=1.0)
+        assert np.all(np.isfinite(rho))
+        for bound, sign in ((1.0, 1.0), (-1.0, -1.0)):  # the exact censored ratios at each bound
+            at = applied[:, 0] == bound
+            if at.any():
+                expect = math.erfc(1.0 / sigma / math.sqrt(2)) / math.erfc((1.0 - sign * u0) / sigma / math.sqrt(2))
+                np.testing.assert_allclose(rho[at], expect, rtol=1e-9)
+        if u0 == -6.0:  # the policy's samples are all at -1 (an interior one has probability ~1e-10)
+            assert np.all(applied == -1.0)
+            continue  # and reweighting them cannot recover E_0 (importance sampling needs overlap)
+        assert np.mean(rho * applied[:, 0]) == pytest.approx(passive[:, 0].mean(), abs=0.02)
+        assert np.mean(rho * (applied[:, 0] == 1.0)) == pytest.approx(np.mean(passive[:, 0] == 1.0), abs=0.01)
+    # without the bounds, the far-away policy gets absurd ratios at the bound
+    assert lmdp.passive_likelihood_ratio([[-6.0]], [[-1.0]], sigma, h)[0] > 1e6
 
 # --------------------------------------------------------------------------- model learning (eq. 22)
 
