@@ -79,9 +79,16 @@ U_MAX_RAD = 0.35  # |u_i| bound (20°): keeps |θ_hip| <= A + U_MAX = 0.75 rad i
 # u = s * TURN_PATTERN turns the robot left for s > 0 (see the module docstring).
 TURN_PATTERN = (1.0, -1.0, -1.0, 1.0)
 
-# Landmarks (x, y) in m: a row across the robot's path 1.5 m ahead, 0.5 m apart,
-# landmark 2 straight ahead as in the paper's Fig. 3 (1 to the left, 3 to the right).
-DEFAULT_LANDMARKS_M = ((1.5, 0.5), (1.5, 0.0), (1.5, -0.5))
+# Landmarks (x, y) in m: a row across the robot's path 1.5 m ahead, 0.3 m apart,
+# landmark 2 straight ahead as in the paper's Fig. 3, 1 to the right, 3 to the left. The
+# paper does not say on which side its landmark 1 stands; here it is on the side the walks do
+# not drift to (CPG walks with exploration noise end about 0.07 m to the left), so that the
+# composite task "between landmarks 1 and 2" needs steering, as it did in the paper
+# (plant.quadruped_tasks).
+# 0.3 m, not wider: walks with the LMDP's exploration noise end within about ±0.14 m of the
+# centre line (std, 1.5 m ahead), and an LMDP can only steer the robot as far as its passive
+# dynamics explore (the reasons are in plant.quadruped_tasks).
+DEFAULT_LANDMARKS_M = ((1.5, -0.3), (1.5, 0.0), (1.5, 0.3))
 LANDMARK_RGBA = ((0.1, 0.7, 0.1, 1.0), (0.1, 0.2, 0.9, 1.0), (0.9, 0.1, 0.1, 1.0))
 
 

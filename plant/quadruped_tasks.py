@@ -8,11 +8,22 @@ w = (0.86, 0.86, 0) (eq. 14).
 
 Choices made here (the paper gives none of these numbers):
 
-* **Terminal cost** g_i(p) = ‖p - l_i‖² / (2 w²) with width w = 0.24 m, so exp(-g_i) is a
+* **Terminal cost** g_i(p) = ‖p - l_i‖² / (2 w²) with width w = 0.144 m, so exp(-g_i) is a
   bump of height 1 on landmark i. The width is what makes the paper's weights meaningful:
-  with w = 0.24 m and the landmarks 0.5 m apart, 0.86·(exp(-g_1) + exp(-g_2)) = 1.000 at
-  the midpoint, i.e. the composite's terminal cost is 0 at its target, like each
-  primitive's at its landmark (:func:`composite_peak`).
+  with the landmarks d = 0.3 m apart and w = (d/2)/√(2 ln 1.72) = 0.144 m,
+  0.86·(exp(-g_1) + exp(-g_2)) = 1.000 at the midpoint, i.e. the composite's terminal cost
+  is 0 at its target, like each primitive's at its landmark (:func:`composite_peak`).
+* **Why the landmarks are this close** (``plant.quadruped.DEFAULT_LANDMARKS_M``). Under the
+  LMDP's control cost (eq. 8-13) the optimal controlled distribution of the end point is
+  the passive one reweighted by exp(-g): p*(p_N) ∝ p⁰(p_N) exp(-g(p_N)). With a passive
+  end-point spread s across the row and a landmark at lateral distance l, the optimal mean
+  end point is l·s²/(s² + w²): a landmark is only reached if the passive walks spread about
+  as far as the terminal cost is wide. Walks with the exploration noise of the experiment
+  (std 0.7 on the turn action per 1 s step, ``controller.lmdp_quadruped``) ended with
+  s ≈ 0.14 m (30 episodes; 0.17 m at std 1.0, limited by the turn rate, about 0.08 rad/s
+  at the largest offset). With the first geometry (0.5 m apart, w = 0.24 m) the optimum
+  is 0.13 m towards a side landmark, 0.37 m short of it; with 0.3 m and w = 0.144 m it is
+  0.15 m of 0.3 m, with end-point std 0.10 m.
 * **Episodes end at the landmark row** (first exit): when p_x reaches the landmarks' x
   (the robot cannot stop: the CPG always walks), or at a time limit (then the terminal
   cost is evaluated where the robot is). A first-exit episode
@@ -53,7 +64,7 @@ __all__ = [
     "composite_peak",
 ]
 
-TERMINAL_WIDTH_M = 0.24
+TERMINAL_WIDTH_M = 0.144
 Q_PER_S = 0.1
 PAPER_Q_PER_S = 0.95
 COMPOSITE_WEIGHTS = (0.86, 0.86, 0.0)

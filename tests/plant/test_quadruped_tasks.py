@@ -50,7 +50,7 @@ def test_the_default_width_makes_the_composite_peak_one_between_landmarks_1_and_
     assert np.allclose(task.target_m, (L[0] + L[1]) / 2)
     assert composite_peak(task) == pytest.approx(1.0, abs=1e-3)
     # a different width breaks that (the width was chosen for w = 0.86)
-    assert composite_peak(composite_task(width_m=0.15)) < 0.5
+    assert composite_peak(composite_task(width_m=0.09)) < 0.5
 
 
 def test_eq_14_fit_recovers_weights_of_a_composite_built_from_the_primitives():
@@ -64,7 +64,7 @@ def test_eq_14_fit_recovers_weights_of_a_composite_built_from_the_primitives():
 def test_distance_and_first_exit():
     task = composite_task()
     assert task.distance_m(task.target_m) == pytest.approx(0.0)
-    assert task.distance_m(np.array([[1.5, 0.25], [1.5, 0.75]])) == pytest.approx([0.0, 0.5])
+    assert task.distance_m(np.array([[1.5, -0.15], [1.5, 0.35]])) == pytest.approx([0.0, 0.5])
     assert task.goal_line_x_m == 1.5
     assert task.reached([1.5, 0.0]) and not task.reached([1.49, 0.0])
     assert task.q_step(0.5) == pytest.approx(0.5 * task.q_per_s)
