@@ -13,14 +13,33 @@ passive walk gives dψ/dt ≈ 0.14 ψ: heading errors grow), while the hip angle
 θ_CPG + u within a few tens of ms and say nothing about it. ψ̂ tracked the true yaw to
 0.045 rad RMS in passive walks with exploration noise.
 
-**LMDP action.** a = (a_L, a_R), one stride gain per side, held for one LMDP step of
-``decision_ticks`` control ticks (default one gait cycle); every tick the command is
-u = [a_L θ_fl, a_R θ_fr, a_L θ_hl, a_R θ_hr] (:func:`stride_command`): the hip offset
-lengthens or shortens each side's stride, the classic differential steering. Measured at
-10 Hz: a constant a_L = 0.5 ends the 1.5 m walk about 0.45 m to the left, a_R = 0.5 about
-0.5 m to the right. The alternative ``action="side_offset"`` (constant hip offsets per side,
-the paper's u restricted to two values) slowed the walk to about 21 s for 1.5 m, and 20 %
-of the walks did not reach the landmark row within 25 s, at a noise of 0.1 rad.
+**LMDP action.** ``action="turn"`` (the default): one number a, held for one LMDP step of
+``decision_ticks`` control ticks (default one gait cycle); the command is the turn pattern
+u = ``turn_scale_rad``·a·[+1, -1, -1, +1] (legs fl, fr, hl, hr; :func:`turn_command`): one
+trot diagonal's hips forward, the other's back, which turns the robot left for a > 0 (see
+``plant.quadruped``). Why this action and not the two stride gains used first, measured on
+this robot at 10 Hz with 1 s steps:
+
+* *Control-affine.* With one-step pulses of the stride gains the heading change was even in
+  a (a_L = +1 turned the robot 0.075 rad left, a_L = -1 0.20 rad left too), so the linear B
+  of eq. (22) could not describe it: least squares gave B_ψ ≈ 0.02 rad/s per unit gain,
+  while a held a_L = 0.5 turned at 0.06 rad/s; the policies of eq. (13) then barely acted.
+  The turn pattern is odd in a: held, ±0.35 rad turned at ±0.077 rad/s, ±0.175 rad at
+  +0.032 / -0.033 rad/s, and eq. (22) gives B_ψ ≈ 0.09 rad/s (ψ̂ as below).
+* *Ramped.* A step change of the hip offsets mid-stride makes a foot slip in a direction set
+  by the gait phase: a one-step pulse a = +1 turned the robot 0.10-0.19 rad, a = -1 only
+  0.07 rad, depending on where in the stride it started, and passive noise walks drifted
+  0.17 m to the left (40 episodes, noise std 0.5). So each decision's change is spread
+  over ``ramp_ticks`` ticks (default 5, half a stride): the command goes linearly from the
+  previous action to the new one (a first-order hold of the same step-wise action). With it
+  the pulses gave +0.077 to +0.079 / -0.081 to -0.090 rad at every start phase tried, and
+  the passive drift was 0.009 ± 0.016 m (SE).
+* *Authority.* Larger offsets do not turn faster (0.5 rad: 0.10 rad/s, 0.7 rad: 0.09 rad/s)
+  but slow the walk to 0.03-0.10 m/s, so a = ±1 maps to the plant's bound, 0.35 rad.
+
+The earlier kinds stay available: ``"stride_gain"`` (a = (a_L, a_R), u = [a_L θ_fl, a_R θ_fr,
+a_L θ_hl, a_R θ_hr], :func:`stride_command`) and ``"side_offset"`` (constant hip offsets per
+side, the paper's u restricted to two values: slowed the walk to about 21 s for 1.5 m).
 
 **Policy.** a(s) = Σ base terms + correction (:class:`WalkerPolicy`). A term is one of the
 paper's policies on learned desirabilities z = Wφ(s): ``"primitive"`` (eq. 13),
@@ -50,6 +69,9 @@ from controller import lmdp
 __all__ = [
     "STATE_NAMES",
     "ACTION_NAMES",
+    "ACTION_NAMES_BY_KIND",
+    "TURN_PATTERN",
+    "turn_command",
     "TERM_KINDS",
     "WalkerSpec",
     "heading_estimate",
@@ -64,11 +86,16 @@ __all__ = [
 ]
 
 STATE_NAMES = ("p_x_m", "p_y_m", "psi_hat_rad")
-ACTION_NAMES = ("a_left", "a_right")
 TERM_KINDS = ("primitive", "composite", "value_weighted")
-ACTION_KINDS = ("stride_gain", "side_offset")
+#: The LMDP action's components for each action kind (see the module docstring).
+ACTION_NAMES_BY_KIND = {"turn": ("a_turn",), "stride_gain": ("a_left", "a_right"), "side_offset": ("a_left", "a_right")}
+ACTION_KINDS = tuple(ACTION_NAMES_BY_KIND)
+#: The action names of the default kind ("turn").
+ACTION_NAMES = ACTION_NAMES_BY_KIND["turn"]
+#: u = s·TURN_PATTERN turns the robot left for s > 0 (legs fl, fr, hl, hr; the same pattern
+#: as ``plant.quadruped.TURN_PATTERN``, repeated here because the controller may not import the plant).
+TURN_PATTERN = (1.0, -1.0, -1.0, 1.0)
 N_STATE = len(STATE_NAMES)
-N_ACTION = len(ACTION_NAMES)
 OBS_DIM = 6  # [θ_hip (4), p (2)]
 CMD_DIM = 4
 
@@ -110,10 +137,13 @@ class WalkerSpec:
 
     ``rate_hz``: control rate (ticks per second) the controller expects.
     ``decision_ticks``: control ticks per LMDP step; the step is h = decision_ticks / rate_hz
-    (default 5 at 10 Hz = 0.5 s, one stride of the 2 Hz CPG).
+    (default 10 at 10 Hz = 1 s, one stride of the 1 Hz CPG).
     ``heading_window_ticks``: ψ̂ is the direction of p_k - p_(k - window) (default one stride,
     which cancels the trot's periodic sway); before the window fills, ψ̂ = ``initial_heading_rad``.
-    ``a_max``: bound on each stride gain (|u_i| <= a_max |θ_i| before the command box).
+    ``a_max``: bound on each action component. ``action``: the action kind (module docstring);
+    ``turn_scale_rad``: the turn pattern's hip offset for a = 1; ``offset_scale_rad``: the
+    side offset for a = 1. ``ramp_ticks``: a decision's change of the action reaches the
+    command linearly over this many ticks (1: at once; must not exceed ``decision_ticks``).
     """
 
     rate_hz: float = 10.0
@@ -121,13 +151,20 @@ class WalkerSpec:
     heading_window_ticks: int = 10
     a_max: float = 1.0
     initial_heading_rad: float = 0.0
-    action: str = "stride_gain"
+    action: str = "turn"
     offset_scale_rad: float = 0.2
+    turn_scale_rad: float = 0.35
+    ramp_ticks: int = 5
 
     def __post_init__(self) -> None:
         if self.action not in ACTION_KINDS:
             raise ValueError(f"action={self.action!r}: expected one of {', '.join(ACTION_KINDS)}")
         _positive("offset_scale_rad", self.offset_scale_rad)
+        _positive("turn_scale_rad", self.turn_scale_rad)
+        _count("ramp_ticks", self.ramp_ticks)
+        if self.ramp_ticks > self.decision_ticks:
+            raise ValueError(f"ramp_ticks={self.ramp_ticks}: expected at most decision_ticks={self.decision_ticks} "
+                             "(a ramp must end within its step)")
         _positive("rate_hz", self.rate_hz)
         _count("decision_ticks", self.decision_ticks)
         _count("heading_window_ticks", self.heading_window_ticks)
@@ -140,12 +177,24 @@ class WalkerSpec:
         """The LMDP step h, s."""
         return self.decision_ticks / self.rate_hz
 
+    @property
+    def action_names(self) -> tuple[str, ...]:
+        return ACTION_NAMES_BY_KIND[self.action]
+
+    @property
+    def n_action(self) -> int:
+        """N_u, the number of action components."""
+        return len(self.action_names)
+
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("rate_hz", "decision_ticks", "heading_window_ticks", "a_max", "initial_heading_rad",
-                                               "action", "offset_scale_rad")}
+                                               "action", "offset_scale_rad", "turn_scale_rad", "ramp_ticks")}
 
     def command(self, a, theta_hip, u_max) -> np.ndarray:
-        """The hip offsets for action a: :func:`stride_command`, or ``offset_scale_rad``·a per side."""
+        """The hip offsets for action a: :func:`turn_command`, :func:`stride_command`, or
+        ``offset_scale_rad``·a per side."""
+        if self.action == "turn":
+            return turn_command(a, self.turn_scale_rad, u_max)
         if self.action == "stride_gain":
             return stride_command(a, theta_hip, u_max)
         u = self.offset_scale_rad * np.array([a[0], a[1], a[0], a[1]], dtype=float)
@@ -170,6 +219,12 @@ def state_from_positions(P, k: int, spec: WalkerSpec) -> np.ndarray:
     j = k - spec.heading_window_ticks
     psi = spec.initial_heading_rad if j < 0 else heading_estimate(P[k], P[j], spec.initial_heading_rad)
     return np.array([P[k, 0], P[k, 1], psi])
+
+
+def turn_command(a, scale_rad: float, u_max) -> np.ndarray:
+    """u = scale_rad·a·TURN_PATTERN = scale_rad·a·[+1, -1, -1, +1], clipped to ±u_max."""
+    u = float(scale_rad) * float(np.asarray(a, dtype=float).reshape(-1)[0]) * np.asarray(TURN_PATTERN)
+    return np.clip(u, -np.asarray(u_max, dtype=float), np.asarray(u_max, dtype=float))
 
 
 def stride_command(a, theta_hip, u_max) -> np.ndarray:
@@ -244,7 +299,7 @@ class PolicyTerm:
 class WalkerPolicy:
     """a(s) = Σ ``base`` terms + ``correction`` (each σ² Bᵀ ∂(·)/∂s), on one ``basis``.
 
-    ``B`` (3, 2): the input matrix of s (eq. 22); ``sigma``: the noise scale σ of eq. (2)
+    ``B`` (3, N_u): the input matrix of s (eq. 22); ``sigma``: the noise scale σ of eq. (2)
     (the exploration noise per LMDP step is σ/√h). ``correction``: the term being learned
     against the base (None: not learned yet). ``z_floor``: a term whose desirability is not
     above it contributes nothing at that state.
@@ -265,8 +320,8 @@ class WalkerPolicy:
         object.__setattr__(self, "basis", lmdp.GaussianBasis(centres=_canonical(self.basis.centres),
                                                              precisions=_canonical(self.basis.precisions)))
         B = np.asarray(self.B, dtype=float)
-        if B.shape != (N_STATE, N_ACTION) or not np.all(np.isfinite(B)):
-            raise ValueError(f"B: expected a finite ({N_STATE}, {N_ACTION}) input matrix, got shape {np.shape(self.B)}")
+        if B.ndim != 2 or B.shape[0] != N_STATE or B.shape[1] < 1 or not np.all(np.isfinite(B)):
+            raise ValueError(f"B: expected a finite ({N_STATE}, N_u) input matrix, got shape {np.shape(self.B)}")
         object.__setattr__(self, "B", _canonical(B))
         object.__setattr__(self, "sigma", _positive("sigma", self.sigma))
         object.__setattr__(self, "base", tuple(self.base))
@@ -278,10 +333,15 @@ class WalkerPolicy:
         if not (math.isfinite(self.z_floor) and self.z_floor >= 0):
             raise ValueError(f"z_floor={self.z_floor!r}: expected a finite number >= 0")
 
+    @property
+    def n_action(self) -> int:
+        """N_u, the number of action components (columns of B)."""
+        return self.B.shape[1]
+
     def parts(self, s) -> tuple[np.ndarray, np.ndarray, int]:
         """(base action, correction action, number of terms that fell back to 0) at s."""
         s = np.asarray(s, dtype=float)
-        base = np.zeros(N_ACTION)
+        base = np.zeros(self.n_action)
         fallbacks = 0
         for t in self.base:
             a = t.action(self.basis, self.B, self.sigma, s, self.z_floor)
@@ -289,7 +349,7 @@ class WalkerPolicy:
                 fallbacks += 1
             else:
                 base += a
-        corr = np.zeros(N_ACTION)
+        corr = np.zeros(self.n_action)
         if self.correction is not None:
             a = self.correction.action(self.basis, self.B, self.sigma, s, self.z_floor)
             if a is None:
@@ -336,7 +396,7 @@ class WalkerPolicy:
 @dataclass(frozen=True)
 class Decision:
     """One LMDP step taken at control tick ``tick``: state ``s`` (3,), the ``base`` and
-    ``correction`` actions, ``applied`` ã = clip(base + correction + ε), and how many
+    ``correction`` actions (N_u,), ``applied`` ã = clip(base + correction + ε), and how many
     terms fell back to 0 (``fallbacks``)."""
 
     tick: int
@@ -363,6 +423,9 @@ class WalkerController:
         noise_std = float(noise_std)
         if not (math.isfinite(noise_std) and noise_std >= 0):
             raise ValueError(f"noise_std={noise_std!r}: expected a finite number >= 0")
+        if policy is not None and policy.n_action != spec.n_action:
+            raise ValueError(f"policy: its B has {policy.n_action} action columns, but the {spec.action!r} action has "
+                             f"{spec.n_action} ({', '.join(spec.action_names)})")
         self.policy, self.spec, self.noise_std, self.noise_seed = policy, spec, noise_std, int(noise_seed)
         self.u_max = np.full(CMD_DIM, np.inf)
         self.reset(None)
@@ -381,7 +444,9 @@ class WalkerController:
             self.u_max = np.minimum(np.abs(np.asarray(info["cmd_lo"], dtype=float)), np.abs(np.asarray(info["cmd_hi"], dtype=float)))
         self._rng = np.random.default_rng(self.noise_seed)
         self._positions: dict[int, np.ndarray] = {}
-        self._a = np.zeros(N_ACTION)
+        self._a = np.zeros(self.spec.n_action)
+        self._a_prev = np.zeros(self.spec.n_action)
+        self._decided_at = 0
         self._next_decision = 0
         self.decisions: list[Decision] = []
 
@@ -401,17 +466,27 @@ class WalkerController:
         for old in [j for j in self._positions if j < k - self.spec.heading_window_ticks]:
             del self._positions[old]
         if k >= self._next_decision:
+            self._a_prev = self._a
             self._decide(k)
+            self._decided_at = k
             self._next_decision = k + self.spec.decision_ticks
-        return self.spec.command(self._a, x[:4], self.u_max)
+        return self.spec.command(self.commanded_action(k), x[:4], self.u_max)
+
+    def commanded_action(self, k: int) -> np.ndarray:
+        """The action in the command at tick k: the last decision's, reached linearly from the
+        one before over ``spec.ramp_ticks`` ticks (the decision tick itself is the first)."""
+        level = min(1.0, (k - self._decided_at + 1) / self.spec.ramp_ticks)
+        if level >= 1.0:
+            return self._a
+        return self._a_prev + (self._a - self._a_prev) * level
 
     def _decide(self, k: int) -> None:
         s = self.state(k)
         if self.policy is None:
-            base, corr, fallbacks = np.zeros(N_ACTION), np.zeros(N_ACTION), 0
+            base, corr, fallbacks = np.zeros(self.spec.n_action), np.zeros(self.spec.n_action), 0
         else:
             base, corr, fallbacks = self.policy.parts(s)
-        eps = self._rng.standard_normal(N_ACTION) * self.noise_std
+        eps = self._rng.standard_normal(self.spec.n_action) * self.noise_std
         applied = np.clip(base + corr + eps, -self.spec.a_max, self.spec.a_max)
         self._a = applied
         self.decisions.append(Decision(k, s, base, corr, applied, fallbacks))
@@ -432,13 +507,18 @@ def replay(controller: WalkerController, X_obs, info: dict | None = None) -> tup
     return list(controller.decisions), U
 
 
-def decision_arrays(decisions: Sequence[Decision]) -> dict[str, np.ndarray]:
-    """Decisions as arrays: tick (n,), s (n, 3), base, correction, applied (n, 2), fallbacks (n,)."""
+def decision_arrays(decisions: Sequence[Decision], n_action: int | None = None) -> dict[str, np.ndarray]:
+    """Decisions as arrays: tick (n,), s (n, 3), base, correction, applied (n, N_u), fallbacks (n,).
+
+    ``n_action``: N_u, needed only to shape an empty list (default: from the decisions, else 1)."""
+    if n_action is None:
+        n_action = len(decisions[0].applied) if decisions else 1
+    n_u = _count("n_action", n_action)
     return {
         "tick": np.array([d.tick for d in decisions], dtype=int),
         "s": np.array([d.s for d in decisions]).reshape(-1, N_STATE),
-        "base": np.array([d.base for d in decisions]).reshape(-1, N_ACTION),
-        "correction": np.array([d.correction for d in decisions]).reshape(-1, N_ACTION),
-        "applied": np.array([d.applied for d in decisions]).reshape(-1, N_ACTION),
+        "base": np.array([d.base for d in decisions]).reshape(-1, n_u),
+        "correction": np.array([d.correction for d in decisions]).reshape(-1, n_u),
+        "applied": np.array([d.applied for d in decisions]).reshape(-1, n_u),
         "fallbacks": np.array([d.fallbacks for d in decisions], dtype=int),
     }

@@ -34,7 +34,7 @@ replays the controller (deterministic in its observations and seed) to recover t
 decisions, checking that the replayed commands equal the logged ones. Lockstep makes both
 modes give the same numbers for the same seed.
 
-The LMDP state, action and task choices (heading estimate, stride gains, terminal width,
+The LMDP state, action and task choices (heading estimate, turn action and its ramp, landmarks and terminal width,
 first exit at the landmark row) are explained in ``controller.lmdp_quadruped`` and
 ``plant.quadruped_tasks``.
 
@@ -66,7 +66,6 @@ import numpy as np
 
 from controller import lmdp
 from controller.lmdp_quadruped import (
-    ACTION_NAMES,
     STATE_NAMES,
     PolicyTerm,
     WalkerController,
@@ -108,12 +107,14 @@ class ExperimentError(RuntimeError):
 class ExperimentConfig:
     """Sizes, rates and learning settings. Times in s, rates in Hz.
 
-    ``noise_std``: exploration std of each stride gain per LMDP step, σ/√h (σ of eq. 2).
+    ``noise_std``: exploration std of the action per LMDP step, σ/√h (σ of eq. 2); why 0.8:
+    ``plant.quadruped_tasks`` and the Markdown's "How this differs from the paper".
     ``stride_ticks``: control ticks per gait cycle (None: from the world's CPG frequency);
     an LMDP step is ``strides_per_step`` cycles. ``basis_lo`` / ``basis_hi`` / ``basis_n``:
     the grid of Gaussian bases over s = [p_x, p_y, ψ̂] (centres per axis, width one
-    spacing), matched to where passive walks go (5-95 % of visited states:
-    |p_y| <= 0.18 m, |ψ̂| <= 0.27 rad). ``ridge``: added to A before solving (bases the
+    spacing), covering where passive walks go with a margin (5-95 % of the visited states
+    with noise 0.8: p_y in [-0.10, 0.22] m, ψ̂ in [-0.17, 0.27] rad; 0.15 m between p_y
+    centres, about the terminal width). ``ridge``: added to A before solving (bases the
     data have not reached get z ≈ 0, and the policy falls back to its base there).
     ``value_scales``: candidate c for the value-weighted weights c·w (exhaustive search).
     ``physics_hz``: 250 Hz, 4x faster than the plant's default 1 kHz and above its
@@ -123,7 +124,7 @@ class ExperimentConfig:
     runs: int = 10
     passive_episodes: int = 60
     eval_every: int = 20
-    eval_episodes: int = 3
+    eval_episodes: int = 5
     composite_episodes: int = 40
     final_episodes: int = 10
     value_scales: tuple[float, ...] = (0.5, 1.0, 2.0)
@@ -133,12 +134,13 @@ class ExperimentConfig:
     stride_ticks: int | None = None
     strides_per_step: int = 1
     max_episode_s: float = 20.0
-    noise_std: float = 0.5
+    noise_std: float = 0.8
     a_max: float = 1.0
-    action: str = "stride_gain"
-    basis_lo: tuple[float, float, float] = (0.0, -0.6, -0.4)
-    basis_hi: tuple[float, float, float] = (1.5, 0.6, 0.4)
-    basis_n: tuple[int, int, int] = (4, 5, 5)
+    action: str = "turn"
+    ramp_ticks: int = 5
+    basis_lo: tuple[float, float, float] = (0.0, -0.45, -0.4)
+    basis_hi: tuple[float, float, float] = (1.5, 0.45, 0.4)
+    basis_n: tuple[int, int, int] = (4, 7, 5)
     ridge: float = 1e-3
     weights: tuple[float, float, float] = COMPOSITE_WEIGHTS
     q_per_s: float = Q_PER_S
@@ -149,7 +151,7 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         for name in ("runs", "passive_episodes", "eval_every", "eval_episodes", "composite_episodes", "final_episodes",
-                     "value_search_episodes", "strides_per_step", "jobs"):
+                     "value_search_episodes", "strides_per_step", "jobs", "ramp_ticks"):
             _int_at_least(name, getattr(self, name), 1)
         if self.stride_ticks is not None:
             _int_at_least("stride_ticks", self.stride_ticks, 1)
@@ -188,7 +190,7 @@ class ExperimentConfig:
     def spec(self) -> WalkerSpec:
         n = self.ticks_per_stride
         return WalkerSpec(rate_hz=self.rate_hz, decision_ticks=n * self.strides_per_step, heading_window_ticks=n,
-                          a_max=self.a_max, action=self.action)
+                          a_max=self.a_max, action=self.action, ramp_ticks=min(self.ramp_ticks, n * self.strides_per_step))
 
     @property
     def sigma(self) -> float:
@@ -305,7 +307,7 @@ def finish_episode(cfg: ExperimentConfig, spec: EpisodeSpec, X: np.ndarray, U: n
             f"replayed {U_replay[k].tolist()} (was a command lost, late or altered on the link?)"
         )
     before = [d for d in decisions if d.tick < n - 1]
-    return Episode(X=X, U=U, reached=bool(hit.size), decisions=decision_arrays(before), wall_s=wall_s)
+    return Episode(X=X, U=U, reached=bool(hit.size), decisions=decision_arrays(before, cfg.spec.n_action), wall_s=wall_s)
 
 
 def _signal_handlers() -> dict | None:
@@ -529,6 +531,7 @@ class DesirabilityLearner:
         self.basis, self.tasks, self.ridge = basis, tuple(tasks), float(ridge)
         self.stats = lmdp.empty_statistics(basis.n_features, len(self.tasks))
         self.fit: lmdp.DesirabilityFit | None = None
+        self.failed_solves = 0
 
     def add(self, tr: Transitions, rho: np.ndarray | None = None) -> None:
         q = np.array([self.tasks[0].q_step(dt) for dt in tr.dt_s])
@@ -536,21 +539,29 @@ class DesirabilityLearner:
         self.stats = lmdp.accumulate_episode(self.stats, self.basis(tr.S), q, g, rho=rho)
 
     def solve(self) -> lmdp.DesirabilityFit | None:
-        """w = A⁻¹b now, or None while A is still degenerate."""
+        """w = A⁻¹b now; while A is degenerate, the last good fit (None before the first).
+
+        Keeping the last fit matters for learning policies: dropping to None would silently
+        turn a learned correction off for the rest of the run."""
         try:
             self.fit = lmdp.solve_desirability(self.stats, ridge=self.ridge)
         except lmdp.DegenerateDesignError as exc:
-            log.debug("desirability not solvable yet: %s", exc)
-            self.fit = None
+            self.failed_solves += 1
+            log.debug("desirability not solvable now (%s); keeping the previous fit", exc)
         return self.fit
 
 
-def importance_ratios(tr: Transitions, sigma: float, h_s: float) -> np.ndarray:
+def importance_ratios(tr: Transitions, sigma: float, h_s: float, a_max: float | None = None) -> np.ndarray:
     """ρ_k = p_base(x'|x) / p_policy(x'|x): the sample of the policy base + correction, seen
-    as a sample of the base (the new passive dynamics)."""
+    as a sample of the base (the new passive dynamics). ``a_max``: the controller clips the
+    applied action to ±a_max, so actions at a bound are censored samples (see
+    ``controller.lmdp.passive_likelihood_ratio``)."""
     if len(tr.dt_s) == 0:
         return np.ones(0)
-    return lmdp.passive_likelihood_ratio(tr.correction, tr.applied - tr.base, sigma, h_s)
+    if a_max is None:
+        return lmdp.passive_likelihood_ratio(tr.correction, tr.applied - tr.base, sigma, h_s)
+    return lmdp.passive_likelihood_ratio(tr.correction, tr.applied - tr.base, sigma, h_s,
+                                         lo=-a_max - tr.base, hi=a_max - tr.base)
 
 
 def fit_input_matrix(samples: list[Transitions], h_s: float) -> lmdp.LinearDynamics:
@@ -688,7 +699,7 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
                 tr = transitions(ep, walker)
                 if name in learners:
                     lrn = learners[name][1]
-                    lrn.add(tr, rho=importance_ratios(tr, cfg.sigma, walker.h_s))
+                    lrn.add(tr, rho=importance_ratios(tr, cfg.sigma, walker.h_s, walker.a_max))
                     lrn.solve()
                 dec = ep.decisions
                 some = len(dec["tick"]) > 0
@@ -702,6 +713,7 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
                     out["final_positions"].append({k: row[k] for k in ("run", "policy", "episode", "x_m", "y_m", "distance_m", "reached")})
         for name, (_, lrn) in learners.items():
             out[f"{name}_A_condition"] = None if lrn.fit is None else lrn.fit.condition_number
+            out[f"{name}_failed_solves"] = lrn.failed_solves
     finally:
         inner.close()
     out["episode_count"] = len(walls)
@@ -722,9 +734,15 @@ def moving_average(y: np.ndarray, window: int) -> np.ndarray:
 
 
 def episodes_to_reach(curve: np.ndarray, level: float, window: int) -> int | None:
-    """First episode (1-based) whose trailing mean distance is <= ``level``, or None."""
-    hit = np.flatnonzero(moving_average(curve, window) <= level + 1e-12)
-    return int(hit[0]) + 1 if hit.size else None
+    """First episode (1-based, at least ``window``) whose trailing mean distance over the last
+    ``window`` episodes is <= ``level``, or None.
+
+    Only full windows count: with a partial one, the first episode alone (the mean over runs
+    of a single, noisy episode) could "reach" the level, which in a measured 2-run test made
+    the from-scratch policy reach its own final level at episode 1."""
+    window = max(1, min(int(window), len(curve)))
+    hit = np.flatnonzero(moving_average(curve, window)[window - 1:] <= level + 1e-12)
+    return int(hit[0]) + window if hit.size else None
 
 
 def _mean_std_se(values) -> dict:
@@ -924,9 +942,10 @@ def write_figures(cfg: ExperimentConfig, results: list[dict], out: Path) -> list
     return names
 
 
-def write_tables(results: list[dict], out: Path) -> list[str]:
+def write_tables(cfg: ExperimentConfig, results: list[dict], out: Path) -> list[str]:
     import pandas as pd
 
+    names = cfg.spec.action_names
     tables = {
         "primitive_curves.csv": [r for res in results for r in res["primitive_curves"]],
         "primitive_final_positions.csv": [r for res in results for r in res["primitive_positions"]],
@@ -939,7 +958,7 @@ def write_tables(results: list[dict], out: Path) -> list[str]:
         "run": r["run"], "primitive_learning_s": r["primitive_learning_s"], "value_scale": r["value_scale"],
         "A_condition": r["A_condition"], "B_condition": r["B_condition"], "episodes": r["episode_count"],
         "episode_wall_s": r["episode_wall_s"],
-        **{f"B_{STATE_NAMES[i]}_{ACTION_NAMES[j]}": r["B"][i][j] for i in range(3) for j in range(2)},
+        **{f"B_{STATE_NAMES[i]}_{names[j]}": r["B"][i][j] for i in range(3) for j in range(len(names))},
     } for r in results])
     runs.to_csv(out / "runs.csv", index=False)
     return list(tables) + ["runs.csv"]
@@ -964,7 +983,7 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         f"episodes, {summary['episode_wall_s_mean']:.2f} s each). Mode: {summary['mode']}.",
         "",
         f"{summary['runs']} runs; primitives learned from {cfg.passive_episodes} passive episodes (CPG + exploration noise "
-        f"σ/√h = {cfg.noise_std} on the stride gains per LMDP step of {cfg.spec.h_s:g} s); composite task "
+        f"σ/√h = {cfg.noise_std} on the {cfg.spec.action} action per LMDP step of {cfg.spec.h_s:g} s); composite task "
         f"w = {tuple(cfg.weights)} (eq. 14), target ({summary['composite_target_m'][0]:.2f}, "
         f"{summary['composite_target_m'][1]:.2f}) m, exp(-g') there = {summary['composite_peak_exp_minus_g']:.3f}; "
         f"{cfg.composite_episodes} episodes per policy; q = {cfg.q_per_s}/s, terminal width {cfg.terminal_width_m} m.",
@@ -991,7 +1010,7 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         f"mean ± std over runs. Improvement: per-run first - last (paired), with its standard error. \"Episodes to "
         f"reach\": the first episode whose trailing {summary['smoothing_window_episodes']}-episode mean over runs is at "
         f"or below the from-scratch final level, {summary['scratch_final_m']:.3f} m. The exploration noise on the "
-        f"stride gains has std {cfg.noise_std}; the policy's own action is the mean abs(a) column. All four policies "
+        f"{cfg.spec.action} action has std {cfg.noise_std} (clipped to ±{cfg.a_max}); the policy's own action is the mean abs(a) column. All four policies "
         f"run episode e of a run from the same start and with the same noise (paired), which is why their curves "
         f"share their ups and downs.",
         "",
@@ -1018,7 +1037,7 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         f"learns all three at once) took {lw['mean']:.1f} s per run on average, at most {lw['max']:.1f} s "
         f"(target: under 300 s for one primitive).",
         "",
-        f"B (eq. 22, mean over runs; rows {', '.join(STATE_NAMES)}, columns {', '.join(ACTION_NAMES)}, per s): "
+        f"B (eq. 22, mean over runs; rows {', '.join(STATE_NAMES)}, columns {', '.join(cfg.spec.action_names)}, per s): "
         f"{np.round(summary['B_mean'], 3).tolist()}; largest condition numbers: A {summary['A_condition_max']:.3g}, "
         f"design of B {summary['B_condition_max']:.3g}.",
         "",
@@ -1031,12 +1050,42 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         "",
         "## How this differs from the paper",
         "",
-        "- LMDP state s = [p_x, p_y, ψ̂] (ψ̂: walking direction over the last stride), not [θ_hip, p]; action = one "
-        "stride gain per side, u_i = a_side·θ_hip,i, held for a stride, not raw hip offsets (`controller/lmdp_quadruped.py`).",
-        "- Episodes end at the landmark row (first exit), so z needs no time dependence; terminal width 0.24 m makes "
-        "0.86·(exp(-g_1) + exp(-g_2)) = 1 between landmarks 1 and 2; q = 0.1/s instead of 0.95 (`plant/quadruped_tasks.py`).",
+        "Each choice below was measured on this robot first; the numbers and the code are in the docstrings named.",
+        "",
+        "- **State** s = [p_x, p_y, ψ̂] (ψ̂: walking direction over the last stride), not [θ_hip, p]: where the robot "
+        "ends depends on its heading, which [θ_hip, p] does not contain (`controller/lmdp_quadruped.py`).",
+        "- **Action**: one number a per LMDP step of one stride (1 s), the turn pattern u = 0.35 rad·a·[+1, -1, -1, +1] "
+        "(one trot diagonal's hips forward, the other's back), not four free hip offsets. The first version used one "
+        "stride gain per side; its heading response was even in the gain (a one-step pulse a_L = +1 turned the robot "
+        "0.075 rad left, a_L = -1 0.20 rad left too), so eq. (22) estimated B_ψ ≈ 0.02 rad/s per unit gain against "
+        "0.06 rad/s measured with a held gain, and the learned policies barely acted (mean abs(a) 0.01-0.06 for an "
+        "exploration std of 0.5; primitive 1 ended 0.05 m worse than the CPG). The turn pattern is odd in a "
+        "(held ±0.35 rad: ±0.077 rad/s) and eq. (22) gives B_ψ ≈ 0.09 rad/s.",
+        "- **Ramp**: each decision's change of a reaches the hips linearly over half a stride (a first-order hold of "
+        "the same step-wise action). Switched at once, a pulse a = +1 turned the robot 0.10-0.19 rad and a = -1 only "
+        "0.07 rad depending on the gait phase, and noise-driven walks drifted 0.17 m left; ramped: +0.08 / -0.08 to "
+        "-0.09 rad at every phase tried.",
+        f"- **Exploration noise** σ/√h = {cfg.noise_std} (σ of eq. 2 also sets the control cost u'u/2σ²): the LMDP's "
+        "optimal end point is the passive one reweighted by exp(-g) (eq. 8-13), so a policy can only steer as far as "
+        "the passive walks spread. Spread of the end points across the row (std): 0.10 m at 0.5, 0.14 m at 0.7, "
+        "0.17-0.18 m at 0.8-1.0 (the turn rate saturates near 0.08 rad/s, so more noise adds little).",
+        f"- **Landmarks** 0.3 m apart (not a measured paper value; the first version used 0.5 m), landmark 1 on the "
+        f"right, terminal width {cfg.terminal_width_m} m = (0.3/2)/√(2 ln 1.72) so that 0.86·(exp(-g_1) + exp(-g_2)) = 1 "
+        "at the composite target. With 0.5 m and 0.24 m the LMDP optimum stops 0.37 m short of a side landmark. Noise "
+        "walks drift about 0.07 m left; with landmark 1 on the right the composite target (between 1 and 2) is off the "
+        "CPG's path, as in the paper, where the CPG walked to the front landmark (`plant/quadruped_tasks.py`).",
+        f"- Episodes end at the landmark row (first exit), so z needs no time dependence; q = {cfg.q_per_s}/s instead "
+        "of 0.95 (measured with the first version: with 0.95/s, z <= 0 at 36 % of the visited states of an 11 s walk, "
+        "against 0.4-4.5 % with 0.1/s).",
         "- Learning policies run their current policy plus noise and reweight the samples to their base dynamics with "
-        "per-step likelihood ratios ρ; the primitives learn from passive episodes only.",
+        "per-step likelihood ratios ρ (actions clipped at ±a_max count as censored samples; without that one "
+        "episode's ratios of 1e6 made A singular); a solve that fails keeps the previous fit. The primitives learn from "
+        "passive episodes only.",
+        "- \"Episodes to reach\" uses full trailing windows only (a partial window let a lucky first episode count).",
+        "- The value-weighted composite's weights are c·w with c from an exhaustive search, as in the paper. Note for "
+        "reading the distances: the composite's terminal cost g' (eq. 14) is nearly flat between landmarks 1 and 2 "
+        "(exp(-g') >= 0.86 from one to the other), so the policies learned on it are not asked to end at the midpoint "
+        "the distance is measured to; v' = c·Σ w_i v_i (eq. 18) has its minimum at the midpoint.",
         "",
         "Data: `learning_curves.csv`, `final_positions.csv`, `primitive_curves.csv`, `primitive_final_positions.csv`, "
         "`runs.csv`, `summary.json`.",
@@ -1132,7 +1181,7 @@ def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experim
     summary = summarise(cfg, results)
     summary["elapsed_s"] = elapsed
     summary["config"] = cfg.to_dict()
-    write_tables(results, out)
+    write_tables(cfg, results, out)
     summary["figures"] = write_figures(cfg, results, out)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     write_markdown(cfg, summary, out, command, elapsed)

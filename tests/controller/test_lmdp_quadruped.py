@@ -1,4 +1,4 @@
-"""The quadruped LMDP controller: state estimate, stride commands, policy terms, replay."""
+"""The quadruped LMDP controller: state estimate, turn and stride commands, ramps, policy terms, replay."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from hypothesis import given, settings, strategies as st
 
 from controller import lmdp
 from controller.lmdp_quadruped import (
+    TURN_PATTERN,
     PolicyTerm,
     WalkerController,
     WalkerPolicy,
@@ -19,6 +20,7 @@ from controller.lmdp_quadruped import (
     replay,
     state_from_positions,
     stride_command,
+    turn_command,
 )
 
 INFO = {
@@ -29,7 +31,9 @@ INFO = {
     "rate_hz": 10.0,
 }
 BASIS = lmdp.grid_basis([0.0, -0.6, -0.4], [1.5, 0.6, 0.4], np.array([4, 5, 5]))
-B = np.array([[0.01, 0.02], [0.003, -0.003], [0.03, -0.02]])
+B = np.array([[0.01, 0.02], [0.003, -0.003], [0.03, -0.02]])  # two stride gains
+B_TURN = np.array([[-0.016], [0.012], [0.1]])  # the turn action, about as eq. (22) estimates it
+STRIDE = WalkerSpec(decision_ticks=10, heading_window_ticks=10, action="stride_gain", ramp_ticks=1)
 
 
 def positive_weights(seed: int, n: int = 3) -> np.ndarray:
@@ -59,6 +63,34 @@ def test_stride_command_scales_each_side_and_clips():
     np.testing.assert_allclose(stride_command([0.5, -1.0], th, 0.35), [0.2, 0.3, -0.15, -0.35])
     spec = WalkerSpec(action="side_offset", offset_scale_rad=0.2)
     np.testing.assert_allclose(spec.command([1.0, -0.5], th, np.full(4, 0.35)), [0.2, -0.1, 0.2, -0.1])
+
+
+def test_turn_command_is_the_turn_pattern_and_clips():
+    np.testing.assert_allclose(turn_command([0.5], 0.35, 0.35), [0.175, -0.175, -0.175, 0.175])
+    np.testing.assert_allclose(turn_command([-2.0], 0.35, 0.35), [-0.35, 0.35, 0.35, -0.35])
+    spec = WalkerSpec()
+    assert spec.action == "turn" and spec.n_action == 1 and spec.action_names == ("a_turn",)
+    np.testing.assert_allclose(spec.command([1.0], np.zeros(4), np.full(4, 0.35)), 0.35 * np.array(TURN_PATTERN))
+
+
+def test_turn_commands_ramp_from_one_decision_to_the_next():
+    """Each decision's change reaches the command linearly over ramp_ticks ticks, then holds."""
+    X = walk(35)
+    policy = WalkerPolicy(BASIS, B_TURN, 0.8, base=(PolicyTerm("composite", positive_weights(5), [0.86, 0.86, 0.0]),))
+    spec = WalkerSpec(decision_ticks=10, heading_window_ticks=10, ramp_ticks=5)
+    ctrl = WalkerController(policy, spec, noise_std=0.8, noise_seed=3)
+    ctrl.reset(INFO)
+    U = np.array([ctrl.act(x, k / 10.0) for k, x in enumerate(X)])
+    a = [0.0] + [float(d.applied[0]) for d in ctrl.decisions]
+    assert len(set(a)) == len(a)  # distinct decisions, so every ramp is visible
+    for k in range(35):
+        j = k // 10  # decision j + 1 was taken at tick 10 j
+        level = min(1.0, (k - 10 * j + 1) / 5)
+        expected = turn_command([a[j] + (a[j + 1] - a[j]) * level], 0.35, 0.35)
+        np.testing.assert_allclose(U[k], expected, rtol=1e-12, atol=1e-15)
+    assert np.array_equal(U, replay(WalkerController(policy, spec, noise_std=0.8, noise_seed=3), X, INFO)[1])
+    with pytest.raises(ValueError, match="ramp_ticks"):
+        WalkerSpec(decision_ticks=4, ramp_ticks=5)
 
 
 @settings(max_examples=25, deadline=None)
@@ -97,7 +129,7 @@ def test_policy_survives_json_bit_for_bit_even_from_odd_layouts():
 def test_controller_decides_once_per_step_and_replays_exactly():
     X = walk(45)
     policy = WalkerPolicy(BASIS, B, 0.5, base=(PolicyTerm("composite", positive_weights(4), [0.86, 0.86, 0.0]),))
-    ctrl = WalkerController(policy, WalkerSpec(decision_ticks=10, heading_window_ticks=10), noise_std=0.5, noise_seed=7)
+    ctrl = WalkerController(policy, STRIDE, noise_std=0.5, noise_seed=7)
     ctrl.reset(INFO)
     U = np.array([ctrl.act(x, k / 10.0) for k, x in enumerate(X)])
     assert [d.tick for d in ctrl.decisions] == [0, 10, 20, 30, 40]
@@ -140,6 +172,8 @@ def test_bad_inputs_raise_clear_errors():
         PolicyTerm("composite", np.ones((3, BASIS.n_features)))
     with pytest.raises(ValueError, match="B"):
         WalkerPolicy(BASIS, np.ones((2, 2)), 0.5)
+    with pytest.raises(ValueError, match="action columns"):  # a stride-gain policy on the turn action
+        WalkerController(WalkerPolicy(BASIS, B, 0.5), WalkerSpec(action="turn"))
     with pytest.raises(ValueError, match="columns"):
         WalkerPolicy(BASIS, B, 0.5, base=(PolicyTerm("primitive", np.ones(7)),))
     with pytest.raises(ValueError, match="X_obs"):

@@ -79,7 +79,10 @@ def test_quick_primitives_and_model(quick):
     assert set(summary["primitives"]) == {"1", "2", "3"}
     assert summary["primitive_learning_wall_s"]["max"] < 300  # the target, here on a few episodes
     B = np.array(summary["B_mean"])
-    assert B.shape == (3, 2) and np.all(np.isfinite(B))
+    assert B.shape == (3, 1) and np.all(np.isfinite(B))
+    # eq. (22) from a few passive walks already sees the turn action turn the walking
+    # direction left for a > 0 (about 0.09 rad/s per unit a from 60 episodes)
+    assert B[2, 0] > 0.03
     assert math.isfinite(summary["A_condition_max"]) and summary["A_condition_max"] >= 1
     assert summary["composite_peak_exp_minus_g"] == pytest.approx(1.0, abs=1e-3)
 
@@ -90,7 +93,7 @@ def test_quick_primitives_and_model(quick):
 def _episode_specs(cfg: Q.ExperimentConfig):
     basis = cfg.basis()
     W = np.abs(np.random.default_rng(0).normal(size=(3, basis.n_features))) + 0.05
-    B = np.array([[0.01, 0.02], [0.0, 0.0], [0.5, -0.5]])  # large enough that the policy visibly acts
+    B = np.array([[0.01], [0.0], [0.5]])  # the turn action; large enough that the policy visibly acts
     policy = WalkerPolicy(basis, np.asfortranarray(B), cfg.sigma, base=(PolicyTerm("composite", W, [0.86, 0.86, 0.0]),))
     return [Q.EpisodeSpec(None, 3, 4, cfg.noise_std), Q.EpisodeSpec(policy, 5, 6, cfg.noise_std)]
 
@@ -164,7 +167,7 @@ def test_transitions_and_importance_ratios():
     spec = Q.EpisodeSpec(None, 0, 1, cfg.noise_std)
     decisions, _ = replay(Q.controller_for(spec, cfg.spec), X, Q.plant_info_dict())
     ep = Q.Episode(X=X, U=np.zeros((n, 4)), reached=False,
-                   decisions=decision_arrays([d for d in decisions if d.tick < n - 1]), wall_s=0.0)
+                   decisions=decision_arrays([d for d in decisions if d.tick < n - 1], cfg.spec.n_action), wall_s=0.0)
     tr = Q.transitions(ep, cfg.spec)
     assert tr.S.shape == (4, 3)  # decisions at ticks 0, 10, 20, then the terminal state at tick 24
     np.testing.assert_allclose(tr.dt_s, [1.0, 1.0, 0.4])
@@ -190,7 +193,7 @@ def _records(curves: dict[str, np.ndarray], runs: int = 4, noise: float = 0.01) 
         prim = [{"run": r, "primitive": i, "passive_episodes": n, "eval": 0, "distance_m": 0.5 - 0.01 * n, "source": "x"}
                 for i in (1, 2, 3) for n in (0, 10)]
         results.append({"episodes": episodes, "primitive_curves": prim, "primitive_learning_s": 12.0, "value_scale": 1.0,
-                        "B": [[0, 0], [0, 0], [0.02, -0.02]], "B_condition": 3.0, "A_condition": 1e5,
+                        "B": [[0.0], [0.0], [0.1]], "B_condition": 3.0, "A_condition": 1e5,
                         "episode_wall_s": 0.5, "episode_count": 100})
     return results
 
@@ -218,6 +221,9 @@ def test_moving_average_and_episodes_to_reach():
     np.testing.assert_allclose(Q.moving_average(np.array([4.0, 2.0, 0.0, 2.0]), 2), [4.0, 3.0, 1.0, 1.0])
     assert Q.episodes_to_reach(np.array([4.0, 2.0, 0.0, 2.0]), 1.0, 2) == 3
     assert Q.episodes_to_reach(np.array([4.0, 2.0]), 1.0, 2) is None
+    # only full windows count: a lucky first episode does not "reach" the level
+    assert Q.episodes_to_reach(np.array([0.5, 3.0, 3.0, 0.0, 0.0]), 1.0, 2) == 5
+    assert Q.episodes_to_reach(np.array([0.5, 0.5, 3.0]), 1.0, 2) == 2
 
 
 def test_configuration_errors_name_the_option():
