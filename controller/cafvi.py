@@ -214,7 +214,11 @@ def q_function(step: Step, features: Features, theta, x) -> Callable[[np.ndarray
     inputs ``U`` of shape (n, du) to values of shape (n,). With theta all negative and a
     control-affine ``step`` it is a concave quadratic in u (Proposition III.1).
     """
-    theta = _check_theta(theta)
+    return _q_function(step, features, _check_theta(theta), x)
+
+
+def _q_function(step: Step, features: Features, theta: np.ndarray, x) -> Callable[[np.ndarray], np.ndarray]:
+    """:func:`q_function` for a ``theta`` already checked."""
     x = np.asarray(x, dtype=float)
     if x.ndim != 1:
         raise ValueError(f"x has shape {x.shape}: expected one state of shape (dx,)")
@@ -254,7 +258,7 @@ def make_policy(step: Step, features: Features, theta, policy, lo, hi, **options
     lo, hi = _policies.check_box(lo, hi)
 
     def act(x: np.ndarray) -> np.ndarray:
-        return select(q_function(step, features, theta, x), lo, hi, **options)
+        return select(_q_function(step, features, theta, x), lo, hi, **options)
 
     act.__doc__ = f"u = {getattr(select, '__name__', select)}(Q(x, .)) with theta = {theta.tolist()}"
     return act

@@ -109,8 +109,10 @@ def cargo_step(
     the load's pull (the model's main simplification; the PyBullet world has it).
     """
     xa, ua, lead = _batch(x, u, CARGO_DIM, CARGO_INPUTS, "cargo_step", dt_s)
-    xa = np.broadcast_to(xa, lead + (CARGO_DIM,))
-    ua = np.broadcast_to(ua, lead + (CARGO_INPUTS,))
+    if xa.shape[:-1] != lead:
+        xa = np.broadcast_to(xa, lead + (CARGO_DIM,))
+    if ua.shape[:-1] != lead:
+        ua = np.broadcast_to(ua, lead + (CARGO_INPUTS,))
     p, v, eta, eta_dot = xa[..., 0:3], xa[..., 3:6], xa[..., 6:8], xa[..., 8:10]
     eta_dd = load_angular_acceleration(eta, eta_dot, ua, tether_m, velocity_terms)
     half_dt2 = 0.5 * dt_s * dt_s
