@@ -125,6 +125,13 @@ def summary_section(cargo: dict | None, rdv: dict | None) -> list[str]:
                          "separates the policies in Table III here is mostly the θ each learned, not how it selects inputs")
             elif gains and all(g <= -20 for g in gains):
                 text += "; every other policy completes far less often with this θ than with its own: this θ fails whoever flies it"
+            elif all(r["completed_pct"] == 0 for r in shared.values()):
+                flies = [LABEL[p] for p in mates if by[("model", p)]["completed_pct"] > 0]
+                if flies:
+                    text += (f"; no policy completes with this θ, {_and(flies)} included, which "
+                             + ("completes with its own" if len(flies) == 1 else "complete with their own"))
+                else:
+                    text += "; no policy completes with this θ"
             lines.append(text + ".")
         spread = {}
         for l in cargo.get("learning", []):
@@ -139,8 +146,7 @@ def summary_section(cargo: dict | None, rdv: dict | None) -> list[str]:
         for group in same:
             lines.append(f"- Cargo, {_and([LABEL[p] for p in group])} learned the same θ from the same samples "
                          f"(first learning seed, every component within {SAME_THETA_REL:.1%}): their Bellman backups agree, "
-                         "so learning reached the same fixed point; a θ is learned with its selector, and the selectors "
-                         "that fly it badly here are the ones that learned it.")
+                         "so learning reached the same fixed point.")
     if rdv:
         parts = [f"{LABEL[r['policy']]} {'solved' if r['completed'] == r['trials'] else 'failed' if r['completed'] == 0 else 'solved ' + str(r['completed']) + ' of ' + str(r['trials'])}"
                  + (f" in {fmt(r['time_to_goal_s_mean'])} s" if r["completed"] else "")
@@ -202,7 +208,11 @@ def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
     lines = ["## Cargo delivery (CAFVI Section IV-B, Table III, Fig. 5 and 6)", ""]
     if s.get("command"):
         lines += [f"Command: `{s['command']}`", ""]
-    lines += [f"Measured on {c['machine']}. Wall time: " + ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in c["timings_s"].items()) + ".",
+    fresh = set((s.get("stage_times") or {}).keys())
+    lines += [f"Measured on {c['machine']}. Wall time of this run: "
+              + ", ".join(f"{k[:-2]} {v:.0f} s" + ("" if k[:-2] in fresh or k[:-2] not in ("model", "lockstep", "realtime")
+                                                    else " (trials reused from earlier runs into the same DIR)")
+                          for k, v in c["timings_s"].items()) + ".",
               "", "### Table III, ours beside the paper's (in brackets)", "", _md(src, "table3.md"), ""]
     if c.get("checks"):
         lines += ["### Targets", ""]
