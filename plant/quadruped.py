@@ -82,10 +82,11 @@ TURN_PATTERN = (1.0, -1.0, -1.0, 1.0)
 # Landmarks (x, y) in m: a row across the robot's path 1.5 m ahead, 0.3 m apart,
 # landmark 2 straight ahead as in the paper's Fig. 3, 1 to the right, 3 to the left. The
 # paper does not say on which side its landmark 1 stands; here it is on the side the walks do
-# not drift to (CPG walks with exploration noise end about 0.07 m to the left), so that the
+# not drift to (CPG walks with exploration noise end 0.033 m to the left on average, SE 0.007,
+# over the 600 passive episodes of the 10-run experiment), so that the
 # composite task "between landmarks 1 and 2" needs steering, as it did in the paper
 # (plant.quadruped_tasks).
-# 0.3 m, not wider: walks with the LMDP's exploration noise end within about ±0.14 m of the
+# 0.3 m, not wider: walks with the LMDP's exploration noise end within about ±0.17 m of the
 # centre line (std, 1.5 m ahead), and an LMDP can only steer the robot as far as its passive
 # dynamics explore (the reasons are in plant.quadruped_tasks).
 DEFAULT_LANDMARKS_M = ((1.5, -0.3), (1.5, 0.0), (1.5, 0.3))

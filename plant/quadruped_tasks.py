@@ -19,11 +19,12 @@ Choices made here (the paper gives none of these numbers):
   end-point spread s across the row and a landmark at lateral distance l, the optimal mean
   end point is l·s²/(s² + w²): a landmark is only reached if the passive walks spread about
   as far as the terminal cost is wide. Walks with the exploration noise of the experiment
-  (std 0.7 on the turn action per 1 s step, ``controller.lmdp_quadruped``) ended with
-  s ≈ 0.14 m (30 episodes; 0.17 m at std 1.0, limited by the turn rate, about 0.08 rad/s
-  at the largest offset). With the first geometry (0.5 m apart, w = 0.24 m) the optimum
-  is 0.13 m towards a side landmark, 0.37 m short of it; with 0.3 m and w = 0.144 m it is
-  0.15 m of 0.3 m, with end-point std 0.10 m.
+  (std 0.8 on the turn action per 1 s step, ``controller.lmdp_quadruped``) ended with
+  s = 0.17 m (600 passive episodes of the 10-run experiment; 0.10 m at std 0.5, about
+  0.19 m at 1.0: the turn rate saturates near 0.08 rad/s at the largest offset). With the
+  first geometry (0.5 m apart, w = 0.24 m) the optimum is 0.17 m towards a side landmark,
+  0.33 m short of it; with 0.3 m and w = 0.144 m it is 0.18 m of 0.3 m, with end-point
+  std 0.11 m.
 * **Episodes end at the landmark row** (first exit): when p_x reaches the landmarks' x
   (the robot cannot stop: the CPG always walks), or at a time limit (then the terminal
   cost is evaluated where the robot is). A first-exit episode

@@ -1004,6 +1004,11 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         )
     claim = summary["claim_half_the_episodes"]
     verdict = "cannot be judged" if claim is None else ("holds" if claim else "does NOT hold")
+    window = summary["smoothing_window_episodes"]
+    at_floor = [P[name]["label"] for name in POLICIES
+                if name != "scratch" and P[name]["episodes_to_scratch_final"] == window]
+    floor_note = (f" An episode count of {window} is the smallest the measure can give (its first full window): "
+                  f"{', '.join(at_floor)} started at or below the from-scratch final level." if at_floor else "")
     lines += [
         "",
         f"Distances: to the composite target at the end of each episode; each run's mean over the episodes named, then "
@@ -1018,7 +1023,7 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         + "; ".join(f"{name}: {_diff(d)}" for name, d in summary["final_differences_m"].items()) + ".",
         "",
         f"**Claim** \"composite + learning reaches the from-scratch final performance in at most half the episodes\": "
-        f"{verdict} ({summary['claim_reason']}).",
+        f"{verdict} ({summary['claim_reason']}).{floor_note}",
         "",
         f"Value-weighted weights c·w with c chosen per run by exhaustive search over {list(cfg.value_scales)} "
         f"({cfg.value_search_episodes} episodes each): chosen {summary['value_scales_chosen']}.",
@@ -1067,13 +1072,15 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         "-0.09 rad at every phase tried.",
         f"- **Exploration noise** σ/√h = {cfg.noise_std} (σ of eq. 2 also sets the control cost u'u/2σ²): the LMDP's "
         "optimal end point is the passive one reweighted by exp(-g) (eq. 8-13), so a policy can only steer as far as "
-        "the passive walks spread. Spread of the end points across the row (std): 0.10 m at 0.5, 0.14 m at 0.7, "
-        "0.17-0.18 m at 0.8-1.0 (the turn rate saturates near 0.08 rad/s, so more noise adds little).",
+        "the passive walks spread. Spread of the end points across the row (std): 0.10 m at 0.5, 0.14-0.16 m at 0.7, "
+        "0.17 m at 0.8 (600 episodes), 0.17-0.20 m at 1.0 (the turn rate saturates near 0.08 rad/s, so more noise "
+        "adds little and is clipped more often at ±a_max).",
         f"- **Landmarks** 0.3 m apart (not a measured paper value; the first version used 0.5 m), landmark 1 on the "
         f"right, terminal width {cfg.terminal_width_m} m = (0.3/2)/√(2 ln 1.72) so that 0.86·(exp(-g_1) + exp(-g_2)) = 1 "
-        "at the composite target. With 0.5 m and 0.24 m the LMDP optimum stops 0.37 m short of a side landmark. Noise "
-        "walks drift about 0.07 m left; with landmark 1 on the right the composite target (between 1 and 2) is off the "
-        "CPG's path, as in the paper, where the CPG walked to the front landmark (`plant/quadruped_tasks.py`).",
+        "at the composite target. With 0.5 m and 0.24 m the LMDP optimum stops 0.33 m short of a side landmark. Noise "
+        "walks drift 0.03 m left on average (SE 0.007, 600 episodes); with landmark 1 on the right the composite "
+        "target (between 1 and 2) is further off the CPG's path, 0.18 m instead of 0.12 m, as in the paper, where the "
+        "CPG walked to the front landmark and the composite needed learning (`plant/quadruped_tasks.py`).",
         f"- Episodes end at the landmark row (first exit), so z needs no time dependence; q = {cfg.q_per_s}/s instead "
         "of 0.95 (measured with the first version: with 0.95/s, z <= 0 at 36 % of the visited states of an 11 s walk, "
         "against 0.4-4.5 % with 0.1/s).",
