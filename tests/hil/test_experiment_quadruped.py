@@ -267,3 +267,39 @@ def test_the_plug_in_refuses_to_start_without_its_episode_file(monkeypatch, tmp_
     ref.reset(Q.plant_info_dict())
     for k, x in enumerate(X):
         assert np.array_equal(plug.act(x, k / 10.0), ref.act(x, k / 10.0))
+
+
+# --------------------------------------------------------------------------- the turn action on the robot
+
+
+def _heading_after_pulse(world, a: float, start_tick: int, ramp_ticks: int, seconds: float = 8.0) -> float:
+    """Heading change after a one-stride pulse of the turn action a (ramped in and out over
+    ramp_ticks ticks, as WalkerController does at 10 Hz), from world.reset(seed=0)."""
+    from controller.lmdp_quadruped import turn_command
+
+    world.reset(seed=0)
+    h0 = world.info()["heading_rad"]
+    for k in range(round(seconds * 10)):
+        up = min(1.0, max(0.0, (k - start_tick + 1) / ramp_ticks))
+        down = min(1.0, max(0.0, (start_tick + 10 + ramp_ticks - k - 1) / ramp_ticks))
+        world.step(turn_command([a * min(up, down)], 0.35, 0.35), 0.1)
+    return (world.info()["heading_rad"] - h0 + math.pi) % (2 * math.pi) - math.pi
+
+
+def test_the_ramped_turn_action_is_odd_on_the_robot():
+    """Why the action is the ramped turn pattern (controller.lmdp_quadruped): a pulse a = ±1
+    turns the robot by equal and opposite amounts (measured ±0.08 rad) at any gait phase,
+    which eq. (22)'s linear B can describe; switched at once, the response depends on the
+    phase (measured +0.19 / -0.07 rad when started 0.2 s into a stride)."""
+    from plant.quadruped import QuadrupedWorld
+
+    with QuadrupedWorld(physics_hz=250.0) as world:
+        base = _heading_after_pulse(world, 0.0, 30, 5)
+        for start in (30, 35):
+            up = _heading_after_pulse(world, 1.0, start, 5) - base
+            down = _heading_after_pulse(world, -1.0, start, 5) - base
+            assert up > 0.04 and down < -0.04, (start, up, down)
+            assert 0.7 < -up / down < 1.4, (start, up, down)
+        up = _heading_after_pulse(world, 1.0, 32, 1) - base
+        down = _heading_after_pulse(world, -1.0, 32, 1) - base
+        assert -up / down > 1.8, (up, down)  # the unramped step: a phase-dependent kick
