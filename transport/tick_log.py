@@ -15,11 +15,14 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 HEADER_KEY = b"hil.header"
+
+_NUMPY = {"int64": np.int64, "float64": np.float64}
 
 _TYPES = {
     "int64": pa.int64(),
@@ -42,6 +45,7 @@ class TickLog:
         self.header = dict(header)
         self.schema = pa.schema([(c, _TYPES[t]) for c, t in columns.items()])
         self._columns = list(columns)
+        self._kinds = dict(columns)
         self._buffer: dict[str, list] = {c: [] for c in self._columns}
         self._rows = 0
         self._flush_ns = int(flush_s * 1e9)
@@ -55,7 +59,7 @@ class TickLog:
         control loop does not pay pyarrow's one-time set-up (measured ~190 ms here)."""
         defaults = {"int64": 0, "float64": 0.0, "bool": False, "string": ""}
         names = {str(t): n for n, t in _TYPES.items()}
-        arrays = [pa.array([defaults[names[str(f.type)]]], type=f.type) for f in self.schema]
+        arrays = [column([defaults[names[str(f.type)]]], names[str(f.type)]) for f in self.schema]
         sink = pa.BufferOutputStream()
         with ipc.new_stream(sink, self.schema) as writer:
             writer.write_batch(pa.record_batch(arrays, schema=self.schema))
@@ -73,7 +77,7 @@ class TickLog:
 
     def flush(self) -> None:
         if self._buffer[self._columns[0]]:
-            batch = pa.record_batch([pa.array(self._buffer[c], type=self.schema.field(c).type) for c in self._columns], schema=self.schema)
+            batch = pa.record_batch([column(self._buffer[c], self._kinds[c]) for c in self._columns], schema=self.schema)
             self._writer.write_batch(batch)
             self._buffer = {c: [] for c in self._columns}
         self._last_flush_ns = time.monotonic_ns()
@@ -90,6 +94,39 @@ class TickLog:
         _stream_to_parquet(self.stream_path, self.parquet_path, self.header)
         self.stream_path.unlink(missing_ok=True)
         return self.parquet_path
+
+
+def column(values: list, kind: str) -> pa.Array:
+    """One logged column as an Arrow array of type ``_TYPES[kind]``, the same as
+    ``pa.array(values, type=...)`` (None is null). Plain values are laid into Arrow
+    buffers directly: ``pa.array`` on Python lists imports pandas, which cost each
+    process about 0.4 s of start-up here."""
+    typ = _TYPES[kind]
+    if not values or any(v is None for v in values):
+        return pa.array(values, type=typ)
+    n = len(values)
+    try:
+        if kind in _NUMPY:
+            ok = (int, np.integer) if kind == "int64" else (int, float, np.integer, np.floating)
+            if not all(isinstance(v, ok) and not isinstance(v, (bool, np.bool_)) for v in values):
+                raise ValueError("not all numbers of this kind")  # e.g. 1.5 for an int64: pyarrow refuses it
+            data = np.asarray(values, dtype=_NUMPY[kind])
+            return pa.Array.from_buffers(typ, n, [None, pa.py_buffer(data)])
+        if kind == "bool":
+            if not all(isinstance(v, (bool, np.bool_)) for v in values):
+                raise ValueError("not all bool")
+            bits = np.packbits(np.asarray(values, dtype=bool), bitorder="little")
+            return pa.Array.from_buffers(typ, n, [None, pa.py_buffer(bits)])
+        if kind == "string":
+            if not all(isinstance(v, str) for v in values):
+                raise ValueError("not all str")
+            encoded = [v.encode("utf-8") for v in values]
+            offsets = np.zeros(n + 1, dtype=np.int32)
+            np.cumsum([len(b) for b in encoded], out=offsets[1:])
+            return pa.Array.from_buffers(typ, n, [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(encoded))])
+    except (TypeError, ValueError, AttributeError, OverflowError):
+        pass  # anything unusual: let pyarrow convert it (and raise its own error if it cannot)
+    return pa.array(values, type=typ)
 
 
 def _stream_to_parquet(stream_path: Path, parquet_path: Path, header: dict) -> int:
