@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -72,6 +73,40 @@ def _write_progress(run_dir: Path, k: int, n: int) -> None:
     os.replace(tmp, run_dir / "progress")
 
 
+class _Progress:
+    """``RUN_DIR/progress`` ("ticks done, ticks in all"), written by a thread so that a
+    file write never blocks the plant loop (see ``transport.tick_log``). The loop's call
+    only stores the newest value; ``close`` writes the last one."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.run_dir = run_dir
+        self._latest: tuple[int, int] | None = None
+        self._wake = threading.Event()
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="progress", daemon=True)
+        self._thread.start()
+
+    def __call__(self, k: int, n: int) -> None:
+        self._latest = (k, n)
+        self._wake.set()
+
+    def _run(self) -> None:
+        from transport.pacing import normal_scheduling
+
+        normal_scheduling()
+        while not self._stop:
+            self._wake.wait()
+            self._wake.clear()
+            latest = self._latest
+            if latest is not None:
+                _write_progress(self.run_dir, *latest)
+
+    def close(self) -> None:
+        self._stop = True
+        self._wake.set()
+        self._thread.join(timeout=5.0)
+
+
 def plant_main(run_dir: Path, cfg: RunConfig, ports: dict) -> int:
     from plant import make_world
     from plant.process import PlantLoopConfig, run_plant
@@ -115,9 +150,11 @@ def plant_main(run_dir: Path, cfg: RunConfig, ports: dict) -> int:
     if task is not None and hasattr(task, "success"):
         done = lambda obs: bool(task.success(np.asarray(obs)[None, :])[0])  # noqa: E731
     link = open_link(_link_config(cfg, ports, with_faults=cfg.mode == "realtime"), role="plant")
+    progress = _Progress(run_dir)
     try:
-        summary = run_plant(world, link, loop_cfg, run_dir, header, done=done, progress=lambda k, n: _write_progress(run_dir, k, n))
+        summary = run_plant(world, link, loop_cfg, run_dir, header, done=done, progress=progress)
     finally:
+        progress.close()
         link.close()
         world.close()
     log.info("plant finished: %s", summary)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 from dataclasses import asdict, dataclass
 
@@ -56,3 +57,13 @@ def try_realtime(enable: bool, priority: int = 50, spin_ns: int = DEFAULT_SPIN_N
         log.info("SCHED_FIFO refused (%s); staying on SCHED_OTHER", exc)
         return RealtimeInfo(True, "SCHED_OTHER", 0, spin_us, f"SCHED_FIFO refused: {exc}")
     return RealtimeInfo(True, "SCHED_FIFO", priority, spin_us)
+
+
+def normal_scheduling() -> None:
+    """Put the calling *thread* on SCHED_OTHER. Threads inherit SCHED_FIFO from a realtime
+    loop's thread; a helper thread (a log writer) must not compete with the loop it serves.
+    Does nothing where the OS has no per-thread scheduling call."""
+    try:
+        os.sched_setscheduler(threading.get_native_id(), os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass

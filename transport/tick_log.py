@@ -7,11 +7,20 @@ record batches to an IPC *stream* file (``NAME.arrows``) at least every
 Parquet key-value metadata (key ``hil.header``) and the stream file removed.
 :func:`recover` turns a stream left behind by a dead process into the Parquet file,
 marking the header ``"recovered": true``.
+
+The file writes happen on a writer thread, never in the control loop: under disk
+pressure a ``write()`` can block for hundreds of ms (measured here: a realtime cargo
+run beside a ``dd ... conv=fsync`` had 30 states sent more than 10 ms late and 8
+failsafe ticks with the writes in the loop). The loop only builds each batch and
+queues it; ``close`` waits for the queue to drain.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import queue
+import threading
 import time
 from pathlib import Path
 
@@ -19,6 +28,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
+
+from transport.pacing import normal_scheduling
 
 HEADER_KEY = b"hil.header"
 
@@ -53,6 +64,30 @@ class TickLog:
         self._writer = ipc.new_stream(str(self.stream_path), self.schema.with_metadata({HEADER_KEY: json.dumps(self.header)}))
         self._closed = False
         self._warm_up()
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._write_error: BaseException | None = None
+        self._thread = threading.Thread(target=self._write_batches, name=f"ticklog-{self.stream_path.stem}", daemon=True)
+        self._thread.start()
+
+    def _write_batches(self) -> None:
+        """The writer thread: write each queued batch to the stream; ``None`` ends it."""
+        normal_scheduling()
+        while True:
+            batch = self._queue.get()
+            if batch is None:
+                return
+            if isinstance(batch, threading.Event):  # flush(wait=True): everything before it is written
+                batch.set()
+                continue
+            if self._write_error is None:
+                try:
+                    self._writer.write_batch(batch)
+                except BaseException as exc:  # reported by the next flush / close, in the loop's thread
+                    self._write_error = exc
+
+    def _raise_write_error(self) -> None:
+        if self._write_error is not None:
+            raise OSError(f"{self.stream_path}: writing the tick log failed: {self._write_error}") from self._write_error
 
     def _warm_up(self) -> None:
         """Build and serialise one throw-away batch now, so the first real flush inside the
@@ -75,20 +110,31 @@ class TickLog:
     def rows(self) -> int:
         return self._rows
 
-    def flush(self) -> None:
+    def flush(self, wait: bool = False) -> None:
+        """Queue the buffered rows for the writer thread; with ``wait``, return once they
+        (and all before them) are in the stream file."""
         if self._buffer[self._columns[0]]:
+            self._raise_write_error()
             batch = pa.record_batch([column(self._buffer[c], self._kinds[c]) for c in self._columns], schema=self.schema)
-            self._writer.write_batch(batch)
+            self._queue.put(batch)
             self._buffer = {c: [] for c in self._columns}
         self._last_flush_ns = time.monotonic_ns()
+        if wait and not self._closed:
+            done = threading.Event()
+            self._queue.put(done)
+            done.wait()
+            self._raise_write_error()
 
     def close(self, header_update: dict | None = None) -> Path:
         """Flush, write the Parquet file with the (updated) header and remove the stream."""
         if self._closed:
             return self.parquet_path
         self.flush()
+        self._queue.put(None)
+        self._thread.join()
         self._writer.close()
         self._closed = True
+        self._raise_write_error()
         if header_update:
             self.header.update(header_update)
         _stream_to_parquet(self.stream_path, self.parquet_path, self.header)

@@ -67,7 +67,54 @@ def test_a_stream_left_by_a_dead_process_is_recovered(tmp_path):
     log = TickLog(tmp_path / "ctrl", {"tick": "int64"}, {"process": "controller"})
     for k in range(3):
         log.append({"tick": k})
-    log.flush()  # what a killed process leaves behind: the stream, no Parquet
+    log.flush(wait=True)  # what a killed process leaves behind: the stream, no Parquet
     path = recover(tmp_path / "ctrl.arrows", "killed")
     assert pq.read_table(path).column("tick").to_pylist() == [0, 1, 2]
     assert read_header(path)["recovered"] is True
+
+
+class _BlockedWriter:
+    """Stands in for the Arrow stream writer: every write waits until ``release`` is set
+    (a disk that stalls), then goes to the real writer."""
+
+    def __init__(self, real, release):
+        self.real, self.release, self.entered = real, release, 0
+
+    def write_batch(self, batch):
+        self.entered += 1
+        self.release.wait(timeout=5.0)  # bounded: a loop that blocks here fails the test instead of hanging it
+        self.real.write_batch(batch)
+
+    def close(self):
+        self.real.close()
+
+
+def test_a_stalled_disk_does_not_block_the_loop_and_loses_nothing(tmp_path):
+    import threading
+
+    log = TickLog(tmp_path / "plant", {"tick": "int64"}, {"process": "plant"})
+    release = threading.Event()
+    log._writer = blocked = _BlockedWriter(log._writer, release)
+    for k in range(100):
+        log.append({"tick": k})
+        if k % 10 == 9:
+            log.flush()  # returns although the writer is stuck in its first write
+    assert not release.is_set() and blocked.entered <= 1
+    release.set()
+    path = log.close()
+    assert pq.read_table(path).column("tick").to_pylist() == list(range(100))
+
+
+def test_a_failed_write_is_raised_in_the_loop_naming_the_log(tmp_path):
+    class Failing:
+        def write_batch(self, batch):
+            raise OSError("No space left on device")
+
+        def close(self):
+            pass
+
+    log = TickLog(tmp_path / "ctrl", {"tick": "int64"}, {"process": "controller"})
+    log._writer = Failing()
+    log.append({"tick": 0})
+    with pytest.raises(OSError, match=r"ctrl\.arrows: writing the tick log failed: No space left on device"):
+        log.flush(wait=True)
