@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, fields
+import operator
 from math import isfinite
 
 UINT32_MAX = 2**32 - 1
@@ -39,11 +40,18 @@ class DecodeError(MessageError):
         self.reason = reason
 
 
-def _check_uint(name: str, value: object, hi: int) -> None:
+def _check_uint(name: str, value: object, hi: int) -> int:
+    """``value`` as a plain int in [0, hi]: ints and integer types such as numpy's
+    (anything with ``__index__``) pass, bools and floats do not."""
     if type(value) is int and 0 <= value <= hi:  # the common case, checked first: messages are built per tick
-        return
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= hi:
+        return value
+    try:
+        as_int = None if isinstance(value, bool) else operator.index(value)  # numpy's bool has no __index__
+    except TypeError:
+        as_int = None
+    if as_int is None or not 0 <= as_int <= hi:
         raise MessageError(f"{name}={value!r}: expected an integer in [0, {hi}]")
+    return as_int
 
 
 def _check_vector(name: str, values: object) -> tuple[float, ...]:
@@ -94,11 +102,11 @@ class State:
 
     def __init__(self, seq: int, t_mono_ns: int, t_sim_ns: int, x: Iterable[float], failsafe: bool = False) -> None:
         if not (type(seq) is int and 0 <= seq <= UINT32_MAX):
-            _check_uint("seq", seq, UINT32_MAX)
+            seq = _check_uint("seq", seq, UINT32_MAX)
         if not (type(t_mono_ns) is int and 0 <= t_mono_ns <= T_MAX):
-            _check_uint("t_mono_ns", t_mono_ns, T_MAX)
+            t_mono_ns = _check_uint("t_mono_ns", t_mono_ns, T_MAX)
         if not (type(t_sim_ns) is int and 0 <= t_sim_ns <= T_MAX):
-            _check_uint("t_sim_ns", t_sim_ns, T_MAX)
+            t_sim_ns = _check_uint("t_sim_ns", t_sim_ns, T_MAX)
         x = _check_vector("x", x)
         if type(failsafe) is not bool:  # bool cannot be subclassed: the same test as isinstance
             raise MessageError(f"failsafe={failsafe!r}: expected a bool")
@@ -127,11 +135,11 @@ class Command:
 
     def __init__(self, seq: int, t_mono_ns: int, state_seq: int, u: Iterable[float]) -> None:
         if not (type(seq) is int and 0 <= seq <= UINT32_MAX):
-            _check_uint("seq", seq, UINT32_MAX)
+            seq = _check_uint("seq", seq, UINT32_MAX)
         if not (type(t_mono_ns) is int and 0 <= t_mono_ns <= T_MAX):
-            _check_uint("t_mono_ns", t_mono_ns, T_MAX)
+            t_mono_ns = _check_uint("t_mono_ns", t_mono_ns, T_MAX)
         if not (type(state_seq) is int and 0 <= state_seq <= UINT32_MAX):
-            _check_uint("state_seq", state_seq, UINT32_MAX)
+            state_seq = _check_uint("state_seq", state_seq, UINT32_MAX)
         u = _check_vector("u", u)
         set_seq, set_t_mono, set_state_seq, set_u = _COMMAND_SLOTS
         set_seq(self, seq)

@@ -36,6 +36,14 @@ def test_a_valid_command_keeps_its_fields_and_equals_the_trusted_one(seq, t, sta
     assert msg == trusted_command(seq, t, state_seq, tuple(u))
 
 
+def test_integer_fields_accept_numpy_integers_and_store_plain_ints():
+    msg = State(seq=np.uint32(7), t_mono_ns=np.int64(5), t_sim_ns=np.int64(0), x=())
+    assert (msg.seq, msg.t_mono_ns, msg.t_sim_ns) == (7, 5, 0) and all(type(v) is int for v in (msg.seq, msg.t_mono_ns))
+    assert Command(seq=0, t_mono_ns=0, state_seq=np.int32(3), u=()).state_seq == 3
+    with pytest.raises(MessageError, match=r"seq=np.True_|seq=True"):
+        State(seq=np.bool_(True), t_mono_ns=0, t_sim_ns=0, x=())
+
+
 def test_vectors_accept_numpy_arrays_and_huge_finite_values():
     # the finiteness check sums the vector first; a sum that overflows must not reject finite values
     msg = State(seq=0, t_mono_ns=0, t_sim_ns=0, x=np.array([1e308, 1e308, -1e308]))
