@@ -2,12 +2,18 @@
 
 1. For each link, realtime runs at increasing control rates (the built-in zero-input
    controller, so the loop and the link are measured, not a policy), each for
-   ``--seconds`` of wall time; the highest rate whose deadline-miss rate stays
-   <= ``--max-miss`` (default 0.1%) is reported, with state-to-command-applied
-   latency percentiles at each rate. Physics runs at >= 5 kHz so that the substep
+   ``--seconds`` of wall time; the highest rate the loop keeps up with is reported,
+   with state-to-command-applied latency percentiles at each rate. Keeping up means
+   all three of: deadline-miss rate <= ``--max-miss`` (default 0.1%), lost messages
+   <= the same fraction of the ticks, and latency p99 <= ``--max-latency-periods``
+   control periods (default 2). Deadline misses alone are not enough: a saturated
+   CAN bus queues frames, so the controller meets every deadline while its commands
+   arrive ever later (measured: 0 misses but p50 0.6 s and 5,352 lost messages for
+   CAN at 1 kHz). Physics runs at >= 5 kHz so that the substep
    at which a command takes effect adds at most 0.2 ms.
 2. The lockstep real-time factor of the cargo task: simulated seconds per wall
-   second of one full lockstep run, end to end (process start to report).
+   second of one full lockstep run, end to end (process start to report), and of its
+   tick loop alone (from tick 1, once both processes are up, to the last tick).
 
 Re-run: ``hil bench loop [--links zenoh,can,both] [--rates 100,200,500,1000] [--seconds 20]``.
 The machine is shared; absolute figures vary from run to run.
@@ -27,7 +33,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--links", default="zenoh,can,both")
     parser.add_argument("--rates", default="100,250,500,1000", help="control rates to try, Hz, ascending")
     parser.add_argument("--seconds", type=float, default=20.0, help="wall seconds per realtime run")
-    parser.add_argument("--max-miss", type=float, default=0.001, help="highest acceptable deadline-miss rate")
+    parser.add_argument("--max-miss", type=float, default=0.001,
+                        help="highest acceptable deadline-miss rate, and lost-message rate")
+    parser.add_argument("--max-latency-periods", type=float, default=2.0,
+                        help="highest acceptable state-to-command-applied latency p99, in control periods")
     parser.add_argument("--lockstep-duration", type=float, default=15.0, help="simulated seconds of the lockstep run")
     parser.add_argument("--out", help="write the results as JSON here")
     parser.add_argument("--keep", help="keep the run folders under this directory")
@@ -38,6 +47,28 @@ def _physics_hz(rate: float) -> float:
     physics step bounds the latency's resolution (0.2 ms here)."""
     n = max(1, -(-5000 // int(rate)))
     return rate * n
+
+
+def _not_kept_up(stopped_by: str, row: dict, rate_hz: float, max_miss: float, max_periods: float) -> str:
+    """Why a realtime run did not keep up ('' if it did)."""
+    if stopped_by != "completed":
+        return f"the run stopped by {stopped_by}"
+    ticks = row.get("ticks") or 0
+    miss = row.get("deadline_miss_rate")
+    if miss is None or not ticks:
+        return "no deadline statistics (no ticks logged)"
+    if miss > max_miss:
+        return f"deadline-miss rate {100 * miss:.3f}% > {100 * max_miss:g}%"
+    lost = row.get("lost_messages") or 0
+    if lost > max_miss * ticks:
+        return f"{lost} lost messages in {ticks} ticks > {100 * max_miss:g}%"
+    p99 = (row.get("latency_us") or {}).get("p99")
+    if p99 is None:
+        return "no latency statistics"
+    limit_us = max_periods * 1e6 / rate_hz
+    if p99 > limit_us:
+        return f"latency p99 {p99:.0f} µs > {max_periods:g} periods ({limit_us:.0f} µs)"
+    return ""
 
 
 def main(args) -> int:
@@ -66,11 +97,15 @@ def main(args) -> int:
             miss = row["deadline_miss_rate"]
             print(f"{link:6} {rate:8.0f} {row['ticks'] or 0:7d} {row['deadline_misses'] or 0:7d} {100 * (miss or 0):7.3f} "
                   f"{lat.get('p50') or float('nan'):10.0f} {lat.get('p99') or float('nan'):10.0f} {lat.get('max') or float('nan'):10.0f} {row['lost_messages'] or 0:5d}")
-            if r.stopped_by != "completed" or miss is None or miss > args.max_miss:
+            why = _not_kept_up(r.stopped_by, row, rate, args.max_miss, args.max_latency_periods)
+            row["not_kept_up"] = why
+            if why:
+                print(f"{link:6} {rate:8.0f} not kept up: {why}")
                 break
             best = rate
         results["realtime"][link] = {"highest_sustained_hz": best, "runs": rows}
-        print(f"{link}: highest sustained rate {best if best else 'none of the tried'} Hz (miss rate <= {100 * args.max_miss:g}%)")
+        print(f"{link}: highest sustained rate {best if best else 'none of the tried'} Hz (deadline misses and lost "
+              f"messages <= {100 * args.max_miss:g}%, latency p99 <= {args.max_latency_periods:g} periods)")
 
     cfg = RunConfig(task="cargo", policy="zero", mode="lockstep", rate_hz=50.0,
                     duration_s=args.lockstep_duration, link="zenoh", start_state=start, realtime_sched=False)
@@ -81,8 +116,10 @@ def main(args) -> int:
     import pandas as pd
 
     plant = pd.read_parquet(r.run_dir / "plant.parquet", columns=["t_tick_ns", "t_sim_s"])
-    loop_wall = (plant["t_tick_ns"].iloc[-1] - plant["t_tick_ns"].iloc[0]) / 1e9
-    loop_rtf = (plant["t_sim_s"].iloc[-1] - plant["t_sim_s"].iloc[0]) / loop_wall
+    # from tick 1: tick 0's time stamp is taken before the handshake, which waits for the
+    # controller process to start (measured ~0.9 s here) and is part of the start-up, not the loop
+    loop_wall = (plant["t_tick_ns"].iloc[-1] - plant["t_tick_ns"].iloc[1]) / 1e9
+    loop_rtf = (plant["t_sim_s"].iloc[-1] - plant["t_sim_s"].iloc[1]) / loop_wall
     results["lockstep"] = {"sim_s": args.lockstep_duration, "wall_s": wall, "real_time_factor": rtf,
                            "loop_wall_s": loop_wall, "loop_real_time_factor": loop_rtf}
     print(f"lockstep cargo, {args.lockstep_duration:g} s simulated at 50 Hz: {wall:.2f} s wall end to end "
