@@ -404,6 +404,11 @@ class VirtualCanBus:
             chunk = client.sock.recv(65536)
         except (BlockingIOError, InterruptedError):
             return
+        except ConnectionResetError:
+            # a client that closes with frames still unread gets its socket reset: what every
+            # run's processes do when they stop, so it is a disconnect, not a fault
+            self._drop(client, "disconnected (connection reset)", warn=False)
+            return
         except OSError as exc:
             self._drop(client, f"connection error: {exc}")
             return
@@ -500,6 +505,9 @@ class VirtualCanBus:
         try:
             sent = client.sock.send(client.outbuf)
         except (BlockingIOError, InterruptedError):
+            return
+        except (ConnectionResetError, BrokenPipeError):
+            self._drop(client, "disconnected (connection reset)", warn=False)  # see _read
             return
         except OSError as exc:
             self._drop(client, f"connection error: {exc}")

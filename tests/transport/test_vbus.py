@@ -6,6 +6,7 @@ import logging
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -254,3 +255,26 @@ def test_hil_vbus_cli_serves_until_interrupted():
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
+
+
+def test_a_client_that_leaves_with_frames_unread_is_a_disconnect_not_a_drop(caplog):
+    """What every run's processes do when they stop: close with frames still queued, which
+    resets the connection. The bus logs it at INFO and does not count it as a dropped client."""
+    with caplog.at_level(logging.INFO, logger="transport.vbus"):
+        with VirtualCanBus(port=0) as vbus, client(vbus.port) as a:
+            leaver = raw_socket(vbus.port)
+            read_until(leaver, b"< hi >")
+            leaver.sendall(b"< open vcan0 >")
+            read_until(leaver, b"< ok >")
+            leaver.sendall(b"< rawmode >")
+            read_until(leaver, b"< ok >")
+            for k in range(50):
+                a.send(can.Message(arbitration_id=0x100 + k, data=b"12345678", is_extended_id=False))
+            time.sleep(0.3)  # the frames reach the leaver's receive buffer, unread
+            leaver.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))  # close = reset
+            leaver.close()
+            assert wait_for(lambda: vbus.stats()["clients"] == 1, 5)
+            stats = vbus.stats()
+    assert stats["clients_dropped"] == 0
+    assert any("connection reset" in r.getMessage() and r.levelno == logging.INFO for r in caplog.records)
+    assert not any(r.levelno >= logging.WARNING for r in caplog.records)
