@@ -55,7 +55,11 @@ def loopback_config(port: int, listen: bool) -> dict:
     return {
         "mode": "peer",
         "listen": {"endpoints": [endpoint] if listen else []},
-        "connect": {"endpoints": [] if listen else [endpoint]},
+        # Zenoh retries a refused connect after 1 s by default; the controller usually starts
+        # before the plant listens, so that cost ~0.9 s per run (measured: first message
+        # 904 ms after the listener opened, 70 ms with these retries).
+        "connect": {"endpoints": [] if listen else [endpoint],
+                    "retry": {"period_init_ms": 20, "period_max_ms": 1000, "period_increase_factor": 1.5}},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}, "delay": 0},
         "transport": {"unicast": {"lowlatency": True, "qos": {"enabled": False}}},
     }

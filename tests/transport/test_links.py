@@ -360,3 +360,16 @@ def test_send_on_a_dead_bus_is_a_connection_error(vbus):
             link.send(state(0))
     finally:
         link.close()
+
+
+def test_the_loopback_config_stays_on_loopback_and_retries_a_refused_connect_quickly():
+    from transport.zenoh_link import loopback_config
+
+    plant, ctrl = loopback_config(7447, listen=True), loopback_config(7447, listen=False)
+    assert plant["listen"]["endpoints"] == ["tcp/127.0.0.1:7447"] and plant["connect"]["endpoints"] == []
+    assert ctrl["connect"]["endpoints"] == ["tcp/127.0.0.1:7447"] and ctrl["listen"]["endpoints"] == []
+    for cfg in (plant, ctrl):
+        assert cfg["scouting"]["multicast"]["enabled"] is False and cfg["scouting"]["gossip"]["enabled"] is False
+    # the controller usually starts before the plant listens: Zenoh's default first retry
+    # after 1 s cost every run ~0.9 s (hil bench loop's lockstep row shows it)
+    assert ctrl["connect"]["retry"]["period_init_ms"] <= 50
