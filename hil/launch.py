@@ -173,19 +173,14 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
 @contextlib.contextmanager
 def _fifo_for_new_threads(enable: bool):
     """Threads started inside this block run under SCHED_FIFO where the OS allows it."""
-    if not enable or not hasattr(os, "sched_setscheduler"):
-        yield
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-    except OSError as exc:
-        log.info("SCHED_FIFO for the virtual CAN bus refused (%s)", exc)
-        yield
-        return
+    from transport.pacing import normal_scheduling, try_realtime
+
+    rt = try_realtime(enable)
     try:
         yield
     finally:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        if rt.sched == "SCHED_FIFO":
+            normal_scheduling()
 
 
 def _spawn(role: str, run_dir: Path) -> subprocess.Popen:

@@ -30,10 +30,9 @@ import pyarrow.parquet as pq
 from controller.process import log_columns as _controller_log_columns
 from plant.process import RX_COLUMNS as _PLANT_RX_COLUMNS
 from plant.process import log_columns as _plant_log_columns
+from transport.tick_log import HEADER_KEY
 
 log = logging.getLogger(__name__)
-
-HEADER_KEY = b"hil.header"
 
 PLANT_FILE = "plant.parquet"
 PLANT_RX_FILE = "plant_rx.parquet"

@@ -105,6 +105,8 @@ class _Progress:
         self._stop = True
         self._wake.set()
         self._thread.join(timeout=5.0)
+        if self._latest is not None:  # the thread may have stopped between the last call and its write
+            _write_progress(self.run_dir, *self._latest)
 
 
 def plant_main(run_dir: Path, cfg: RunConfig, ports: dict) -> int:

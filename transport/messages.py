@@ -14,9 +14,9 @@ Decoders that have checked the fields themselves build messages with
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Iterable
 from dataclasses import dataclass, fields
-import operator
 from math import isfinite
 
 UINT32_MAX = 2**32 - 1

@@ -45,7 +45,11 @@ class SeqTracker:
     def accept(self, seq: int) -> str:
         """Classify ``seq``; the caller delivers it unless the answer is ``duplicate``."""
         top = self.highest
-        if top is not None and seq == top + 1:  # the next one, as almost always: ``new`` with no gap
+        if top is not None and seq > top:  # new, and almost always the next one (no gap): tested first
+            if seq != top + 1:
+                skipped = seq - top - 1
+                self.gaps += skipped
+                self.missing += skipped
             self.highest = seq
             seen = self._seen
             seen.add(seq)
@@ -58,16 +62,6 @@ class SeqTracker:
             self.gaps = self.missing = seq - first
             self.first, self.highest = first, seq
             self._seen = {seq}
-            return NEW
-        if seq > top:
-            skipped = seq - top - 1
-            self.gaps += skipped
-            self.missing += skipped
-            self.highest = seq
-            self._seen.add(seq)
-            if len(self._seen) > 2 * self.window:
-                floor = seq - self.window
-                self._seen = {s for s in self._seen if s > floor}
             return NEW
         if seq in self._seen:
             self.duplicates += 1

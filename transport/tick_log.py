@@ -18,7 +18,6 @@ queues it; ``close`` waits for the queue to drain.
 from __future__ import annotations
 
 import json
-import os
 import queue
 import threading
 import time
@@ -93,8 +92,7 @@ class TickLog:
         """Build and serialise one throw-away batch now, so the first real flush inside the
         control loop does not pay pyarrow's one-time set-up (measured ~190 ms here)."""
         defaults = {"int64": 0, "float64": 0.0, "bool": False, "string": ""}
-        names = {str(t): n for n, t in _TYPES.items()}
-        arrays = [column([defaults[names[str(f.type)]]], names[str(f.type)]) for f in self.schema]
+        arrays = [column([defaults[kind]], kind) for kind in self._kinds.values()]
         sink = pa.BufferOutputStream()
         with ipc.new_stream(sink, self.schema) as writer:
             writer.write_batch(pa.record_batch(arrays, schema=self.schema))

@@ -241,7 +241,7 @@ def run(settings: dict, say=lambda msg: None) -> dict:
         if owner not in settings["policies"]:
             say(f"shared θ: {owner} skipped, it is not among --policies")
         else:
-            shared += shared_theta_trials(owner, settings, params, starts, say)
+            shared += shared_theta_trials(owner, settings, params, starts, say, rows)
     if shared:
         timings["shared_theta_s"] = time.perf_counter() - t1
     summary = write_outputs(settings, params, rows, spread, timings, shared)
@@ -347,21 +347,29 @@ def _flight_params(p: dict) -> dict:
     return {k: v for k, v in p.items() if k not in ("history",)}
 
 
-def shared_theta_trials(owner: str, settings: dict, params: dict, starts, say) -> list[dict]:
+def shared_theta_trials(owner: str, settings: dict, params: dict, starts, say, rows: list[dict]) -> list[dict]:
     """Every policy flying one θ (the first learning seed of ``owner``, one of
     ``--shared-theta``) on the model, from the same start states: the action selectors
-    compared with learning taken out. Each row says whose θ it flew (``theta_of``)."""
+    compared with learning taken out. Each row says whose θ it flew (``theta_of``).
+    ``owner`` flying its own θ is its Table III model trials: taken from ``rows`` when
+    this run has them, not flown twice."""
     from hil.experiments import trials as T
 
     p = primary(owner, settings, params)
+    own = [r for r in rows if r["plant"] == "model" and r["policy"] == owner]
+    fly = [policy for policy in settings["policies"] if policy != owner or len(own) != len(starts)]
     jobs = [T.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
                     x0=tuple(float(v) for v in x0), seed=trial_seed(settings["seed"], i), horizon_s=settings["horizon_s"],
                     store=str(settings["out"] / "trials" / "shared"))
-            for policy in settings["policies"] for i, x0 in enumerate(starts)]
+            for policy in fly for i, x0 in enumerate(starts)]
     say(f"shared θ: {len(jobs)} model trials, every policy flying {T.LABEL[owner]}'s θ")
-    rows, _ = T.run_trials(jobs, reuse="shared" not in settings["fresh"], executor=settings["executor"],
-                           workers=settings["workers"], desc="shared-θ trials", unit="trial", progress=settings["progress"])
-    return [dict(r, theta_of=owner) for r in rows]
+    flown, _ = T.run_trials(jobs, reuse="shared" not in settings["fresh"], executor=settings["executor"],
+                            workers=settings["workers"], desc="shared-θ trials", unit="trial", progress=settings["progress"])
+    by_policy = {policy: [] for policy in settings["policies"]}
+    for r in (flown if owner in fly else flown + own):
+        by_policy[r["policy"]].append(r)
+    return [{k: v for k, v in dict(r, theta_of=owner).items() if k != "trajectory"}
+            for policy in settings["policies"] for r in by_policy[policy]]
 
 
 def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dict]:
@@ -601,6 +609,8 @@ def _feature_names() -> tuple[str, ...]:
 
 def target_checks(table, settings: dict, timings: dict) -> list[dict]:
     """The issue's targets, each with the measured value and whether it holds."""
+    from hil.experiments import trials as T
+
     checks = []
 
     def row(plant, policy):
@@ -616,8 +626,7 @@ def target_checks(table, settings: dict, timings: dict) -> list[dict]:
                                   ("max_swing_deg_mean", 9.52, "maximum swing (°)")):
             checks.append({"target": f"Convex Sum {label} on the model no worse than the paper's {paper}",
                            "measured": f"{cs[key]:.3g}", "ok": bool(cs[key] <= paper)})
-        cpu = cs.get("compute_cpu_s_mean")
-        use = cpu if cpu is not None and math.isfinite(cpu) else cs["compute_s_mean"]
+        cpu, use = cs.get("compute_cpu_s_mean"), T.compute_time_s(cs)
         checks.append({"target": "Convex Sum compute per trajectory well under the paper's 0.14 s (at most half)",
                        "measured": (f"{cpu:.4f} s CPU, {cs['compute_s_mean']:.4f} s wall" if use is cpu
                                     else f"{cs['compute_s_mean']:.4f} s wall"),

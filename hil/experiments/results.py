@@ -165,13 +165,18 @@ def _and(names: list[str]) -> str:
     return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
+def _theta(row: dict) -> list:
+    """θ of a learning-table row, from its ``theta_0``, ``theta_1``, ... columns."""
+    return [row[f"theta_{i}"] for i in range(sum(k.startswith("theta_") for k in row))]
+
+
 def same_theta_groups(learning: list[dict]) -> list[list[str]]:
     """Policies whose flown θ (first learning seed) agree component by component within
     :data:`SAME_THETA_REL`, as groups of two or more, in the order they first appear."""
     thetas = {}
     for row in learning:
         if row.get("flown_in_table3") and row["policy"] not in thetas:
-            th = [row[k] for k in sorted(k for k in row if k.startswith("theta_"))]
+            th = _theta(row)
             if th and all(isinstance(t, (int, float)) and math.isfinite(t) for t in th):
                 thetas[row["policy"]] = th
     groups: list[list[str]] = []
@@ -236,7 +241,7 @@ def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
 
 def compare_cargo(c: dict) -> list[str]:
     """Where the numbers match the paper and where not, computed."""
-    from hil.experiments.trials import LABEL, fmt
+    from hil.experiments.trials import LABEL, compute_time_s, fmt
 
     paper = c["paper"]
     lines = ["### Where the cargo numbers match the paper and where they do not", ""]
@@ -263,9 +268,7 @@ def compare_cargo(c: dict) -> list[str]:
             unit = "cm" if pk == "p_cm" else "°"
             verdict = "no worse" if v <= pp[pk][0] else f"**worse** by {v - pp[pk][0]:.3g}"
             parts.append(f"{label} {v:.3g} {unit} vs {pp[pk][0]} ({verdict})")
-        comp = r.get("compute_cpu_s_mean")
-        if comp is None or not math.isfinite(comp):
-            comp = r.get("compute_s_mean")
+        comp = compute_time_s(r)
         if comp is not None and math.isfinite(comp):
             ratio = pp["compute"][0] / comp if comp > 0 else math.inf
             parts.append(f"compute {fmt(comp, '.3f')} s vs {pp['compute'][0]} s ("
@@ -275,11 +278,7 @@ def compare_cargo(c: dict) -> list[str]:
         ranks = sorted(model.values(), key=lambda r: r["max_swing_deg_mean"])
         lines.append(f"- Ordering of maximum swing on the model: {' < '.join(LABEL[r['policy']] for r in ranks)} "
                      f"(paper: Convex Sum < Discrete < Manhattan < Axial Sum < HOOT).")
-        def compute_of(r):
-            cpu = r.get("compute_cpu_s_mean")
-            return cpu if cpu is not None and math.isfinite(cpu) else r["compute_s_mean"]
-
-        comp = sorted(model.values(), key=compute_of)
+        comp = sorted(model.values(), key=compute_time_s)
         lines.append(f"- Ordering of compute time on the model: {' < '.join(LABEL[r['policy']] for r in comp)} "
                      f"(paper: Convex Sum < Axial Sum < Manhattan < HOOT < Discrete).")
     for plant in ("lockstep", "realtime"):
@@ -322,7 +321,7 @@ def compare_cargo(c: dict) -> list[str]:
                      + ". A range that neither shrinks to 0 nor grows is a limit cycle around the goal.")
     thetas = {}
     for l in learning:
-        th = [l[k] for k in sorted(l) if k.startswith("theta_")]
+        th = _theta(l)
         if l.get("completed_pct") is not None and math.isfinite(l["completed_pct"]):
             thetas.setdefault(l["policy"], []).append((th, l["completed_pct"]))
     for pol, v in thetas.items():

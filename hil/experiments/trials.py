@@ -746,6 +746,13 @@ def summarise(rows: Sequence[dict], keys: Sequence[str] = ("plant", "policy")):
     return pd.DataFrame(out, columns=list(keys) + [c for c in SUMMARY_COLUMNS if c not in keys])
 
 
+def compute_time_s(row: dict) -> float:
+    """A summary row's compute time to compare: the CPU time where it was measured (which
+    neighbours on a shared machine do not inflate), else the wall time."""
+    cpu = row.get("compute_cpu_s_mean")
+    return cpu if cpu is not None and math.isfinite(cpu) else row.get("compute_s_mean", math.nan)
+
+
 def harness_summary(rows: Sequence[dict]):
     """Per plant and policy, what the harness itself did in the lockstep/realtime trials: latency
     (state sent -> command applied), deadline misses, failsafe ticks, lost messages, errors."""
