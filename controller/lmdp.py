@@ -8,7 +8,7 @@ the paper presents it:
   z(x) = wᵀφ(x) (eq. 19 and Sec. IV-A): :class:`GaussianBasis`, :func:`desirability`;
 * model-free, LSTD-like learning of w from episodes, with the state-dependent discount
   exp(-q(x)) (eq. 20-21): :func:`accumulate_episode`, :func:`solve_desirability`,
-  :func:`learn_desirability`;
+  :class:`DesirabilityLearner`, :func:`learn_desirability`;
 * least-squares learning of the deterministic transition μ(x, u) = h(a(x) + B u) and of B
   from samples (eq. 4, 22): :func:`fit_transition_model`, :func:`estimate_linear_dynamics`;
 * the primitive policy u_i = σ² Bᵀ ∂ln z_i/∂x (eq. 13): :func:`primitive_policy`;
@@ -52,7 +52,7 @@ __all__ = [
     "accumulate_episode",
     "DesirabilityFit",
     "solve_desirability",
-    "DesirabilityLearning",
+    "DesirabilityLearner",
     "learn_desirability",
     "passive_likelihood_ratio",
     "LeastSquaresFit",
@@ -512,24 +512,59 @@ def solve_desirability(
     )
 
 
-@dataclass(frozen=True, eq=False)
-class DesirabilityLearning:
-    """Result of :func:`learn_desirability`: the final ``fit`` (:class:`DesirabilityFit`), the
-    final ``stats`` (to continue learning with :func:`accumulate_episode`), and ``history``: one
-    :class:`DesirabilityFit` per solved iteration (after every ``solve_every`` episodes once A
-    is solvable), oldest first."""
+class DesirabilityLearner:
+    """Model-free LSTD-like learning of z_i = w_iᵀφ (Sec. III-A, eq. 19-21), episode by episode.
 
-    fit: DesirabilityFit
-    stats: LSTDStatistics
-    history: tuple[DesirabilityFit, ...]
+    The tasks share A (eq. 20; only b_i depends on the task), so one learner learns several
+    primitives from the same episodes. :meth:`add` accumulates one episode
+    (:func:`accumulate_episode`); :meth:`solve` solves w = A⁻¹b. ``fit`` is the last
+    successful solve (None before the first): while A is still degenerate a solve keeps the
+    previous fit and counts ``failed_solves`` (a learning policy would otherwise drop its
+    learned correction for the rest of a run), unless called with ``strict=True``.
+    ``history``: every successful solve, oldest first. ``stats``: the accumulators.
+    """
+
+    def __init__(self, n_features: int, n_tasks: int = 1, *, ridge: float = 0.0, max_condition: float = MAX_CONDITION,
+                 stats: LSTDStatistics | None = None) -> None:
+        self.stats = empty_statistics(n_features, n_tasks) if stats is None else stats
+        ridge = float(ridge)
+        if not (math.isfinite(ridge) and ridge >= 0):
+            raise ValueError(f"ridge: expected a finite number >= 0, got {ridge!r}")
+        self.ridge = ridge
+        self.max_condition = _positive("max_condition", max_condition)
+        self.fit: DesirabilityFit | None = None
+        self.history: list[DesirabilityFit] = []
+        self.failed_solves = 0
+
+    def add(self, Phi, q, g_terminal=None, *, terminal: bool = True, rho=None) -> None:
+        """Accumulate one episode; arguments as :func:`accumulate_episode`."""
+        self.stats = accumulate_episode(self.stats, Phi, q, g_terminal, terminal=terminal, rho=rho)
+
+    def solve(self, *, strict: bool = False) -> DesirabilityFit | None:
+        """w = A⁻¹b now. A degenerate A keeps the previous fit (None before the first), or
+        raises :class:`DegenerateDesignError` when ``strict``."""
+        try:
+            fit = solve_desirability(self.stats, ridge=self.ridge, max_condition=self.max_condition)
+        except DegenerateDesignError:
+            if strict:
+                raise
+            self.failed_solves += 1
+            return self.fit
+        self.fit = fit
+        self.history.append(fit)
+        return fit
 
     @property
     def w(self) -> np.ndarray:
-        """Final weights (N_tasks, N_z)."""
+        """The last fit's weights (N_tasks, N_z)."""
+        if self.fit is None:
+            raise ValueError("no successful solve yet: add episodes until A is solvable, or use ridge > 0")
         return self.fit.w
 
     @property
     def condition_number(self) -> float:
+        if self.fit is None:
+            raise ValueError("no successful solve yet")
         return self.fit.condition_number
 
 
@@ -545,17 +580,18 @@ def learn_desirability(
     ridge: float = 0.0,
     max_condition: float = MAX_CONDITION,
     solve_every: int = 1,
-) -> DesirabilityLearning:
-    """Model-free LSTD-like learning of z_i = w_iᵀφ (Sec. III-A, eq. 19-21).
+) -> DesirabilityLearner:
+    """:class:`DesirabilityLearner` over a batch of state arrays (Sec. III-A, eq. 19-21).
 
     Episode by episode, as the paper does: add the episode to A and b_i (eq. 20-21), then
-    solve w_i = A⁻¹ b_i. ``episodes``: a sequence of state arrays (N_e + 1, N_x), x_0 ... x_N.
-    ``terminal_cost(X) -> (n,) or (n, N_tasks)``: g_i at terminal states. ``q``: per-step
-    state cost, a number or ``q(X) -> (n,)`` (the paper's q(x) = 0.95). ``rho``: optional
-    per-episode importance ratios (see :func:`accumulate_episode`). ``terminal``: per-episode
-    flags, default all True. ``stats``: accumulators to continue from. Solves while A is still
-    degenerate (early episodes) are skipped; the final solve must succeed or
-    :class:`DegenerateDesignError` is raised.
+    solve w_i = A⁻¹ b_i every ``solve_every`` episodes. ``episodes``: a sequence of state
+    arrays (N_e + 1, N_x), x_0 ... x_N. ``terminal_cost(X) -> (n,) or (n, N_tasks)``: g_i at
+    terminal states. ``q``: per-step state cost, a number or ``q(X) -> (n,)`` (the paper's
+    q(x) = 0.95). ``rho``: optional per-episode importance ratios (see
+    :func:`accumulate_episode`). ``terminal``: per-episode flags, default all True.
+    ``stats``: accumulators to continue from. Solves while A is still degenerate (early
+    episodes) are skipped; the final solve must succeed or :class:`DegenerateDesignError`
+    is raised. Returns the learner (``fit``, ``stats``, ``history``: one fit per solve).
     """
     if not isinstance(solve_every, (int, np.integer)) or solve_every < 1:
         raise ValueError(f"solve_every: expected an integer >= 1, got {solve_every!r}")
@@ -565,7 +601,8 @@ def learn_desirability(
         raise ValueError(f"rho: expected one array per episode ({len(episodes)}), got {len(rho)}")
     if terminal is not None and len(terminal) != len(episodes):
         raise ValueError(f"terminal: expected one flag per episode ({len(episodes)}), got {len(terminal)}")
-    history: list[DesirabilityFit] = []
+    learner = None if stats is None else DesirabilityLearner(stats.n_features, stats.n_tasks, ridge=ridge,
+                                                             max_condition=max_condition, stats=stats)
     for e, episode in enumerate(episodes):
         Xe = _array(f"episodes[{e}]", episode, (2,))
         if Xe.shape[1] != basis.n_state or Xe.shape[0] < 1:
@@ -574,25 +611,16 @@ def learn_desirability(
         g = None
         if is_term:
             g = np.asarray(terminal_cost(Xe[-1:]), dtype=float).reshape(-1)
-        if stats is None:
+        if learner is None:
             if g is None:
                 raise ValueError("episodes[0]: the first episode must be terminal (or pass stats) to fix the number of tasks")
-            stats = empty_statistics(basis.n_features, g.shape[0])
-        if callable(q):
-            qe = np.asarray(q(Xe[:-1]), dtype=float).reshape(-1)
-        else:
-            qe = q
-        stats = accumulate_episode(
-            stats, basis(Xe), qe, g, terminal=is_term, rho=None if rho is None else rho[e]
-        )
-        if (e + 1) % solve_every == 0 and e + 1 < len(episodes) and stats.n_terminal > 0:
-            try:
-                history.append(solve_desirability(stats, ridge=ridge, max_condition=max_condition))
-            except DegenerateDesignError:
-                pass
-    fit = solve_desirability(stats, ridge=ridge, max_condition=max_condition)
-    history.append(fit)
-    return DesirabilityLearning(fit=fit, stats=stats, history=tuple(history))
+            learner = DesirabilityLearner(basis.n_features, g.shape[0], ridge=ridge, max_condition=max_condition)
+        qe = np.asarray(q(Xe[:-1]), dtype=float).reshape(-1) if callable(q) else q
+        learner.add(basis(Xe), qe, g, terminal=is_term, rho=None if rho is None else rho[e])
+        if (e + 1) % solve_every == 0 and e + 1 < len(episodes) and learner.stats.n_terminal > 0:
+            learner.solve()
+    learner.solve(strict=True)
+    return learner
 
 
 def _log_upper_tail(x: np.ndarray) -> np.ndarray:

@@ -13,6 +13,10 @@ import pytest
 from controller import lmdp
 from controller.lmdp_quadruped import PolicyTerm, WalkerController, WalkerPolicy, decision_arrays, replay
 from hil.experiments import quadruped as Q
+from hil.experiments.quadruped import episodes as E
+from hil.experiments.quadruped import learning as L
+from hil.experiments.quadruped import settings as S
+from hil.experiments.quadruped import statistics as ST
 from plant.quadruped_tasks import composite_task
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -44,11 +48,11 @@ def test_quick_run_writes_every_output(quick):
 
 def test_quick_learning_curves_are_consistent(quick):
     out, summary = quick
-    cfg = Q.ExperimentConfig(**Q.QUICK)
+    cfg = S.ExperimentConfig(**S.QUICK)
     ep = pd.read_csv(out / "learning_curves.csv")
     # every policy, every run, every episode, once
-    assert len(ep) == cfg.runs * len(Q.POLICIES) * cfg.composite_episodes
-    assert set(ep.policy) == set(Q.POLICIES)
+    assert len(ep) == cfg.runs * len(S.POLICIES) * cfg.composite_episodes
+    assert set(ep.policy) == set(S.POLICIES)
     for _, grp in ep.groupby(["run", "policy"]):
         assert sorted(grp.episode) == list(range(1, cfg.composite_episodes + 1))
     # the distance is the distance of the logged end position to the composite target
@@ -65,12 +69,12 @@ def test_quick_learning_curves_are_consistent(quick):
         assert p["final_m"]["mean"] == pytest.approx(per_run.mean())
         assert p["final_m"]["std"] == pytest.approx(per_run.std(ddof=0))
     fp = pd.read_csv(out / "final_positions.csv")
-    assert len(fp) == cfg.runs * len(Q.POLICIES) * k
+    assert len(fp) == cfg.runs * len(S.POLICIES) * k
 
 
 def test_quick_primitives_and_model(quick):
     out, summary = quick
-    cfg = Q.ExperimentConfig(**Q.QUICK)
+    cfg = S.ExperimentConfig(**S.QUICK)
     pc = pd.read_csv(out / "primitive_curves.csv")
     passive = pc[pc.source == "passive"]
     assert len(passive) == cfg.runs * cfg.passive_episodes * 3  # every passive episode, scored for every landmark
@@ -90,18 +94,18 @@ def test_quick_primitives_and_model(quick):
 # --------------------------------------------------------------------------- modes
 
 
-def _episode_specs(cfg: Q.ExperimentConfig):
+def _episode_specs(cfg: S.ExperimentConfig):
     basis = cfg.basis()
     W = np.abs(np.random.default_rng(0).normal(size=(3, basis.n_features))) + 0.05
     B = np.array([[0.01], [0.0], [0.5]])  # the turn action; large enough that the policy visibly acts
     policy = WalkerPolicy(basis, np.asfortranarray(B), cfg.sigma, base=(PolicyTerm("composite", W, [0.86, 0.86, 0.0]),))
-    return [Q.EpisodeSpec(None, 3, 4, cfg.noise_std), Q.EpisodeSpec(policy, 5, 6, cfg.noise_std)]
+    return [E.EpisodeSpec(None, 3, 4, cfg.noise_std), E.EpisodeSpec(policy, 5, 6, cfg.noise_std)]
 
 
 def test_inprocess_episodes_are_deterministic_and_reset_cleanly():
-    cfg = Q.ExperimentConfig(max_episode_s=2.0)
+    cfg = S.ExperimentConfig(max_episode_s=2.0)
     specs = _episode_specs(cfg)
-    runner = Q.InprocRunner(cfg)
+    runner = E.InprocRunner(cfg)
     try:
         a = [runner.run(s) for s in specs]
         b = [runner.run(s) for s in reversed(specs)][::-1]  # other order: no state carried over
@@ -116,14 +120,14 @@ def test_inprocess_episodes_are_deterministic_and_reset_cleanly():
 def test_two_process_episodes_match_inprocess_bit_for_bit(tmp_path):
     pytest.importorskip("zenoh")
     pytest.importorskip("transport.links")
-    cfg = Q.ExperimentConfig(max_episode_s=2.0)
+    cfg = S.ExperimentConfig(max_episode_s=2.0)
     specs = _episode_specs(cfg)
-    inproc = Q.InprocRunner(cfg)
+    inproc = E.InprocRunner(cfg)
     try:
         a = [inproc.run(s) for s in specs]
     finally:
         inproc.close()
-    two = Q.TwoProcessRunner(cfg, keep_dir=tmp_path)
+    two = E.TwoProcessRunner(cfg, keep_dir=tmp_path)
     b = [two.run(s) for s in specs]
     for x, y in zip(a, b):
         assert x.X.shape == y.X.shape == (20, 6)
@@ -137,45 +141,45 @@ def test_two_process_episodes_match_inprocess_bit_for_bit(tmp_path):
 
 
 def test_a_log_the_controller_cannot_have_written_is_refused():
-    cfg = Q.ExperimentConfig()
+    cfg = S.ExperimentConfig()
     X = np.zeros((12, 6))
     X[:, 0:4] = 0.3
     X[:, 4] = np.linspace(0, 0.5, 12)
-    spec = Q.EpisodeSpec(None, 0, 1, cfg.noise_std)
-    _, U = replay(Q.controller_for(spec, cfg.spec), X, Q.plant_info_dict())
-    ep = Q.finish_episode(cfg, spec, X, U, Q.plant_info_dict(), 1.5, 0.0)
+    spec = E.EpisodeSpec(None, 0, 1, cfg.noise_std)
+    _, U = replay(E.controller_for(spec, cfg.spec), X, E.plant_info_dict())
+    ep = E.finish_episode(cfg, spec, X, U, E.plant_info_dict(), 1.5, 0.0)
     assert not ep.reached and len(ep.X) == 12
     U_bad = U.copy()
     U_bad[7, 2] += 1e-12
-    with pytest.raises(Q.ExperimentError, match="tick 7"):
-        Q.finish_episode(cfg, spec, X, U_bad, Q.plant_info_dict(), 1.5, 0.0)
+    with pytest.raises(E.ExperimentError, match="tick 7"):
+        E.finish_episode(cfg, spec, X, U_bad, E.plant_info_dict(), 1.5, 0.0)
     # the log is cut at the first exit, and the command of the terminal tick is ignored
     X2 = X.copy()
     X2[5:, 4] = 1.6
     U2 = U.copy()
     U2[5:] = 9.0
-    ep2 = Q.finish_episode(cfg, spec, X2, U2, Q.plant_info_dict(), 1.5, 0.0)
+    ep2 = E.finish_episode(cfg, spec, X2, U2, E.plant_info_dict(), 1.5, 0.0)
     assert ep2.reached and len(ep2.X) == 6
 
 
 def test_transitions_and_importance_ratios():
-    cfg = Q.ExperimentConfig()
+    cfg = S.ExperimentConfig()
     n = 25
     X = np.zeros((n, 6))
     X[:, 4] = np.arange(n) * 0.015
     X[:, 5] = np.arange(n) * 0.003
-    spec = Q.EpisodeSpec(None, 0, 1, cfg.noise_std)
-    decisions, _ = replay(Q.controller_for(spec, cfg.spec), X, Q.plant_info_dict())
-    ep = Q.Episode(X=X, U=np.zeros((n, 4)), reached=False,
+    spec = E.EpisodeSpec(None, 0, 1, cfg.noise_std)
+    decisions, _ = replay(E.controller_for(spec, cfg.spec), X, E.plant_info_dict())
+    ep = E.Episode(X=X, U=np.zeros((n, 4)), reached=False,
                    decisions=decision_arrays([d for d in decisions if d.tick < n - 1], cfg.spec.n_action), wall_s=0.0)
-    tr = Q.transitions(ep, cfg.spec)
+    tr = L.transitions(ep, cfg.spec)
     assert tr.S.shape == (4, 3)  # decisions at ticks 0, 10, 20, then the terminal state at tick 24
     np.testing.assert_allclose(tr.dt_s, [1.0, 1.0, 0.4])
     assert tr.full.tolist() == [True, True, False]
     np.testing.assert_allclose(tr.S[-1], [X[24, 4], X[24, 5], math.atan2(0.03, 0.15)])
-    assert np.all(Q.importance_ratios(tr, cfg.sigma, cfg.spec.h_s) == 1.0)  # passive: no correction
-    corr = Q.Transitions(tr.S, tr.dt_s, tr.applied, tr.base, np.full_like(tr.applied, 0.2), tr.full)
-    rho = Q.importance_ratios(corr, cfg.sigma, cfg.spec.h_s)
+    assert np.all(L.importance_ratios(tr, cfg.sigma, cfg.spec.h_s) == 1.0)  # passive: no correction
+    corr = L.Transitions(tr.S, tr.dt_s, tr.applied, tr.base, np.full_like(tr.applied, 0.2), tr.full)
+    rho = L.importance_ratios(corr, cfg.sigma, cfg.spec.h_s)
     expect = lmdp.passive_likelihood_ratio(corr.correction, corr.applied, cfg.sigma, cfg.spec.h_s)
     np.testing.assert_allclose(rho, expect)
     assert np.all(rho > 0) and not np.allclose(rho, 1.0)
@@ -199,49 +203,49 @@ def _records(curves: dict[str, np.ndarray], runs: int = 4, noise: float = 0.01) 
 
 
 def test_summary_judges_the_claim_from_the_curves():
-    cfg = Q.ExperimentConfig(runs=4, composite_episodes=40, final_episodes=10)
+    cfg = S.ExperimentConfig(runs=4, composite_episodes=40, final_episodes=10)
     e = np.arange(40)
     scratch = np.maximum(0.2, 0.6 - 0.02 * e)  # reaches its final 0.2 at episode 21
     fast = np.maximum(0.15, 0.4 - 0.04 * e)  # below 0.2 from episode 6 on
     flat = np.full(40, 0.45)
-    s = Q.summarise(cfg, _records({"composite": flat, "composite+learning": fast, "scratch": scratch, "value-weighted": flat}))
+    s = ST.summarise(cfg, _records({"composite": flat, "composite+learning": fast, "scratch": scratch, "value-weighted": flat}))
     P = s["policies"]
     assert P["scratch"]["improved"] and not P["composite"]["improved"]
     assert P["composite+learning"]["episodes_to_scratch_final"] < 12 < P["scratch"]["episodes_to_scratch_final"]
     assert s["claim_half_the_episodes"] is True
     slow = np.maximum(0.15, 0.7 - 0.02 * e)  # below 0.2 only from episode 26
-    s2 = Q.summarise(cfg, _records({"composite": flat, "composite+learning": slow, "scratch": scratch, "value-weighted": flat}))
+    s2 = ST.summarise(cfg, _records({"composite": flat, "composite+learning": slow, "scratch": scratch, "value-weighted": flat}))
     assert s2["claim_half_the_episodes"] is False
-    s3 = Q.summarise(cfg, _records({"composite": flat, "composite+learning": flat, "scratch": flat, "value-weighted": flat}))
+    s3 = ST.summarise(cfg, _records({"composite": flat, "composite+learning": flat, "scratch": flat, "value-weighted": flat}))
     assert s3["claim_half_the_episodes"] is None and "did not improve" in s3["claim_reason"]
     assert s["primitives"]["1"]["improvement_m"]["mean"] == pytest.approx(0.1)
 
 
 def test_moving_average_and_episodes_to_reach():
-    np.testing.assert_allclose(Q.moving_average(np.array([4.0, 2.0, 0.0, 2.0]), 2), [4.0, 3.0, 1.0, 1.0])
-    assert Q.episodes_to_reach(np.array([4.0, 2.0, 0.0, 2.0]), 1.0, 2) == 3
-    assert Q.episodes_to_reach(np.array([4.0, 2.0]), 1.0, 2) is None
+    np.testing.assert_allclose(ST.moving_average(np.array([4.0, 2.0, 0.0, 2.0]), 2), [4.0, 3.0, 1.0, 1.0])
+    assert ST.episodes_to_reach(np.array([4.0, 2.0, 0.0, 2.0]), 1.0, 2) == 3
+    assert ST.episodes_to_reach(np.array([4.0, 2.0]), 1.0, 2) is None
     # only full windows count: a lucky first episode does not "reach" the level
-    assert Q.episodes_to_reach(np.array([0.5, 3.0, 3.0, 0.0, 0.0]), 1.0, 2) == 5
-    assert Q.episodes_to_reach(np.array([0.5, 0.5, 3.0]), 1.0, 2) == 2
+    assert ST.episodes_to_reach(np.array([0.5, 3.0, 3.0, 0.0, 0.0]), 1.0, 2) == 5
+    assert ST.episodes_to_reach(np.array([0.5, 0.5, 3.0]), 1.0, 2) == 2
 
 
 def test_configuration_errors_name_the_option():
     with pytest.raises(ValueError, match="runs"):
-        Q.ExperimentConfig(runs=0)
+        S.ExperimentConfig(runs=0)
     with pytest.raises(ValueError, match="final_episodes"):
-        Q.ExperimentConfig(composite_episodes=4, final_episodes=5)
+        S.ExperimentConfig(composite_episodes=4, final_episodes=5)
     with pytest.raises(ValueError, match="physics_hz"):
-        Q.ExperimentConfig(physics_hz=255.0)
+        S.ExperimentConfig(physics_hz=255.0)
     with pytest.raises(ValueError, match="noise_std"):
-        Q.ExperimentConfig(noise_std=0.0)
+        S.ExperimentConfig(noise_std=0.0)
     with pytest.raises(ValueError, match="action"):
-        Q.ExperimentConfig(action="hop")
+        S.ExperimentConfig(action="hop")
     parser = argparse.ArgumentParser()
     Q.add_arguments(parser)
     args = parser.parse_args(["--out", "x", "--quick", "--runs", "3", "--two-process"])
     cfg = Q.config_from_args(args)
-    assert cfg.runs == 3 and cfg.passive_episodes == Q.QUICK["passive_episodes"] and cfg.two_process
+    assert cfg.runs == 3 and cfg.passive_episodes == S.QUICK["passive_episodes"] and cfg.two_process
     assert Q.command_line(args) == "hil experiment quadruped --out x --quick --runs 3 --two-process"
     cfg = Q.config_from_args(parser.parse_args(["--out", "x", "--composite-episodes", "8"]))
     assert cfg.composite_episodes == 8 and cfg.final_episodes == 2
@@ -249,22 +253,22 @@ def test_configuration_errors_name_the_option():
 
 
 def test_the_plug_in_refuses_to_start_without_its_episode_file(monkeypatch, tmp_path):
-    monkeypatch.delenv(Q.EPISODE_ENV, raising=False)
-    with pytest.raises(ValueError, match=Q.EPISODE_ENV):
-        Q.EpisodeController()
-    monkeypatch.setenv(Q.EPISODE_ENV, str(tmp_path / "missing.json"))
+    monkeypatch.delenv(E.EPISODE_ENV, raising=False)
+    with pytest.raises(ValueError, match=E.EPISODE_ENV):
+        E.EpisodeController()
+    monkeypatch.setenv(E.EPISODE_ENV, str(tmp_path / "missing.json"))
     with pytest.raises(ValueError, match="cannot read"):
-        Q.EpisodeController()
-    cfg = Q.ExperimentConfig()
+        E.EpisodeController()
+    cfg = S.ExperimentConfig()
     spec = _episode_specs(cfg)[1]
-    (tmp_path / "ep.json").write_text(json.dumps(Q.episode_payload(spec, cfg.spec)))
-    monkeypatch.setenv(Q.EPISODE_ENV, str(tmp_path / "ep.json"))
-    plug = Q.EpisodeController()
+    (tmp_path / "ep.json").write_text(json.dumps(E.episode_payload(spec, cfg.spec)))
+    monkeypatch.setenv(E.EPISODE_ENV, str(tmp_path / "ep.json"))
+    plug = E.EpisodeController()
     X = np.zeros((3, 6))
     X[:, :4] = 0.3
-    plug.reset(Q.plant_info_dict())
+    plug.reset(E.plant_info_dict())
     ref = WalkerController(spec.policy, cfg.spec, noise_std=spec.noise_std, noise_seed=spec.noise_seed)
-    ref.reset(Q.plant_info_dict())
+    ref.reset(E.plant_info_dict())
     for k, x in enumerate(X):
         assert np.array_equal(plug.act(x, k / 10.0), ref.act(x, k / 10.0))
 

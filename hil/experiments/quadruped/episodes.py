@@ -1,0 +1,304 @@
+"""One episode through the runtime: the plant loop and the controller loop in lockstep.
+
+:class:`InprocRunner` joins ``plant.process.run_plant`` and ``controller.process.run_controller``
+in this process over ``transport.inproc``; :class:`TwoProcessRunner` runs a full ``hil run``
+(plant and controller processes over Zenoh). Either way the learner sees only the plant's
+log: :func:`finish_episode` replays the controller (deterministic in its observations and
+seed) to recover the LMDP decisions and checks the replay reproduces the logged commands.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controller.lmdp_quadruped import WalkerController, WalkerPolicy, WalkerSpec, decision_arrays, replay
+from hil.experiments.quadruped.settings import ExperimentConfig
+from plant.quadruped_tasks import primitive_tasks
+
+#: Environment variable naming the JSON file the two-process controller loads (see EpisodeController).
+EPISODE_ENV = "HIL_QUADRUPED_EPISODE"
+CONTROLLER_SPEC = "hil.experiments.quadruped.episodes:EpisodeController"
+
+
+class ExperimentError(RuntimeError):
+    """An episode did not run as the experiment requires (e.g. the replay does not match the log)."""
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode: the controller's policy (None: CPG only), its noise, the start."""
+
+    policy: WalkerPolicy | None
+    start_seed: int
+    noise_seed: int
+    noise_std: float
+
+
+@dataclass(frozen=True, eq=False)
+class Episode:
+    """What the plant logged, cut at the first exit, and the controller's replayed decisions.
+
+    ``X`` (n, 6): observations of ticks 0..n-1 (the last is the terminal state);
+    ``U`` (n, 4): the command in force during each tick; ``reached``: ended at the landmark
+    row (else at the time limit); ``decisions``: arrays of :func:`decision_arrays` for the
+    decisions taken before the terminal tick; ``wall_s``: time the episode took.
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    reached: bool
+    decisions: dict
+    wall_s: float
+
+    @property
+    def end_position(self) -> np.ndarray:
+        return self.X[-1, 4:6]
+
+
+def plant_info_dict(rate_hz: float = 10.0) -> dict:
+    """The quadruped's declared interface (what ``plant_info.json`` holds), without a physics client."""
+    from plant.quadruped import CMD_NAMES, CMD_UNITS, OBS_NAMES, OBS_UNITS, U_MAX_RAD
+
+    return {
+        "task": "quadruped",
+        "obs_names": list(OBS_NAMES),
+        "obs_units": list(OBS_UNITS),
+        "cmd_names": list(CMD_NAMES),
+        "cmd_units": list(CMD_UNITS),
+        "cmd_lo": [-float(U_MAX_RAD)] * len(CMD_NAMES),
+        "cmd_hi": [float(U_MAX_RAD)] * len(CMD_NAMES),
+        "rate_hz": rate_hz,
+    }
+
+
+def plant_info(cfg: ExperimentConfig, world) -> dict:
+    return {
+        "task": "quadruped",
+        "obs_names": list(world.obs_names),
+        "obs_units": list(world.obs_units),
+        "cmd_names": list(world.cmd_names),
+        "cmd_units": list(world.cmd_units),
+        "cmd_lo": [float(v) for v in world.cmd_lo],
+        "cmd_hi": [float(v) for v in world.cmd_hi],
+        "rate_hz": cfg.rate_hz,
+    }
+
+
+def controller_for(spec: EpisodeSpec, walker: WalkerSpec) -> WalkerController:
+    return WalkerController(spec.policy, walker, noise_std=spec.noise_std, noise_seed=spec.noise_seed)
+
+
+def finish_episode(cfg: ExperimentConfig, spec: EpisodeSpec, X: np.ndarray, U: np.ndarray, info: dict,
+                   goal_x: float, wall_s: float) -> Episode:
+    """Cut the plant's log at the first exit, replay the controller and check it matches."""
+    if len(X) == 0:
+        raise ExperimentError("the plant logged no ticks")
+    hit = np.flatnonzero(X[:, 4] >= goal_x)
+    n = int(hit[0]) + 1 if hit.size else len(X)
+    X, U = X[:n], U[:n]
+    decisions, U_replay = replay(controller_for(spec, cfg.spec), X, info)
+    # the command in force during tick k answers state k (lockstep, no latency); the last
+    # tick's command never matters (the episode ends at its state)
+    if n > 1 and not np.array_equal(U_replay[: n - 1], U[: n - 1]):
+        k = int(np.flatnonzero(np.any(U_replay[: n - 1] != U[: n - 1], axis=1))[0])
+        raise ExperimentError(
+            f"replaying the controller does not reproduce the plant's log at tick {k}: logged {U[k].tolist()}, "
+            f"replayed {U_replay[k].tolist()} (was a command lost, late or altered on the link?)"
+        )
+    before = [d for d in decisions if d.tick < n - 1]
+    return Episode(X=X, U=U, reached=bool(hit.size), decisions=decision_arrays(before, cfg.spec.n_action), wall_s=wall_s)
+
+
+def _signal_handlers() -> dict | None:
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def _restore_signal_handlers(handlers: dict | None) -> None:
+    import signal
+
+    for sig, handler in (handlers or {}).items():
+        signal.signal(sig, handler)
+
+
+class InprocRunner:
+    """Episodes through both runtime loops in this process (threads, lockstep, inproc link)."""
+
+    def __init__(self, cfg: ExperimentConfig) -> None:
+        from plant.quadruped import QuadrupedWorld
+
+        self.cfg = cfg
+        self.world = QuadrupedWorld(physics_hz=cfg.physics_hz)
+        self.info = plant_info(cfg, self.world)
+        self.goal_x = primitive_tasks()[0].goal_line_x_m
+        self._tmp = Path(tempfile.mkdtemp(prefix="hil_quadruped_"))
+        self._count = 0
+
+    def run(self, spec: EpisodeSpec) -> Episode:
+        import pandas as pd
+
+        from controller.api import ZeroController
+        from controller.process import ControllerLoopConfig, run_controller
+        from plant.process import PlantLoopConfig, run_plant
+        from transport import State
+        from transport.inproc import inproc_pair
+
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        log_dir = self._tmp / f"ep{self._count}"
+        self._count += 1
+        self.world.reset(seed=spec.start_seed)
+        plant_end, ctrl_end = inproc_pair()
+        stop = threading.Event()
+        failure: list[BaseException] = []
+        ctrl = controller_for(spec, cfg.spec)
+
+        def controller_thread() -> None:
+            try:
+                run_controller(
+                    ctrl, ZeroController(), ctrl_end,
+                    ControllerLoopConfig(rate_hz=cfg.rate_hz, deadline_s=1.0, mode="lockstep", idle_timeout_s=30.0),
+                    self.info, log_dir / "controller", {"process": "controller"}, stop=stop,
+                )
+            except BaseException as exc:  # surfaced below
+                failure.append(exc)
+
+        thread = threading.Thread(target=controller_thread, name="quadruped-controller", daemon=True)
+        thread.start()
+        handlers = _signal_handlers()  # run_plant installs its own (they set its stop event)
+        try:
+            summary = run_plant(
+                self.world, plant_end,
+                PlantLoopConfig(rate_hz=cfg.rate_hz, duration_s=cfg.max_episode_s, mode="lockstep", stop_on_success=True,
+                                lockstep_timeout_s=10.0),
+                log_dir, {"process": "plant"}, done=lambda obs: bool(obs[4] >= self.goal_x),
+            )
+        finally:
+            _restore_signal_handlers(handlers)
+            stop.set()
+            plant_end.send(State(seq=0, t_mono_ns=time.monotonic_ns(), t_sim_ns=0, x=(0.0,) * 6))  # wakes the loop
+            thread.join(timeout=10)
+        if failure:
+            raise ExperimentError(f"the controller loop failed: {failure[0]!r}") from failure[0]
+        if summary.get("stopped_by") == "stop":
+            raise KeyboardInterrupt
+        if summary.get("lockstep_timeouts", 0) or summary.get("failsafe_ticks", 0):
+            raise ExperimentError(f"the controller did not answer every state in lockstep: {summary}")
+        plant = pd.read_parquet(log_dir / "plant.parquet")
+        shutil.rmtree(log_dir, ignore_errors=True)
+        X = plant[[f"x_{n}" for n in self.info["obs_names"]]].to_numpy()
+        U = plant[[f"u_{n}" for n in self.info["cmd_names"]]].to_numpy()
+        return finish_episode(cfg, spec, X, U, self.info, self.goal_x, time.perf_counter() - t0)
+
+    def close(self) -> None:
+        self.world.close()
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+class TwoProcessRunner:
+    """Episodes as full two-process runs (``hil.launch.launch``: plant and controller
+    processes over Zenoh, lockstep). The controller process loads :class:`EpisodeController`,
+    which reads the episode's policy from the file named by ``$HIL_QUADRUPED_EPISODE``."""
+
+    def __init__(self, cfg: ExperimentConfig, keep_dir: Path | None = None) -> None:
+        from plant.quadruped import QuadrupedWorld
+
+        self.cfg = cfg
+        with QuadrupedWorld(physics_hz=cfg.physics_hz) as world:
+            self.info = plant_info(cfg, world)
+        self.goal_x = primitive_tasks()[0].goal_line_x_m
+        self._keep = keep_dir
+        self._tmp = Path(keep_dir) if keep_dir else Path(tempfile.mkdtemp(prefix="hil_quadruped_2p_"))
+        self._tmp.mkdir(parents=True, exist_ok=True)
+        self._count = 0
+
+    def run(self, spec: EpisodeSpec) -> Episode:
+        import pandas as pd
+
+        from hil.config import RunConfig
+        from hil.launch import launch
+
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        run_dir = self._tmp / f"ep{self._count}"
+        self._count += 1
+        run_dir.mkdir(parents=True, exist_ok=True)
+        episode_file = run_dir / "episode_controller.json"
+        episode_file.write_text(json.dumps(episode_payload(spec, cfg.spec)) + "\n")
+        run_cfg = RunConfig(
+            task="quadruped", controller=CONTROLLER_SPEC, mode="lockstep", rate_hz=cfg.rate_hz, physics_hz=cfg.physics_hz,
+            duration_s=cfg.max_episode_s, seed=spec.start_seed, realtime_sched=False, link="zenoh", deadline_s=1.0,
+            lockstep_timeout_s=10.0,
+        )
+        previous = os.environ.get(EPISODE_ENV)
+        os.environ[EPISODE_ENV] = str(episode_file)
+        try:
+            result = launch(run_cfg, run_dir, report=False, timeout_s=120.0 + 20 * cfg.max_episode_s)
+        finally:
+            if previous is None:
+                os.environ.pop(EPISODE_ENV, None)
+            else:
+                os.environ[EPISODE_ENV] = previous
+        if result.stopped_by != "completed" or result.controller_died:
+            raise ExperimentError(f"two-process episode in {run_dir} ended with {result.stopped_by} (exit codes {result.exit_codes}); see its plant.log / controller.log")
+        plant = pd.read_parquet(run_dir / "plant.parquet")
+        X = plant[[f"x_{n}" for n in self.info["obs_names"]]].to_numpy()
+        U = plant[[f"u_{n}" for n in self.info["cmd_names"]]].to_numpy()
+        if self._keep is None:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        return finish_episode(cfg, spec, X, U, self.info, self.goal_x, time.perf_counter() - t0)
+
+    def close(self) -> None:
+        if self._keep is None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def episode_payload(spec: EpisodeSpec, walker: WalkerSpec) -> dict:
+    return {
+        "policy": None if spec.policy is None else spec.policy.to_dict(),
+        "walker": walker.to_dict(),
+        "noise_std": spec.noise_std,
+        "noise_seed": spec.noise_seed,
+    }
+
+
+class EpisodeController:
+    """The plug-in the two-process controller loads ("hil.experiments.quadruped.episodes:EpisodeController").
+
+    ``hil.proc`` builds plug-ins with no arguments and passes them no parameters, so the
+    episode's policy travels in a JSON file named by the environment variable
+    ``$HIL_QUADRUPED_EPISODE`` (set by :class:`TwoProcessRunner`, inherited by the process).
+    """
+
+    def __init__(self) -> None:
+        path = os.environ.get(EPISODE_ENV)
+        if not path:
+            raise ValueError(f"${EPISODE_ENV} is not set: expected the path of an episode file written by hil experiment quadruped")
+        try:
+            d = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"${EPISODE_ENV}={path!r}: cannot read the episode file ({exc})") from None
+        policy = None if d.get("policy") is None else WalkerPolicy.from_dict(d["policy"])
+        self._ctrl = WalkerController(policy, WalkerSpec(**d["walker"]), noise_std=d["noise_std"], noise_seed=d["noise_seed"])
+
+    def reset(self, info: dict) -> None:
+        self._ctrl.reset(info)
+
+    def act(self, observation, t_s: float):
+        return self._ctrl.act(observation, t_s)
+
+
+def make_runner(cfg: ExperimentConfig):
+    return TwoProcessRunner(cfg) if cfg.two_process else InprocRunner(cfg)

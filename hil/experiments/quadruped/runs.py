@@ -1,0 +1,158 @@
+"""One run of the experiment: learn the primitives from passive walks, then fly the four composite-task policies."""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import numpy as np
+
+from controller.lmdp_quadruped import PolicyTerm, WalkerPolicy
+from hil.experiments.quadruped.episodes import Episode, EpisodeSpec, ExperimentError, make_runner
+from hil.experiments.quadruped.learning import Transitions, add_episode, fit_input_matrix, importance_ratios, learner_for, transitions
+from hil.experiments.quadruped.settings import POLICIES, ExperimentConfig
+
+log = logging.getLogger(__name__)
+
+def _seeds(cfg: ExperimentConfig, run: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence([cfg.seed, run])
+
+
+def _ints(ss: np.random.SeedSequence, n: int) -> list[int]:
+    return [int(v) for v in ss.generate_state(n, dtype=np.uint32)]
+
+
+def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
+    """One complete run (all phases); returns plain records (lists of dicts) and numbers."""
+    walker = cfg.spec
+    basis = cfg.basis()
+    prims, comp = cfg.tasks()
+    ss_passive, ss_eval, ss_search, ss_comp = _seeds(cfg, run).spawn(4)
+    passive_seeds = np.array(_ints(ss_passive, 2 * cfg.passive_episodes)).reshape(-1, 2)
+    inner = make_runner(cfg)
+    out: dict[str, Any] = {"run": run, "primitive_curves": [], "primitive_positions": [], "episodes": [], "final_positions": []}
+    tick = progress or (lambda: None)
+    walls: list[float] = []
+
+    class _Counting:
+        def run(self, spec: EpisodeSpec) -> Episode:
+            ep = inner.run(spec)
+            walls.append(ep.wall_s)
+            return ep
+
+    runner = _Counting()
+    try:
+        # 1. passive episodes -> three primitives (shared A) and B
+        t0 = time.perf_counter()
+        learner = learner_for(basis, prims, cfg.ridge)
+        samples: list[Transitions] = []
+        checkpoints = sorted({n for n in range(cfg.eval_every, cfg.passive_episodes + 1, cfg.eval_every)} | {cfg.passive_episodes})
+        eval_ss = ss_eval.spawn(len(checkpoints))
+        dyn = None
+        learn_s = 0.0
+        for n, (start, noise) in enumerate(passive_seeds, start=1):
+            t_learn = time.perf_counter()
+            ep = runner.run(EpisodeSpec(None, int(start), int(noise), cfg.noise_std))
+            tick()
+            tr = transitions(ep, walker)
+            samples.append(tr)
+            add_episode(learner, basis, prims, tr)
+            learn_s += time.perf_counter() - t_learn
+            for i, task in enumerate(prims):
+                out["primitive_curves"].append({"run": run, "primitive": i + 1, "passive_episodes": 0, "eval": n - 1,
+                                                "distance_m": task.distance_m(ep.end_position), "source": "passive"})
+            if n not in checkpoints:
+                continue
+            t_learn = time.perf_counter()
+            fit = learner.solve()
+            try:
+                dyn = fit_input_matrix(samples, walker.h_s)
+            except ValueError as exc:  # too few full-length steps yet, or a degenerate design
+                if n == cfg.passive_episodes:
+                    raise ExperimentError(f"run {run}: B (eq. 22) cannot be estimated from {n} passive episodes: {exc}") from None
+                log.warning("run %d: B not estimable after %d passive episodes (%s); primitives not evaluated", run, n, exc)
+                continue
+            learn_s += time.perf_counter() - t_learn
+            if fit is None:
+                log.warning("run %d: A is still degenerate after %d passive episodes; primitives not evaluated", run, n)
+                continue
+            final = n == cfg.passive_episodes
+            seeds = np.array(_ints(eval_ss[checkpoints.index(n)], 2 * cfg.eval_episodes * len(prims))).reshape(len(prims), -1, 2)
+            for i, task in enumerate(prims):
+                policy = WalkerPolicy(basis, dyn.B, cfg.sigma, base=(PolicyTerm("primitive", fit.w[i]),))
+                for e, (start, noise) in enumerate(seeds[i]):
+                    ev = runner.run(EpisodeSpec(policy, int(start), int(noise), cfg.noise_std))
+                    tick()
+                    out["primitive_curves"].append({"run": run, "primitive": i + 1, "passive_episodes": n, "eval": e,
+                                                    "distance_m": task.distance_m(ev.end_position), "source": "policy"})
+                    if final:
+                        out["primitive_positions"].append({"run": run, "primitive": i + 1, "eval": e,
+                                                           "x_m": float(ev.end_position[0]), "y_m": float(ev.end_position[1]),
+                                                           "reached": ev.reached})
+        out["primitive_learning_s"] = learn_s  # passive episodes, LSTD updates and solves, B: no evaluation episodes
+        out["primitive_episodes_s"] = time.perf_counter() - t0
+        if learner.fit is None or dyn is None:
+            raise ExperimentError(f"run {run}: the primitives could not be learned from {cfg.passive_episodes} passive episodes "
+                                  "(A degenerate: add episodes or set ridge > 0)")
+        W = learner.fit.w
+        out["B"] = dyn.B.tolist()
+        out["B_condition"] = dyn.condition_number
+        out["A_condition"] = learner.fit.condition_number
+        out["W"] = W.tolist()
+
+        # 2. the composite task
+        w_mix = np.asarray(cfg.weights, dtype=float)
+        composite = PolicyTerm("composite", W, w_mix)
+        search_seeds = np.array(_ints(ss_search, 2 * cfg.value_search_episodes)).reshape(-1, 2)
+        scores = {}
+        for c in cfg.value_scales:
+            pol = WalkerPolicy(basis, dyn.B, cfg.sigma, base=(PolicyTerm("value_weighted", W, c * w_mix),))
+            d = [comp.distance_m(runner.run(EpisodeSpec(pol, int(a), int(b), cfg.noise_std)).end_position) for a, b in search_seeds]
+            tick()
+            scores[c] = float(np.mean(d))
+        best_c = min(scores, key=scores.get)
+        out["value_scale"] = best_c
+        out["value_scale_scores"] = {str(k): v for k, v in scores.items()}
+        fixed = {
+            "composite": WalkerPolicy(basis, dyn.B, cfg.sigma, base=(composite,)),
+            "value-weighted": WalkerPolicy(basis, dyn.B, cfg.sigma, base=(PolicyTerm("value_weighted", W, best_c * w_mix),)),
+        }
+        learners = {
+            "composite+learning": (WalkerPolicy(basis, dyn.B, cfg.sigma, base=(composite,)), learner_for(basis, [comp], cfg.ridge)),
+            "scratch": (WalkerPolicy(basis, dyn.B, cfg.sigma), learner_for(basis, [comp], cfg.ridge)),
+        }
+        comp_seeds = np.array(_ints(ss_comp, 2 * cfg.composite_episodes)).reshape(-1, 2)
+        for name in POLICIES:
+            for e, (start, noise) in enumerate(comp_seeds):
+                if name in fixed:
+                    policy = fixed[name]
+                else:
+                    policy0, lrn = learners[name]
+                    corr = None if lrn.fit is None else PolicyTerm("primitive", lrn.fit.w[0])
+                    policy = policy0.with_correction(corr)
+                ep = runner.run(EpisodeSpec(policy, int(start), int(noise), cfg.noise_std))
+                tick()
+                tr = transitions(ep, walker)
+                if name in learners:
+                    lrn = learners[name][1]
+                    add_episode(lrn, basis, [comp], tr, rho=importance_ratios(tr, cfg.sigma, walker.h_s, walker.a_max))
+                    lrn.solve()
+                dec = ep.decisions
+                some = len(dec["tick"]) > 0
+                row = {"run": run, "policy": name, "episode": e + 1, "distance_m": comp.distance_m(ep.end_position),
+                       "x_m": float(ep.end_position[0]), "y_m": float(ep.end_position[1]), "reached": ep.reached,
+                       "t_end_s": (len(ep.X) - 1) / cfg.rate_hz,
+                       "fallback_share": float(np.mean(dec["fallbacks"] > 0)) if some else 0.0,
+                       "mean_abs_policy_a": float(np.mean(np.abs(dec["base"] + dec["correction"]))) if some else 0.0}
+                out["episodes"].append(row)
+                if e >= cfg.composite_episodes - cfg.final_episodes:
+                    out["final_positions"].append({k: row[k] for k in ("run", "policy", "episode", "x_m", "y_m", "distance_m", "reached")})
+        for name, (_, lrn) in learners.items():
+            out[f"{name}_A_condition"] = None if lrn.fit is None else lrn.fit.condition_number
+            out[f"{name}_failed_solves"] = lrn.failed_solves
+    finally:
+        inner.close()
+    out["episode_count"] = len(walls)
+    out["episode_wall_s"] = float(np.mean(walls)) if walls else 0.0
+    return out

@@ -1,0 +1,141 @@
+"""The quadruped experiment's settings: one frozen dataclass, validated once, and its policies' names."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controller import lmdp
+from controller.lmdp_quadruped import WalkerSpec
+from plant.quadruped_tasks import COMPOSITE_WEIGHTS, Q_PER_S, TERMINAL_WIDTH_M, NavigationTask, composite_task, primitive_tasks
+
+POLICIES = ("composite", "composite+learning", "scratch", "value-weighted")
+LABEL = {
+    "composite": "composite u'_z (eq. 16)",
+    "composite+learning": "composite + learning u'*_z",
+    "scratch": "from scratch u*_z",
+    "value-weighted": "value-weighted u'_v (eq. 18)",
+}
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Sizes, rates and learning settings. Times in s, rates in Hz.
+
+    ``noise_std``: exploration std of the action per LMDP step, σ/√h (σ of eq. 2); why 0.8:
+    ``plant.quadruped_tasks`` and the Markdown's "How this differs from the paper".
+    ``stride_ticks``: control ticks per gait cycle (None: from the world's CPG frequency);
+    an LMDP step is ``strides_per_step`` cycles. ``basis_lo`` / ``basis_hi`` / ``basis_n``:
+    the grid of Gaussian bases over s = [p_x, p_y, ψ̂] (centres per axis, width one
+    spacing), covering where passive walks go with a margin (5-95 % of the visited states
+    with noise 0.8: p_y in [-0.10, 0.22] m, ψ̂ in [-0.17, 0.27] rad; 0.15 m between p_y
+    centres, about the terminal width). ``ridge``: added to A before solving (bases the
+    data have not reached get z ≈ 0, and the policy falls back to its base there).
+    ``value_scales``: candidate c for the value-weighted weights c·w (exhaustive search).
+    ``physics_hz``: 250 Hz, 4x faster than the plant's default 1 kHz and above its
+    stability limit (``QuadrupedWorld.min_physics_hz``); both modes use the same rate.
+    """
+
+    runs: int = 10
+    passive_episodes: int = 60
+    eval_every: int = 20
+    eval_episodes: int = 5
+    composite_episodes: int = 40
+    final_episodes: int = 10
+    value_scales: tuple[float, ...] = (0.5, 1.0, 2.0)
+    value_search_episodes: int = 2
+    rate_hz: float = 10.0
+    physics_hz: float = 250.0
+    stride_ticks: int | None = None
+    strides_per_step: int = 1
+    max_episode_s: float = 20.0
+    noise_std: float = 0.8
+    a_max: float = 1.0
+    action: str = "turn"
+    ramp_ticks: int = 5
+    basis_lo: tuple[float, float, float] = (0.0, -0.45, -0.4)
+    basis_hi: tuple[float, float, float] = (1.5, 0.45, 0.4)
+    basis_n: tuple[int, int, int] = (4, 7, 5)
+    ridge: float = 1e-3
+    weights: tuple[float, float, float] = COMPOSITE_WEIGHTS
+    q_per_s: float = Q_PER_S
+    terminal_width_m: float = TERMINAL_WIDTH_M
+    seed: int = 0
+    two_process: bool = False
+    jobs: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("runs", "passive_episodes", "eval_every", "eval_episodes", "composite_episodes", "final_episodes",
+                     "value_search_episodes", "strides_per_step", "jobs", "ramp_ticks"):
+            _int_at_least(name, getattr(self, name), 1)
+        if self.stride_ticks is not None:
+            _int_at_least("stride_ticks", self.stride_ticks, 1)
+        _int_at_least("seed", self.seed, 0)
+        for name in ("rate_hz", "physics_hz", "max_episode_s", "noise_std", "a_max", "terminal_width_m"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r}: expected a positive number")
+        ratio = self.physics_hz / self.rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(f"physics_hz={self.physics_hz} / rate_hz={self.rate_hz} = {ratio:g}: expected a whole number of physics steps per tick")
+        if self.final_episodes > self.composite_episodes:
+            raise ValueError(f"final_episodes={self.final_episodes}: expected at most composite_episodes={self.composite_episodes}")
+        if not self.value_scales or any(not (math.isfinite(c) and c > 0) for c in self.value_scales):
+            raise ValueError(f"value_scales={self.value_scales!r}: expected one or more positive scales")
+        if not (isinstance(self.ridge, (int, float)) and math.isfinite(self.ridge) and self.ridge >= 0):
+            raise ValueError(f"ridge={self.ridge!r}: expected a finite number >= 0")
+        if len(self.basis_n) != 3 or any(int(n) < 1 for n in self.basis_n):
+            raise ValueError(f"basis_n={self.basis_n!r}: expected 3 centre counts >= 1 (p_x, p_y, ψ̂)")
+        if len(self.weights) != 3 or any(not (math.isfinite(w) and w >= 0) for w in self.weights):
+            raise ValueError(f"weights={self.weights!r}: expected 3 composite weights >= 0 (eq. 14)")
+        if not (isinstance(self.q_per_s, (int, float)) and math.isfinite(self.q_per_s) and self.q_per_s >= 0):
+            raise ValueError(f"q_per_s={self.q_per_s!r}: expected a state cost rate >= 0 per second")
+        WalkerSpec(action=self.action)  # validates the action kind
+
+    @property
+    def ticks_per_stride(self) -> int:
+        """Control ticks per gait cycle: ``stride_ticks``, or 1/f of the world's default CPG."""
+        if self.stride_ticks is not None:
+            return self.stride_ticks
+        from plant.quadruped import HopfConfig
+
+        return max(1, round(self.rate_hz / HopfConfig().gait_hz))
+
+    @property
+    def spec(self) -> WalkerSpec:
+        n = self.ticks_per_stride
+        return WalkerSpec(rate_hz=self.rate_hz, decision_ticks=n * self.strides_per_step, heading_window_ticks=n,
+                          a_max=self.a_max, action=self.action, ramp_ticks=min(self.ramp_ticks, n * self.strides_per_step))
+
+    @property
+    def sigma(self) -> float:
+        """σ of eq. (2): the per-step noise std is σ/√h."""
+        return self.noise_std * math.sqrt(self.spec.h_s)
+
+    def basis(self) -> lmdp.GaussianBasis:
+        return lmdp.grid_basis(self.basis_lo, self.basis_hi, np.array(self.basis_n, dtype=int))
+
+    def tasks(self) -> tuple[tuple[NavigationTask, ...], NavigationTask]:
+        """(the three primitives, the composite) with this configuration's q and width."""
+        return (primitive_tasks(width_m=self.terminal_width_m, q_per_s=self.q_per_s),
+                composite_task(self.weights, width_m=self.terminal_width_m, q_per_s=self.q_per_s))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ExperimentConfig":
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def _int_at_least(name: str, v: Any, lo: int) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise ValueError(f"{name}={v!r}: expected an integer >= {lo}")
+
+
+QUICK = dict(runs=2, passive_episodes=5, eval_every=5, eval_episodes=1, composite_episodes=3, final_episodes=1,
+             value_scales=(1.0,), value_search_episodes=1)
