@@ -20,6 +20,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
     "run": "hil.launch",
     "learn": "hil.learn",
     "report": "hil.report",
+    "export": "hil.export",
     "vbus": "hil.vbus",
     "experiment": {
         "policies": "hil.experiments.policies",
