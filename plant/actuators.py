@@ -244,4 +244,69 @@ class Actuator:
         return np.array(out)
 
 
-__all__ = ["Actuator", "ActuatorConfig", "PRESETS"]
+@dataclass(frozen=True)
+class Segment:
+    """What :func:`step_through` did.
+
+    clipped:       the world clipped at least one substep's input to its command box.
+    applied_mean:  the input the world received, averaged over the segment (command units).
+    y_end:         the actuator's realised input at the segment's end (the command if none).
+    substeps:      physics substeps taken.
+    samples:       sensor samples taken inside the segment (its start included, its end not).
+    """
+
+    clipped: bool
+    applied_mean: np.ndarray
+    y_end: np.ndarray
+    substeps: int
+    samples: int
+
+
+def step_through(world, command: Sequence[float] | np.ndarray, n_substeps: int,
+                 actuator: Actuator | None = None, sensor=None) -> Segment:
+    """Hold ``command`` for ``n_substeps`` physics substeps through the actuator, offering
+    the state to the sensor at its sample instants: the plant loop's
+    ``world.step(u, n * dt)`` with the realism models in between.
+
+    Per substep starting at simulated time t = ``world.t_sim_s``: if ``sensor.due(t)``
+    (a sensor with ``rate_hz > 0``), ``sensor.sample(t, world.observe())``; then the world
+    takes one substep under ``actuator.step(command)``. Without an actuator (or an ideal
+    one) the world is stepped in chunks between sample instants, exactly as one
+    ``world.step`` would (same bits). The tick's own sample, at the segment's end, is the
+    caller's: ``if sensor.due(t): sensor.sample(t, obs)`` before ``sensor.read(t)``.
+    A sensor with ``rate_hz = 0`` is never sampled here (only at ticks, by the caller).
+    """
+    n = int(n_substeps)
+    dt = 1.0 / world.physics_hz
+    u = np.asarray(command, dtype=float)
+    timed = sensor is not None and math.isfinite(sensor.next_due_s())
+    clipped, samples, total = False, 0, np.zeros(u.shape)
+    if actuator is None or actuator.ideal:
+        j = 0
+        while j < n:
+            if timed and sensor.due(world.t_sim_s):
+                sensor.sample(world.t_sim_s, world.observe())
+                samples += 1
+            j_end = n
+            if timed:  # stop at the next sample instant inside the segment
+                due = sensor.next_due_s()
+                j_due = j + max(1, math.ceil((due - world.t_sim_s) / dt - 1e-9))
+                j_end = min(n, j_due)
+            result = world.step(u, (j_end - j) * dt)
+            clipped = clipped or result.clipped
+            total = total + result.command * (j_end - j)
+            j = j_end
+        if actuator is not None:
+            actuator.reset(u)  # an ideal actuator's output is the command
+        return Segment(clipped, total / max(n, 1), u.copy(), n, samples)
+    for _ in range(n):
+        if timed and sensor.due(world.t_sim_s):
+            sensor.sample(world.t_sim_s, world.observe())
+            samples += 1
+        result = world.step(actuator.step(u), dt)
+        clipped = clipped or result.clipped
+        total = total + result.command
+    return Segment(clipped, total / max(n, 1), actuator.y, n, samples)
+
+
+__all__ = ["Actuator", "ActuatorConfig", "PRESETS", "Segment", "step_through"]

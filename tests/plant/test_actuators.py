@@ -1,4 +1,5 @@
-"""The actuator model (plant/actuators.py): exact first-order lag, slew limit, saturation, presets."""
+"""The actuator model (plant/actuators.py): exact first-order lag, slew limit, saturation, presets;
+and both realism models between a real world and a controller (step_through)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plant.actuators import PRESETS, Actuator, ActuatorConfig
+from plant.actuators import PRESETS, Actuator, ActuatorConfig, step_through
+from plant.sensors import PRESETS as SENSORS
+from plant.sensors import Sensor
 
 
 def step_response(cfg: ActuatorConfig, dt: float, n: int, u: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -170,3 +173,88 @@ def test_spec_round_trips_exactly(preset, tau, rate, limit) -> None:
 
     cfg = replace(PRESETS[preset], tau_s=tau, rate_limit=rate, limit=limit)
     assert ActuatorConfig.from_spec(cfg.to_spec()) == cfg
+
+
+# -- the models between a real world and a controller (step_through) ------------------
+
+
+START = np.array([0.3, -0.2, 0.1, 0.0, 0.1, 0.0, 0.05, -0.03, 0.0, 0.1])
+
+
+@pytest.fixture(scope="module")
+def world():
+    from plant.quadrotor import QuadrotorWorld
+
+    w = QuadrotorWorld()
+    yield w
+    w.close()
+
+
+def fly_closed_loop(world, sensor_cfg, actuator_cfg, seed: int, models: bool = True,
+                    ticks: int = 100) -> tuple[bytes, bytes]:
+    """A 50 Hz PD hover on what the sensor gives, through the actuator, driven as a lockstep
+    plant loop would drive the models; returns the bits of the true and the sensed states."""
+    world.reset(START)
+    sensor = Sensor.for_world(sensor_cfg, world, seed=seed) if models else None
+    actuator = Actuator.for_world(actuator_cfg, world) if models else None
+    n_sub = 20
+    u = np.zeros(3)
+    truth, sensed = [], []
+    for _ in range(ticks):
+        if models:
+            step_through(world, u, n_sub, actuator, sensor)
+        else:
+            world.step(u, n_sub / world.physics_hz)
+        obs = world.observe()
+        measured = obs
+        if models:
+            t = world.t_sim_s
+            if sensor.due(t):
+                sensor.sample(t, obs)
+            got = sensor.read(t)
+            measured = got[0] if got is not None else obs
+        truth.append(obs.tobytes())
+        sensed.append(measured.tobytes())
+        u = np.clip(-2.0 * measured[0:3] - 2.5 * measured[3:6], -3.0, 3.0)
+    return b"".join(truth), b"".join(sensed)
+
+
+def test_ideal_models_fly_the_same_bits_as_no_models(world) -> None:
+    bare_truth, _ = fly_closed_loop(world, SENSORS["ideal"], PRESETS["ideal"], seed=0, models=False)
+    truth, sensed = fly_closed_loop(world, SENSORS["ideal"], PRESETS["ideal"], seed=0)
+    assert truth == bare_truth and sensed == bare_truth
+
+
+def test_a_sampled_ideal_sensor_splits_the_chunks_without_changing_the_physics(world) -> None:
+    from dataclasses import replace
+
+    world.reset(START)
+    world.step([1.0, -0.5, 0.2], 0.1)
+    chunked = world.observe()
+    world.reset(START)
+    sensor = Sensor.for_world(replace(SENSORS["ideal"], rate_hz=100.0), world)
+    seg = step_through(world, [1.0, -0.5, 0.2], 100, Actuator.for_world(PRESETS["ideal"], world), sensor)
+    assert world.observe().tobytes() == chunked.tobytes()
+    assert seg.samples == 10 and sensor.stats()["samples"] == 10
+    assert seg.applied_mean.tolist() == [1.0, -0.5, 0.2] and not seg.clipped
+
+
+def test_all_presets_on_one_seed_gives_one_run_and_another_seed_another(world) -> None:
+    a = fly_closed_loop(world, SENSORS["mocap"], PRESETS["hummingbird"], seed=1)
+    b = fly_closed_loop(world, SENSORS["mocap"], PRESETS["hummingbird"], seed=1)
+    c = fly_closed_loop(world, SENSORS["mocap"], PRESETS["hummingbird"], seed=2)
+    assert a == b
+    assert a[0] != c[0] and a[1] != c[1]  # the sensed noise differs, and so does the flight it steers
+    bare_truth, _ = fly_closed_loop(world, SENSORS["ideal"], PRESETS["ideal"], seed=1, models=False)
+    assert a[0] != bare_truth
+
+
+def test_the_world_receives_the_lagged_input(world) -> None:
+    world.reset(np.zeros(10))
+    actuator = Actuator.for_world(PRESETS["hummingbird"], world)
+    assert 2.0 < PRESETS["hummingbird"].rate_limit * 0.08  # a 2 m/s^2 step stays below the slew limit
+    seg = step_through(world, [2.0, 0.0, 0.0], 80, actuator)  # 80 ms = tau
+    assert seg.y_end[0] == pytest.approx(2.0 * (1 - math.exp(-1)), abs=1e-12)
+    # what the world got: the mean of 2 (1 - exp(-t/tau)) over [0, tau], i.e. 2/e
+    assert seg.applied_mean[0] == pytest.approx(2.0 / math.e, abs=1e-12)
+    assert seg.substeps == 80 and seg.samples == 0
