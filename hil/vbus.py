@@ -1,15 +1,22 @@
-"""``hil vbus``: run the virtual CAN bus (socketcand protocol) until interrupted.
+"""``hil vbus``: run the virtual CAN bus (socketcand protocol) until interrupted (SIGINT or SIGTERM).
 
 Attach any python-can tool, e.g.::
 
-    hil vbus --port 29536 &
+    hil vbus --port 29536 --log bus.blf &
     python -m can.logger -i socketcand -c vcan0 --bus-kwargs host=127.0.0.1 port=29536
+
+``--log FILE`` captures every frame on the wire (foreign nodes' too) with its bus
+timestamp, in the format of the suffix (``.asc``, ``.blf``, ``.log``: candump). On exit it
+prints the final statistics: one line for the bus, then one per channel with each node's
+frames.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 
 HELP = "run the virtual CAN bus (socketcand protocol, bit-timed wire) until interrupted"
@@ -21,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bitrate", type=int, default=1_000_000, help="wire bitrate in bit/s (default 1000000)")
     parser.add_argument("--status-every", type=float, default=0.0, metavar="S",
                         help="print frames and bus load every S seconds (default: only at exit)")
+    parser.add_argument("--log", metavar="FILE",
+                        help="capture every frame on the wire into FILE (.asc Vector ASC, .blf Vector BLF, .log candump)")
 
 
 def _line(stats: dict, prev: dict | None, dt: float | None) -> str:
@@ -34,17 +43,36 @@ def _line(stats: dict, prev: dict | None, dt: float | None) -> str:
     return text
 
 
+def channel_lines(stats: dict) -> list[str]:
+    """One line per channel: frames, load, arbitration, and each node's frames (``-`` after a node that left)."""
+    lines = []
+    for name, ch in stats["channels"].items():
+        nodes = "  ".join(f"{node}={n['frames_sent']}{'' if n['connected'] else '-'}"
+                          for node, n in ch["per_node"].items())
+        lines.append(f"{name}: frames {ch['frames']}  load {ch['load_pct']:.1f}%  "
+                     f"contests {ch['arbitrations_contested']}  losses {ch['arbitration_losses']}  "
+                     f"tx_overflow {ch['tx_overflow']}  nodes {nodes or 'none'}")
+    return lines
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt  # SIGTERM ends the loop the way Ctrl-C does
+
+
 def main(args: argparse.Namespace) -> int:
     from transport.vbus import VirtualCanBus
 
     try:
-        bus = VirtualCanBus(host=args.host, port=args.port, bitrate=args.bitrate)
+        bus = VirtualCanBus(host=args.host, port=args.port, bitrate=args.bitrate, capture=args.log)
         bus.start()
     except (ValueError, OSError) as exc:
         print(f"hil vbus: {exc}", file=sys.stderr)
         return 2
+    capture = f"; capturing to {args.log}" if args.log else ""
     print(f"vbus listening on {args.host}:{bus.port} at {args.bitrate} bit/s "
-          f"(python-can: interface=socketcand host={args.host} port={bus.port} channel=vcan0)", flush=True)
+          f"(python-can: interface=socketcand host={args.host} port={bus.port} channel=vcan0){capture}", flush=True)
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if in_main else None
     prev, t_prev = None, time.monotonic()
     try:
         while True:
@@ -56,7 +84,15 @@ def main(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
+        bus.stop()  # first: the capture is complete and every node is marked as gone
         stats = bus.stats()
-        bus.stop()
     print(_line(stats, None, None), flush=True)
+    for line in channel_lines(stats):
+        print(line, flush=True)
+    if "capture" in stats:
+        c = stats["capture"]
+        print(f"capture {c['path']}: {c['frames_written']} frames" + (f", {c['errors']} errors" if c["errors"] else ""),
+              flush=True)
     return 0

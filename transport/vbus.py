@@ -34,6 +34,19 @@ read, so frames reach a new raw-mode node only ``join_grace_s`` after its ``< ok
 (they are held, not lost). A node that sends anything else (bytes outside ``< >``,
 non-ASCII, an unknown command, a malformed send) or disconnects mid-element is dropped
 with a log line; the bus keeps serving the others.
+
+Capture: ``VirtualCanBus(capture="bus.blf")`` writes every frame delivered on every
+channel (any node's, foreign nodes' included) with python-can's writer for the file's
+suffix (:data:`CAPTURE_SUFFIXES`: Vector ASC and BLF, candump log), each stamped with its
+bus timestamp (its end of frame, as receivers see it). A writer thread does the disk
+I/O, so the serve loop never waits on it; :meth:`VirtualCanBus.stop` writes what is
+queued and closes the file.
+
+Per-node statistics: ``stats()["channels"][ch]["per_node"]`` holds, for every node that
+ever opened the channel (departed ones kept), keyed by its name (the client's TCP peer
+address ``host:port``, which is the local address of its socket), the frames it put on
+the wire, its transmit-queue drops, its arbitration losses, its bits and wire time, and
+when its first and last frames ended (seconds since the bus started).
 """
 
 from __future__ import annotations
@@ -41,11 +54,14 @@ from __future__ import annotations
 import collections
 import ipaddress
 import logging
+import os
+import queue
 import select
 import socket
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 from transport.can_wire import arbitration_key, frame_bits
 from transport.timer_slack import reduce_timer_slack
@@ -56,6 +72,9 @@ DEFAULT_PORT = 29536  # socketcand's default
 MAX_ELEMENT_CHARS = 256
 MAX_OUTBUF_BYTES = 1 << 20
 DEFAULT_MAX_QUEUE = 4096
+# capture file suffix -> the python-can writer ``can.Logger`` picks for it
+CAPTURE_SUFFIXES = {".asc": "can.ASCWriter (Vector ASC)", ".blf": "can.BLFWriter (Vector BLF)",
+                    ".log": "can.CanutilsLogWriter (candump -L)"}
 
 
 class ProtocolError(ValueError):
@@ -71,6 +90,22 @@ class _Frame:
     sender: "_Client"
 
 
+@dataclass
+class _NodeStats:
+    """One node's share of a channel (a node that leaves keeps its record)."""
+
+    frames_sent: int = 0  # frames it put on the wire
+    frames_dropped_tx_overflow: int = 0
+    arbitration_losses: int = 0  # contests its head frame lost
+    bits: int = 0
+    busy_s: float = 0.0
+    first_s: float | None = None  # end of its first frame, s since the bus started
+    last_s: float | None = None
+    joined_s: float = 0.0
+    left_s: float | None = None
+    connected: bool = True
+
+
 @dataclass(eq=False)
 class _Client:
     sock: socket.socket
@@ -83,13 +118,15 @@ class _Client:
     held: list = field(default_factory=list)  # frames waiting for the join grace to pass
     deliver_after: float = 0.0
     rx_overflow: int = 0
+    node: _NodeStats | None = None  # its record on the channel it opened
 
 
 class _Wire:
     """One channel: its nodes, the frame on the wire and its statistics."""
 
-    def __init__(self, name: str, bitrate: int, t0: float) -> None:
+    def __init__(self, name: str, bitrate: int, t0: float, bus_t0: float) -> None:
         self.name = name
+        self.bus_t0 = bus_t0
         self.bitrate = bitrate
         self.nodes: list[_Client] = []
         self.in_flight: _Frame | None = None
@@ -106,6 +143,7 @@ class _Wire:
         self.tx_overflow = 0
         self.late_sum_s = 0.0
         self.late_max_s = 0.0
+        self.per_node: dict[str, _NodeStats] = {}
 
     def pending(self) -> int:
         return sum(len(n.txq) for n in self.nodes)
@@ -121,6 +159,9 @@ class _Wire:
         if len(candidates) > 1:
             self.contested += 1
             self.arbitration_losses += len(candidates) - 1
+            for f in candidates:
+                if f is not winner and f.sender.node is not None:
+                    f.sender.node.arbitration_losses += 1
         winner.sender.txq.popleft()
         fb = frame_bits(winner.can_id, winner.data, winner.extended)
         duration = fb.total / self.bitrate
@@ -131,6 +172,15 @@ class _Wire:
         self.bits += fb.total
         self.stuff_bits += fb.stuff
         self.busy_s += duration
+        node = winner.sender.node
+        if node is not None:
+            node.frames_sent += 1
+            node.bits += fb.total
+            node.busy_s += duration
+            end_s = self.in_flight_end - self.bus_t0
+            if node.first_s is None:
+                node.first_s = end_s
+            node.last_s = end_s
 
     def stats(self, now: float) -> dict:
         elapsed = max(now - self.t0, 1e-9)
@@ -150,7 +200,74 @@ class _Wire:
             "rx_overflow": sum(n.rx_overflow for n in self.nodes),
             "delivery_late_mean_us": 1e6 * self.late_sum_s / self.frames if self.frames else 0.0,
             "delivery_late_max_us": 1e6 * self.late_max_s,
+            "per_node": {name: asdict(n) for name, n in self.per_node.items()},
         }
+
+
+class _Capture:
+    """Every delivered frame into a python-can log file, written by a thread of its own.
+
+    The serve loop only puts ``(timestamp, id, extended, data, channel)`` on a queue; the
+    thread builds the ``can.Message`` and calls the writer. ``close`` writes what is queued,
+    then closes the file.
+    """
+
+    def __init__(self, path: Path) -> None:
+        import can  # python-can's writers; only a bus that captures needs them
+
+        self.path = path
+        self._can = can
+        self._writer = can.Logger(path)  # the writer of the suffix; opens (creates) the file now
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self.frames = 0
+        self.errors = 0
+        self._thread = threading.Thread(target=self._run, name=f"vbus-capture:{path.name}", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def put(self, frame: tuple) -> None:
+        self._queue.put(frame)
+
+    def _run(self) -> None:
+        # A thread created by a SCHED_FIFO thread inherits FIFO; disk I/O has no deadline.
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except (AttributeError, OSError):
+            pass
+        message, write = self._can.Message, self._writer.on_message_received
+        try:
+            while True:
+                item = self._queue.get()
+                if item is None:
+                    return
+                t, can_id, extended, data, channel = item
+                try:
+                    write(message(timestamp=t, arbitration_id=can_id, is_extended_id=extended, data=data,
+                                  channel=channel, is_rx=True))
+                    self.frames += 1
+                except Exception:  # a full disk: count it, say it once, keep draining the queue
+                    self.errors += 1
+                    if self.errors == 1:
+                        log.exception("vbus: capture %s: writing a frame failed", self.path)
+        finally:
+            try:
+                self._writer.stop()
+            except Exception:
+                self.errors += 1
+                log.exception("vbus: capture %s: closing the file failed", self.path)
+
+    def close(self, timeout_s: float = 60.0) -> None:
+        self._queue.put(None)
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                log.warning("vbus: capture %s: the writer did not finish within %.0f s", self.path, timeout_s)
+        else:  # never started: close the file from here
+            self._writer.stop()
+
+    def stats(self) -> dict:
+        return {"path": str(self.path), "frames_written": self.frames, "errors": self.errors}
 
 
 def _parse_send(words: list[str]) -> tuple[int, bool, bytes]:
@@ -189,13 +306,17 @@ class VirtualCanBus:
     join_grace_s:    how long after a node's rawmode ``< ok >`` frames are held for it.
     max_queue:       frames a node may have waiting for the wire; more are dropped
                      (counted as ``tx_overflow``), as a full transmit queue drops them.
+    capture:         a file to write every delivered frame into (python-can's writer for
+                     its suffix, one of :data:`CAPTURE_SUFFIXES`); created by :meth:`start`,
+                     complete after :meth:`stop`. None: no capture.
 
     Use as a context manager (a background thread serves the bus) or call
     :meth:`start` / :meth:`stop`.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, bitrate: int = 1_000_000, *,
-                 join_grace_s: float = 0.05, max_queue: int = DEFAULT_MAX_QUEUE) -> None:
+                 join_grace_s: float = 0.05, max_queue: int = DEFAULT_MAX_QUEUE,
+                 capture: str | os.PathLike | None = None) -> None:
         if isinstance(bitrate, bool) or not isinstance(bitrate, int) or not 100 <= bitrate <= 1_000_000:
             raise ValueError(f"bitrate={bitrate!r}: expected an integer number of bits/s in [100, 1000000] "
                              "(classical CAN tops out at 1 Mbit/s)")
@@ -213,6 +334,13 @@ class VirtualCanBus:
             raise ValueError(f"join_grace_s={join_grace_s!r}: expected seconds in [0, 5]")
         if not isinstance(max_queue, int) or max_queue < 1:
             raise ValueError(f"max_queue={max_queue!r}: expected a positive integer")
+        if capture is not None:
+            capture = Path(capture)
+            if capture.suffix.lower() not in CAPTURE_SUFFIXES:
+                raise ValueError(f"capture={str(capture)!r}: expected a file ending in "
+                                 f"{', '.join(CAPTURE_SUFFIXES)} ({'; '.join(CAPTURE_SUFFIXES.values())})")
+        self.capture_path: Path | None = capture
+        self._capture: _Capture | None = None
         self.host = host
         self.bitrate = bitrate
         self.join_grace_s = float(join_grace_s)
@@ -251,6 +379,13 @@ class VirtualCanBus:
             raise OSError(f"virtual CAN bus cannot listen on {self.host}:{self._requested_port}: {exc}") from exc
         listener.listen(16)
         listener.setblocking(False)
+        if self.capture_path is not None:
+            try:
+                self._capture = _Capture(self.capture_path)
+            except OSError as exc:
+                listener.close()
+                raise OSError(f"virtual CAN bus cannot write its capture {str(self.capture_path)!r}: {exc}") from exc
+            self._capture.start()
         self._listener = listener
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
@@ -271,14 +406,20 @@ class VirtualCanBus:
             pass
         self._thread.join(timeout=5.0)
         self._thread = None
+        now = time.monotonic()
         for client in list(self._clients.values()):
             client.sock.close()
+            if client.node is not None:
+                client.node.connected, client.node.left_s = False, now - self._t0
         self._clients.clear()
+        if self._capture is not None:
+            self._capture.close()
         for s in (self._listener, self._wake_r, self._wake_w):
             if s is not None:
                 s.close()
         self._listener = None
-        log.info("virtual CAN bus stopped")
+        log.info("virtual CAN bus stopped%s", f" (capture {self.capture_path}: "
+                 f"{self._capture.frames} frames)" if self._capture is not None else "")
 
     def __enter__(self) -> "VirtualCanBus":
         return self.start()
@@ -292,7 +433,7 @@ class VirtualCanBus:
             now = time.monotonic()
             channels = {name: wire.stats(now) for name, wire in self._wires.items()}
             clients = len(self._clients)
-        return {
+        out = {
             "bitrate_bps": self.bitrate,
             "clients": clients,
             "clients_total": self._clients_total,
@@ -303,6 +444,9 @@ class VirtualCanBus:
             "load_pct": max((c["load_pct"] for c in channels.values()), default=0.0),
             "channels": channels,
         }
+        if self._capture is not None:
+            out["capture"] = self._capture.stats()
+        return out
 
     # -- the loop ----------------------------------------------------------------------
     def _serve(self) -> None:
@@ -345,13 +489,20 @@ class VirtualCanBus:
         return max(0.0, min(deadlines) - time.monotonic())
 
     def _advance(self, now: float) -> None:
-        for wire in self._wires.values():
-            while wire.in_flight is not None and now >= wire.in_flight_end:
-                self._deliver(wire, wire.in_flight, wire.in_flight_end, now)
-                wire.in_flight = None
-                wire.start_next()
+        # Frames due on every channel are delivered in end-of-frame order, so a capture's
+        # timestamps never go backwards, across channels too.
+        wires = list(self._wires.values())
+        for wire in wires:
             if wire.in_flight is None:
                 wire.start_next()
+        while True:
+            due = [w for w in wires if w.in_flight is not None and now >= w.in_flight_end]
+            if not due:
+                break
+            wire = min(due, key=lambda w: w.in_flight_end) if len(due) > 1 else due[0]
+            self._deliver(wire, wire.in_flight, wire.in_flight_end, now)
+            wire.in_flight = None
+            wire.start_next()
         for client in list(self._clients.values()):
             if client.held and now >= client.deliver_after:
                 for line in client.held:
@@ -364,7 +515,10 @@ class VirtualCanBus:
         wire.late_sum_s += late
         wire.late_max_s = max(wire.late_max_s, late)
         ident = f"{frame.can_id:08X}" if frame.extended else f"{frame.can_id:03X}"
-        line = f"< frame {ident} {t_end + self._wall_minus_mono:.6f} {frame.data.hex().upper()} >".encode("ascii")
+        t_bus = t_end + self._wall_minus_mono
+        line = f"< frame {ident} {t_bus:.6f} {frame.data.hex().upper()} >".encode("ascii")
+        if self._capture is not None:
+            self._capture.put((round(t_bus, 6), frame.can_id, frame.extended, frame.data, wire.name))
         for node in list(wire.nodes):
             if node is frame.sender or node.state != "raw":
                 continue
@@ -465,9 +619,14 @@ class VirtualCanBus:
                 raise ProtocolError(f"expected '< open CHANNEL >' first, got {' '.join(words)!r}")
             wire = self._wires.get(words[1])
             if wire is None:
-                wire = self._wires[words[1]] = _Wire(words[1], self.bitrate, now)
+                wire = self._wires[words[1]] = _Wire(words[1], self.bitrate, now, self._t0)
             wire.nodes.append(client)
             client.wire = wire
+            node = wire.per_node.get(client.name)
+            if node is None:
+                node = wire.per_node[client.name] = _NodeStats(joined_s=now - self._t0)
+            node.connected, node.left_s = True, None  # the same address back: the same node
+            client.node = node
             client.state = "bcm"
             log.info("vbus: client %s opened channel %s", client.name, words[1])
             self._queue_out(client, b"< ok >")
@@ -485,6 +644,7 @@ class VirtualCanBus:
             wire = client.wire
             if len(client.txq) >= self.max_queue:
                 wire.tx_overflow += 1
+                client.node.frames_dropped_tx_overflow += 1
                 return
             client.txq.append(_Frame(can_id, extended, data, now, client))
             wire.max_pending = max(wire.max_pending, wire.pending())
@@ -520,6 +680,7 @@ class VirtualCanBus:
         del self._clients[client.sock]
         if client.wire is not None:
             client.wire.nodes.remove(client)
+            client.node.connected, client.node.left_s = False, time.monotonic() - self._t0
         if warn:
             self._clients_dropped += 1
             log.warning("vbus: dropping client %s: %s", client.name, why)

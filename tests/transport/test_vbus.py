@@ -9,11 +9,15 @@ import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
+from pathlib import Path
 
 import can
+import cantools
 import pytest
 
+import transport
 from tests.transport.peers import inet_sockets, is_loopback
 from transport.can_wire import frame_bits
 from transport.vbus import VirtualCanBus
@@ -278,3 +282,185 @@ def test_a_client_that_leaves_with_frames_unread_is_a_disconnect_not_a_drop(capl
     assert stats["clients_dropped"] == 0
     assert any("connection reset" in r.getMessage() and r.levelno == logging.INFO for r in caplog.records)
     assert not any(r.levelno >= logging.WARNING for r in caplog.records)
+
+
+# -- captures and per-node statistics ------------------------------------------------------
+
+DBC = cantools.database.load_file(str(Path(transport.__file__).parent / "hil.dbc"))
+FOREIGN_ID = 0x010  # not in the DBC: a foreign node's frame
+
+
+def local_name(bus: can.BusABC) -> str:
+    """The name the vbus gives a python-can socketcand client: its socket's local address."""
+    host, port = bus._SocketCanDaemonBus__socket.getsockname()
+    return f"{host}:{port}"
+
+
+def dbc_frames(n: int) -> list[tuple[int, bytes, dict]]:
+    """n frames of the project's DBC, cycling through its messages, each with signal values from its index."""
+    out = []
+    for i in range(n):
+        msg = DBC.messages[i % len(DBC.messages)]
+        values = {}
+        for sig in msg.signals:
+            plain = sig.scale == 1 and sig.offset == 0 and not sig.is_float and sig.length >= 4
+            values[sig.name] = (i % 7) if plain else 0
+        out.append((msg.frame_id, msg.encode(values), values))
+    return out
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf", ".log"])
+def test_capture_holds_every_frame_on_the_wire_with_its_bus_timestamp(tmp_path, suffix):
+    path = tmp_path / f"bus{suffix}"
+    ours = dbc_frames(40)
+    n_foreign = 15
+    with VirtualCanBus(port=0, capture=path) as vbus, client(vbus.port) as tx, client(vbus.port) as rx:
+        foreign = raw_socket(vbus.port)
+        read_until(foreign, b"< hi >")
+        foreign.sendall(b"< open vcan0 >")
+        read_until(foreign, b"< ok >")
+        time.sleep(0.1)
+        for k, (fid, data, _) in enumerate(ours):
+            tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+            if k < n_foreign:
+                foreign.sendall(f"< send 010 2 {k:x} ff >".encode())
+        got = recv_n(rx, len(ours) + n_foreign)
+        assert wait_for(lambda: vbus.stats()["channels"]["vcan0"]["frames"] == len(ours) + n_foreign, 5)
+        foreign.close()
+    stats = vbus.stats()
+    assert stats["capture"] == {"path": str(path), "frames_written": len(ours) + n_foreign, "errors": 0}
+    with can.LogReader(path) as reader:
+        captured = list(reader)
+    assert len(captured) == len(got) == len(ours) + n_foreign
+    # the capture is the wire: same frames in the same order as a receiving node saw them
+    assert [(m.arbitration_id, bytes(m.data)) for m in captured] == [(m.arbitration_id, bytes(m.data)) for _, m in got]
+    stamps = [m.timestamp for m in captured]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    seen = [m.timestamp for _, m in got]  # the bus timestamps the receiving node got
+    offset = 0.0 if suffix != ".asc" else seen[0] - stamps[0]  # ASC stamps count from the file's start
+    assert [s + offset for s in stamps] == pytest.approx(seen, abs=2e-6)
+    decoded = [DBC.decode_message(m.arbitration_id, m.data) for m in captured if m.arbitration_id != FOREIGN_ID]
+    assert decoded == [values for _, _, values in ours]
+    assert sum(m.arbitration_id == FOREIGN_ID for m in captured) == n_foreign
+
+
+def test_per_node_statistics_add_up_and_keep_departed_nodes():
+    with VirtualCanBus(port=0) as vbus, client(vbus.port) as a, client(vbus.port) as b, client(vbus.port) as listener:
+        foreign = raw_socket(vbus.port)
+        read_until(foreign, b"< hi >")
+        foreign.sendall(b"< open vcan0 >")
+        read_until(foreign, b"< ok >")
+        foreign_name = "{}:{}".format(*foreign.getsockname())
+        time.sleep(0.1)
+        for i in range(7):
+            a.send(can.Message(arbitration_id=0x100, data=bytes([i] * 8), is_extended_id=False))
+        for i in range(3):
+            b.send(can.Message(arbitration_id=0x200, data=bytes([i]), is_extended_id=False))
+        foreign.sendall(b"< send 010 1 01 >< send 010 1 02 >")
+        assert len(recv_n(listener, 12)) == 12
+        foreign.close()
+        assert wait_for(lambda: vbus.stats()["clients"] == 3, 5)
+        ch = vbus.stats()["channels"]["vcan0"]
+        names = {"a": local_name(a), "b": local_name(b), "listener": local_name(listener), "foreign": foreign_name}
+    nodes = ch["per_node"]
+    assert set(nodes) == set(names.values())
+    assert {k: nodes[v]["frames_sent"] for k, v in names.items()} == {"a": 7, "b": 3, "listener": 0, "foreign": 2}
+    assert sum(n["frames_sent"] for n in nodes.values()) == ch["frames"] == 12
+    assert sum(n["bits"] for n in nodes.values()) == ch["bits"]
+    assert sum(n["busy_s"] for n in nodes.values()) == pytest.approx(ch["busy_s"])
+    assert nodes[names["a"]]["bits"] == sum(frame_bits(0x100, bytes([i] * 8)).total for i in range(7))
+    assert nodes[names["foreign"]]["connected"] is False and nodes[names["a"]]["connected"] is True
+    assert nodes[names["foreign"]]["left_s"] >= nodes[names["foreign"]]["last_s"] >= nodes[names["foreign"]]["first_s"] > 0
+    assert nodes[names["listener"]]["first_s"] is None
+    assert ch["nodes"] == 3  # the existing key: nodes on the channel now
+    stopped = vbus.stats()["channels"]["vcan0"]["per_node"]
+    assert not any(n["connected"] for n in stopped.values())  # stop() disconnects everyone
+
+
+def test_per_node_arbitration_losses_and_queue_drops():
+    with VirtualCanBus(port=0, bitrate=2_000, max_queue=2) as vbus, client(vbus.port) as a, client(vbus.port) as b, \
+            client(vbus.port) as c, client(vbus.port) as listener:
+        name_a, name_b, name_c = local_name(a), local_name(b), local_name(c)
+        time.sleep(0.15)
+        a.send(can.Message(arbitration_id=0x400, data=b"\x00", is_extended_id=False))
+        assert wait_for(lambda: vbus.stats()["channels"]["vcan0"]["frames"] == 1, 5)  # blocker on the wire
+        b.send(can.Message(arbitration_id=0x300, data=b"\x00", is_extended_id=False))
+        c.send(can.Message(arbitration_id=0x050, data=b"\x00", is_extended_id=False))
+        assert [m.arbitration_id for _, m in recv_n(listener, 3)] == [0x400, 0x050, 0x300]
+        for i in range(6):  # ~50 ms a frame, a queue of 2: some of these cannot wait
+            a.send(can.Message(arbitration_id=0x600, data=bytes([i]), is_extended_id=False))
+        assert wait_for(lambda: sum(n["frames_sent"] + n["frames_dropped_tx_overflow"] for n in
+                                    vbus.stats()["channels"]["vcan0"]["per_node"].values()) == 9, 10)
+        ch = vbus.stats()["channels"]["vcan0"]
+    nodes = ch["per_node"]
+    na, nb, nc = nodes[name_a], nodes[name_b], nodes[name_c]
+    assert (nb["arbitration_losses"], nc["arbitration_losses"], na["arbitration_losses"]) == (1, 0, 0)
+    assert sum(n["arbitration_losses"] for n in nodes.values()) == ch["arbitration_losses"] == 1
+    assert na["frames_dropped_tx_overflow"] >= 1
+    assert na["frames_sent"] + na["frames_dropped_tx_overflow"] == 7
+    assert sum(n["frames_dropped_tx_overflow"] for n in nodes.values()) == ch["tx_overflow"]
+
+
+def test_capture_writing_never_holds_up_the_wire(tmp_path, monkeypatch):
+    """The writer is stuck (a slow disk): frames still reach the nodes; on stop() all are written."""
+    release = threading.Event()
+    written = []
+
+    class StuckWriter:
+        def on_message_received(self, msg):
+            release.wait(30)
+            written.append(msg)
+
+        def stop(self):
+            written.append("closed")
+
+    monkeypatch.setattr(can, "Logger", lambda path: StuckWriter())
+    with VirtualCanBus(port=0, capture=tmp_path / "bus.log") as vbus, client(vbus.port) as tx, \
+            client(vbus.port) as rx:
+        time.sleep(0.1)
+        for i in range(20):
+            tx.send(can.Message(arbitration_id=0x123, data=bytes([i]), is_extended_id=False))
+        got = recv_n(rx, 20)
+        assert len(got) == 20 and written == []  # delivered while the writer is stuck on the first
+        release.set()
+    assert len(written) == 21 and written[-1] == "closed"
+    assert [m.data[0] for m in written[:-1]] == list(range(20))
+    assert [m.timestamp for m in written[:-1]] == pytest.approx([m.timestamp for _, m in got], abs=2e-6)
+
+
+def test_capture_file_is_checked():
+    with pytest.raises(ValueError, match=r"capture='bus\.pcap': expected a file ending in \.asc, \.blf, \.log"):
+        VirtualCanBus(capture="bus.pcap")
+    bus = VirtualCanBus(port=0, capture="/nonexistent-dir/bus.asc")
+    with pytest.raises(OSError, match="/nonexistent-dir/bus.asc"):
+        bus.start()
+
+
+def test_hil_vbus_stops_on_sigterm_with_final_stats_and_a_complete_capture(tmp_path):
+    log_file = tmp_path / "bus.log"
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "vbus", "--port", "0", "--log", str(log_file)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()
+        assert "listening on 127.0.0.1:" in first and f"capturing to {log_file}" in first
+        port = int(first.split("127.0.0.1:")[1].split()[0])
+        with client(port) as a, client(port) as b:
+            names = local_name(a), local_name(b)
+            time.sleep(0.1)
+            for i in range(5):
+                a.send(can.Message(arbitration_id=0x7, data=bytes([i]), is_extended_id=False))
+            assert len(recv_n(b, 5)) == 5
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    assert proc.returncode == 0, err
+    lines = out.splitlines()
+    assert "frames 5" in lines[1]
+    vcan0 = next(line for line in lines if line.startswith("vcan0: "))
+    assert "frames 5 " in vcan0 and f"{names[0]}=5-" in vcan0 and f"{names[1]}=0-" in vcan0
+    assert f"capture {log_file}: 5 frames" in out
+    with can.LogReader(log_file) as reader:
+        assert [m.data[0] for m in reader] == list(range(5))
