@@ -85,6 +85,20 @@ def test_asymmetric_delays_bias_the_offset_by_half_the_difference() -> None:
     assert fit.model.offset_s == pytest.approx(0.0005, abs=40e-6)  # NTP's known limit, not hidden
 
 
+def test_the_delay_filter_discards_round_trips_queued_one_way() -> None:
+    """A third of the states wait 5 ms in a queue on the way up only: their offsets are
+    off by 2.5 ms. Keeping the fastest half (NTP's filter) leaves them out."""
+    truth = ClockModel(offset_s=0.001, drift_ppm=-20.0, epoch_ns=T0_NS)
+    t1, t2, t3, t4 = simulate_round_trips(truth, n=2000, seed=4)
+    queued = np.random.default_rng(5).random(2000) < 1 / 3
+    t2, t3, t4 = t2 + queued * 5_000_000, t3 + queued * 5_000_000, t4 + queued * 5_000_000
+    filtered = fit_clock(t1, t2, t3, t4, keep=0.5, epoch_ns=T0_NS)
+    assert abs(filtered.model.offset_s - truth.offset_s) < 50e-6
+    assert abs(filtered.model.drift_ppm - truth.drift_ppm) < 3.0
+    everything = fit_clock(t1, t2, t3, t4, keep=1.0, epoch_ns=T0_NS)
+    assert abs(everything.model.offset_s - truth.offset_s) > 500e-6  # what the filter is for
+
+
 def test_fit_refuses_bad_input() -> None:
     with pytest.raises(ValueError, match="keep"):
         fit_clock([1], [1], [1], [1], keep=0.0)
