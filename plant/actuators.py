@@ -210,21 +210,27 @@ class Actuator:
         u = u_cmd.tolist() if isinstance(u_cmd, np.ndarray) else [float(v) for v in u_cmd]
         if len(u) != self.n:
             raise ValueError(f"u_cmd has {len(u)} entries: expected {self.n}")
+        return np.array(self._step(u))
+
+    def _step(self, u: list[float]) -> list[float]:
+        """:meth:`step` on a checked list of floats, returning a list (pure Python: numpy's
+        per-call overhead dominates for 2-5 channels, and this runs at the physics rate)."""
         if self.ideal:
             self._y = u
-            return np.array(u)
+            return list(u)
         dt, out, y_new = self.dt_s, [], []
-        for i, (ui, y0) in enumerate(zip(u, self._y)):
-            lim = self._limit[i]
-            c = min(max(ui, -lim), lim)
+        for ui, y0, lim, tau, r, a, gain in zip(u, self._y, self._limit, self._tau, self._rate, self._a, self._mean_gain):
+            c = ui if ui < lim else lim
+            if c < -lim:
+                c = -lim
             e0 = c - y0  # the error still to close
-            tau, r = self._tau[i], self._rate[i]
-            if r == math.inf or abs(e0) <= r * tau:  # plain exponential (stays in the linear region)
-                e1 = e0 * self._a[i]
-                e_mean = e0 * self._mean_gain[i]
+            size = e0 if e0 >= 0 else -e0
+            if r == math.inf or size <= r * tau:  # plain exponential (stays in the linear region)
+                e1 = e0 * a
+                e_mean = e0 * gain
             else:  # slew at r until |e| = r·tau, then exponential
                 s = 1.0 if e0 > 0 else -1.0
-                t1 = (abs(e0) - r * tau) / r
+                t1 = (size - r * tau) / r
                 if t1 >= dt:
                     e1 = e0 - s * r * dt
                     e_mean = e0 - s * r * dt / 2.0
@@ -233,15 +239,15 @@ class Actuator:
                     if tau > 0:
                         decay = math.exp(-rest / tau)
                         e1 = s * r * tau * decay
-                        area = (abs(e0) + r * tau) / 2.0 * t1 + r * tau * tau * (1.0 - decay)
+                        area = (size + r * tau) / 2.0 * t1 + r * tau * tau * (1.0 - decay)
                     else:
                         e1 = 0.0
-                        area = abs(e0) / 2.0 * t1
+                        area = size / 2.0 * t1
                     e_mean = s * area / dt
             y_new.append(c - e1)
             out.append(c - e_mean)
         self._y = y_new
-        return np.array(out)
+        return out
 
 
 @dataclass(frozen=True)
@@ -280,7 +286,7 @@ def step_through(world, command: Sequence[float] | np.ndarray, n_substeps: int,
     dt = 1.0 / world.physics_hz
     u = np.asarray(command, dtype=float)
     timed = sensor is not None and math.isfinite(sensor.next_due_s())
-    clipped, samples, total = False, 0, np.zeros(u.shape)
+    clipped, samples, total = False, 0, np.zeros(u.shape)  # total: the applied input summed over substeps
     if actuator is None or actuator.ideal:
         j = 0
         while j < n:
@@ -299,13 +305,16 @@ def step_through(world, command: Sequence[float] | np.ndarray, n_substeps: int,
         if actuator is not None:
             actuator.reset(u)  # an ideal actuator's output is the command
         return Segment(clipped, total / max(n, 1), u.copy(), n, samples)
+    u_list = u.tolist()
+    if len(u_list) != actuator.n:
+        raise ValueError(f"command has {len(u_list)} entries: expected {actuator.n}")
     for _ in range(n):
         if timed and sensor.due(world.t_sim_s):
             sensor.sample(world.t_sim_s, world.observe())
             samples += 1
-        result = world.step(actuator.step(u), dt)
+        result = world.step(actuator._step(u_list), dt)
         clipped = clipped or result.clipped
-        total = total + result.command
+        total += result.command
     return Segment(clipped, total / max(n, 1), actuator.y, n, samples)
 
 
