@@ -13,7 +13,8 @@ Every frame is 8 bytes::
     bytes 0-5   payload (48 bits)
     byte 6      COUNTER (bits 48-51): alive counter, +1 mod 16 per transmission of this ID
                 SEQ_FRAG (bits 52-55): low 4 bits of the message's seq
-    byte 7      CRC: CRC-8/SAE-J1850 over the frame ID (2 bytes, little-endian) and bytes 0-6
+    byte 7      CRC: CRC-8/SAE-J1850 over the frame ID (2 bytes, little-endian) and bytes 0-6,
+                XORed with the run's key byte (:func:`key_byte`; 0, the plain CRC, without a key)
 
 A Command is ``CMD_HDR`` (seq, n, t_mono_ns bits 48-55), ``CMD_TMONO`` (t_mono_ns bits
 0-47), ``CMD_REF`` (state_seq) and ``ceil(n/2)`` ``CMD_U`` frames; a State is
@@ -32,7 +33,11 @@ counter repeating the previous one of its ID: a stale or replayed frame),
 ``remote_frame`` / ``error_frame``, ``bad_length`` (more values than the layout
 carries), ``bad_seq_frag``, ``bad_field``, and ``incomplete`` (a message some of whose
 frames never arrived). Counter jumps (frames lost on the way) are counted, not
-rejected.
+rejected. With a run key, a frame whose CRC is right for the plain DBC but not for
+the key is ``foreign``: a node that speaks the DBC but is not this run's other end
+(another rig on the same bus, a tool replaying frames). A bus has no real
+authentication: one key byte only keeps apart nodes that do not know it; a node that
+can read the bus can find it from one frame.
 """
 
 from __future__ import annotations
@@ -71,6 +76,13 @@ def crc8_j1850(data: bytes, crc: int = 0xFF) -> int:
     for byte in data:
         crc = _CRC8[crc ^ byte]
     return crc ^ 0xFF
+
+
+def key_byte(key: bytes) -> int:
+    """The byte a run's key XORs into every frame's CRC: never 0 for a non-empty key."""
+    if not key:
+        return 0
+    return key[0] or 0xA5
 
 
 def frame_crc(frame_id: int, first7: bytes) -> int:
@@ -263,18 +275,18 @@ class CanCodec:
                 word = 0
         return out
 
-    def seal(self, frame_id: int, word: int, counter: int) -> bytes:
-        """The 8 data bytes of a frame: payload word plus alive counter and CRC."""
+    def seal(self, frame_id: int, word: int, counter: int, key: int = 0) -> bytes:
+        """The 8 data bytes of a frame: payload word plus alive counter and CRC (XOR ``key``, a :func:`key_byte`)."""
         first7 = (word | self.counter.put(counter)).to_bytes(FRAME_BYTES, "little")[:7]
-        return first7 + bytes((frame_crc(frame_id, first7),))
+        return first7 + bytes((frame_crc(frame_id, first7) ^ key,))
 
-    def encode(self, msg: State | Command, counters: dict[int, int]) -> list[tuple[int, bytes]]:
+    def encode(self, msg: State | Command, counters: dict[int, int], key: int = 0) -> list[tuple[int, bytes]]:
         """The frames of ``msg`` as (frame ID, data); advances ``counters`` (frame ID -> last counter)."""
         frames = []
         for frame_id, word in self.payloads(msg):
             counter = (counters.get(frame_id, -1) + 1) & 0xF
             counters[frame_id] = counter
-            frames.append((frame_id, self.seal(frame_id, word, counter)))
+            frames.append((frame_id, self.seal(frame_id, word, counter, key)))
         return frames
 
 
@@ -291,8 +303,9 @@ class Reassembler:
     rejected frame is counted in ``rejected`` by reason (logged at debug level).
     """
 
-    def __init__(self, codec: CanCodec, expect: type) -> None:
+    def __init__(self, codec: CanCodec, expect: type, key: int = 0) -> None:
         self.codec = codec
+        self.key = key
         self.layout = codec.layout_for(expect)
         other = codec.state if expect is Command else codec.command
         self._own_ids = frozenset(self.layout.ids)
@@ -334,7 +347,10 @@ class Reassembler:
         name = self.codec.names[frame_id]
         if len(data) != FRAME_BYTES:
             raise DecodeError("bad_dlc", f"frame 0x{frame_id:03X} ({name}) has DLC {len(data)}, the DBC says {FRAME_BYTES}")
-        if frame_crc(frame_id, data[:7]) != data[7]:
+        crc = frame_crc(frame_id, data[:7])
+        if crc ^ self.key != data[7]:
+            if self.key and crc == data[7]:
+                raise DecodeError("foreign", f"frame 0x{frame_id:03X} ({name}): a valid frame not sealed with this run's key")
             raise DecodeError("bad_crc", f"frame 0x{frame_id:03X} ({name}): CRC mismatch, the frame was corrupted")
         word = int.from_bytes(data, "little")
         counter = self.codec.counter.get(word)

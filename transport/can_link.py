@@ -10,6 +10,8 @@ Each message is encoded (and range-checked) in the caller's thread; the alive
 counters and CRCs are filled in when its frames are transmitted, so the counters
 advance in wire order even when faults delay or reorder messages. A corrupt fault
 flips one bit of one frame after its CRC was computed, as noise on the wire would.
+Every CRC is keyed with the run's key byte (:func:`~transport.can_codec.key_byte`),
+so frames of another rig or a tool on the same bus are refused as ``foreign``.
 """
 
 from __future__ import annotations
@@ -17,8 +19,8 @@ from __future__ import annotations
 import logging
 import time
 
-from transport.can_codec import Reassembler, default_codec
-from transport.links import LinkBase, LinkConfig
+from transport.can_codec import Reassembler, default_codec, key_byte
+from transport.link import LinkBase, LinkConfig
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +37,8 @@ class CanLink(LinkBase):
         self._can = can
         self._codec = default_codec()
         self._counters: dict[int, int] = {}
-        self._reasm = Reassembler(self._codec, self.recv_type)
+        self._key_byte = key_byte(cfg.key)
+        self._reasm = Reassembler(self._codec, self.recv_type, self._key_byte)
         self.counts.update(frames_transmitted=0)
         c = cfg.can
         where = f"{c.interface}:{c.channel}" + (f" at {c.host}:{c.port}" if c.interface == "socketcand" else "")
@@ -48,6 +51,13 @@ class CanLink(LinkBase):
             hint = " (start the virtual bus with `hil vbus --port PORT`)" if c.interface == "socketcand" else ""
             raise ConnectionError(f"CAN bus {where} cannot open: {exc}{hint}") from None
         self._where = where
+        # where this node is on the bus (for a socketcand bus: the TCP address the bus
+        # names the node by), so a run's bus figures can tell its own nodes from others
+        sock = getattr(self._bus, "_SocketCanDaemonBus__socket", None)
+        try:
+            self.node = "%s:%d" % sock.getsockname()[:2] if sock is not None else None
+        except OSError:
+            self.node = None
         log.info("can link %s on %s", role, where)
 
     def _prepare(self, msg) -> list[tuple[int, int]]:
@@ -58,7 +68,7 @@ class CanLink(LinkBase):
         for frame_id, word in payloads:
             counter = (self._counters.get(frame_id, -1) + 1) & 0xF
             self._counters[frame_id] = counter
-            frames.append((frame_id, self._codec.seal(frame_id, word, counter)))
+            frames.append((frame_id, self._codec.seal(frame_id, word, counter, self._key_byte)))
         if corrupt is not None:
             k = corrupt % len(frames)
             bit = (corrupt // len(frames)) % 64
@@ -93,6 +103,7 @@ class CanLink(LinkBase):
         out["rejected_total"] = sum(rejected.values())
         out["frames_received"] = self._reasm.frames_ok
         out["counter_jumps"] = self._reasm.counter_jumps
+        out["node"] = self.node
         return out
 
     def _close(self) -> None:

@@ -158,6 +158,67 @@ def parse_faults(spec: str | None, seed: int | None = None) -> FaultConfig:
         raise ValueError(f"faults: {exc} (in {spec!r})") from None
 
 
+DIRECTIONS = {"state": "state", "cmd": "command", "command": "command"}
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelFaults:
+    """The faults of both directions of a plant-controller channel.
+
+    state:    what goes wrong on the way plant -> controller (State messages).
+    command:  what goes wrong on the way controller -> plant (Command messages).
+    """
+
+    state: FaultConfig = FaultConfig()
+    command: FaultConfig = FaultConfig()
+
+    @property
+    def active(self) -> bool:
+        return self.state.active or self.command.active
+
+    def of(self, sender_role: str) -> FaultConfig:
+        """The faults on what ``sender_role`` (``"plant"`` or ``"controller"``) sends."""
+        if sender_role == "plant":
+            return self.state
+        if sender_role == "controller":
+            return self.command
+        raise ValueError(f"sender_role={sender_role!r}: expected 'plant' or 'controller'")
+
+
+def parse_channel_faults(spec: str | None, seed: int | None = None) -> ChannelFaults:
+    """Parse a fault spec for both directions of a channel.
+
+    A key applies to both directions (``drop=0.01``), or to one when prefixed with
+    ``state.`` or ``cmd.`` (``state.drop=0.1,cmd.latency=2ms``); a prefixed key overrides
+    the unprefixed one for its direction. Keys and values as in :func:`parse_faults`.
+    Raises ValueError naming the bad key or value.
+    """
+    text = (spec or "").strip()
+    parts: dict[str, list[str]] = {"both": [], "state": [], "command": []}
+    if text.lower() not in ("", "none", "off"):
+        for part in text.split(","):
+            if not part.strip():
+                continue
+            key = part.partition("=")[0].strip()
+            prefix, dot, rest = key.partition(".")
+            if dot:
+                if prefix not in DIRECTIONS:
+                    raise ValueError(f"faults: unknown direction {prefix!r} in {spec!r}: expected state.KEY or cmd.KEY")
+                parts[DIRECTIONS[prefix]].append(rest + part[part.index("="):] if "=" in part else rest)
+            else:
+                parts["both"].append(part)
+    out = {}
+    for direction in ("state", "command"):
+        both = {p.partition("=")[0].strip(): p for p in parts["both"]}
+        own = {p.partition("=")[0].strip(): p for p in parts[direction]}
+        merged = ",".join({**both, **own}.values())
+        try:
+            out[direction] = parse_faults(merged, seed=seed)
+        except ValueError as exc:
+            raise ValueError(f"{exc} (in {spec!r})" if spec and spec not in str(exc) else str(exc)) from None
+    return ChannelFaults(**out)
+
+
 def format_faults(cfg: FaultConfig) -> str:
     """The inverse of :func:`parse_faults` (non-default fields only)."""
     default = FaultConfig()
@@ -169,6 +230,54 @@ def format_faults(cfg: FaultConfig) -> str:
         key = f.name[:-2] if f.name.endswith("_s") else f.name
         parts.append(f"{key}={v * 1e3:g}ms" if f.name.endswith("_s") else f"{key}={v}")
     return ",".join(parts)
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """What the channel does to one message (see the module docstring for the order).
+
+    drop:       not delivered at all.
+    corrupt:    None, or a random 32-bit value choosing the bit to flip.
+    duplicate:  an uncorrupted copy follows it.
+    reorder:    held back until the next message (at most ``reorder_hold_s``).
+    delay_s:    added one-way delay, ``latency_s + U(-jitter_s, +jitter_s)``, at least 0.
+    """
+
+    drop: bool
+    corrupt: int | None
+    duplicate: bool
+    reorder: bool
+    delay_s: float
+
+
+class FaultModel:
+    """The seeded fault decisions of one direction of one link, independent of time.
+
+    Both timing modes draw from this: the realtime :class:`FaultInjector` applies each
+    :class:`Decision` in wall-clock time on the sending side, the lockstep channel
+    (:mod:`transport.channel`) in simulated time. ``stream`` names the direction
+    (``"plant/zenoh"``: what the plant sends over Zenoh), so a seed gives the same
+    decisions to the same messages in either mode. Every message draws the same number
+    of random values whatever the probabilities.
+    """
+
+    def __init__(self, cfg: FaultConfig, *, stream: str) -> None:
+        self.cfg = cfg
+        self.stream = stream
+        self._rng = random.Random(f"{cfg.seed}/{stream}")
+
+    def decide(self) -> Decision:
+        cfg, rng = self.cfg, self._rng
+        u_drop, u_corrupt, u_dup, u_reorder, u_jitter = rng.random(), rng.random(), rng.random(), rng.random(), rng.random()
+        bits = rng.getrandbits(32)
+        drop = u_drop < cfg.drop
+        return Decision(
+            drop=drop,
+            corrupt=bits if (not drop and u_corrupt < cfg.corrupt) else None,
+            duplicate=not drop and u_dup < cfg.duplicate,
+            reorder=u_reorder < cfg.reorder,
+            delay_s=max(0.0, cfg.latency_s + cfg.jitter_s * (2.0 * u_jitter - 1.0)),
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -195,7 +304,7 @@ class FaultInjector:
     def __init__(self, cfg: FaultConfig, transmit: Callable[[object, int | None], None], *, stream: str) -> None:
         self.cfg = cfg
         self._transmit = transmit
-        self._rng = random.Random(f"{cfg.seed}/{stream}")
+        self._model = FaultModel(cfg, stream=stream)
         self.counts = {"fault_dropped": 0, "fault_duplicated": 0, "fault_corrupted": 0, "fault_reordered": 0,
                        "fault_delayed": 0, "transmit_errors": 0}
         self._cond = threading.Condition(threading.Lock())  # a plain lock: cheaper than the default RLock
@@ -210,25 +319,22 @@ class FaultInjector:
             self._thread.start()
 
     def submit(self, item: object) -> None:
-        cfg, rng = self.cfg, self._rng
-        u_drop, u_corrupt, u_dup, u_reorder, u_jitter = rng.random(), rng.random(), rng.random(), rng.random(), rng.random()
-        bits = rng.getrandbits(32)
-        if u_drop < cfg.drop:
+        cfg = self.cfg
+        d = self._model.decide()
+        if d.drop:
             self.counts["fault_dropped"] += 1
             return
-        corrupt = None
-        if u_corrupt < cfg.corrupt:
-            corrupt = bits
+        if d.corrupt is not None:
             self.counts["fault_corrupted"] += 1
-        txs = [Transmission(item, corrupt)]
-        if u_dup < cfg.duplicate:
+        txs = [Transmission(item, d.corrupt)]
+        if d.duplicate:
             txs.append(Transmission(item, None))  # a clean copy
             self.counts["fault_duplicated"] += 1
         if self._thread is None:
             for tx in txs:
                 self._send(tx)
             return
-        delay_s = max(0.0, cfg.latency_s + cfg.jitter_s * (2.0 * u_jitter - 1.0))
+        delay_s = d.delay_s
         with self._cond:
             if self._closing:
                 raise RuntimeError("send on a closed link")
@@ -242,7 +348,7 @@ class FaultInjector:
                 self._push(due, txs)
                 self._push(due, held)
                 self.counts["fault_reordered"] += 1
-            elif u_reorder < cfg.reorder:
+            elif d.reorder:
                 self._held = (txs, due + round(cfg.reorder_hold_s * 1e9))
             else:
                 self._push(due, txs)
@@ -314,4 +420,5 @@ class FaultInjector:
         self._thread = None
 
 
-__all__ = ["FaultConfig", "FaultInjector", "Transmission", "format_faults", "parse_faults"]
+__all__ = ["ChannelFaults", "Decision", "FaultConfig", "FaultInjector", "FaultModel", "Transmission", "format_faults",
+           "parse_channel_faults", "parse_faults"]

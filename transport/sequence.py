@@ -12,7 +12,12 @@ for a receiver joining a stream late):
                   ``reordered`` (and no longer ``missing``);
 * ``duplicate``:  seen before: dropped, counted;
 * ``restart``:    more than ``window`` below the highest: the sender started over
-                  (a new process), tracking restarts from it, counted.
+                  (a new process), tracking restarts from it, counted;
+* ``jump``:       more than ``window`` above the highest: delivered and counted
+                  (``jumps``) but not believed yet, so one stray or forged seq never
+                  makes the genuine stream look old; only when the next arrival
+                  continues from the jumped-to seq does tracking move there (a
+                  ``restart``, with no gaps counted for the seqs jumped over).
 
 A receiver cannot see losses after the last message it received: ``missing`` counts
 the seqs between ``start`` and the highest seen that never arrived.
@@ -22,7 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-NEW, LATE, DUPLICATE, RESTART = "new", "late", "duplicate", "restart"
+NEW, LATE, DUPLICATE, RESTART, JUMP = "new", "late", "duplicate", "restart", "jump"
 
 
 @dataclass
@@ -38,13 +43,26 @@ class SeqTracker:
     reordered: int = 0
     duplicates: int = 0
     restarts: int = 0
+    jumps: int = 0
 
     def __post_init__(self) -> None:
         self._seen: set[int] = set()
+        self._jump: int | None = None  # the last jumped-to seq, not yet believed
 
     def accept(self, seq: int) -> str:
         """Classify ``seq``; the caller delivers it unless the answer is ``duplicate``."""
         top = self.highest
+        if top is not None and seq > top + self.window:
+            jump = self._jump
+            if jump is not None and jump < seq <= jump + self.window:  # the stream really moved on
+                self._jump = None
+                self.restarts += 1
+                self.first, self.highest = jump, seq
+                self._seen = {jump, seq}
+                return RESTART
+            self._jump = seq
+            self.jumps += 1
+            return JUMP
         if top is not None and seq > top:  # new, and almost always the next one (no gap): tested first
             if seq != top + 1:
                 skipped = seq - top - 1
@@ -79,4 +97,4 @@ class SeqTracker:
 
     def counts(self) -> dict[str, int]:
         return {"gaps": self.gaps, "missing": self.missing, "reordered": self.reordered,
-                "duplicates": self.duplicates, "restarts": self.restarts}
+                "duplicates": self.duplicates, "restarts": self.restarts, "jumps": self.jumps}

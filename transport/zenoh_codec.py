@@ -3,7 +3,7 @@
 Layout (``struct`` notation, little-endian, no padding)::
 
     offset  size  field
-    0       1     version        B   = 1
+    0       1     version        B   = 2
     1       1     kind           B   1 = State, 2 = Command
     2       1     flags          B   bit 0: State.failsafe; other bits must be 0
     3       1     n              B   vector length (<= MAX_VECTOR)
@@ -11,16 +11,26 @@ Layout (``struct`` notation, little-endian, no padding)::
     8       8     t_mono_ns      Q
     16      8     t_sim_ns       Q   (State)  |  state_seq (Command)
     24      8n    x or u         d * n   IEEE-754 float64, exact
-    24+8n   4     crc32          I   zlib.crc32 of bytes [0, 24 + 8n)
+    24+8n   8     mac            8s  BLAKE2b-64 of bytes [0, 24 + 8n), keyed by the run's key
+    32+8n   4     crc32          I   zlib.crc32 of bytes [0, 32 + 8n)
 
-A cargo State (10 values) is 108 bytes. :func:`decode` checks, in order, the
-length, version, CRC, kind, flags, expected type and the field ranges the layout
-does not already guarantee, then builds the message without validating it a second
-time; anything wrong raises :class:`DecodeError` with a ``reason`` key.
+A cargo State (10 values) is 116 bytes. :func:`decode` checks, in order, the
+length, version, CRC (``bad_crc``: corrupted on the way), the MAC (``foreign``: a
+well-formed message that the run's key did not sign, i.e. not from this run's
+other end), kind, flags, expected type and the field ranges the layout does not
+already guarantee, then builds the message without validating it a second time;
+anything wrong raises :class:`DecodeError` with a ``reason`` key.
+
+The key is a per-run secret the launcher hands to both processes (``key=b""``, the
+default, still checks integrity but any sender can sign). The MAC binds every field
+including ``seq``, so a replayed message is only ever a duplicate of one already
+received. What it does not protect against: a process that can read the run folder
+(where the key is kept), and denial of service (flooding the subscriber).
 """
 
 from __future__ import annotations
 
+import hashlib
 import struct
 from math import isfinite
 from zlib import crc32
@@ -28,17 +38,19 @@ from zlib import crc32
 from transport.messages import (MAX_VECTOR, T_MAX, UINT32_MAX, Command, DecodeError, State, trusted_command,
                                 trusted_state)
 
-VERSION = 1
+VERSION = 2
 KIND_STATE = 1
 KIND_COMMAND = 2
 _HEADER = struct.Struct("<BBBBIQQ")
 HEADER_BYTES = _HEADER.size  # 24
+MAC_BYTES = 8
 CRC_BYTES = 4
-MIN_BYTES = HEADER_BYTES + CRC_BYTES
+TRAILER_BYTES = MAC_BYTES + CRC_BYTES
+MIN_BYTES = HEADER_BYTES + TRAILER_BYTES
 _CRC = struct.Struct("<I")
 _VALUES = [struct.Struct(f"<{n}d") for n in range(MAX_VECTOR + 1)]
-_BODY = [struct.Struct(f"<BBBBIQQ{n}d") for n in range(MAX_VECTOR + 1)]  # header and values, no CRC
-_BODY_BY_SIZE = {body.size + CRC_BYTES: body for body in _BODY}
+_BODY = [struct.Struct(f"<BBBBIQQ{n}d") for n in range(MAX_VECTOR + 1)]  # header and values, no trailer
+_BODY_BY_SIZE = {body.size + TRAILER_BYTES: body for body in _BODY}
 _CRC_RESIDUE = 0x2144DF1C  # zlib.crc32(data + struct.pack("<I", zlib.crc32(data))), for any data
 _KIND_NAMES = {KIND_STATE: "State", KIND_COMMAND: "Command"}
 
@@ -48,8 +60,19 @@ def encoded_size(n_values: int) -> int:
     return MIN_BYTES + 8 * n_values
 
 
-def encode(msg: State | Command) -> bytes:
-    """The payload bytes of ``msg``."""
+def check_key(key: object) -> bytes:
+    """``key`` as bytes, if it can key BLAKE2b (at most 64 bytes); ValueError otherwise."""
+    if not isinstance(key, (bytes, bytearray)) or len(key) > 64:
+        raise ValueError(f"key={key!r}: expected at most 64 bytes")
+    return bytes(key)
+
+
+def _mac(body: bytes, key: bytes) -> bytes:
+    return hashlib.blake2b(body, digest_size=MAC_BYTES, key=key).digest()
+
+
+def encode(msg: State | Command, key: bytes = b"") -> bytes:
+    """The payload bytes of ``msg``, signed with ``key``."""
     if type(msg) is State:
         values = msg.x
         n = len(values)
@@ -61,11 +84,13 @@ def encode(msg: State | Command) -> bytes:
         body = _BODY[n].pack(VERSION, KIND_COMMAND, 0, n, msg.seq, msg.t_mono_ns, msg.state_seq, *values)
     else:
         raise TypeError(f"expected a State or a Command, got {type(msg).__name__}")
-    return body + _CRC.pack(crc32(body))
+    signed = body + hashlib.blake2b(body, digest_size=MAC_BYTES, key=key).digest()
+    return signed + _CRC.pack(crc32(signed))
 
 
-def decode(payload: bytes, expect: type | None = None) -> State | Command:
-    """The message in ``payload``; ``expect`` (State or Command) rejects the other kind.
+def decode(payload: bytes, expect: type | None = None, key: bytes = b"") -> State | Command:
+    """The message in ``payload``; ``expect`` (State or Command) rejects the other kind,
+    ``key`` any message it did not sign (reason ``foreign``).
 
     Raises :class:`DecodeError` (a ``MessageError``) naming what is wrong.
     """
@@ -78,15 +103,17 @@ def decode(payload: bytes, expect: type | None = None) -> State | Command:
         fields = body.unpack_from(payload)
         version, kind, flags, n, seq, t_mono_ns, third = fields[:7]
         values = fields[7:]
-        if version == VERSION and n == len(values) and t_mono_ns <= T_MAX and isfinite(sum(values)):
+        end = body.size
+        if (version == VERSION and n == len(values) and t_mono_ns <= T_MAX and isfinite(sum(values))
+                and hashlib.blake2b(payload[:end], digest_size=MAC_BYTES, key=key).digest() == payload[end:end + MAC_BYTES]):
             if kind == KIND_STATE and flags <= 1 and third <= T_MAX and (expect is None or expect is State):
                 return trusted_state(seq, t_mono_ns, third, values, flags == 1)
             if kind == KIND_COMMAND and not flags and third <= UINT32_MAX and (expect is None or expect is Command):
                 return trusted_command(seq, t_mono_ns, third, values)
-    return _decode_checked(payload, expect)
+    return _decode_checked(payload, expect, key)
 
 
-def _decode_checked(payload: bytes, expect: type | None) -> State | Command:
+def _decode_checked(payload: bytes, expect: type | None, key: bytes) -> State | Command:
     """:func:`decode` one check at a time, in the order the layout reads: the first problem is the one named."""
     size = len(payload)
     if size < MIN_BYTES:
@@ -103,6 +130,9 @@ def _decode_checked(payload: bytes, expect: type | None) -> State | Command:
     (crc,) = _CRC.unpack_from(payload, want - CRC_BYTES)
     if crc32(memoryview(payload)[: want - CRC_BYTES]) != crc:
         raise DecodeError("bad_crc", "CRC-32 mismatch: the payload was corrupted")
+    body_end = want - TRAILER_BYTES
+    if _mac(bytes(payload[:body_end]), key) != bytes(payload[body_end:body_end + MAC_BYTES]):
+        raise DecodeError("foreign", "MAC mismatch: a well-formed message not signed with this run's key")
     values = _VALUES[n].unpack_from(payload, HEADER_BYTES)
     if kind == KIND_STATE:
         if flags & ~1:

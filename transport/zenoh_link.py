@@ -8,10 +8,10 @@ QoS off (measured here: pub/sub round trip p50 99 -> 72 µs). A user's JSON5 con
 file replaces all of this (``ZenohConfig.config_file``). Either side may start first:
 the connecting side retries in the background.
 
-Key expressions: ``hil/<rig>/state`` (plant -> controller), ``hil/<rig>/cmd``
-(controller -> plant), and ``hil/<rig>/control``: a queryable on the plant side that
-answers ``start`` / ``stop`` / ``reset`` requests (``request_control``) and queues them
-for the plant loop (``control_requests``).
+Key expressions: ``hil/<rig>/state`` (plant -> controller) and ``hil/<rig>/cmd``
+(controller -> plant). Any peer that reaches the session can publish on them, so
+every payload is signed with the run's key (:mod:`transport.zenoh_codec`) and a
+payload that is not is refused and counted as ``foreign``.
 
 Receiving uses the subscriber's FIFO channel and its blocking ``recv()``. The Python
 API has no ``recv(timeout)``, so a waker thread delivers an empty sample tagged with
@@ -34,20 +34,16 @@ from __future__ import annotations
 import json
 import logging
 import os
-import queue
 import threading
 import time
 from pathlib import Path
 
-from transport.links import LinkBase, LinkConfig, ZenohConfig
+from transport.link import LinkBase, LinkConfig, ZenohConfig
 from transport.messages import Command, DecodeError, State
 from transport.sequence import DUPLICATE
 from transport.zenoh_codec import decode, encode
 
 log = logging.getLogger(__name__)
-
-CONTROL_ACTIONS = ("start", "stop", "reset")
-
 
 def loopback_config(port: int, listen: bool) -> dict:
     """The loopback-only peer configuration (as a dict for ``zenoh.Config.from_json5``)."""
@@ -81,7 +77,7 @@ def session_config(cfg: ZenohConfig, listen: bool):
 
 
 def keys(rig: str) -> dict[str, str]:
-    return {"state": f"hil/{rig}/state", "cmd": f"hil/{rig}/cmd", "control": f"hil/{rig}/control"}
+    return {"state": f"hil/{rig}/state", "cmd": f"hil/{rig}/cmd"}
 
 
 class _Waker:
@@ -155,9 +151,9 @@ class ZenohLink(LinkBase):
         self._keys = keys(cfg.rig)
         send_key, recv_key = (("state", "cmd") if role == "plant" else ("cmd", "state"))
         self.counts["bytes_transmitted"] = 0
-        self._pub = self._sub = self._waker = self._queryable = None
+        self._pub = self._sub = self._waker = None
+        self._key = cfg.key
         self._direct = False  # send() may skip LinkBase: set once open, sending and unfaulted
-        self._control: queue.SimpleQueue[str] = queue.SimpleQueue()
         try:
             conf = session_config(cfg.zenoh, listen=(role == "plant"))
             try:
@@ -171,9 +167,6 @@ class ZenohLink(LinkBase):
             if rx:
                 self._sub = self._session.declare_subscriber(self._keys[recv_key])
                 self._waker = _Waker(self._session, self._keys[recv_key])
-            if role == "plant":
-                self._queryable = self._session.declare_queryable(
-                    self._keys["control"], zenoh.handlers.Callback(self._on_control))
         except BaseException:
             self._closed = True
             if self._injector is not None:
@@ -189,7 +182,7 @@ class ZenohLink(LinkBase):
         """See :meth:`LinkBase.send`; without faults, done here in one frame."""
         if not self._direct or type(msg) is not self.send_type:  # faults, closed, receive-only, wrong type
             return super().send(msg)
-        payload = encode(msg)
+        payload = encode(msg, self._key)
         counts = self.counts
         counts["sent"] += 1
         try:
@@ -205,7 +198,7 @@ class ZenohLink(LinkBase):
         if self._closed or sub is None:
             return super().recv(timeout_s)  # raises what LinkBase raises
         deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
-        waker, expect = self._waker, self.recv_type
+        waker, expect, key = self._waker, self.recv_type, self._key
         while True:
             if deadline is not None and time.monotonic() >= deadline:
                 sample = sub.try_recv()  # timeout 0, or the deadline passed: only what is queued
@@ -222,7 +215,7 @@ class ZenohLink(LinkBase):
             if not payload and waker.is_wake(sample):
                 continue  # ours: the loop's first test returns None if the deadline has passed
             try:
-                msg = decode(payload, expect)
+                msg = decode(payload, expect, key)
             except DecodeError as exc:
                 self._reject(exc.reason, str(exc))
                 continue
@@ -233,7 +226,7 @@ class ZenohLink(LinkBase):
 
     # -- LinkBase hooks (the faulted send path) ------------------------------------------
     def _prepare(self, msg) -> bytes:
-        return encode(msg)
+        return encode(msg, self._key)
 
     def _transmit(self, payload: bytes, corrupt: int | None) -> None:
         if corrupt is not None:
@@ -248,7 +241,7 @@ class ZenohLink(LinkBase):
         self._direct = False
         if self._waker is not None:
             self._waker.close()
-        for entity in (self._queryable, self._sub, self._pub):
+        for entity in (self._sub, self._pub):
             if entity is not None:
                 try:
                     entity.undeclare()
@@ -260,36 +253,3 @@ class ZenohLink(LinkBase):
                 session.close()
             except Exception as exc:
                 log.debug("zenoh session close failed: %s", exc)
-
-    # -- control queryable -----------------------------------------------------------
-    def _on_control(self, query) -> None:
-        action = (query.payload.to_bytes().decode("utf-8", "replace") if query.payload is not None
-                  else str(query.parameters)).strip()
-        if action in CONTROL_ACTIONS:
-            self._control.put(action)
-            query.reply(query.key_expr, b"ok " + action.encode())
-        else:
-            query.reply_err(f"unknown action {action!r}: expected one of {', '.join(CONTROL_ACTIONS)}".encode())
-
-    def control_requests(self) -> list[str]:
-        """Plant side: the control actions received since the last call, oldest first."""
-        out = []
-        while True:
-            try:
-                out.append(self._control.get_nowait())
-            except queue.Empty:
-                return out
-
-    def request_control(self, action: str, timeout_s: float = 1.0) -> str:
-        """Ask the plant to ``start``, ``stop`` or ``reset``; returns its reply text.
-
-        Raises ValueError for an unknown action and TimeoutError when no plant answers.
-        """
-        if action not in CONTROL_ACTIONS:
-            raise ValueError(f"action={action!r}: expected one of {', '.join(CONTROL_ACTIONS)}")
-        replies = self._session.get(self._keys["control"], payload=action.encode(), timeout=timeout_s)
-        for reply in replies:
-            if reply.ok is not None:
-                return reply.ok.payload.to_bytes().decode()
-            raise ValueError(f"plant refused {action!r}: {reply.err.payload.to_bytes().decode()}")
-        raise TimeoutError(f"no plant answered {action!r} on {self._keys['control']} within {timeout_s} s")

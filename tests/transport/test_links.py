@@ -3,6 +3,7 @@ faults visible at the receiver; malformed input rejected and counted; loopback o
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -335,20 +336,50 @@ def test_config_field_validation():
         open_link(LinkConfig(), role="robot")
 
 
-def test_control_queryable_reaches_the_plant():
-    cfg = make_cfg("zenoh")
-    with open_link(cfg, role="plant") as plant, open_link(cfg, role="controller") as ctrl:
-        reply = None
-        t_end = time.monotonic() + 20
-        while reply is None and time.monotonic() < t_end:
-            try:
-                reply = ctrl.request_control("reset", timeout_s=0.5)
-            except TimeoutError:
-                pass
-        assert reply == "ok reset"
-        assert "reset" in plant.control_requests()
-        with pytest.raises(ValueError, match="action='explode'"):
-            ctrl.request_control("explode")
+def test_zenoh_refuses_what_the_run_key_did_not_sign():
+    import zenoh
+
+    from transport.zenoh_link import session_config
+
+    cfg = dataclasses.replace(make_cfg("zenoh"), key=b"run-key-0123456789")
+    with open_link(cfg, role="plant") as plant:
+        session = zenoh.open(session_config(cfg.zenoh, listen=False))  # a foreign peer on the plant's port
+        try:
+            pub = session.declare_publisher(f"hil/{cfg.rig}/cmd")
+            time.sleep(0.5)
+            for k in range(5):  # well-formed commands, but signed with no key / another run's key
+                pub.put(encode(Command(seq=1_000_000 + k, t_mono_ns=1, state_seq=1_000_000, u=(1.0,)), b""))
+                pub.put(encode(Command(seq=2_000_000 + k, t_mono_ns=1, state_seq=0, u=(1.0,)), b"other-run"))
+            pub.put(encode(Command(seq=0, t_mono_ns=1, state_seq=0, u=(0.5,)), cfg.key))  # this run's
+            msg = plant.recv(timeout_s=10)
+            assert msg is not None and msg.seq == 0 and msg.u == (0.5,)
+            assert plant.recv(timeout_s=0.2) is None
+        finally:
+            session.close()
+        stats = plant.stats()
+    assert stats["rejected"] == {"foreign": 10} and stats["received"] == 1
+    assert stats["gaps"] == 0 and stats["restarts"] == 0 and stats["jumps"] == 0  # the forged seqs never reached tracking
+
+
+def test_can_refuses_frames_sealed_without_the_run_key(vbus):
+    from transport.can_codec import key_byte
+
+    cfg = dataclasses.replace(make_cfg("can", vbus), key=b"\x42run-key")
+    codec = default_codec()
+    with open_link(cfg, role="plant") as plant, can.Bus(interface="socketcand", host="127.0.0.1", port=vbus.port,
+                                                         channel="vcan0", tcp_tune=True) as raw:
+        time.sleep(0.2)  # both nodes past the join grace
+        plain: dict[int, int] = {}
+        for fid, data in codec.encode(Command(seq=5, t_mono_ns=10, state_seq=9, u=(9.0,)), plain):  # DBC, no key
+            raw.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        raw.send(can.Message(arbitration_id=0x010, data=bytes(8), is_extended_id=False))  # a foreign node's own ID
+        keyed: dict[int, int] = {}
+        for fid, data in codec.encode(Command(seq=0, t_mono_ns=10, state_seq=0, u=(0.5,)), keyed, key_byte(cfg.key)):
+            raw.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        msg = plant.recv(timeout_s=5)
+        assert msg is not None and msg.seq == 0 and msg.u == (0.5,)
+        stats = plant.stats()
+    assert stats["rejected"] == {"foreign": 4, "unknown_id": 1} and stats["received"] == 1
 
 
 def test_send_on_a_dead_bus_is_a_connection_error(vbus):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from transport.sequence import DUPLICATE, LATE, NEW, RESTART, SeqTracker
+from transport.sequence import DUPLICATE, JUMP, LATE, NEW, RESTART, SeqTracker
 
 
 def test_losses_before_the_first_arrival_count_from_seq_0():
@@ -20,7 +20,7 @@ def test_classifies_each_arrival():
     t = SeqTracker(window=100)
     verdicts = [t.accept(s) for s in (0, 1, 2, 5, 3, 3, 6, 6, 4)]
     assert verdicts == [NEW, NEW, NEW, NEW, LATE, DUPLICATE, NEW, DUPLICATE, LATE]
-    assert t.counts() == {"gaps": 2, "missing": 0, "reordered": 2, "duplicates": 2, "restarts": 0}
+    assert t.counts() == {"gaps": 2, "missing": 0, "reordered": 2, "duplicates": 2, "restarts": 0, "jumps": 0}
 
 
 def test_a_sender_restart_is_not_a_flood_of_duplicates():
@@ -47,3 +47,23 @@ def test_counts_are_consistent(seqs):
         late_inside = [s for s, v in zip(seqs, verdicts) if v == LATE and s >= first]
         assert t.gaps == t.missing + len(late_inside)
         assert t.restarts == 0
+
+
+def test_one_far_jump_does_not_make_the_genuine_stream_old():
+    t = SeqTracker(window=100)
+    for s in range(10):
+        t.accept(s)
+    assert t.accept(1_000_000) == JUMP  # a stray (or forged) seq far ahead
+    verdicts = [t.accept(s) for s in range(10, 20)]
+    assert verdicts == [NEW] * 10  # the genuine stream goes on as if nothing happened
+    assert t.highest == 19 and t.gaps == 0 and t.missing == 0 and t.restarts == 0 and t.jumps == 1
+
+
+def test_a_jump_the_stream_continues_from_is_a_restart_without_gaps():
+    t = SeqTracker(window=100)
+    for s in range(10):
+        t.accept(s)
+    assert t.accept(5000) == JUMP
+    assert t.accept(5001) == RESTART
+    assert t.accept(5002) == NEW
+    assert t.highest == 5002 and t.gaps == 0 and t.restarts == 1

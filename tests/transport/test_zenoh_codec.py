@@ -28,8 +28,8 @@ def test_round_trip_is_exact(msg):
     assert decode(payload, expect=type(msg)) == msg
 
 
-def test_cargo_state_is_108_bytes():
-    assert len(encode(State(seq=1, t_mono_ns=2, t_sim_ns=3, x=(0.0,) * 10))) == 108
+def test_cargo_state_is_116_bytes():
+    assert len(encode(State(seq=1, t_mono_ns=2, t_sim_ns=3, x=(0.0,) * 10))) == 116
 
 
 @settings(max_examples=100, deadline=None)
@@ -62,18 +62,20 @@ def test_random_bytes_never_crash_the_decoder(blob):
         pass
 
 
-def reseal(body: bytes) -> bytes:
+def reseal(body: bytes, key: bytes = b"") -> bytes:
+    import hashlib
     import zlib
 
-    return body + struct.pack("<I", zlib.crc32(body))
+    signed = body + hashlib.blake2b(body, digest_size=8, key=key).digest()
+    return signed + struct.pack("<I", zlib.crc32(signed))
 
 
 def test_each_reason_names_what_is_wrong():
     good = encode(Command(seq=1, t_mono_ns=2, state_seq=3, u=(1.0,)))
-    body = bytearray(good[:-4])
+    body = bytearray(good[:-12])
     cases = {}
     cases["truncated"] = good[:10]
-    cases["bad_version"] = bytes([2]) + good[1:]
+    cases["bad_version"] = bytes([1]) + good[1:]
     nan = bytearray(body)
     nan[24:32] = struct.pack("<d", float("nan"))
     cases["bad_field"] = reseal(bytes(nan))
@@ -97,6 +99,22 @@ def test_each_reason_names_what_is_wrong():
         decode(good, expect=State)
     with pytest.raises(DecodeError, match="bad_crc"):
         decode(good[:-1] + bytes([good[-1] ^ 1]))
+
+
+def test_a_message_signed_with_another_key_is_foreign_and_one_with_the_run_key_decodes():
+    msg = Command(seq=1, t_mono_ns=2, state_seq=3, u=(1.0, 2.0))
+    signed = encode(msg, b"run-key")
+    assert decode(signed, Command, b"run-key") == msg
+    for key in (b"", b"run-kez", b"another run's key"):
+        with pytest.raises(DecodeError) as err:
+            decode(signed, Command, key)
+        assert err.value.reason == "foreign"
+    # a forger who rebuilds the CRC after editing a field still lacks the key
+    body = bytearray(signed[:-12])
+    body[16:24] = struct.pack("<Q", 999)  # answer a different state
+    with pytest.raises(DecodeError) as err:
+        decode(reseal(bytes(body), b"guess"), Command, b"run-key")
+    assert err.value.reason == "foreign"
 
 
 def test_encode_refuses_other_objects():

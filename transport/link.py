@@ -1,0 +1,341 @@
+"""The link contract: its configuration, the :class:`Link` protocol and the shared machinery.
+
+One small protocol (as python-can hides adapters behind ``can.Bus``)::
+
+    with open_link(LinkConfig(kind="zenoh"), role="plant") as link:
+        link.send(State(...))               # never blocks on faults or the network
+        cmd = link.recv(timeout_s=0.01)     # next valid Command, or None on timeout
+        link.stats()                        # counters (see Link.stats)
+
+``kind`` selects what carries the messages:
+
+* ``"zenoh"``: both directions over Eclipse Zenoh (:mod:`transport.zenoh_link`);
+* ``"can"``: both directions as DBC frames on a python-can bus (:mod:`transport.can_link`);
+* ``"both"``: the hardware-like split: State over Zenoh (the network), Command over
+  CAN (the actuator bus).
+
+The kinds are registered in :mod:`transport.links` (``BACKENDS``), which opens them.
+
+The plant sends :class:`~transport.messages.State` and receives
+:class:`~transport.messages.Command`; the controller the reverse. Faults
+(:mod:`transport.faults`) apply on each sending side. On receipt a malformed payload
+is rejected and counted by reason, never returned, and a duplicate (a seq already
+seen) is dropped and counted (:mod:`transport.sequence`).
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+from transport.faults import FaultConfig, FaultInjector
+from transport.messages import Command, MessageError, State
+from transport.sequence import DUPLICATE, SeqTracker
+
+log = logging.getLogger(__name__)
+
+KINDS = ("zenoh", "can", "both")
+ROLES = ("plant", "controller")
+_RIG = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def _check_port(name: str, port: object, lo: int) -> None:
+    if isinstance(port, bool) or not isinstance(port, int) or not lo <= port <= 65535:
+        raise ValueError(f"{name}={port!r}: expected a TCP port in [{lo}, 65535]")
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """Zenoh session settings.
+
+    port:         the plant listens on ``tcp/127.0.0.1:port``; the controller connects there.
+                  Multicast and gossip scouting are off, so nothing leaves loopback.
+    config_file:  a Zenoh JSON5 config file used *instead* of the loopback default (for
+                  example to listen on / connect to another host). Each process passes
+                  its own file; both must agree on the transport settings (the default
+                  enables ``transport.unicast.lowlatency`` with QoS off).
+    """
+
+    port: int = 7447
+    config_file: str | Path | None = None
+
+    def __post_init__(self) -> None:
+        _check_port("zenoh.port", self.port, 1)
+        if self.config_file is not None and not isinstance(self.config_file, (str, Path)):
+            raise ValueError(f"zenoh.config_file={self.config_file!r}: expected a path to a JSON5 file or None")
+
+
+@dataclass(frozen=True)
+class CanConfig:
+    """python-can bus settings: the bus is ``can.Bus(interface=..., channel=..., **options)``.
+
+    interface:  any python-can interface name (``socketcand`` for the virtual bus,
+                ``socketcan`` for a kernel vcan0/can0, ``virtual`` in one process...).
+    channel:    the interface's channel (``vcan0``).
+    host, port: where the socketcand server listens; passed only when interface is
+                ``socketcand`` (``tcp_tune=True`` is added unless options say otherwise).
+    options:    further keyword arguments for ``can.Bus``.
+    """
+
+    interface: str = "socketcand"
+    channel: str = "vcan0"
+    host: str = "127.0.0.1"
+    port: int = 29536
+    options: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.interface, str) or not self.interface:
+            raise ValueError(f"can.interface={self.interface!r}: expected a python-can interface name such as 'socketcand'")
+        if not isinstance(self.channel, str) or not self.channel:
+            raise ValueError(f"can.channel={self.channel!r}: expected a channel name such as 'vcan0'")
+        if not isinstance(self.host, str) or not self.host:
+            raise ValueError(f"can.host={self.host!r}: expected a host address such as '127.0.0.1'")
+        _check_port("can.port", self.port, 1)
+        if not isinstance(self.options, dict) or not all(isinstance(k, str) for k in self.options):
+            raise ValueError(f"can.options={self.options!r}: expected a dict of can.Bus keyword arguments")
+
+    def bus_kwargs(self) -> dict:
+        kwargs = dict(self.options)
+        if self.interface == "socketcand":
+            kwargs.setdefault("host", self.host)
+            kwargs.setdefault("port", self.port)
+            kwargs.setdefault("tcp_tune", True)  # DESIGN.md: without it Nagle + delayed ACK cost 44 ms
+        return kwargs
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Which link carries the messages of one rig, and what goes wrong on it.
+
+    kind:    ``"zenoh"``, ``"can"`` or ``"both"`` (State over Zenoh, Command over CAN).
+    rig:     names the key expressions ``hil/<rig>/state``, ``hil/<rig>/cmd``
+             (letters, digits, ``_`` and ``-``).
+    zenoh, can: settings of each transport.
+    faults:  faults injected on the sending side (all zero: none).
+    key:     the run's secret (up to 64 bytes) that binds its two ends: Zenoh payloads
+             carry a MAC made with it, CAN frames a CRC keyed with its first byte; a
+             message without it is refused as ``foreign``. Empty: no binding.
+    """
+
+    kind: str = "zenoh"
+    rig: str = "default"
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    can: CanConfig = field(default_factory=CanConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    key: bytes = field(default=b"", repr=False)
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"kind={self.kind!r}: expected one of {', '.join(KINDS)}")
+        if not isinstance(self.rig, str) or not _RIG.match(self.rig):
+            raise ValueError(f"rig={self.rig!r}: expected 1-64 letters, digits, '_' or '-' (it becomes a Zenoh key chunk)")
+        for name, typ in (("zenoh", ZenohConfig), ("can", CanConfig), ("faults", FaultConfig)):
+            if not isinstance(getattr(self, name), typ):
+                raise ValueError(f"{name}={getattr(self, name)!r}: expected a {typ.__name__}")
+        if not isinstance(self.key, bytes) or len(self.key) > 64:
+            raise ValueError(f"key: expected at most 64 bytes, got {type(self.key).__name__} of length {len(self.key) if hasattr(self.key, '__len__') else '?'}")
+
+
+class Link(Protocol):
+    """What every link offers (the plant and controller loops use nothing else)."""
+
+    kind: str
+
+    def send(self, msg: State | Command) -> None: ...
+
+    def recv(self, timeout_s: float | None = None) -> State | Command | None: ...
+
+    def stats(self) -> dict: ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> "Link": ...
+
+    def __exit__(self, *exc) -> None: ...
+
+
+def _types(role: str) -> tuple[type, type]:
+    if role not in ROLES:
+        raise ValueError(f"role={role!r}: expected 'plant' or 'controller'")
+    return (State, Command) if role == "plant" else (Command, State)
+
+
+class LinkBase:
+    """Shared machinery: type checks, faults on send, decoding and seq tracking on receive.
+
+    A subclass provides ``_prepare(msg)`` (encode in the caller's thread; may raise
+    MessageError), ``_transmit(item, corrupt)`` (put one prepared message on the wire,
+    flipping the bit ``corrupt`` selects unless it is None) and
+    ``_recv_one(deadline_s)`` (the next decoded message before the monotonic deadline,
+    None on timeout; rejected input is counted in ``self.rejected``). A subclass may
+    instead override ``send`` / ``recv`` with an equivalent fast path (ZenohLink does).
+    """
+
+    kind = "base"
+
+    def __init__(self, cfg: LinkConfig, role: str, *, tx: bool = True, rx: bool = True) -> None:
+        self.role = role
+        self.send_type, self.recv_type = _types(role)
+        self.cfg = cfg
+        self._tx, self._rx = tx, rx
+        self._closed = False
+        self.rejected: collections.Counter[str] = collections.Counter()
+        self.tracker = SeqTracker()
+        self.counts = {"sent": 0, "transmitted": 0, "received": 0}
+        self._injector = FaultInjector(cfg.faults, self._transmit_counted, stream=f"{role}/{self.kind}") if tx else None
+        self._faulty = cfg.faults.active
+
+    # -- sending -----------------------------------------------------------------------
+    def send(self, msg: State | Command) -> None:
+        """Send ``msg`` (non-blocking). Raises MessageError for a message this end cannot send
+        (wrong type, a value outside the CAN layout) and ConnectionError when the transport
+        fails; with faults configured, transport failures are counted as transmit_errors."""
+        if self._closed:
+            raise RuntimeError(f"send on a closed {self.kind} link")
+        if self._injector is None:
+            raise RuntimeError(f"this {self.kind} link only receives")
+        if type(msg) is not self.send_type:
+            raise MessageError(f"msg={type(msg).__name__}: the {self.role} sends {self.send_type.__name__} messages")
+        prepared = self._prepare(msg)
+        self.counts["sent"] += 1
+        if self._faulty:
+            self._injector.submit(prepared)
+        else:  # the common case, kept short: straight onto the wire
+            try:
+                self._transmit(prepared, None)
+            except Exception as exc:  # a socket or bus failure, named once here
+                raise ConnectionError(f"{self.kind} link ({self.role}): send failed: {exc}") from exc
+            self.counts["transmitted"] += 1
+
+    def _transmit_counted(self, item, corrupt: int | None) -> None:
+        self._transmit(item, corrupt)
+        self.counts["transmitted"] += 1
+
+    def transmit(self, msg: State | Command, corrupt: int | None = None) -> None:
+        """Put ``msg`` on the wire now, bypassing this link's own faults, with the bit that
+        ``corrupt`` (a random 32-bit value) selects flipped unless it is None. For a channel
+        that decides faults itself (the lockstep channel, :mod:`transport.channel`)."""
+        if self._closed or self._injector is None or type(msg) is not self.send_type:
+            return self.send(msg)  # raises what send raises
+        prepared = self._prepare(msg)
+        self.counts["sent"] += 1
+        try:
+            self._transmit(prepared, corrupt)
+        except Exception as exc:
+            raise ConnectionError(f"{self.kind} link ({self.role}): send failed: {exc}") from exc
+        self.counts["transmitted"] += 1
+
+    # -- receiving ---------------------------------------------------------------------
+    def recv(self, timeout_s: float | None = None) -> State | Command | None:
+        """The next valid, not yet seen message, or None after ``timeout_s`` (None: wait forever)."""
+        if self._closed:
+            raise RuntimeError(f"recv on a closed {self.kind} link")
+        if not self._rx:
+            raise RuntimeError(f"this {self.kind} link only sends")
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        while True:
+            msg = self._recv_one(deadline)
+            if msg is None:
+                return None
+            if self.tracker.accept(msg.seq) == DUPLICATE:
+                continue
+            self.counts["received"] += 1
+            return msg
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejected[reason] += 1
+        log.debug("%s link rejected a payload: %s: %s", self.kind, reason, detail)
+
+    # -- the rest ----------------------------------------------------------------------
+    def stats(self) -> dict:
+        """Counters: sent (accepted by send), transmitted (copies put on the wire),
+        received (delivered by recv), rejected (by reason) and rejected_total, the
+        sequence counters (duplicates, gaps, missing, reordered, restarts) and the
+        injected faults (fault_dropped, fault_duplicated, fault_corrupted,
+        fault_reordered, fault_delayed, transmit_errors)."""
+        out = {"kind": self.kind, "role": self.role, **self.counts,
+               "rejected": dict(self.rejected), "rejected_total": sum(self.rejected.values()),
+               **self.tracker.counts()}
+        if self._injector is not None:
+            out.update(self._injector.counts)
+        return out
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        if self._injector is not None:
+            self._injector.close()
+        self._closed = True
+        self._close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # subclass hooks
+    def _prepare(self, msg):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _transmit(self, item, corrupt: int | None) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _recv_one(self, deadline: float | None):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _close(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+_SUMMED = ("sent", "transmitted", "received", "rejected_total", "duplicates", "gaps", "missing", "reordered", "restarts", "jumps")
+
+
+class SplitLink:
+    """``kind="both"``: sends over one link and receives over the other."""
+
+    kind = "both"
+
+    def __init__(self, tx_link: LinkBase, rx_link: LinkBase) -> None:
+        self.tx_link, self.rx_link = tx_link, rx_link
+        self.role = tx_link.role
+
+    def send(self, msg: State | Command) -> None:
+        self.tx_link.send(msg)
+
+    def transmit(self, msg: State | Command, corrupt: int | None = None) -> None:
+        self.tx_link.transmit(msg, corrupt)
+
+    def recv(self, timeout_s: float | None = None) -> State | Command | None:
+        return self.rx_link.recv(timeout_s)
+
+    def stats(self) -> dict:
+        tx, rx = self.tx_link.stats(), self.rx_link.stats()
+        out = {"kind": "both", "role": self.role, "send_over": tx["kind"], "recv_over": rx["kind"]}
+        for key in _SUMMED:
+            out[key] = tx.get(key, 0) + rx.get(key, 0)
+        rejected = collections.Counter(tx["rejected"]) + collections.Counter(rx["rejected"])
+        out["rejected"] = dict(rejected)
+        out.update({k: v for k, v in tx.items() if k.startswith("fault_") or k == "transmit_errors"})
+        out[tx["kind"]] = tx
+        out[rx["kind"]] = rx
+        return out
+
+    def close(self) -> None:
+        try:
+            self.tx_link.close()
+        finally:
+            self.rx_link.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
