@@ -43,6 +43,52 @@ OVERRUN_POLICIES = ("late", "skip", "fallback")
 
 
 @dataclass(frozen=True)
+class Verdict:
+    """What one tick does with the controller's output.
+
+    u:              the command to send, or None to withhold it.
+    action:         the log's ``action``: policy, fallback, late, skip or error.
+    error:          what was wrong with the output ("" if nothing).
+    fallback_left:  fallback ticks left for the ticks after this one.
+    """
+
+    u: np.ndarray | None
+    action: str
+    error: str
+    fallback_left: int
+
+
+def judge(u: np.ndarray | None, error: str, out_of_range: bool, met: bool, used_fallback: bool, fallback_left: int,
+          cfg: "ControllerLoopConfig", lo: np.ndarray, hi: np.ndarray) -> Verdict:
+    """The per-tick decision, a pure function of the checked output and the deadline.
+
+    ``u, error, out_of_range`` are :func:`controller.api.check_command`'s answer (``u`` None:
+    the output was unusable); ``met``: compute ended by the deadline; ``used_fallback``:
+    this tick ran the fallback controller; ``fallback_left``: fallback ticks left before it.
+    """
+    action = "fallback" if used_fallback else "policy"
+    if used_fallback:
+        fallback_left -= 1
+    if u is None:
+        action = "error"
+    elif out_of_range:
+        if cfg.out_of_range == "clamp":
+            error = f"out of range {u.tolist()}, clamped"
+            u = np.clip(u, lo, hi)
+        else:
+            error = f"out of range {u.tolist()}, withheld"
+            u, action = None, "error"
+    if not met and action != "error":
+        if cfg.overrun == "skip":
+            u, action = None, "skip"
+        else:
+            action = "late"
+            if cfg.overrun == "fallback" and not used_fallback:
+                fallback_left = cfg.fallback_ticks
+    return Verdict(u, action, error, fallback_left)
+
+
+@dataclass(frozen=True)
 class ControllerLoopConfig:
     rate_hz: float
     deadline_s: float
@@ -138,6 +184,8 @@ def run_controller(
                 if isinstance(newer, State) and newer.seq > msg.seq:
                     msg, skipped = newer, skipped + 1
                     t_rx = time.monotonic_ns()
+                elif isinstance(newer, State):
+                    counts["old_states_ignored"] += 1
             if msg.seq <= last_seq:
                 counts["old_states_ignored"] += 1
                 continue
@@ -147,7 +195,6 @@ def run_controller(
             use_fallback = fallback_left > 0
             active = fallback if use_fallback else controller
             t0 = time.monotonic_ns()
-            error = ""
             try:
                 raw = active.act(np.array(msg.x), msg.t_sim_ns / 1e9)
                 u, error, out_of_range = check_command(raw, n_cmd, lo, hi)
@@ -155,30 +202,10 @@ def run_controller(
                 u, error, out_of_range = None, f"{type(exc).__name__}: {exc}", False
             t1 = time.monotonic_ns()
             met = t1 <= t_rx + deadline_ns
-
-            action = "fallback" if use_fallback else "policy"
-            if use_fallback:
-                fallback_left -= 1
-            if u is None:
-                action = "error"
-                counts["errors"] += 1
-            elif out_of_range:
-                if cfg.out_of_range == "clamp":
-                    error = f"out of range {u.tolist()}, clamped"
-                    u = np.clip(u, lo, hi)
-                else:
-                    error = f"out of range {u.tolist()}, withheld"
-                    u, action = None, "error"
-                    counts["errors"] += 1
-            if not met:
-                counts["deadline_misses"] += 1
-                if action != "error":
-                    if cfg.overrun == "skip":
-                        u, action = None, "skip"
-                    else:
-                        action = "late"
-                        if cfg.overrun == "fallback" and not use_fallback:
-                            fallback_left = cfg.fallback_ticks
+            verdict = judge(u, error, out_of_range, met, use_fallback, fallback_left, cfg, lo, hi)
+            u, action, error, fallback_left = verdict.u, verdict.action, verdict.error, verdict.fallback_left
+            counts["errors"] += action == "error"
+            counts["deadline_misses"] += not met
 
             t_sent = -1
             sent_seq = -1

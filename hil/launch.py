@@ -1,8 +1,14 @@
 """``hil run``: start the plant and controller processes (and the virtual CAN bus when the
 run needs one), supervise them, stop everything cleanly, and leave a complete run folder.
 
+Before anything starts, the whole configuration is checked (:func:`hil.plan.preflight`):
+a bad option raises :class:`~hil.config.ConfigError` naming it, and ``hil run`` exits 2
+with that one line. If a process fails later, :class:`RunResult` carries that process's
+own last error line (``child_error``).
+
 Run folder: ``config.json`` (re-run it with ``hil run --scenario DIR/config.json``),
-``ports.json``, ``plant_info.json`` (the plant's declared interface), ``params.json``
+``ports.json`` (the run's session: rig, ports and the key that binds the two ends,
+readable by its owner only), ``plant_info.json`` (the plant's declared interface), ``params.json``
 (learned parameters, when the policy has any), ``plant.parquet``, ``plant_rx.parquet``,
 ``controller.parquet``, ``plant.log`` / ``controller.log`` (each process's stderr),
 ``run.json`` (how it ended), then what ``hil report`` writes (``metrics.json``, plots,
@@ -24,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil.config import FIELDS, RunConfig, from_mapping, load_scenario
+from hil.plan import Session, preflight
 
 log = logging.getLogger(__name__)
 
@@ -37,20 +44,12 @@ def free_port() -> int:
 
 
 def plant_info(cfg: RunConfig) -> dict:
-    """The plant's declared interface (names, units, bounds): what a datasheet or DBC tells."""
+    """The plant's declared interface (:class:`plant.world.PlantInterface`) and the control rate."""
     from plant import make_world
+    from plant.world import PlantInterface
 
     with make_world(cfg.task, physics_hz=cfg.physics_hz) as world:
-        return {
-            "task": cfg.task,
-            "obs_names": list(world.obs_names),
-            "obs_units": list(world.obs_units),
-            "cmd_names": list(world.cmd_names),
-            "cmd_units": list(world.cmd_units),
-            "cmd_lo": [float(v) for v in world.cmd_lo],
-            "cmd_hi": [float(v) for v in world.cmd_hi],
-            "rate_hz": cfg.rate_hz,
-        }
+        return {**PlantInterface.of(world, cfg.task).as_dict(), "rate_hz": cfg.rate_hz}
 
 
 @dataclass(frozen=True)
@@ -61,6 +60,7 @@ class RunResult:
     controller_died: bool
     wall_s: float
     metrics: dict | None
+    child_error: str | None = None  # the failing process's own last error line, if one failed
 
 
 def needs_vbus(cfg: RunConfig) -> bool:
@@ -73,16 +73,20 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
 
     ``kill_controller_after_s`` SIGKILLs the controller that long after the plant starts
     ticking (to test the failsafe); ``timeout_s`` bounds the whole run's wall time.
+    Raises :class:`~hil.config.ConfigError` before starting anything if ``cfg`` cannot run.
     """
+    preflight(cfg)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    for stale in ("run.json", "metrics.json", "progress", "controller.ready"):
+    for stale in ("run.json", "metrics.json", "progress"):
         (run_dir / stale).unlink(missing_ok=True)
     cfg.write(run_dir / "config.json")
     if params is not None:
         (run_dir / "params.json").write_text(json.dumps(params) + "\n")
     (run_dir / "plant_info.json").write_text(json.dumps(plant_info(cfg), indent=2) + "\n")
-    ports = {"rig": f"r{os.getpid()}x{time.monotonic_ns() % 100000}", "zenoh_port": cfg.zenoh_port or free_port()}
+    rig = f"r{os.getpid()}x{time.monotonic_ns() % 100000}"
+    zenoh_port = cfg.zenoh_port or free_port()
+    can_port = 0
     if timeout_s is None:
         timeout_s = 120.0 + (cfg.duration_s * 3 if cfg.mode == "realtime" else cfg.duration_s * 20)
 
@@ -99,8 +103,8 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
             # launcher's own thread goes back to normal scheduling right after.
             with _fifo_for_new_threads(cfg.mode == "realtime" and cfg.realtime_sched):
                 bus = stack.enter_context(VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate))
-            ports["can_port"] = bus.port
-        (run_dir / "ports.json").write_text(json.dumps(ports) + "\n")
+            can_port = bus.port
+        Session.new(rig, zenoh_port, can_port).write(run_dir)
         procs = {
             "plant": _spawn("plant", run_dir),
             "controller": _spawn("controller", run_dir),
@@ -142,7 +146,7 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
         codes = {name: p.returncode for name, p in procs.items()}
         if codes["controller"] not in (0, None) and stopped_by == "completed":
             controller_died = True
-        if ports.get("can_port"):
+        if can_port:
             (run_dir / "vbus.json").write_text(json.dumps(bus.stats(), default=str, indent=2) + "\n")
 
     _recover_logs(run_dir)
@@ -153,6 +157,11 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
         run_info["plant_stopped_by"] = plant_summary.get("stopped_by")
         if stopped_by == "completed" and plant_summary.get("stopped_by") in ("no_controller", "state_unsendable", "error"):
             stopped_by = run_info["stopped_by"] = plant_summary["stopped_by"]
+    child_error = None
+    if stopped_by != "completed" or controller_died:
+        child_error = _child_error(run_dir, "controller" if controller_died else "plant")
+        if child_error:
+            run_info["child_error"] = child_error
     (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
     metrics = None
     if report and (run_dir / "plant.parquet").exists():
@@ -167,7 +176,26 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
             (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
     if stopped_by == "interrupt":
         raise KeyboardInterrupt
-    return RunResult(run_dir, codes, stopped_by, controller_died, wall_s, metrics)
+    return RunResult(run_dir, codes, stopped_by, controller_died, wall_s, metrics, child_error)
+
+
+def _child_error(run_dir: Path, first: str) -> str | None:
+    """The failing process's own last error line: its ``error:`` line, else the last line of a
+    traceback, from ``first``'s log, then the other's."""
+    for role in (first, "plant" if first == "controller" else "controller"):
+        try:
+            lines = (run_dir / f"{role}.log").read_text(errors="replace").splitlines()
+        except OSError:
+            continue
+        for line in reversed(lines):
+            if line.startswith("error: "):
+                return line[len("error: "):]
+        for i in range(len(lines) - 1, -1, -1):
+            if lines[i].startswith("Traceback (most recent call last)"):
+                tail = [ln for ln in lines[i + 1:] if ln.strip() and not ln.startswith(" ")]
+                if tail:
+                    return f"{role}: {tail[-1]}"
+    return None
 
 
 @contextlib.contextmanager
@@ -288,12 +316,15 @@ def main(args) -> int:
 
     try:
         cfg = config_from_args(args)
+        preflight(cfg)
         params = params_for(cfg, progress=True)
+        result = launch(cfg, Path(args.out), params=params, progress=True, report=not args.no_report)
     except ValueError as exc:  # ConfigError, or a params file that is not what it should be
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    result = launch(cfg, Path(args.out), params=params, progress=True, report=not args.no_report)
     print(f"run folder: {result.run_dir}  (stopped: {result.stopped_by}, wall {result.wall_s:.1f} s)")
+    if result.child_error:
+        print(f"error: {result.child_error}", file=sys.stderr)
     if result.controller_died:
         print("the controller process died during the run; the plant entered failsafe (see plant.parquet)")
     if result.metrics:

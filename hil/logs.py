@@ -51,6 +51,10 @@ CONTROLLER_COLUMNS: dict[str, str] = _controller_log_columns([])
 # plant_rx ``status`` values meaning the command never reached the plant's input:
 # lockstep runs apply link faults in simulated time at the plant and log the victims.
 LOST_STATUSES = ("dropped", "corrupted")
+# plant_rx rows that are not one of the controller's commands reaching the plant: refused
+# (foreign, or answering no state the plant sent; ``reason`` says which) and the extra
+# copies of a duplicated command.
+NOT_RECEIVED_STATUSES = LOST_STATUSES + ("refused", "duplicate")
 
 # The stages of state-sent -> command-applied, in order; they sum to ``latency_ns``.
 STAGES: tuple[tuple[str, str], ...] = (
@@ -141,6 +145,8 @@ def load(run_dir: str | Path) -> Run:
     plant = _to_frame(plant_table, run_dir / PLANT_FILE, _with_vectors(PLANT_COLUMNS, obs_names, cmd_names))
 
     rx_table, rx_header = _read_parquet(run_dir / PLANT_RX_FILE, header_required=False)
+    if "reason" not in rx_table.column_names:  # written before commands were refused with a reason
+        rx_table = rx_table.append_column("reason", pa.array([""] * rx_table.num_rows, pa.string()))
     plant_rx = _to_frame(rx_table, run_dir / PLANT_RX_FILE, dict(PLANT_RX_COLUMNS))
 
     ctrl_table, ctrl_header = _read_parquet(run_dir / CONTROLLER_FILE, header_required=True)
@@ -329,7 +335,9 @@ def _join(plant: pd.DataFrame, rx: pd.DataFrame, ctrl: pd.DataFrame, ctrl_cmd_na
     c = _nullable(c, ["t_cmd_sent_ns", "cmd_seq"])
     joined = joined.merge(c, on="state_seq", how="left", validate="one_to_one")
 
-    # Per state, the command that answered it: the one applied if any, else the first received.
+    # Per state, the command that answered it: the one applied if any, else the first received
+    # (refused commands and duplicated copies answer nothing).
+    rx = rx.loc[~rx["status"].isin(("refused", "duplicate"))]
     r = rx.assign(_unapplied=rx["t_applied_ns"] < 0).sort_values(["state_seq", "_unapplied", "t_rx_ns"], kind="stable")
     counts = r.groupby("state_seq").size().rename("cmd_rx_count")
     r = r.drop_duplicates("state_seq", keep="first").drop(columns="_unapplied")
@@ -535,7 +543,7 @@ def lost_messages(run: Run) -> LostMessages:
         log.warning("%s: controller reports %d skipped states but only %d sent states are unprocessed", run.run_dir, skipped, missing)
 
     sent = ctrl.loc[ctrl["cmd_seq"] >= 0, ["cmd_seq", "t_cmd_sent_ns"]].drop_duplicates("cmd_seq")
-    received = rx.loc[~rx["status"].isin(LOST_STATUSES), "cmd_seq"].unique()
+    received = rx.loc[~rx["status"].isin(NOT_RECEIVED_STATUSES), "cmd_seq"].unique()
     plant_end_ns = -math.inf
     if len(plant):
         plant_end_ns = plant["t_tick_ns"].max() + (run.period_s or 0.0) * 1e9
@@ -555,6 +563,93 @@ def lost_messages(run: Run) -> LostMessages:
         commands_after_plant_end=int(late.sum()),
         lost_command_seqs=tuple(int(s) for s in not_received.loc[~late, "cmd_seq"]),
     )
+
+
+def message_accounting(run: Run) -> dict:
+    """Every message of the run, per direction: sent, delivered, lost, refused (by reason).
+
+    ``state`` is plant -> controller, ``command`` controller -> plant. Per direction:
+
+    sent:        messages the sender's link accepted (start-up re-sends of state 0 included).
+    delivered:   messages the receiver's link passed on (after its checks, duplicates dropped).
+    rejected:    by reason, what the receiver refused: the link's checks (``truncated``,
+                 ``bad_crc``, ``foreign`` (not signed / sealed with this run's key),
+                 ``unknown_id``, ``wrong_direction``, ``bad_counter``, ``incomplete``...) and,
+                 for commands, the plant's own (``answers_unsent_state``, ``bad_length``,
+                 ``answers_undelivered_state``) plus, in lockstep, the simulated corruptions.
+    rejected_total, duplicates (dropped by the receiver), faults (what the channel injected),
+    and ``lost``: from :func:`lost_messages`.
+    """
+    ph = run.meta.get("plant_header") or {}
+    ch = run.meta.get("controller_header") or {}
+    p_link, c_link = ph.get("link_stats") or {}, ch.get("link_stats") or {}
+    summary = ph.get("summary") or {}
+    channel = summary.get("channel") or {}
+    lost = lost_messages(run)
+
+    def direction(tx: dict, rx: dict, extra_rejected: dict, injected: dict, lost_n: int) -> dict:
+        rejected: dict[str, int] = {}
+        for src in (rx.get("rejected") or {}, extra_rejected):
+            for reason, n in src.items():
+                if n:
+                    rejected[reason] = rejected.get(reason, 0) + int(n)
+        faults = {k: int(v) for k, v in {**{k: v for k, v in tx.items() if k.startswith("fault_")}, **injected}.items() if v}
+        return {"sent": int(tx.get("sent", 0)), "delivered": int(rx.get("received", 0)), "lost": lost_n,
+                "rejected": dict(sorted(rejected.items())), "rejected_total": sum(rejected.values()),
+                "duplicates": int(rx.get("duplicates", 0)), "faults": faults}
+
+    kept = summary.get("kept_from_input") or {}
+    cmd_extra = dict(summary.get("refused") or {})
+    if kept.get("corrupted"):  # lockstep: the channel stands in for the plant's CRC check
+        cmd_extra["bad_crc"] = cmd_extra.get("bad_crc", 0) + int(kept["corrupted"])
+    return {
+        "state": direction(p_link, c_link, {}, channel.get("state") or {}, lost.states_lost),
+        "command": direction(c_link, p_link, cmd_extra, channel.get("command") or {}, lost.commands_lost),
+    }
+
+
+def bus_figures(run: Run) -> dict | None:
+    """The run's CAN bus as the virtual bus saw it (``vbus.json``), or None without one.
+
+    channel, bitrate_bps, load_pct (wire busy time over the bus's life), frames,
+    arbitrations_contested / arbitration_losses (contests of two or more pending frames,
+    and the frames that lost one), delivery_late_mean_us / _max_us (how late this
+    process delivered frames against the modelled wire), and, where the bus names its
+    nodes: frames_ours / frames_foreign (by the plant's and the controller's node
+    addresses, which their CAN links report), foreign_nodes, arbitration_losses_ours.
+    """
+    path = run.run_dir / "vbus.json"
+    if not path.is_file():
+        return None
+    try:
+        stats = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        log.warning("%s: unreadable (%s)", path, exc)
+        return None
+    channel = (run.config or {}).get("can_channel", "vcan0")
+    ch = (stats.get("channels") or {}).get(channel)
+    if ch is None:
+        return None
+    out = {"channel": channel, "bitrate_bps": stats.get("bitrate_bps")}
+    for key in ("load_pct", "frames", "arbitrations_contested", "arbitration_losses", "delivery_late_mean_us",
+                "delivery_late_max_us", "tx_overflow", "rx_overflow"):
+        out[key] = ch.get(key)
+    nodes = ch.get("nodes")
+    if isinstance(nodes, dict):
+        ours = set()
+        for header in (run.meta.get("plant_header") or {}, run.meta.get("controller_header") or {}):
+            link = header.get("link_stats") or {}
+            for d in (link, link.get("can") or {}):
+                if d.get("node"):
+                    ours.add(d["node"])
+        mine = [n for name, n in nodes.items() if name in ours]
+        other = {name: n for name, n in nodes.items() if name not in ours}
+        out["frames_ours"] = sum(int(n.get("frames_sent", 0)) for n in mine)
+        out["frames_foreign"] = sum(int(n.get("frames_sent", 0)) for n in other.values())
+        out["foreign_nodes"] = sum(1 for n in other.values() if n.get("frames_sent", 0))
+        out["arbitration_losses_ours"] = sum(int(n.get("arbitration_losses", 0)) for n in mine)
+        out["nodes_known"] = len(mine)
+    return out
 
 
 def _controller_died(run: Run) -> bool:

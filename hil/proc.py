@@ -1,9 +1,11 @@
 """Entry point of the two processes a run starts: ``python -m hil.proc plant|controller RUN_DIR``.
 
 This is the only place that knows both sides: it reads ``RUN_DIR/config.json`` and
-builds the world (plant side) or the controller (controller side), then hands them to
-the loops in ``plant.process`` and ``controller.process``, which only meet through
-``transport`` links.
+``RUN_DIR/ports.json`` (the run's :class:`~hil.plan.Session`), takes each side's
+configuration from :mod:`hil.plan`, builds the world (plant side) or the controller
+(controller side), and hands them to the loops in ``plant.process`` and
+``controller.process``, which only meet through ``transport`` links. A failure is
+logged as one ``error:`` line that the launcher repeats to the user.
 """
 
 from __future__ import annotations
@@ -20,34 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from hil.config import RunConfig, from_mapping
+from hil.plan import Plan, Session, plan
 
 log = logging.getLogger("hil.proc")
-
-
-def _link_config(cfg: RunConfig, ports: dict, *, with_faults: bool):
-    from transport.faults import FaultConfig, parse_faults
-    from transport.links import CanConfig, LinkConfig, ZenohConfig
-
-    faults = parse_faults(cfg.faults, seed=cfg.seed) if (with_faults and cfg.faults) else FaultConfig()
-    can_port = ports.get("can_port") or cfg.can_port or CanConfig.port  # socketcand's usual 29536
-    return LinkConfig(
-        kind=cfg.link,
-        rig=ports.get("rig", "default"),
-        zenoh=ZenohConfig(port=ports.get("zenoh_port") or cfg.zenoh_port, config_file=cfg.zenoh_config),
-        can=CanConfig(interface=cfg.can_interface, channel=cfg.can_channel, host="127.0.0.1", port=can_port),
-        faults=faults,
-    )
-
-
-def sim_channel(cfg: RunConfig):
-    """Lockstep applies link faults in simulated time, on the plant side."""
-    from plant.process import SimChannel
-    from transport.faults import parse_faults
-
-    if not cfg.faults:
-        return SimChannel(seed=cfg.seed)
-    f = parse_faults(cfg.faults, seed=cfg.seed)
-    return SimChannel(latency_s=f.latency_s, jitter_s=f.jitter_s, drop=f.drop, corrupt=f.corrupt, seed=cfg.seed)
 
 
 def start_state(cfg: RunConfig, task) -> np.ndarray | None:
@@ -109,12 +86,14 @@ class _Progress:
             _write_progress(self.run_dir, *self._latest)
 
 
-def plant_main(run_dir: Path, cfg: RunConfig, ports: dict) -> int:
+def plant_main(run_dir: Path, p: Plan) -> int:
     from plant import make_world
-    from plant.process import PlantLoopConfig, run_plant
+    from plant.process import run_plant
+    from plant.world import PlantInterface
     from transport.links import open_link
     from transport.pacing import try_realtime
 
+    cfg = p.cfg
     rt = try_realtime(cfg.realtime_sched and cfg.mode == "realtime")
     task = get_task(cfg.task)
     world = make_world(cfg.task, physics_hz=cfg.physics_hz, gui=cfg.gui)
@@ -123,38 +102,23 @@ def plant_main(run_dir: Path, cfg: RunConfig, ports: dict) -> int:
         world.reset(state=x0)
     else:
         world.reset(seed=cfg.seed)
-    loop_cfg = PlantLoopConfig(
-        rate_hz=cfg.rate_hz,
-        duration_s=cfg.duration_s,
-        mode=cfg.mode,
-        failsafe_silence_ticks=cfg.failsafe_silence_ticks,
-        lockstep_timeout_s=cfg.lockstep_timeout_s,
-        stop_on_success=cfg.stop_on_success,
-        channel=sim_channel(cfg) if cfg.mode == "lockstep" else sim_channel(cfg.replace(faults="")),
-    )
     header = {
         "process": "plant",
         "pid": os.getpid(),
-        "obs_names": list(world.obs_names),
-        "obs_units": list(world.obs_units),
-        "cmd_names": list(world.cmd_names),
-        "cmd_units": list(world.cmd_units),
-        "cmd_lo": np.asarray(world.cmd_lo).tolist(),
-        "cmd_hi": np.asarray(world.cmd_hi).tolist(),
-        "physics_hz": world.physics_hz,
+        **PlantInterface.of(world, cfg.task).as_dict(),
         "start_state": None if x0 is None else x0.tolist(),
         "config": cfg.to_dict(),
-        "ports": ports,
+        "ports": p.session.public(),
         "realtime": rt.as_dict(),
         "started_unix_s": time.time(),
     }
     done = None
     if task is not None and hasattr(task, "success"):
         done = lambda obs: bool(task.success(np.asarray(obs)[None, :])[0])  # noqa: E731
-    link = open_link(_link_config(cfg, ports, with_faults=cfg.mode == "realtime"), role="plant")
+    link = open_link(p.link("plant"), role="plant")
     progress = _Progress(run_dir)
     try:
-        summary = run_plant(world, link, loop_cfg, run_dir, header, done=done, progress=progress)
+        summary = run_plant(world, link, p.plant_loop(), run_dir, header, done=done, progress=progress)
     finally:
         progress.close()
         link.close()
@@ -183,11 +147,12 @@ def builtin_policy(policy: str, task_name: str, params: dict | None):
     return policy_controller(task_name, policy, params)
 
 
-def controller_main(run_dir: Path, cfg: RunConfig, ports: dict) -> int:
-    from controller.process import ControllerLoopConfig, run_controller
+def controller_main(run_dir: Path, p: Plan) -> int:
+    from controller.process import run_controller
     from transport.links import open_link
     from transport.pacing import try_realtime
 
+    cfg = p.cfg
     rt = try_realtime(cfg.realtime_sched and cfg.mode == "realtime")
     info = json.loads((run_dir / "plant_info.json").read_text())
     params = None
@@ -197,31 +162,23 @@ def controller_main(run_dir: Path, cfg: RunConfig, ports: dict) -> int:
         info = dict(info, params=params)  # plug-ins get their parameters in reset(info)
     main_ctrl = build_controller(cfg, info, params)
     fallback = builtin_policy(cfg.fallback_policy, cfg.task, params)
-    loop_cfg = ControllerLoopConfig(
-        rate_hz=cfg.rate_hz,
-        deadline_s=cfg.effective_deadline_s,
-        mode=cfg.mode,
-        overrun=cfg.overrun,
-        fallback_ticks=cfg.fallback_ticks,
-        out_of_range=cfg.out_of_range,
-    )
+    loop_cfg = p.controller_loop()
     header = {
         "process": "controller",
         "pid": os.getpid(),
         "policy": cfg.controller or cfg.policy,
         "fallback_policy": cfg.fallback_policy,
         "overrun_policy": cfg.overrun,
-        "deadline_s": cfg.effective_deadline_s,
+        "deadline_s": loop_cfg.deadline_s,
         "cmd_names": info["cmd_names"],
         "config": cfg.to_dict(),
-        "ports": ports,
+        "ports": p.session.public(),
         "realtime": rt.as_dict(),
         "sched": rt.sched,
         "spin_us": rt.spin_us,
         "started_unix_s": time.time(),
     }
-    link = open_link(_link_config(cfg, ports, with_faults=cfg.mode == "realtime"), role="controller")
-    (run_dir / "controller.ready").write_text(str(os.getpid()))
+    link = open_link(p.link("controller"), role="controller")
     try:
         summary = run_controller(main_ctrl, fallback, link, loop_cfg, info, run_dir / "controller", header)
     finally:
@@ -236,9 +193,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("run_dir", type=Path)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {args.role} %(name)s %(levelname)s: %(message)s")
-    cfg = from_mapping(json.loads((args.run_dir / "config.json").read_text()), source="config.json")
-    ports = json.loads((args.run_dir / "ports.json").read_text())
-    return plant_main(args.run_dir, cfg, ports) if args.role == "plant" else controller_main(args.run_dir, cfg, ports)
+    try:
+        cfg = from_mapping(json.loads((args.run_dir / "config.json").read_text()), source="config.json")
+        p = plan(cfg, Session.read(args.run_dir))
+        return plant_main(args.run_dir, p) if args.role == "plant" else controller_main(args.run_dir, p)
+    except Exception as exc:
+        log.exception("the %s process failed", args.role)
+        print(f"error: {args.role}: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)  # the launcher repeats this line
+        return 1
 
 
 if __name__ == "__main__":

@@ -84,6 +84,11 @@ def metrics(run, task: Any = None) -> dict:
     rtf = (t_sim[-1] - t_sim[0]) / ((t_tick[-1] - t_tick[0]) / 1e9) if n > 1 and t_tick[-1] > t_tick[0] else math.nan
     misses = int((~ctrl["deadline_met"]).sum())
     lost = logs.lost_messages(run)
+    messages = logs.message_accounting(run)
+    by_reason: dict[str, int] = {}
+    for d in messages.values():
+        for reason, k in d["rejected"].items():
+            by_reason[reason] = by_reason.get(reason, 0) + k
     out: dict[str, Any] = {
         "run_dir": str(run.run_dir),
         "task": cfg.get("task"),
@@ -113,6 +118,10 @@ def metrics(run, task: Any = None) -> dict:
         "jitter_us": _jitter_us(sent, run.period_s) if cfg.get("mode", "realtime") == "realtime" else None,
         "lost_messages": lost.total,
         "lost": lost.as_dict(),
+        "rejected_messages": sum(by_reason.values()),
+        "rejected_by_reason": dict(sorted(by_reason.items())),
+        "messages": messages,
+        "bus": logs.bus_figures(run),
         "failsafe_ticks": int(plant["failsafe"].sum()),
         "clipped_ticks": int(plant["clipped"].sum()),
         "dropouts": logs.dropout_summary(run),
@@ -169,8 +178,11 @@ def summary_text(m: dict) -> str:
         + (f"; in simulated time p50 {_fmt(m['sim_latency_us']['p50'], '.0f')} µs, max {_fmt(m['sim_latency_us']['max'], '.0f')} µs"
            if m.get("mode") == "lockstep" and m.get("sim_latency_us") else ""),
         f"lost messages {m['lost_messages']} (states {m['lost']['states_lost']}, commands {m['lost']['commands_lost']}); "
+        f"refused messages {m.get('rejected_messages', 0)}{_reasons(m)}; "
         f"failsafe ticks {m['failsafe_ticks']}; dropouts {m['dropouts']['count']} (max {_fmt(m['dropouts']['max_s'], '.3f')} s)",
     ]
+    if m.get("bus"):
+        lines.append(_bus_text(m["bus"]))
     if m.get("task_metrics_note"):
         lines.append(f"task metrics: {m['task_metrics_note']}; compute {_fmt(m['compute_s'], '.3f')} s")
     else:
@@ -180,6 +192,20 @@ def summary_text(m: dict) -> str:
             f"max swing {_fmt(m['max_swing_deg'], '.2f')}°, compute {_fmt(m['compute_s'], '.3f')} s"
         )
     return "\n".join(lines)
+
+
+def _reasons(m: dict) -> str:
+    by = m.get("rejected_by_reason") or {}
+    return f" ({', '.join(f'{r} {k}' for r, k in by.items())})" if by else ""
+
+
+def _bus_text(bus: dict) -> str:
+    ours, foreign = bus.get("frames_ours"), bus.get("frames_foreign")
+    who = f" ({ours} ours, {foreign} from {bus.get('foreign_nodes', 0)} foreign node(s))" if ours is not None else ""
+    return (f"CAN bus {bus['channel']} at {bus['bitrate_bps'] / 1e3:g} kbit/s: load {_fmt(bus['load_pct'], '.1f')}%, "
+            f"{bus['frames']} frames{who}; arbitration contests {bus['arbitrations_contested']}, "
+            f"losses {bus['arbitration_losses']}" + (f" (ours {bus['arbitration_losses_ours']})" if bus.get("arbitration_losses_ours") is not None else "")
+            + f"; delivery late by mean {_fmt(bus['delivery_late_mean_us'], '.0f')} µs, max {_fmt(bus['delivery_late_max_us'], '.0f')} µs")
 
 
 def _times(value, k: float):
@@ -205,11 +231,16 @@ def markdown(m: dict) -> str:
         ("lost messages", f"{m['lost_messages']}: {lost['states_lost']} states, {lost['commands_lost']} commands "
                           f"({lost['states_unanswered_at_end']} states unanswered and {lost['commands_after_plant_end']} "
                           "commands sent after the other side stopped, not counted)"),
+        ("refused messages", f"{m.get('rejected_messages', 0)}" + "".join(
+            f"; {label}: " + (", ".join(f"{r} {k}" for r, k in d["rejected"].items()) or "none")
+            for label, d in (("states", (m.get("messages") or {}).get("state")), ("commands", (m.get("messages") or {}).get("command"))) if d)),
         ("failsafe ticks", str(m["failsafe_ticks"])),
         ("dropouts", f"{m['dropouts']['count']}, total {_fmt(m['dropouts']['total_s'], '.3f')} s, max {_fmt(m['dropouts']['max_s'], '.3f')} s"),
         ("controller actions", ", ".join(f"{k} {v}" for k, v in m["actions"].items()) or "none"),
         ("compute time (total)", f"{_fmt(m['compute_s'], '.3f')} s"),
     ]
+    if m.get("bus"):
+        rows.append(("CAN bus", _bus_text(m["bus"]).removeprefix("CAN bus ")))
     if m.get("task_metrics_note"):
         rows.append(("task metrics", m["task_metrics_note"]))
     for key, label, spec in (("completed", "completed", ""), ("time_to_goal_s", "time to goal (s)", ".2f"),

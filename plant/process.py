@@ -15,9 +15,18 @@ therefore tracks the wall clock with the physics computed one period behind, and
 command's ``t_applied_ns`` is the wall time of the substep where it took effect.
 
 **lockstep.** After sending State k the plant waits (wall clock) for the command that
-answers it, then integrates period k. Link faults are then applied here in
-*simulated* time, seeded: the command takes effect at t_k + latency + jitter, or never
-if dropped or corrupted. A given seed gives the same run every time.
+answers it, then integrates period k. Link faults (both directions) are then applied
+by the plant's channel in *simulated* time, seeded (:mod:`transport.channel`): a
+command takes effect when the channel says it reaches the input, or never. A given
+seed gives the same run every time. The loop itself never sees a fault: in realtime
+the links apply them on their sending sides.
+
+**What is applied.** A command reaches the input only if the link accepted it (its
+checks bind it to this run: :mod:`transport.zenoh_codec`, :mod:`transport.can_codec`)
+and it answers a state this plant has sent; anything else is refused, logged in
+``plant_rx`` with status ``refused`` and a reason, and counted in the summary
+(``refused``), so a foreign or stray command can neither steer the plant nor make the
+genuine stream look stale.
 
 **Zero-order hold and failsafe.** The newest command in force is held. When the
 command in force is older than ``failsafe_silence_ticks`` control periods, the world's
@@ -31,18 +40,21 @@ plant keeps running when the controller dies; in lockstep it then waits only
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import signal
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from transport import Command, MessageError, State
+from transport import MessageError, State
+from transport.channel import Arrival, open_channel
+from transport.faults import ChannelFaults
 from transport.pacing import sleep_until
 from transport.tick_log import TickLog
 
@@ -50,18 +62,11 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class SimChannel:
-    """Link faults applied in simulated time (lockstep). Units: seconds and probabilities."""
-
-    latency_s: float = 0.0
-    jitter_s: float = 0.0
-    drop: float = 0.0
-    corrupt: float = 0.0
-    seed: int = 0
-
-
-@dataclass(frozen=True)
 class PlantLoopConfig:
+    """The plant loop's settings. ``faults`` are the lockstep channel's (both directions,
+    simulated time); in realtime the links carry their own, so ``faults`` must be empty.
+    ``fault_streams`` name the (state, command) fault streams, as the links name them."""
+
     rate_hz: float
     duration_s: float
     mode: str = "realtime"
@@ -71,7 +76,8 @@ class PlantLoopConfig:
     handshake_resend_s: float = 0.1
     handshake_timeout_s: float = 60.0
     stop_on_success: bool = False
-    channel: SimChannel = field(default_factory=SimChannel)
+    faults: ChannelFaults = ChannelFaults()
+    fault_streams: tuple[str, str] = ("plant", "controller")
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -82,6 +88,11 @@ class PlantLoopConfig:
             raise ValueError(f"mode={self.mode!r}: expected 'realtime' or 'lockstep'")
         if self.failsafe_silence_ticks < 1:
             raise ValueError(f"failsafe_silence_ticks={self.failsafe_silence_ticks!r}: expected >= 1")
+        if not isinstance(self.faults, ChannelFaults):
+            raise ValueError(f"faults={self.faults!r}: expected a ChannelFaults")
+        if self.mode == "realtime" and self.faults.active:
+            raise ValueError("faults: in realtime the links inject faults on their sending sides (LinkConfig.faults); "
+                             "PlantLoopConfig.faults is the lockstep channel's")
 
 
 def log_columns(obs_names: list[str], cmd_names: list[str]) -> dict[str, str]:
@@ -100,6 +111,7 @@ RX_COLUMNS = {
     "t_applied_ns": "int64",
     "t_applied_sim_s": "float64",
     "status": "string",
+    "reason": "string",
 }
 
 
@@ -110,15 +122,17 @@ class _Unsendable(Exception):
 class _Rx:
     """One received command and what became of it."""
 
-    __slots__ = ("cmd", "t_rx_ns", "t_eff_sim_s", "t_applied_ns", "t_applied_sim_s", "status")
+    __slots__ = ("cmd", "t_rx_ns", "t_eff_sim_s", "after", "t_applied_ns", "t_applied_sim_s", "status", "reason")
 
-    def __init__(self, cmd: Command, t_rx_ns: int) -> None:
-        self.cmd = cmd
-        self.t_rx_ns = t_rx_ns
-        self.t_eff_sim_s = math.nan
+    def __init__(self, a: Arrival) -> None:
+        self.cmd = a.cmd
+        self.t_rx_ns = a.t_rx_ns
+        self.t_eff_sim_s = a.t_due_sim_s
+        self.after = a.after
         self.t_applied_ns = -1
         self.t_applied_sim_s = math.nan
         self.status = "pending"
+        self.reason = ""
 
     def row(self) -> dict:
         return {
@@ -129,6 +143,7 @@ class _Rx:
             "t_applied_ns": self.t_applied_ns,
             "t_applied_sim_s": self.t_applied_sim_s,
             "status": self.status,
+            "reason": self.reason,
         }
 
 
@@ -171,62 +186,62 @@ class _PlantLoop:
         self.failsafe_u = np.asarray(world.failsafe_command(), dtype=float)
         self.tick_log = TickLog(log_dir / "plant", log_columns(self.obs_names, self.cmd_names), header)
         self.rx_log = TickLog(log_dir / "plant_rx", RX_COLUMNS, header)
-        self.rng = np.random.default_rng(cfg.channel.seed)
+        self.channel = open_channel(link, cfg.mode, cfg.faults, self.period_s, cfg.fault_streams)
         self.pending: list[_Rx] = []  # received, not yet in force
         self.in_force: _Rx | None = None
         self.newest_state_seq_applied = -1
         self.lost_controller = False
-        self.answered_seq = -1
-        self.counts = {"ticks": 0, "failsafe_ticks": 0, "clipped_ticks": 0, "handshake_resends": 0, "lockstep_timeouts": 0, "commands_rx": 0, "withheld_rx": 0, "channel_dropped": 0, "channel_corrupted": 0, "startup_hold_substeps": 0}
+        self.last_sent_seq = -1
+        self.awaiting: set[int] = set()  # lockstep: states the controller will answer, not answered yet
+        self.refused: collections.Counter[str] = collections.Counter()
+        self.fates: collections.Counter[str] = collections.Counter()  # lockstep channel: kept from the input
+        self.counts = {"ticks": 0, "failsafe_ticks": 0, "clipped_ticks": 0, "handshake_resends": 0, "lockstep_timeouts": 0,
+                       "commands_rx": 0, "withheld_rx": 0, "startup_hold_substeps": 0}
 
     # -- receiving -----------------------------------------------------------------
-    def _receive(self, timeout_s: float, t_sim_now: float) -> list[_Rx]:
-        got = []
-        msg = self.link.recv(timeout_s=max(timeout_s, 0.0))
-        while msg is not None:
-            if isinstance(msg, Command):
-                rx = _Rx(msg, time.monotonic_ns())
-                self.counts["commands_rx"] += 1
-                self.answered_seq = max(self.answered_seq, msg.state_seq)
-                got.append(rx)
-                self._admit(rx, t_sim_now)
-            msg = self.link.recv(timeout_s=0)
-        return got
+    def _receive(self, timeout_s: float) -> int:
+        """Take what the channel delivers within ``timeout_s``; return how many commands."""
+        got = self.channel.receive(timeout_s)
+        for a in got:
+            self._admit(a)
+        return len(got)
 
-    def _admit(self, rx: _Rx, t_sim_now: float) -> None:
-        if len(rx.cmd.u) == 0:
+    def _admit(self, a: Arrival) -> None:
+        rx = _Rx(a)
+        cmd = rx.cmd
+        self.counts["commands_rx"] += 1
+        if cmd.state_seq > self.last_sent_seq:  # not an answer to anything this plant said
+            return self._refuse(rx, "answers_unsent_state")
+        self.awaiting.discard(cmd.state_seq)
+        if a.fate:  # the lockstep channel kept it from the input
+            rx.status = "refused" if a.fate == "answers_undelivered_state" else a.fate
+            if rx.status == "refused":
+                return self._refuse(rx, a.fate)
+            self.fates[a.fate] += 1
+            self.rx_log.append(rx.row())
+            return
+        if len(cmd.u) == 0:
             rx.status = "withheld"
             self.counts["withheld_rx"] += 1
             self.rx_log.append(rx.row())
             return
-        if len(rx.cmd.u) != len(self.cmd_names):
-            rx.status = "rejected"
-            log.warning("command %d has %d values, expected %d: rejected", rx.cmd.seq, len(rx.cmd.u), len(self.cmd_names))
-            self.rx_log.append(rx.row())
-            return
-        if self.cfg.mode == "lockstep":
-            ch = self.cfg.channel
-            draw_drop, draw_corrupt, draw_jitter = self.rng.random(3)
-            if draw_drop < ch.drop:
-                rx.status = "dropped"
-                self.counts["channel_dropped"] += 1
-                self.rx_log.append(rx.row())
-                return
-            if draw_corrupt < ch.corrupt:
-                rx.status = "corrupted"
-                self.counts["channel_corrupted"] += 1
-                self.rx_log.append(rx.row())
-                return
-            t_state = rx.cmd.state_seq * self.period_s
-            rx.t_eff_sim_s = t_state + ch.latency_s + ch.jitter_s * (2 * draw_jitter - 1) if ch.jitter_s else t_state + ch.latency_s
-            rx.t_eff_sim_s = max(rx.t_eff_sim_s, t_state)
+        if len(cmd.u) != len(self.cmd_names):
+            return self._refuse(rx, "bad_length")
         self.pending.append(rx)
+
+    def _refuse(self, rx: _Rx, reason: str) -> None:
+        rx.status, rx.reason = "refused", reason
+        self.refused[reason] += 1
+        if self.refused[reason] in (1, 100, 10_000):
+            log.warning("refused command %d (answers state %d): %s (%d so far)", rx.cmd.seq, rx.cmd.state_seq, reason,
+                        self.refused[reason])
+        self.rx_log.append(rx.row())
 
     # -- integrating one period ------------------------------------------------------
     def _integrate(self, k: int, t_tick_ns: int, arrival_substep) -> dict:
         """Advance period k (sim time [kP, (k+1)P]). ``arrival_substep(rx)`` gives the substep
         index in 0..n_sub at which a pending command takes effect (n_sub: not this period)."""
-        schedule = sorted(((arrival_substep(rx), rx) for rx in self.pending), key=lambda e: (e[0], e[1].cmd.state_seq))
+        schedule = sorted(((arrival_substep(rx), rx) for rx in self.pending), key=lambda e: (e[0], e[1].after, e[1].cmd.state_seq))
         self.pending = [rx for j, rx in schedule if j >= self.n_sub]
         changes = [(j, rx) for j, rx in schedule if j < self.n_sub]
         silence_limit_s = self.cfg.failsafe_silence_ticks * self.period_s
@@ -293,13 +308,22 @@ class _PlantLoop:
         self.counts["clipped_ticks"] += int(res["clipped"])
         self.tick_log.append(row)
 
-    def _send_state(self, k: int, obs: np.ndarray, failsafe: bool) -> int:
+    def _send_state(self, k: int, obs: np.ndarray, failsafe: bool, first: bool = False) -> int:
+        """Send state k; ``first``: the start-up handshake's, which bypasses the channel's faults
+        (it is re-sent until answered, a wall-clock-dependent number of times)."""
         t = time.monotonic_ns()
         try:
             msg = State(seq=k, t_mono_ns=t, t_sim_ns=round(k * self.period_s * 1e9), x=tuple(obs.tolist()), failsafe=failsafe)
-            self.link.send(msg)
+            self.last_sent_seq = max(self.last_sent_seq, k)
+            if first:
+                self.link.send(msg)
+                answered = self.channel.handshake(msg)
+            else:
+                answered = self.channel.send_state(msg, k * self.period_s)
         except MessageError as exc:  # e.g. NaN from diverged physics, or a value the CAN signals cannot carry
             raise _Unsendable(f"state {k} cannot be sent ({exc}); the plant stops the run") from exc
+        if first or self.cfg.mode == "lockstep":
+            self.awaiting.update(answered)
         return t
 
     # -- the loop --------------------------------------------------------------------
@@ -328,15 +352,17 @@ class _PlantLoop:
                         remaining = t_next - time.monotonic_ns() - 400_000
                         if remaining <= 0:
                             break
-                        self._receive(remaining / 1e9, k * self.period_s)
+                        self._receive(remaining / 1e9)
                     sleep_until(t_next)
-                    self._receive(0, k * self.period_s)
+                    self._receive(0)
 
                     def substep(rx, t_k=t_tick_k):
                         return min(self.n_sub, max(0, math.ceil((rx.t_rx_ns - t_k) / (self.dt_phys * 1e9))))
                 else:
                     t_tick_k = t_tick if k == 0 else t_sent
                     self._await_answer(k)
+                    for a in self.channel.due_before((k + 1) * self.period_s):
+                        self._admit(a)
 
                     def substep(rx, t0=k * self.period_s):
                         return min(self.n_sub, max(0, math.ceil((rx.t_eff_sim_s - t0) / self.dt_phys - 1e-9)))
@@ -365,26 +391,25 @@ class _PlantLoop:
 
     def _handshake(self, obs: np.ndarray) -> int | None:
         deadline = time.monotonic_ns() + int(self.cfg.handshake_timeout_s * 1e9)
-        t_sent = self._send_state(0, obs, False)
+        t_sent = self._send_state(0, obs, False, first=True)
         next_resend = t_sent + int(self.cfg.handshake_resend_s * 1e9)
         while not self.stop.is_set():
-            got = self._receive(0.01, 0.0)
-            if got or self.pending:
+            if self._receive(0.01) and self.last_sent_seq >= 0 and 0 not in self.awaiting:
                 return t_sent
             now = time.monotonic_ns()
             if now > deadline:
                 log.error("no command within %.1f s of start: is the controller running?", self.cfg.handshake_timeout_s)
                 return None
             if now >= next_resend:
-                t_sent = self._send_state(0, obs, False)
+                t_sent = self._send_state(0, obs, False, first=True)
                 self.counts["handshake_resends"] += 1
                 next_resend = t_sent + int(self.cfg.handshake_resend_s * 1e9)
         return None
 
     def _await_answer(self, k: int) -> None:
-        """Lockstep: wait until a command answering state k has arrived (or give up)."""
+        """Lockstep: wait until every state up to k that the controller will answer is answered (or give up)."""
         def answered() -> bool:
-            return self.answered_seq >= k
+            return not any(s <= k for s in self.awaiting)
 
         wait_s = self.cfg.lost_wait_s if self.lost_controller else self.cfg.lockstep_timeout_s
         deadline = time.monotonic_ns() + int(wait_s * 1e9)
@@ -395,8 +420,9 @@ class _PlantLoop:
                 if not self.lost_controller:
                     log.warning("lockstep: no answer to state %d within %.2f s; holding and waiting less from now on", k, wait_s)
                 self.lost_controller = True
+                self.awaiting = {s for s in self.awaiting if s > k}
                 return
-            self._receive(min(remaining, 0.05), k * self.period_s)
+            self._receive(min(remaining, 0.05))
         if answered():
             self.lost_controller = False
 
@@ -409,7 +435,9 @@ class _PlantLoop:
             link_stats = self.link.stats()
         except Exception as exc:
             link_stats = {"error": str(exc)}
-        summary = dict(self.counts, stopped_by=stopped_by, controller_lost=self.lost_controller)
+        summary = dict(self.counts, stopped_by=stopped_by, controller_lost=self.lost_controller,
+                       refused=dict(self.refused), refused_total=sum(self.refused.values()),
+                       kept_from_input=dict(self.fates), channel=self.channel.stats())
         self.rx_log.close({"summary": summary})
         self.tick_log.close({"summary": summary, "link_stats": link_stats})
         for sig, handler in self._old_handlers.items():  # a caller running many episodes keeps its own

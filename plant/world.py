@@ -50,6 +50,36 @@ class StepResult:
     t_sim_s: float
 
 
+@dataclass(frozen=True)
+class PlantInterface:
+    """A world's declared interface, what a datasheet or a DBC tells the controller side:
+    names and units of the observation and command vectors, the command bounds and the
+    physics rate. The one description of it: the launcher writes it to
+    ``plant_info.json``, the plant log's header carries it, controllers get it in
+    ``reset(info)``."""
+
+    task: str
+    obs_names: tuple[str, ...]
+    obs_units: tuple[str, ...]
+    cmd_names: tuple[str, ...]
+    cmd_units: tuple[str, ...]
+    cmd_lo: tuple[float, ...]
+    cmd_hi: tuple[float, ...]
+    physics_hz: float
+
+    @classmethod
+    def of(cls, world: "World", task: str) -> "PlantInterface":
+        return cls(task=task, obs_names=tuple(world.obs_names), obs_units=tuple(world.obs_units),
+                   cmd_names=tuple(world.cmd_names), cmd_units=tuple(world.cmd_units),
+                   cmd_lo=tuple(float(v) for v in world.cmd_lo), cmd_hi=tuple(float(v) for v in world.cmd_hi),
+                   physics_hz=float(world.physics_hz))
+
+    def as_dict(self) -> dict:
+        return {"task": self.task, "obs_names": list(self.obs_names), "obs_units": list(self.obs_units),
+                "cmd_names": list(self.cmd_names), "cmd_units": list(self.cmd_units),
+                "cmd_lo": list(self.cmd_lo), "cmd_hi": list(self.cmd_hi), "physics_hz": self.physics_hz}
+
+
 def readonly(values: object) -> np.ndarray:
     """A float array that cannot be modified in place (for class-level bounds)."""
     a = np.array(values, dtype=float)

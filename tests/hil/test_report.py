@@ -157,7 +157,8 @@ def test_report_on_logs_written_by_the_real_loops(tmp_path):
     from controller.api import ZeroController
     from controller.process import ControllerLoopConfig, run_controller
     from plant import make_world
-    from plant.process import PlantLoopConfig, SimChannel, run_plant
+    from plant.process import PlantLoopConfig, run_plant
+    from transport.faults import ChannelFaults, FaultConfig
     from transport.inproc import inproc_pair
 
     run_dir = tmp_path / "run"
@@ -177,19 +178,21 @@ def test_report_on_logs_written_by_the_real_loops(tmp_path):
     ctrl.start()
     try:
         summary = run_plant(world, plant_end, PlantLoopConfig(rate_hz=50.0, duration_s=2.0, mode="lockstep",
-                                                              channel=SimChannel(drop=0.1, seed=3)),
+                                                              faults=ChannelFaults(command=FaultConfig(drop=0.1, seed=3))),
                             run_dir, {"process": "plant", **names, "config": cfg})
     finally:
         stop.set()
         ctrl.join(timeout=10)
         world.close()
     assert not ctrl.is_alive()
-    assert summary["channel_dropped"] > 0
+    dropped = summary["kept_from_input"]["dropped"]
+    assert dropped > 0 and dropped == summary["channel"]["command"]["fault_dropped"]
 
     m = report.build(run_dir, plots=False)
     assert m["ticks"] == 100 and m["controller_ticks"] == 100 and m["deadline_misses"] == 0
-    assert m["lost"]["commands_lost"] == summary["channel_dropped"] and m["lost"]["states_lost"] == 0
+    assert m["lost"]["commands_lost"] == dropped and m["lost"]["states_lost"] == 0
+    assert m["messages"]["command"]["faults"] == {"fault_dropped": dropped} and m["rejected_messages"] == 0
     assert m["failsafe_ticks"] == summary["failsafe_ticks"] and m["task_metrics_note"] is None
     run = logs.load(run_dir)
     applied = run.joined["cmd_status"] == "applied"
-    assert applied.sum() == 100 - summary["channel_dropped"] and (run.joined.loc[applied, "latency_ns"] > 0).all()
+    assert applied.sum() == 100 - dropped and (run.joined.loc[applied, "latency_ns"] > 0).all()

@@ -3,13 +3,14 @@ launcher, exactly as `hil run` does. Lockstep where the outcome must be exact.""
 
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from hil.config import RunConfig
+from hil.config import ConfigError, RunConfig
 from hil.launch import launch
 from transport.tick_log import read_header
 
@@ -143,6 +144,16 @@ def test_controller_by_file_path_and_a_controller_that_cannot_load(tmp_path):
     example = Path(__file__).resolve().parents[2] / "examples" / "pd_hover.py"
     r = launch(cfg(controller=f"{example}:PDHover", duration_s=0.2), tmp_path / "ok", plots=False)
     assert r.stopped_by == "completed" and r.metrics["controller_ticks"] == 10
-    bad = launch(cfg(controller="no_such_module:X", duration_s=0.2), tmp_path / "bad", plots=False, timeout_s=60)
-    assert bad.stopped_by == "controller_failed_to_start" and bad.controller_died
-    assert "cannot import module 'no_such_module'" in (bad.run_dir / "controller.log").read_text()
+    with pytest.raises(ConfigError, match="--controller 'no_such_module:X': cannot import module 'no_such_module'"):
+        launch(cfg(controller="no_such_module:X", duration_s=0.2), tmp_path / "bad", plots=False, timeout_s=60)
+    assert not (tmp_path / "bad").exists()  # refused before anything started
+
+
+def test_a_child_that_fails_later_is_named_by_its_own_error_line(tmp_path):
+    plugin = tmp_path / "fussy.py"
+    plugin.write_text("class Fussy:\n    def reset(self, info):\n        raise RuntimeError('no calibration file')\n"
+                      "    def act(self, x, t):\n        return [0.0, 0.0, 0.0]\n")
+    r = launch(cfg(controller=f"{plugin}:Fussy", duration_s=0.2), tmp_path / "run", plots=False, timeout_s=60)
+    assert r.stopped_by == "controller_failed_to_start" and r.controller_died
+    assert r.child_error == "controller: RuntimeError: no calibration file"
+    assert json.loads((r.run_dir / "run.json").read_text())["child_error"] == r.child_error

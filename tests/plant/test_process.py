@@ -17,8 +17,9 @@ import pytest
 
 from controller.api import ZeroController
 from controller.process import ControllerLoopConfig, run_controller
-from plant.process import PlantLoopConfig, SimChannel, run_plant
+from plant.process import PlantLoopConfig, run_plant
 from plant.world import World
+from transport.faults import ChannelFaults, FaultConfig
 from transport.inproc import inproc_pair
 
 
@@ -136,7 +137,7 @@ def test_lockstep_applies_each_answer_at_its_own_tick(tmp_path):
 
 def test_lockstep_latency_in_simulated_time(tmp_path):
     # 0.25 s = 2.5 periods: the answer to state k takes effect 25 substeps after t_k
-    world, plant, rx, ctl, _ = run_pair(tmp_path, Echo(), lockstep(channel=SimChannel(latency_s=0.25)), ctrl_lockstep())
+    world, plant, rx, ctl, _ = run_pair(tmp_path, Echo(), lockstep(faults=ChannelFaults(command=FaultConfig(latency_s=0.25))), ctrl_lockstep())
     applied = np.asarray(world.applied)
     assert np.all(applied[:25] == 0.0)  # failsafe (zero) until the first answer lands
     np.testing.assert_allclose(applied[25:], np.repeat(np.arange(28) / 1000.0, 10)[: len(applied) - 25])
@@ -145,7 +146,7 @@ def test_lockstep_latency_in_simulated_time(tmp_path):
 
 
 def test_lockstep_is_deterministic_with_drops(tmp_path):
-    cfg = lockstep(channel=SimChannel(drop=0.3, latency_s=0.05, jitter_s=0.04, seed=7))
+    cfg = lockstep(faults=ChannelFaults(command=FaultConfig(drop=0.3, latency_s=0.05, jitter_s=0.04, seed=7)))
     a = run_pair(tmp_path / "a", Echo(), cfg, ctrl_lockstep())
     b = run_pair(tmp_path / "b", Echo(), cfg, ctrl_lockstep())
     assert a[0].applied == b[0].applied

@@ -1,0 +1,176 @@
+"""A run's configuration, checked at the edge and translated once into what each process needs.
+
+:func:`preflight` checks everything a run will need before any process starts (the
+faults, the controller spec, the Zenoh config file, the CAN interface, the
+parameters' shape), so a bad option is refused in the launcher with one line naming
+the option, the value and what was expected, rather than as a crash inside a child.
+
+:func:`plan` turns a :class:`~hil.config.RunConfig` and the run's :class:`Session`
+(rig name, ports, key) into the link, channel and loop configurations of both
+processes; nothing else translates the run config.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from hil.config import ConfigError, RunConfig
+
+# RunConfig field -> the command-line option a user typed (scenario files use the field names)
+OPTION = {"faults": "--fault", "controller": "--controller", "zenoh_config": "--zenoh-config",
+          "can_interface": "can_interface", "policy": "--policy", "task": "--task"}
+SESSION_FILE = "ports.json"
+
+
+@dataclass(frozen=True)
+class Session:
+    """What binds one run's processes to each other and to nothing else.
+
+    rig:         names the Zenoh key expressions ``hil/<rig>/...``.
+    zenoh_port:  where the plant's Zenoh session listens (127.0.0.1).
+    can_port:    the virtual CAN bus's port, 0 when the run uses none.
+    key:         the run's secret (16 random bytes): Zenoh payloads are signed with it and
+                 CAN frames sealed with a CRC keyed by it, so nothing else steers the plant.
+    """
+
+    rig: str
+    zenoh_port: int
+    can_port: int = 0
+    key: bytes = b""
+
+    @classmethod
+    def new(cls, rig: str, zenoh_port: int, can_port: int = 0) -> "Session":
+        return cls(rig=rig, zenoh_port=zenoh_port, can_port=can_port, key=os.urandom(16))
+
+    def write(self, run_dir: Path) -> None:
+        path = Path(run_dir) / SESSION_FILE
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)  # it holds the key
+        with os.fdopen(fd, "w") as f:
+            json.dump({"rig": self.rig, "zenoh_port": self.zenoh_port, "can_port": self.can_port,
+                       "key": self.key.hex()}, f)
+            f.write("\n")
+
+    @classmethod
+    def read(cls, run_dir: Path) -> "Session":
+        d = json.loads((Path(run_dir) / SESSION_FILE).read_text())
+        return cls(rig=d["rig"], zenoh_port=int(d["zenoh_port"]), can_port=int(d.get("can_port") or 0),
+                   key=bytes.fromhex(d.get("key", "")))
+
+    def public(self) -> dict:
+        """What may go into logs and reports (everything but the key)."""
+        return {"rig": self.rig, "zenoh_port": self.zenoh_port, "can_port": self.can_port}
+
+
+def _refuse(field: str, value, problem: str) -> ConfigError:
+    text = str(problem)
+    return ConfigError(f"{OPTION.get(field, field)} {value!r}: {text}")
+
+
+def channel_faults(cfg: RunConfig):
+    """The run's faults, both directions (``--fault``; ``state.``/``cmd.`` prefixes pick one)."""
+    from transport.faults import parse_channel_faults
+
+    try:
+        return parse_channel_faults(cfg.faults, seed=cfg.seed)
+    except ValueError as exc:
+        raise _refuse("faults", cfg.faults, exc) from None
+
+
+def preflight(cfg: RunConfig) -> None:
+    """Refuse, with one line, anything in ``cfg`` that would make a process fail later.
+
+    Raises :class:`~hil.config.ConfigError` naming the option, the value and what was
+    expected. Imports the plug-in controller (in this process) to check it.
+    """
+    channel_faults(cfg)
+    if cfg.controller:
+        from controller.api import load_controller
+
+        try:
+            load_controller(cfg.controller)
+        except (ValueError, TypeError) as exc:
+            raise _refuse("controller", cfg.controller, str(exc).removeprefix(f"controller spec {cfg.controller!r}: ")) from None
+    if cfg.link in ("zenoh", "both") and cfg.zenoh_config:
+        from transport.links import ZenohConfig
+        from transport.zenoh_link import session_config
+
+        try:
+            session_config(ZenohConfig(config_file=cfg.zenoh_config), listen=True)
+        except ValueError as exc:
+            raise _refuse("zenoh_config", cfg.zenoh_config, str(exc).split(": ", 1)[-1]) from None
+    if cfg.link in ("can", "both"):
+        import can
+
+        if cfg.can_interface not in can.VALID_INTERFACES:
+            raise _refuse("can_interface", cfg.can_interface,
+                          f"not a python-can interface; expected one of {', '.join(sorted(can.VALID_INTERFACES))}")
+    from plant import WORLDS
+
+    if cfg.task not in WORLDS:
+        raise _refuse("task", cfg.task, f"expected one of {', '.join(WORLDS)}")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Each process's configuration for one run (see :func:`plan`)."""
+
+    cfg: RunConfig
+    session: Session
+
+    def link(self, role: str):
+        """``role``'s end of the link; in realtime it injects the faults on what ``role`` sends."""
+        from transport.faults import FaultConfig
+        from transport.links import CanConfig, LinkConfig, ZenohConfig
+
+        cfg, s = self.cfg, self.session
+        faults = channel_faults(cfg).of(role) if cfg.mode == "realtime" else FaultConfig()
+        return LinkConfig(
+            kind=cfg.link,
+            rig=s.rig,
+            zenoh=ZenohConfig(port=s.zenoh_port, config_file=cfg.zenoh_config),
+            can=CanConfig(interface=cfg.can_interface, channel=cfg.can_channel, host="127.0.0.1",
+                          port=s.can_port or cfg.can_port or CanConfig.port),  # socketcand's usual 29536
+            faults=faults,
+            key=s.key,
+        )
+
+    def fault_streams(self) -> tuple[str, str]:
+        """The fault streams' names as the realtime links name them (sender role / link kind)."""
+        state_kind, cmd_kind = {"zenoh": ("zenoh", "zenoh"), "can": ("can", "can"), "both": ("zenoh", "can")}[self.cfg.link]
+        return f"plant/{state_kind}", f"controller/{cmd_kind}"
+
+    def plant_loop(self):
+        from plant.process import PlantLoopConfig
+        from transport.faults import ChannelFaults
+
+        cfg = self.cfg
+        return PlantLoopConfig(
+            rate_hz=cfg.rate_hz,
+            duration_s=cfg.duration_s,
+            mode=cfg.mode,
+            failsafe_silence_ticks=cfg.failsafe_silence_ticks,
+            lockstep_timeout_s=cfg.lockstep_timeout_s,
+            stop_on_success=cfg.stop_on_success,
+            faults=channel_faults(cfg) if cfg.mode == "lockstep" else ChannelFaults(),
+            fault_streams=self.fault_streams(),
+        )
+
+    def controller_loop(self):
+        from controller.process import ControllerLoopConfig
+
+        cfg = self.cfg
+        return ControllerLoopConfig(
+            rate_hz=cfg.rate_hz,
+            deadline_s=cfg.effective_deadline_s,
+            mode=cfg.mode,
+            overrun=cfg.overrun,
+            fallback_ticks=cfg.fallback_ticks,
+            out_of_range=cfg.out_of_range,
+        )
+
+
+def plan(cfg: RunConfig, session: Session) -> Plan:
+    return Plan(cfg, session)
