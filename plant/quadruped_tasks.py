@@ -63,6 +63,7 @@ __all__ = [
     "primitive_tasks",
     "composite_task",
     "composite_peak",
+    "task_metrics",
 ]
 
 TERMINAL_WIDTH_M = 0.144
@@ -187,3 +188,25 @@ def composite_task(weights=COMPOSITE_WEIGHTS, landmarks_m=DEFAULT_LANDMARKS_M, w
 def composite_peak(task: NavigationTask) -> float:
     """exp(-g') at the composite's target: 1.000 for the defaults (g' = 0 there)."""
     return float(math.exp(-task.terminal_cost(task.target_m)))
+
+
+def task_metrics(p_end, weights=COMPOSITE_WEIGHTS, landmarks_m=DEFAULT_LANDMARKS_M, width_m: float = TERMINAL_WIDTH_M) -> dict:
+    """The navigation task's numbers for a run that ended at ``p_end`` (x, y in m), for a report.
+
+    ``distance_to_landmark_m`` (one per landmark), ``distance_to_composite_target_m`` (to
+    Σ w_i l_i / Σ w_i), ``terminal_cost_landmark`` g_i(p_end) and ``terminal_cost_composite``
+    g'(p_end) (eq. 14, dimensionless), ``reached_row`` (p_x at or past the landmark row)."""
+    p = np.asarray(p_end, dtype=float).reshape(-1)[:2]
+    if p.shape != (2,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"p_end={p_end!r}: expected a finite position (x, y) in m")
+    comp = composite_task(weights, landmarks_m, width_m)
+    L = np.asarray(comp.landmarks_m)
+    return {
+        "final_position_m": p.tolist(),
+        "distance_to_landmark_m": np.linalg.norm(L - p, axis=1).tolist(),
+        "distance_to_composite_target_m": comp.distance_m(p),
+        "composite_target_m": comp.target_m.tolist(),
+        "terminal_cost_landmark": primitive_terminal_costs(p, landmarks_m, width_m).tolist(),
+        "terminal_cost_composite": comp.terminal_cost(p),
+        "reached_row": comp.reached(p),
+    }

@@ -17,7 +17,7 @@ from hil.experiments.quadruped import episodes as E
 from hil.experiments.quadruped import learning as L
 from hil.experiments.quadruped import settings as S
 from hil.experiments.quadruped import statistics as ST
-from plant.quadruped_tasks import composite_task
+from plant.quadruped_tasks import composite_task, primitive_tasks
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -35,7 +35,7 @@ def quick(tmp_path_factory):
 def test_quick_run_writes_every_output(quick):
     out, summary = quick
     for name in ("learning_curves.csv", "final_positions.csv", "primitive_curves.csv", "primitive_final_positions.csv",
-                 "runs.csv", "summary.json", "quadruped.md"):
+                 "runs.csv", "summary.json", "quadruped.md", "value_search.csv", "params_run0.json", "results.json"):
         assert (out / name).stat().st_size > 0, name
     for name in summary["figures"]:
         assert (out / name).read_bytes()[:8] == PNG, name
@@ -43,7 +43,9 @@ def test_quick_run_writes_every_output(quick):
     md = (out / "quadruped.md").read_text()
     for label in (p["label"] for p in summary["policies"].values()):
         assert label in md
-    assert "**Claim**" in md and "Reproduce:" in md
+    assert "## The paper's claims, judged" in md and "Reproduce:" in md
+    for claim in summary["claims"]:
+        assert claim["claim"] in md and claim["verdict"] in (True, False, None)
 
 
 def test_quick_learning_curves_are_consistent(quick):
@@ -65,9 +67,14 @@ def test_quick_learning_curves_are_consistent(quick):
     # summary numbers are the CSV's numbers
     k = cfg.final_episodes
     for name, p in summary["policies"].items():
-        per_run = ep[(ep.policy == name) & (ep.episode > cfg.composite_episodes - k)].groupby("run").distance_m.mean()
-        assert p["final_m"]["mean"] == pytest.approx(per_run.mean())
-        assert p["final_m"]["std"] == pytest.approx(per_run.std(ddof=0))
+        for col in ("distance_m", "cost"):
+            per_run = ep[(ep.policy == name) & (ep.episode > cfg.composite_episodes - k)].groupby("run")[col].mean()
+            assert p[col]["final"]["mean"] == pytest.approx(per_run.mean())
+            assert p[col]["final"]["std"] == pytest.approx(per_run.std(ddof=0))
+    # the task cost is its parts, and the terminal part is g' of eq. (14) at the logged end point
+    np.testing.assert_allclose(ep.cost, ep.cost_state + ep.cost_control + ep.cost_terminal, rtol=1e-12)
+    np.testing.assert_allclose(ep.cost_terminal, composite_task().terminal_cost(ep[["x_m", "y_m"]].to_numpy()), rtol=1e-9)
+    assert (ep.cost_control[ep.policy == "scratch"][ep.episode == 1] == 0).all()  # no correction before any learning
     fp = pd.read_csv(out / "final_positions.csv")
     assert len(fp) == cfg.runs * len(S.POLICIES) * k
 
@@ -185,49 +192,88 @@ def test_transitions_and_importance_ratios():
     assert np.all(rho > 0) and not np.allclose(rho, 1.0)
 
 
-def _records(curves: dict[str, np.ndarray], runs: int = 4, noise: float = 0.01) -> list[dict]:
+def _records(curves: dict[str, np.ndarray], runs: int = 4, noise: float = 0.01, final_episodes: int = 10,
+             shift: dict[str, float] | None = None) -> list[dict]:
+    """Run records with the given mean learning curves (as cost and as distance), and final
+    positions around (1.5, -0.15) m, moved by ``shift[policy]`` m in y."""
     rng = np.random.default_rng(0)
+    shift = shift or {}
     results = []
     for r in range(runs):
-        episodes = [
-            {"run": r, "policy": name, "episode": e + 1, "distance_m": float(c[e] + noise * rng.standard_normal()),
-             "x_m": 1.5, "y_m": 0.0, "reached": True, "t_end_s": 10.0, "fallback_share": 0.0, "mean_abs_policy_a": 0.1}
-            for name, c in curves.items() for e in range(len(c))
-        ]
+        episodes, final = [], []
+        for name, c in curves.items():
+            for e in range(len(c)):
+                v = float(c[e] + noise * rng.standard_normal())
+                x, y = 1.5 + 0.05 * rng.standard_normal(), -0.15 + shift.get(name, 0.0) + 0.05 * rng.standard_normal()
+                row = {"run": r, "policy": name, "episode": e + 1, "cost": v, "distance_m": v, "x_m": x, "y_m": y,
+                       "reached": True, "t_end_s": 10.0, "fallback_share": 0.0, "mean_abs_policy_a": 0.1}
+                episodes.append(row)
+                if e >= len(c) - final_episodes:
+                    final.append({k: row[k] for k in ("run", "policy", "episode", "x_m", "y_m", "distance_m", "cost", "reached")})
         prim = [{"run": r, "primitive": i, "passive_episodes": n, "eval": 0, "distance_m": 0.5 - 0.01 * n, "source": "x"}
                 for i in (1, 2, 3) for n in (0, 10)]
-        results.append({"episodes": episodes, "primitive_curves": prim, "primitive_learning_s": 12.0, "value_scale": 1.0,
+        results.append({"episodes": episodes, "final_positions": final, "primitive_curves": prim, "primitive_learning_s": 12.0,
+                        "value_weights": [1.0, 1.0, 0.0], "heldout": {"lstd": [0.15] * 4, "regression": [0.13] * 4},
                         "B": [[0.0], [0.0], [0.1]], "B_condition": 3.0, "A_condition": 1e5,
                         "episode_wall_s": 0.5, "episode_count": 100})
     return results
 
 
-def test_summary_judges_the_claim_from_the_curves():
-    cfg = S.ExperimentConfig(runs=4, composite_episodes=40, final_episodes=10)
+def _verdict(summary: dict, start: str, measure: str = "cost"):
+    (c,) = [c for c in summary["claims"] if c["claim"].startswith(start) and c["measure"] == measure]
+    return c["verdict"]
+
+
+def test_summary_judges_the_claims_from_the_curves():
+    cfg = S.ExperimentConfig(runs=4, composite_episodes=40, final_episodes=10, bootstrap_samples=200)
     e = np.arange(40)
-    scratch = np.maximum(0.2, 0.6 - 0.02 * e)  # reaches its final 0.2 at episode 21
-    fast = np.maximum(0.15, 0.4 - 0.04 * e)  # below 0.2 from episode 6 on
+    scratch = np.maximum(0.2, 0.6 - 0.02 * e)  # at its final level 0.2 from episode 21 on
+    fast = np.maximum(0.15, 0.4 - 0.04 * e)  # its next 10 episodes average <= 0.2 after 2 episodes
     flat = np.full(40, 0.45)
-    s = ST.summarise(cfg, _records({"composite": flat, "composite+learning": fast, "scratch": scratch, "value-weighted": flat}))
+    s = ST.summarise(cfg, _records({"composite": flat, "composite+learning": fast, "scratch": scratch, "value-weighted": flat},
+                                   shift={"value-weighted": 0.2}))
     P = s["policies"]
-    assert P["scratch"]["improved"] and not P["composite"]["improved"]
-    assert P["composite+learning"]["episodes_to_scratch_final"] < 12 < P["scratch"]["episodes_to_scratch_final"]
-    assert s["claim_half_the_episodes"] is True
-    slow = np.maximum(0.15, 0.7 - 0.02 * e)  # below 0.2 only from episode 26
+    assert P["scratch"]["cost"]["improved"] and abs(P["composite"]["cost"]["improvement"]["mean"]) < 0.01
+    assert P["composite+learning"]["cost"]["episodes_to_level"] == 2
+    assert 18 <= P["scratch"]["cost"]["episodes_to_level"] <= 22
+    assert _verdict(s, "composite + learning u'*_z learns faster") is True
+    assert _verdict(s, "further learning improves") is True
+    assert _verdict(s, "the value-weighted composite u'_v performs poorly") is True
+    F = s["final_positions"]
+    assert F["value-weighted"]["p_permutation"] <= 0.01 < F["composite+learning"]["p_permutation"]
+    assert F["value-weighted"]["mean_shift_m"] == pytest.approx(0.2, abs=0.03)
+    assert _verdict(s, "u'_v ends quite differently", "final positions") is True
+    assert _verdict(s, "u'*_z ends in similar areas", "final positions") is True
+    slow = np.maximum(0.15, 0.8 - 0.02 * e)  # gets there only after 26 episodes
     s2 = ST.summarise(cfg, _records({"composite": flat, "composite+learning": slow, "scratch": scratch, "value-weighted": flat}))
-    assert s2["claim_half_the_episodes"] is False
+    assert _verdict(s2, "composite + learning u'*_z learns faster") is False
     s3 = ST.summarise(cfg, _records({"composite": flat, "composite+learning": flat, "scratch": flat, "value-weighted": flat}))
-    assert s3["claim_half_the_episodes"] is None and "did not improve" in s3["claim_reason"]
+    c3 = [c for c in s3["claims"] if c["claim"].startswith("composite + learning u'*_z learns faster")][0]
+    assert c3["verdict"] is None and "did not improve" in c3["why"]
     assert s["primitives"]["1"]["improvement_m"]["mean"] == pytest.approx(0.1)
+    assert s["heldout_error"]["lstd_mean"] == pytest.approx([0.15] * 4)
 
 
-def test_moving_average_and_episodes_to_reach():
-    np.testing.assert_allclose(ST.moving_average(np.array([4.0, 2.0, 0.0, 2.0]), 2), [4.0, 3.0, 1.0, 1.0])
-    assert ST.episodes_to_reach(np.array([4.0, 2.0, 0.0, 2.0]), 1.0, 2) == 3
-    assert ST.episodes_to_reach(np.array([4.0, 2.0]), 1.0, 2) is None
-    # only full windows count: a lucky first episode does not "reach" the level
-    assert ST.episodes_to_reach(np.array([0.5, 3.0, 3.0, 0.0, 0.0]), 1.0, 2) == 5
-    assert ST.episodes_to_reach(np.array([0.5, 0.5, 3.0]), 1.0, 2) == 2
+def test_episodes_before_level_is_not_floored_by_its_window():
+    assert ST.episodes_before_level(np.array([4.0, 2.0, 0.0, 2.0]), 1.0, 2) == 1
+    assert ST.episodes_before_level(np.array([4.0, 2.0]), 1.0, 2) is None
+    assert ST.episodes_before_level(np.array([0.5, 0.5, 3.0]), 1.0, 2) == 0  # at the level from the start
+    # one lucky episode does not count: the window looks ahead
+    assert ST.episodes_before_level(np.array([0.5, 3.0, 3.0, 0.0, 0.0]), 1.0, 2) == 3
+
+
+def test_energy_distance():
+    d = 0.3
+    P = np.array([0.0, 0.0, 0.0, d, d, d])
+    D = np.abs(P[:, None] - P[None])
+    assert ST.energy_distance(D, np.arange(3), np.arange(3, 6)) == pytest.approx(2 * d)  # two point masses
+    rng = np.random.default_rng(0)
+    Q = rng.normal(size=(400, 2))
+    DQ = np.linalg.norm(Q[:, None] - Q[None], axis=2)
+    assert abs(ST.energy_distance(DQ, np.arange(200), np.arange(200, 400))) < 0.02  # one distribution
+    # a resample's repeated points do not count as within-sample pairs
+    ix = np.array([0, 0, 1, 1, 2, 2])
+    assert ST.energy_distance(D, ix, ix + 3, ix, ix) == pytest.approx(2 * d)
 
 
 def test_configuration_errors_name_the_option():

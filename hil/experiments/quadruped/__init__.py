@@ -16,14 +16,15 @@ What it does, per run (``--runs``, default 10, each with its own seeds):
    - ``composite+learning``: u'*_z, the composite replaces the CPG-only base and a correction
      desirability is learned on the composite cost from the episodes it runs;
    - ``scratch``: u*_z, learned on the composite cost from the CPG-only base;
-   - ``value-weighted``: u'_v of eq. (18), with the scale of its weights chosen by an
-     exhaustive search over ``ExperimentConfig.value_scales`` as the paper did.
+   - ``value-weighted``: u'_v of eq. (18), its weights chosen by an exhaustive search over
+     the grid ``ExperimentConfig.value_grid`` on the composite task's cost, as the paper did.
 
    Learning policies run their current policy plus exploration noise; their samples are
    reweighted to their base's dynamics with the per-step likelihood ratio ρ
    (``controller.lmdp.passive_likelihood_ratio``), the LSTD form of "redefine the passive
-   dynamics as the base controller". The distance to the target at the end of every
-   episode gives Fig. 8; the end positions of the last ``--final-episodes`` give Fig. 9.
+   dynamics as the base controller". The task cost of every episode (the paper's measure)
+   and the distance of its end point to the target (ours) give Fig. 8; the end positions
+   of the last ``--final-episodes``, compared with u*_z's by the energy distance, Fig. 9.
 
 Every episode runs through the runtime: the plant loop (``plant.process.run_plant``) and the
 controller loop (``controller.process.run_controller``) in lockstep, joined in this process by
@@ -82,6 +83,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--two-process", action="store_true",
                         help="run every episode as a plant process and a controller process over Zenoh (hil run, lockstep)")
     parser.add_argument("--jobs", type=int, help="runs in parallel worker processes (default 1)")
+    parser.add_argument("--report-only", action="store_true",
+                        help="rewrite the tables, figures and Markdown from DIR/results.json of an earlier run (no episodes)")
 
 
 _OPTIONS = (("runs", "--runs"), ("passive_episodes", "--passive-episodes"), ("eval_every", "--eval-every"),
@@ -124,10 +127,7 @@ def _run_worker(args: tuple[dict, int]) -> dict:
 
 def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experiment quadruped", progress: bool = False) -> dict:
     """All runs, then the CSV, figures, ``summary.json`` and ``quadruped.md`` in ``out``; returns the summary."""
-    from hil.experiments.quadruped.figures import write_figures
-    from hil.experiments.quadruped.outputs import write_markdown, write_tables
     from hil.experiments.quadruped.runs import run_one
-    from hil.experiments.quadruped.statistics import summarise
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -143,7 +143,7 @@ def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experim
         if progress:
             from tqdm import tqdm
 
-            per_run = (cfg.passive_episodes + 4 * cfg.composite_episodes + len(cfg.value_scales)
+            per_run = (cfg.passive_episodes + 4 * cfg.composite_episodes + len(cfg.value_candidates())
                        + 3 * cfg.eval_episodes * len(range(cfg.eval_every, cfg.passive_episodes + 1, cfg.eval_every)))
             bar = tqdm(total=per_run * cfg.runs, unit="episode", desc="quadruped", file=sys.stderr)
         results = []
@@ -154,6 +154,27 @@ def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experim
             if bar is not None:
                 bar.close()
     elapsed = time.perf_counter() - t0
+    (out / "results.json").write_text(json.dumps({"config": cfg.to_dict(), "elapsed_s": elapsed, "command": command,
+                                                  "results": results}, default=_json_default) + "\n")
+    return write_report(cfg, results, out, command, elapsed)
+
+
+def _json_default(v):
+    import numpy as np
+
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    raise TypeError(f"{type(v).__name__} is not JSON-able")
+
+
+def write_report(cfg: ExperimentConfig, results: list[dict], out: Path, command: str, elapsed: float) -> dict:
+    """The CSV, figures, ``summary.json`` and ``quadruped.md`` from the runs' records."""
+    from hil.experiments.quadruped.figures import write_figures
+    from hil.experiments.quadruped.outputs import write_markdown, write_tables
+    from hil.experiments.quadruped.statistics import summarise
+
     summary = summarise(cfg, results)
     summary["elapsed_s"] = elapsed
     summary["config"] = cfg.to_dict()
@@ -165,24 +186,33 @@ def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experim
 
 
 def main(args: argparse.Namespace) -> int:
-    try:
-        cfg = config_from_args(args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     from hil.experiments.quadruped.outputs import _pm
 
-    summary = run_experiment(cfg, args.out, command=command_line(args), progress=True)
+    if args.report_only:
+        path = Path(args.out) / "results.json"
+        try:
+            d = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            print(f"error: --report-only needs {path} from an earlier run ({exc})", file=sys.stderr)
+            return 2
+        summary = write_report(ExperimentConfig.from_dict(d["config"]), d["results"], Path(args.out), d["command"], d["elapsed_s"])
+    else:
+        try:
+            cfg = config_from_args(args)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        summary = run_experiment(cfg, args.out, command=command_line(args), progress=True)
     P = summary["policies"]
     print(f"wrote {args.out}/quadruped.md (+ CSV, PNG, summary.json) in {summary['elapsed_s']:.0f} s, {summary['mode']}")
     for name in POLICIES:
-        p = P[name]
-        n = p["episodes_to_scratch_final"]
-        print(f"  {p['label']:30s} first {_pm(p['initial_m'])}  last {_pm(p['final_m'])}  "
-              f"episodes to from-scratch final: {'never' if n is None else n}")
-    claim = summary["claim_half_the_episodes"]
-    print(f"  claim (composite+learning needs at most half the episodes of scratch): "
-          f"{'cannot be judged' if claim is None else ('holds' if claim else 'does not hold')} ({summary['claim_reason']})")
+        c = P[name]["cost"]
+        n = c["episodes_to_level"]
+        print(f"  {P[name]['label']:30s} task cost first {_pm(c['initial'], '')}  last {_pm(c['final'], '')}  "
+              f"episodes before the from-scratch final level: {'never' if n is None else n}")
+    for c in summary["claims"]:
+        verdict = "undecided" if c["verdict"] is None else ("holds" if c["verdict"] else "does not hold")
+        print(f"  [{c['measure']}] {c['claim']}: {verdict}")
     lw = summary["primitive_learning_wall_s"]
     print(f"  primitives learned in {lw['mean']:.1f} s per run (max {lw['max']:.1f} s) from {lw['passive_episodes']} passive episodes")
     return 0

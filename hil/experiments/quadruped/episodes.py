@@ -147,6 +147,14 @@ class InprocRunner:
         self._count = 0
 
     def run(self, spec: EpisodeSpec) -> Episode:
+        t0 = time.perf_counter()
+        X, U = self.fly(controller_for(spec, self.cfg.spec), spec.start_seed)
+        return finish_episode(self.cfg, spec, X, U, self.info, self.goal_x, time.perf_counter() - t0)
+
+    def fly(self, ctrl, start_seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """One episode of any controller (``reset(info)`` / ``act``) from ``world.reset(seed=start_seed)``:
+        the plant's observations X (n, 6) and the commands in force U (n, 4), until the landmark
+        row or ``max_episode_s``."""
         import pandas as pd
 
         from controller.api import ZeroController
@@ -155,15 +163,13 @@ class InprocRunner:
         from transport import State
         from transport.inproc import inproc_pair
 
-        t0 = time.perf_counter()
         cfg = self.cfg
         log_dir = self._tmp / f"ep{self._count}"
         self._count += 1
-        self.world.reset(seed=spec.start_seed)
+        self.world.reset(seed=int(start_seed))
         plant_end, ctrl_end = inproc_pair()
         stop = threading.Event()
         failure: list[BaseException] = []
-        ctrl = controller_for(spec, cfg.spec)
 
         def controller_thread() -> None:
             try:
@@ -200,7 +206,7 @@ class InprocRunner:
         shutil.rmtree(log_dir, ignore_errors=True)
         X = plant[[f"x_{n}" for n in self.info["obs_names"]]].to_numpy()
         U = plant[[f"u_{n}" for n in self.info["cmd_names"]]].to_numpy()
-        return finish_episode(cfg, spec, X, U, self.info, self.goal_x, time.perf_counter() - t0)
+        return X, U
 
     def close(self) -> None:
         self.world.close()

@@ -70,18 +70,20 @@ def write_figures(cfg: ExperimentConfig, results: list[dict], out: Path) -> list
     names.append("fig7_primitive_positions.png")
 
     ep = pd.DataFrame([r for res in results for r in res["episodes"]])
-    fig, ax = plt.subplots(figsize=(6.8, 4.4))
-    for name in POLICIES:
-        agg = ep[ep.policy == name].groupby("episode").distance_m.agg(["mean", lambda s: s.std(ddof=0)])
-        agg.columns = ["mean", "std"]
-        ax.plot(agg.index, agg["mean"], color=COLOR[name], label=LABEL[name], lw=1.8)
-        ax.fill_between(agg.index, agg["mean"] - agg["std"], agg["mean"] + agg["std"], color=COLOR[name], alpha=0.12)
-    ax.set_xlabel("episode")
-    ax.set_ylabel("distance to the composite target at episode end [m]")
-    ax.set_title(f"Composite task (mean ± std over {len(results)} runs)")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.4))
+    for ax, col, ylabel in ((axes[0], "cost", "task cost of the episode (the paper's measure)"),
+                            (axes[1], "distance_m", "distance to the composite target at episode end [m]")):
+        for name in POLICIES:
+            agg = ep[ep.policy == name].groupby("episode")[col].agg(["mean", lambda s: s.std(ddof=0)])
+            agg.columns = ["mean", "std"]
+            ax.plot(agg.index, agg["mean"], color=COLOR[name], label=LABEL[name], lw=1.8)
+            ax.fill_between(agg.index, agg["mean"] - agg["std"], agg["mean"] + agg["std"], color=COLOR[name], alpha=0.12)
+        ax.set_xlabel("episode")
+        ax.set_ylabel(ylabel)
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"Composite task (mean ± std over {len(results)} runs)")
     fig.tight_layout()
     fig.savefig(out / "fig8_composite_learning.png", dpi=120)
     plt.close(fig)

@@ -72,3 +72,62 @@ def fit_input_matrix(samples: list[Transitions], h_s: float) -> lmdp.LinearDynam
         U.append(tr.applied[idx])
         Xn.append(tr.S[idx + 1])
     return lmdp.estimate_linear_dynamics(np.vstack(X), np.vstack(U), np.vstack(Xn), h_s)
+
+
+def episode_cost(tr: Transitions, task: NavigationTask, noise_std: float, h_s: float) -> dict:
+    """The LMDP cost of one episode on ``task`` (Sec. II-B-C): Σ q·dt + Σ ‖a‖²/(2 (σ/√h)²)·dt/h + g(s_N).
+
+    The control cost is the per-step KL term h‖u‖²/(2σ²) of c(x, u) with σ² = (σ/√h)²·h,
+    evaluated on the policy's own action a = base + correction (the noise is the passive
+    dynamics' and costs nothing); a step shorter than h (the last one) counts pro rata.
+    Returns ``state``, ``control``, ``terminal`` and their sum ``total`` (dimensionless)."""
+    state = float(sum(task.q_step(dt) for dt in tr.dt_s))
+    a = tr.base + tr.correction
+    control = float(np.sum(np.sum(a * a, axis=1) / (2 * noise_std**2) * (tr.dt_s / h_s))) if len(tr.dt_s) else 0.0
+    terminal = float(task.terminal_cost(tr.S[-1]))
+    return {"state": state, "control": control, "terminal": terminal, "total": state + control + terminal}
+
+
+def monte_carlo_desirability(tr: Transitions, tasks: Sequence[NavigationTask]) -> np.ndarray:
+    """exp(-Σ_(j>=k) q_j) exp(-g_i(s_N)) at every decision state k of a passive episode: (m+1, N_tasks).
+
+    Its expectation given s_k is z_i(s_k) (eq. 10-12 for a first-exit episode under the
+    passive dynamics), so it is the held-out target of a desirability fit."""
+    q = np.array([tasks[0].q_step(dt) for dt in tr.dt_s])
+    g = np.array([t.terminal_cost(tr.S[-1]) for t in tasks])
+    to_go = np.r_[np.cumsum(q[::-1])[::-1], 0.0]
+    return np.exp(-to_go)[:, None] * np.exp(-g)[None, :]
+
+
+def heldout_error(basis: lmdp.GaussianBasis, samples: Sequence[Transitions], tasks: Sequence[NavigationTask], ridge: float,
+                  folds: int = 5) -> dict:
+    """Held-out error of the desirability fits, by ``folds``-fold cross-validation over passive episodes.
+
+    Per task: the fraction of the Monte-Carlo targets' variance (:func:`monte_carlo_desirability`,
+    about each test fold's mean) that the fit leaves unexplained, Σ (z(s_k) - ẑ_k)² / Σ (ẑ_k - mean)²,
+    pooled over folds. ``lstd``: the LSTD fit of eq. (20)-(21) on the training folds; ``regression``:
+    a least-squares regression of the same bases directly on the training folds' targets, the
+    reference of what this basis can fit from these episodes (the targets are noisy, so
+    neither reaches 0)."""
+    n = len(samples)
+    k = max(2, min(int(folds), n))
+    parts = np.array_split(np.arange(n), k)
+    sse = {m: np.zeros(len(tasks)) for m in ("lstd", "regression")}
+    sst = np.zeros(len(tasks))
+    Phi_all = [basis(tr.S) for tr in samples]
+    Y_all = [monte_carlo_desirability(tr, tasks) for tr in samples]
+    for test in parts:
+        train = np.setdiff1d(np.arange(n), test)
+        lrn = learner_for(basis, tasks, ridge)
+        for i in train:
+            add_episode(lrn, basis, tasks, samples[i])
+        W_lstd = lrn.solve(strict=True).w
+        Phi_tr = np.vstack([Phi_all[i] for i in train])
+        Y_tr = np.vstack([Y_all[i] for i in train])
+        W_reg = np.linalg.solve(Phi_tr.T @ Phi_tr + ridge * np.eye(basis.n_features), Phi_tr.T @ Y_tr).T
+        Phi_te = np.vstack([Phi_all[i] for i in test])
+        Y_te = np.vstack([Y_all[i] for i in test])
+        sse["lstd"] += np.sum((Phi_te @ W_lstd.T - Y_te) ** 2, axis=0)
+        sse["regression"] += np.sum((Phi_te @ W_reg.T - Y_te) ** 2, axis=0)
+        sst += np.sum((Y_te - Y_te.mean(axis=0)) ** 2, axis=0)
+    return {m: (v / np.where(sst > 0, sst, 1.0)).tolist() for m, v in sse.items()}

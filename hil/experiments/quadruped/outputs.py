@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pandas as pd
 
 from controller.lmdp_quadruped import STATE_NAMES
 from hil.experiments.quadruped.settings import POLICIES, ExperimentConfig
+from hil.experiments.quadruped.statistics import MEASURES, _iv as _ci
 
 def write_tables(cfg: ExperimentConfig, results: list[dict], out: Path) -> list[str]:
     import pandas as pd
@@ -20,17 +22,19 @@ def write_tables(cfg: ExperimentConfig, results: list[dict], out: Path) -> list[
         "primitive_final_positions.csv": [r for res in results for r in res["primitive_positions"]],
         "learning_curves.csv": [r for res in results for r in res["episodes"]],
         "final_positions.csv": [r for res in results for r in res["final_positions"]],
+        "value_search.csv": [r for res in results for r in res["value_search"]],
     }
     for name, rows in tables.items():
         pd.DataFrame(rows).to_csv(out / name, index=False)
     runs = pd.DataFrame([{
-        "run": r["run"], "primitive_learning_s": r["primitive_learning_s"], "value_scale": r["value_scale"],
+        "run": r["run"], "primitive_learning_s": r["primitive_learning_s"], **{f"value_w{i + 1}": w for i, w in enumerate(r["value_weights"])},
         "A_condition": r["A_condition"], "B_condition": r["B_condition"], "episodes": r["episode_count"],
         "episode_wall_s": r["episode_wall_s"],
         **{f"B_{STATE_NAMES[i]}_{names[j]}": r["B"][i][j] for i in range(3) for j in range(len(names))},
     } for r in results])
     runs.to_csv(out / "runs.csv", index=False)
-    return list(tables) + ["runs.csv"]
+    (out / "params_run0.json").write_text(json.dumps(results[0]["params"]) + "\n")
+    return list(tables) + ["runs.csv", "params_run0.json"]
 
 
 def _pm(d: dict, unit: str = " m") -> str:
@@ -40,6 +44,14 @@ def _pm(d: dict, unit: str = " m") -> str:
 def _diff(d: dict) -> str:
     se = d.get("se", math.nan)
     return f"{d['mean']:+.3f} m (SE {se:.3f})" if math.isfinite(se) else f"{d['mean']:+.3f} m"
+
+
+def _verdict(v) -> str:
+    return "undecided" if v is None else ("**holds**" if v else "**does not hold**")
+
+
+def _count(n) -> str:
+    return "never" if n is None else str(n)
 
 
 def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str, elapsed_s: float) -> None:
@@ -57,45 +69,97 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         f"{summary['composite_target_m'][1]:.2f}) m, exp(-g') there = {summary['composite_peak_exp_minus_g']:.3f}; "
         f"{cfg.composite_episodes} episodes per policy; q = {cfg.q_per_s}/s, terminal width {cfg.terminal_width_m} m.",
         "",
-        "## Composite task (Fig. 8 and 9)",
+        "Two measures per composite-task episode: the **task cost** the LMDP minimises, the paper's measure "
+        "(Σ q·dt + Σ ‖a‖²/(2(σ/√h)²)·dt/h + g'(p_end), g' of eq. 14; dimensionless), and ours, the **distance** "
+        "of the end point to the composite target. Intervals (in brackets): 95 % over runs, Student-t for means of per-run "
+        "values and paired per-run differences, the percentile interval of a bootstrap over runs "
+        f"({cfg.bootstrap_samples} resamples, a run's episodes of all policies together) for episode counts and "
+        "energy distances.",
         "",
-        f"| policy | first {k} episodes | last {k} episodes | improvement | episodes to reach from-scratch final | "
-        "mean policy action abs(a) | base fallback |",
-        "|---|---|---|---|---|---|---|",
+        "## The paper's claims, judged",
+        "",
+        "| claim | measure | verdict | numbers |",
+        "|---|---|---|---|",
+    ]
+    for c in summary["claims"]:
+        lines.append(f"| {c['claim']} | {c['measure']} | {_verdict(c['verdict'])} | {c['why']} |")
+    lines += ["", "\"Undecided\": the interval does not decide it.", ""]
+    for col, (label, unit) in MEASURES.items():
+        L = summary["learning"][col]
+        lines += [
+            f"## Composite task by {label} (Fig. 8)",
+            "",
+            f"| policy | first {k} episodes | last {k} episodes | improvement [interval] | "
+            "episodes before the from-scratch final level [interval] | mean policy abs(a) | base fallback |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name in POLICIES:
+            p = P[name][col]
+            lines.append(
+                f"| {P[name]['label']} | {_pm(p['initial'], unit)} | {_pm(p['final'], unit)} | "
+                f"{p['improvement']['mean']:+.3f}{unit} {_ci(p['improvement']['ci'])} | "
+                f"{_count(p['episodes_to_level'])} {_ci(p['episodes_to_level_ci'], '{:.0f}')} | "
+                f"{P[name]['mean_abs_policy_a']:.3f} | {100 * P[name]['fallback_share']:.0f} % |")
+        fd = L["final_differences"]
+        lines += [
+            "",
+            f"From-scratch final level: {L['scratch_final_level']:.3f}{unit} (mean over runs of the last {k} episodes). "
+            f"\"Episodes before\": the episodes flown before the mean over runs of the next {k} is at or below it "
+            "(0: from the first episode on; it cannot exceed "
+            f"{cfg.composite_episodes - k} for the from-scratch policy). From scratch minus composite + learning: "
+            f"{_count(L['scratch_minus_composite_learning_episodes'])} episodes "
+            f"{_ci(L['scratch_minus_composite_learning_ci'], '{:.0f}')}.",
+            "",
+            "Final differences (paired per run): " + "; ".join(
+                f"{name}: {d['mean']:+.3f}{unit} {_ci(d['ci'])}" for name, d in fd.items()) + ".",
+            "",
+        ]
+    F = summary["final_positions"]
+    lines += [
+        "## Final positions against the from-scratch optimum u*_z (Fig. 9)",
+        "",
+        f"Last {k} episodes of every run; u*_z's mean final position "
+        f"({F['scratch_mean_position_m'][0]:.3f}, {F['scratch_mean_position_m'][1]:.3f}) m. Energy distance "
+        "2E‖X−Y‖ − E‖X−X'‖ − E‖Y−Y'‖ (unbiased form: 0 for equal distributions, may come out slightly negative), "
+        "permutation p-value from 999 label swaps within the paired episodes (same start and noise).",
+        "",
+        "| policy | mean final position | energy distance to u*_z [interval] | p (same distribution) | "
+        "distance between mean positions [interval] |",
+        "|---|---|---|---|---|",
     ]
     for name in POLICIES:
-        p = P[name]
-        n = p["episodes_to_scratch_final"]
-        lines.append(
-            f"| {p['label']} | {_pm(p['initial_m'])} | {_pm(p['final_m'])} | {_diff(p['improvement_m'])}"
-            f"{' (significant)' if p['improved'] else ''} | {'never' if n is None else n} | "
-            f"{p['mean_abs_policy_a']:.3f} | {100 * p['fallback_share']:.0f} % |"
-        )
-    claim = summary["claim_half_the_episodes"]
-    verdict = "cannot be judged" if claim is None else ("holds" if claim else "does NOT hold")
-    window = summary["smoothing_window_episodes"]
-    at_floor = [P[name]["label"] for name in POLICIES
-                if name != "scratch" and P[name]["episodes_to_scratch_final"] == window]
-    floor_note = (f" An episode count of {window} is the smallest the measure can give (its first full window): "
-                  f"{', '.join(at_floor)} started at or below the from-scratch final level." if at_floor else "")
+        if name == "scratch":
+            continue
+        f = F[name]
+        lines.append(f"| {f['label']} | ({f['mean_position_m'][0]:.3f}, {f['mean_position_m'][1]:.3f}) m | "
+                     f"{f['energy_distance_m']:.4f} m {_ci(f['energy_distance_ci'], '{:.4f}')} | {f['p_permutation']:.3f} | "
+                     f"{f['mean_shift_m']:.3f} m {_ci(f['mean_shift_ci'], '{:.3f}')} |")
+    chosen = summary["value_weights_chosen"]
+    H = summary["heldout_error"]
     lines += [
         "",
-        f"Distances: to the composite target at the end of each episode; each run's mean over the episodes named, then "
-        f"mean ± std over runs. Improvement: per-run first - last (paired), with its standard error. \"Episodes to "
-        f"reach\": the first episode whose trailing {summary['smoothing_window_episodes']}-episode mean over runs is at "
-        f"or below the from-scratch final level, {summary['scratch_final_m']:.3f} m. The exploration noise on the "
-        f"{cfg.spec.action} action has std {cfg.noise_std} (clipped to ±{cfg.a_max}); the policy's own action is the mean abs(a) column. All four policies "
-        f"run episode e of a run from the same start and with the same noise (paired), which is why their curves "
-        f"share their ups and downs.",
+        "## Value-weighted weights (eq. 18)",
         "",
-        "Final differences to the composite policy (paired per run): "
-        + "; ".join(f"{name}: {_diff(d)}" for name, d in summary["final_differences_m"].items()) + ".",
+        f"Exhaustive search per run over the grid w_1 ∈ {list(cfg.value_grid[0])}, w_2 ∈ {list(cfg.value_grid[1])}, "
+        f"w_3 ∈ {list(cfg.value_grid[2])} ({summary['value_candidates']} weight vectors, all zero excluded), each flown "
+        f"{cfg.value_search_episodes} episodes from the same starts with the same noise; the lowest mean task cost wins "
+        f"(scores: `value_search.csv`). Chosen: {', '.join(str(tuple(w)) for w in chosen)}.",
         "",
-        f"**Claim** \"composite + learning reaches the from-scratch final performance in at most half the episodes\": "
-        f"{verdict} ({summary['claim_reason']}).{floor_note}",
+        "## Desirability fits",
         "",
-        f"Value-weighted weights c·w with c chosen per run by exhaustive search over {list(cfg.value_scales)} "
-        f"({cfg.value_search_episodes} episodes each): chosen {summary['value_scales_chosen']}.",
+        f"Basis: {int(np.prod(cfg.basis_n))} unnormalised Gaussians (Sec. IV-A) on the grid {list(cfg.basis_n)} over "
+        f"s = [p_x, p_y, ψ̂] in [{list(cfg.basis_lo)}, {list(cfg.basis_hi)}], diagonal precision 1/spacing², ridge "
+        f"{cfg.ridge}. Held-out error ({H['folds']}-fold cross-validation over each run's passive episodes): the "
+        "fraction of the variance of the Monte-Carlo desirability exp(-Σq·dt)·exp(-g(s_N)) at every decision state "
+        "that the fit leaves unexplained; the regression column fits the same bases directly to those targets, "
+        "i.e. what this basis can do with these episodes (the targets are noisy, so neither reaches 0).",
+        "",
+        "| task | LSTD (eq. 20-21), mean over runs | worst run | direct regression, same basis |",
+        "|---|---|---|---|",
+    ]
+    for i, t in enumerate(H["tasks"]):
+        lines.append(f"| {t} | {H['lstd_mean'][i]:.3f} | {H['lstd_max'][i]:.3f} | {H['regression_mean'][i]:.3f} |")
+    lines += [
         "",
         "## Primitive tasks (Fig. 6 and 7)",
         "",
@@ -157,14 +221,13 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         "per-step likelihood ratios ρ (actions clipped at ±a_max count as censored samples; without that one "
         "episode's ratios of 1e6 made A singular); a solve that fails keeps the previous fit. The primitives learn from "
         "passive episodes only.",
-        "- \"Episodes to reach\" uses full trailing windows only (a partial window let a lucky first episode count).",
-        "- The value-weighted composite's weights are c·w with c from an exhaustive search, as in the paper. Note for "
-        "reading the distances: the composite's terminal cost g' (eq. 14) is nearly flat between landmarks 1 and 2 "
+        "- Reading the distances: the composite's terminal cost g' (eq. 14) is nearly flat between landmarks 1 and 2 "
         "(exp(-g') >= 0.86 from one to the other), so the policies learned on it are not asked to end at the midpoint "
-        "the distance is measured to; v' = c·Σ w_i v_i (eq. 18) has its minimum at the midpoint.",
+        "the distance is measured to; the task cost is what they minimise.",
         "",
         "Data: `learning_curves.csv`, `final_positions.csv`, `primitive_curves.csv`, `primitive_final_positions.csv`, "
-        "`runs.csv`, `summary.json`.",
+        "`value_search.csv`, `runs.csv`, `summary.json`; `params_run0.json` holds run 0's learned policies in the format "
+        "`controller.lmdp_controller` flies.",
         "",
     ]
     (out / "quadruped.md").write_text("\n".join(lines))

@@ -10,7 +10,9 @@ import numpy as np
 
 from controller.lmdp_quadruped import PolicyTerm, WalkerPolicy
 from hil.experiments.quadruped.episodes import Episode, EpisodeSpec, ExperimentError, make_runner
-from hil.experiments.quadruped.learning import Transitions, add_episode, fit_input_matrix, importance_ratios, learner_for, transitions
+from hil.experiments.quadruped.learning import (Transitions, add_episode, episode_cost, fit_input_matrix, heldout_error,
+                                                importance_ratios, learner_for, transitions)
+from hil.experiments.quadruped.params import params_dict
 from hil.experiments.quadruped.settings import POLICIES, ExperimentConfig
 
 log = logging.getLogger(__name__)
@@ -23,8 +25,13 @@ def _ints(ss: np.random.SeedSequence, n: int) -> list[int]:
     return [int(v) for v in ss.generate_state(n, dtype=np.uint32)]
 
 
-def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
-    """One complete run (all phases); returns plain records (lists of dicts) and numbers."""
+def run_one(cfg: ExperimentConfig, run: int, progress=None, *, evaluate: bool = True) -> dict:
+    """One complete run (all phases); returns plain records (lists of dicts) and numbers.
+
+    ``out["params"]``: the learned policies as a params dict (``controller.lmdp_controller``).
+    ``evaluate=False`` skips the episodes that only measure (the primitives' evaluations and
+    the fixed composite-task policies); the learned params are the same either way, because
+    every phase draws its seeds from its own branch of the run's seed sequence."""
     walker = cfg.spec
     basis = cfg.basis()
     prims, comp = cfg.tasks()
@@ -62,7 +69,7 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
             for i, task in enumerate(prims):
                 out["primitive_curves"].append({"run": run, "primitive": i + 1, "passive_episodes": 0, "eval": n - 1,
                                                 "distance_m": task.distance_m(ep.end_position), "source": "passive"})
-            if n not in checkpoints:
+            if n not in checkpoints or (not evaluate and n != cfg.passive_episodes):
                 continue
             t_learn = time.perf_counter()
             fit = learner.solve()
@@ -78,6 +85,8 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
                 log.warning("run %d: A is still degenerate after %d passive episodes; primitives not evaluated", run, n)
                 continue
             final = n == cfg.passive_episodes
+            if not evaluate:
+                continue
             seeds = np.array(_ints(eval_ss[checkpoints.index(n)], 2 * cfg.eval_episodes * len(prims))).reshape(len(prims), -1, 2)
             for i, task in enumerate(prims):
                 policy = WalkerPolicy(basis, dyn.B, cfg.sigma, base=(PolicyTerm("primitive", fit.w[i]),))
@@ -100,23 +109,29 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
         out["B_condition"] = dyn.condition_number
         out["A_condition"] = learner.fit.condition_number
         out["W"] = W.tolist()
+        out["heldout"] = heldout_error(basis, samples, tuple(prims) + (comp,), cfg.ridge, cfg.heldout_folds)
 
         # 2. the composite task
         w_mix = np.asarray(cfg.weights, dtype=float)
         composite = PolicyTerm("composite", W, w_mix)
         search_seeds = np.array(_ints(ss_search, 2 * cfg.value_search_episodes)).reshape(-1, 2)
-        scores = {}
-        for c in cfg.value_scales:
-            pol = WalkerPolicy(basis, dyn.B, cfg.sigma, base=(PolicyTerm("value_weighted", W, c * w_mix),))
-            d = [comp.distance_m(runner.run(EpisodeSpec(pol, int(a), int(b), cfg.noise_std)).end_position) for a, b in search_seeds]
+        out["value_search"] = []
+        for w_v in cfg.value_candidates():
+            pol = WalkerPolicy(basis, dyn.B, cfg.sigma, base=(PolicyTerm("value_weighted", W, w_v),))
+            costs, dists = [], []
+            for a, b in search_seeds:
+                ep = runner.run(EpisodeSpec(pol, int(a), int(b), cfg.noise_std))
+                costs.append(episode_cost(transitions(ep, walker), comp, cfg.noise_std, walker.h_s)["total"])
+                dists.append(comp.distance_m(ep.end_position))
             tick()
-            scores[c] = float(np.mean(d))
-        best_c = min(scores, key=scores.get)
-        out["value_scale"] = best_c
-        out["value_scale_scores"] = {str(k): v for k, v in scores.items()}
+            out["value_search"].append({"run": run, "w1": w_v[0], "w2": w_v[1], "w3": w_v[2],
+                                        "cost": float(np.mean(costs)), "distance_m": float(np.mean(dists))})
+        best = min(out["value_search"], key=lambda r: r["cost"])  # the first of equal costs, in grid order
+        value_w = np.array([best["w1"], best["w2"], best["w3"]])
+        out["value_weights"] = value_w.tolist()
         fixed = {
             "composite": WalkerPolicy(basis, dyn.B, cfg.sigma, base=(composite,)),
-            "value-weighted": WalkerPolicy(basis, dyn.B, cfg.sigma, base=(PolicyTerm("value_weighted", W, best_c * w_mix),)),
+            "value-weighted": WalkerPolicy(basis, dyn.B, cfg.sigma, base=(PolicyTerm("value_weighted", W, value_w),)),
         }
         learners = {
             "composite+learning": (WalkerPolicy(basis, dyn.B, cfg.sigma, base=(composite,)), learner_for(basis, [comp], cfg.ridge)),
@@ -124,6 +139,8 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
         }
         comp_seeds = np.array(_ints(ss_comp, 2 * cfg.composite_episodes)).reshape(-1, 2)
         for name in POLICIES:
+            if not evaluate and name in fixed:
+                continue
             for e, (start, noise) in enumerate(comp_seeds):
                 if name in fixed:
                     policy = fixed[name]
@@ -140,17 +157,23 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None) -> dict:
                     lrn.solve()
                 dec = ep.decisions
                 some = len(dec["tick"]) > 0
-                row = {"run": run, "policy": name, "episode": e + 1, "distance_m": comp.distance_m(ep.end_position),
+                cost = episode_cost(tr, comp, cfg.noise_std, walker.h_s)
+                row = {"run": run, "policy": name, "episode": e + 1, "cost": cost["total"], "cost_state": cost["state"],
+                       "cost_control": cost["control"], "cost_terminal": cost["terminal"],
+                       "distance_m": comp.distance_m(ep.end_position),
                        "x_m": float(ep.end_position[0]), "y_m": float(ep.end_position[1]), "reached": ep.reached,
                        "t_end_s": (len(ep.X) - 1) / cfg.rate_hz,
                        "fallback_share": float(np.mean(dec["fallbacks"] > 0)) if some else 0.0,
                        "mean_abs_policy_a": float(np.mean(np.abs(dec["base"] + dec["correction"]))) if some else 0.0}
                 out["episodes"].append(row)
                 if e >= cfg.composite_episodes - cfg.final_episodes:
-                    out["final_positions"].append({k: row[k] for k in ("run", "policy", "episode", "x_m", "y_m", "distance_m", "reached")})
+                    out["final_positions"].append({k: row[k] for k in ("run", "policy", "episode", "x_m", "y_m", "distance_m", "cost", "reached")})
         for name, (_, lrn) in learners.items():
             out[f"{name}_A_condition"] = None if lrn.fit is None else lrn.fit.condition_number
             out[f"{name}_failed_solves"] = lrn.failed_solves
+        fits = {name: (None if lrn.fit is None else lrn.fit.w[0]) for name, (_, lrn) in learners.items()}
+        out["params"] = params_dict(cfg, basis, dyn.B, W, value_w, fits["composite+learning"], fits["scratch"],
+                                    seed=cfg.seed, run=run)
     finally:
         inner.close()
     out["episode_count"] = len(walls)

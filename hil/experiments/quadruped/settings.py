@@ -35,7 +35,12 @@ class ExperimentConfig:
     with noise 0.8: p_y in [-0.10, 0.22] m, ψ̂ in [-0.17, 0.27] rad; 0.15 m between p_y
     centres, about the terminal width). ``ridge``: added to A before solving (bases the
     data have not reached get z ≈ 0, and the policy falls back to its base there).
-    ``value_scales``: candidate c for the value-weighted weights c·w (exhaustive search).
+    ``value_grid``: the exhaustive search of the value-weighted weights (eq. 18): every
+    (w_1, w_2, w_3) with w_i from ``value_grid[i]``, except all zero, each flown
+    ``value_search_episodes`` times (the same starts and noise for every candidate); the
+    lowest mean cost of the composite task wins. ``heldout_folds``: folds of the
+    cross-validation that reports the desirability fits' held-out error.
+    ``bootstrap_samples``: resamples of the runs for the confidence intervals.
     ``physics_hz``: 250 Hz, 4x faster than the plant's default 1 kHz and above its
     stability limit (``QuadrupedWorld.min_physics_hz``); both modes use the same rate.
     """
@@ -46,8 +51,10 @@ class ExperimentConfig:
     eval_episodes: int = 5
     composite_episodes: int = 40
     final_episodes: int = 10
-    value_scales: tuple[float, ...] = (0.5, 1.0, 2.0)
+    value_grid: tuple[tuple[float, ...], ...] = ((0.0, 0.5, 1.0, 2.0), (0.0, 0.5, 1.0, 2.0), (0.0, 0.5))
     value_search_episodes: int = 2
+    heldout_folds: int = 5
+    bootstrap_samples: int = 2000
     rate_hz: float = 10.0
     physics_hz: float = 250.0
     stride_ticks: int | None = None
@@ -70,7 +77,8 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         for name in ("runs", "passive_episodes", "eval_every", "eval_episodes", "composite_episodes", "final_episodes",
-                     "value_search_episodes", "strides_per_step", "jobs", "ramp_ticks"):
+                     "value_search_episodes", "strides_per_step", "jobs", "ramp_ticks",
+                     "bootstrap_samples"):
             _int_at_least(name, getattr(self, name), 1)
         if self.stride_ticks is not None:
             _int_at_least("stride_ticks", self.stride_ticks, 1)
@@ -84,8 +92,12 @@ class ExperimentConfig:
             raise ValueError(f"physics_hz={self.physics_hz} / rate_hz={self.rate_hz} = {ratio:g}: expected a whole number of physics steps per tick")
         if self.final_episodes > self.composite_episodes:
             raise ValueError(f"final_episodes={self.final_episodes}: expected at most composite_episodes={self.composite_episodes}")
-        if not self.value_scales or any(not (math.isfinite(c) and c > 0) for c in self.value_scales):
-            raise ValueError(f"value_scales={self.value_scales!r}: expected one or more positive scales")
+        if (len(self.value_grid) != 3 or any(not axis for axis in self.value_grid)
+                or any(not (math.isfinite(c) and c >= 0) for axis in self.value_grid for c in axis)
+                or not self.value_candidates()):
+            raise ValueError(f"value_grid={self.value_grid!r}: expected 3 non-empty tuples of weights >= 0, "
+                             "not only zeros (one per primitive, eq. 18)")
+        _int_at_least("heldout_folds", self.heldout_folds, 2)
         if not (isinstance(self.ridge, (int, float)) and math.isfinite(self.ridge) and self.ridge >= 0):
             raise ValueError(f"ridge={self.ridge!r}: expected a finite number >= 0")
         if len(self.basis_n) != 3 or any(int(n) < 1 for n in self.basis_n):
@@ -124,12 +136,21 @@ class ExperimentConfig:
         return (primitive_tasks(width_m=self.terminal_width_m, q_per_s=self.q_per_s),
                 composite_task(self.weights, width_m=self.terminal_width_m, q_per_s=self.q_per_s))
 
+    def value_candidates(self) -> list[tuple[float, float, float]]:
+        """Every weight vector of ``value_grid`` except all zero, in grid order."""
+        import itertools
+
+        return [tuple(float(v) for v in c) for c in itertools.product(*self.value_grid) if any(v > 0 for v in c)]
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "ExperimentConfig":
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        def tup(v):
+            return tuple(tup(x) for x in v) if isinstance(v, (list, tuple)) else v
+
+        return cls(**{k: tup(v) for k, v in d.items()})
 
 
 def _int_at_least(name: str, v: Any, lo: int) -> None:
@@ -138,4 +159,4 @@ def _int_at_least(name: str, v: Any, lo: int) -> None:
 
 
 QUICK = dict(runs=2, passive_episodes=5, eval_every=5, eval_episodes=1, composite_episodes=3, final_episodes=1,
-             value_scales=(1.0,), value_search_episodes=1)
+             value_grid=((0.5, 1.0), (1.0,), (0.0,)), value_search_episodes=1, bootstrap_samples=200)
