@@ -246,6 +246,10 @@ class _Capture:
                     write(message(timestamp=t, arbitration_id=can_id, is_extended_id=extended, data=data,
                                   channel=channel, is_rx=True))
                     self.frames += 1
+                    # Hand the GIL back after every frame: the serve loop, waking from select,
+                    # would otherwise wait for the interpreter's switch interval (5 ms) while
+                    # this thread works through a backlog.
+                    time.sleep(0)
                 except Exception:  # a full disk: count it, say it once, keep draining the queue
                     self.errors += 1
                     if self.errors == 1:
