@@ -17,6 +17,10 @@ the paper presents it:
   eq. (18), the paper's counter-example: :func:`fit_composite_weights`,
   :func:`composite_policy`, :func:`mixing_weights`, :func:`value_weighted_policy`.
 
+Why one file of this size: it is one algorithm, read top to bottom in the paper's order
+(bases, desirability learning, model learning, policies, composition), as CleanRL keeps one
+algorithm per file; each section depends only on the ones above it.
+
 Conventions. States are rows: ``X`` has shape (n, N_x); a single state (N_x,) is accepted
 wherever a batch is, and the result then drops the batch axis. ``q`` is the per-step state
 cost of eq. (20), i.e. the h·q(x) of eq. (11): the discount applied to a transition is

@@ -8,38 +8,31 @@ by the plant's messages (x = [θ_hip (4), p (2)]), answering with hip offsets u 
 **LMDP state.** s = [p_x, p_y, ψ̂]: the position and the walking direction ψ̂, estimated
 by the controller as the direction of the displacement over the last gait cycle
 (:func:`heading_estimate`). The paper's x = [θ_hip, p] is not Markov on this robot: where
-it ends depends on its heading, which x does not contain (a least-squares fit of the
-passive walk gives dψ/dt ≈ 0.14 ψ: heading errors grow), while the hip angles track
-θ_CPG + u within a few tens of ms and say nothing about it. ψ̂ tracked the true yaw to
-0.045 rad RMS in passive walks with exploration noise.
+it ends depends on its heading, which x does not contain, while the hip angles track
+θ_CPG + u within a few tens of ms and say nothing about it.
 
 **LMDP action.** ``action="turn"`` (the default): one number a, held for one LMDP step of
 ``decision_ticks`` control ticks (default one gait cycle); the command is the turn pattern
 u = ``turn_scale_rad``·a·[+1, -1, -1, +1] (legs fl, fr, hl, hr; :func:`turn_command`): one
 trot diagonal's hips forward, the other's back, which turns the robot left for a > 0 (see
-``plant.quadruped``). Why this action and not the two stride gains used first, measured on
-this robot at 10 Hz with 1 s steps:
+``plant.quadruped``). Why this action:
 
-* *Control-affine.* With one-step pulses of the stride gains the heading change was even in
-  a (a_L = +1 turned the robot 0.075 rad left, a_L = -1 0.20 rad left too), so the linear B
-  of eq. (22) could not describe it: least squares gave B_ψ ≈ 0.02 rad/s per unit gain,
-  while a held a_L = 0.5 turned at 0.06 rad/s; the policies of eq. (13) then barely acted.
-  The turn pattern is odd in a: held, ±0.35 rad turned at ±0.077 rad/s, ±0.175 rad at
-  +0.032 / -0.033 rad/s, and eq. (22) gives B_ψ ≈ 0.09 rad/s (ψ̂ as below).
+* *Control-affine.* The heading response to the turn pattern is odd in a, so the linear B
+  of eq. (22) describes it; the response to per-side stride gains is even in the gain (both
+  signs turn the robot the same way), which no linear B can describe.
 * *Ramped.* A step change of the hip offsets mid-stride makes a foot slip in a direction set
-  by the gait phase: a one-step pulse a = +1 turned the robot 0.10-0.19 rad, a = -1 only
-  0.07 rad, depending on where in the stride it started, and passive noise walks drifted
-  0.17 m to the left (40 episodes, noise std 0.5). So each decision's change is spread
-  over ``ramp_ticks`` ticks (default 5, half a stride): the command goes linearly from the
-  previous action to the new one (a first-order hold of the same step-wise action). With it
-  the pulses gave +0.077 to +0.079 / -0.081 to -0.090 rad at every start phase tried, and
-  the passive drift was 0.009 ± 0.016 m (SE).
-* *Authority.* Larger offsets do not turn faster (0.5 rad: 0.10 rad/s, 0.7 rad: 0.09 rad/s)
-  but slow the walk to 0.03-0.10 m/s, so a = ±1 maps to the plant's bound, 0.35 rad.
+  by the gait phase, so each decision's change is spread over ``ramp_ticks`` ticks (default
+  5, half a stride): the command goes linearly from the previous action to the new one (a
+  first-order hold of the same step-wise action), and the response no longer depends on the
+  phase (``tests/hil/test_experiment_quadruped.py`` checks both on the robot).
+* *Authority.* Larger offsets do not turn faster but slow the walk, so a = ±1 maps to the
+  plant's bound, 0.35 rad.
 
-The earlier kinds stay available: ``"stride_gain"`` (a = (a_L, a_R), u = [a_L θ_fl, a_R θ_fr,
+The measurements behind these choices are on the experiment's generated page
+(``docs/quadruped-results/quadruped.md``, "How this differs from the paper"). The other
+kinds stay available: ``"stride_gain"`` (a = (a_L, a_R), u = [a_L θ_fl, a_R θ_fr,
 a_L θ_hl, a_R θ_hr], :func:`stride_command`) and ``"side_offset"`` (constant hip offsets per
-side, the paper's u restricted to two values: slowed the walk to about 21 s for 1.5 m).
+side, the paper's u restricted to two values).
 
 **Policy.** a(s) = Σ base terms + correction (:class:`WalkerPolicy`). A term is one of the
 paper's policies on learned desirabilities z = Wφ(s): ``"primitive"`` (eq. 13),

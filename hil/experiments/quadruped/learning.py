@@ -99,6 +99,25 @@ def monte_carlo_desirability(tr: Transitions, tasks: Sequence[NavigationTask]) -
     return np.exp(-to_go)[:, None] * np.exp(-g)[None, :]
 
 
+def split_error(basis: lmdp.GaussianBasis, samples: Sequence[Transitions], tasks: Sequence[NavigationTask], ridge: float,
+                train, test) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Squared held-out errors of the fits trained on the episodes ``train``, on the episodes ``test``.
+
+    Returns (SSE of the LSTD fit, SSE of the direct regression, SST of the targets about
+    their mean), each (N_tasks,); see :func:`heldout_error`."""
+    lrn = learner_for(basis, tasks, ridge)
+    for i in train:
+        add_episode(lrn, basis, tasks, samples[i])
+    W_lstd = lrn.solve(strict=True).w
+    Phi_tr = np.vstack([basis(samples[i].S) for i in train])
+    Y_tr = np.vstack([monte_carlo_desirability(samples[i], tasks) for i in train])
+    W_reg = np.linalg.solve(Phi_tr.T @ Phi_tr + ridge * np.eye(basis.n_features), Phi_tr.T @ Y_tr).T
+    Phi_te = np.vstack([basis(samples[i].S) for i in test])
+    Y_te = np.vstack([monte_carlo_desirability(samples[i], tasks) for i in test])
+    return (np.sum((Phi_te @ W_lstd.T - Y_te) ** 2, axis=0), np.sum((Phi_te @ W_reg.T - Y_te) ** 2, axis=0),
+            np.sum((Y_te - Y_te.mean(axis=0)) ** 2, axis=0))
+
+
 def heldout_error(basis: lmdp.GaussianBasis, samples: Sequence[Transitions], tasks: Sequence[NavigationTask], ridge: float,
                   folds: int = 5) -> dict:
     """Held-out error of the desirability fits, by ``folds``-fold cross-validation over passive episodes.
@@ -111,23 +130,9 @@ def heldout_error(basis: lmdp.GaussianBasis, samples: Sequence[Transitions], tas
     neither reaches 0)."""
     n = len(samples)
     k = max(2, min(int(folds), n))
-    parts = np.array_split(np.arange(n), k)
-    sse = {m: np.zeros(len(tasks)) for m in ("lstd", "regression")}
-    sst = np.zeros(len(tasks))
-    Phi_all = [basis(tr.S) for tr in samples]
-    Y_all = [monte_carlo_desirability(tr, tasks) for tr in samples]
-    for test in parts:
-        train = np.setdiff1d(np.arange(n), test)
-        lrn = learner_for(basis, tasks, ridge)
-        for i in train:
-            add_episode(lrn, basis, tasks, samples[i])
-        W_lstd = lrn.solve(strict=True).w
-        Phi_tr = np.vstack([Phi_all[i] for i in train])
-        Y_tr = np.vstack([Y_all[i] for i in train])
-        W_reg = np.linalg.solve(Phi_tr.T @ Phi_tr + ridge * np.eye(basis.n_features), Phi_tr.T @ Y_tr).T
-        Phi_te = np.vstack([Phi_all[i] for i in test])
-        Y_te = np.vstack([Y_all[i] for i in test])
-        sse["lstd"] += np.sum((Phi_te @ W_lstd.T - Y_te) ** 2, axis=0)
-        sse["regression"] += np.sum((Phi_te @ W_reg.T - Y_te) ** 2, axis=0)
-        sst += np.sum((Y_te - Y_te.mean(axis=0)) ** 2, axis=0)
-    return {m: (v / np.where(sst > 0, sst, 1.0)).tolist() for m, v in sse.items()}
+    sse_l, sse_r, sst = np.zeros(len(tasks)), np.zeros(len(tasks)), np.zeros(len(tasks))
+    for test in np.array_split(np.arange(n), k):
+        el, er, et = split_error(basis, samples, tasks, ridge, np.setdiff1d(np.arange(n), test), test)
+        sse_l, sse_r, sst = sse_l + el, sse_r + er, sst + et
+    sst = np.where(sst > 0, sst, 1.0)
+    return {"lstd": (sse_l / sst).tolist(), "regression": (sse_r / sst).tolist()}

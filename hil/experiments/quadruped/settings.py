@@ -31,10 +31,10 @@ class ExperimentConfig:
     ``stride_ticks``: control ticks per gait cycle (None: from the world's CPG frequency);
     an LMDP step is ``strides_per_step`` cycles. ``basis_lo`` / ``basis_hi`` / ``basis_n``:
     the grid of Gaussian bases over s = [p_x, p_y, ψ̂] (centres per axis, width one
-    spacing), covering where passive walks go with a margin (5-95 % of the visited states
-    with noise 0.8: p_y in [-0.10, 0.22] m, ψ̂ in [-0.17, 0.27] rad; 0.15 m between p_y
-    centres, about the terminal width). ``ridge``: added to A before solving (bases the
-    data have not reached get z ≈ 0, and the policy falls back to its base there).
+    spacing), covering where passive walks go with a margin, with about the terminal width
+    between p_y centres; ``basis_study`` compares it with other grids by held-out error.
+    ``ridge``: added to A before solving (bases the data have not reached get z ≈ 0, and
+    the policy falls back to its base there).
     ``value_grid``: the exhaustive search of the value-weighted weights (eq. 18): every
     (w_1, w_2, w_3) with w_i from ``value_grid[i]``, except all zero, each flown
     ``value_search_episodes`` times (the same starts and noise for every candidate); the
