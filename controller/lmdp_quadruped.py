@@ -28,8 +28,8 @@ trot diagonal's hips forward, the other's back, which turns the robot left for a
 * *Authority.* Larger offsets do not turn faster but slow the walk, so a = ±1 maps to the
   plant's bound, 0.35 rad.
 
-The measurements behind these choices are on the experiment's generated page
-(``docs/quadruped-results/quadruped.md``, "How this differs from the paper"). The other
+The measurements behind these choices are in the dated decision notes of
+``docs/quadruped.md``. The other
 kinds stay available: ``"stride_gain"`` (a = (a_L, a_R), u = [a_L θ_fl, a_R θ_fr,
 a_L θ_hl, a_R θ_hr], :func:`stride_command`) and ``"side_offset"`` (constant hip offsets per
 side, the paper's u restricted to two values).

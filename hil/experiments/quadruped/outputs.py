@@ -107,7 +107,7 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
             f"\"Episodes before\": the episodes flown before the mean over runs of the next {k} is at or below it "
             "(0: from the first episode on; it cannot exceed "
             f"{cfg.composite_episodes - k} for the from-scratch policy). From scratch minus composite + learning: "
-            f"{_count(L['scratch_minus_composite_learning_episodes'])} episodes "
+            f"{'n/a (composite + learning never got there)' if L['scratch_minus_composite_learning_episodes'] is None else L['scratch_minus_composite_learning_episodes']} episodes "
             f"{_ci(L['scratch_minus_composite_learning_ci'], '{:.0f}')}.",
             "",
             "Final differences (paired per run): " + "; ".join(
@@ -188,39 +188,22 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         "",
         "## How this differs from the paper",
         "",
-        "Each choice below was measured on this robot first; the numbers and the code are in the docstrings named.",
+        "Why each choice was made, with the measurements behind it: the dated decision notes in `docs/quadruped.md`.",
         "",
         "- **State** s = [p_x, p_y, ψ̂] (ψ̂: walking direction over the last stride), not [θ_hip, p]: where the robot "
         "ends depends on its heading, which [θ_hip, p] does not contain (`controller/lmdp_quadruped.py`).",
-        "- **Action**: one number a per LMDP step of one stride (1 s), the turn pattern u = 0.35 rad·a·[+1, -1, -1, +1] "
-        "(one trot diagonal's hips forward, the other's back), not four free hip offsets. The first version used one "
-        "stride gain per side; its heading response was even in the gain (a one-step pulse a_L = +1 turned the robot "
-        "0.075 rad left, a_L = -1 0.20 rad left too), so eq. (22) estimated B_ψ ≈ 0.02 rad/s per unit gain against "
-        "0.06 rad/s measured with a held gain, and the learned policies barely acted (mean abs(a) 0.01-0.06 for an "
-        "exploration std of 0.5; primitive 1 ended 0.05 m worse than the CPG). The turn pattern is odd in a "
-        "(held ±0.35 rad: ±0.077 rad/s) and eq. (22) gives B_ψ ≈ 0.09 rad/s.",
-        "- **Ramp**: each decision's change of a reaches the hips linearly over half a stride (a first-order hold of "
-        "the same step-wise action). Switched at once, a pulse a = +1 turned the robot 0.10-0.19 rad and a = -1 only "
-        "0.07 rad depending on the gait phase, and noise-driven walks drifted 0.17 m left; ramped: +0.08 / -0.08 to "
-        "-0.09 rad at every phase tried.",
-        f"- **Exploration noise** σ/√h = {cfg.noise_std} (σ of eq. 2 also sets the control cost u'u/2σ²): the LMDP's "
-        "optimal end point is the passive one reweighted by exp(-g) (eq. 8-13), so a policy can only steer as far as "
-        "the passive walks spread. Spread of the end points across the row (std): 0.10 m at 0.5, 0.14-0.16 m at 0.7, "
-        "0.17 m at 0.8 (600 episodes), 0.17-0.20 m at 1.0 (the turn rate saturates near 0.08 rad/s, so more noise "
-        "adds little and is clipped more often at ±a_max).",
-        f"- **Landmarks** 0.3 m apart (not a measured paper value; the first version used 0.5 m), landmark 1 on the "
-        f"right, terminal width {cfg.terminal_width_m} m = (0.3/2)/√(2 ln 1.72) so that 0.86·(exp(-g_1) + exp(-g_2)) = 1 "
-        "at the composite target. With 0.5 m and 0.24 m the LMDP optimum stops 0.33 m short of a side landmark. Noise "
-        "walks drift 0.03 m left on average (SE 0.007, 600 episodes); with landmark 1 on the right the composite "
-        "target (between 1 and 2) is further off the CPG's path, 0.18 m instead of 0.12 m, as in the paper, where the "
-        "CPG walked to the front landmark and the composite needed learning (`plant/quadruped_tasks.py`).",
+        f"- **Action**: one number a per LMDP step of {cfg.spec.h_s:g} s, the turn pattern "
+        f"u = {cfg.spec.turn_scale_rad} rad·a·[+1, -1, -1, +1], ramped over {cfg.spec.ramp_ticks} ticks, not four free "
+        "hip offsets: its heading response is odd in a, which eq. (22)'s linear B can describe.",
+        f"- **Exploration noise** σ/√h = {cfg.noise_std}: the LMDP's optimal end point is the passive one reweighted by "
+        "exp(-g) (eq. 8-13), so a policy can only steer as far as the passive walks spread.",
+        f"- **Landmarks** 0.3 m apart, landmark 1 on the right, terminal width {cfg.terminal_width_m} m = "
+        "(0.3/2)/√(2 ln 1.72), so that 0.86·(exp(-g_1) + exp(-g_2)) = 1 at the composite target (`plant/quadruped_tasks.py`).",
         f"- Episodes end at the landmark row (first exit), so z needs no time dependence; q = {cfg.q_per_s}/s instead "
-        "of 0.95 (measured with the first version: with 0.95/s, z <= 0 at 36 % of the visited states of an 11 s walk, "
-        "against 0.4-4.5 % with 0.1/s).",
+        "of the paper's 0.95.",
         "- Learning policies run their current policy plus noise and reweight the samples to their base dynamics with "
-        "per-step likelihood ratios ρ (actions clipped at ±a_max count as censored samples; without that one "
-        "episode's ratios of 1e6 made A singular); a solve that fails keeps the previous fit. The primitives learn from "
-        "passive episodes only.",
+        "per-step likelihood ratios ρ (actions clipped at ±a_max count as censored samples); a solve that fails keeps "
+        "the previous fit. The primitives learn from passive episodes only.",
         "- Reading the distances: the composite's terminal cost g' (eq. 14) is nearly flat between landmarks 1 and 2 "
         "(exp(-g') >= 0.86 from one to the other), so the policies learned on it are not asked to end at the midpoint "
         "the distance is measured to; the task cost is what they minimise.",

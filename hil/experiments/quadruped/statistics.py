@@ -80,8 +80,10 @@ def _mean_std_se(values) -> dict:
 
 
 def _ci(samples) -> list[float] | None:
-    s = np.asarray([v for v in samples if v is not None and np.isfinite(v)], dtype=float)
-    return [float(np.percentile(s, 2.5)), float(np.percentile(s, 97.5))] if s.size else None
+    """2.5 and 97.5 percentiles of bootstrap values (the nearest sample: an episode count stays
+    whole, and ±inf, "never", stays an end of the interval rather than turning into NaN)."""
+    s = np.asarray([v for v in samples if v is not None and not np.isnan(v)], dtype=float)
+    return [float(np.percentile(s, 2.5, method="nearest")), float(np.percentile(s, 97.5, method="nearest"))] if s.size else None
 
 
 def summarise(cfg: ExperimentConfig, results: list[dict]) -> dict:
@@ -138,11 +140,13 @@ def summarise(cfg: ExperimentConfig, results: list[dict]) -> dict:
                 "improvement": dict(_mean_std_se(imp), ci=ci_imp),
                 "improved": bool(n_runs > 1 and ci_imp is not None and ci_imp[0] > 0),
                 "episodes_to_level": n_obs[j],
-                "episodes_to_level_ci": _ci([nb[j] if nb[j] is not None else np.inf for nb in n_boot]),
+                "episodes_to_level_ci": _ci([nb[j] if nb[j] is not None else math.inf for nb in n_boot]),
                 "episodes_to_level_never_share": float(np.mean([nb[j] is None for nb in n_boot])),
             }
         i_cl, i_s = POLICIES.index("composite+learning"), POLICIES.index("scratch")
-        diff_boot = [None if nb[i_cl] is None or nb[i_s] is None else nb[i_s] - nb[i_cl] for nb in n_boot]
+        # composite + learning never at the level: it is the slower one (-inf); the from-scratch
+        # policy always reaches its own final level (its last window is that level)
+        diff_boot = [None if nb[i_s] is None else (-math.inf if nb[i_cl] is None else nb[i_s] - nb[i_cl]) for nb in n_boot]
         final_diff = {f"{other} - scratch": dict(_mean_std_se(fin[other] - fin["scratch"]), ci=t_interval(fin[other] - fin["scratch"]))
                       for other in POLICIES if other != "scratch"}
         d_cl = fin["composite+learning"] - fin["composite"]
