@@ -8,6 +8,7 @@ import math
 import subprocess
 import sys
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -248,3 +249,27 @@ def test_ground_and_rendezvous_runs_get_their_scene(tmp_path, task, bodies):
         # the deck's top centre is the hand-over point the observation reports
         top = (deck.pose.position.x, deck.pose.position.y, deck.pose.position.z + deck.size.z / 2)
         assert top == pytest.approx((getattr(x, gx), getattr(x, gy), 0.0))
+
+
+def test_the_foxglove_layout_names_only_topics_and_fields_a_cargo_export_has(cargo_run, tmp_path):
+    layout = json.loads((Path(__file__).parents[2] / "docs" / "foxglove-layout.json").read_text())
+    m = read_mcap(export_mcap(cargo_run, tmp_path / "cargo.mcap"))
+    paths = [p["value"] for cfg in layout["configById"].values() for p in cfg.get("paths", [])]
+    paths += [cfg["topicPath"] for cfg in layout["configById"].values() if "topicPath" in cfg]
+    topics = [t for cfg in layout["configById"].values() for t in cfg.get("topics", {})]
+    assert len(paths) > 10 and set(topics) == {"/scene", "/tf"}
+    for topic in topics:
+        assert m["messages"][topic]
+    for path in paths:
+        topic, *fields = path.split(".")
+        docs = [d for _, d in m["messages"][topic]]
+        assert docs, path
+
+        def has(doc, keys):
+            for k in keys:
+                if not isinstance(doc, dict) or k not in doc:
+                    return False
+                doc = doc[k]
+            return True
+
+        assert any(has(d, fields) for d in docs), path
