@@ -28,7 +28,8 @@ the same seeded decisions in both modes, for both directions):
   arrival)``; drop and corrupt keep it from the input (logged as ``dropped`` /
   ``corrupted``), duplicate adds a copy the plant logs as ``duplicate``, reorder
   delivers it right after the next command (so the newer one wins) or after
-  ``reorder_hold_s``, whichever is first.
+  ``reorder_hold_s``, whichever is first (the answer to the start-up state, which
+  nothing can follow, is only delayed by ``reorder_hold_s``).
 
 ``send_state`` tells the loop which states will be answered (lockstep waits for
 exactly those); ``receive`` returns :class:`Arrival` records.
@@ -130,12 +131,14 @@ class LockstepChannel:
         self._held_state: tuple[State, object] | None = None  # (state, decision) waiting for the next state
         self._held_cmd: tuple[Arrival, float] | None = None  # (arrival, latest release) waiting for the next command
         self._transmit = getattr(link, "transmit", None)
+        self._handshake_seq: int | None = None
 
     # -- states ----------------------------------------------------------------------
     def handshake(self, state: State) -> tuple[int, ...]:
         """The start-up state, re-sent by the caller straight on the (clean) link until it is
         answered: it draws no fault, since how often it is re-sent depends on the wall clock."""
         self._arrived[state.seq] = state.t_sim_ns / 1e9
+        self._handshake_seq = state.seq
         return (state.seq,)
 
     def send_state(self, state: State, t_sim_s: float) -> tuple[int, ...]:
@@ -231,7 +234,11 @@ class LockstepChannel:
             counts["fault_reordered"] += int(held.after)
         else:
             held = None
-        if d.reorder and held is None:
+        if d.reorder and held is None and a.cmd.state_seq == self._handshake_seq:
+            # the plant starts ticking only once this has arrived, so nothing can follow it: only late
+            a.t_due_sim_s = due = due + self.faults.command.reorder_hold_s
+            self.command.last_arrival = due
+        elif d.reorder and held is None:
             hold = self.faults.command.reorder_hold_s
             self._held_cmd = (a, due + hold)
             a = None
