@@ -140,6 +140,8 @@ class _SimClock:
 
     def __call__(self, mono_ns) -> np.ndarray:
         t = np.asarray(mono_ns, dtype=np.int64)
+        if not len(self.t_tick):
+            return np.zeros(t.shape)
         k = np.clip(np.searchsorted(self.t_tick, t, side="right") - 1, 0, len(self.t_tick) - 1)
         sim = self.t_sim[k].copy()
         if self.realtime:
@@ -262,8 +264,11 @@ def export_mcap(run_dir: str | Path, out_path: str | Path | None = None, *, cloc
         "simulated ns since the plant's reset" if clock == "sim" else "CLOCK_MONOTONIC ns as logged"),
         "task": task, "scene": geo is not None, "scene_note": scene_note}
 
+    # written next to the target and renamed when complete: a failed export leaves no half file
+    partial = out_path.with_name(out_path.name + ".partial")
     ctx = foxglove.Context()
-    writer = foxglove.open_mcap(out_path, allow_overwrite=True, context=ctx)
+    writer = foxglove.open_mcap(partial, allow_overwrite=True, context=ctx)
+    done = False
     try:
         events: list[tuple[int, int, Any, Any]] = []  # (log ns, order, channel, message)
         order = 0
@@ -299,8 +304,13 @@ def export_mcap(run_dir: str | Path, out_path: str | Path | None = None, *, cloc
                 media = "application/json" if name.endswith(".json") else "text/markdown"
                 writer.attach(log_time=first_ns, create_time=first_ns, name=name, media_type=media,
                               data=path.read_bytes())
+        done = True
     finally:
         writer.close()
+        if done:
+            partial.replace(out_path)
+        else:
+            partial.unlink(missing_ok=True)
     return out_path
 
 
