@@ -3,6 +3,7 @@ from the schemas the file carries)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -273,3 +274,45 @@ def test_the_foxglove_layout_names_only_topics_and_fields_a_cargo_export_has(car
             return True
 
         assert any(has(d, fields) for d in docs), path
+
+
+def test_a_can_run_on_a_capturing_bus_holds_every_state_and_command_sent(tmp_path):
+    """The run's processes attach to a bus we started (``can_port``) with a capture: every frame
+    decodes with the DBC, and the capture has one state per plant tick and one command per
+    command the controller logged, with the logged values; per-node counts split the two."""
+    import can
+    import cantools
+
+    from transport.vbus import VirtualCanBus
+
+    db = cantools.database.load_file(str(Path(__file__).parents[2] / "transport" / "hil.dbc"))
+    capture = tmp_path / "bus.blf"
+    cfg = RunConfig(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=0.5, link="can",
+                    start_state=START, seed=5, realtime_sched=False)
+    with VirtualCanBus(port=0, capture=capture) as vbus:
+        r = launch(dataclasses.replace(cfg, can_port=vbus.port), tmp_path / "run", plots=False)
+    assert r.stopped_by == "completed"
+    run = logs.load(r.run_dir)
+    with can.LogReader(capture) as reader:
+        frames = [(db.get_message_by_frame_id(m.arbitration_id).name, db.decode_message(m.arbitration_id, m.data))
+                  for m in reader]
+    states, cmds, last = {}, {}, None
+    for name, sig in frames:  # a message's frames follow its header frame
+        if name == "STATE_HDR":
+            last = states.setdefault(sig["SEQ"], {})
+        elif name == "CMD_HDR":
+            last = cmds.setdefault(sig["SEQ"], {})
+        last.update(sig)
+    assert sorted(states) == run.plant["state_seq"].tolist()
+    sent = run.controller[run.controller["cmd_seq"] >= 0]
+    assert sorted(cmds) == sorted(sent["cmd_seq"].tolist())
+    assert sum(name == "CMD_HDR" for name, _ in frames) == len(sent)  # each command on the wire once
+    for row in run.plant.itertuples():
+        assert states[row.state_seq]["X0"] == pytest.approx(row.x_px, abs=1e-4)  # DBC resolution 0.0001
+    for row in sent.itertuples():
+        assert (cmds[row.cmd_seq]["U0"], cmds[row.cmd_seq]["STATE_SEQ"]) == (pytest.approx(row.u_ax, abs=1e-4),
+                                                                             row.state_seq)
+    per_node = vbus.stats()["channels"]["vcan0"]["per_node"]
+    plant_frames = sum(name.startswith("STATE_") for name, _ in frames)
+    assert sorted(n["frames_sent"] for n in per_node.values() if n["frames_sent"]) == sorted(
+        [plant_frames, len(frames) - plant_frames])
