@@ -18,13 +18,15 @@ topic                     one message per                      from
 ``/controller/cmd``       command sent: ``u`` as sent          ``controller.parquet``
 ``/scene``                plant tick (``foxglove.SceneUpdate``)  :mod:`hil.export.scene`
 ``/tf``                   plant tick (``foxglove.FrameTransforms``)
-``/run/info``             one, at the first tick: config,      the run folder's JSON files
-                          plant interface, run.json, metrics
+``/run/info``             one, at the first tick: config,      the run folder's JSON files,
+                          plant interface, run.json, metrics   the logs' headers
 ========================  ===================================  ================================
 
-The same JSON documents are MCAP metadata records (``hil.config``, ``hil.plant_info``,
-``hil.run``, ``hil.metrics``, ``hil.scene_geometry``, ``hil.export``: each key's value as
-JSON text) and the files themselves are attachments.
+The same JSON documents, with the two process logs' ``hil.header`` (the plant's holds its
+``summary`` and link statistics), are MCAP metadata records (``hil.config``,
+``hil.plant_info``, ``hil.run``, ``hil.metrics``, ``hil.plant_header``,
+``hil.controller_header``, ``hil.scene_geometry``, ``hil.export``: each key's value as JSON
+text) and the files themselves are attachments.
 
 Log time (the clock a viewer plays by) is one of the two clocks of the logs:
 
@@ -259,7 +261,8 @@ def export_mcap(run_dir: str | Path, out_path: str | Path | None = None, *, cloc
     plant_log_ns = json_channels[0]["log_ns"]
     first_ns = int(min((int(ch["log_ns"].min()) for ch in json_channels if len(ch["log_ns"])), default=0))
 
-    info = {"task": task, "clock": clock, **files, "scene_geometry": geo, "scene_note": scene_note}
+    headers = {"plant_header": run.meta["plant_header"], "controller_header": run.meta["controller_header"]}
+    info = {"task": task, "clock": clock, **files, **headers, "scene_geometry": geo, "scene_note": scene_note}
     export_meta = {"format": "hil run as MCAP", "clock": clock, "log_time": (
         "simulated ns since the plant's reset" if clock == "sim" else "CLOCK_MONOTONIC ns as logged"),
         "task": task, "scene": geo is not None, "scene_note": scene_note}
@@ -295,6 +298,8 @@ def export_mcap(run_dir: str | Path, out_path: str | Path | None = None, *, cloc
             channel.log(msg, log_time=max(ns, 0))
         for key, value in (("config", files.get("config")), ("plant_info", files.get("plant_info")),
                            ("run", files.get("run")), ("metrics", files.get("metrics")),
+                           ("plant_header", headers["plant_header"]),
+                           ("controller_header", headers["controller_header"]),
                            ("scene_geometry", geo), ("export", export_meta)):
             if value:
                 writer.write_metadata(f"hil.{key}", _metadata(_jsonable(value)))

@@ -150,6 +150,8 @@ def test_lockstep_cargo_run_exports_every_tick_command_and_the_scene(cargo_run, 
     assert json.loads(meta["hil.scene_geometry"]["tether_m"]) == TETHER_M
     assert json.loads(meta["hil.export"]["clock"]) == "sim"
     assert "ticks" in meta["hil.metrics"]
+    assert json.loads(meta["hil.plant_header"]["process"]) == "plant"
+    assert json.loads(meta["hil.controller_header"]["process"]) == "controller"
     assert json.loads(m["attachments"]["config.json"]) == json.loads((cargo_run / "config.json").read_text())
     (t_info, info), = m["messages"]["/run/info"]
     assert t_info == plant_ns[0] and info["config"]["task"] == "cargo" and info["plant_info"]["cmd_names"] == ["ax", "ay", "az"]
