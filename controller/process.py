@@ -155,6 +155,11 @@ def run_controller(
     controller.reset(info)
     fallback.reset(info)
     deadline_ns = int(cfg.deadline_s * 1e9)
+    from controller.target_cpu import TargetCPU
+
+    # lockstep on a slower target: compute and the deadline check use the target's time
+    # (realtime waits it out for real inside TargetCPU.act)
+    lockstep_target = isinstance(controller, TargetCPU) and cfg.mode == "lockstep"
     tick_log = TickLog(Path(log_path), log_columns(cmd_names), header)
     counts = {"ticks": 0, "deadline_misses": 0, "errors": 0, "withheld": 0, "states_skipped": 0, "old_states_ignored": 0}
     last_seq = -1
@@ -201,7 +206,10 @@ def run_controller(
             except Exception as exc:  # a user's controller must not crash the run
                 u, error, out_of_range = None, f"{type(exc).__name__}: {exc}", False
             t1 = time.monotonic_ns()
-            met = t1 <= t_rx + deadline_ns
+            compute_ns = t1 - t0
+            if lockstep_target and active is controller and controller.last is not None:
+                compute_ns = controller.last.target_ns  # as long as the target's CPU would have taken
+            met = t0 + compute_ns <= t_rx + deadline_ns
             verdict = judge(u, error, out_of_range, met, use_fallback, fallback_left, cfg, lo, hi)
             u, action, error, fallback_left = verdict.u, verdict.action, verdict.error, verdict.fallback_left
             counts["errors"] += action == "error"
@@ -227,7 +235,7 @@ def run_controller(
                 "t_state_rx_ns": t_rx,
                 "t_compute_start_ns": t0,
                 "t_compute_end_ns": t1,
-                "compute_ns": t1 - t0,
+                "compute_ns": compute_ns,
                 "deadline_ns": t_rx + deadline_ns,
                 "deadline_met": met,
                 "t_cmd_sent_ns": t_sent,

@@ -54,6 +54,9 @@ class RunConfig:
     can_port: int = 0
     can_bitrate: int = 1_000_000
     lockstep_timeout_s: float = 2.0
+    sensor: str = ""  # what the controller is sent: "" (the true state) or a spec, e.g. "preset=mocap" (plant.sensors)
+    actuator: str = ""  # commanded -> realised input: "" (as given) or a spec, e.g. "preset=hummingbird" (plant.actuators)
+    target_cpu: str = ""  # the controller as if on a slower CPU: "" or e.g. "scale=4" (controller.target_cpu)
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

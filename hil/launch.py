@@ -297,6 +297,11 @@ def add_run_options(parser) -> None:
     parser.add_argument("--stop-on-success", dest="stop_on_success", action="store_const", const=True)
     parser.add_argument("--gui", action="store_const", const=True)
     parser.add_argument("--zenoh-config", dest="zenoh_config", help="Zenoh JSON5 config overriding the loopback default")
+    parser.add_argument("--sensor", help="what the controller is sent, e.g. preset=mocap or preset=mocap,latency=10ms "
+                                         "(default: the true state; docs/realism.md)")
+    parser.add_argument("--actuator", help="commanded -> realised input, e.g. preset=hummingbird or tau=50ms "
+                                           "(default: as commanded; docs/realism.md)")
+    parser.add_argument("--target-cpu", dest="target_cpu", help="compute as if on a slower CPU, e.g. scale=4")
 
 
 def config_from_args(args, base: RunConfig | None = None) -> RunConfig:

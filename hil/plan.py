@@ -21,7 +21,8 @@ from hil.config import ConfigError, RunConfig
 
 # RunConfig field -> the command-line option a user typed (scenario files use the field names)
 OPTION = {"faults": "--fault", "controller": "--controller", "zenoh_config": "--zenoh-config",
-          "can_interface": "can_interface", "policy": "--policy", "task": "--task"}
+          "can_interface": "can_interface", "policy": "--policy", "task": "--task", "sensor": "--sensor",
+          "actuator": "--actuator", "target_cpu": "--target-cpu"}
 SESSION_FILE = "ports.json"
 
 
@@ -79,6 +80,43 @@ def channel_faults(cfg: RunConfig):
         raise _refuse("faults", cfg.faults, exc) from None
 
 
+def sensor_config(cfg: RunConfig):
+    """The sensor model (``--sensor``), seeded by the run's seed unless the spec gives one; None: none."""
+    if not cfg.sensor:
+        return None
+    from plant.sensors import SensorConfig
+
+    try:
+        return SensorConfig.from_spec(cfg.sensor, seed=cfg.seed)
+    except ValueError as exc:
+        raise _refuse("sensor", cfg.sensor, exc) from None
+
+
+def actuator_config(cfg: RunConfig):
+    if not cfg.actuator:
+        return None
+    from plant.actuators import ActuatorConfig
+
+    try:
+        return ActuatorConfig.from_spec(cfg.actuator)
+    except ValueError as exc:
+        raise _refuse("actuator", cfg.actuator, exc) from None
+
+
+def target_cpu_config(cfg: RunConfig):
+    if not cfg.target_cpu:
+        return None
+    from controller.target_cpu import TargetCpuConfig
+
+    try:
+        tc = TargetCpuConfig.from_spec(cfg.target_cpu)
+    except ValueError as exc:
+        raise _refuse("target_cpu", cfg.target_cpu, exc) from None
+    if cfg.mode == "realtime" and tc.scale < 1.0:
+        raise _refuse("target_cpu", cfg.target_cpu, "a scale below 1 (a faster target) can only be reported in lockstep")
+    return tc
+
+
 def preflight(cfg: RunConfig) -> None:
     """Refuse, with one line, anything in ``cfg`` that would make a process fail later.
 
@@ -86,13 +124,23 @@ def preflight(cfg: RunConfig) -> None:
     expected. Imports the plug-in controller (in this process) to check it.
     """
     channel_faults(cfg)
+    sensor_config(cfg)
+    actuator_config(cfg)
+    target_cpu_config(cfg)
     if cfg.controller:
+        import sys
+
         from controller.api import load_controller
 
+        # the controller process runs `python -m hil.proc`, which puts the current folder first
+        # on sys.path: look where it will look
+        sys.path.insert(0, os.getcwd())
         try:
             load_controller(cfg.controller)
         except (ValueError, TypeError) as exc:
             raise _refuse("controller", cfg.controller, str(exc).removeprefix(f"controller spec {cfg.controller!r}: ")) from None
+        finally:
+            sys.path.remove(os.getcwd())
     if cfg.link in ("zenoh", "both") and cfg.zenoh_config:
         from transport.links import ZenohConfig
         from transport.zenoh_link import session_config
@@ -156,7 +204,20 @@ class Plan:
             stop_on_success=cfg.stop_on_success,
             faults=channel_faults(cfg) if cfg.mode == "lockstep" else ChannelFaults(),
             fault_streams=self.fault_streams(),
+            sensor=sensor_config(cfg),
+            actuator=actuator_config(cfg),
         )
+
+    def wrap_controller(self, controller):
+        """The run's controller as the loop runs it: on the target's CPU when ``--target-cpu`` says so."""
+        tc = target_cpu_config(self.cfg)
+        if tc is None or tc.ideal:
+            return controller
+        from controller.target_cpu import TargetCPU, pin_to_cpu
+
+        if tc.cpu is not None:
+            pin_to_cpu(tc.cpu)
+        return TargetCPU(controller, tc.scale, self.cfg.mode)
 
     def controller_loop(self):
         from controller.process import ControllerLoopConfig

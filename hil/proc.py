@@ -160,13 +160,14 @@ def controller_main(run_dir: Path, p: Plan) -> int:
         params = json.loads((run_dir / "params.json").read_text())
     if params is not None:
         info = dict(info, params=params)  # plug-ins get their parameters in reset(info)
-    main_ctrl = build_controller(cfg, info, params)
+    main_ctrl = p.wrap_controller(build_controller(cfg, info, params))
     fallback = builtin_policy(cfg.fallback_policy, cfg.task, params)
     loop_cfg = p.controller_loop()
     header = {
         "process": "controller",
         "pid": os.getpid(),
         "policy": cfg.controller or cfg.policy,
+        "target_cpu": cfg.target_cpu,
         "fallback_policy": cfg.fallback_policy,
         "overrun_policy": cfg.overrun,
         "deadline_s": loop_cfg.deadline_s,

@@ -132,7 +132,30 @@ def metrics(run, task: Any = None) -> dict:
         "compute_us": {"p50": _pct(ctrl["compute_ns"], 50) / 1e3, "p99": _pct(ctrl["compute_ns"], 99) / 1e3,
                        "max": _pct(ctrl["compute_ns"], 100) / 1e3},
     }
+    out["realism"] = _realism(run)
     out.update(logs.task_metrics(run, task=task))
+    return out
+
+
+def _realism(run) -> dict | None:
+    """What the robot's own hardware did to the loop: the sensor against the true state (RMS
+    error per channel, age of the sample sent), the realised against the commanded input
+    (RMS difference per channel), the target CPU's scale; None when no model was on."""
+    import numpy as np
+
+    cfg, plant = run.config, run.plant
+    specs = {k: cfg.get(k) or "" for k in ("sensor", "actuator", "target_cpu")}
+    if not any(specs.values()):
+        return None
+    out: dict[str, Any] = dict(specs)
+    if "t_sample_s" in plant:
+        err = {n: float(np.sqrt(np.mean((plant[f"xm_{n}"] - plant[f"x_{n}"]) ** 2))) for n in run.obs_names}
+        age = (plant["t_sim_s"] - plant["t_sample_s"]).to_numpy() * 1e3
+        out["sensor_rms_error"] = err
+        out["sensor_age_ms"] = {"p50": float(np.percentile(age, 50)), "max": float(age.max())}
+        out["sensor_stats"] = ((run.meta.get("plant_header") or {}).get("summary") or {}).get("sensor")
+    if any(c.startswith("ur_") for c in plant.columns):
+        out["actuator_rms_lag"] = {n: float(np.sqrt(np.mean((plant[f"u_{n}"] - plant[f"ur_{n}"]) ** 2))) for n in run.cmd_names}
     return out
 
 
@@ -241,6 +264,14 @@ def markdown(m: dict) -> str:
     ]
     if m.get("bus"):
         rows.append(("CAN bus", _bus_text(m["bus"]).removeprefix("CAN bus ")))
+    r = m.get("realism")
+    if r:
+        rows.append(("robot models", ", ".join(f"{k} `{v}`" for k, v in r.items() if k in ("sensor", "actuator", "target_cpu") and v)))
+        if r.get("sensor_rms_error"):
+            rows.append(("sensor − true state (RMS)", ", ".join(f"{k} {v:.3g}" for k, v in r["sensor_rms_error"].items())
+                         + f"; sample age p50 {_fmt(r['sensor_age_ms']['p50'], '.1f')} ms, max {_fmt(r['sensor_age_ms']['max'], '.1f')} ms"))
+        if r.get("actuator_rms_lag"):
+            rows.append(("commanded − realised input (RMS)", ", ".join(f"{k} {v:.3g}" for k, v in r["actuator_rms_lag"].items())))
     if m.get("task_metrics_note"):
         rows.append(("task metrics", m["task_metrics_note"]))
     for key, label, spec in (("completed", "completed", ""), ("time_to_goal_s", "time to goal (s)", ".2f"),

@@ -78,6 +78,8 @@ class PlantLoopConfig:
     stop_on_success: bool = False
     faults: ChannelFaults = ChannelFaults()
     fault_streams: tuple[str, str] = ("plant", "controller")
+    sensor: object = None  # plant.sensors.SensorConfig, or None: the controller gets the true state
+    actuator: object = None  # plant.actuators.ActuatorConfig, or None: commands take effect as given
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -95,11 +97,18 @@ class PlantLoopConfig:
                              "PlantLoopConfig.faults is the lockstep channel's")
 
 
-def log_columns(obs_names: list[str], cmd_names: list[str]) -> dict[str, str]:
+def log_columns(obs_names: list[str], cmd_names: list[str], sensor: bool = False, actuator: bool = False) -> dict[str, str]:
+    """The plant log's columns; with a sensor model also what it gave (``xm_*``, ``t_sample_s``),
+    with an actuator model the realised input at the period's end (``ur_*``)."""
     cols = {"tick": "int64", "state_seq": "int64", "t_sim_s": "float64", "t_tick_ns": "int64", "t_state_sent_ns": "int64"}
     cols.update({f"x_{n}": "float64" for n in obs_names})
     cols.update({f"u_{n}": "float64" for n in cmd_names})
     cols.update({"cmd_state_seq": "int64", "new_cmds": "int64", "failsafe": "bool", "clipped": "bool", "silence_ticks": "int64"})
+    if sensor:
+        cols.update({f"xm_{n}": "float64" for n in obs_names})
+        cols["t_sample_s"] = "float64"
+    if actuator:
+        cols.update({f"ur_{n}": "float64" for n in cmd_names})
     return cols
 
 
@@ -184,7 +193,18 @@ class _PlantLoop:
         self.obs_names = list(world.obs_names)
         self.cmd_names = list(world.cmd_names)
         self.failsafe_u = np.asarray(world.failsafe_command(), dtype=float)
-        self.tick_log = TickLog(log_dir / "plant", log_columns(self.obs_names, self.cmd_names), header)
+        self.sensor = self.actuator = None
+        if cfg.sensor is not None and not cfg.sensor.ideal:
+            from plant.sensors import Sensor
+
+            self.sensor = Sensor.for_world(cfg.sensor, world)  # seeded by its config
+        if cfg.actuator is not None and not cfg.actuator.ideal:
+            from plant.actuators import Actuator
+
+            self.actuator = Actuator.for_world(cfg.actuator, world, u0=self.failsafe_u)
+        self._step = self._step_models if (self.sensor or self.actuator) else self._step_plain
+        self.tick_log = TickLog(log_dir / "plant", log_columns(self.obs_names, self.cmd_names, self.sensor is not None,
+                                                               self.actuator is not None), header)
         self.rx_log = TickLog(log_dir / "plant_rx", RX_COLUMNS, header)
         self.channel = open_channel(link, cfg.mode, cfg.faults, self.period_s, cfg.fault_streams)
         self.pending: list[_Rx] = []  # received, not yet in force
@@ -286,15 +306,43 @@ class _PlantLoop:
                 j_fs = math.ceil((boundary - t0_sim) / self.dt_phys - 1e-9)
                 if j < j_fs < j_end:
                     j_end = j_fs
-            result = self.world.step(u, (j_end - j) * self.dt_phys)
-            clipped = clipped or bool(getattr(result, "clipped", False))
+            clipped = self._step(u, j_end - j) or clipped
             j = j_end
         return {"u": u, "new_cmds": new_count, "failsafe": failsafe, "clipped": clipped}
 
-    def _log_tick(self, k: int, t_tick_ns: int, t_sent_ns: int, obs: np.ndarray, res: dict) -> None:
+    def _step_plain(self, u: np.ndarray, n: int) -> bool:
+        return bool(getattr(self.world.step(u, n * self.dt_phys), "clipped", False))
+
+    def _step_models(self, u: np.ndarray, n: int) -> bool:
+        """Through the actuator, the sensor sampling at its own instants (plant.actuators.step_through)."""
+        from plant.actuators import step_through
+
+        return bool(step_through(self.world, u, n, self.actuator, self.sensor).clipped)
+
+    def _measure(self, t_s: float, obs: np.ndarray) -> tuple[np.ndarray, float]:
+        """What the controller is sent at ``t_s``: the sensor's newest available sample and its
+        time (the true state and ``t_s`` without a sensor). Until the first sample has come
+        through the latency, the one taken at t = 0: the robot rested at its start state
+        before the run, so an earlier measurement would have seen the same state."""
+        if self.sensor is None:
+            return obs, t_s
+        if self.sensor.due(t_s):
+            self.sensor.sample(t_s, obs)
+        got = self.sensor.read(t_s) or self.sensor.read(t_s + self.sensor.cfg.latency_s)
+        return np.asarray(got[0], dtype=float), float(got[1])
+
+    def _log_tick(self, k: int, t_tick_ns: int, t_sent_ns: int, obs: np.ndarray, res: dict,
+                  measured: tuple[np.ndarray, float] | None = None) -> None:
         row = {"tick": k, "state_seq": k, "t_sim_s": k * self.period_s, "t_tick_ns": t_tick_ns, "t_state_sent_ns": t_sent_ns}
         for name, v in zip(self.obs_names, obs):
             row[f"x_{name}"] = float(v)
+        if self.sensor is not None:
+            for name, v in zip(self.obs_names, measured[0]):
+                row[f"xm_{name}"] = float(v)
+            row["t_sample_s"] = measured[1]
+        if self.actuator is not None:
+            for name, v in zip(self.cmd_names, self.actuator.y):
+                row[f"ur_{name}"] = float(v)
         for name, v in zip(self.cmd_names, res["u"]):
             row[f"u_{name}"] = float(v)
         in_force = self.in_force
@@ -308,12 +356,14 @@ class _PlantLoop:
         self.counts["clipped_ticks"] += int(res["clipped"])
         self.tick_log.append(row)
 
-    def _send_state(self, k: int, obs: np.ndarray, failsafe: bool, first: bool = False) -> int:
-        """Send state k; ``first``: the start-up handshake's, which bypasses the channel's faults
-        (it is re-sent until answered, a wall-clock-dependent number of times)."""
+    def _send_state(self, k: int, measured: tuple[np.ndarray, float], failsafe: bool, first: bool = False) -> int:
+        """Send state k (``measured``: what the controller gets and its simulated time); ``first``:
+        the start-up handshake's, which bypasses the channel's faults (it is re-sent until
+        answered, a wall-clock-dependent number of times)."""
         t = time.monotonic_ns()
+        x, t_s = measured
         try:
-            msg = State(seq=k, t_mono_ns=t, t_sim_ns=round(k * self.period_s * 1e9), x=tuple(obs.tolist()), failsafe=failsafe)
+            msg = State(seq=k, t_mono_ns=t, t_sim_ns=round(t_s * 1e9), x=tuple(x.tolist()), failsafe=failsafe)
             self.last_sent_seq = max(self.last_sent_seq, k)
             if first:
                 self.link.send(msg)
@@ -332,8 +382,9 @@ class _PlantLoop:
         stopped_by = "duration"
         try:
             obs = np.asarray(self.world.observe(), dtype=float)
+            measured = self._measure(0.0, obs)
             t_tick = time.monotonic_ns()
-            t_sent = self._handshake(obs)
+            t_sent = self._handshake(measured)
             if t_sent is None:
                 stopped_by = "no_controller" if not self.stop.is_set() else "stop"
                 return self._finish(stopped_by)
@@ -344,7 +395,8 @@ class _PlantLoop:
             for k in range(n_ticks):
                 if k > 0:
                     obs = np.asarray(self.world.observe(), dtype=float)
-                    t_sent = self._send_state(k, obs, last_failsafe)
+                    measured = self._measure(k * self.period_s, obs)
+                    t_sent = self._send_state(k, measured, last_failsafe)
                 if self.cfg.mode == "realtime":
                     t_tick_k = t_origin + k * period_ns
                     t_next = t_tick_k + period_ns
@@ -368,7 +420,7 @@ class _PlantLoop:
                         return min(self.n_sub, max(0, math.ceil((rx.t_eff_sim_s - t0) / self.dt_phys - 1e-9)))
 
                 res = self._integrate(k, t_tick_k, substep)
-                self._log_tick(k, t_tick_k if k else t_tick, t_sent, obs, res)
+                self._log_tick(k, t_tick_k if k else t_tick, t_sent, obs, res, measured)
                 last_failsafe = res["failsafe"]
                 self.counts["ticks"] += 1
                 if self.progress is not None and time.monotonic_ns() >= next_progress:
@@ -389,9 +441,9 @@ class _PlantLoop:
             self._finish("error")
             raise
 
-    def _handshake(self, obs: np.ndarray) -> int | None:
+    def _handshake(self, measured: tuple[np.ndarray, float]) -> int | None:
         deadline = time.monotonic_ns() + int(self.cfg.handshake_timeout_s * 1e9)
-        t_sent = self._send_state(0, obs, False, first=True)
+        t_sent = self._send_state(0, measured, False, first=True)
         next_resend = t_sent + int(self.cfg.handshake_resend_s * 1e9)
         while not self.stop.is_set():
             if self._receive(0.01) and self.last_sent_seq >= 0 and 0 not in self.awaiting:
@@ -401,7 +453,7 @@ class _PlantLoop:
                 log.error("no command within %.1f s of start: is the controller running?", self.cfg.handshake_timeout_s)
                 return None
             if now >= next_resend:
-                t_sent = self._send_state(0, obs, False, first=True)
+                t_sent = self._send_state(0, measured, False, first=True)
                 self.counts["handshake_resends"] += 1
                 next_resend = t_sent + int(self.cfg.handshake_resend_s * 1e9)
         return None
@@ -437,7 +489,8 @@ class _PlantLoop:
             link_stats = {"error": str(exc)}
         summary = dict(self.counts, stopped_by=stopped_by, controller_lost=self.lost_controller,
                        refused=dict(self.refused), refused_total=sum(self.refused.values()),
-                       kept_from_input=dict(self.fates), channel=self.channel.stats())
+                       kept_from_input=dict(self.fates), channel=self.channel.stats(),
+                       sensor=self.sensor.stats() if self.sensor is not None else None)
         self.rx_log.close({"summary": summary})
         self.tick_log.close({"summary": summary, "link_stats": link_stats})
         for sig, handler in self._old_handlers.items():  # a caller running many episodes keeps its own
