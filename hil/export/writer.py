@@ -243,6 +243,8 @@ def export_mcap(run_dir: str | Path, out_path: str | Path | None = None, *, cloc
     out_path = Path(out_path) if out_path is not None else run_dir / DEFAULT_FILE
     if not out_path.parent.is_dir():
         raise OSError(f"{out_path}: folder {str(out_path.parent)!r} does not exist")
+    if out_path.is_dir():
+        raise OSError(f"{out_path}: is a folder; expected the name of the MCAP file to write")
     files = _read_json_files(run_dir)
     task = run.config.get("task")
     geo = scene.geometry(task) if isinstance(task, str) else None

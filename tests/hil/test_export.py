@@ -208,6 +208,7 @@ def test_realtime_clock_mapping_and_sentinels_left_out(tmp_path):
     (lambda d: rf.make_run(d, ticks=5), ["--format", "bag"], "--format 'bag': expected one of mcap"),
     (lambda d: rf.make_run(d, ticks=5), ["--clock", "gps"], "--clock 'gps': expected one of sim, mono"),
     (lambda d: rf.make_run(d, ticks=5), ["--out", "/nonexistent-dir/x.mcap"], "does not exist"),
+    (lambda d: rf.make_run(d, ticks=5), ["--out", "/tmp"], "is a folder"),
 ])
 def test_bad_input_exits_2_with_one_line_naming_the_problem(tmp_path, capsys, setup, argv_tail, needle):
     run_dir = tmp_path / "run"
