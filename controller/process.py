@@ -98,6 +98,7 @@ class ControllerLoopConfig:
     out_of_range: str = "clamp"  # or "withhold"
     idle_timeout_s: float = 30.0  # exit after this long with no state at all
     max_ticks: int | None = None
+    clock: object = None  # transport.clocks.ClockModel: this process's own clock; None: the shared monotonic one
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -155,6 +156,10 @@ def run_controller(
     controller.reset(info)
     fallback.reset(info)
     deadline_ns = int(cfg.deadline_s * 1e9)
+    # Every stamp this process takes (its log, its commands' t_mono_ns) is on its own clock;
+    # with a clock model that is not the plant's (hil.logs aligns them afterwards).
+    clock = cfg.clock
+    now = (lambda: clock.now_ns(time.monotonic_ns())) if clock is not None else time.monotonic_ns
     from controller.target_cpu import TargetCPU
 
     # lockstep on a slower target: compute and the deadline check use the target's time
@@ -165,7 +170,7 @@ def run_controller(
     last_seq = -1
     cmd_seq = 0
     fallback_left = 0
-    last_state_ns = time.monotonic_ns()
+    last_state_ns = now()
     stopped_by = "stop"
     try:
         while not stop.is_set():
@@ -174,11 +179,11 @@ def run_controller(
                 break
             msg = link.recv(timeout_s=0.05)
             if msg is None:
-                if time.monotonic_ns() - last_state_ns > cfg.idle_timeout_s * 1e9:
+                if now() - last_state_ns > cfg.idle_timeout_s * 1e9:
                     stopped_by = "idle"
                     break
                 continue
-            t_rx = time.monotonic_ns()
+            t_rx = now()
             if not isinstance(msg, State):
                 continue
             skipped = 0
@@ -188,7 +193,7 @@ def run_controller(
                     break
                 if isinstance(newer, State) and newer.seq > msg.seq:
                     msg, skipped = newer, skipped + 1
-                    t_rx = time.monotonic_ns()
+                    t_rx = now()
                 elif isinstance(newer, State):
                     counts["old_states_ignored"] += 1
             if msg.seq <= last_seq:
@@ -199,13 +204,13 @@ def run_controller(
 
             use_fallback = fallback_left > 0
             active = fallback if use_fallback else controller
-            t0 = time.monotonic_ns()
+            t0 = now()
             try:
                 raw = active.act(np.array(msg.x), msg.t_sim_ns / 1e9)
                 u, error, out_of_range = check_command(raw, n_cmd, lo, hi)
             except Exception as exc:  # a user's controller must not crash the run
                 u, error, out_of_range = None, f"{type(exc).__name__}: {exc}", False
-            t1 = time.monotonic_ns()
+            t1 = now()
             compute_ns = t1 - t0
             if lockstep_target and active is controller and controller.last is not None:
                 compute_ns = controller.last.target_ns  # as long as the target's CPU would have taken
@@ -218,13 +223,13 @@ def run_controller(
             t_sent = -1
             sent_seq = -1
             if u is not None:
-                t_sent = time.monotonic_ns()
+                t_sent = now()
                 link.send(Command(seq=cmd_seq, t_mono_ns=t_sent, state_seq=msg.seq, u=tuple(u.tolist())))
                 sent_seq, cmd_seq = cmd_seq, cmd_seq + 1
             else:
                 counts["withheld"] += 1
                 if cfg.mode == "lockstep":  # the plant waits for an answer to every state
-                    t_sent = time.monotonic_ns()
+                    t_sent = now()
                     link.send(Command(seq=cmd_seq, t_mono_ns=t_sent, state_seq=msg.seq, u=()))
                     sent_seq, cmd_seq = cmd_seq, cmd_seq + 1
             counts["states_skipped"] += skipped

@@ -57,6 +57,7 @@ class RunConfig:
     sensor: str = ""  # what the controller is sent: "" (the true state) or a spec, e.g. "preset=mocap" (plant.sensors)
     actuator: str = ""  # commanded -> realised input: "" (as given) or a spec, e.g. "preset=hummingbird" (plant.actuators)
     target_cpu: str = ""  # the controller as if on a slower CPU: "" or e.g. "scale=4" (controller.target_cpu)
+    clock: str = ""  # the controller's clock against the plant's: "" (shared) or e.g. "offset=5ms,drift=50ppm"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -302,6 +302,8 @@ def add_run_options(parser) -> None:
     parser.add_argument("--actuator", help="commanded -> realised input, e.g. preset=hummingbird or tau=50ms "
                                            "(default: as commanded; docs/realism.md)")
     parser.add_argument("--target-cpu", dest="target_cpu", help="compute as if on a slower CPU, e.g. scale=4")
+    parser.add_argument("--clock", help="the controller's clock against the plant's, e.g. offset=5ms,drift=50ppm "
+                                        "(hil report aligns the logs)")
 
 
 def config_from_args(args, base: RunConfig | None = None) -> RunConfig:

@@ -154,6 +154,9 @@ def load(run_dir: str | Path) -> Run:
     controller = _to_frame(ctrl_table, run_dir / CONTROLLER_FILE, _with_vectors(CONTROLLER_COLUMNS, [], ctrl_cmd_names))
 
     _check_rows(plant, plant_rx, controller, run_dir)
+    clock_fit = None
+    if (ctrl_header or {}).get("clock") and len(controller):
+        controller, plant_rx, clock_fit = _align_clocks(plant, plant_rx, controller)
     meta = {
         "run_dir": str(run_dir),
         "config": config,
@@ -162,9 +165,41 @@ def load(run_dir: str | Path) -> Run:
         "plant_rx_header": rx_header,
         "controller_header": ctrl_header,
         "period_s": _period_s(config, plant_header, plant),
+        "clock_fit": clock_fit,
     }
     joined = _join(plant, plant_rx, controller, ctrl_cmd_names)
     return Run(run_dir=run_dir, plant=plant, plant_rx=plant_rx, controller=controller, joined=joined, meta=meta)
+
+
+CONTROLLER_CLOCK_COLUMNS = ("t_state_rx_ns", "t_compute_start_ns", "t_compute_end_ns", "t_cmd_sent_ns", "deadline_ns")
+
+
+def _align_clocks(plant: pd.DataFrame, rx: pd.DataFrame, ctrl: pd.DataFrame):
+    """The controller ran on its own clock (``--clock``): fit it against the plant's from the
+    round trips (transport.clocks.fit_clock: plant send t1, controller receive t2 and send t3,
+    plant receive t4, joined on the state) and map its stamps onto the plant's clock. The
+    raw stamps stay as ``<column>_local``."""
+    from transport.clocks import fit_clock
+
+    sent = ctrl.loc[ctrl["cmd_seq"] >= 0, ["state_seq", "cmd_seq", "t_state_sent_ns", "t_state_rx_ns", "t_cmd_sent_ns"]]
+    got = rx.loc[~rx["status"].isin(("refused", "duplicate"))].drop_duplicates("cmd_seq")[["cmd_seq", "t_rx_ns"]]
+    trips = sent.merge(got, on="cmd_seq")
+    if trips.empty:
+        return ctrl, rx, None
+    fit = fit_clock(trips["t_state_sent_ns"].to_numpy(), trips["t_state_rx_ns"].to_numpy(), trips["t_cmd_sent_ns"].to_numpy(),
+                    trips["t_rx_ns"].to_numpy())
+    ctrl = ctrl.copy()
+    for col in CONTROLLER_CLOCK_COLUMNS:
+        raw = ctrl[col].to_numpy()
+        ctrl[f"{col}_local"] = raw
+        ctrl[col] = np.where(raw >= 0, fit.to_plant_ns(raw), raw)
+    ctrl["state_age_ns"] = ctrl["t_compute_start_ns"] - ctrl["t_state_sent_ns"]
+    rx = rx.copy()
+    rx["t_cmd_sent_ns_local"] = rx["t_cmd_sent_ns"].to_numpy()
+    rx["t_cmd_sent_ns"] = fit.to_plant_ns(rx["t_cmd_sent_ns"].to_numpy()) if len(rx) else rx["t_cmd_sent_ns"]
+    return ctrl, rx, {"offset_s": fit.model.offset_s, "drift_ppm": fit.model.drift_ppm, "epoch_ns": fit.model.epoch_ns,
+                      "round_trips_used": fit.n_used, "round_trips": fit.n_total, "residual_s": fit.residual_s,
+                      "delay_s": fit.delay_s}
 
 
 def _read_json(path: Path, required: bool) -> dict | None:

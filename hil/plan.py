@@ -22,7 +22,7 @@ from hil.config import ConfigError, RunConfig
 # RunConfig field -> the command-line option a user typed (scenario files use the field names)
 OPTION = {"faults": "--fault", "controller": "--controller", "zenoh_config": "--zenoh-config",
           "can_interface": "can_interface", "policy": "--policy", "task": "--task", "sensor": "--sensor",
-          "actuator": "--actuator", "target_cpu": "--target-cpu"}
+          "actuator": "--actuator", "target_cpu": "--target-cpu", "clock": "--clock"}
 SESSION_FILE = "ports.json"
 
 
@@ -117,6 +117,17 @@ def target_cpu_config(cfg: RunConfig):
     return tc
 
 
+def clock_config(cfg: RunConfig):
+    if not cfg.clock:
+        return None
+    from transport.clocks import ClockConfig
+
+    try:
+        return ClockConfig.from_spec(cfg.clock)
+    except ValueError as exc:
+        raise _refuse("clock", cfg.clock, exc) from None
+
+
 def preflight(cfg: RunConfig) -> None:
     """Refuse, with one line, anything in ``cfg`` that would make a process fail later.
 
@@ -127,6 +138,7 @@ def preflight(cfg: RunConfig) -> None:
     sensor_config(cfg)
     actuator_config(cfg)
     target_cpu_config(cfg)
+    clock_config(cfg)
     if cfg.controller:
         import sys
 
@@ -222,8 +234,12 @@ class Plan:
     def controller_loop(self):
         from controller.process import ControllerLoopConfig
 
+        import time
+
         cfg = self.cfg
+        clock = clock_config(cfg)
         return ControllerLoopConfig(
+            clock=None if clock is None or clock.ideal else clock.model(epoch_ns=time.monotonic_ns()),
             rate_hz=cfg.rate_hz,
             deadline_s=cfg.effective_deadline_s,
             mode=cfg.mode,

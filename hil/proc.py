@@ -168,6 +168,7 @@ def controller_main(run_dir: Path, p: Plan) -> int:
         "pid": os.getpid(),
         "policy": cfg.controller or cfg.policy,
         "target_cpu": cfg.target_cpu,
+        "clock": cfg.clock,  # non-empty: this log's stamps are on the controller's own clock
         "fallback_policy": cfg.fallback_policy,
         "overrun_policy": cfg.overrun,
         "deadline_s": loop_cfg.deadline_s,

@@ -144,10 +144,12 @@ def _realism(run) -> dict | None:
     import numpy as np
 
     cfg, plant = run.config, run.plant
-    specs = {k: cfg.get(k) or "" for k in ("sensor", "actuator", "target_cpu")}
+    specs = {k: cfg.get(k) or "" for k in ("sensor", "actuator", "target_cpu", "clock")}
     if not any(specs.values()):
         return None
     out: dict[str, Any] = dict(specs)
+    if run.meta.get("clock_fit"):
+        out["clock_fit"] = run.meta["clock_fit"]
     if "t_sample_s" in plant:
         err = {n: float(np.sqrt(np.mean((plant[f"xm_{n}"] - plant[f"x_{n}"]) ** 2))) for n in run.obs_names}
         age = (plant["t_sim_s"] - plant["t_sample_s"]).to_numpy() * 1e3
@@ -266,7 +268,11 @@ def markdown(m: dict) -> str:
         rows.append(("CAN bus", _bus_text(m["bus"]).removeprefix("CAN bus ")))
     r = m.get("realism")
     if r:
-        rows.append(("robot models", ", ".join(f"{k} `{v}`" for k, v in r.items() if k in ("sensor", "actuator", "target_cpu") and v)))
+        rows.append(("robot models", ", ".join(f"{k} `{v}`" for k, v in r.items() if k in ("sensor", "actuator", "target_cpu", "clock") and v)))
+        if r.get("clock_fit"):
+            f = r["clock_fit"]
+            rows.append(("controller clock, as fitted from the logs", f"offset {f['offset_s'] * 1e3:.3f} ms, drift {f['drift_ppm']:.1f} ppm "
+                         f"({f['round_trips_used']} of {f['round_trips']} round trips; residual {f['residual_s'] * 1e6:.1f} µs)"))
         if r.get("sensor_rms_error"):
             rows.append(("sensor − true state (RMS)", ", ".join(f"{k} {v:.3g}" for k, v in r["sensor_rms_error"].items())
                          + f"; sample age p50 {_fmt(r['sensor_age_ms']['p50'], '.1f')} ms, max {_fmt(r['sensor_age_ms']['max'], '.1f')} ms"))

@@ -76,3 +76,15 @@ def test_bad_models_are_refused_before_anything_starts(tmp_path, option, value, 
     with pytest.raises(ConfigError, match=match):
         fly(tmp_path / "bad", mode="realtime", **{option: value})
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_controller_clock_offset_is_recovered_and_the_latencies_stay_true(tmp_path):
+    r, run = fly(tmp_path / "clock", clock="offset=250ms,drift=80ppm", duration_s=4.0)
+    fit = run.meta["clock_fit"]
+    assert fit["offset_s"] == pytest.approx(0.250, abs=0.005)  # NTP-style, from the logs alone
+    c = run.controller
+    raw_gap = (c["t_state_rx_ns_local"] - c["t_state_sent_ns"]).median()
+    assert raw_gap > 0.2e9  # the controller's own stamps are a quarter second ahead
+    lat = r.metrics["stage_latency_us"]
+    assert 0 < lat["uplink"]["p50"] < 50_000 and 0 < lat["downlink"]["p50"] < 50_000  # aligned: wire times again
+    assert r.metrics["realism"]["clock_fit"]["round_trips"] == len(c)
