@@ -102,7 +102,8 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
             # processes (threads inherit the policy of the thread that creates them); the
             # launcher's own thread goes back to normal scheduling right after.
             with _fifo_for_new_threads(cfg.mode == "realtime" and cfg.realtime_sched):
-                bus = stack.enter_context(VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate))
+                capture = run_dir / cfg.bus_capture if cfg.bus_capture else None
+                bus = stack.enter_context(VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate, capture=capture))
             can_port = bus.port
         Session.new(rig, zenoh_port, can_port).write(run_dir)
         procs = {
@@ -147,6 +148,7 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
         if codes["controller"] not in (0, None) and stopped_by == "completed":
             controller_died = True
         if can_port:
+            bus.stop()  # flushes and closes the capture
             (run_dir / "vbus.json").write_text(json.dumps(bus.stats(), default=str, indent=2) + "\n")
 
     _recover_logs(run_dir)
@@ -174,6 +176,16 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
             log.error("no report for %s: %s (see controller.log / plant.log there)", run_dir, exc)
             run_info["report_error"] = str(exc)
             (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
+    if cfg.mcap and (run_dir / "plant.parquet").exists():
+        from hil.export import export_mcap
+        from hil.logs import LogError
+
+        try:
+            run_info["mcap"] = str(export_mcap(run_dir))
+        except (LogError, OSError) as exc:
+            log.error("no MCAP for %s: %s", run_dir, exc)
+            run_info["mcap_error"] = str(exc)
+        (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
     if stopped_by == "interrupt":
         raise KeyboardInterrupt
     return RunResult(run_dir, codes, stopped_by, controller_died, wall_s, metrics, child_error)
@@ -302,6 +314,7 @@ def add_run_options(parser) -> None:
     parser.add_argument("--actuator", help="commanded -> realised input, e.g. preset=hummingbird or tau=50ms "
                                            "(default: as commanded; docs/realism.md)")
     parser.add_argument("--target-cpu", dest="target_cpu", help="compute as if on a slower CPU, e.g. scale=4")
+    parser.add_argument("--mcap", action="store_const", const=True, help="also write RUN/run.mcap for Foxglove / PlotJuggler")
     parser.add_argument("--clock", help="the controller's clock against the plant's, e.g. offset=5ms,drift=50ppm "
                                         "(hil report aligns the logs)")
 

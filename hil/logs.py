@@ -643,6 +643,35 @@ def message_accounting(run: Run) -> dict:
     }
 
 
+def bus_capture(run: Run, decode: bool = False) -> pd.DataFrame | None:
+    """The run's CAN bus capture (``config.bus_capture``, written by the virtual bus; any
+    python-can log format) as a DataFrame: ``t_s`` (bus time, s), ``can_id``, ``extended``,
+    ``dlc``, ``data`` (hex), ``message`` (its name in ``transport/hil.dbc``, "" for an ID the
+    DBC does not define: another node's), and with ``decode`` one column per DBC signal
+    (cantools; NaN where a frame does not carry it). None when the run has no capture."""
+    import can
+    import cantools
+
+    from transport.can_codec import DBC_PATH
+
+    name = (run.config or {}).get("bus_capture")
+    path = run.run_dir / name if name else None
+    if path is None or not path.is_file():
+        return None
+    db = cantools.database.load_file(str(DBC_PATH))
+    names = {m.frame_id: m.name for m in db.messages}
+    rows = []
+    for msg in can.LogReader(str(path)):
+        if msg.is_error_frame or msg.is_remote_frame:
+            continue
+        row = {"t_s": msg.timestamp, "can_id": msg.arbitration_id, "extended": msg.is_extended_id, "dlc": msg.dlc,
+               "data": bytes(msg.data).hex(), "message": "" if msg.is_extended_id else names.get(msg.arbitration_id, "")}
+        if decode and row["message"]:
+            row.update(db.decode_message(msg.arbitration_id, bytes(msg.data), decode_choices=False))
+        rows.append(row)
+    return pd.DataFrame(rows, columns=None if rows else ["t_s", "can_id", "extended", "dlc", "data", "message"])
+
+
 def bus_figures(run: Run) -> dict | None:
     """The run's CAN bus as the virtual bus saw it (``vbus.json``), or None without one.
 
@@ -669,7 +698,7 @@ def bus_figures(run: Run) -> dict | None:
     for key in ("load_pct", "frames", "arbitrations_contested", "arbitration_losses", "delivery_late_mean_us",
                 "delivery_late_max_us", "tx_overflow", "rx_overflow"):
         out[key] = ch.get(key)
-    nodes = ch.get("nodes")
+    nodes = ch.get("per_node")
     if isinstance(nodes, dict):
         ours = set()
         for header in (run.meta.get("plant_header") or {}, run.meta.get("controller_header") or {}):
@@ -684,6 +713,11 @@ def bus_figures(run: Run) -> dict | None:
         out["foreign_nodes"] = sum(1 for n in other.values() if n.get("frames_sent", 0))
         out["arbitration_losses_ours"] = sum(int(n.get("arbitration_losses", 0)) for n in mine)
         out["nodes_known"] = len(mine)
+    frames = bus_capture(run)
+    if frames is not None:
+        counts = frames["message"].replace("", "(not in the DBC)").value_counts().sort_index()
+        out["capture"] = {"file": run.config.get("bus_capture"), "frames": len(frames),
+                          "by_message": {str(k): int(v) for k, v in counts.items()}}
     return out
 
 

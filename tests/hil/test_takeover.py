@@ -27,8 +27,8 @@ START = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
 
 
 def cfg(link: str) -> RunConfig:
-    return RunConfig(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=8.0, link=link,
-                     start_state=START, seed=3, realtime_sched=False)
+    return RunConfig(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=20.0, link=link,
+                     start_state=START, seed=3, realtime_sched=False)  # ~1,000 ticks: seconds of wall time
 
 
 def _ports(run_dir, stop: threading.Event) -> dict | None:
@@ -119,3 +119,40 @@ def test_a_foreign_publisher_cannot_steer_the_plant(tmp_path, link, attacker):
     assert (applied["state_seq"] <= a.plant["state_seq"].max()).all()
     stats = a.meta["plant_header"]["link_stats"]
     assert stats["restarts"] == 0 and stats["gaps"] == 0  # the forged seqs never reached seq tracking
+
+
+def test_a_foreign_node_loading_the_bus_shows_in_the_run_s_bus_figures(tmp_path):
+    import can
+
+    run_dir = tmp_path / "flooded"
+    stop, sent = threading.Event(), {"n": 0}
+
+    def flood() -> None:
+        ports = _ports(run_dir, stop)
+        if ports is None:
+            return
+        with can.Bus(interface="socketcand", host="127.0.0.1", port=ports["can_port"], channel="vcan0", tcp_tune=True) as bus:
+            try:
+                while not stop.is_set() and sent["n"] < 20_000:
+                    for _ in range(20):
+                        bus.send(can.Message(arbitration_id=0x010, data=bytes(8), is_extended_id=False))
+                    sent["n"] += 20
+                    time.sleep(0.002)
+            except OSError:
+                pass
+
+    t = threading.Thread(target=flood, daemon=True)
+    t.start()
+    try:
+        r = launch(cfg("can"), run_dir, plots=False)
+    finally:
+        stop.set()
+        t.join(timeout=30)
+    bus = r.metrics["bus"]
+    assert sent["n"] > 0 and bus["foreign_nodes"] == 1 and bus["nodes_known"] == 2
+    assert bus["frames_foreign"] > 0 and bus["frames_ours"] + bus["frames_foreign"] == bus["frames"]
+    assert bus["capture"]["by_message"]["(not in the DBC)"] == bus["frames_foreign"]  # the capture holds them all
+    assert bus["capture"]["frames"] == bus["frames"]
+    assert r.metrics["messages"]["command"]["rejected"]["unknown_id"] > 0 and r.metrics["failsafe_ticks"] == 0
+    report = (run_dir / "report.md").read_text()
+    assert "from 1 foreign node(s)" in report and "arbitration contests" in report
