@@ -191,10 +191,15 @@ def run_controller(
                 newer = link.recv(timeout_s=0)
                 if newer is None:
                     break
-                if isinstance(newer, State) and newer.seq > msg.seq:
-                    msg, skipped = newer, skipped + 1
-                    t_rx = now()
-                elif isinstance(newer, State):
+                if not isinstance(newer, State):
+                    continue
+                if newer.seq > msg.seq:
+                    if msg.seq > last_seq:  # a state not yet acted on, passed over for a newer one
+                        skipped += 1
+                    else:
+                        counts["old_states_ignored"] += 1
+                    msg, t_rx = newer, now()
+                else:
                     counts["old_states_ignored"] += 1
             if msg.seq <= last_seq:
                 counts["old_states_ignored"] += 1

@@ -605,7 +605,9 @@ def message_accounting(run: Run) -> dict:
 
     ``state`` is plant -> controller, ``command`` controller -> plant. Per direction:
 
-    sent:        messages the sender's link accepted (start-up re-sends of state 0 included).
+    sent:        messages the sender's link accepted, less the start-up re-sends of state 0
+                 (``handshake_resends``: how many depends on when the controller came up; the
+                 receiver drops those it gets as ``duplicates``).
     delivered:   messages the receiver's link passed on (after its checks, duplicates dropped).
     rejected:    by reason, what the receiver refused: the link's checks (``truncated``,
                  ``bad_crc``, ``foreign`` (not signed / sealed with this run's key),
@@ -637,8 +639,12 @@ def message_accounting(run: Run) -> dict:
     cmd_extra = dict(summary.get("refused") or {})
     if kept.get("corrupted"):  # lockstep: the channel stands in for the plant's CRC check
         cmd_extra["bad_crc"] = cmd_extra.get("bad_crc", 0) + int(kept["corrupted"])
+    state = direction(p_link, c_link, {}, channel.get("state") or {}, lost.states_lost)
+    resends = int(summary.get("handshake_resends", 0))
+    state["sent"] = max(0, state["sent"] - resends)
+    state["handshake_resends"] = resends
     return {
-        "state": direction(p_link, c_link, {}, channel.get("state") or {}, lost.states_lost),
+        "state": state,
         "command": direction(c_link, p_link, cmd_extra, channel.get("command") or {}, lost.commands_lost),
     }
 

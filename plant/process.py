@@ -224,6 +224,8 @@ class _PlantLoop:
         got = self.channel.receive(timeout_s)
         for a in got:
             self._admit(a)
+        for seq in self.channel.held_answers():  # answered, though the channel holds the command back
+            self.awaiting.discard(seq)
         return len(got)
 
     def _admit(self, a: Arrival) -> None:

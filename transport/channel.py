@@ -98,6 +98,9 @@ class RealtimeChannel:
     def due_before(self, t_sim_s: float) -> list[Arrival]:
         return []
 
+    def held_answers(self) -> list[int]:
+        return []
+
     def stats(self) -> dict:
         return {"mode": "realtime", "faults_applied_by": "each link's sending side"}
 
@@ -132,6 +135,7 @@ class LockstepChannel:
         self._held_cmd: tuple[Arrival, float] | None = None  # (arrival, latest release) waiting for the next command
         self._transmit = getattr(link, "transmit", None)
         self._handshake_seq: int | None = None
+        self._held_answers: list[int] = []  # states whose answer arrived but is held back (reorder)
 
     # -- states ----------------------------------------------------------------------
     def handshake(self, state: State) -> tuple[int, ...]:
@@ -241,12 +245,19 @@ class LockstepChannel:
         elif d.reorder and held is None:
             hold = self.faults.command.reorder_hold_s
             self._held_cmd = (a, due + hold)
+            self._held_answers.append(a.cmd.state_seq)
             a = None
         else:
             self.command.last_arrival = due
         for item in (a, copy, held):
             if item is not None:
                 out.append(item)
+
+    def held_answers(self) -> list[int]:
+        """The states answered by commands this channel holds back (reorder) since the last call:
+        the controller did answer them, so lockstep need not wait for them."""
+        out, self._held_answers = self._held_answers, []
+        return out
 
     def due_before(self, t_sim_s: float) -> list[Arrival]:
         """A held (reordered) command whose hold ends before ``t_sim_s`` with no command after it."""

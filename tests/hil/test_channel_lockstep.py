@@ -30,7 +30,10 @@ def fly(run_dir, faults: str):
                     start_state=START, seed=SEED, realtime_sched=False, faults=faults)
     r = launch(cfg, run_dir, plots=False)
     assert r.stopped_by == "completed", r
-    return r, logs.load(run_dir)
+    run = logs.load(run_dir)
+    # the plant never waited in vain: it waits exactly for the answers the channel lets through
+    assert run.meta["plant_header"]["summary"]["lockstep_timeouts"] == 0
+    return r, run
 
 
 def decisions(kind: str, value, stream: str, n: int):
@@ -134,7 +137,10 @@ def test_all_faults_at_once_one_seed_one_run(tmp_path):
     pd.testing.assert_frame_equal(run_a.plant[cols], run_b.plant[cols])
     rx_cols = ["cmd_seq", "state_seq", "t_applied_sim_s", "status", "reason"]
     pd.testing.assert_frame_equal(run_a.plant_rx[rx_cols], run_b.plant_rx[rx_cols])
-    assert a.metrics["messages"] == b.metrics["messages"]
+    ma, mb = a.metrics["messages"], b.metrics["messages"]
+    for m in (ma, mb):  # how often state 0 was re-sent before the controller was up is the wall clock's
+        del m["state"]["handshake_resends"], m["state"]["duplicates"]
+    assert ma == mb
     faults = a.metrics["messages"]
     for direction in ("state", "command"):
         assert set(faults[direction]["faults"]) == {"fault_dropped", "fault_duplicated", "fault_reordered",
