@@ -28,6 +28,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
         "cargo": "hil.experiments.cargo",
         "rendezvous": "hil.experiments.rendezvous",
         "quadruped": "hil.experiments.quadruped",
+        "hardware": "hil.experiments.hardware",
     },
     "bench": {
         "policies": "hil.bench.policies",
