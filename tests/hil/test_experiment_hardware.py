@@ -1,0 +1,30 @@
+"""hil experiment hardware --quick: Table IV through the harness, short enough for CI."""
+
+from __future__ import annotations
+
+import csv
+
+from hil.cli import main
+
+
+def test_quick_table_iv_stage_flies_both_setups_and_writes_the_table(tmp_path):
+    assert main(["experiment", "hardware", "--quick", "--out", str(tmp_path)]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "hardware.csv")))
+    assert [(r["policy"], r["setup"]) for r in rows] == [("convex-sum", "hardware"), ("convex-sum", "simulation")]
+    hw, sim = rows
+    for r in rows:
+        assert float(r["energy_mean_j"]) > 0 and float(r["max_swing_deg"]) > 0 and r["lost_messages"] == "0"
+    # the hardware flight saw the sensor and the actuator, the simulation flight neither
+    from hil import logs
+
+    hw_run, sim_run = logs.load(hw["run_dir"]), logs.load(sim["run_dir"])
+    assert "xm_px" in hw_run.plant and "ur_ax" in hw_run.plant and "xm_px" not in sim_run.plant
+    assert hw_run.plant["x_px"].iloc[0] == sim_run.plant["x_px"].iloc[0]  # the same start state
+    md = (tmp_path / "hardware.md").read_text()
+    assert "| convex-sum | hardware | 1 |" in md and "12.36 | 0.0031 |" in md  # beside the paper's Table IV
+
+
+def test_bad_options_are_refused(tmp_path, capsys):
+    assert main(["experiment", "hardware", "--policies", "nope", "--out", str(tmp_path)]) == 2
+    assert "--policies 'nope'" in capsys.readouterr().out
+    assert main(["experiment", "hardware", "--sensor", "preset=bogus", "--out", str(tmp_path)]) == 2
