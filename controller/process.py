@@ -144,6 +144,7 @@ def run_controller(
     log_path: Path,
     header: dict,
     stop: threading.Event | None = None,
+    telemetry=None,
 ) -> dict:
     """Run until ``stop`` is set (SIGTERM/SIGINT set it too), the link goes idle or
     ``max_ticks`` ticks are done. Returns a summary dict (also stored in the log header)."""
@@ -258,6 +259,8 @@ def run_controller(
             for i, name in enumerate(cmd_names):
                 row[f"u_{name}"] = float(u[i]) if u is not None else float("nan")
             tick_log.append(row)
+            if telemetry is not None:  # it only queues the row (hil run --live)
+                telemetry(row)
             counts["ticks"] += 1
     finally:
         summary = dict(counts, stopped_by=stopped_by, link_stats=_stats(link))

@@ -60,6 +60,7 @@ class RunConfig:
     clock: str = ""  # the controller's clock against the plant's: "" (shared) or e.g. "offset=5ms,drift=50ppm"
     bus_capture: str = "bus.log"  # the virtual bus's traffic, in the run folder: .log (candump), .asc, .blf; "" for none
     mcap: bool = False  # also write run.mcap (hil export) at the end
+    live: int = 0  # serve the run to Foxglove on ws://127.0.0.1:live while it flies (hil.live); 0: no
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -83,7 +84,7 @@ class RunConfig:
             )
         if self.failsafe_silence_ticks < 1:
             raise ConfigError(f"failsafe_silence_ticks={self.failsafe_silence_ticks!r}: expected an integer >= 1")
-        for name in ("zenoh_port", "can_port"):
+        for name in ("zenoh_port", "can_port", "live"):
             if not 0 <= getattr(self, name) <= 65535:
                 raise ConfigError(f"{name}={getattr(self, name)!r}: expected a TCP port 0..65535")
         if self.start_state is not None:

@@ -84,6 +84,11 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     if params is not None:
         (run_dir / "params.json").write_text(json.dumps(params) + "\n")
     (run_dir / "plant_info.json").write_text(json.dumps(plant_info(cfg), indent=2) + "\n")
+    live = None
+    if cfg.live:
+        from hil.live import LiveView
+
+        live = LiveView(cfg.live, cfg.task)  # ValueError (a ConfigError's base) if it cannot serve
     rig = f"r{os.getpid()}x{time.monotonic_ns() % 100000}"
     zenoh_port = cfg.zenoh_port or free_port()
     can_port = 0
@@ -95,6 +100,8 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     codes: dict[str, int | None] = {"plant": None, "controller": None}
     controller_died = False
     with contextlib.ExitStack() as stack:
+        if live is not None:
+            stack.callback(live.close)
         if needs_vbus(cfg):
             from transport.vbus import VirtualCanBus
 
@@ -105,7 +112,7 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
                 capture = run_dir / cfg.bus_capture if cfg.bus_capture else None
                 bus = stack.enter_context(VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate, capture=capture))
             can_port = bus.port
-        Session.new(rig, zenoh_port, can_port).write(run_dir)
+        Session.new(rig, zenoh_port, can_port, live.telemetry_port if live else 0).write(run_dir)
         procs = {
             "plant": _spawn("plant", run_dir),
             "controller": _spawn("controller", run_dir),
@@ -315,6 +322,8 @@ def add_run_options(parser) -> None:
                                            "(default: as commanded; docs/realism.md)")
     parser.add_argument("--target-cpu", dest="target_cpu", help="compute as if on a slower CPU, e.g. scale=4")
     parser.add_argument("--mcap", action="store_const", const=True, help="also write RUN/run.mcap for Foxglove / PlotJuggler")
+    parser.add_argument("--live", nargs="?", type=int, const=8765, metavar="PORT",
+                        help="watch the run in Foxglove while it flies: ws://127.0.0.1:PORT (default 8765)")
     parser.add_argument("--clock", help="the controller's clock against the plant's, e.g. offset=5ms,drift=50ppm "
                                         "(hil report aligns the logs)")
 

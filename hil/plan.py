@@ -41,28 +41,30 @@ class Session:
     zenoh_port: int
     can_port: int = 0
     key: bytes = b""
+    telemetry_port: int = 0  # the live view's telemetry receiver (hil.live); 0: none
 
     @classmethod
-    def new(cls, rig: str, zenoh_port: int, can_port: int = 0) -> "Session":
-        return cls(rig=rig, zenoh_port=zenoh_port, can_port=can_port, key=os.urandom(16))
+    def new(cls, rig: str, zenoh_port: int, can_port: int = 0, telemetry_port: int = 0) -> "Session":
+        return cls(rig=rig, zenoh_port=zenoh_port, can_port=can_port, key=os.urandom(16), telemetry_port=telemetry_port)
 
     def write(self, run_dir: Path) -> None:
         path = Path(run_dir) / SESSION_FILE
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)  # it holds the key
         with os.fdopen(fd, "w") as f:
             json.dump({"rig": self.rig, "zenoh_port": self.zenoh_port, "can_port": self.can_port,
-                       "key": self.key.hex()}, f)
+                       "telemetry_port": self.telemetry_port, "key": self.key.hex()}, f)
             f.write("\n")
 
     @classmethod
     def read(cls, run_dir: Path) -> "Session":
         d = json.loads((Path(run_dir) / SESSION_FILE).read_text())
         return cls(rig=d["rig"], zenoh_port=int(d["zenoh_port"]), can_port=int(d.get("can_port") or 0),
-                   key=bytes.fromhex(d.get("key", "")))
+                   key=bytes.fromhex(d.get("key", "")), telemetry_port=int(d.get("telemetry_port") or 0))
 
     def public(self) -> dict:
         """What may go into logs and reports (everything but the key)."""
-        return {"rig": self.rig, "zenoh_port": self.zenoh_port, "can_port": self.can_port}
+        return {"rig": self.rig, "zenoh_port": self.zenoh_port, "can_port": self.can_port,
+                "telemetry_port": self.telemetry_port}
 
 
 def _refuse(field: str, value, problem: str) -> ConfigError:

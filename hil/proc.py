@@ -115,16 +115,29 @@ def plant_main(run_dir: Path, p: Plan) -> int:
     done = None
     if task is not None and hasattr(task, "success"):
         done = lambda obs: bool(task.success(np.asarray(obs)[None, :])[0])  # noqa: E731
+    sender = _telemetry(p)
     link = open_link(p.link("plant"), role="plant")
     progress = _Progress(run_dir)
     try:
-        summary = run_plant(world, link, p.plant_loop(), run_dir, header, done=done, progress=progress)
+        summary = run_plant(world, link, p.plant_loop(), run_dir, header, done=done, progress=progress,
+                            telemetry=(lambda row: sender.put("/plant/state", row)) if sender else None)
     finally:
+        if sender is not None:
+            sender.close()
         progress.close()
         link.close()
         world.close()
     log.info("plant finished: %s", summary)
     return 0
+
+
+def _telemetry(p: Plan):
+    """The live view's telemetry sender, when the run has one (``hil run --live``)."""
+    if not p.session.telemetry_port:
+        return None
+    from transport.telemetry import TelemetrySender
+
+    return TelemetrySender(p.session.telemetry_port)
 
 
 def build_controller(cfg: RunConfig, info: dict, params: dict | None):
@@ -180,10 +193,14 @@ def controller_main(run_dir: Path, p: Plan) -> int:
         "spin_us": rt.spin_us,
         "started_unix_s": time.time(),
     }
+    sender = _telemetry(p)
     link = open_link(p.link("controller"), role="controller")
     try:
-        summary = run_controller(main_ctrl, fallback, link, loop_cfg, info, run_dir / "controller", header)
+        summary = run_controller(main_ctrl, fallback, link, loop_cfg, info, run_dir / "controller", header,
+                                 telemetry=(lambda row: sender.put("/controller/tick", row)) if sender else None)
     finally:
+        if sender is not None:
+            sender.close()
         link.close()
     log.info("controller finished: %s", summary)
     return 0

@@ -165,17 +165,20 @@ def run_plant(
     done: Callable[[np.ndarray], bool] | None = None,
     stop: threading.Event | None = None,
     progress: Callable[[int, int], None] | None = None,
+    telemetry: Callable[[dict], None] | None = None,
 ) -> dict:
     """Run the plant loop; write ``plant.parquet`` and ``plant_rx.parquet`` in ``log_dir``.
 
-    ``progress(tick, n_ticks)`` is called about twice a second, from the loop, if given."""
-    return _PlantLoop(world, link, cfg, Path(log_dir), header, done, stop, progress).run()
+    ``progress(tick, n_ticks)`` is called about twice a second, from the loop, if given;
+    ``telemetry(row)`` with each tick's log row (it must only queue it: it runs in the loop)."""
+    return _PlantLoop(world, link, cfg, Path(log_dir), header, done, stop, progress, telemetry).run()
 
 
 class _PlantLoop:
-    def __init__(self, world, link, cfg, log_dir, header, done, stop, progress) -> None:
+    def __init__(self, world, link, cfg, log_dir, header, done, stop, progress, telemetry=None) -> None:
         self.world, self.link, self.cfg, self.done = world, link, cfg, done
         self.progress = progress
+        self.telemetry = telemetry
         self.stop = stop or threading.Event()
         self._old_handlers = {}
         if threading.current_thread() is threading.main_thread():
@@ -357,6 +360,8 @@ class _PlantLoop:
         self.counts["failsafe_ticks"] += int(res["failsafe"])
         self.counts["clipped_ticks"] += int(res["clipped"])
         self.tick_log.append(row)
+        if self.telemetry is not None:
+            self.telemetry(row)
 
     def _send_state(self, k: int, measured: tuple[np.ndarray, float], failsafe: bool, first: bool = False) -> int:
         """Send state k (``measured``: what the controller gets and its simulated time); ``first``:
