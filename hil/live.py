@@ -1,7 +1,7 @@
 """``hil run --live [PORT]``: watch a run as it flies, in Foxglove (its live WebSocket connection).
 
 The launcher serves the run on ``ws://127.0.0.1:PORT`` (Foxglove SDK, loopback only) with
-the channels of ``hil export``'s MCAP file: ``/plant/state`` (each plant tick: true state,
+the channels of ``hil export``'s MCAP file, in its message layout (:func:`document`): ``/plant/state`` (each plant tick: true state,
 input in force, failsafe, and with models on what the sensor gave and the realised input),
 ``/controller/tick`` (each controller tick: compute, deadline met, action, latency stages
 as far as the controller knows them), ``/scene`` and ``/tf`` (the 3-D scene). The two
@@ -21,6 +21,20 @@ import time
 log = logging.getLogger(__name__)
 
 TOPICS = ("/plant/state", "/controller/tick")
+
+
+def document(row: dict) -> dict:
+    """A log row as ``hil export`` writes it: ``x_`` / ``u_`` columns grouped under ``x`` / ``u``,
+    the "did not happen" sentinels (-1 stamps, NaN) left out."""
+    doc: dict = {}
+    for name, value in row.items():
+        if value is None or (isinstance(value, float) and value != value) or (name.endswith("_ns") and value == -1):
+            continue
+        if name[:2] in ("x_", "u_"):
+            doc.setdefault(name[0], {})[name[2:]] = value
+        else:
+            doc[name] = value
+    return doc
 
 
 class LiveView:
@@ -84,7 +98,7 @@ class LiveView:
             if channel is None:
                 self.counts["bad"] += 1
                 continue
-            channel.log(row, log_time=now)
+            channel.log(document(row), log_time=now)
             if topic == "/plant/state" and self._scene is not None:
                 self._draw(row, now)
 

@@ -71,7 +71,7 @@ def test_a_websocket_client_receives_the_run_as_it_flies(tmp_path):
     states = [json.loads(p) for p in got.get("/plant/state", [])]
     assert states, f"no state messages; topics seen: {sorted(got)}"
     ticks = [s["tick"] for s in states]
-    assert ticks == sorted(ticks) and all(0 <= k < 1500 for k in ticks) and "x_px" in states[0]
+    assert ticks == sorted(ticks) and all(0 <= k < 1500 for k in ticks) and "px" in states[0]["x"]  # as hil export lays it out
     assert got.get("/controller/tick") and got.get("/scene")  # controller timing and the 3-D scene too
 
 
