@@ -12,7 +12,11 @@ from pathlib import Path
 from typing import Any
 
 TASKS = ("cargo", "ground", "rendezvous", "quadruped")
-POLICIES = ("convex-sum", "manhattan", "axial-sum", "discrete", "hoot", "zero")
+CAFVI_POLICIES = ("convex-sum", "manhattan", "axial-sum", "discrete", "hoot")
+LMDP_POLICIES = ("lmdp-primitive-1", "lmdp-primitive-2", "lmdp-primitive-3", "lmdp-composite", "lmdp-composite-learning",
+                 "lmdp-scratch", "lmdp-value-weighted")  # controller.lmdp_controller.LMDP_POLICIES (a test keeps them equal)
+POLICIES = CAFVI_POLICIES + LMDP_POLICIES + ("zero",)
+POLICY_TASKS = {**{p: ("cargo", "rendezvous") for p in CAFVI_POLICIES}, **{p: ("quadruped",) for p in LMDP_POLICIES}}
 MODES = ("realtime", "lockstep")
 LINKS = ("zenoh", "can", "both")
 OVERRUNS = ("late", "skip", "fallback")
@@ -67,10 +71,16 @@ class RunConfig:
         _one_of("task", self.task, TASKS)
         if self.controller is None:
             _one_of("policy", self.policy, POLICIES)
+            if self.policy != "zero" and self.task not in POLICY_TASKS[self.policy]:
+                hint = ("an LMDP policy (lmdp-composite, ...)" if self.task == "quadruped" else
+                        "a CAFVI policy (convex-sum, ...)" if self.task in ("cargo", "rendezvous") else
+                        "--policy zero or your own --controller package.module:Name")
+                raise ConfigError(f"policy={self.policy!r} is not defined for task={self.task!r} "
+                                  f"(it flies {', '.join(POLICY_TASKS[self.policy])}): use {hint}")
         _one_of("mode", self.mode, MODES)
         _one_of("link", self.link, LINKS)
         _one_of("overrun", self.overrun, OVERRUNS)
-        _one_of("fallback_policy", self.fallback_policy, POLICIES)
+        _one_of("fallback_policy", self.fallback_policy, ("zero",) + CAFVI_POLICIES)
         _one_of("out_of_range", self.out_of_range, ("clamp", "withhold"))
         for name in ("rate_hz", "duration_s", "physics_hz", "lockstep_timeout_s"):
             if not float(getattr(self, name)) > 0:

@@ -784,10 +784,32 @@ def task_metrics(run: Run, task: Any = None) -> dict:
     return out
 
 
+class QuadrupedNavigation:
+    """The quadruped's navigation task as a report sees it (``plant.quadruped_tasks.task_metrics``
+    at the last tick): ``completed`` is whether it reached the landmark row, ``final_distance_m``
+    the distance to the composite target (eq. 14's weighted landmarks); the per-landmark
+    distances, terminal costs g_i and g' go to ``task_extra``. Times to goal and swings do
+    not apply (None)."""
+
+    name = "quadruped"
+
+    def metrics(self, t_s, X) -> dict:
+        from plant.quadruped import OBS_NAMES
+        from plant.quadruped_tasks import task_metrics
+
+        p = X[-1, [OBS_NAMES.index("p_x_m"), OBS_NAMES.index("p_y_m")]]
+        m = task_metrics(p)
+        return {"completed": bool(m["reached_row"]), "time_to_goal_s": None,
+                "final_distance_m": float(m["distance_to_composite_target_m"]), "final_swing_deg": None,
+                "max_swing_deg": None, **m}
+
+
 def _find_task(config: dict) -> tuple[Any, str | None]:
     name = config.get("task")
     if not isinstance(name, str) or not name:
         return None, f"{CONFIG_FILE} names no task (task={name!r})"
+    if name == "quadruped":
+        return QuadrupedNavigation(), None
     try:
         from plant.tasks import get_task
     except ImportError as exc:

@@ -157,6 +157,10 @@ def builtin_policy(policy: str, task_name: str, params: dict | None):
         return ZeroController()
     if params is None:
         raise ValueError(f"policy {policy!r} needs learned parameters (run `hil learn --task {task_name}`)")
+    if policy.startswith("lmdp-"):
+        from controller.lmdp_controller import quadruped_controller
+
+        return quadruped_controller(policy, params)
     return policy_controller(task_name, policy, params)
 
 
