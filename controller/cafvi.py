@@ -41,10 +41,13 @@ The numeric core neither prints nor sleeps; pass ``progress`` to watch it.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import functools
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -58,6 +61,7 @@ __all__ = [
     "make_policy",
     "q_function",
     "quadratic_basis",
+    "select_inputs",
     "uniform_states",
 ]
 
@@ -246,6 +250,24 @@ def _batched_q(step: Step, features: Features, theta: np.ndarray, X: np.ndarray,
     return q
 
 
+def select_inputs(step: Step, features: Features, theta, policy, lo, hi, X, **options) -> np.ndarray:
+    """The learned controller at many states at once: the inputs ``policy`` selects on
+    ``Q(x_i, .)`` for every row ``x_i`` of ``X`` (n, dx), shape (n, du).
+
+    One batched ``step`` call per ``q`` call of the policy (the policies' ``batch=`` mode),
+    so a thousand states cost about as many Python operations as one. Row ``i`` is the
+    input :func:`make_policy`'s ``act(X[i])`` selects, up to the rounding of the batched
+    matrix products.
+    """
+    theta = _check_theta(theta)
+    select = _policies.get_policy(policy)
+    lo, hi = _policies.check_box(lo, hi)
+    X = np.asarray(X, dtype=float)
+    if X.ndim != 2:
+        raise ValueError(f"X has shape {X.shape}: expected states of shape (n, dx)")
+    return select(_batched_q(step, features, theta, X, [0]), lo, hi, batch=X.shape[0], **options)
+
+
 def make_policy(step: Step, features: Features, theta, policy, lo, hi, **options) -> Callable[[np.ndarray], np.ndarray]:
     """The learned controller: ``act(x) -> u``, the input ``policy`` selects on
     ``Q(x, .)`` (see :func:`q_function`) inside the box ``[lo, hi]``.
@@ -287,6 +309,48 @@ def check_stability(theta) -> tuple[bool, str]:
 # --------------------------------------------------------------------------- Algorithm 1
 
 
+@functools.lru_cache(maxsize=1)
+def _openblas_threads() -> tuple[Callable[[], int], Callable[[int], None]] | None:
+    """(get, set) of the OpenBLAS thread count numpy is linked with, or None when numpy's
+    BLAS is not an OpenBLAS this can find (then nothing is changed)."""
+    try:
+        with open("/proc/self/maps") as maps:
+            paths = sorted({line.split()[-1] for line in maps if "openblas" in line.rsplit("/", 1)[-1]})
+    except OSError:
+        return None
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for prefix, suffix in (("scipy_openblas", "64_"), ("scipy_openblas", ""), ("openblas", "64_"), ("openblas", "")):
+            get = getattr(lib, f"{prefix}_get_num_threads{suffix}", None)
+            put = getattr(lib, f"{prefix}_set_num_threads{suffix}", None)
+            if get is not None and put is not None:
+                get.restype, put.argtypes = ctypes.c_int, [ctypes.c_int]
+                return get, put
+    return None
+
+
+@contextlib.contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """Run the block with one BLAS thread. The learner's matrix products are small
+    ((n, 3d) @ (3d, 3d), (n, k) @ (k,)) on many rows: BLAS threads only contend for the
+    cores with each other (2-3x slower on a busy 2-core machine at 10,000 states). OpenBLAS
+    splits a product's rows and columns among its threads, never the sums, so the values
+    are the same bits with any thread count."""
+    threads = _openblas_threads()
+    before = threads[0]() if threads else 1
+    if before > 1:
+        threads[1](1)
+    try:
+        yield
+    finally:
+        if before > 1:
+            threads[1](before)
+
+
+
 def _rollout_reward(step, reward, features, theta, select, lo, hi, options, X0, steps):
     """Mean over start states of the reward summed along ``steps`` steps of the greedy policy."""
     X = X0
@@ -297,6 +361,36 @@ def _rollout_reward(step, reward, features, theta, select, lo, hi, options, X0, 
         U = select(_batched_q(step, features, theta, X, counter), lo, hi, batch=X.shape[0], **options)
         X = step(X, U)
     return float(total.mean())
+
+
+def _next_values(step, features, theta, select, lo, hi, options, X, chunk, counter) -> np.ndarray:
+    """Lines 6-10 of Algorithm 1 for every sampled state: select ``u_i`` on ``Q(x_i, .)``, step
+    to ``x'_i = step(x_i, u_i)`` and return ``theta^T F(x'_i)``, shape (n,).
+
+    The states go through in blocks of ``chunk``, each one batched policy call: a block's
+    model inputs (3 d rows per state for the axial policies) then stay in the CPU caches
+    instead of streaming arrays of hundreds of thousands of rows through memory, about twice
+    as fast on a busy machine. With the axial policies every state's rows are evaluated
+    exactly as in one block (blocks hold at least two states: a single row takes another
+    BLAS path), so the result is the same bits whatever ``chunk``; the grid policies split
+    their grid into ``q`` calls by block size, which can change the last bit of a value
+    (and so which of two equal grid inputs wins).
+    """
+    n, dx = X.shape
+    out = np.empty(n)
+    starts = list(range(0, n, chunk))
+    if len(starts) > 1 and n - starts[-1] == 1:
+        starts.pop()  # no block of one state: BLAS takes another path for a single row
+    for a, b in zip(starts, starts[1:] + [n]):
+        Xc = X[a:b]
+        m = b - a
+        U = select(_batched_q(step, features, theta, Xc, counter), lo, hi, batch=m, **options)
+        Xn = step(Xc, U)
+        if Xn.__class__ is not np.ndarray or Xn.shape != (m, dx):
+            Xn = _check_output("step", Xn, (m, dx))
+        counter[0] += m
+        out[a:b] = _values_of(features, theta, Xn)
+    return out
 
 
 def learn(
@@ -318,6 +412,7 @@ def learn(
     rng: np.random.Generator | int | None = None,
     theta0=None,
     policy_options: dict | None = None,
+    chunk: int = 1024,
     eval_states: np.ndarray | None = None,
     eval_steps: int = 0,
     eval_every: int = 1,
@@ -335,6 +430,8 @@ def learn(
         2 * window for the moving-average rule, 2 for the paper's).
     stop, tol, window: stopping rule (module docstring).
     rng: a numpy Generator, or a seed for one; the same seed gives the same theta.
+    chunk: states per batched policy call (a block that fits the CPU caches, >= 2); theta
+        does not depend on it (see ``_next_values``).
     theta0: starting theta (default zeros, as in Algorithm 1).
     eval_states, eval_steps, eval_every: when given, every ``eval_every`` iterations roll
         the current greedy policy out from ``eval_states`` (m, dx) for ``eval_steps`` steps
@@ -357,6 +454,7 @@ def learn(
     n = _count("states_per_iteration", states_per_iteration, 1)
     max_iterations = _count("max_iterations", max_iterations, 1)
     window = _count("window", window, 1)
+    chunk = _count("chunk", chunk, 2)
     if min_iterations is None:
         min_iterations = 2 * window if stop == "moving_average" else 2
     min_iterations = _count("min_iterations", min_iterations, 1)
@@ -391,61 +489,59 @@ def learn(
     converged = False
     failure = ""
     total_samples = 0
-    for l in range(1, max_iterations + 1):
-        t0 = time.perf_counter()
-        if l > 1:
-            X = _check_output("sample_states", sample_states(rng, n), (n, dx))
-        rho = _check_output("reward", reward(X), (n,))
-        Phi = _check_output("features", features(X), (n, k))
-        counter = [0]
-        try:
-            with np.errstate(over="ignore", invalid="ignore"):
-                U = select(_batched_q(step, features, theta, X, counter), lo, hi, batch=n, **options)
-                Xn = _check_output("step", step(X, U), (n, dx))
-                counter[0] += n
-                v = rho + gamma * _values_of(features, theta, Xn)
-        except _policies.NonFiniteValueError as exc:
-            failure = f"stopped at iteration {l}: Q became non-finite ({exc}); theta is diverging or the model returned NaN"
-            break
-        theta_new = np.linalg.lstsq(Phi, v, rcond=None)[0]
-        if not np.all(np.isfinite(theta_new)) or np.abs(theta_new).max() > DIVERGED:
-            failure = (f"stopped at iteration {l}: |theta| reached {np.abs(theta_new).max():.3g} > {DIVERGED:.0e} "
-                       "(learning diverged: the basis cannot represent this task's value, or gamma is too large)")
-            break
-        delta = float(np.linalg.norm(theta_new - theta))
-        theta = theta_new
-        iterates.append(theta)
-        average_change = math.nan
-        if len(iterates) >= 2 * window:
-            recent = np.mean(iterates[-window:], axis=0)
-            before = np.mean(iterates[-2 * window : -window], axis=0)
-            average_change = float(np.linalg.norm(recent - before) / max(np.linalg.norm(recent), 1e-300))
-        accumulated = None
-        if eval_steps and (l % eval_every == 0 or l == 1):
-            accumulated = _rollout_reward(step, reward, features, theta, select, lo, hi, options, eval_states, eval_steps)
-        total_samples += counter[0]
-        now = time.perf_counter()
-        record = IterationRecord(
-            iteration=l,
-            theta=tuple(float(t) for t in theta),
-            delta_theta=delta,
-            average_change=average_change,
-            elapsed_s=now - start,
-            iteration_s=now - t0,
-            states=n,
-            model_samples=counter[0],
-            accumulated_reward=accumulated,
-        )
-        history.append(record)
-        if progress is not None:
-            progress(record)
-        if l >= min_iterations:
-            if stop == "paper" and delta <= tol * max(float(np.linalg.norm(theta)), 1e-300):
-                converged = True
+    with _one_blas_thread():
+        for l in range(1, max_iterations + 1):
+            t0 = time.perf_counter()
+            if l > 1:
+                X = _check_output("sample_states", sample_states(rng, n), (n, dx))
+            rho = _check_output("reward", reward(X), (n,))
+            Phi = _check_output("features", features(X), (n, k))
+            counter = [0]
+            try:
+                with np.errstate(over="ignore", invalid="ignore"):
+                    v = rho + gamma * _next_values(step, features, theta, select, lo, hi, options, X, chunk, counter)
+            except _policies.NonFiniteValueError as exc:
+                failure = f"stopped at iteration {l}: Q became non-finite ({exc}); theta is diverging or the model returned NaN"
                 break
-            if stop == "moving_average" and average_change <= tol:
-                converged = True
+            theta_new = np.linalg.lstsq(Phi, v, rcond=None)[0]
+            if not np.all(np.isfinite(theta_new)) or np.abs(theta_new).max() > DIVERGED:
+                failure = (f"stopped at iteration {l}: |theta| reached {np.abs(theta_new).max():.3g} > {DIVERGED:.0e} "
+                           "(learning diverged: the basis cannot represent this task's value, or gamma is too large)")
                 break
+            delta = float(np.linalg.norm(theta_new - theta))
+            theta = theta_new
+            iterates.append(theta)
+            average_change = math.nan
+            if len(iterates) >= 2 * window:
+                recent = np.mean(iterates[-window:], axis=0)
+                before = np.mean(iterates[-2 * window : -window], axis=0)
+                average_change = float(np.linalg.norm(recent - before) / max(np.linalg.norm(recent), 1e-300))
+            accumulated = None
+            if eval_steps and (l % eval_every == 0 or l == 1):
+                accumulated = _rollout_reward(step, reward, features, theta, select, lo, hi, options, eval_states, eval_steps)
+            total_samples += counter[0]
+            now = time.perf_counter()
+            record = IterationRecord(
+                iteration=l,
+                theta=tuple(float(t) for t in theta),
+                delta_theta=delta,
+                average_change=average_change,
+                elapsed_s=now - start,
+                iteration_s=now - t0,
+                states=n,
+                model_samples=counter[0],
+                accumulated_reward=accumulated,
+            )
+            history.append(record)
+            if progress is not None:
+                progress(record)
+            if l >= min_iterations:
+                if stop == "paper" and delta <= tol * max(float(np.linalg.norm(theta)), 1e-300):
+                    converged = True
+                    break
+                if stop == "moving_average" and average_change <= tol:
+                    converged = True
+                    break
 
     if stop == "moving_average" and len(iterates) >= window and not failure:
         theta = np.mean(iterates[-window:], axis=0)

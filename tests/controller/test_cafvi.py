@@ -162,6 +162,47 @@ def test_make_policy_equals_the_policy_on_q():
     np.testing.assert_array_equal(act(x), policies.axial_sum(cafvi.q_function(step, features, theta, x), lo, hi))
 
 
+@pytest.mark.parametrize("policy", ["convex_sum", "manhattan", "axial_sum", "discrete", "hoot"])
+def test_theta_does_not_depend_on_the_block_size_of_the_batched_selection(policy):
+    # 151 states: blocks of 7 leave a last one of 4, blocks of 75 would leave one state (merged)
+    runs = [learn_di(2, policy, states_per_iteration=151, max_iterations=10, chunk=c) for c in (151, 2, 7, 64, 75, 5000)]
+    for r in runs[1:]:
+        if policy in ("discrete", "hoot"):  # their grid is split into q calls by block size: rounding may differ
+            np.testing.assert_allclose(r.theta, runs[0].theta, rtol=1e-12)
+        else:  # every state's rows are evaluated as in one block: the same bits
+            np.testing.assert_array_equal(r.theta, runs[0].theta)
+        assert r.model_samples == runs[0].model_samples
+
+
+def test_select_inputs_is_make_policy_at_every_state():
+    step, reward, features, sample, lo, hi = double_integrator(2)
+    theta = np.array([-3.0, -0.5])
+    X = sample(np.random.default_rng(3), 50)
+    for policy in ("manhattan", "convex_sum", "axial_sum", "hoot"):
+        act = cafvi.make_policy(step, features, theta, policy, lo, hi)
+        U = cafvi.select_inputs(step, features, theta, policy, lo, hi, X)
+        assert U.shape == (50, 2)
+        np.testing.assert_allclose(U, [act(x) for x in X], rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match=r"X has shape \(4,\)"):
+        cafvi.select_inputs(step, features, theta, "convex_sum", lo, hi, X[0])
+
+
+def test_learning_leaves_the_blas_thread_count_as_it_found_it():
+    threads = cafvi._openblas_threads()
+    if threads is None:
+        pytest.skip("numpy's BLAS is not an OpenBLAS this process can reach")
+    get, put = threads
+    before = get()
+    try:
+        put(2)
+        seen = []
+        learn_di(max_iterations=3, progress=lambda record: seen.append(get()))
+        assert seen == [1, 1, 1]  # one BLAS thread while learning ...
+        assert get() == 2  # ... and the caller's count afterwards
+    finally:
+        put(before)
+
+
 def test_quadratic_basis_and_check_stability():
     F = cafvi.quadratic_basis([(0, 1, 2), (3,)])
     np.testing.assert_allclose(F(np.array([[1.0, 2.0, 2.0, -3.0], [0.0, 0.0, 1.0, 0.5]])), [[9.0, 9.0], [1.0, 0.25]])
@@ -188,6 +229,7 @@ def test_bad_arguments_raise_naming_them():
         (dict(tol=0.0), "tol"),
         (dict(states_per_iteration=0), "states_per_iteration"),
         (dict(window=0), "window"),
+        (dict(chunk=1), "chunk=1"),
         (dict(step=None), "step is not callable"),
         (dict(sample_states=lambda rng, n: np.zeros(n)), r"sample_states\(rng, 3000\) returned shape \(3000,\)"),
         (dict(step=lambda X, U: X[:, :1]), r"step returned shape \(\d+, 1\): expected \(\d+, 2\)"),
