@@ -27,14 +27,24 @@ LEARNABLE_TASKS = ("cargo", "rendezvous")
 
 @dataclass(frozen=True)
 class LearnSettings:
-    """CAFVI settings; the defaults are DESIGN.md's measured cargo recipe (γ = 0.99, Δt = 0.02 s,
-    3,000 fresh states per iteration, moving-average stopping)."""
+    """CAFVI settings, the ones ``hil learn``, ``hil demo`` and ``hil experiment cargo`` use.
+
+    γ = 0.99 (DESIGN.md's cargo recipe), 5,000 fresh states per iteration and the
+    moving-average rule over a long window: stop once the mean of the last 150 iterates has
+    moved by at most 1% against the 150 before, and return that mean. With fresh states
+    every iteration the iterates' velocity weight is noisy (about 10% from one iterate to
+    the next even at 10,000 states) and wanders for hundreds of iterations, and the axial
+    policies stop holding the load once it drifts about a quarter towards zero. Both the
+    states and the window are needed: at 3,000 states no window flew Manhattan on every
+    seed, and at 5,000 a 100-iterate window did not either. How this was chosen, and what
+    it gives on every learning seed: ``docs/cafvi-defaults.md``.
+    """
 
     gamma: float = 0.99
-    states_per_iteration: int = 3000
-    max_iterations: int = 1500
-    tol: float = 1e-3
-    window: int = 20
+    states_per_iteration: int = 5000
+    max_iterations: int = 2000
+    tol: float = 1e-2
+    window: int = 150
     seed: int = 0
 
     def key(self) -> str:
@@ -207,10 +217,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--gamma", type=float, default=LearnSettings.gamma)
     parser.add_argument("--states", type=int, default=LearnSettings.states_per_iteration, help="fresh states per iteration")
     parser.add_argument("--max-iterations", type=int, default=LearnSettings.max_iterations)
+    parser.add_argument("--window", type=int, default=LearnSettings.window,
+                        help="moving-average window: stop when the mean of the last WINDOW iterates moves <= --tol")
+    parser.add_argument("--tol", type=float, default=LearnSettings.tol, help="relative change that stops learning")
 
 
 def main(args) -> int:
-    settings = LearnSettings(gamma=args.gamma, states_per_iteration=args.states, max_iterations=args.max_iterations, seed=args.seed)
+    settings = LearnSettings(gamma=args.gamma, states_per_iteration=args.states, max_iterations=args.max_iterations,
+                             tol=args.tol, window=args.window, seed=args.seed)
     if args.out:
         params = learn_params(args.task, args.policy, settings, progress=_bar(True, settings.max_iterations))
         Path(args.out).write_text(json.dumps(params, indent=1) + "\n")

@@ -77,14 +77,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep-faults", default="", help="link faults of the lockstep plant, in simulated time (default none)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the trials' start states and link faults")
     parser.add_argument("--horizon", type=float, default=None, help="longest trajectory, s (default: the task's, 30 s)")
-    parser.add_argument("--learn-seeds", default="0-3", help="learning seeds of the axial policies (default 0-3)")
+    parser.add_argument("--learn-seeds", default="0-7", help="learning seeds of the axial policies (default 0-7)")
     parser.add_argument("--grid-learn-seeds", default="0",
                         help="learning seeds of discrete and HOOT (default 0: each takes tens of minutes here)")
     parser.add_argument("--seed-trials", type=int, default=None,
                         help="model trials flown with each further learning seed's θ (default: --trials)")
     parser.add_argument("--states", type=int, default=LearnSettings.states_per_iteration, help="CAFVI states per iteration")
     parser.add_argument("--window", type=int, default=LearnSettings.window,
-                        help="CAFVI moving-average window: stop when the mean of the last WINDOW iterates moves <= 0.1%%")
+                        help="CAFVI moving-average window: stop when the mean of the last WINDOW iterates moves "
+                             f"<= {LearnSettings.tol * 100:g}%% against the WINDOW before")
     parser.add_argument("--max-iterations", type=int, default=LearnSettings.max_iterations, help="CAFVI iteration cap")
     parser.add_argument("--eval-trials", type=int, default=10, help="start states of the learning curve (0: no curve)")
     parser.add_argument("--eval-steps", type=int, default=750, help="steps of each learning-curve roll-out (750 = 15 s)")

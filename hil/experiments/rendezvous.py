@@ -60,7 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--learn-seeds", default="0", help="Convex Sum learning seeds; the first one's θ is flown")
     parser.add_argument("--states", type=int, default=LearnSettings.states_per_iteration)
     parser.add_argument("--window", type=int, default=LearnSettings.window,
-                        help="CAFVI moving-average window: stop when the mean of the last WINDOW iterates moves <= 0.1%%")
+                        help="CAFVI moving-average window: stop when the mean of the last WINDOW iterates moves "
+                             f"<= {LearnSettings.tol * 100:g}%% against the WINDOW before")
     parser.add_argument("--max-iterations", type=int, default=LearnSettings.max_iterations)
     parser.add_argument("--eval-trials", type=int, default=10, help="start states of the learning curve (0: none)")
     parser.add_argument("--eval-steps", type=int, default=750)

@@ -286,10 +286,10 @@ class LearnJob:
     task: str
     policy: str
     seed: int
-    states_per_iteration: int = 3000
-    max_iterations: int = 1500
-    gamma: float = 0.99
-    window: int = 20
+    states_per_iteration: int | None = None  # None: hil.learn.LearnSettings' default, as for the next three
+    max_iterations: int | None = None
+    gamma: float | None = None
+    window: int | None = None
     eval_trials: int = 10
     eval_steps: int = 750
     eval_every: int = 20
@@ -299,8 +299,9 @@ class LearnJob:
     def settings(self):
         from hil.learn import LearnSettings
 
-        return LearnSettings(gamma=self.gamma, states_per_iteration=self.states_per_iteration,
-                             max_iterations=self.max_iterations, window=self.window, seed=self.seed)
+        given = {"gamma": self.gamma, "states_per_iteration": self.states_per_iteration,
+                 "max_iterations": self.max_iterations, "window": self.window}
+        return LearnSettings(seed=self.seed, **{k: v for k, v in given.items() if v is not None})
 
     def curve_key(self) -> dict:
         return {"eval_trials": self.eval_trials, "eval_steps": self.eval_steps, "eval_every": self.eval_every,
@@ -573,6 +574,45 @@ def model_trial(trial: Trial) -> dict:
         Ua = np.asarray(U).reshape(-1, task.cmd_dim)
         row["trajectory"] = _trajectory(task, t_s, Xa, np.vstack([Ua, np.full((1, task.cmd_dim), np.nan)]))
     return row
+
+
+def model_completion(task_name: str, policy: str, theta, starts, horizon_s: float | None = None) -> np.ndarray:
+    """Time to goal (s) of model trials from every row of ``starts`` at once, NaN where a
+    trial did not reach the success set within ``horizon_s`` (default the task's) or diverged.
+
+    The same trajectories as :func:`model_trial` (one decision per control period on the
+    current state, stop at the first state in the success set), flown side by side with the
+    policies' batch mode (:func:`controller.cafvi.select_inputs`): hundreds of trials cost
+    about what one does, so a learning setting can be judged on many seeds. The decisions
+    equal :func:`model_trial`'s up to the rounding of the batched matrix products; no
+    decision times are measured here.
+    """
+    from controller.cafvi import select_inputs
+    from controller.policies import NonFiniteValueError
+    from hil.learn import policy_name
+    from plant.tasks import get_task
+
+    task = get_task(task_name)
+    X = np.array(starts, dtype=float, ndmin=2)
+    horizon = task.horizon_s if horizon_s is None else horizon_s
+    steps = int(round(horizon / task.control_dt_s))
+    reached = np.full(X.shape[0], np.nan)
+    active = np.ones(X.shape[0], dtype=bool)
+    for k in range(steps + 1):
+        arrived = active & task.success(X)
+        reached[arrived] = k * task.control_dt_s
+        active &= ~arrived & np.all(np.isfinite(X), axis=1)
+        if k == steps or not active.any():
+            break
+        rows = np.flatnonzero(active)
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                U = select_inputs(task.model_step, task.features, theta, policy_name(policy), task.cmd_lo, task.cmd_hi,
+                                  X[rows])
+                X[rows] = task.model_step(X[rows], U)
+        except NonFiniteValueError:  # a trajectory left the range where Q is finite: it failed
+            break
+    return reached
 
 
 def _row(trial: Trial, task, t_s: np.ndarray, X: np.ndarray) -> dict:

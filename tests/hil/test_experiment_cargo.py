@@ -25,8 +25,9 @@ def hil_main(argv: list[str]) -> int:
     return cargo.main(parser.parse_args(argv[2:]))
 
 # Enough CAFVI for Convex Sum to fly the cargo task (about a second of learning; the
-# full recipe's 3,000 states and moving-average stop take about 10 s).
-SHORT = ["--states", "1000", "--max-iterations", "150", "--eval-trials", "2", "--eval-steps", "100", "--eval-every", "50"]
+# defaults, hil.learn.LearnSettings, take several seconds: tests/hil/test_cafvi_seed_robustness.py).
+SHORT = ["--states", "1000", "--max-iterations", "150", "--window", "20", "--eval-trials", "2", "--eval-steps", "100",
+         "--eval-every", "50"]
 FIXED_START = (0.0, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # 3 m from the goal, at rest, load hanging
 
 
@@ -116,7 +117,7 @@ def test_a_second_run_resumes_from_the_trials_already_flown(convex_run, monkeypa
 
 def test_convex_sum_completes_from_a_fixed_start():
     params = T.learn_job(T.LearnJob(task="cargo", policy="convex-sum", seed=0, states_per_iteration=1000,
-                                    max_iterations=150, eval_trials=0))
+                                    max_iterations=150, window=20, eval_trials=0))
     assert all(t < 0 for t in params["theta"])
     row = T.model_trial(T.Trial(task="cargo", plant="model", policy="convex-sum", theta=tuple(params["theta"]),
                                 trial=0, x0=FIXED_START, seed=0, horizon_s=30.0, keep=True))
@@ -131,7 +132,7 @@ def test_discrete_stalls_outside_the_strict_set_and_the_table_says_so():
     axis (steps of 0.5 m/s^2) it comes to rest just outside the 1 cm set, where no grid
     input improves Q, while Convex Sum with the same θ gets in."""
     params = T.learn_job(T.LearnJob(task="cargo", policy="convex-sum", seed=0, states_per_iteration=1000,
-                                    max_iterations=150, eval_trials=0))
+                                    max_iterations=150, window=20, eval_trials=0))
     rows = [T.model_trial(T.Trial(task="cargo", plant="model", policy=pol, theta=tuple(params["theta"]), trial=0,
                                   x0=FIXED_START, seed=0, horizon_s=30.0, keep=True))
             for pol in ("convex-sum", "discrete")]

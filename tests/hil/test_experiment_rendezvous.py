@@ -27,7 +27,7 @@ def short_run(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setenv("HIL_CACHE", str(tmp_path_factory.getbasetemp() / "hil-cache"))
     out = tmp_path_factory.mktemp("rdv")
-    common = ["--states", "2000", "--max-iterations", "300", "--eval-trials", "2", "--eval-steps", "50",
+    common = ["--states", "2000", "--max-iterations", "300", "--window", "20", "--eval-trials", "2", "--eval-steps", "50",
               "--eval-every", "100", "--no-progress", "--executor", "serial"]
     assert run_cli(["--out", str(out / "cs"), "--policies", "convex-sum", *common]) == 0
     assert run_cli(["--out", str(out / "hoot"), "--policies", "hoot", "--horizon", "0.2", *common]) == 0
