@@ -35,6 +35,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
         "plants": "hil.bench.plants",
         "transport": "hil.bench.transport",
         "loop": "hil.bench.loop",
+        "learn": "hil.bench.learning",
     },
 }
 
