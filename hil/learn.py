@@ -156,6 +156,10 @@ def params_for(cfg, progress: bool = False, announce=None) -> dict | None:
         return _read_json(cfg.params) if cfg.params else None
     if cfg.policy == "zero":
         return None
+    if cfg.policy.startswith("lmdp-"):  # the quadruped's LMDP policies (hil.learn_lmdp)
+        from hil import learn_lmdp
+
+        return learn_lmdp.params_for(cfg, announce=announce)
     if cfg.params:
         return load_params(cfg.params, cfg.task, cfg.policy)
     return cached_params(cfg.task, cfg.policy, LearnSettings(), progress=progress, announce=announce)
@@ -210,8 +214,10 @@ def _bar(enabled: bool, total: int):
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--task", default="cargo", choices=LEARNABLE_TASKS)
+    parser.add_argument("--task", default="cargo", choices=LEARNABLE_TASKS + ("quadruped",),
+                        help="cargo / rendezvous: CAFVI for --policy; quadruped: every LMDP policy at once (hil.learn_lmdp)")
     parser.add_argument("--policy", default="convex-sum", choices=CAFVI_POLICIES)
+    parser.add_argument("--quick", action="store_true", help="quadruped: a small learning budget (seconds, for a try)")
     parser.add_argument("--out", help="parameters file to write (default: the cache)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--gamma", type=float, default=LearnSettings.gamma)
@@ -223,6 +229,10 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
+    if args.task == "quadruped":
+        from hil import learn_lmdp
+
+        return learn_lmdp.main(args)
     settings = LearnSettings(gamma=args.gamma, states_per_iteration=args.states, max_iterations=args.max_iterations,
                              tol=args.tol, window=args.window, seed=args.seed)
     if args.out:
