@@ -205,7 +205,7 @@ def _records(curves: dict[str, np.ndarray], runs: int = 4, noise: float = 0.01, 
             for e in range(len(c)):
                 v = float(c[e] + noise * rng.standard_normal())
                 x, y = 1.5 + 0.05 * rng.standard_normal(), -0.15 + shift.get(name, 0.0) + 0.05 * rng.standard_normal()
-                row = {"run": r, "policy": name, "episode": e + 1, "cost": v, "distance_m": v, "x_m": x, "y_m": y,
+                row = {"run": r, "policy": name, "episode": e + 1, "cost": v, "cost_terminal": v, "distance_m": v, "x_m": x, "y_m": y,
                        "reached": True, "t_end_s": 10.0, "fallback_share": 0.0, "mean_abs_policy_a": 0.1}
                 episodes.append(row)
                 if e >= len(c) - final_episodes:
@@ -271,9 +271,16 @@ def test_energy_distance():
     Q = rng.normal(size=(400, 2))
     DQ = np.linalg.norm(Q[:, None] - Q[None], axis=2)
     assert abs(ST.energy_distance(DQ, np.arange(200), np.arange(200, 400))) < 0.02  # one distribution
-    # a resample's repeated points do not count as within-sample pairs
+    # a resample's repeated points do not count as within-sample pairs, nor matched pairs as between-sample ones
     ix = np.array([0, 0, 1, 1, 2, 2])
     assert ST.energy_distance(D, ix, ix + 3, ix, ix) == pytest.approx(2 * d)
+    # paired samples whose matched pairs sit together: the matched pairs do not make them look alike
+    X = rng.normal(size=(100, 2))
+    Y = np.r_[X[:50] + 0.01, X[50:] + 0.01]  # each y_i next to its x_i, but the same distribution
+    P = np.vstack([X, Y])
+    DP = np.linalg.norm(P[:, None] - P[None], axis=2)
+    ids = np.arange(100)
+    assert abs(ST.energy_distance(DP, ids, ids + 100, ids, ids)) < 0.05
 
 
 def test_configuration_errors_name_the_option():

@@ -70,9 +70,10 @@ def write_figures(cfg: ExperimentConfig, results: list[dict], out: Path) -> list
     names.append("fig7_primitive_positions.png")
 
     ep = pd.DataFrame([r for res in results for r in res["episodes"]])
-    fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.4))
-    for ax, col, ylabel in ((axes[0], "cost", "task cost of the episode (the paper's measure)"),
-                            (axes[1], "distance_m", "distance to the composite target at episode end [m]")):
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
+    for ax, col, ylabel in ((axes[0], "cost", "task cost of the episode"),
+                            (axes[1], "cost_terminal", "terminal cost g' at episode end"),
+                            (axes[2], "distance_m", "distance to the composite target at episode end [m]")):
         for name in POLICIES:
             agg = ep[ep.policy == name].groupby("episode")[col].agg(["mean", lambda s: s.std(ddof=0)])
             agg.columns = ["mean", "std"]

@@ -74,18 +74,25 @@ def fit_input_matrix(samples: list[Transitions], h_s: float) -> lmdp.LinearDynam
     return lmdp.estimate_linear_dynamics(np.vstack(X), np.vstack(U), np.vstack(Xn), h_s)
 
 
-def episode_cost(tr: Transitions, task: NavigationTask, noise_std: float, h_s: float) -> dict:
+def episode_cost(tr: Transitions, task: NavigationTask, noise_std: float, h_s: float, a_max: float | None = None) -> dict:
     """The LMDP cost of one episode on ``task`` (Sec. II-B-C): Σ q·dt + Σ ‖a‖²/(2 (σ/√h)²)·dt/h + g(s_N).
 
     The control cost is the per-step KL term h‖u‖²/(2σ²) of c(x, u) with σ² = (σ/√h)²·h,
     evaluated on the policy's own action a = base + correction (the noise is the passive
-    dynamics' and costs nothing); a step shorter than h (the last one) counts pro rata.
-    Returns ``state``, ``control``, ``terminal`` and their sum ``total`` (dimensionless)."""
+    dynamics' and costs nothing), clipped to ±``a_max`` as the controller clips what it
+    applies: where z is tiny, ∂ln z and so a can be huge, but no more than a_max is ever
+    commanded. A step shorter than h (the last one) counts pro rata. Returns ``state``,
+    ``control``, ``terminal`` (g(s_N)), their sum ``total`` (dimensionless) and
+    ``control_unclipped`` (the same sum on the unclipped a, a diagnostic)."""
     state = float(sum(task.q_step(dt) for dt in tr.dt_s))
     a = tr.base + tr.correction
-    control = float(np.sum(np.sum(a * a, axis=1) / (2 * noise_std**2) * (tr.dt_s / h_s))) if len(tr.dt_s) else 0.0
+    a_c = a if a_max is None else np.clip(a, -a_max, a_max)
+    w = (tr.dt_s / h_s) / (2 * noise_std**2)
+    control = float(np.sum(np.sum(a_c * a_c, axis=1) * w)) if len(tr.dt_s) else 0.0
+    unclipped = float(np.sum(np.sum(a * a, axis=1) * w)) if len(tr.dt_s) else 0.0
     terminal = float(task.terminal_cost(tr.S[-1]))
-    return {"state": state, "control": control, "terminal": terminal, "total": state + control + terminal}
+    return {"state": state, "control": control, "terminal": terminal, "total": state + control + terminal,
+            "control_unclipped": unclipped}
 
 
 def monte_carlo_desirability(tr: Transitions, tasks: Sequence[NavigationTask]) -> np.ndarray:

@@ -69,9 +69,10 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         f"{summary['composite_target_m'][1]:.2f}) m, exp(-g') there = {summary['composite_peak_exp_minus_g']:.3f}; "
         f"{cfg.composite_episodes} episodes per policy; q = {cfg.q_per_s}/s, terminal width {cfg.terminal_width_m} m.",
         "",
-        "Two measures per composite-task episode: the **task cost** the LMDP minimises, the paper's measure "
-        "(Σ q·dt + Σ ‖a‖²/(2(σ/√h)²)·dt/h + g'(p_end), g' of eq. 14; dimensionless), and ours, the **distance** "
-        "of the end point to the composite target. Intervals (in brackets): 95 % over runs, Student-t for means of per-run "
+        "Three measures per composite-task episode: the **task cost** the LMDP minimises, the paper's measure "
+        "(Σ q·dt + Σ ‖a‖²/(2(σ/√h)²)·dt/h + g'(p_end), g' of eq. 14, the policy's action a clipped to ±a_max as "
+        "applied; dimensionless), its terminal part **g'** alone (what the composite task asks of the end point), "
+        "and ours, the **distance** of the end point to the composite target. Intervals (in brackets): 95 % over runs, Student-t for means of per-run "
         "values and paired per-run differences, the percentile interval of a bootstrap over runs "
         f"({cfg.bootstrap_samples} resamples, a run's episodes of all policies together) for episode counts and "
         "energy distances.",

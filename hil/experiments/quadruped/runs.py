@@ -121,7 +121,7 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None, *, evaluate: bool = 
             costs, dists = [], []
             for a, b in search_seeds:
                 ep = runner.run(EpisodeSpec(pol, int(a), int(b), cfg.noise_std))
-                costs.append(episode_cost(transitions(ep, walker), comp, cfg.noise_std, walker.h_s)["total"])
+                costs.append(episode_cost(transitions(ep, walker), comp, cfg.noise_std, walker.h_s, walker.a_max)["total"])
                 dists.append(comp.distance_m(ep.end_position))
             tick()
             out["value_search"].append({"run": run, "w1": w_v[0], "w2": w_v[1], "w3": w_v[2],
@@ -157,9 +157,10 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None, *, evaluate: bool = 
                     lrn.solve()
                 dec = ep.decisions
                 some = len(dec["tick"]) > 0
-                cost = episode_cost(tr, comp, cfg.noise_std, walker.h_s)
+                cost = episode_cost(tr, comp, cfg.noise_std, walker.h_s, walker.a_max)
                 row = {"run": run, "policy": name, "episode": e + 1, "cost": cost["total"], "cost_state": cost["state"],
                        "cost_control": cost["control"], "cost_terminal": cost["terminal"],
+                       "cost_control_unclipped": cost["control_unclipped"],
                        "distance_m": comp.distance_m(ep.end_position),
                        "x_m": float(ep.end_position[0]), "y_m": float(ep.end_position[1]), "reached": ep.reached,
                        "t_end_s": (len(ep.X) - 1) / cfg.rate_hz,

@@ -1,8 +1,10 @@
 """The headline numbers from the runs' records (pure functions of the records).
 
-Two measures of each composite-task episode: the paper's, the **task cost** of the LMDP
-(state + control + terminal cost g' of eq. 14; ``learning.episode_cost``), and ours, the
-distance of the end point to the composite target (the midpoint of landmarks 1 and 2).
+Three measures of each composite-task episode: the paper's, the **task cost** of the LMDP
+(state + control + terminal cost g' of eq. 14; ``learning.episode_cost``) and its terminal
+part g' alone (what the composite task asks of the end point, the paper's Fig. 4), and
+ours, the distance of the end point to the composite target (the midpoint of landmarks 1
+and 2).
 Intervals are 95 %, over runs (runs are independent; the episodes within a run are not,
 and the policies of one run share starts and noise): Student-t intervals for means of
 per-run values and of paired per-run differences; percentile intervals of a bootstrap over
@@ -21,7 +23,9 @@ from hil.experiments.quadruped.settings import LABEL, POLICIES, ExperimentConfig
 from plant.quadruped_tasks import composite_peak
 
 #: The measures of a composite-task episode: column, label, unit.
-MEASURES = {"cost": ("task cost (eq. 14 g' + state + control cost)", ""), "distance_m": ("distance to the composite target", " m")}
+MEASURES = {"cost": ("task cost (state + control + terminal cost g')", ""),
+            "cost_terminal": ("terminal cost g' (eq. 14)", ""),
+            "distance_m": ("distance to the composite target", " m")}
 
 
 def episodes_before_level(curve, level: float, window: int) -> int | None:
@@ -39,23 +43,27 @@ def episodes_before_level(curve, level: float, window: int) -> int | None:
     return int(hit[0]) if hit.size else None
 
 
-def energy_distance(D: np.ndarray, x: np.ndarray, y: np.ndarray, ox: np.ndarray | None = None, oy: np.ndarray | None = None) -> float:
+def energy_distance(D: np.ndarray, x: np.ndarray, y: np.ndarray, ids_x: np.ndarray | None = None,
+                    ids_y: np.ndarray | None = None) -> float:
     """Energy distance 2E‖X - Y‖ - E‖X - X'‖ - E‖Y - Y'‖ (Székely & Rizzo) between the samples
     indexed by ``x`` and ``y`` into the pairwise distance matrix ``D``.
 
-    The within-sample means skip pairs of the same original point (``ox``, ``oy``: original
-    ids, default the indices themselves), so the estimate is unbiased (it can be slightly
-    negative when the distributions are equal) and a bootstrap resample's repeated points do
-    not shrink the within-sample spread."""
-    ox = x if ox is None else ox
-    oy = y if oy is None else oy
+    Every mean skips the pairs of points with the same id (``ids_x``, ``ids_y``; default: all
+    different), so each term averages over independent pairs only: the within-sample means
+    skip a point paired with itself (the unbiased form, which can come out slightly negative
+    for equal distributions) and with its own copies in a bootstrap resample, and when the two
+    samples are paired (episode e of both policies flown from the same start with the same
+    noise, given the same id) the between-sample mean skips the matched pairs, whose
+    closeness is the shared seed's, not the policies'."""
+    ids_x = np.arange(len(x)) if ids_x is None else np.asarray(ids_x)
+    ids_y = np.arange(len(x), len(x) + len(y)) if ids_y is None else np.asarray(ids_y)
 
-    def within(i, o):
-        M = D[np.ix_(i, i)]
-        keep = o[:, None] != o[None, :]
+    def mean(i, j, oi, oj):
+        M = D[np.ix_(i, j)]
+        keep = oi[:, None] != oj[None, :]
         return float(M[keep].mean()) if keep.any() else 0.0
 
-    return float(2 * D[np.ix_(x, y)].mean() - within(x, ox) - within(y, oy))
+    return 2 * mean(x, y, ids_x, ids_y) - mean(x, x, ids_x, ids_x) - mean(y, y, ids_y, ids_y)
 
 
 #: 97.5 % quantiles of Student's t for 1..30 degrees of freedom (beyond: the normal's 1.96).
@@ -215,7 +223,8 @@ def compare_final_positions(cfg: ExperimentConfig, results: list[dict], runs, bo
     Per policy: ``energy_distance`` (m) of the pooled final positions (last ``final_episodes``
     of every run) to u*_z's, its bootstrap interval over runs, and a permutation p-value
     (episode e of a run is flown from the same start with the same noise by every policy, so
-    the permutation swaps the two policies' labels within each such pair); ``mean_shift_m``:
+    the permutation swaps the two policies' labels within each such pair, and the matched pairs
+    are left out of the between-sample mean); ``mean_shift_m``:
     the distance between the two mean final positions, with its interval."""
     import pandas as pd
 
@@ -231,19 +240,19 @@ def compare_final_positions(cfg: ExperimentConfig, results: list[dict], runs, bo
         D = np.linalg.norm(P[:, None] - P[None], axis=2)
         run_of = oth.run.to_numpy()
         x_all, y_all = np.arange(n), np.arange(n, 2 * n)
-        ed = energy_distance(D, x_all, y_all)
+        ed = energy_distance(D, x_all, y_all, x_all, x_all)  # pair ids: episode e of both policies
         by_run = {r: np.flatnonzero(run_of == r) for r in runs}
         boot_ed, boot_shift = [], []
         for b in boot_runs:
             ix = np.concatenate([by_run[runs[i]] for i in b])
-            boot_ed.append(energy_distance(D, ix, ix + n, ix, ix))  # ids: x and y ranges do not overlap
+            boot_ed.append(energy_distance(D, ix, ix + n, ix, ix))
             boot_shift.append(float(np.linalg.norm(P[ix].mean(axis=0) - P[ix + n].mean(axis=0))))
         exceed = 0
         for _ in range(permutations):
             swap = rng.random(n) < 0.5
             xs = np.where(swap, y_all, x_all)
             ys = np.where(swap, x_all, y_all)
-            exceed += energy_distance(D, xs, ys) >= ed - 1e-15
+            exceed += energy_distance(D, xs, ys, x_all, x_all) >= ed - 1e-15
         out[name] = {
             "label": LABEL[name],
             "energy_distance_m": ed,
