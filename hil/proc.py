@@ -115,6 +115,12 @@ def plant_main(run_dir: Path, p: Plan) -> int:
     done = None
     if task is not None and hasattr(task, "success"):
         done = lambda obs: bool(task.success(np.asarray(obs)[None, :])[0])  # noqa: E731
+    elif cfg.task == "quadruped":  # the navigation task ends at the landmark row (plant.quadruped_tasks)
+        from plant.quadruped import OBS_NAMES
+        from plant.quadruped_tasks import composite_task
+
+        row, ix = composite_task(), [OBS_NAMES.index("p_x_m"), OBS_NAMES.index("p_y_m")]
+        done = lambda obs: bool(row.reached(np.asarray(obs)[ix]))  # noqa: E731
     sender = _telemetry(p)
     link = open_link(p.link("plant"), role="plant")
     progress = _Progress(run_dir)

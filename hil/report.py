@@ -208,8 +208,16 @@ def summary_text(m: dict) -> str:
     ]
     if m.get("bus"):
         lines.append(_bus_text(m["bus"]))
+    extra = m.get("task_extra") or {}
     if m.get("task_metrics_note"):
         lines.append(f"task metrics: {m['task_metrics_note']}; compute {_fmt(m['compute_s'], '.3f')} s")
+    elif "distance_to_landmark_m" in extra:  # the quadruped's navigation task
+        lines.append(
+            f"task: reached the landmark row {'yes' if m['completed'] else 'no'}, ended at "
+            f"({extra['final_position_m'][0]:.3f}, {extra['final_position_m'][1]:.3f}) m: "
+            f"{_fmt(_times(m['final_distance_m'], 100), '.1f')} cm from the composite target, landmarks "
+            + ", ".join(f"{100 * d:.1f}" for d in extra["distance_to_landmark_m"])
+            + f" cm; g' {_fmt(extra['terminal_cost_composite'], '.3f')}; compute {_fmt(m['compute_s'], '.3f')} s")
     else:
         lines.append(
             f"task: completed {'yes' if m['completed'] else 'no'}, time to goal {_fmt(m['time_to_goal_s'], '.2f')} s, "
