@@ -216,6 +216,7 @@ class _PlantLoop:
         self.lost_controller = False
         self.last_sent_seq = -1
         self.awaiting: set[int] = set()  # lockstep: states the controller will answer, not answered yet
+        self._unlogged: tuple | None = None  # the last integrated tick's _log_tick arguments, until it is logged
         self.refused: collections.Counter[str] = collections.Counter()
         self.fates: collections.Counter[str] = collections.Counter()  # lockstep channel: kept from the input
         self.counts = {"ticks": 0, "failsafe_ticks": 0, "clipped_ticks": 0, "handshake_resends": 0, "lockstep_timeouts": 0,
@@ -404,6 +405,8 @@ class _PlantLoop:
                     obs = np.asarray(self.world.observe(), dtype=float)
                     measured = self._measure(k * self.period_s, obs)
                     t_sent = self._send_state(k, measured, last_failsafe)
+                    self._log_tick(*self._unlogged)  # tick k-1, while the controller works on state k
+                    self._unlogged = None
                 if self.cfg.mode == "realtime":
                     t_tick_k = t_origin + k * period_ns
                     t_next = t_tick_k + period_ns
@@ -427,7 +430,9 @@ class _PlantLoop:
                         return min(self.n_sub, max(0, math.ceil((rx.t_eff_sim_s - t0) / self.dt_phys - 1e-9)))
 
                 res = self._integrate(k, t_tick_k, substep)
-                self._log_tick(k, t_tick_k if k else t_tick, t_sent, obs, res, measured)
+                # logged once State k+1 is out (or when the loop ends): nothing the row holds
+                # changes before the next _integrate, and the controller need not wait for it
+                self._unlogged = (k, t_tick_k if k else t_tick, t_sent, obs, res, measured)
                 last_failsafe = res["failsafe"]
                 self.counts["ticks"] += 1
                 if self.progress is not None and time.monotonic_ns() >= next_progress:
@@ -486,6 +491,9 @@ class _PlantLoop:
             self.lost_controller = False
 
     def _finish(self, stopped_by: str) -> dict:
+        if self._unlogged is not None:
+            self._log_tick(*self._unlogged)
+            self._unlogged = None
         for rx in self.pending:
             rx.status = "unapplied"
             self.rx_log.append(rx.row())

@@ -18,6 +18,7 @@ queues it; ``close`` waits for the queue to drain.
 from __future__ import annotations
 
 import json
+import operator
 import queue
 import threading
 import time
@@ -56,7 +57,11 @@ class TickLog:
         self.schema = pa.schema([(c, _TYPES[t]) for c, t in columns.items()])
         self._columns = list(columns)
         self._kinds = dict(columns)
-        self._buffer: dict[str, list] = {c: [] for c in self._columns}
+        # a row is kept as the tuple of its values in column order (one C call per append);
+        # flush transposes the tuples into columns
+        getter = operator.itemgetter(*self._columns)
+        self._values = getter if len(self._columns) > 1 else (lambda row: (getter(row),))
+        self._buffer: list[tuple] = []
         self._rows = 0
         self._flush_ns = int(flush_s * 1e9)
         self._last_flush_ns = time.monotonic_ns()
@@ -98,8 +103,7 @@ class TickLog:
             writer.write_batch(pa.record_batch(arrays, schema=self.schema))
 
     def append(self, row: dict) -> None:
-        for c in self._columns:
-            self._buffer[c].append(row[c])
+        self._buffer.append(self._values(row))  # KeyError names a missing column
         self._rows += 1
         if time.monotonic_ns() - self._last_flush_ns >= self._flush_ns:
             self.flush()
@@ -111,11 +115,13 @@ class TickLog:
     def flush(self, wait: bool = False) -> None:
         """Queue the buffered rows for the writer thread; with ``wait``, return once they
         (and all before them) are in the stream file."""
-        if self._buffer[self._columns[0]]:
+        if self._buffer:
             self._raise_write_error()
-            batch = pa.record_batch([column(self._buffer[c], self._kinds[c]) for c in self._columns], schema=self.schema)
+            columns = zip(*self._buffer)
+            batch = pa.record_batch([column(list(values), self._kinds[c]) for c, values in zip(self._columns, columns)],
+                                    schema=self.schema)
             self._queue.put(batch)
-            self._buffer = {c: [] for c in self._columns}
+            self._buffer = []
         self._last_flush_ns = time.monotonic_ns()
         if wait and not self._closed:
             done = threading.Event()
@@ -146,23 +152,24 @@ def column(values: list, kind: str) -> pa.Array:
     buffers directly: ``pa.array`` on Python lists imports pandas, which cost each
     process about 0.4 s of start-up here."""
     typ = _TYPES[kind]
-    if not values or any(v is None for v in values):
+    types = set(map(type, values))  # the checks below look at each type once, not at each value
+    if not values or type(None) in types:
         return pa.array(values, type=typ)
     n = len(values)
     try:
         if kind in _NUMPY:
             ok = (int, np.integer) if kind == "int64" else (int, float, np.integer, np.floating)
-            if not all(isinstance(v, ok) and not isinstance(v, (bool, np.bool_)) for v in values):
+            if not all(issubclass(t, ok) and not issubclass(t, (bool, np.bool_)) for t in types):
                 raise ValueError("not all numbers of this kind")  # e.g. 1.5 for an int64: pyarrow refuses it
             data = np.asarray(values, dtype=_NUMPY[kind])
             return pa.Array.from_buffers(typ, n, [None, pa.py_buffer(data)])
         if kind == "bool":
-            if not all(isinstance(v, (bool, np.bool_)) for v in values):
+            if not all(issubclass(t, (bool, np.bool_)) for t in types):
                 raise ValueError("not all bool")
             bits = np.packbits(np.asarray(values, dtype=bool), bitorder="little")
             return pa.Array.from_buffers(typ, n, [None, pa.py_buffer(bits)])
         if kind == "string":
-            if not all(isinstance(v, str) for v in values):
+            if not all(issubclass(t, str) for t in types):
                 raise ValueError("not all str")
             encoded = [v.encode("utf-8") for v in values]
             offsets = np.zeros(n + 1, dtype=np.int32)
