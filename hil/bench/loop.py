@@ -11,12 +11,20 @@
    arrive ever later (measured: 0 misses but p50 0.6 s and 5,352 lost messages for
    CAN at 1 kHz). Physics runs at >= 5 kHz so that the substep
    at which a command takes effect adds at most 0.2 ms.
-2. The lockstep real-time factor of the cargo task: simulated seconds per wall
-   second of one full lockstep run, end to end (process start to report), and of its
-   tick loop alone (from tick 1, once both processes are up, to the last tick).
+2. The lockstep loop against the in-process loop of the same flight, side by side:
+   the cargo task from one start state with one fixed controller
+   (``examples/pd_hover.py:PDHover`` when the repository's ``examples`` folder is
+   there, else the zero-input controller; the output says which), flown
+   (a) in this process through ``gymnasium.make("hil/CargoDelivery-v0")`` and the
+   controller's ``act``, and (b) by ``hil run --mode lockstep --link zenoh``. Reported:
+   simulated seconds per wall second of (a) and of (b)'s plant tick loop (from tick 1,
+   once both processes are up, to the last tick), and their ratio (b) / (a), over
+   ``--repeat`` alternating pairs (median of each); also (b) end to end (process start
+   to report).
 
-Re-run: ``hil bench loop [--links zenoh,can,both] [--rates 100,200,500,1000] [--seconds 20]``.
-The machine is shared; absolute figures vary from run to run.
+Re-run: ``hil bench loop [--links zenoh,can,both] [--rates 100,200,500,1000] [--seconds 20]``;
+the lockstep comparison alone: ``hil bench loop --links ''``.
+The machine is shared; absolute figures vary from run to run, ratios much less.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--max-latency-periods", type=float, default=2.0,
                         help="highest acceptable state-to-command-applied latency p99, in control periods")
     parser.add_argument("--lockstep-duration", type=float, default=15.0, help="simulated seconds of the lockstep run")
+    parser.add_argument("--repeat", type=int, default=3, help="in-process / lockstep pairs to alternate (median of each)")
     parser.add_argument("--out", help="write the results as JSON here")
     parser.add_argument("--keep", help="keep the run folders under this directory")
 
@@ -80,7 +89,9 @@ def main(args) -> int:
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hil-bench-loop-"))
     start = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
     results = {"realtime": {}, "lockstep": None}
-    print(f"{'link':6} {'rate Hz':>8} {'ticks':>7} {'misses':>7} {'miss %':>7} {'lat p50 us':>10} {'lat p99 us':>10} {'lat max us':>10} {'lost':>5}")
+    if links:
+        print(f"{'link':6} {'rate Hz':>8} {'ticks':>7} {'misses':>7} {'miss %':>7} {'lat p50 us':>10} {'lat p99 us':>10} "
+              f"{'lat max us':>10} {'lost':>5}")
     for link in links:
         best = None
         rows = []
@@ -107,24 +118,93 @@ def main(args) -> int:
         print(f"{link}: highest sustained rate {best if best else 'none of the tried'} Hz (deadline misses and lost "
               f"messages <= {100 * args.max_miss:g}%, latency p99 <= {args.max_latency_periods:g} periods)")
 
-    cfg = RunConfig(task="cargo", policy="zero", mode="lockstep", rate_hz=50.0,
-                    duration_s=args.lockstep_duration, link="zenoh", start_state=start, realtime_sched=False)
-    t0 = time.monotonic()
-    r = launch(cfg, root / "lockstep")
-    wall = time.monotonic() - t0
-    rtf = args.lockstep_duration / wall
+    results["lockstep"] = lockstep_vs_inprocess(root, start, args.lockstep_duration, args.repeat)
+    print(f"run folders: {root}")
+    if args.out:
+        Path(args.out).write_text(json.dumps(results, indent=2, default=float) + "\n")
+    return 0
+
+
+def loop_controller() -> tuple[str | None, str]:
+    """The controller both loops fly: (``controller`` spec or None for the zero policy, its name)."""
+    pd_hover = Path(__file__).resolve().parents[2] / "examples" / "pd_hover.py"
+    if pd_hover.is_file():
+        return f"{pd_hover}:PDHover", "examples/pd_hover.py:PDHover"
+    return None, "the zero-input controller (examples/pd_hover.py not found)"
+
+
+def inprocess_loop(start, duration_s: float, spec: str | None) -> dict:
+    """The flight in this process: the Gymnasium env and the controller's ``act``; sim s per wall s
+    from step 1 to the last, as the lockstep plant loop is timed."""
+    import gymnasium
+    import numpy as np
+
+    import plant  # noqa: F401  (registers the environments)
+    from controller.api import ZeroController, load_controller
+
+    env = gymnasium.make("hil/CargoDelivery-v0")
+    try:
+        world, task = env.unwrapped.world, env.unwrapped.task
+        info = {"obs_names": list(world.obs_names), "cmd_names": list(world.cmd_names),
+                "cmd_lo": list(task.cmd_lo), "cmd_hi": list(task.cmd_hi), "rate_hz": 1.0 / task.control_dt_s}
+        ctrl = load_controller(spec) if spec else ZeroController()
+        ctrl.reset(info)
+        obs, _ = env.reset(options={"state": np.asarray(start, dtype=float)})
+        n = max(2, int(round(duration_s / task.control_dt_s)))
+        obs, *_ = env.step(ctrl.act(obs, 0.0))
+        t0 = time.perf_counter_ns()
+        for k in range(1, n):
+            obs, *_ = env.step(ctrl.act(obs, k * task.control_dt_s))
+        wall = (time.perf_counter_ns() - t0) / 1e9
+        return {"ticks": n, "loop_wall_s": wall, "loop_real_time_factor": (n - 1) * task.control_dt_s / wall}
+    finally:
+        env.close()
+
+
+def lockstep_loop(root: Path, start, duration_s: float, spec: str | None) -> dict:
+    """The same flight through ``hil run --mode lockstep --link zenoh``: its plant tick loop from tick 1."""
     import pandas as pd
 
+    from hil.config import RunConfig
+    from hil.launch import launch
+
+    cfg = RunConfig(task="cargo", policy="zero", controller=spec, mode="lockstep", rate_hz=50.0,
+                    duration_s=duration_s, link="zenoh", start_state=start, realtime_sched=False)
+    t0 = time.monotonic()
+    r = launch(cfg, root)
+    wall = time.monotonic() - t0
     plant = pd.read_parquet(r.run_dir / "plant.parquet", columns=["t_tick_ns", "t_sim_s"])
     # from tick 1: tick 0's time stamp is taken before the handshake, which waits for the
     # controller process to start (measured ~0.9 s here) and is part of the start-up, not the loop
     loop_wall = (plant["t_tick_ns"].iloc[-1] - plant["t_tick_ns"].iloc[1]) / 1e9
     loop_rtf = (plant["t_sim_s"].iloc[-1] - plant["t_sim_s"].iloc[1]) / loop_wall
-    results["lockstep"] = {"sim_s": args.lockstep_duration, "wall_s": wall, "real_time_factor": rtf,
-                           "loop_wall_s": loop_wall, "loop_real_time_factor": loop_rtf}
-    print(f"lockstep cargo, {args.lockstep_duration:g} s simulated at 50 Hz: {wall:.2f} s wall end to end "
-          f"(process start to report) = {rtf:.1f}x real time; the tick loop alone {loop_wall:.2f} s = {loop_rtf:.1f}x")
-    print(f"run folders: {root}")
-    if args.out:
-        Path(args.out).write_text(json.dumps(results, indent=2, default=float) + "\n")
-    return 0
+    return {"ticks": len(plant), "stopped_by": r.stopped_by, "wall_s": wall, "real_time_factor": duration_s / wall,
+            "loop_wall_s": loop_wall, "loop_real_time_factor": loop_rtf}
+
+
+def lockstep_vs_inprocess(root: Path, start, duration_s: float, repeat: int) -> dict:
+    """``repeat`` alternating pairs of the in-process and the lockstep loop; medians and their ratio."""
+    import os
+    import statistics
+
+    spec, name = loop_controller()
+    load = os.getloadavg()
+    print(f"lockstep vs in-process: cargo, {duration_s:g} s simulated at 50 Hz, 1 kHz physics, controller {name}; "
+          f"load average {load[0]:.2f} on {os.cpu_count()} CPUs")
+    print(f"{'pair':>4} {'in-process x':>13} {'lockstep loop x':>16} {'ratio':>6} {'lockstep end to end x':>22}")
+    pairs = []
+    for i in range(max(1, repeat)):
+        a = inprocess_loop(start, duration_s, spec)
+        b = lockstep_loop(root / f"lockstep-{i}", start, duration_s, spec)
+        ratio = b["loop_real_time_factor"] / a["loop_real_time_factor"]
+        pairs.append({"inprocess": a, "lockstep": b, "ratio": ratio})
+        print(f"{i:4d} {a['loop_real_time_factor']:13.1f} {b['loop_real_time_factor']:16.1f} {ratio:6.2f} "
+              f"{b['real_time_factor']:22.1f}")
+    med = {k: statistics.median(p[k]["loop_real_time_factor"] for p in pairs) for k in ("inprocess", "lockstep")}
+    ratio = statistics.median(p["ratio"] for p in pairs)
+    e2e = statistics.median(p["lockstep"]["real_time_factor"] for p in pairs)
+    print(f"median: in-process loop {med['inprocess']:.1f}x real time, lockstep plant loop {med['lockstep']:.1f}x "
+          f"(from tick 1), ratio {ratio:.2f} (target >= 0.7); lockstep end to end {e2e:.1f}x")
+    return {"controller": name, "sim_s": duration_s, "load_average": load, "pairs": pairs,
+            "inprocess_loop_real_time_factor": med["inprocess"], "loop_real_time_factor": med["lockstep"],
+            "ratio": ratio, "real_time_factor": e2e}
