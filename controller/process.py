@@ -20,10 +20,20 @@ out-of-range command is clamped to the bounds (``out_of_range="clamp"``) or with
 
 In lockstep the plant waits for an answer to every state, so a withheld command is
 sent as an explicit empty command (``u = ()``); in realtime nothing is sent.
+
+**Cold and warm compute.** In realtime a decision starts after the process has been
+idle for most of a period, with cold caches and a CPU that may have clocked down, so
+its compute time is not what the same decision costs in a tight loop. After the run
+(not in lockstep, where it would only lengthen each run) the loop therefore replays
+``act`` (and the command check, as timed in the run) on the last ``replay_states``
+states the main controller acted on, back to back, within ``replay_budget_s`` of wall
+time, and reports both in its summary (``compute_replay``): the replayed p50/p99 against
+the in-run p50/p99 of the same ticks. The decisions replayed are not sent anywhere.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
 import signal
 import threading
@@ -99,6 +109,8 @@ class ControllerLoopConfig:
     idle_timeout_s: float = 30.0  # exit after this long with no state at all
     max_ticks: int | None = None
     clock: object = None  # transport.clocks.ClockModel: this process's own clock; None: the shared monotonic one
+    replay_states: int = 1000  # realtime: replay act on up to this many of the last states after the run (0: off)
+    replay_budget_s: float = 1.0  # ... within this much wall time
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -111,6 +123,10 @@ class ControllerLoopConfig:
             raise ValueError(f"overrun={self.overrun!r}: expected one of {OVERRUN_POLICIES}")
         if self.out_of_range not in ("clamp", "withhold"):
             raise ValueError(f"out_of_range={self.out_of_range!r}: expected 'clamp' or 'withhold'")
+        if isinstance(self.replay_states, bool) or not isinstance(self.replay_states, int) or self.replay_states < 0:
+            raise ValueError(f"replay_states={self.replay_states!r}: expected an integer >= 0")
+        if not self.replay_budget_s >= 0:
+            raise ValueError(f"replay_budget_s={self.replay_budget_s!r}: expected >= 0")
 
 
 def log_columns(cmd_names: list[str]) -> dict[str, str]:
@@ -173,6 +189,9 @@ def run_controller(
     fallback_left = 0
     last_state_ns = now()
     stopped_by = "stop"
+    n_replay = cfg.replay_states if cfg.mode == "realtime" else 0
+    recent: collections.deque = collections.deque(maxlen=n_replay)  # (State.x, t_s, compute_ns) of the main controller's ticks
+    replay = None
     try:
         while not stop.is_set():
             if cfg.max_ticks is not None and counts["ticks"] >= cfg.max_ticks:
@@ -218,6 +237,8 @@ def run_controller(
                 u, error, out_of_range = None, f"{type(exc).__name__}: {exc}", False
             t1 = now()
             compute_ns = t1 - t0
+            if n_replay and active is controller:
+                recent.append((msg.x, msg.t_sim_ns / 1e9, compute_ns))
             if lockstep_target and active is controller and controller.last is not None:
                 compute_ns = controller.last.target_ns  # as long as the target's CPU would have taken
             met = t0 + compute_ns <= t_rx + deadline_ns
@@ -262,12 +283,53 @@ def run_controller(
             if telemetry is not None:  # it only queues the row (hil run --live)
                 telemetry(row)
             counts["ticks"] += 1
+        if recent:
+            replay = replay_compute(controller, list(recent), n_cmd, lo, hi, cfg.replay_budget_s)
     finally:
-        summary = dict(counts, stopped_by=stopped_by, link_stats=_stats(link))
+        summary = dict(counts, stopped_by=stopped_by, link_stats=_stats(link), compute_replay=replay)
         tick_log.close({"summary": summary, "link_stats": summary["link_stats"]})
         for sig, handler in old_handlers.items():
             signal.signal(sig, handler)
     return summary
+
+
+def replay_compute(controller: Controller, states: list[tuple[tuple, float, int]], n_cmd: int, lo: np.ndarray,
+                   hi: np.ndarray, budget_s: float) -> dict:
+    """Re-run ``act`` and the command check on ``states`` ((x, t_s, in-run compute_ns), oldest
+    first) back to back, for at most ``budget_s`` of wall time; the replayed compute times
+    against the in-run ones of the same states (µs: ``p50``, ``p99``, ``max``).
+
+    The replay uses the main controller as flown, except that a target-CPU model
+    (:class:`controller.target_cpu.TargetCPU`) is replayed without its slow-down: what is
+    asked is what the decisions cost on this host, warm. A controller that raises during
+    the replay ends it (``error``); decisions are not checked against the run's."""
+    from controller.target_cpu import TargetCPU
+
+    host = controller.controller if isinstance(controller, TargetCPU) else controller
+    replayed: list[int] = []
+    error = ""
+    clock = time.perf_counter_ns
+    t_end = clock() + int(budget_s * 1e9)
+    for x, t_s, _ in states:
+        if clock() >= t_end:
+            break
+        t0 = clock()
+        try:
+            check_command(host.act(np.array(x), t_s), n_cmd, lo, hi)  # timed as in the run
+        except Exception as exc:  # the run is over; say why the replay stopped
+            error = f"{type(exc).__name__}: {exc}"
+            break
+        replayed.append(clock() - t0)
+    in_run = [c for _, _, c in states[:len(replayed)]]
+
+    def pct(values: list[int]) -> dict:
+        if not values:
+            return {"p50": None, "p99": None, "max": None}
+        a = np.asarray(values, dtype=float) / 1e3
+        return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+    return {"states": len(replayed), "of": len(states), "budget_s": budget_s, "error": error,
+            "target_cpu_removed": host is not controller, "replayed_us": pct(replayed), "in_run_us": pct(in_run)}
 
 
 def _stats(link) -> dict:

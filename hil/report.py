@@ -132,9 +132,36 @@ def metrics(run, task: Any = None) -> dict:
         "compute_us": {"p50": _pct(ctrl["compute_ns"], 50) / 1e3, "p99": _pct(ctrl["compute_ns"], 99) / 1e3,
                        "max": _pct(ctrl["compute_ns"], 100) / 1e3},
     }
+    out["harness_overhead_us"] = _harness_overhead_us(run)
+    out["compute_replay"] = ((run.meta.get("controller_header") or {}).get("summary") or {}).get("compute_replay")
     out["realism"] = _realism(run)
     out.update(logs.task_metrics(run, task=task))
     return out
+
+
+def _harness_overhead_us(run) -> dict | None:
+    """The harness's own share of each direction (:func:`hil.logs.harness_overhead`), µs, over the
+    ticks after tick 0 (whose stamps are the start-up handshake's); None in lockstep."""
+    import numpy as np
+
+    from hil import logs
+
+    h = logs.harness_overhead(run)
+    if h is None:
+        return None
+    h = h.iloc[1:]
+
+    def pct(col: str) -> dict:
+        v = h[col].to_numpy(dtype=float) / 1e3
+        v = v[np.isfinite(v)]
+        if not v.size:
+            return {"p50": math.nan, "p99": math.nan, "max": math.nan, "count": 0}
+        return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)), "max": float(v.max()), "count": int(v.size)}
+
+    sub = {name: pct(col)["p50"] for name, col in (("wire_state", "wire_state_ns"), ("injected_state", "injected_state_ns"),
+                                                     ("wire_command", "wire_cmd_ns"), ("injected_command", "injected_cmd_ns"),
+                                                     ("quantisation", "quantisation_ns"))}
+    return {"state": pct("overhead_state_ns"), "command": pct("overhead_cmd_ns"), "subtracted_p50": sub}
 
 
 def _realism(run) -> dict | None:
@@ -208,6 +235,8 @@ def summary_text(m: dict) -> str:
     ]
     if m.get("bus"):
         lines.append(_bus_text(m["bus"]))
+    if m.get("harness_overhead_us") or m.get("compute_replay"):
+        lines.append(_harness_text(m))
     extra = m.get("task_extra") or {}
     if m.get("task_metrics_note"):
         lines.append(f"task metrics: {m['task_metrics_note']}; compute {_fmt(m['compute_s'], '.3f')} s")
@@ -225,6 +254,22 @@ def summary_text(m: dict) -> str:
             f"max swing {_fmt(m['max_swing_deg'], '.2f')}°, compute {_fmt(m['compute_s'], '.3f')} s"
         )
     return "\n".join(lines)
+
+
+def _harness_text(m: dict) -> str:
+    """The harness's own share (one way, after what is modelled or injected) and cold vs warm compute."""
+    parts = []
+    h = m.get("harness_overhead_us")
+    if h:
+        parts.append("harness overhead one way (measured minus wire, injected latency and substep wait): "
+                     f"state p50 {_fmt(h['state']['p50'], '.0f')} µs, p99 {_fmt(h['state']['p99'], '.0f')} µs; "
+                     f"command p50 {_fmt(h['command']['p50'], '.0f')} µs, p99 {_fmt(h['command']['p99'], '.0f')} µs")
+    r = m.get("compute_replay")
+    if r and r.get("states"):
+        parts.append(f"compute in the run p50 {_fmt(r['in_run_us']['p50'], '.0f')} µs, p99 {_fmt(r['in_run_us']['p99'], '.0f')} µs; "
+                     f"the same {r['states']} decisions replayed back to back p50 {_fmt(r['replayed_us']['p50'], '.0f')} µs, "
+                     f"p99 {_fmt(r['replayed_us']['p99'], '.0f')} µs")
+    return "; ".join(parts)
 
 
 def _reasons(m: dict) -> str:
@@ -274,6 +319,22 @@ def markdown(m: dict) -> str:
     ]
     if m.get("bus"):
         rows.append(("CAN bus", _bus_text(m["bus"]).removeprefix("CAN bus ")))
+    h = m.get("harness_overhead_us")
+    if h:
+        sub = h["subtracted_p50"]
+        for label, key in (("state (plant -> controller)", "state"), ("command (controller -> plant)", "command")):
+            d = h[key]
+            rows.append((f"harness overhead, {label}", f"p50 {_fmt(d['p50'], '.0f')} µs, p99 {_fmt(d['p99'], '.0f')} µs, "
+                                                      f"max {_fmt(d['max'], '.0f')} µs ({d['count']} messages)"))
+        rows.append(("taken out as modelled or injected (p50)",
+                     f"wire: state {_fmt(sub['wire_state'], '.0f')} µs, command {_fmt(sub['wire_command'], '.0f')} µs; "
+                     f"injected latency: state {_fmt(sub['injected_state'], '.0f')} µs, command {_fmt(sub['injected_command'], '.0f')} µs; "
+                     f"substep wait {_fmt(sub['quantisation'], '.0f')} µs"))
+    rep = m.get("compute_replay")
+    if rep and rep.get("states"):
+        rows.append(("compute, in the run / replayed warm", f"p50 {_fmt(rep['in_run_us']['p50'], '.0f')} / {_fmt(rep['replayed_us']['p50'], '.0f')} µs, "
+                     f"p99 {_fmt(rep['in_run_us']['p99'], '.0f')} / {_fmt(rep['replayed_us']['p99'], '.0f')} µs "
+                     f"(the last {rep['states']} decisions, replayed back to back after the run)"))
     r = m.get("realism")
     if r:
         rows.append(("robot models", ", ".join(f"{k} `{v}`" for k, v in r.items() if k in ("sensor", "actuator", "target_cpu", "clock") and v)))

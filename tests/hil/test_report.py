@@ -196,3 +196,43 @@ def test_report_on_logs_written_by_the_real_loops(tmp_path):
     run = logs.load(run_dir)
     applied = run.joined["cmd_status"] == "applied"
     assert applied.sum() == 100 - dropped and (run.joined.loc[applied, "latency_ns"] > 0).all()
+
+
+def _overhead_run(tmp_path, name, faults="", link="zenoh", mode="realtime", **options):
+    opts = dict(EXACT, **options)
+    data = rf.simulate(ticks=60, mode=mode, **opts)
+    data.config.update(faults=faults, link=link, physics_hz=opts["physics_hz"], seed=0)
+    return report.build(rf.write(tmp_path / name, data), plots=False)
+
+
+def test_harness_overhead_is_the_stages_less_the_substep_wait(tmp_path):
+    # uplink 100 µs and downlink 160 µs, all of it the harness's over Zenoh; the command then
+    # waits for the next 250 µs substep, which is by design and taken out
+    h = _overhead_run(tmp_path, "clean")["harness_overhead_us"]
+    assert h["state"]["p50"] == pytest.approx(100.0) and h["state"]["p99"] == pytest.approx(100.0)
+    assert h["command"]["p50"] == pytest.approx(160.0) and h["command"]["max"] == pytest.approx(160.0)
+    assert h["state"]["count"] == 59  # tick 0's stamps are the start-up handshake's
+    assert h["subtracted_p50"]["quantisation"] > 0 and h["subtracted_p50"]["wire_state"] == 0.0
+
+
+def test_harness_overhead_takes_out_the_injected_latency_of_each_direction(tmp_path):
+    # the links added 2 ms (state) and 3 ms (command) on the way: the harness's share stays 100 / 160 µs
+    m = _overhead_run(tmp_path, "faulty", faults="state.latency=2ms,cmd.latency=3ms",
+                      uplink_ns=2_100_000, downlink_ns=3_160_000, deadline_s=0.02)
+    h = m["harness_overhead_us"]
+    assert h["state"]["p50"] == pytest.approx(100.0) and h["command"]["p50"] == pytest.approx(160.0)
+    assert h["subtracted_p50"]["injected_state"] == pytest.approx(2000.0)
+    assert h["subtracted_p50"]["injected_command"] == pytest.approx(3000.0)
+
+
+def test_harness_overhead_takes_out_the_can_wire_time(tmp_path):
+    # commands over CAN: 5 frames of 111-135 bits at 1 Mbit/s; the state over Zenoh has none
+    h = _overhead_run(tmp_path, "both", link="both", downlink_ns=900_000)["harness_overhead_us"]
+    wire = h["subtracted_p50"]["wire_command"]
+    assert 5 * 111 <= wire <= 5 * 135 and h["subtracted_p50"]["wire_state"] == 0.0
+    assert h["command"]["p50"] == pytest.approx(900.0 - wire, abs=30.0)
+
+
+def test_lockstep_has_no_harness_overhead_figure(tmp_path):
+    m = _overhead_run(tmp_path, "lockstep", mode="lockstep")
+    assert m["harness_overhead_us"] is None and m["compute_replay"] is None
