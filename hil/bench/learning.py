@@ -203,21 +203,23 @@ def sweep(states: list[int], seeds: list[int], policies: list[str], rules: list[
 
 
 def sweep_table(rows: list[dict]) -> str:
-    """Markdown: per setting and policy, completion on every seed, the worst seed, iterations and time."""
+    """Markdown: per setting and policy, completion on every seed, the worst seed, iterations and
+    the learning cost in state-iterations (states x iterations: CPU time is about proportional
+    to it, whatever the machine's load; ``hil bench learn`` converts it to seconds)."""
     from itertools import groupby
 
     head = ("| states | window | tol | policy | completed % per seed | worst | seeds >= 95% | iterations (median, max) "
-            "| learn s (median, max) |")
+            "| M state-iterations (median, max) |")
     lines = [head, "|" + "---|" * 9]
     key = lambda r: (r["states"], r["window"], r["tol"], r["policy"])
     for (n, w, tol, policy), grp in groupby(sorted(rows, key=key), key=key):
         grp = sorted(grp, key=lambda r: r["seed"])
         pct = [r["completed_pct"] for r in grp]
         its = [r["iterations"] for r in grp]
-        secs = [r["learn_s"] for r in grp]
         ok = sum(p >= 95.0 for p in pct)
         lines.append(f"| {n} | {w} | {tol:g} | {policy} | {' '.join(f'{p:.0f}' for p in pct)} | {min(pct):.0f} "
-                     f"| {ok} of {len(pct)} | {np.median(its):.0f}, {max(its)} | {np.median(secs):.1f}, {max(secs):.1f} |")
+                     f"| {ok} of {len(pct)} | {np.median(its):.0f}, {max(its)} | {n * np.median(its) / 1e6:.2f}, "
+                     f"{n * max(its) / 1e6:.2f} |")
     return "\n".join(lines)
 
 
@@ -298,8 +300,8 @@ def main_sweep(args: argparse.Namespace) -> int:
     rows = sweep(states, seeds, policies, rules, args.sweep_iterations, args.sweep_trials, folder,
                  say=lambda msg: print(msg, flush=True))
     print(sweep_table(rows))
-    print(f"({time.perf_counter() - t0:.0f} s; {machine_note()}. learn s: wall time of the recorded learn up to the "
-          f"rule's stop. Re-run: hil bench learn --sweep --sweep-states {args.sweep_states} --sweep-seeds "
+    print(f"({time.perf_counter() - t0:.0f} s; {machine_note()}. Re-run: hil bench learn --sweep --sweep-states "
+          f"{args.sweep_states} --sweep-seeds "
           f"{args.sweep_seeds} --sweep-rules {args.sweep_rules})")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
