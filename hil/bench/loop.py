@@ -201,10 +201,16 @@ def lockstep_vs_inprocess(root: Path, start, duration_s: float, repeat: int) -> 
         print(f"{i:4d} {a['loop_real_time_factor']:13.1f} {b['loop_real_time_factor']:16.1f} {ratio:6.2f} "
               f"{b['real_time_factor']:22.1f}")
     med = {k: statistics.median(p[k]["loop_real_time_factor"] for p in pairs) for k in ("inprocess", "lockstep")}
+    best = {k: max(p[k]["loop_real_time_factor"] for p in pairs) for k in ("inprocess", "lockstep")}
     ratio = statistics.median(p["ratio"] for p in pairs)
     e2e = statistics.median(p["lockstep"]["real_time_factor"] for p in pairs)
     print(f"median: in-process loop {med['inprocess']:.1f}x real time, lockstep plant loop {med['lockstep']:.1f}x "
-          f"(from tick 1), ratio {ratio:.2f} (target >= 0.7); lockstep end to end {e2e:.1f}x")
+          f"(from tick 1), ratio {ratio:.2f} (median of the pairs; target >= 0.7); lockstep end to end {e2e:.1f}x")
+    # on a shared machine each loop is slowed by whatever else runs at that moment: the best
+    # of each is what the code does when it gets the CPU
+    print(f"best: in-process loop {best['inprocess']:.1f}x, lockstep plant loop {best['lockstep']:.1f}x, "
+          f"ratio {best['lockstep'] / best['inprocess']:.2f}; load average now {os.getloadavg()[0]:.2f}")
     return {"controller": name, "sim_s": duration_s, "load_average": load, "pairs": pairs,
             "inprocess_loop_real_time_factor": med["inprocess"], "loop_real_time_factor": med["lockstep"],
-            "ratio": ratio, "real_time_factor": e2e}
+            "ratio": ratio, "real_time_factor": e2e, "best_inprocess_loop_real_time_factor": best["inprocess"],
+            "best_loop_real_time_factor": best["lockstep"], "best_ratio": best["lockstep"] / best["inprocess"]}

@@ -25,3 +25,12 @@ def test_misses_stops_and_missing_statistics_are_named():
     assert _not_kept_up("completed", row(miss=0.01), 500.0, 0.001, 2.0) == "deadline-miss rate 1.000% > 0.1%"
     assert _not_kept_up("timeout", row(), 500.0, 0.001, 2.0) == "the run stopped by timeout"
     assert _not_kept_up("completed", row(ticks=0), 500.0, 0.001, 2.0) == "no deadline statistics (no ticks logged)"
+
+
+def test_the_in_process_loop_flies_the_same_controller_the_lockstep_run_gets():
+    from hil.bench.loop import inprocess_loop, loop_controller
+
+    spec, name = loop_controller()
+    assert name == "examples/pd_hover.py:PDHover" and spec.endswith("examples/pd_hover.py:PDHover")
+    r = inprocess_loop((1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0), 0.2, spec)
+    assert r["ticks"] == 10 and r["loop_wall_s"] > 0 and r["loop_real_time_factor"] > 0
