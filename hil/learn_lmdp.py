@@ -76,13 +76,10 @@ def cached_params(seed: int = 0, quick: bool = False, announce=None) -> dict:
 def load_params(path: str | Path) -> dict:
     """A params file written by ``hil learn --task quadruped``; ValueError if it is not one."""
     from controller.lmdp_controller import PARAMS_FORMAT
+    from hil.learn import _read_json
 
-    path = Path(path)
-    try:
-        params = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"params file {str(path)!r}: cannot read it as JSON ({exc})") from None
-    if not isinstance(params, dict) or params.get("format") != PARAMS_FORMAT:
+    params = _read_json(path)
+    if params.get("format") != PARAMS_FORMAT:
         raise ValueError(f"params file {str(path)!r}: not LMDP quadruped parameters (format {PARAMS_FORMAT!r}; "
                          "write them with `hil learn --task quadruped`)")
     return params

@@ -82,52 +82,47 @@ def channel_faults(cfg: RunConfig):
         raise _refuse("faults", cfg.faults, exc) from None
 
 
+def _model(cfg: RunConfig, field: str, parse):
+    """The model the spec in ``cfg.<field>`` describes (``parse(spec)``), None without one; a bad
+    spec refused naming the option."""
+    spec = getattr(cfg, field)
+    if not spec:
+        return None
+    try:
+        return parse(spec)
+    except ValueError as exc:
+        raise _refuse(field, spec, exc) from None
+
+
 def sensor_config(cfg: RunConfig):
     """The sensor model (``--sensor``), seeded by the run's seed unless the spec gives one; None: none."""
-    if not cfg.sensor:
-        return None
     from plant.sensors import SensorConfig
 
-    try:
-        return SensorConfig.from_spec(cfg.sensor, seed=cfg.seed)
-    except ValueError as exc:
-        raise _refuse("sensor", cfg.sensor, exc) from None
+    return _model(cfg, "sensor", lambda spec: SensorConfig.from_spec(spec, seed=cfg.seed))
 
 
 def actuator_config(cfg: RunConfig):
-    if not cfg.actuator:
-        return None
+    """The actuator model (``--actuator``); None: commands take effect as given."""
     from plant.actuators import ActuatorConfig
 
-    try:
-        return ActuatorConfig.from_spec(cfg.actuator)
-    except ValueError as exc:
-        raise _refuse("actuator", cfg.actuator, exc) from None
+    return _model(cfg, "actuator", ActuatorConfig.from_spec)
 
 
 def target_cpu_config(cfg: RunConfig):
-    if not cfg.target_cpu:
-        return None
+    """The target CPU (``--target-cpu``); a faster target (scale < 1) only in lockstep."""
     from controller.target_cpu import TargetCpuConfig
 
-    try:
-        tc = TargetCpuConfig.from_spec(cfg.target_cpu)
-    except ValueError as exc:
-        raise _refuse("target_cpu", cfg.target_cpu, exc) from None
-    if cfg.mode == "realtime" and tc.scale < 1.0:
+    tc = _model(cfg, "target_cpu", TargetCpuConfig.from_spec)
+    if tc is not None and cfg.mode == "realtime" and tc.scale < 1.0:
         raise _refuse("target_cpu", cfg.target_cpu, "a scale below 1 (a faster target) can only be reported in lockstep")
     return tc
 
 
 def clock_config(cfg: RunConfig):
-    if not cfg.clock:
-        return None
+    """The controller's clock against the plant's (``--clock``); None: the shared clock."""
     from transport.clocks import ClockConfig
 
-    try:
-        return ClockConfig.from_spec(cfg.clock)
-    except ValueError as exc:
-        raise _refuse("clock", cfg.clock, exc) from None
+    return _model(cfg, "clock", ClockConfig.from_spec)
 
 
 def preflight(cfg: RunConfig) -> None:
