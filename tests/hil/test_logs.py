@@ -390,3 +390,32 @@ def test_docs_name_every_column(clean):
     assert all(f"`{p}<" in doc for p in ("x_", "u_", "ctrl_u_"))
     j = run.joined
     assert j["t_tick_ns"].dtype == np.int64 and j["failsafe"].dtype == bool and str(j["cmd_state_seq"].dtype) == "Int64"
+
+
+def test_the_injected_latency_replay_matches_the_realtime_injector(monkeypatch):
+    """harness_overhead takes out what the fault injector added: its replay of the seeded
+    decisions gives each message the departure the injector itself scheduled."""
+    import types
+
+    from hil.logs import _replay_injection
+    from transport import faults as F
+
+    cfg = F.parse_faults("latency=2ms,jitter=1.5ms,drop=0.1,reorder=0.1,duplicate=0.05,reorder_hold=1s", seed=7)
+    clock = {"now": 10**12}
+    monkeypatch.setattr(F, "time", types.SimpleNamespace(monotonic_ns=lambda: clock["now"]))
+    inj = F.FaultInjector(cfg, lambda item, corrupt: None, stream="plant/zenoh")
+    departures: dict[int, int] = {}
+    real_push = inj._push
+    inj._push = lambda due, txs: (departures.setdefault(txs[0].item, due), real_push(due, txs))
+    t_submit = [10**12 + k * 20_000_000 + (k % 3) * 1_000 for k in range(200)]
+    for k, t in enumerate(t_submit):
+        clock["now"] = t
+        inj.submit(k)
+    clock["now"] = 10**15
+    inj.close()
+    replayed = _replay_injection(cfg, "plant/zenoh", np.arange(200), np.asarray(t_submit, dtype=np.int64))
+    dropped = [k for k in range(200) if k not in departures]
+    assert dropped and np.isnan(replayed[dropped]).all()
+    sent = sorted(departures)[:-1]  # the last one, still held at close, left when it was closed
+    assert [int(replayed[k]) for k in sent] == [departures[k] - t_submit[k] for k in sent]
+    assert inj.counts["fault_reordered"] > 0
