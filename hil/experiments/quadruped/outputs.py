@@ -83,7 +83,7 @@ def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str
         "|---|---|---|---|",
     ]
     for c in summary["claims"]:
-        lines.append(f"| {c['claim']} | {c['measure']} | {_verdict(c['verdict'])} | {c['why']} |")
+        lines.append(f"| {c['claim']} | {c.get('measure_label', c['measure'])} | {_verdict(c['verdict'])} | {c['why']} |")
     lines += ["", "\"Undecided\": the interval does not decide it.", ""]
     for col, (label, unit) in MEASURES.items():
         L = summary["learning"][col]

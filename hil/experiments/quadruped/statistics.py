@@ -23,6 +23,9 @@ from hil.experiments.quadruped.settings import LABEL, POLICIES, ExperimentConfig
 from plant.quadruped_tasks import composite_peak
 
 #: The measures of a composite-task episode: column, label, unit.
+#: Short names of the measures for the claims table.
+MEASURE_NAMES = {"cost": "task cost (paper)", "cost_terminal": "g' (paper)", "distance_m": "distance (ours)",
+                 "final positions": "final positions (paper, Fig. 9)"}
 MEASURES = {"cost": ("task cost (state + control + terminal cost g')", ""),
             "cost_terminal": ("terminal cost g' (eq. 14)", ""),
             "distance_m": ("distance to the composite target", " m")}
@@ -306,7 +309,7 @@ def judge_claims(policies: dict, learning: dict, fp: dict) -> list[dict]:
         v = None if diff["ci"] is None else (not _excludes_zero(diff["ci"]))
         claims.append({"claim": "u'*_z and u*_z eventually perform the same (Fig. 8)", "measure": col, "verdict": v,
                        "why": f"final composite+learning - scratch = {diff['mean']:+.3f}{unit} {_iv(diff['ci'])} "
-                              "(holds if the interval contains 0)"})
+                              "(holds if the interval contains 0, which is no proof of equality)"})
         diff = L["final_differences"]["value-weighted - scratch"]
         v = None if diff["ci"] is None else bool(diff["ci"][0] > 0)
         claims.append({"claim": "the value-weighted composite u'_v performs poorly (worse than u*_z)", "measure": col,
@@ -325,4 +328,6 @@ def judge_claims(policies: dict, learning: dict, fp: dict) -> list[dict]:
                    "verdict": None,
                    "why": f"energy distance {co['energy_distance_m']:.4f} m {_iv(co['energy_distance_ci'], '{:.4f}')}, "
                           f"p = {co['p_permutation']:.3f}; \"slightly\" has no threshold, so this is reported, not judged"})
+    for c in claims:
+        c["measure_label"] = MEASURE_NAMES[c["measure"]]
     return claims
