@@ -280,7 +280,7 @@ def run_controller(
             for i, name in enumerate(cmd_names):
                 row[f"u_{name}"] = float(u[i]) if u is not None else float("nan")
             tick_log.append(row)
-            if telemetry is not None:  # it only queues the row (hil run --live)
+            if telemetry is not None:  # hil run --live: a non-blocking send, thinned to 50 Hz
                 telemetry(row)
             counts["ticks"] += 1
         if recent:

@@ -1,13 +1,13 @@
 """``hil run --live [PORT]``: watch a run as it flies, in Foxglove (its live WebSocket connection).
 
 The launcher serves the run on ``ws://127.0.0.1:PORT`` (Foxglove SDK, loopback only) with
-the channels of ``hil export``'s MCAP file, in its message layout (:func:`document`): ``/plant/state`` (each plant tick: true state,
+the channels of ``hil export``'s MCAP file, in its message layout (:func:`document`): ``/plant/state`` (plant ticks: true state,
 input in force, failsafe, and with models on what the sensor gave and the realised input),
-``/controller/tick`` (each controller tick: compute, deadline met, action, latency stages
-as far as the controller knows them), ``/scene`` and ``/tf`` (the 3-D scene). The two
-processes send their rows as telemetry datagrams (:mod:`transport.telemetry`) from
-background threads; the loops only queue them, so a connected viewer cannot cost them a
-deadline, and a slow one loses telemetry, never ticks.
+``/controller/tick`` (controller ticks: compute, deadline met, action), ``/scene`` and
+``/tf`` (the 3-D scene). The two processes send their rows as telemetry datagrams
+(:mod:`transport.telemetry`): at most 50 per second per topic, plus every failsafe tick
+and every deadline miss, on a non-blocking socket from the loop's own thread, so a
+viewer never holds up a loop; a slow one loses telemetry, never ticks.
 """
 
 from __future__ import annotations

@@ -126,7 +126,7 @@ def plant_main(run_dir: Path, p: Plan) -> int:
     progress = _Progress(run_dir)
     try:
         summary = run_plant(world, link, p.plant_loop(), run_dir, header, done=done, progress=progress,
-                            telemetry=(lambda row: sender.put("/plant/state", row)) if sender else None)
+                            telemetry=(lambda row: sender.put("/plant/state", row, urgent=row["failsafe"])) if sender else None)
     finally:
         if sender is not None:
             sender.close()
@@ -207,7 +207,8 @@ def controller_main(run_dir: Path, p: Plan) -> int:
     link = open_link(p.link("controller"), role="controller")
     try:
         summary = run_controller(main_ctrl, fallback, link, loop_cfg, info, run_dir / "controller", header,
-                                 telemetry=(lambda row: sender.put("/controller/tick", row)) if sender else None)
+                                 telemetry=(lambda row: sender.put("/controller/tick", row, urgent=not row["deadline_met"]))
+                                 if sender else None)
     finally:
         if sender is not None:
             sender.close()

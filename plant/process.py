@@ -170,7 +170,7 @@ def run_plant(
     """Run the plant loop; write ``plant.parquet`` and ``plant_rx.parquet`` in ``log_dir``.
 
     ``progress(tick, n_ticks)`` is called about twice a second, from the loop, if given;
-    ``telemetry(row)`` with each tick's log row (it must only queue it: it runs in the loop)."""
+    ``telemetry(row)`` with each tick's log row (it runs in the loop: it must not block)."""
     return _PlantLoop(world, link, cfg, Path(log_dir), header, done, stop, progress, telemetry).run()
 
 

@@ -1,73 +1,61 @@
-"""Telemetry for a live view: fire-and-forget JSON datagrams to 127.0.0.1, off the loop's thread.
+"""Telemetry for a live view: fire-and-forget JSON datagrams to 127.0.0.1, at most ``max_hz``.
 
-A loop calls :meth:`TelemetrySender.put` with a topic and a dict of plain values once per
-tick; that only appends to a queue. A SCHED_OTHER thread encodes and sends each as one
-UDP datagram ``{"topic": ..., "data": {...}}`` to the live view (``hil.live``). Nothing
-waits on the receiver: if nobody listens the datagrams are lost, and if the thread falls
-behind, the oldest entries are dropped and counted (``dropped``), so the live view can
-never cost the loop its deadline.
+A loop calls :meth:`TelemetrySender.put` with a topic and its tick's row. Rows go out as
+UDP datagrams ``{"topic": ..., "data": {...}}`` to the live view (``hil.live``), at most
+``max_hz`` per topic (a viewer needs no more to draw), plus every row the caller marks
+``urgent`` (a deadline miss, a failsafe tick), so what matters is never thinned out.
+
+The datagram is encoded and sent in the caller's thread, on a non-blocking socket: a
+helper thread would hold the interpreter lock at the mercy of the OS scheduler, and a
+realtime loop waiting for that lock is late (measured: failsafe ticks at 500 Hz with a
+telemetry thread under load). Nothing waits on the receiver: if nobody listens or its
+buffer is full, the datagram is counted as ``dropped``; the loop goes on.
 """
 
 from __future__ import annotations
 
-import collections
 import json
 import logging
 import socket
-import threading
+import time
 
 log = logging.getLogger(__name__)
 
-MAX_QUEUE = 4096
 MAX_DATAGRAM = 60_000
 
 
 class TelemetrySender:
-    """Sends ``put(topic, data)`` to ``127.0.0.1:port`` from a background thread."""
+    """Sends ``put(topic, data)`` to ``host:port`` from the caller's thread, never blocking."""
 
-    def __init__(self, port: int, host: str = "127.0.0.1") -> None:
+    def __init__(self, port: int, host: str = "127.0.0.1", max_hz: float = 50.0) -> None:
         if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
             raise ValueError(f"port={port!r}: expected a UDP port in [1, 65535]")
+        if not max_hz > 0:
+            raise ValueError(f"max_hz={max_hz!r}: expected a rate > 0")
         self._addr = (host, port)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._queue: collections.deque = collections.deque(maxlen=MAX_QUEUE)
-        self._wake = threading.Event()
-        self._closed = False
-        self.counts = {"queued": 0, "sent": 0, "dropped": 0, "errors": 0}
-        self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
-        self._thread.start()
+        self._sock.setblocking(False)
+        self._gap_ns = int(1e9 / max_hz)
+        self._next_ns: dict[str, int] = {}
+        self.counts = {"offered": 0, "sent": 0, "thinned": 0, "dropped": 0}
 
-    def put(self, topic: str, data: dict) -> None:
-        """Queue one record (never blocks; the oldest is dropped when the queue is full)."""
-        if len(self._queue) == MAX_QUEUE:
+    def put(self, topic: str, data: dict, urgent: bool = False) -> None:
+        """Send ``data`` unless this topic sent one less than 1/max_hz ago (``urgent`` always goes)."""
+        self.counts["offered"] += 1
+        now = time.monotonic_ns()
+        if not urgent and now < self._next_ns.get(topic, 0):
+            self.counts["thinned"] += 1
+            return
+        self._next_ns[topic] = now + self._gap_ns
+        payload = json.dumps({"topic": topic, "data": data}).encode()
+        if len(payload) > MAX_DATAGRAM:
             self.counts["dropped"] += 1
-        self._queue.append((topic, data))
-        self.counts["queued"] += 1
-        self._wake.set()
-
-    def _run(self) -> None:
-        from transport.pacing import normal_scheduling
-
-        normal_scheduling()
-        while True:
-            self._wake.wait(0.5)
-            self._wake.clear()
-            while self._queue:
-                topic, data = self._queue.popleft()
-                payload = json.dumps({"topic": topic, "data": data}, allow_nan=True).encode()
-                if len(payload) > MAX_DATAGRAM:
-                    self.counts["errors"] += 1
-                    continue
-                try:
-                    self._sock.sendto(payload, self._addr)
-                    self.counts["sent"] += 1
-                except OSError:  # nobody listening (ICMP refused) or the buffer is full: telemetry is best effort
-                    self.counts["errors"] += 1
-            if self._closed:
-                return
+            return
+        try:
+            self._sock.sendto(payload, self._addr)
+            self.counts["sent"] += 1
+        except OSError:  # nobody listening, or its buffer is full: telemetry is best effort
+            self.counts["dropped"] += 1
 
     def close(self) -> None:
-        self._closed = True
-        self._wake.set()
-        self._thread.join(2.0)
         self._sock.close()
