@@ -772,9 +772,9 @@ def harness_overhead(run: Run) -> pd.DataFrame | None:
     header = run.meta.get("plant_header") or {}
     resends = int(((header.get("summary") or {}).get("handshake_resends")) or 0)
 
-    # the states: one fault decision per send (state 0 once per start-up re-send, the last one logged)
+    # the states: one fault decision per send; state 0 is sent 1 + resends times (the last one logged)
     t_state = j["t_state_sent_ns"].to_numpy(dtype=np.int64)
-    state_index = np.arange(n) + np.where(np.arange(n) > 0, resends, 0)
+    state_index = np.arange(n) + resends
     injected_state = _replay_injection(faults.state if faults else None, f"plant/{state_kind}", state_index, t_state)
     out["injected_state_ns"] = injected_state
     out["wire_state_ns"] = _state_wire_ns(run, bitrate) if state_kind == "can" else 0.0
