@@ -28,9 +28,7 @@ METHOD_DIFFERENCES = [
      "measured recipe: c between 3 and 10 worked), with no goal bonus."),
     ("Discount and period", "γ = 0.99 and Δt = 0.02 s (50 Hz, the paper's planning rate). The paper's γ is not "
      "given; with γ <= 0.95 Convex Sum completed 0-30% in DESIGN.md's prototype."),
-    ("Stopping rule", "Learning stops when the moving average of the θ iterates stops changing (0.1% over 20 "
-     "iterations) and returns that average; the paper's rule (‖θ_l − θ_(l−1)‖ <= ε) stopped 10-40% short of the "
-     "fixed point with fresh samples every iteration."),
+    ("Stopping rule", None),  # stopping_rule(settings): the numbers are the run's
     ("HOOT", "HOOT here is the deterministic hierarchical grid the paper describes (three levels, 11 values per "
      "axis, each level a tenth of the previous one's width around its best input), not the stochastic HOO tree "
      "search of the original HOOT. Its last level's spacing is a thousandth of the box (0.006 m/s² for the "
@@ -55,6 +53,22 @@ METHOD_DIFFERENCES = [
      "penalty (0.01 (‖v_q‖² + ‖v_g‖²)); the ground robot's acceleration limit is 1.5 m/s², half the quadrotor's "
      "(the paper says only that it is lower)."),
 ]
+
+
+def stopping_rule(settings: dict | None) -> str:
+    """The learner's stopping rule with the run's numbers (``hil.learn.LearnSettings`` where the
+    run's settings do not say)."""
+    from hil.learn import LearnSettings
+
+    s = settings or {}
+    states = s.get("states", LearnSettings.states_per_iteration)
+    window = s.get("window", LearnSettings.window)
+    return (f"Each iteration samples {states:,} fresh states; learning stops when the mean of the last {window} θ "
+            f"iterates has moved by at most {LearnSettings.tol:.0%} against the {window} before, and returns that mean. "
+            "The paper's rule (‖θ_l − θ_(l−1)‖ <= ε) stopped 10-40% short of the fixed point with fresh samples every "
+            "iteration, and the last iterate (or a short average) is too noisy: the velocity weight wanders for hundreds "
+            "of iterations, and the axial policies stop holding the load when it drifts about a quarter towards zero "
+            "(docs/cafvi-defaults.md measures the choice).")
 
 
 def load(path: Path | None, name: str) -> dict | None:
@@ -85,7 +99,8 @@ def write_page(path: str | Path, cargo_dir: str | Path | None = None, rendezvous
         lines += rendezvous_section(rdv, Path(rendezvous_dir), figs, path.parent)
     lines += ["## Differences of method", "",
               "These hold for every number above; the comparisons in each section say where they show.", ""]
-    lines += [f"- **{k}.** {v}" for k, v in METHOD_DIFFERENCES]
+    lines += [f"- **{k}.** {v if v is not None else stopping_rule((cargo or rdv or {}).get('settings'))}"
+              for k, v in METHOD_DIFFERENCES]
     lines.append("")
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text("\n".join(lines))
@@ -142,14 +157,22 @@ def summary_section(cargo: dict | None, rdv: dict | None) -> list[str]:
         if wide:
             lines.append(f"- Cargo, completion on the model across learning seeds: {', '.join(wide)}: one learning run per "
                          "policy, as in the paper, is not enough to rank the policies.")
+        steady = [p for p, v in spread.items() if len(v) > 1 and min(v) >= 95.0]
+        if steady:
+            lines.append("- Cargo, every learning seed flies: " + ", ".join(
+                f"{LABEL[p]} completed {_pct_range(spread[p])} on each of {len(spread[p])} seeds"
+                for p in steady) + " (each seed's own θ on the model; the target was at least 95% on every seed).")
+        missing = [LABEL[p] for p in cargo.get("paper", {}) if ("model", p) not in by]
+        if missing:
+            lines.append(f"- Cargo, not flown in this run: {_and(missing)} (Table III below has no row for them).")
         same = same_theta_groups(cargo.get("learning", []))
         for group in same:
             lines.append(f"- Cargo, {_and([LABEL[p] for p in group])} learned the same θ from the same samples "
                          f"(first learning seed, every component within {SAME_THETA_REL:.1%}): their Bellman backups agree, "
                          "so learning reached the same fixed point.")
     if rdv:
-        parts = [f"{LABEL[r['policy']]} {'solved' if r['completed'] == r['trials'] else 'failed' if r['completed'] == 0 else 'solved ' + str(r['completed']) + ' of ' + str(r['trials'])}"
-                 + (f" in {fmt(r['time_to_goal_s_mean'])} s" if r["completed"] else "")
+        parts = [f"{LABEL[r['policy']]} {'solved' if r['completed'] == r['trials'] == 1 else 'failed' if r['completed'] == 0 and r['trials'] == 1 else 'solved ' + str(r['completed']) + ' of ' + str(r['trials']) + ' start states'}"
+                 + (f" in {fmt(r['time_to_goal_s_mean'])} s" + (" on average" if r["completed"] > 1 else "") if r["completed"] else "")
                  for r in rdv["table"] if r["plant"] == "model"]
         if parts:
             lines.append(f"- Rendezvous on the model: {', '.join(parts)} (paper: Convex Sum solves it in 8.54 s; HOOT and "
@@ -159,6 +182,11 @@ def summary_section(cargo: dict | None, rdv: dict | None) -> list[str]:
 
 
 SAME_THETA_REL = 0.005  # θ components this close (relative) count as the same fixed point
+
+
+def _pct_range(values: list[float]) -> str:
+    lo, hi = min(values), max(values)
+    return f"{lo:.0f}%" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}%"
 
 
 def _and(names: list[str]) -> str:
