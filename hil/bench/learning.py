@@ -302,7 +302,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     print(sweep_table(rows))
     print(f"({time.perf_counter() - t0:.0f} s; {machine_note()}. Re-run: hil bench learn --sweep --sweep-states "
           f"{args.sweep_states} --sweep-seeds "
-          f"{args.sweep_seeds} --sweep-rules {args.sweep_rules})")
+          f"{args.sweep_seeds} --sweep-policies {args.sweep_policies} --sweep-rules {args.sweep_rules})")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"benchmark": "learn-sweep", "machine": machine_note(), "rows": rows,
