@@ -271,10 +271,11 @@ def compare_final_positions(cfg: ExperimentConfig, results: list[dict], runs, bo
 
 
 def _iv(ci, fmt: str = "{:+.3f}") -> str:
-    """An interval as text: [lo, hi], "never" for an infinite end, "n/a" for none."""
+    """An interval as text: [lo, hi]; +inf (an episode count: never) as "never", -inf (a difference
+    of counts whose subtrahend never got there) as "-∞"; "n/a" for none."""
     if ci is None:
         return "n/a"
-    return "[" + ", ".join("never" if not math.isfinite(v) else fmt.format(v) for v in ci) + "]"
+    return "[" + ", ".join("never" if v == math.inf else ("-∞" if v == -math.inf else fmt.format(v)) for v in ci) + "]"
 
 
 def _excludes_zero(ci) -> bool | None:
