@@ -41,7 +41,9 @@ def code_version() -> str:
     from controller import lmdp, lmdp_controller, lmdp_quadruped
     from plant import quadruped, quadruped_tasks
 
-    blob = b"".join(Path(m.__file__).read_bytes() for m in (lmdp, lmdp_quadruped, lmdp_controller, quadruped, quadruped_tasks))
+    experiment = sorted((Path(__file__).parent / "experiments" / "quadruped").glob("*.py"))  # the learning runs
+    files = [Path(m.__file__) for m in (lmdp, lmdp_quadruped, lmdp_controller, quadruped, quadruped_tasks)] + experiment
+    blob = b"".join(f.read_bytes() for f in files)
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
