@@ -56,6 +56,28 @@ def policy_name(policy: str) -> str:
     return policy.replace("-", "_")
 
 
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters (malloc.h)
+HEAP_KEEP_BYTES = 256 << 20
+
+
+def keep_freed_memory() -> bool:
+    """Ask glibc's malloc to keep freed memory for reuse in this process (up to
+    :data:`HEAP_KEEP_BYTES` at the top of the heap, and arrays up to 32 MiB on the heap) instead
+    of handing it back to the OS after every large array. A CAFVI iteration makes and frees
+    hundreds of arrays of about 1 MB; with the defaults each came back as fresh pages, and the
+    page faults cost 6.9 s of system time in a 22 s Convex Sum cargo learn here (0.2 s after).
+    Only where allocation happens changes, never a value. Returns False where the C library
+    has no ``mallopt`` (not glibc), and then changes nothing."""
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(M_MMAP_THRESHOLD, 32 << 20)) and bool(mallopt(M_TRIM_THRESHOLD, HEAP_KEEP_BYTES))
+
+
 def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSettings(), progress=None, *,
                  eval_states=None, eval_steps: int = 0, eval_every: int = 1) -> dict:
     """Learn θ for ``policy`` on ``task_name``'s generative model (CAFVI, Algorithm 1).
@@ -74,6 +96,7 @@ def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSet
     if policy not in CAFVI_POLICIES:
         raise ValueError(f"policy={policy!r}: expected one of {', '.join(CAFVI_POLICIES)}")
     task = get_task(task_name)
+    keep_freed_memory()  # this process learns: let it reuse its freed arrays (see there)
     t0 = time.perf_counter()
     c0 = time.process_time()
     result = learn(

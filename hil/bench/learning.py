@@ -10,7 +10,8 @@ Two measurements, each a ratio of two learners run in the same command:
 2. **Default learn.** What a user waits for on an empty cache: Convex Sum (``--policy``)
    learned with this checkout's defaults (:class:`hil.learn.LearnSettings`) against the
    baseline learner with the baseline's defaults (:data:`BASELINE_SETTINGS`), to its own
-   stopping rule. The target is at most :data:`TARGET_DEFAULT_LEARN_S` seconds.
+   stopping rule. The target is at most :data:`TARGET_DEFAULT_LEARN_S` seconds. Both run
+   with :func:`hil.learn.keep_freed_memory` in effect, as in ``hil learn`` and ``hil demo``.
 
 The baseline learner is ``controller/cafvi.py`` as it was at ``--baseline`` (a git revision,
 default :data:`BASELINE_REVISION`, the learner before the robust defaults), read with
@@ -253,6 +254,9 @@ def main(args: argparse.Namespace) -> int:
     if args.iterations < 2 or args.repeats < 1:
         print(f"--iterations={args.iterations} --repeats={args.repeats}: expected >= 2 and >= 1")
         return 2
+    from hil.learn import keep_freed_memory
+
+    keep_freed_memory()  # as hil learn does, for both learners
     if args.sweep:
         return main_sweep(args)
     try:
