@@ -80,8 +80,10 @@ def load(path: Path | None, name: str) -> dict | None:
     return json.loads(f.read_text())
 
 
-def write_page(path: str | Path, cargo_dir: str | Path | None = None, rendezvous_dir: str | Path | None = None) -> Path:
-    """Write the results page to ``path`` from the given experiment folders; returns ``path``."""
+def write_page(path: str | Path, cargo_dir: str | Path | None = None, rendezvous_dir: str | Path | None = None,
+               hardware_dir: str | Path | None = None) -> Path:
+    """Write the results page to ``path`` from the given experiment folders; returns ``path``.
+    ``hardware_dir``: an ``hil experiment hardware`` folder, whose Table IV comparison is included."""
     if cargo_dir is None and rendezvous_dir is None:
         raise ValueError("write_page: give cargo_dir and/or rendezvous_dir (experiment output folders)")
     path = Path(path)
@@ -97,6 +99,8 @@ def write_page(path: str | Path, cargo_dir: str | Path | None = None, rendezvous
         lines += cargo_section(cargo, Path(cargo_dir), figs, path.parent)
     if rdv:
         lines += rendezvous_section(rdv, Path(rendezvous_dir), figs, path.parent)
+    if hardware_dir is not None:
+        lines += hardware_section(Path(hardware_dir))
     lines += ["## Differences of method", "",
               "These hold for every number above; the comparisons in each section say where they show.", ""]
     lines += [f"- **{k}.** {v if v is not None else stopping_rule((cargo or rdv or {}).get('settings'))}"
@@ -106,6 +110,18 @@ def write_page(path: str | Path, cargo_dir: str | Path | None = None, rendezvous
     tmp.write_text("\n".join(lines))
     os.replace(tmp, path)
     return path
+
+
+def hardware_section(folder: Path) -> list[str]:
+    """CAFVI Table IV (the paper's hardware experiment) through the harness: ``hardware.md`` of an
+    ``hil experiment hardware`` folder, under this page's heading level."""
+    md = folder / "hardware.md"
+    if not md.is_file():
+        raise ValueError(f"--hardware {str(folder)!r}: no hardware.md (an `hil experiment hardware --out` folder)")
+    body = md.read_text().splitlines()
+    body = [("##" + ln[1:]) if ln.startswith("# ") else ("#" + ln if ln.startswith("## ") else ln) for ln in body]
+    body[0] = "## Hardware experiment (CAFVI Table IV) through the harness"
+    return body + ["", "What it shows and what it does not: [hardware.md](hardware.md).", ""]
 
 
 def summary_section(cargo: dict | None, rdv: dict | None) -> list[str]:
@@ -404,10 +420,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hil.experiments.results", description=__doc__.splitlines()[0])
     parser.add_argument("--cargo", type=Path, help="`hil experiment cargo` output folder")
     parser.add_argument("--rendezvous", type=Path, help="`hil experiment rendezvous` output folder")
+    parser.add_argument("--hardware", type=Path, help="`hil experiment hardware` output folder (Table IV)")
     parser.add_argument("--out", type=Path, default=Path("docs/results.md"))
     args = parser.parse_args(argv)
     try:
-        print(write_page(args.out, args.cargo, args.rendezvous))
+        print(write_page(args.out, args.cargo, args.rendezvous, args.hardware))
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

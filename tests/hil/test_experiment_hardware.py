@@ -28,3 +28,16 @@ def test_bad_options_are_refused(tmp_path, capsys):
     assert main(["experiment", "hardware", "--policies", "nope", "--out", str(tmp_path)]) == 2
     assert "--policies 'nope'" in capsys.readouterr().out
     assert main(["experiment", "hardware", "--sensor", "preset=bogus", "--out", str(tmp_path)]) == 2
+
+
+def test_the_results_page_takes_the_table_iv_stage_under_its_own_heading(tmp_path):
+    import pytest
+
+    from hil.experiments.results import hardware_section
+
+    assert main(["experiment", "hardware", "--quick", "--no-simulation", "--out", str(tmp_path)]) == 0
+    lines = hardware_section(tmp_path)
+    assert lines[0] == "## Hardware experiment (CAFVI Table IV) through the harness"
+    assert any(ln.startswith("| convex-sum | hardware | 1 |") for ln in lines)
+    with pytest.raises(ValueError, match="no hardware.md"):
+        hardware_section(tmp_path / "runs")
