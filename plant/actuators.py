@@ -54,7 +54,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from transport.clocks import ANGLE, LENGTH, TIME, check_number, fmt, parse_spec, per, quantity
+from transport.spec import ANGLE, LENGTH, TIME, check_number, fmt, parse_spec, per, quantity
 
 _ACCEL = per(LENGTH, "/s^2")
 _LIMIT_UNITS = {**_ACCEL, **ANGLE}  # the command's unit: m/s^2 (quadrotor) or rad (hips)

@@ -63,7 +63,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from plant.models import TETHER_M
-from transport.clocks import ANGLE, LENGTH, FREQUENCY, TIME, check_number, fmt, integer, parse_spec, per, quantity
+from transport.spec import ANGLE, FREQUENCY, LENGTH, TIME, check_number, fmt, integer, parse_spec, per, quantity
 
 _EPS_S = 1e-9  # simulated-time tolerance: 0.1 + 0.2 must count as 0.3
 CLASSES = ("pos", "vel", "ang", "rate")

@@ -32,6 +32,7 @@ import time
 from dataclasses import dataclass, fields
 from typing import Callable
 
+from transport.spec import parse_spec
 from transport.timer_slack import reduce_timer_slack
 
 log = logging.getLogger(__name__)
@@ -117,6 +118,17 @@ def _probability(key: str, text: str) -> float:
     return p
 
 
+def _seed(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"faults: seed={text!r}: expected a non-negative integer") from None
+
+
+_PARSERS = {key: (lambda v, k=key: _duration(k, v)) if key in ("latency", "jitter", "reorder_hold")
+            else _seed if key == "seed" else (lambda v, k=key: _probability(k, v)) for key in _KEYS}
+
+
 def parse_faults(spec: str | None, seed: int | None = None) -> FaultConfig:
     """Parse ``"key=value,..."`` into a FaultConfig.
 
@@ -125,33 +137,9 @@ def parse_faults(spec: str | None, seed: int | None = None) -> FaultConfig:
     integer; overrides the ``seed`` argument). An empty string or ``none`` means no
     faults. Raises ValueError naming the bad key or value.
     """
-    values: dict[str, object] = {}
-    if seed is not None:
-        values["seed"] = seed
-    text = (spec or "").strip()
-    if text.lower() in ("", "none", "off"):
-        return FaultConfig(**values)
-    seen: set[str] = set()
-    for part in text.split(","):
-        if not part.strip():
-            continue
-        if "=" not in part:
-            raise ValueError(f"faults: {part.strip()!r} in {spec!r}: expected key=value")
-        key, _, value = (s.strip() for s in part.partition("="))
-        if key not in _KEYS:
-            raise ValueError(f"faults: unknown key {key!r} in {spec!r}: expected one of {', '.join(_KEYS)}")
-        if key in seen:
-            raise ValueError(f"faults: key {key!r} given twice in {spec!r}")
-        seen.add(key)
-        if key in ("latency", "jitter", "reorder_hold"):
-            values[_KEYS[key]] = _duration(key, value)
-        elif key == "seed":
-            try:
-                values["seed"] = int(value)
-            except ValueError:
-                raise ValueError(f"faults: seed={value!r}: expected a non-negative integer") from None
-        else:
-            values[_KEYS[key]] = _probability(key, value)
+    values: dict[str, object] = {} if seed is None else {"seed": seed}
+    for key, value in parse_spec("faults", spec, _PARSERS).items():
+        values[_KEYS[key]] = value
     try:
         return FaultConfig(**values)
     except ValueError as exc:
@@ -194,24 +182,23 @@ def parse_channel_faults(spec: str | None, seed: int | None = None) -> ChannelFa
     Raises ValueError naming the bad key or value.
     """
     text = (spec or "").strip()
-    parts: dict[str, list[str]] = {"both": [], "state": [], "command": []}
+    parts: dict[str, dict[str, str]] = {"both": {}, "state": {}, "command": {}}  # key -> its "key=value" part
     if text.lower() not in ("", "none", "off"):
-        for part in text.split(","):
-            if not part.strip():
+        for part in (p.strip() for p in text.split(",")):
+            if not part:
                 continue
             key = part.partition("=")[0].strip()
-            prefix, dot, rest = key.partition(".")
-            if dot:
-                if prefix not in DIRECTIONS:
-                    raise ValueError(f"faults: unknown direction {prefix!r} in {spec!r}: expected state.KEY or cmd.KEY")
-                parts[DIRECTIONS[prefix]].append(rest + part[part.index("="):] if "=" in part else rest)
-            else:
-                parts["both"].append(part)
+            prefix, dot, name = key.partition(".")
+            if dot and prefix not in DIRECTIONS:
+                raise ValueError(f"faults: unknown direction {prefix!r} in {spec!r}: expected state.KEY or cmd.KEY")
+            bucket = parts[DIRECTIONS[prefix]] if dot else parts["both"]
+            name = name if dot else key
+            if name in bucket:
+                raise ValueError(f"faults: key {key!r} given twice in {spec!r}")
+            bucket[name] = name + part[len(key):] if dot else part  # the part without its direction
     out = {}
     for direction in ("state", "command"):
-        both = {p.partition("=")[0].strip(): p for p in parts["both"]}
-        own = {p.partition("=")[0].strip(): p for p in parts[direction]}
-        merged = ",".join({**both, **own}.values())
+        merged = ",".join({**parts["both"], **parts[direction]}.values())
         try:
             out[direction] = parse_faults(merged, seed=seed)
         except ValueError as exc:

@@ -150,3 +150,13 @@ def test_transmit_errors_are_counted_not_raised():
     inj = FaultInjector(FaultConfig(), broken, stream="x")
     inj.submit(1)
     assert inj.counts["transmit_errors"] == 1
+
+
+def test_channel_faults_refuse_a_key_given_twice_for_one_direction():
+    from transport.faults import parse_channel_faults
+
+    for spec, key in (("drop=0.1,drop=0.2", "'drop'"), ("cmd.latency=1ms,cmd.latency=2ms", "'cmd.latency'")):
+        with pytest.raises(ValueError, match=f"key {key} given twice"):
+            parse_channel_faults(spec)
+    both = parse_channel_faults("drop=0.1,state.drop=0.3")  # a prefixed key overrides the shared one: not twice
+    assert (both.state.drop, both.command.drop) == (0.3, 0.1)
