@@ -11,44 +11,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import struct
 import tempfile
 import threading
-import time
 from pathlib import Path
 
 from hil.config import RunConfig
 from hil.launch import free_port, launch
+from hil.live import watch as live_watch
 
 
 def watch(port: int, stop: threading.Event, got: dict) -> None:
-    from websockets.exceptions import InvalidHandshake
-    from websockets.sync.client import connect
+    def count(topic: str, payload: bytes) -> None:
+        got["messages"] = got.get("messages", 0) + 1
 
-    t_end = time.monotonic() + 60
-    while not stop.is_set() and time.monotonic() < t_end:
-        try:
-            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=1)
-            break
-        except (OSError, InvalidHandshake):
-            time.sleep(0.02)
-    else:
-        return
-    with ws:
-        while not stop.is_set():
-            try:
-                frame = ws.recv(timeout=0.2)
-            except TimeoutError:
-                continue
-            except Exception:
-                return
-            if isinstance(frame, str):
-                msg = json.loads(frame)
-                if msg.get("op") == "advertise":
-                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                        {"id": i, "channelId": ch["id"]} for i, ch in enumerate(msg["channels"])]}))
-            elif frame[0] == 1:
-                got["messages"] = got.get("messages", 0) + 1
+    live_watch(port, stop, count)
 
 
 def one(rate: float, seconds: float, setup: str, out: Path) -> dict:

@@ -67,11 +67,10 @@ def cached_params(seed: int = 0, quick: bool = False, announce=None) -> dict:
         return json.loads(path.read_text())
     if announce:
         announce(f"learning the quadruped's LMDP policies (cached afterwards in {path.parent}); this takes minutes...")
+    from hil.learn import store_params
+
     params = learn(seed, quick)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(params) + "\n")
-    tmp.replace(path)
+    store_params(path, params)
     return params
 
 
@@ -100,9 +99,10 @@ def main(args) -> int:
     t0 = time.monotonic()
     params = learn(seed, quick)
     elapsed = time.monotonic() - t0
+    from hil.learn import store_params
+
     out = Path(args.out) if getattr(args, "out", None) else cache_path(seed, quick)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(params) + "\n")
+    store_params(out, params)
     d = params.get("diagnostics", {})
     print(f"learned the quadruped's LMDP policies ({', '.join(lmdp_policies())}) in {elapsed:.1f} s; "
           f"value-weighted weights {params['value_weights']}; held-out error of the fits {d.get('heldout_error')}")

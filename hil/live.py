@@ -122,3 +122,45 @@ class LiveView:
             self._server.stop()
         except Exception as exc:
             log.debug("live view: server stop failed: %s", exc)
+
+
+def watch(port: int, stop: threading.Event, on_message, connect_timeout_s: float = 60.0) -> None:
+    """A minimal client of Foxglove's WebSocket protocol (``foxglove.sdk.v1``) for scripts and
+    tests: connect to ``ws://127.0.0.1:port`` (retrying until ``connect_timeout_s``), subscribe
+    to every advertised channel, and call ``on_message(topic, payload_bytes)`` for each
+    message until ``stop`` is set or the server goes away. Needs the ``websockets`` package
+    (the test extra)."""
+    import struct
+
+    from websockets.exceptions import InvalidHandshake
+    from websockets.sync.client import connect
+
+    t_end = time.monotonic() + connect_timeout_s
+    while not stop.is_set() and time.monotonic() < t_end:
+        try:
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=1)
+            break
+        except (OSError, InvalidHandshake):
+            time.sleep(0.02)
+    else:
+        return
+    topics: dict[int, str] = {}
+    with ws:
+        while not stop.is_set():
+            try:
+                frame = ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except Exception:  # the server went away with the run
+                return
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg.get("op") == "advertise":
+                    subs = []
+                    for ch in msg["channels"]:
+                        topics[len(topics)] = ch["topic"]
+                        subs.append({"id": len(topics) - 1, "channelId": ch["id"]})
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            elif frame[0] == 1:  # message data: opcode, subscription id (u32), log time (u64), payload
+                sub_id, _ = struct.unpack_from("<IQ", frame, 1)
+                on_message(topics.get(sub_id, "?"), frame[13:])

@@ -5,7 +5,7 @@ faults, the controller spec, the Zenoh config file, the CAN interface, the
 parameters' shape), so a bad option is refused in the launcher with one line naming
 the option, the value and what was expected, rather than as a crash inside a child.
 
-:func:`plan` turns a :class:`~hil.config.RunConfig` and the run's :class:`Session`
+:class:`Plan` turns a :class:`~hil.config.RunConfig` and the run's :class:`Session`
 (rig name, ports, key) into the link, channel and loop configurations of both
 processes; nothing else translates the run config.
 """
@@ -245,6 +245,3 @@ class Plan:
             out_of_range=cfg.out_of_range,
         )
 
-
-def plan(cfg: RunConfig, session: Session) -> Plan:
-    return Plan(cfg, session)

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.config import RunConfig, from_mapping
-from hil.plan import Plan, Session, plan
+from hil.plan import Plan, Session
 
 log = logging.getLogger("hil.proc")
 
@@ -225,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {args.role} %(name)s %(levelname)s: %(message)s")
     try:
         cfg = from_mapping(json.loads((args.run_dir / "config.json").read_text()), source="config.json")
-        p = plan(cfg, Session.read(args.run_dir))
+        p = Plan(cfg, Session.read(args.run_dir))
         return plant_main(args.run_dir, p) if args.role == "plant" else controller_main(args.run_dir, p)
     except Exception as exc:
         log.exception("the %s process failed", args.role)

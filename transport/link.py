@@ -205,12 +205,15 @@ class LinkBase:
         self.counts["sent"] += 1
         if self._faulty:
             self._injector.submit(prepared)
-        else:  # the common case, kept short: straight onto the wire
-            try:
-                self._transmit(prepared, None)
-            except Exception as exc:  # a socket or bus failure, named once here
-                raise ConnectionError(f"{self.kind} link ({self.role}): send failed: {exc}") from exc
-            self.counts["transmitted"] += 1
+        else:  # the common case: straight onto the wire
+            self._put_now(prepared, None)
+
+    def _put_now(self, prepared, corrupt: int | None) -> None:
+        try:
+            self._transmit(prepared, corrupt)
+        except Exception as exc:  # a socket or bus failure, named once here
+            raise ConnectionError(f"{self.kind} link ({self.role}): send failed: {exc}") from exc
+        self.counts["transmitted"] += 1
 
     def _transmit_counted(self, item, corrupt: int | None) -> None:
         self._transmit(item, corrupt)
@@ -224,11 +227,7 @@ class LinkBase:
             return self.send(msg)  # raises what send raises
         prepared = self._prepare(msg)
         self.counts["sent"] += 1
-        try:
-            self._transmit(prepared, corrupt)
-        except Exception as exc:
-            raise ConnectionError(f"{self.kind} link ({self.role}): send failed: {exc}") from exc
-        self.counts["transmitted"] += 1
+        self._put_now(prepared, corrupt)
 
     # -- receiving ---------------------------------------------------------------------
     def recv(self, timeout_s: float | None = None) -> State | Command | None:

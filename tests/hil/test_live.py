@@ -3,56 +3,23 @@
 from __future__ import annotations
 
 import json
-import struct
 import threading
-import time
 
 import pytest
 
 from hil.config import RunConfig
 from hil.launch import free_port, launch
+from hil.live import watch as live_watch
 
-websockets = pytest.importorskip("websockets.sync.client")
-websockets_exceptions = pytest.importorskip("websockets.exceptions")
+pytest.importorskip("websockets.sync.client")
 
 PD = "examples.pd_hover:PDHover"
 START = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
 
 
 def watch(port: int, stop: threading.Event, got: dict) -> None:
-    """A minimal Foxglove WebSocket client: subscribe to every advertised channel, count messages per topic."""
-    t_end = time.monotonic() + 60
-    while not stop.is_set() and time.monotonic() < t_end:
-        try:
-            ws = websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=1)
-            break
-        except (OSError, websockets_exceptions.InvalidHandshake):
-            time.sleep(0.02)
-    else:
-        return
-    topics: dict[int, str] = {}
-    with ws:
-        while not stop.is_set():
-            try:
-                frame = ws.recv(timeout=0.2)
-            except TimeoutError:
-                continue
-            except Exception:  # the server went away with the run
-                return
-            if isinstance(frame, str):
-                msg = json.loads(frame)
-                if msg.get("op") == "advertise":
-                    subs = []
-                    for ch in msg["channels"]:
-                        sub_id = len(topics)
-                        topics[sub_id] = ch["topic"]
-                        subs.append({"id": sub_id, "channelId": ch["id"]})
-                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-                continue
-            if frame[0] == 1:  # message data: opcode, subscription id, timestamp, payload
-                sub_id, _ = struct.unpack_from("<IQ", frame, 1)
-                topic = topics.get(sub_id, "?")
-                got.setdefault(topic, []).append(frame[13:])
+    """Count messages per topic with hil.live's minimal Foxglove client."""
+    live_watch(port, stop, lambda topic, payload: got.setdefault(topic, []).append(payload))
 
 
 def test_a_websocket_client_receives_the_run_as_it_flies(tmp_path):
