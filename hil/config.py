@@ -62,7 +62,8 @@ class RunConfig:
     actuator: str = ""  # commanded -> realised input: "" (as given) or a spec, e.g. "preset=hummingbird" (plant.actuators)
     target_cpu: str = ""  # the controller as if on a slower CPU: "" or e.g. "scale=4" (controller.target_cpu)
     clock: str = ""  # the controller's clock against the plant's: "" (shared) or e.g. "offset=5ms,drift=50ppm"
-    bus_capture: str = "bus.log"  # the virtual bus's traffic, in the run folder: .log (candump), .asc, .blf; "" for none
+    bus_capture: str | None = None  # the virtual bus's traffic in the run folder (.log candump, .asc, .blf; "" none);
+    # None: bus.log whenever the launcher runs the bus
     mcap: bool = False  # also write run.mcap (hil export) at the end
     live: int = 0  # serve the run to Foxglove on ws://127.0.0.1:live while it flies (hil.live); 0: no
     extra: dict[str, Any] = field(default_factory=dict)
@@ -99,6 +100,8 @@ class RunConfig:
                 raise ConfigError(f"{name}={getattr(self, name)!r}: expected a TCP port 0..65535")
         if self.start_state is not None:
             object.__setattr__(self, "start_state", tuple(float(v) for v in self.start_state))
+        if self.bus_capture is not None and not isinstance(self.bus_capture, str):
+            raise ConfigError(f"bus_capture={self.bus_capture!r}: expected a file name or ''")
         if self.bus_capture and (Path(self.bus_capture).name != self.bus_capture
                                  or Path(self.bus_capture).suffix not in (".log", ".asc", ".blf")):
             raise ConfigError(f"bus_capture={self.bus_capture!r}: expected a file name in the run folder ending in "

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil.config import FIELDS, RunConfig, from_mapping, load_scenario
-from hil.plan import Session, preflight
+from hil.plan import Session, needs_vbus, preflight
 
 log = logging.getLogger(__name__)
 
@@ -61,10 +61,6 @@ class RunResult:
     wall_s: float
     metrics: dict | None
     child_error: str | None = None  # the failing process's own last error line, if one failed
-
-
-def needs_vbus(cfg: RunConfig) -> bool:
-    return cfg.link in ("can", "both") and cfg.can_interface == "socketcand" and cfg.can_port == 0
 
 
 def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False, report: bool = True,
@@ -109,7 +105,8 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
             # processes (threads inherit the policy of the thread that creates them); the
             # launcher's own thread goes back to normal scheduling right after.
             with _fifo_for_new_threads(cfg.mode == "realtime" and cfg.realtime_sched):
-                capture = run_dir / cfg.bus_capture if cfg.bus_capture else None
+                name = "bus.log" if cfg.bus_capture is None else cfg.bus_capture
+                capture = run_dir / name if name else None
                 bus = stack.enter_context(VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate, capture=capture))
             can_port = bus.port
         Session.new(rig, zenoh_port, can_port, live.telemetry_port if live else 0).write(run_dir)

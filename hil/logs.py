@@ -660,7 +660,8 @@ def bus_capture(run: Run, decode: bool = False) -> pd.DataFrame | None:
 
     from transport.can_codec import DBC_PATH
 
-    name = (run.config or {}).get("bus_capture")
+    name = (run.config or {}).get("bus_capture", "bus.log")
+    name = "bus.log" if name is None else name
     path = run.run_dir / name if name else None
     if path is None or not path.is_file():
         return None
@@ -722,7 +723,7 @@ def bus_figures(run: Run) -> dict | None:
     frames = bus_capture(run)
     if frames is not None:
         counts = frames["message"].replace("", "(not in the DBC)").value_counts().sort_index()
-        out["capture"] = {"file": run.config.get("bus_capture"), "frames": len(frames),
+        out["capture"] = {"file": run.config.get("bus_capture") or "bus.log", "frames": len(frames),
                           "by_message": {str(k): int(v) for k, v in counts.items()}}
     return out
 

@@ -24,6 +24,14 @@ OPTION = {"faults": "--fault", "controller": "--controller", "zenoh_config": "--
           "can_interface": "can_interface", "policy": "--policy", "task": "--task", "sensor": "--sensor",
           "actuator": "--actuator", "target_cpu": "--target-cpu", "clock": "--clock"}
 SESSION_FILE = "ports.json"
+# robot-model presets and the tasks whose hardware they model (docs/realism.md); "ideal" fits every task
+PRESET_TASKS = {"mocap": ("cargo", "ground", "rendezvous"), "imu_encoder": ("quadruped",),
+                "hummingbird": ("cargo", "rendezvous"), "servo": ("quadruped",)}
+
+
+def needs_vbus(cfg: RunConfig) -> bool:
+    """Whether the launcher starts the virtual CAN bus for this run (a socketcand link with no port of its own)."""
+    return cfg.link in ("can", "both") and cfg.can_interface == "socketcand" and cfg.can_port == 0
 
 
 @dataclass(frozen=True)
@@ -158,6 +166,18 @@ def preflight(cfg: RunConfig) -> None:
             session_config(ZenohConfig(config_file=cfg.zenoh_config), listen=True)
         except ValueError as exc:
             raise _refuse("zenoh_config", cfg.zenoh_config, str(exc).split(": ", 1)[-1]) from None
+    if cfg.bus_capture and not needs_vbus(cfg):
+        raise _refuse("bus_capture", cfg.bus_capture, "only the virtual bus the launcher starts can capture; this run "
+                      + ("has no CAN link" if cfg.link == "zenoh" else "uses a bus of its own (capture it with its own tools)"))
+    for field, model in (("sensor", sensor_config(cfg)), ("actuator", actuator_config(cfg))):
+        fits = PRESET_TASKS.get(getattr(model, "preset", "ideal"))
+        if fits is not None and cfg.task not in fits:
+            raise _refuse(field, getattr(cfg, field), f"preset {model.preset!r} models {' / '.join(fits)} hardware, "
+                          f"not the {cfg.task} task's")
+    tc = target_cpu_config(cfg)
+    if tc is not None and tc.cpu is not None and hasattr(os, "sched_getaffinity") and tc.cpu not in os.sched_getaffinity(0):
+        raise _refuse("target_cpu", cfg.target_cpu, f"cpu={tc.cpu}: expected one of the cores here, "
+                      f"{sorted(os.sched_getaffinity(0))}")
     if cfg.link in ("can", "both"):
         import can
 

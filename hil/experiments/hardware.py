@@ -74,12 +74,15 @@ def _policies(text: str) -> tuple[str, ...]:
 def _params(policy: str, params_from: Path | None) -> dict:
     from hil.learn import LearnSettings, cached_params, load_params
 
-    if params_from is not None:
+    if params_from is not None:  # what the user points at must be there: never learn behind their back
         path = params_from / f"{policy}.json"
-        if path.is_file():
-            return load_params(path, "cargo", policy)
-        if policy in ("discrete", "hoot"):
-            raise ValueError(f"--params-from {str(params_from)!r}: no {path.name} (learning {policy} takes hours here)")
+        if not path.is_file():
+            raise ValueError(f"--params-from {str(params_from)!r}: no {path.name} (write it with "
+                             f"`hil learn --task cargo --policy {policy} --out {path}`)")
+        return load_params(path, "cargo", policy)
+    if policy in ("discrete", "hoot"):
+        raise ValueError(f"--policies {policy}: learning its θ takes hours here; learn it once with `hil learn` "
+                         "and pass --params-from DIR")
     return cached_params("cargo", policy, LearnSettings(), announce=log.info)
 
 

@@ -34,3 +34,42 @@ def test_each_bad_option_exits_2_with_one_line_and_starts_nothing(tmp_path, bad_
     lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("pybullet build time")]
     assert len(lines) == 1 and lines[0].startswith("error: ") and named in lines[0], r.stderr
     assert not out.exists()  # nothing was started: no run folder, so no process wrote one
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--actuator", "preset=servo"], "--actuator 'preset=servo': preset 'servo' models quadruped hardware"),
+    (["--sensor", "preset=imu_encoder"], "--sensor 'preset=imu_encoder': preset 'imu_encoder' models quadruped"),
+    (["--target-cpu", "scale=2,cpu=4096"], "--target-cpu 'scale=2,cpu=4096': cpu=4096: expected one of the cores"),
+    (["--fault", "drop=0.1,drop=0.2"], "key 'drop' given twice"),
+])
+def test_an_option_the_run_cannot_honour_is_refused(tmp_path, args, named):
+    r = hil("run", "--task", "cargo", "--policy", "zero", "--mode", "lockstep", "--duration", "1", *args,
+            "--out", str(tmp_path / "run"), cwd=tmp_path)
+    assert r.returncode == 2 and named in r.stderr, r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_bus_capture_is_refused_where_the_launcher_runs_no_bus(tmp_path):
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('task = "cargo"\npolicy = "zero"\nmode = "lockstep"\nlink = "zenoh"\nbus_capture = "bus.asc"\n')
+    r = hil("run", "--scenario", str(scenario), "--out", str(tmp_path / "run"), cwd=tmp_path)
+    assert r.returncode == 2 and "bus_capture 'bus.asc': only the virtual bus the launcher starts can capture" in r.stderr
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--task", "quadruped", "--policy", "manhattan"], "--policy: CAFVI options; --task quadruped learns every LMDP policy"),
+    (["--task", "quadruped", "--states", "100"], "--states: CAFVI options"),
+    (["--quick"], "--quick: the quadruped's small LMDP budget"),
+    (["--states", "0"], "states_per_iteration=0: expected an integer >= 1"),
+    (["--gamma", "1.5"], "gamma=1.5: expected a discount in (0, 1)"),
+])
+def test_hil_learn_refuses_what_it_would_ignore_or_cannot_use(tmp_path, args, named):
+    r = hil("learn", *args, "--out", str(tmp_path / "p.json"), cwd=tmp_path)
+    assert r.returncode == 2 and named in r.stderr, r.stderr
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_the_hardware_stage_never_learns_behind_a_params_folder(tmp_path):
+    r = hil("experiment", "hardware", "--policies", "convex-sum", "--params-from", str(tmp_path), "--out",
+            str(tmp_path / "out"), cwd=tmp_path)
+    assert r.returncode == 2 and "no convex-sum.json" in r.stdout
