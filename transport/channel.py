@@ -69,6 +69,15 @@ class Arrival:
     after: bool = False
 
 
+def _commands(link, timeout_s: float):
+    """The commands ``link`` delivers now, waiting up to ``timeout_s`` for the first, each with its receive time."""
+    msg = link.recv(timeout_s=max(timeout_s, 0.0))
+    while msg is not None:
+        if type(msg) is Command:
+            yield msg, time.monotonic_ns()
+        msg = link.recv(timeout_s=0)
+
+
 class RealtimeChannel:
     """Realtime: the links fault on their sending sides; arrivals are what the link delivers."""
 
@@ -87,13 +96,7 @@ class RealtimeChannel:
 
     def receive(self, timeout_s: float) -> list[Arrival]:
         """Everything the link has, waiting up to ``timeout_s`` for the first."""
-        out = []
-        msg = self.link.recv(timeout_s=max(timeout_s, 0.0))
-        while msg is not None:
-            if type(msg) is Command:
-                out.append(Arrival(msg, time.monotonic_ns()))
-            msg = self.link.recv(timeout_s=0)
-        return out
+        return [Arrival(cmd, t_rx_ns) for cmd, t_rx_ns in _commands(self.link, timeout_s)]
 
     def due_before(self, t_sim_s: float) -> list[Arrival]:
         return []
@@ -196,11 +199,8 @@ class LockstepChannel:
     def receive(self, timeout_s: float) -> list[Arrival]:
         """What the link delivered, each with the simulated time it reaches the plant's input."""
         out: list[Arrival] = []
-        msg = self.link.recv(timeout_s=max(timeout_s, 0.0))
-        while msg is not None:
-            if type(msg) is Command:
-                self._admit(Arrival(msg, time.monotonic_ns()), out)
-            msg = self.link.recv(timeout_s=0)
+        for cmd, t_rx_ns in _commands(self.link, timeout_s):
+            self._admit(Arrival(cmd, t_rx_ns), out)
         return out
 
     def _admit(self, a: Arrival, out: list[Arrival]) -> None:
