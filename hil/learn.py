@@ -9,6 +9,7 @@ settings, and learn once when it is empty.
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import os
@@ -249,25 +250,32 @@ def _bar(enabled: bool, total: int):
 def add_arguments(parser) -> None:
     parser.add_argument("--task", default="cargo", choices=LEARNABLE_TASKS + ("quadruped",),
                         help="cargo / rendezvous: CAFVI for --policy; quadruped: every LMDP policy at once (hil.learn_lmdp)")
-    parser.add_argument("--policy", choices=CAFVI_POLICIES, help="CAFVI's action selector (default convex-sum)")
+    parser.add_argument("--policy", default="convex-sum", choices=CAFVI_POLICIES, action=_Given)
     parser.add_argument("--quick", action="store_true", help="quadruped: a small learning budget (seconds, for a try)")
     parser.add_argument("--out", help="parameters file to write (default: the cache)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--gamma", type=float, help=f"CAFVI discount (default {LearnSettings.gamma})")
-    parser.add_argument("--states", type=int, help=f"CAFVI: fresh states per iteration (default {LearnSettings.states_per_iteration})")
-    parser.add_argument("--max-iterations", type=int, help=f"CAFVI (default {LearnSettings.max_iterations})")
-    parser.add_argument("--window", type=int, help="CAFVI moving-average window: stop when the mean of the last WINDOW "
-                                                   f"iterates moves <= --tol (default {LearnSettings.window})")
-    parser.add_argument("--tol", type=float, help=f"CAFVI: relative change that stops learning (default {LearnSettings.tol})")
+    parser.add_argument("--gamma", type=float, default=LearnSettings.gamma, action=_Given)
+    parser.add_argument("--states", type=int, default=LearnSettings.states_per_iteration, action=_Given,
+                        help="fresh states per iteration")
+    parser.add_argument("--max-iterations", type=int, default=LearnSettings.max_iterations, action=_Given)
+    parser.add_argument("--window", type=int, default=LearnSettings.window, action=_Given,
+                        help="moving-average window: stop when the mean of the last WINDOW iterates moves <= --tol")
+    parser.add_argument("--tol", type=float, default=LearnSettings.tol, action=_Given, help="relative change that stops learning")
 
 
-CAFVI_OPTIONS = {"policy": "--policy", "gamma": "--gamma", "states": "--states", "max_iterations": "--max-iterations",
-                 "window": "--window", "tol": "--tol"}
+class _Given(argparse.Action):
+    """Store the value and remember that the option was given (``args.given``): the CAFVI
+    options must be refused, not ignored, when the task learns with LMDP."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, values)
+        namespace.given = getattr(namespace, "given", ()) + (option_string,)
+
 
 
 def main(args) -> int:
     if args.task == "quadruped":
-        given = [opt for name, opt in CAFVI_OPTIONS.items() if getattr(args, name) is not None]
+        given = list(getattr(args, "given", ()))
         if given:  # the quadruped learns with LMDP: a CAFVI option would be silently ignored
             print(f"error: {', '.join(given)}: CAFVI options; --task quadruped learns every LMDP policy "
                   "(its options: --out, --seed, --quick)", file=sys.stderr)
@@ -279,17 +287,12 @@ def main(args) -> int:
         print(f"error: --quick: the quadruped's small LMDP budget; --task {args.task} learns with CAFVI "
               "(set --states / --max-iterations instead)", file=sys.stderr)
         return 2
-    d = LearnSettings()
     try:
-        settings = LearnSettings(gamma=d.gamma if args.gamma is None else args.gamma,
-                                 states_per_iteration=d.states_per_iteration if args.states is None else args.states,
-                                 max_iterations=d.max_iterations if args.max_iterations is None else args.max_iterations,
-                                 tol=d.tol if args.tol is None else args.tol,
-                                 window=d.window if args.window is None else args.window, seed=args.seed)
+        settings = LearnSettings(gamma=args.gamma, states_per_iteration=args.states, max_iterations=args.max_iterations,
+                                 tol=args.tol, window=args.window, seed=args.seed)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    args.policy = args.policy or "convex-sum"
     if args.out:
         params = learn_params(args.task, args.policy, settings, progress=_bar(True, settings.max_iterations))
         Path(args.out).write_text(json.dumps(params, indent=1) + "\n")
