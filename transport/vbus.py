@@ -94,7 +94,7 @@ class _Frame:
 class _NodeStats:
     """One node's share of a channel (a node that leaves keeps its record)."""
 
-    frames_sent: int = 0  # frames it put on the wire
+    frames_sent: int = 0  # frames of its that completed on the wire (delivered, and captured)
     frames_dropped_tx_overflow: int = 0
     arbitration_losses: int = 0  # contests its head frame lost
     bits: int = 0
@@ -168,16 +168,23 @@ class _Wire:
         self.in_flight = winner
         self.in_flight_end = t_start + duration
         self.t_free = self.in_flight_end
-        self.frames += 1
         self.bits += fb.total
         self.stuff_bits += fb.stuff
         self.busy_s += duration
         node = winner.sender.node
         if node is not None:
-            node.frames_sent += 1
             node.bits += fb.total
             node.busy_s += duration
-            end_s = self.in_flight_end - self.bus_t0
+
+    def completed(self, frame: _Frame, t_end: float) -> None:
+        """Count ``frame``, whose last bit has gone, as a frame of the wire and of its node:
+        ``frames`` are the frames delivered (a frame still on the wire when the bus stops
+        never completes; ``on_wire`` says whether there is one)."""
+        self.frames += 1
+        node = frame.sender.node
+        if node is not None:
+            node.frames_sent += 1
+            end_s = t_end - self.bus_t0
             if node.first_s is None:
                 node.first_s = end_s
             node.last_s = end_s
@@ -195,6 +202,7 @@ class _Wire:
             "arbitrations_contested": self.contested,
             "arbitration_losses": self.arbitration_losses,
             "pending": self.pending(),
+            "on_wire": int(self.in_flight is not None),
             "max_pending": self.max_pending,
             "tx_overflow": self.tx_overflow,
             "rx_overflow": sum(n.rx_overflow for n in self.nodes),
@@ -515,6 +523,7 @@ class VirtualCanBus:
                 self._flush(client)
 
     def _deliver(self, wire: _Wire, frame: _Frame, t_end: float, now: float) -> None:
+        wire.completed(frame, t_end)
         late = now - t_end
         wire.late_sum_s += late
         wire.late_max_s = max(wire.late_max_s, late)
