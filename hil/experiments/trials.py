@@ -697,12 +697,12 @@ def plant_trial(trial: Trial) -> dict:
         m = build(trial.run_dir, plots=trial.keep)  # hil report: metrics.json (+ plots for kept trials)
         run = logs.load(trial.run_dir)
     except Exception as exc:  # a run that left no usable logs still gets a row saying so
-        exc = f"{exc}; {_log_tail(Path(trial.run_dir))}"
-        log.error("trial %d on %s: no usable logs in %s (%s)", trial.trial, trial.plant, trial.run_dir, exc)
+        why = f"{exc}; {_log_tail(Path(trial.run_dir))}"
+        log.error("trial %d on %s: no usable logs in %s (%s)", trial.trial, trial.plant, trial.run_dir, why)
         return {**base, "completed": False, "time_to_goal_s": math.nan, "final_distance_m": math.nan,
                 "final_swing_deg": math.nan, "max_swing_deg": math.nan, "duration_s": 0.0,
                 "accumulated_reward": math.nan, "diverged": False, "compute_s": math.nan,
-                "error": f"{type(exc).__name__ if not isinstance(exc, str) else 'LogError'}: {exc}"}
+                "error": f"{type(exc).__name__}: {why}"}
     t_s = run.plant["t_sim_s"].to_numpy(dtype=float)
     X = np.asarray(run.X, dtype=float)
     row = _row(trial, task, t_s, X)
