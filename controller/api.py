@@ -5,13 +5,12 @@ A controller is anything with
     reset(info: dict) -> None
     act(observation: np.ndarray, t_s: float) -> np.ndarray
 
-or a plain callable ``f(observation, t_s) -> command``. ``info`` carries the
-observation and command names and units, the command bounds, the control rate
-and the task name, so a controller can check it is plugged into the plant it
-expects, and ``params`` (the parsed JSON of ``hil run --params FILE``) when the run
-was given parameters. The built-in policies (CAFVI with any action selector) are wrapped in
-the same interface, so a user's controller gets exactly the same deadline
-accounting, overrun policy and logging.
+or a plain callable ``f(observation, t_s) -> command`` (:class:`Controller` says what
+holds for both calls). The built-in policies (CAFVI with any action selector, the
+quadruped's LMDP policies) are wrapped in the same interface, so a user's controller gets
+exactly the same deadline accounting, overrun policy and logging
+(:mod:`controller.process`). ``hil run --controller SPEC`` loads one with
+:func:`load_controller`; docs/byo-controller.md walks through writing and testing one.
 """
 
 from __future__ import annotations
@@ -27,6 +26,64 @@ import numpy as np
 
 @runtime_checkable
 class Controller(Protocol):
+    """What the controller process calls, and what it does with the answers.
+
+    Both methods are called from one thread of the controller process (a process of its
+    own, apart from the plant; the two only meet through ``transport`` messages).
+
+    ``reset(info)`` is called once, before the first ``act``. ``info`` is the plant's
+    declared interface (:class:`plant.world.PlantInterface`, as ``plant_info.json``
+    holds it) plus the run's control rate:
+
+    - ``task`` (str); ``obs_names``, ``obs_units``, ``cmd_names``, ``cmd_units`` (lists
+      of str, in vector order); ``cmd_lo``, ``cmd_hi`` (lists of float, the command
+      bounds); ``physics_hz`` and ``rate_hz`` (float, Hz);
+    - ``params``: the parsed JSON of ``hil run --params FILE``, present only when the
+      run was given one.
+
+    Raise from ``reset`` to refuse a plant the controller was not written for: the
+    controller process then exits before its first tick, and the launcher repeats the
+    error.
+
+    ``act(observation, t_s)`` decides one tick. ``observation`` is a new float64 array
+    of shape ``(len(obs_names),)``, in ``obs_names`` order and ``obs_units`` (with a
+    sensor model, what the sensor measured); ``t_s`` is the simulated time, in seconds
+    since the plant's reset, at which that observation was true. Time is the runtime
+    loop's: a controller neither sleeps nor reads a clock to pace itself.
+
+    What the loop guarantees and expects:
+
+    - Event-driven: each new ``State`` from the plant starts a tick, and ``act`` is
+      called at most once per state. When several states are waiting only the newest
+      is acted on (the others are counted as ``states_skipped``); a state older than one
+      already acted on is ignored, so ``t_s`` never decreases.
+    - Return one command: anything ``np.asarray(u, dtype=float)`` turns into shape
+      ``(len(cmd_names),)`` with finite entries, in ``cmd_names`` order and
+      ``cmd_units``. A command outside ``[cmd_lo, cmd_hi]`` is clamped to the bounds
+      (``out_of_range="clamp"``, the default) or withheld (``"withhold"``).
+    - The deadline is ``deadline_s`` after the state was received (one control period
+      unless the run sets ``--deadline``); compute time is ``act`` plus the check of its
+      answer, on the wall clock. ``act`` is never interrupted: a tick that ends late is
+      handled by the overrun policy (``late``: sent anyway; ``skip``: withheld;
+      ``fallback``: sent, then the fallback controller decides the next
+      ``fallback_ticks`` ticks and this one is not called on them).
+    - An exception from ``act``, or a command of the wrong shape, not numeric or with a
+      NaN or inf, is not fatal: the tick is logged with ``action = "error"`` and the
+      ``error`` column saying what was wrong, the command is withheld (the plant holds
+      the previous one, and applies its failsafe input once the command in force is
+      older than ``failsafe_silence_ticks`` periods), and the next state is acted on as
+      usual.
+    - A withheld command is not sent in realtime; in lockstep, where the plant waits
+      for an answer to every state, an empty command is sent in its place.
+    - After a realtime run, ``act`` is called again on up to ``replay_states`` of the
+      last states it acted on, back to back, to time its warm compute against the
+      in-run one (``compute_replay`` in the log's summary); those answers are
+      discarded. So ``act`` should have no effect outside the controller.
+
+    ``runtime_checkable``: ``isinstance(obj, Controller)`` only checks that ``reset``
+    and ``act`` exist.
+    """
+
     def reset(self, info: dict) -> None: ...
 
     def act(self, observation: np.ndarray, t_s: float) -> np.ndarray: ...
@@ -34,7 +91,11 @@ class Controller(Protocol):
 
 @dataclass
 class CallableController:
-    """Adapts a plain ``f(observation, t_s) -> command`` to :class:`Controller`."""
+    """Adapts a plain ``f(observation, t_s) -> command`` to :class:`Controller`.
+
+    ``reset`` ignores ``info``; ``act`` returns ``fn``'s answer as it is (the loop checks
+    it, as it checks any controller's). ``fn`` keeps whatever state it needs itself.
+    """
 
     fn: Callable[[np.ndarray, float], Any]
 
@@ -47,7 +108,14 @@ class CallableController:
 
 @dataclass
 class ZeroController:
-    """Commands zero input every tick: the cheapest fallback there is."""
+    """Commands zero input every tick: the cheapest fallback there is (``fallback_policy``
+    ``"zero"``, the default).
+
+    ``reset`` takes the command's length from ``info["cmd_names"]``; ``act`` returns a new
+    float64 array of that many zeros, whatever the observation. Zero is inside every
+    built-in plant's bounds; what it means is the plant's (the quadrotor's zero
+    acceleration is hover thrust; under zero hip offsets the quadruped's CPG walks on).
+    """
 
     n_cmd: int = 0
 
@@ -59,8 +127,13 @@ class ZeroController:
 
 
 def as_controller(obj: Any) -> Controller:
-    """Return ``obj`` as a :class:`Controller`: instances pass through, classes are instantiated
-    with no arguments, plain callables are wrapped."""
+    """Return ``obj`` as a :class:`Controller`.
+
+    A class is instantiated with no arguments first. An object with ``reset`` and
+    ``act`` is returned as it is; any other callable is wrapped in
+    :class:`CallableController` (so an object with ``act`` but no ``reset`` is used only
+    if it is callable, through ``__call__``). Anything else raises TypeError.
+    """
     if isinstance(obj, type):
         obj = obj()
     if isinstance(obj, Controller):
@@ -72,7 +145,16 @@ def as_controller(obj: Any) -> Controller:
 
 def load_controller(spec: str) -> Controller:
     """Load ``package.module:Name`` or ``path/to/file.py:Name`` (a class, an instance or a
-    callable) as a :class:`Controller`."""
+    callable) as a :class:`Controller` (:func:`as_controller`).
+
+    The text after the last ``:`` is the attribute. A ``.py`` path (``~`` expanded,
+    relative to the current folder) is executed as a fresh module; a module name is
+    imported from the controller process's ``sys.path``, which holds the folder
+    ``hil run`` was started in. Either way the module's top-level code runs here, in the
+    process that calls this. Raises ValueError naming the spec and what went wrong (not
+    of that form, no such file, the import failed, no such attribute), and TypeError
+    when the attribute is not a controller.
+    """
     module_name, sep, attr = spec.rpartition(":")
     if not sep or not module_name or not attr:
         raise ValueError(f"controller spec {spec!r}: expected 'package.module:Name' or 'path/to/file.py:Name'")
