@@ -42,8 +42,8 @@ class Controller(Protocol):
       run was given one.
 
     Raise from ``reset`` to refuse a plant the controller was not written for: the
-    controller process then exits before its first tick, and the launcher repeats the
-    error.
+    run's controller side then fails before its first tick, with that error as the
+    line the launcher repeats.
 
     ``act(observation, t_s)`` decides one tick. ``observation`` is a new float64 array
     of shape ``(len(obs_names),)``, in ``obs_names`` order and ``obs_units`` (with a
