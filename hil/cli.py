@@ -21,7 +21,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
     "learn": "hil.learn",
     "report": "hil.report",
     "export": "hil.export",
-    "vbus": "hil.vbus",
+    "vbus": "hil.vbus_cmd",
     "experiment": {
         "policies": "hil.experiments.policies",
         "model-gap": "hil.experiments.model_gap",
