@@ -249,7 +249,7 @@ def report(results: dict) -> list[str]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hil.experiments.trials import machine_note
+    from hil.experiments.outputs import machine_note
 
     if args.iterations < 2 or args.repeats < 1:
         print(f"--iterations={args.iterations} --repeats={args.repeats}: expected >= 2 and >= 1")
@@ -284,8 +284,9 @@ def main(args: argparse.Namespace) -> int:
 
 
 def main_sweep(args: argparse.Namespace) -> int:
-    from hil.experiments.trials import machine_note, parse_list, parse_seeds, positive_int
-    from hil.learn import cache_dir, policy_name
+    from hil.experiments.options import parse_list, parse_seeds, positive_int
+    from hil.experiments.outputs import machine_note
+    from hil.learn import cache_dir
 
     try:
         states = [positive_int("--sweep-states", int(x)) for x in args.sweep_states.split(",")]

@@ -61,7 +61,8 @@ MODEL_BUDGET_S = 600.0  # the issue's target: the 100-trial, 5-policy model expe
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from hil.experiments.trials import EXECUTORS, REALTIME_FAULTS
+    from hil.experiments.executors import EXECUTORS
+    from hil.experiments.trials import REALTIME_FAULTS
     from hil.learn import LearnSettings
 
     parser.add_argument("--out", type=Path, required=True, help="directory for all outputs")
@@ -108,7 +109,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args) -> int:
-    from hil.experiments.trials import ExecutorUnavailable
+    from hil.experiments.executors import ExecutorUnavailable
 
     try:
         settings = settings_from_args(args)
@@ -131,25 +132,25 @@ def main(args) -> int:
 
 def settings_from_args(args) -> dict:
     """Validate the command line once; returns the experiment's settings."""
-    from hil.experiments import trials as T
+    from hil.experiments import executors, options, trials
     from plant.tasks import get_task
 
-    policies = T.parse_list("--policies", args.policies, POLICIES)
-    plants = T.parse_list("--plants", args.plants, T.PLANTS)
-    T.positive_int("--trials", args.trials)
-    T.positive_int("--realtime-workers", args.realtime_workers)
+    policies = options.parse_list("--policies", args.policies, POLICIES)
+    plants = options.parse_list("--plants", args.plants, trials.PLANTS)
+    options.positive_int("--trials", args.trials)
+    options.positive_int("--realtime-workers", args.realtime_workers)
     if args.workers is not None:
-        T.positive_int("--workers", args.workers)
-    T.check_executor(args.executor)
+        options.positive_int("--workers", args.workers)
+    executors.check_executor(args.executor)
     horizon = args.horizon if args.horizon is not None else get_task(TASK).horizon_s
     if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
         raise ValueError(f"--horizon={horizon!r}: expected a duration > 0 s")
     for name in ("keep", "eval_trials", "eval_steps"):
         if getattr(args, name) < 0:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)!r}: expected an integer >= 0")
-    T.positive_int("--eval-every", args.eval_every)
-    T.positive_int("--states", args.states)
-    T.positive_int("--max-iterations", args.max_iterations)
+    options.positive_int("--eval-every", args.eval_every)
+    options.positive_int("--states", args.states)
+    options.positive_int("--max-iterations", args.max_iterations)
     for name in ("faults", "lockstep_faults"):
         text = getattr(args, name)
         if text:
@@ -160,25 +161,25 @@ def settings_from_args(args) -> dict:
         "plants": plants,
         "policies": policies,
         "executor": args.executor,
-        "workers": args.workers or T.default_workers(),
+        "workers": args.workers or executors.default_workers(),
         "realtime_workers": args.realtime_workers,
         "faults": args.faults,
         "lockstep_faults": args.lockstep_faults,
         "seed": args.seed,
         "horizon_s": float(horizon),
-        "learn_seeds": T.parse_seeds("--learn-seeds", args.learn_seeds),
-        "grid_learn_seeds": T.parse_seeds("--grid-learn-seeds", args.grid_learn_seeds),
-        "seed_trials": T.positive_int("--seed-trials", args.seed_trials if args.seed_trials is not None else args.trials),
+        "learn_seeds": options.parse_seeds("--learn-seeds", args.learn_seeds),
+        "grid_learn_seeds": options.parse_seeds("--grid-learn-seeds", args.grid_learn_seeds),
+        "seed_trials": options.positive_int("--seed-trials", args.seed_trials if args.seed_trials is not None else args.trials),
         "states": args.states,
-        "window": T.positive_int("--window", args.window),
+        "window": options.positive_int("--window", args.window),
         "max_iterations": args.max_iterations,
         "eval_trials": args.eval_trials,
         "eval_steps": args.eval_steps,
         "eval_every": args.eval_every,
         "keep": args.keep,
         "params_from": args.params_from,
-        "shared_theta": () if args.shared_theta == "none" else T.parse_list("--shared-theta", args.shared_theta, POLICIES),
-        "fresh": T.parse_list("--fresh", args.fresh, FRESH) if args.fresh else (),
+        "shared_theta": () if args.shared_theta == "none" else options.parse_list("--shared-theta", args.shared_theta, POLICIES),
+        "fresh": options.parse_list("--fresh", args.fresh, FRESH) if args.fresh else (),
         "progress": not args.no_progress,
         "command": "hil experiment cargo " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["experiment", "cargo"] else None,
     }
@@ -206,7 +207,7 @@ def seeds_for(policy: str, settings: dict) -> tuple[int, ...]:
 def run(settings: dict, say=lambda msg: None) -> dict:
     """Run both stages into ``settings["out"]``; returns the summary written to cargo.json
     (plus ``text``, the terminal summary)."""
-    from hil.experiments import trials as T
+    from hil.experiments import outputs, trials
 
     out = settings["out"]
     out.mkdir(parents=True, exist_ok=True)
@@ -215,7 +216,7 @@ def run(settings: dict, say=lambda msg: None) -> dict:
     params = learn_all(settings, say)
     timings["learning_s"] = time.perf_counter() - t0
 
-    starts = T.start_states(TASK, settings["trials"], settings["seed"])
+    starts = trials.start_states(TASK, settings["trials"], settings["seed"])
     rows: list[dict] = []
     stages = _read_stage_times(out)
     for plant in settings["plants"]:
@@ -226,7 +227,7 @@ def run(settings: dict, say=lambda msg: None) -> dict:
         if reused == 0:  # a clean measurement of this stage: keep it for runs that reuse these trials
             stages[plant] = {"wall_s": timings[f"{plant}_s"], "trials": settings["trials"],
                              "policies": list(settings["policies"]), "workers": settings["workers"],
-                             "machine": T.machine_note()}
+                             "machine": outputs.machine_note()}
         elif reused < len(flown):
             stages.pop(plant, None)  # resumed part-way: no whole-stage time exists
         _write_trials(out, rows)
@@ -259,14 +260,14 @@ def _read_stage_times(out: Path) -> dict:
 
 def learn_all(settings: dict, say) -> dict[tuple[str, int], dict]:
     """Learn (or read from the cache) θ for every policy and learning seed."""
-    from hil.experiments import trials as T
+    from hil.experiments import executors, learning_cache, outputs
 
     learn_dir = settings["out"] / "learning"
     learn_dir.mkdir(parents=True, exist_ok=True)
     jobs = []
     for policy in settings["policies"]:
         for seed in seeds_for(policy, settings):
-            jobs.append(T.LearnJob(
+            jobs.append(learning_cache.LearnJob(
                 task=TASK, policy=policy, seed=seed, states_per_iteration=settings["states"],
                 max_iterations=settings["max_iterations"], window=settings["window"],
                 eval_trials=settings["eval_trials"],
@@ -276,19 +277,19 @@ def learn_all(settings: dict, say) -> dict[tuple[str, int], dict]:
     reused = {}
     if settings.get("params_from"):
         for j in jobs:
-            p = T.reuse_learned(settings["params_from"], j)
+            p = learning_cache.reuse_learned(settings["params_from"], j)
             if p is not None:
                 reused[(j.policy, j.seed)] = p
         say(f"reusing θ of {len(reused)} (policy, seed) pairs from {settings['params_from']}")
     jobs_left = [j for j in jobs if (j.policy, j.seed) not in reused]
-    todo = [j for j in jobs_left if not T.learned_path(j).exists()]
+    todo = [j for j in jobs_left if not learning_cache.learned_path(j).exists()]
     if todo:
         say(f"learning {len(todo)} of {len(jobs)} (policy, seed) pairs with CAFVI (the rest are cached); "
             "discrete and HOOT take tens of minutes each here")
     names = {f"{j.policy}/{j.seed}": j.progress_file for j in jobs_left}
-    learned = T.run_jobs(T.learn_job, jobs_left, executor=settings["executor"], workers=settings["workers"],
+    learned = executors.run_jobs(learning_cache.learn_job, jobs_left, executor=settings["executor"], workers=settings["workers"],
                          desc="learning", unit="policy", progress=settings["progress"],
-                         status=lambda: T.read_progress(names))
+                         status=lambda: learning_cache.read_progress(names))
     by_key = dict(reused)
     by_key.update({(j.policy, j.seed): p for j, p in zip(jobs_left, learned)})
     results = [by_key[(j.policy, j.seed)] for j in jobs]
@@ -296,7 +297,7 @@ def learn_all(settings: dict, say) -> dict[tuple[str, int], dict]:
     for job, p in zip(jobs, results):
         params[(job.policy, job.seed)] = p
         (learn_dir / f"{job.policy}-seed{job.seed}.json").write_text(json.dumps(p) + "\n")
-        say(f"  {T.LABEL[job.policy]} seed {job.seed}: {p['iterations']} iterations, {p['learn_s']:.1f} s"
+        say(f"  {outputs.LABEL[job.policy]} seed {job.seed}: {p['iterations']} iterations, {p['learn_s']:.1f} s"
             f"{' (cached)' if p.get('cached') else ''}{' (reused from ' + p['reused_from'] + ')' if p.get('reused_from') else ''}"
             f"; {p['verdict'].split(' Learning')[0]}")
     return params
@@ -315,7 +316,7 @@ def trial_seed(seed: int, i: int) -> int:
 
 def fly(plant: str, settings: dict, params: dict, starts, say) -> tuple[list[dict], int]:
     """All trials of every policy on ``plant``; returns their rows and how many were reused."""
-    from hil.experiments import trials as T
+    from hil.experiments import trials
 
     jobs = []
     for policy in settings["policies"]:
@@ -324,7 +325,7 @@ def fly(plant: str, settings: dict, params: dict, starts, say) -> tuple[list[dic
             run_dir = None
             if plant != "model":
                 run_dir = str(settings["out"] / "runs" / plant / policy / f"trial-{i:03d}")
-            jobs.append(T.Trial(
+            jobs.append(trials.Trial(
                 task=TASK, plant=plant, policy=policy, theta=tuple(p["theta"]), trial=i,
                 x0=tuple(float(v) for v in x0), seed=trial_seed(settings["seed"], i), horizon_s=settings["horizon_s"],
                 keep=i < settings["keep"], run_dir=run_dir,
@@ -334,7 +335,7 @@ def fly(plant: str, settings: dict, params: dict, starts, say) -> tuple[list[dic
     workers = settings["workers"] if plant != "realtime" else min(settings["workers"], settings["realtime_workers"])
     say(f"{plant}: {len(jobs)} trials ({len(settings['policies'])} policies x {len(starts)} start states) "
         f"on {settings['executor']} with {workers} worker(s)")
-    rows, reused = T.run_trials(jobs, reuse=plant not in settings["fresh"], executor=settings["executor"], workers=workers,
+    rows, reused = trials.run_trials(jobs, reuse=plant not in settings["fresh"], executor=settings["executor"], workers=workers,
                                 desc=f"{plant} trials", unit="trial", progress=settings["progress"])
     if reused:
         say(f"  {reused} of {len(jobs)} {plant} trials were already flown in {settings['out'] / 'trials'} and are reused"
@@ -354,17 +355,17 @@ def shared_theta_trials(owner: str, settings: dict, params: dict, starts, say, r
     compared with learning taken out. Each row says whose θ it flew (``theta_of``).
     ``owner`` flying its own θ is its Table III model trials: taken from ``rows`` when
     this run has them, not flown twice."""
-    from hil.experiments import trials as T
+    from hil.experiments import outputs, trials
 
     p = primary(owner, settings, params)
     own = [r for r in rows if r["plant"] == "model" and r["policy"] == owner]
     fly = [policy for policy in settings["policies"] if policy != owner or len(own) != len(starts)]
-    jobs = [T.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
+    jobs = [trials.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
                     x0=tuple(float(v) for v in x0), seed=trial_seed(settings["seed"], i), horizon_s=settings["horizon_s"],
                     store=str(settings["out"] / "trials" / "shared"))
             for policy in fly for i, x0 in enumerate(starts)]
-    say(f"shared θ: {len(jobs)} model trials, every policy flying {T.LABEL[owner]}'s θ")
-    flown, _ = T.run_trials(jobs, reuse="shared" not in settings["fresh"], executor=settings["executor"],
+    say(f"shared θ: {len(jobs)} model trials, every policy flying {outputs.LABEL[owner]}'s θ")
+    flown, _ = trials.run_trials(jobs, reuse="shared" not in settings["fresh"], executor=settings["executor"],
                             workers=settings["workers"], desc="shared-θ trials", unit="trial", progress=settings["progress"])
     by_policy = {policy: [] for policy in settings["policies"]}
     for r in (flown if owner in fly else flown + own):
@@ -375,10 +376,10 @@ def shared_theta_trials(owner: str, settings: dict, params: dict, starts, say, r
 
 def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dict]:
     """Per policy and learning seed: θ, verdict, learning time, and completion on the model."""
-    from hil.experiments import trials as T
+    from hil.experiments import trials
 
     n = settings["seed_trials"]
-    starts = T.start_states(TASK, n, settings["seed"])
+    starts = trials.start_states(TASK, n, settings["seed"])
     jobs = []
     for policy in settings["policies"]:
         for k, seed in enumerate(seeds_for(policy, settings)):
@@ -387,13 +388,13 @@ def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dic
                 continue
             p = params[(policy, seed)]
             for i, x0 in enumerate(starts):
-                jobs.append(T.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
+                jobs.append(trials.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
                                     x0=tuple(float(v) for v in x0), seed=seed, horizon_s=settings["horizon_s"],
                                     store=str(settings["out"] / "trials" / "seeds")))
     flown = []
     if jobs:
         say(f"learning-seed spread: {len(jobs)} model trials with the other seeds' θ")
-        flown, _ = T.run_trials(jobs, reuse="seeds" not in settings["fresh"], executor=settings["executor"],
+        flown, _ = trials.run_trials(jobs, reuse="seeds" not in settings["fresh"], executor=settings["executor"],
                                 workers=settings["workers"],
                                 desc="seed trials", unit="trial", progress=settings["progress"])
     out = []
@@ -422,40 +423,40 @@ def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dic
 
 
 def _write_trials(out: Path, rows: list[dict]) -> None:
-    from hil.experiments import trials as T
+    from hil.experiments import statistics
 
-    T.trials_frame(rows).to_csv(out / "trials.csv", index=False)
+    statistics.trials_frame(rows).to_csv(out / "trials.csv", index=False)
 
 
 def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[dict], timings: dict,
                   shared: list[dict] = ()) -> dict:
     import pandas as pd
 
-    from hil.experiments import trials as T
+    from hil.experiments import outputs, statistics
     from plant.tasks import get_task
 
     out = settings["out"]
     task = get_task(TASK)
     _write_trials(out, rows)
-    table = T.summarise(rows) if rows else pd.DataFrame(columns=T.SUMMARY_COLUMNS)
+    table = statistics.summarise(rows) if rows else pd.DataFrame(columns=statistics.SUMMARY_COLUMNS)
     table.to_csv(out / "table3.csv", index=False)
     spread_df = pd.DataFrame(spread)
     spread_df.to_csv(out / "learning.csv", index=False)
     shared_md = ""
-    shared_table = T.summarise(shared, keys=("theta_of", "plant", "policy")) if shared else None
+    shared_table = statistics.summarise(shared, keys=("theta_of", "plant", "policy")) if shared else None
     if shared:
         shared_table.to_csv(out / "table3_shared_theta.csv", index=False)
         parts = []
         for owner, sub in shared_table.groupby("theta_of", sort=False):
             theta = [round(t, 4) for t in primary(owner, settings, params)["theta"]]
-            parts.append(f"Every policy flying {T.LABEL[owner]}'s θ {theta} on the model:\n\n"
+            parts.append(f"Every policy flying {outputs.LABEL[owner]}'s θ {theta} on the model:\n\n"
                          + table3_markdown(sub.drop(columns="theta_of"), dict(settings, plants=("model",))).split("\n\n", 1)[1])
         shared_md = "\n\n".join(parts)
         (out / "table3_shared_theta.md").write_text(shared_md + "\n")
-    traj = T.trajectories_frame(rows, task.obs_names, task.cmd_names)
+    traj = statistics.trajectories_frame(rows, task.obs_names, task.cmd_names)
     if not traj.empty:
         traj.to_parquet(out / "trajectories.parquet", index=False)
-    harness = T.harness_summary(rows)
+    harness = statistics.harness_summary(rows)
     harness.to_csv(out / "harness.csv", index=False)
     curves = curve_table(settings, params)
     curves.to_csv(out / "learning_curves.csv", index=False)
@@ -470,7 +471,7 @@ def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[d
         "experiment": "cargo",
         "settings": {k: (list(v) if isinstance(v, tuple) else str(v) if isinstance(v, Path) else v) for k, v in settings.items()},
         "timings_s": timings,
-        "machine": T.machine_note(),
+        "machine": outputs.machine_note(),
         "table3": table.to_dict(orient="records"),
         "learning": spread,
         "decision_ms": decision,
@@ -480,7 +481,7 @@ def write_outputs(settings: dict, params: dict, rows: list[dict], spread: list[d
         "paper": PAPER_TABLE3,
         "table3_shared_theta": shared_table.to_dict(orient="records") if shared else [],
     }
-    T.write_json(out / "cargo.json", summary)
+    outputs.write_json(out / "cargo.json", summary)
     summary["harness"] = harness.to_dict(orient="records")
     harness_md = harness_markdown(harness)
     (out / "harness.md").write_text(harness_md + "\n")
@@ -535,7 +536,7 @@ def curve_table(settings: dict, params: dict):
     """Long table of the learning curves: policy, seed, iteration, accumulated reward."""
     import pandas as pd
 
-    from hil.experiments.trials import learning_curve
+    from hil.experiments.learning_cache import learning_curve
 
     parts = []
     for (policy, seed), p in params.items():
@@ -547,7 +548,7 @@ def curve_table(settings: dict, params: dict):
 
 
 def table3_markdown(table, settings: dict) -> str:
-    from hil.experiments.trials import LABEL, fmt, markdown_table, mean_std
+    from hil.experiments.outputs import LABEL, fmt, markdown_table, mean_std
 
     blocks = []
     header = ["Method", "completed % (paper)", "t to goal s (paper)", "final ‖p‖ cm (paper)", "final ‖η‖ ° (paper)",
@@ -582,7 +583,7 @@ def table3_markdown(table, settings: dict) -> str:
 
 
 def learning_markdown(spread_df, settings: dict, params: dict) -> str:
-    from hil.experiments.trials import LABEL, fmt, markdown_table
+    from hil.experiments.outputs import LABEL, fmt, markdown_table
 
     rows = []
     for _, r in spread_df.iterrows():
@@ -610,7 +611,7 @@ def _feature_names() -> tuple[str, ...]:
 
 def target_checks(table, settings: dict, timings: dict) -> list[dict]:
     """The issue's targets, each with the measured value and whether it holds."""
-    from hil.experiments import trials as T
+    from hil.experiments import statistics
 
     checks = []
 
@@ -627,7 +628,7 @@ def target_checks(table, settings: dict, timings: dict) -> list[dict]:
                                   ("max_swing_deg_mean", 9.52, "maximum swing (°)")):
             checks.append({"target": f"Convex Sum {label} on the model no worse than the paper's {paper}",
                            "measured": f"{cs[key]:.3g}", "ok": bool(cs[key] <= paper)})
-        cpu, use = cs.get("compute_cpu_s_mean"), T.compute_time_s(cs)
+        cpu, use = cs.get("compute_cpu_s_mean"), statistics.compute_time_s(cs)
         checks.append({"target": "Convex Sum compute per trajectory well under the paper's 0.14 s (at most half)",
                        "measured": (f"{cpu:.4f} s CPU, {cs['compute_s_mean']:.4f} s wall" if use is cpu
                                     else f"{cs['compute_s_mean']:.4f} s wall"),
@@ -656,7 +657,7 @@ def target_checks(table, settings: dict, timings: dict) -> list[dict]:
 
 
 def harness_markdown(harness) -> str:
-    from hil.experiments.trials import LABEL, fmt, markdown_table
+    from hil.experiments.outputs import LABEL, fmt, markdown_table
 
     if harness.empty:
         return "No lockstep or realtime trials in this run."
@@ -671,7 +672,7 @@ def harness_markdown(harness) -> str:
 
 def report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, fails, harness_md="",
                     shared_md="") -> str:
-    from hil.experiments.trials import LABEL, fmt, machine_note, markdown_table
+    from hil.experiments.outputs import LABEL, fmt, machine_note, markdown_table
 
     lines = ["# Cargo delivery: CAFVI Table III, Fig. 5 and Fig. 6 through the harness", ""]
     if settings.get("command"):
@@ -727,7 +728,7 @@ def report_markdown(settings, table3_md, learning_md, checks, timings, decision,
 
 
 def terminal_text(table, checks, timings, out) -> str:
-    from hil.experiments.trials import LABEL, fmt
+    from hil.experiments.outputs import LABEL, fmt
 
     lines = ["plant     policy       done%   t_goal s        final cm   final °  max °          compute s"]
     for _, r in table.iterrows():
@@ -778,7 +779,7 @@ def plot_learning(settings, params, curves, plt):
     start states), one thin line per learning seed and their median, log of its magnitude."""
     import numpy as np
 
-    from hil.experiments.trials import LABEL
+    from hil.experiments.outputs import LABEL
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     pols = list(settings["policies"])
@@ -821,7 +822,7 @@ def plot_trajectories(plant: str, rows: list[dict], plt):
     """Fig. 6 for trial 0 on ``plant``: (a) quadrotor position per axis, (b) load angles, every policy."""
     import numpy as np
 
-    from hil.experiments.trials import LABEL
+    from hil.experiments.outputs import LABEL
 
     kept = [r for r in rows if r["plant"] == plant and r["trial"] == 0 and r.get("trajectory") is not None]
     if not kept:

@@ -44,7 +44,8 @@ PAPER = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from hil.experiments.trials import EXECUTORS, REALTIME_FAULTS
+    from hil.experiments.executors import EXECUTORS
+    from hil.experiments.trials import REALTIME_FAULTS
     from hil.learn import LearnSettings
 
     parser.add_argument("--out", type=Path, required=True, help="directory for all outputs")
@@ -90,10 +91,10 @@ def main(args) -> int:
 
 
 def settings_from_args(args) -> dict:
-    from hil.experiments import trials as T
+    from hil.experiments import executors, options, trials
     from plant.tasks import get_task
 
-    T.check_executor(args.executor)
+    executors.check_executor(args.executor)
     horizon = args.horizon if args.horizon is not None else get_task(TASK).horizon_s
     if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
         raise ValueError(f"--horizon={horizon!r}: expected a duration > 0 s")
@@ -102,21 +103,21 @@ def settings_from_args(args) -> dict:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)!r}: expected an integer >= 0")
     return {
         "out": Path(args.out),
-        "trials": T.positive_int("--trials", args.trials),
-        "plants": T.parse_list("--plants", args.plants, T.PLANTS),
-        "policies": T.parse_list("--policies", args.policies, POLICIES),
+        "trials": options.positive_int("--trials", args.trials),
+        "plants": options.parse_list("--plants", args.plants, trials.PLANTS),
+        "policies": options.parse_list("--policies", args.policies, POLICIES),
         "executor": args.executor,
-        "workers": T.positive_int("--workers", args.workers) if args.workers is not None else T.default_workers(),
+        "workers": options.positive_int("--workers", args.workers) if args.workers is not None else executors.default_workers(),
         "faults": args.faults,
         "seed": args.seed,
         "horizon_s": float(horizon),
-        "learn_seeds": T.parse_seeds("--learn-seeds", args.learn_seeds),
-        "states": T.positive_int("--states", args.states),
-        "window": T.positive_int("--window", args.window),
-        "max_iterations": T.positive_int("--max-iterations", args.max_iterations),
+        "learn_seeds": options.parse_seeds("--learn-seeds", args.learn_seeds),
+        "states": options.positive_int("--states", args.states),
+        "window": options.positive_int("--window", args.window),
+        "max_iterations": options.positive_int("--max-iterations", args.max_iterations),
         "eval_trials": args.eval_trials,
         "eval_steps": args.eval_steps,
-        "eval_every": T.positive_int("--eval-every", args.eval_every),
+        "eval_every": options.positive_int("--eval-every", args.eval_every),
         "fresh": args.fresh,
         "progress": not args.no_progress,
         "command": "hil experiment rendezvous " + " ".join(sys.argv[3:]) if sys.argv[1:3] == ["experiment", "rendezvous"] else None,
@@ -124,22 +125,22 @@ def settings_from_args(args) -> dict:
 
 
 def run(settings: dict, say=lambda msg: None) -> dict:
-    from hil.experiments import trials as T
+    from hil.experiments import executors, learning_cache, trials
 
     out = settings["out"]
     out.mkdir(parents=True, exist_ok=True)
     (out / "learning").mkdir(exist_ok=True)
     timings = {}
     t0 = time.perf_counter()
-    jobs = [T.LearnJob(task=TASK, policy=LEARN_POLICY, seed=s, states_per_iteration=settings["states"],
+    jobs = [learning_cache.LearnJob(task=TASK, policy=LEARN_POLICY, seed=s, states_per_iteration=settings["states"],
                        max_iterations=settings["max_iterations"], window=settings["window"],
                 eval_trials=settings["eval_trials"],
                        eval_steps=settings["eval_steps"], eval_every=settings["eval_every"],
                        progress_file=str(out / "learning" / f"{LEARN_POLICY}-seed{s}.progress"))
             for s in settings["learn_seeds"]]
-    learned = T.run_jobs(T.learn_job, jobs, executor=settings["executor"], workers=settings["workers"],
+    learned = executors.run_jobs(learning_cache.learn_job, jobs, executor=settings["executor"], workers=settings["workers"],
                          desc="learning", unit="seed", progress=settings["progress"],
-                         status=lambda: T.read_progress({f"seed {j.seed}": j.progress_file for j in jobs}))
+                         status=lambda: learning_cache.read_progress({f"seed {j.seed}": j.progress_file for j in jobs}))
     for job, p in zip(jobs, learned):
         (out / "learning" / f"{LEARN_POLICY}-seed{job.seed}.json").write_text(json.dumps(p) + "\n")
         say(f"Convex Sum seed {job.seed}: {p['iterations']} iterations, {p['learn_s']:.1f} s"
@@ -147,14 +148,14 @@ def run(settings: dict, say=lambda msg: None) -> dict:
     timings["learning_s"] = time.perf_counter() - t0
     params = learned[0]
 
-    starts = T.start_states(TASK, settings["trials"], settings["seed"])
+    starts = trials.start_states(TASK, settings["trials"], settings["seed"])
     rows = []
     for plant in settings["plants"]:
         t1 = time.perf_counter()
         trial_jobs = []
         for policy in settings["policies"]:
             for i, x0 in enumerate(starts):
-                trial_jobs.append(T.Trial(
+                trial_jobs.append(trials.Trial(
                     task=TASK, plant=plant, policy=policy, theta=tuple(params["theta"]), trial=i,
                     x0=tuple(float(v) for v in x0), seed=settings["seed"] * 1000 + i, horizon_s=settings["horizon_s"],
                     keep=True, run_dir=str(out / "runs" / plant / policy / f"trial-{i:03d}") if plant != "model" else None,
@@ -165,7 +166,7 @@ def run(settings: dict, say=lambda msg: None) -> dict:
         # the slow policies first, so the fast ones fill in around them
         order = sorted(range(len(trial_jobs)), key=lambda k: trial_jobs[k].policy == "convex-sum")
         say(f"{plant}: {len(trial_jobs)} trajectories; discrete and HOOT take minutes each (13^5 and 3 x 11^5 inputs per decision)")
-        flown, reused = T.run_trials([trial_jobs[k] for k in order], reuse=not settings["fresh"], executor=settings["executor"],
+        flown, reused = trials.run_trials([trial_jobs[k] for k in order], reuse=not settings["fresh"], executor=settings["executor"],
                                      workers=settings["workers"], desc=f"{plant} trajectories", unit="trajectory",
                                      progress=settings["progress"])
         if reused:
@@ -181,13 +182,13 @@ def run(settings: dict, say=lambda msg: None) -> dict:
 def write_outputs(settings: dict, learned: list[dict], rows: list[dict], timings: dict) -> dict:
     import pandas as pd
 
-    from hil.experiments import trials as T
+    from hil.experiments import outputs, statistics
     from plant.tasks import get_task
 
     out = settings["out"]
     task = get_task(TASK)
-    T.trials_frame(rows).to_csv(out / "trials.csv", index=False)
-    table = T.summarise(rows)
+    statistics.trials_frame(rows).to_csv(out / "trials.csv", index=False)
+    table = statistics.summarise(rows)
     table.to_csv(out / "table.csv", index=False)
     learning = pd.DataFrame([{
         "policy": LEARN_POLICY, "seed": s, **{f"theta_{i}": t for i, t in enumerate(p["theta"])},
@@ -195,7 +196,7 @@ def write_outputs(settings: dict, learned: list[dict], rows: list[dict], timings
         "iterations": p["iterations"], "learn_s": p["learn_s"], "cached": bool(p.get("cached")), "verdict": p["verdict"],
     } for s, p in zip(settings["learn_seeds"], learned)])
     learning.to_csv(out / "learning.csv", index=False)
-    traj = T.trajectories_frame(rows, task.obs_names, task.cmd_names)
+    traj = statistics.trajectories_frame(rows, task.obs_names, task.cmd_names)
     if not traj.empty:
         traj.to_parquet(out / "trajectories.parquet", index=False)
     plots = write_plots(settings, rows)
@@ -205,21 +206,21 @@ def write_outputs(settings: dict, learned: list[dict], rows: list[dict], timings
         "experiment": "rendezvous",
         "settings": {k: (list(v) if isinstance(v, tuple) else str(v) if isinstance(v, Path) else v) for k, v in settings.items()},
         "timings_s": timings,
-        "machine": T.machine_note(),
+        "machine": outputs.machine_note(),
         "table": table.to_dict(orient="records"),
         "trials": [{k: v for k, v in r.items() if k != "trajectory"} for r in rows],
         "learning": learning.to_dict(orient="records"),
         "plots": plots,
         "paper": PAPER,
     }
-    T.write_json(out / "rendezvous.json", summary)
+    outputs.write_json(out / "rendezvous.json", summary)
     (out / "rendezvous.md").write_text(report_markdown(settings, md_table, learning, timings, plots, rows))
     summary["text"] = terminal_text(table, timings, out)
     return summary
 
 
 def table_markdown(table, settings: dict) -> str:
-    from hil.experiments.trials import LABEL, fmt, markdown_table, mean_std
+    from hil.experiments.outputs import LABEL, markdown_table, mean_std
 
     header = ["plant", "Method", "solved", "trajectory time s", "compute s wall", "compute s CPU", "final distance cm",
               "max ‖η‖ °", "paper"]
@@ -238,7 +239,7 @@ def table_markdown(table, settings: dict) -> str:
 
 
 def report_markdown(settings, md_table, learning, timings, plots, rows) -> str:
-    from hil.experiments.trials import LABEL, fmt, machine_note, markdown_table
+    from hil.experiments.outputs import LABEL, fmt, machine_note, markdown_table
 
     lines = ["# Rendezvous: CAFVI Section IV-C and Fig. 9 through the harness", ""]
     if settings.get("command"):
@@ -268,7 +269,7 @@ def report_markdown(settings, md_table, learning, timings, plots, rows) -> str:
 
 
 def terminal_text(table, timings, out) -> str:
-    from hil.experiments.trials import LABEL, fmt
+    from hil.experiments.outputs import LABEL, fmt
 
     lines = ["plant     policy       solved   t s            compute s   max °"]
     for _, r in table.iterrows():
@@ -308,7 +309,7 @@ def plot_fig9(kept: list[dict], plant: str, plt):
     style: policy) and their heights, (b) load swing, (c) accumulated reward."""
     import numpy as np
 
-    from hil.experiments.trials import LABEL
+    from hil.experiments.outputs import LABEL
     from plant.models import load_position
 
     fig, (ax1, ax1z, ax2, ax3) = plt.subplots(1, 4, figsize=(18, 4.2))

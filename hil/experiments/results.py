@@ -126,7 +126,7 @@ def hardware_section(folder: Path) -> list[str]:
 
 def summary_section(cargo: dict | None, rdv: dict | None) -> list[str]:
     """The headline findings, computed from the outputs."""
-    from hil.experiments.trials import LABEL, fmt
+    from hil.experiments.outputs import LABEL, fmt
 
     lines = ["## Summary", ""]
     if cargo:
@@ -251,7 +251,7 @@ def _md(src: Path, name: str) -> str:
 
 
 def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
-    from hil.experiments.trials import LABEL, fmt
+    from hil.experiments.outputs import LABEL, fmt
 
     s = c["settings"]
     lines = ["## Cargo delivery (CAFVI Section IV-B, Table III, Fig. 5 and 6)", ""]
@@ -285,7 +285,8 @@ def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
 
 def compare_cargo(c: dict) -> list[str]:
     """Where the numbers match the paper and where not, computed."""
-    from hil.experiments.trials import LABEL, compute_time_s, fmt
+    from hil.experiments.outputs import LABEL, fmt
+    from hil.experiments.statistics import compute_time_s
 
     paper = c["paper"]
     lines = ["### Where the cargo numbers match the paper and where they do not", ""]
@@ -384,7 +385,7 @@ def compare_cargo(c: dict) -> list[str]:
 
 
 def rendezvous_section(r: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
-    from hil.experiments.trials import LABEL, fmt
+    from hil.experiments.outputs import LABEL, fmt
 
     s = r["settings"]
     lines = ["## Rendezvous (CAFVI Section IV-C, Fig. 9)", ""]

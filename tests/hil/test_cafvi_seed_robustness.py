@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 
 from hil import learn as L
-from hil.experiments import trials as T
+from hil.experiments import learning_cache, trials
 
-STARTS = T.start_states("cargo", 20, 0)  # the first 20 start states of `hil experiment cargo`
+STARTS = trials.start_states("cargo", 20, 0)  # the first 20 start states of `hil experiment cargo`
 FORMER_DEFAULTS = L.LearnSettings(states_per_iteration=3000, max_iterations=1500, tol=1e-3, window=20)
 
 
 def completed_pct(policy: str, settings: L.LearnSettings) -> float:
     params = L.learn_params("cargo", policy, settings)
     assert params["stable"], params["verdict"]
-    reached = T.model_completion("cargo", policy, params["theta"], STARTS)
+    reached = trials.model_completion("cargo", policy, params["theta"], STARTS)
     return 100.0 * float(np.isfinite(reached).mean())
 
 
@@ -31,13 +31,13 @@ def test_manhattan_flies_with_the_defaults_where_the_former_defaults_did_not():
 
 def test_batched_model_trials_are_the_model_trials():
     theta = (-97.4, -1.0, -270.9, -1.12)
-    reached = T.model_completion("cargo", "manhattan", theta, STARTS[:2])
+    reached = trials.model_completion("cargo", "manhattan", theta, STARTS[:2])
     for i, x0 in enumerate(STARTS[:2]):
-        row = T.model_trial(T.Trial(task="cargo", plant="model", policy="manhattan", theta=theta, trial=i,
+        row = trials.model_trial(trials.Trial(task="cargo", plant="model", policy="manhattan", theta=theta, trial=i,
                                     x0=tuple(x0), seed=0, horizon_s=30.0))
         assert row["completed"] and row["time_to_goal_s"] == pytest.approx(reached[i], abs=1e-9)
     # a θ that does not hold the load (velocity weight too small) reaches nothing: NaN, not a time
-    assert np.isnan(T.model_completion("cargo", "manhattan", (-97.7, -0.5, -275.0, -1.25), STARTS[:2])).all()
+    assert np.isnan(trials.model_completion("cargo", "manhattan", (-97.7, -0.5, -275.0, -1.25), STARTS[:2])).all()
 
 
 def test_every_entry_point_learns_with_the_defaults():
@@ -52,6 +52,6 @@ def test_every_entry_point_learns_with_the_defaults():
         args = parser.parse_args(["--out", "x"] if module is not L else [])
         assert (args.states, args.max_iterations, args.window) == (
             defaults.states_per_iteration, defaults.max_iterations, defaults.window)
-    job = T.LearnJob(task="cargo", policy="convex-sum", seed=3)
+    job = learning_cache.LearnJob(task="cargo", policy="convex-sum", seed=3)
     assert job.settings() == L.LearnSettings(seed=3)
     assert L.cache_path("cargo", "convex-sum") == L.cache_path("cargo", "convex-sum", L.LearnSettings())

@@ -10,8 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hil.experiments import cargo
-from hil.experiments import trials as T
+from hil.experiments import cargo, executors, learning_cache, statistics, trials
 
 
 def hil_main(argv: list[str]) -> int:
@@ -116,10 +115,10 @@ def test_a_second_run_resumes_from_the_trials_already_flown(convex_run, monkeypa
 
 
 def test_convex_sum_completes_from_a_fixed_start():
-    params = T.learn_job(T.LearnJob(task="cargo", policy="convex-sum", seed=0, states_per_iteration=1000,
+    params = learning_cache.learn_job(learning_cache.LearnJob(task="cargo", policy="convex-sum", seed=0, states_per_iteration=1000,
                                     max_iterations=150, window=20, eval_trials=0))
     assert all(t < 0 for t in params["theta"])
-    row = T.model_trial(T.Trial(task="cargo", plant="model", policy="convex-sum", theta=tuple(params["theta"]),
+    row = trials.model_trial(trials.Trial(task="cargo", plant="model", policy="convex-sum", theta=tuple(params["theta"]),
                                 trial=0, x0=FIXED_START, seed=0, horizon_s=30.0, keep=True))
     assert row["completed"] and 5.0 < row["time_to_goal_s"] < 30.0
     X = row["trajectory"]["X"]
@@ -131,9 +130,9 @@ def test_discrete_stalls_outside_the_strict_set_and_the_table_says_so():
     """The paper's explanation of discrete's 30% failures, on one start: with 13 values per
     axis (steps of 0.5 m/s^2) it comes to rest just outside the 1 cm set, where no grid
     input improves Q, while Convex Sum with the same θ gets in."""
-    params = T.learn_job(T.LearnJob(task="cargo", policy="convex-sum", seed=0, states_per_iteration=1000,
+    params = learning_cache.learn_job(learning_cache.LearnJob(task="cargo", policy="convex-sum", seed=0, states_per_iteration=1000,
                                     max_iterations=150, window=20, eval_trials=0))
-    rows = [T.model_trial(T.Trial(task="cargo", plant="model", policy=pol, theta=tuple(params["theta"]), trial=0,
+    rows = [trials.model_trial(trials.Trial(task="cargo", plant="model", policy=pol, theta=tuple(params["theta"]), trial=0,
                                   x0=FIXED_START, seed=0, horizon_s=30.0, keep=True))
             for pol in ("convex-sum", "discrete")]
     convex, disc = rows
@@ -141,7 +140,7 @@ def test_discrete_stalls_outside_the_strict_set_and_the_table_says_so():
     X = disc["trajectory"]["X"]
     assert disc["decisions"] == 1500  # it kept trying until the horizon
     assert 0.010 < np.linalg.norm(X[-1, :3]) < 0.05 and np.linalg.norm(X[-1, 3:6]) < 0.025  # at rest, just outside
-    table = T.summarise(rows).set_index("policy")
+    table = statistics.summarise(rows).set_index("policy")
     assert table.loc["discrete", "completed_pct"] == 0.0 and table.loc["convex-sum", "completed_pct"] == 100.0
     assert math.isnan(table.loc["discrete", "time_to_goal_s_mean"])
 
@@ -176,7 +175,7 @@ def test_summary_counts_failures_and_averages_time_over_completed_trials():
         {"plant": "model", "policy": "p", "completed": False, "time_to_goal_s": math.nan, "final_distance_m": 0.5,
          "final_swing_deg": 2.0, "max_swing_deg": 9.0, "compute_s": 0.2},
     ]
-    s = T.summarise(rows).iloc[0]
+    s = statistics.summarise(rows).iloc[0]
     assert s["trials"] == 3 and s["completed"] == 2
     assert s["completed_pct"] == pytest.approx(200 / 3)
     assert s["time_to_goal_s_mean"] == pytest.approx(9.0)
@@ -187,11 +186,11 @@ def test_summary_counts_failures_and_averages_time_over_completed_trials():
 
 def test_results_are_identical_whichever_executor_runs_them():
     theta = (-98.9, -1.86, -335.9, -2.55)
-    starts = T.start_states("cargo", 4, seed=3)
-    jobs = [T.Trial(task="cargo", plant="model", policy=pol, theta=theta, trial=i, x0=tuple(x), seed=i, horizon_s=4.0)
+    starts = trials.start_states("cargo", 4, seed=3)
+    jobs = [trials.Trial(task="cargo", plant="model", policy=pol, theta=theta, trial=i, x0=tuple(x), seed=i, horizon_s=4.0)
             for pol in ("convex-sum", "manhattan") for i, x in enumerate(starts)]
-    serial = T.run_jobs(T.run_trial, jobs, executor="serial", progress=False)
-    parallel = T.run_jobs(T.run_trial, jobs, executor="process", workers=2, progress=False)
+    serial = executors.run_jobs(trials.run_trial, jobs, executor="serial", progress=False)
+    parallel = executors.run_jobs(trials.run_trial, jobs, executor="process", workers=2, progress=False)
     timing = {"compute_s", "compute_cpu_s", "decision_max_ms", "decision_mean_ms"}
     assert len(serial) == len(parallel) == 8
     def same(row):  # NaN equals NaN here: json writes both as NaN
@@ -206,24 +205,24 @@ def test_results_are_identical_whichever_executor_runs_them():
 def test_an_installed_distributed_engine_gives_the_same_trials(engine):
     pytest.importorskip(engine)
     theta = (-98.9, -1.86, -335.9, -2.55)
-    starts = T.start_states("cargo", 3, seed=4)
-    jobs = [T.Trial(task="cargo", plant="model", policy="convex-sum", theta=theta, trial=i, x0=tuple(x), seed=i,
+    starts = trials.start_states("cargo", 3, seed=4)
+    jobs = [trials.Trial(task="cargo", plant="model", policy="convex-sum", theta=theta, trial=i, x0=tuple(x), seed=i,
                     horizon_s=3.0) for i, x in enumerate(starts)]
     timing = {"compute_s", "compute_cpu_s", "decision_max_ms", "decision_mean_ms"}
 
     def same(rows):
         return [json.dumps({k: v for k, v in r.items() if k not in timing}, sort_keys=True) for r in rows]
 
-    assert same(T.run_jobs(T.run_trial, jobs, executor=engine, workers=2, progress=False)) == \
-        same(T.run_jobs(T.run_trial, jobs, executor="serial", progress=False))
+    assert same(executors.run_jobs(trials.run_trial, jobs, executor=engine, workers=2, progress=False)) == \
+        same(executors.run_jobs(trials.run_trial, jobs, executor="serial", progress=False))
 
 
 @pytest.mark.parametrize("engine", ["ray", "dask"])
 def test_a_missing_distributed_engine_is_named_with_how_to_install_it(engine, tmp_path, capsys):
     if importlib.util.find_spec(engine) is not None:
         pytest.skip(f"{engine} is installed here")
-    with pytest.raises(T.ExecutorUnavailable, match=f"'{engine}' package is not installed.*pip install"):
-        T.check_executor(engine)
+    with pytest.raises(executors.ExecutorUnavailable, match=f"'{engine}' package is not installed.*pip install"):
+        executors.check_executor(engine)
     code = hil_main(["experiment", "cargo", "--out", str(tmp_path), "--executor", engine, "--no-progress"])
     assert code == 2
     assert "not installed" in capsys.readouterr().err
@@ -269,7 +268,7 @@ def test_lockstep_trial_flies_through_the_harness(tmp_path):
     """One Convex Sum trial on the PyBullet plant in lockstep through the transport links."""
     theta = (-98.9, -1.86, -335.9, -2.55)
     params = {"task": "cargo", "policy": "convex-sum", "theta": list(theta)}
-    row = T.run_trial(T.Trial(task="cargo", plant="lockstep", policy="convex-sum", theta=theta, trial=0,
+    row = trials.run_trial(trials.Trial(task="cargo", plant="lockstep", policy="convex-sum", theta=theta, trial=0,
                               x0=FIXED_START, seed=0, horizon_s=20.0, run_dir=str(tmp_path / "run"), params=params))
     assert row["error"] == "", row["error"]
     assert row["stopped_by"] == "completed"

@@ -1,0 +1,156 @@
+"""CAFVI learning for the experiments: one :class:`LearnJob` per policy and learning seed,
+with the learning curve of CAFVI Fig. 5b, its result cached under ``$HIL_CACHE/curves``.
+
+A job's result is a function of its task, policy, learning settings, curve set-up and the
+learning code (:func:`hil.learn.code_version`): the cache key hashes all five, so a cached
+result is only ever read back for the job that wrote it. :func:`reuse_learned` is the one
+deliberate exception: ``--params-from`` reads θ an earlier run learned with the same settings
+whatever the code version, and the report names that version.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LearnJob:
+    """Learn θ for one policy and learning seed, with the learning curve of CAFVI Fig. 5b.
+
+    eval_trials start states (``task.sample_start`` with ``eval_seed``) are rolled out for
+    ``eval_steps`` model steps every ``eval_every`` iterations.
+    """
+
+    task: str
+    policy: str
+    seed: int
+    states_per_iteration: int | None = None  # None: hil.learn.LearnSettings' default, as for the next three
+    max_iterations: int | None = None
+    gamma: float | None = None
+    window: int | None = None
+    eval_trials: int = 10
+    eval_steps: int = 750
+    eval_every: int = 20
+    eval_seed: int = 12345
+    progress_file: str | None = field(default=None, compare=False)
+
+    def settings(self):
+        """The job's :class:`hil.learn.LearnSettings`: the fields given here, LearnSettings'
+        defaults for those left None."""
+        from hil.learn import LearnSettings
+
+        given = {"gamma": self.gamma, "states_per_iteration": self.states_per_iteration,
+                 "max_iterations": self.max_iterations, "window": self.window}
+        return LearnSettings(seed=self.seed, **{k: v for k, v in given.items() if v is not None})
+
+    def curve_key(self) -> dict:
+        """What the learning curve depends on beyond the learning settings (part of the cache key)."""
+        return {"eval_trials": self.eval_trials, "eval_steps": self.eval_steps, "eval_every": self.eval_every,
+                "eval_seed": self.eval_seed}
+
+
+def learned_path(job: LearnJob) -> Path:
+    """The cache file of a :class:`LearnJob`'s result (θ, verdict, history with the curve)."""
+    import hashlib
+
+    from hil.learn import cache_dir, code_version
+
+    key = json.dumps({"task": job.task, "policy": job.policy, "settings": job.settings().key(),
+                      "curve": job.curve_key(), "code": code_version()}, sort_keys=True)
+    digest = hashlib.sha256(key.encode()).hexdigest()[:16]
+    return cache_dir() / "curves" / f"{job.task}-{job.policy}-seed{job.seed}-{digest}.json"
+
+
+def learn_job(job: LearnJob) -> dict:
+    """Run (or read from the cache) one :class:`LearnJob`; returns :func:`hil.learn.learn_params`'s dict
+    plus ``cached`` (bool) and ``code_version``. Also fills ``hil learn``'s own cache for this
+    policy and seed (same θ: the curve's roll-outs draw no random numbers)."""
+    from hil.learn import cache_path, code_version, learn_params, store_params
+    from plant.tasks import get_task
+
+    path = learned_path(job)
+    if path.exists():
+        params = json.loads(path.read_text())
+        params["cached"] = True
+        return params
+    task = get_task(job.task)
+    eval_states = None
+    if job.eval_steps and job.eval_trials:
+        eval_states = task.sample_start(np.random.default_rng(job.eval_seed), job.eval_trials)
+    params = learn_params(job.task, job.policy, job.settings(), progress=_progress_writer(job.progress_file),
+                          eval_states=eval_states, eval_steps=job.eval_steps if eval_states is not None else 0,
+                          eval_every=job.eval_every)
+    if job.progress_file:
+        Path(job.progress_file).unlink(missing_ok=True)
+    params["code_version"] = code_version()
+    params["curve"] = job.curve_key()
+    store_params(path, params)
+    plain = cache_path(job.task, job.policy, job.settings())
+    if not plain.exists():
+        store_params(plain, params)
+    params["cached"] = False
+    return params
+
+
+def reuse_learned(folder: str | Path, job: LearnJob) -> dict | None:
+    """``folder/learning/<policy>-seed<k>.json`` from an earlier experiment run, if it was learned
+    with the same settings and learning-curve set-up as ``job`` (whatever the code version,
+    which stays in the file as ``code_version``); None when there is no such file.
+    Raises ValueError when the file exists but was learned with other settings."""
+    f = Path(folder) / "learning" / f"{job.policy}-seed{job.seed}.json"
+    if not f.exists():
+        return None
+    p = json.loads(f.read_text())
+    want = dict(job.settings().__dict__)
+    if p.get("task") != job.task or p.get("settings") != want or p.get("curve") != job.curve_key():
+        raise ValueError(f"{f}: learned with task {p.get('task')!r}, settings {p.get('settings')} and curve "
+                         f"{p.get('curve')}, not {job.task!r}, {want} and {job.curve_key()}: cannot reuse it")
+    p["reused_from"] = str(f)
+    return p
+
+
+def _progress_writer(path: str | None):
+    """A CAFVI ``progress`` callback writing ``iteration change`` to ``path`` about once a second."""
+    if not path:
+        return None
+    last = [0.0]
+
+    def progress(record) -> None:
+        now = time.monotonic()
+        if now - last[0] < 1.0:
+            return
+        last[0] = now
+        tmp = f"{path}.tmp"
+        Path(tmp).write_text(f"{record.iteration} {record.average_change}\n")
+        os.replace(tmp, path)
+
+    return progress
+
+
+def read_progress(paths: dict[str, str]) -> str:
+    """``name:iteration`` for every learner whose progress file exists (see :class:`LearnJob`)."""
+    parts = []
+    for name, path in paths.items():
+        try:
+            it, change = Path(path).read_text().split()
+        except (OSError, ValueError):
+            continue
+        change_f = float(change)
+        parts.append(f"{name} it {it}" + (f" ({change_f:.1%})" if math.isfinite(change_f) else ""))
+    return ", ".join(parts)
+
+
+def learning_curve(params: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(iterations, mean accumulated reward) of the evaluated iterations of ``params['history']``."""
+    pts = [(h["iteration"], h["accumulated_reward"]) for h in params["history"] if h.get("accumulated_reward") is not None]
+    if not pts:
+        return np.zeros(0), np.zeros(0)
+    it, r = zip(*pts)
+    return np.asarray(it, dtype=float), np.asarray(r, dtype=float)
