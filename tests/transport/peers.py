@@ -1,6 +1,6 @@
-"""Helpers for the transport tests: free ports, socket inspection, and the far end of a link
-run in a separate process (``multiprocessing`` spawn context, so the child is a fresh
-interpreter, as the real controller process is)."""
+"""Helpers for the transport tests: free ports, socket and process inspection, waiting on a
+condition, and the far end of a link run in a separate process (``multiprocessing`` spawn
+context, so the child is a fresh interpreter, as the real controller process is)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,62 @@ import contextlib
 import ipaddress
 import multiprocessing as mp
 import os
+import select
 import socket
 import time
 
 SPAWN = mp.get_context("spawn")
+
+
+def wait_for(pred, timeout_s: float = 10.0, poll_s: float = 0.005) -> bool:
+    """Poll ``pred()`` until it is true or ``timeout_s`` has passed; its last answer.
+
+    Tests wait on the condition they need rather than sleep for a guessed time, so that
+    they hold on a loaded machine: the deadline is far beyond what the condition takes on
+    an idle one, and it is only reached when the condition never comes.
+    """
+    t_end = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() >= t_end:
+            return bool(pred())
+        time.sleep(poll_s)
+    return True
+
+
+def wait_for_line(stream, text: str, timeout_s: float = 10.0) -> str | None:
+    """Read lines of the text pipe ``stream`` until one contains ``text``; that line, or None
+    when the pipe closed or ``timeout_s`` passed first (the writer must flush each line,
+    e.g. ``python -u``)."""
+    t_end = time.monotonic() + timeout_s
+    while True:
+        left = t_end - time.monotonic()
+        if left <= 0 or not select.select([stream], [], [], left)[0]:
+            return None
+        line = stream.readline()
+        if not line:
+            return None
+        if text in line:
+            return line
+
+
+def unread_bytes(pid: int) -> int:
+    """Bytes that have arrived on the process's TCP sockets and that it has not read yet."""
+    inodes = _socket_inodes(pid)
+    total = 0
+    for proto in ("tcp", "tcp6"):
+        with contextlib.suppress(FileNotFoundError), open(f"/proc/{pid}/net/{proto}") as f:
+            next(f)
+            for line in f:
+                cols = line.split()
+                if int(cols[9]) in inodes:
+                    total += int(cols[4].split(":")[1], 16)  # tx_queue:rx_queue
+    return total
+
+
+def is_blocked(pid: int) -> bool:
+    """The process's main thread is asleep in the kernel (waiting in select, a read, a sleep)."""
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()[0] == "S"
 
 
 def free_port() -> int:

@@ -1,4 +1,9 @@
-"""The virtual CAN bus: socketcand handshake, broadcast, wire timing, arbitration, bad clients."""
+"""The virtual CAN bus: socketcand handshake, broadcast, wire timing, arbitration, bad clients.
+
+No test sleeps to let the bus catch up: a python-can client is a node in raw mode once its
+constructor returns, frames reach a new node after its join grace (held, not lost), and
+anything else a test needs first is a condition it waits on (:func:`wait_for`).
+"""
 
 from __future__ import annotations
 
@@ -18,7 +23,7 @@ import cantools
 import pytest
 
 import transport
-from tests.transport.peers import inet_sockets, is_loopback
+from tests.transport.peers import inet_sockets, is_blocked, is_loopback, unread_bytes, wait_for, wait_for_line
 from transport.can_wire import frame_bits
 from transport.vbus import VirtualCanBus
 
@@ -38,13 +43,26 @@ def recv_n(bus, n: int, timeout_s: float = 10.0) -> list[tuple[int, can.Message]
     return out
 
 
-def wait_for(pred, timeout_s: float = 10.0) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
+def channel(vbus: VirtualCanBus, name: str = "vcan0") -> dict:
+    return vbus.stats()["channels"][name]
+
+
+def blocker_on_wire(vbus: VirtualCanBus) -> bool:
+    """The first frame is on the wire and has not ended yet."""
+    ch = channel(vbus)
+    return ch["on_wire"] == 1 and ch["frames"] == 0
+
+
+def frames_unread(sock: socket.socket) -> int:
+    """Frames waiting, unread, in the receive buffer of our end of a raw connection."""
+    timeout = sock.gettimeout()
+    sock.settimeout(0)  # a peek that does not wait
+    try:
+        return sock.recv(1 << 20, socket.MSG_PEEK).count(b"< frame ")
+    except BlockingIOError:
+        return 0
+    finally:
+        sock.settimeout(timeout)
 
 
 def raw_socket(port: int) -> socket.socket:
@@ -73,7 +91,6 @@ def test_socketcand_handshake_and_frame_format():
         s.sendall(b"< rawmode >")
         assert s.recv(64) == b"< ok >"
         with client(vbus.port) as sender:
-            time.sleep(0.05)
             sender.send(can.Message(arbitration_id=0x100, data=bytes([1, 2, 3, 4, 0xAA, 0x55, 0x0F, 0xF0]), is_extended_id=False))
             sender.send(can.Message(arbitration_id=0x1ABCDEF, data=b"\x07", is_extended_id=True))
             text = read_until(s, b"1ABCDEF").decode()
@@ -87,7 +104,6 @@ def test_socketcand_handshake_and_frame_format():
 def test_frames_reach_every_other_node_of_the_channel_only():
     with VirtualCanBus(port=0) as vbus, client(vbus.port) as a, client(vbus.port) as b, \
             client(vbus.port) as c, client(vbus.port, channel="vcan1") as other:
-        time.sleep(0.1)
         a.send(can.Message(arbitration_id=0x123, data=b"\x01\x02", is_extended_id=False))
         for node in (b, c):
             got = recv_n(node, 1)
@@ -106,7 +122,6 @@ def test_back_to_back_frames_take_at_least_their_wire_time():
               for i in range(n)]
     wire_ns = [frame_bits(m.arbitration_id, bytes(m.data)).total * 1e9 / bitrate for m in frames]
     with VirtualCanBus(port=0, bitrate=bitrate) as vbus, client(vbus.port) as tx, client(vbus.port) as rx:
-        time.sleep(0.1)
         t0 = time.monotonic_ns()
         for m in frames:
             tx.send(m)
@@ -122,17 +137,19 @@ def test_back_to_back_frames_take_at_least_their_wire_time():
     assert stats["busy_s"] == pytest.approx(sum(wire_ns) / 1e9)
 
 
+BLOCKER = can.Message(arbitration_id=0x400, data=bytes(8), is_extended_id=False)
+SLOW_BITRATE = 500  # the blocker takes 0.25 s on the wire: time enough to queue contenders behind it
+
+
 def test_lowest_id_wins_arbitration_among_pending_frames():
-    bitrate = 2_000  # a frame takes ~50 ms: both contenders queue while the blocker is on the wire
-    with VirtualCanBus(port=0, bitrate=bitrate) as vbus, client(vbus.port) as a, client(vbus.port) as b, \
+    with VirtualCanBus(port=0, bitrate=SLOW_BITRATE) as vbus, client(vbus.port) as a, client(vbus.port) as b, \
             client(vbus.port) as c, client(vbus.port) as listener:
-        time.sleep(0.15)
-        a.send(can.Message(arbitration_id=0x400, data=b"\x00", is_extended_id=False))
-        assert wait_for(lambda: vbus.stats()["channels"]["vcan0"]["frames"] == 1, 5)  # blocker on the wire
+        a.send(BLOCKER)
+        assert wait_for(lambda: blocker_on_wire(vbus), 5)
         b.send(can.Message(arbitration_id=0x300, data=b"\x00", is_extended_id=False))
         c.send(can.Message(arbitration_id=0x050, data=b"\x00", is_extended_id=False))  # later, but lower ID
         got = recv_n(listener, 3)
-        stats = vbus.stats()["channels"]["vcan0"]
+        stats = channel(vbus)
     assert [m.arbitration_id for _, m in got] == [0x400, 0x050, 0x300]
     assert stats["arbitrations_contested"] == 1 and stats["arbitration_losses"] == 1
 
@@ -140,7 +157,6 @@ def test_lowest_id_wins_arbitration_among_pending_frames():
 def test_a_node_sends_its_own_frames_in_order():
     """Per-node FIFO (as SocketCAN's queue): a node's high ID sent first is not overtaken by its own low ID."""
     with VirtualCanBus(port=0, bitrate=2_000) as vbus, client(vbus.port) as a, client(vbus.port) as listener:
-        time.sleep(0.15)
         for fid in (0x500, 0x010, 0x300):
             a.send(can.Message(arbitration_id=fid, data=b"", is_extended_id=False))
         got = recv_n(listener, 3)
@@ -168,8 +184,7 @@ def test_garbage_client_is_dropped_and_the_bus_keeps_serving(garbage, why, caplo
                 if not chunk:
                     break
                 tail += chunk
-            bad.close()
-            time.sleep(0.1)
+            bad.close()  # the bus closed it first: the drop is counted
             a.send(can.Message(arbitration_id=0x42, data=b"ok", is_extended_id=False))
             got = recv_n(b, 1)
             assert [bytes(m.data) for _, m in got] == [b"ok"]
@@ -186,10 +201,8 @@ def test_client_disconnecting_mid_frame_is_dropped_with_a_log_line(caplog):
             bad.sendall(b"< open vcan0 >")
             bad.recv(64)
             bad.sendall(b"< send 100 8 01 02")
-            time.sleep(0.05)
-            bad.close()
+            bad.close()  # the bus reads the partial element before the end of the stream
             assert wait_for(lambda: vbus.stats()["clients_dropped"] == 1, 5)
-            time.sleep(0.1)
             a.send(can.Message(arbitration_id=0x42, data=b"ok", is_extended_id=False))
             assert len(recv_n(b, 1)) == 1
     assert any("mid-frame" in r.getMessage() for r in caplog.records)
@@ -197,19 +210,22 @@ def test_client_disconnecting_mid_frame_is_dropped_with_a_log_line(caplog):
 
 def test_python_can_logger_attaches_and_sees_the_traffic(tmp_path):
     log_file = tmp_path / "bus.log"
-    with VirtualCanBus(port=0) as vbus:
+    # No join grace: can.logger says when it has read its rawmode < ok >, and the frames go
+    # out only after that, so they reach its socket as soon as they leave the wire.
+    with VirtualCanBus(port=0, join_grace_s=0.0) as vbus:
         logger = subprocess.Popen(
-            [sys.executable, "-m", "can.logger", "-i", "socketcand", "-c", "vcan0", "--bus-kwargs",
+            [sys.executable, "-u", "-m", "can.logger", "-i", "socketcand", "-c", "vcan0", "--bus-kwargs",
              "host=127.0.0.1", f"port={vbus.port}", "tcp_tune=True", "-f", str(log_file)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            assert wait_for(lambda: vbus.stats()["clients"] == 1, 30), "can.logger did not connect"
-            time.sleep(0.2)  # past the join grace
+            assert wait_for_line(logger.stdout, "Connected to", 30), "can.logger did not connect"
+            assert vbus.stats()["clients"] == 1
             with client(vbus.port) as tx:
                 for i in range(3):
                     tx.send(can.Message(arbitration_id=0x321, data=bytes([0xDE, 0xAD, i]), is_extended_id=False))
                 assert wait_for(lambda: vbus.stats()["frames"] == 3, 5)
-                time.sleep(0.3)
+            # it has read all the bus sent it and waits in select again: the frames are with its writer
+            assert wait_for(lambda: unread_bytes(logger.pid) == 0 and is_blocked(logger.pid), 10)
         finally:
             logger.send_signal(signal.SIGINT)
             try:
@@ -218,7 +234,7 @@ def test_python_can_logger_attaches_and_sees_the_traffic(tmp_path):
                 logger.kill()
                 logger.wait(5)
     text = log_file.read_text()
-    assert text.count("321#DEAD") == 3, text + logger.stderr.read().decode()
+    assert text.count("321#DEAD") == 3, text + logger.stderr.read()
 
 
 def test_bus_listens_on_loopback_only_and_validates_its_arguments():
@@ -249,7 +265,6 @@ def test_hil_vbus_cli_serves_until_interrupted():
         assert "listening on 127.0.0.1:" in first and "500000 bit/s" in first
         port = int(first.split("127.0.0.1:")[1].split()[0])
         with client(port) as a, client(port) as b:
-            time.sleep(0.1)
             a.send(can.Message(arbitration_id=0x7, data=b"\x01", is_extended_id=False))
             assert len(recv_n(b, 1)) == 1
         proc.send_signal(signal.SIGINT)
@@ -274,7 +289,7 @@ def test_a_client_that_leaves_with_frames_unread_is_a_disconnect_not_a_drop(capl
             read_until(leaver, b"< ok >")
             for k in range(50):
                 a.send(can.Message(arbitration_id=0x100 + k, data=b"12345678", is_extended_id=False))
-            time.sleep(0.3)  # the frames reach the leaver's receive buffer, unread
+            assert wait_for(lambda: frames_unread(leaver) == 50, 10)  # in its receive buffer, unread
             leaver.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))  # close = reset
             leaver.close()
             assert wait_for(lambda: vbus.stats()["clients"] == 1, 5)
@@ -319,7 +334,6 @@ def test_capture_holds_every_frame_on_the_wire_with_its_bus_timestamp(tmp_path, 
         read_until(foreign, b"< hi >")
         foreign.sendall(b"< open vcan0 >")
         read_until(foreign, b"< ok >")
-        time.sleep(0.1)
         for k, (fid, data, _) in enumerate(ours):
             tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
             if k < n_foreign:
@@ -351,7 +365,6 @@ def test_per_node_statistics_add_up_and_keep_departed_nodes():
         foreign.sendall(b"< open vcan0 >")
         read_until(foreign, b"< ok >")
         foreign_name = "{}:{}".format(*foreign.getsockname())
-        time.sleep(0.1)
         for i in range(7):
             a.send(can.Message(arbitration_id=0x100, data=bytes([i] * 8), is_extended_id=False))
         for i in range(3):
@@ -378,17 +391,16 @@ def test_per_node_statistics_add_up_and_keep_departed_nodes():
 
 
 def test_per_node_arbitration_losses_and_queue_drops():
-    with VirtualCanBus(port=0, bitrate=2_000, max_queue=2) as vbus, client(vbus.port) as a, client(vbus.port) as b, \
-            client(vbus.port) as c, client(vbus.port) as listener:
+    with VirtualCanBus(port=0, bitrate=SLOW_BITRATE, max_queue=2) as vbus, client(vbus.port) as a, \
+            client(vbus.port) as b, client(vbus.port) as c, client(vbus.port) as listener:
         name_a, name_b, name_c = local_name(a), local_name(b), local_name(c)
-        time.sleep(0.15)
-        a.send(can.Message(arbitration_id=0x400, data=b"\x00", is_extended_id=False))
-        assert wait_for(lambda: vbus.stats()["channels"]["vcan0"]["frames"] == 1, 5)  # blocker on the wire
+        a.send(BLOCKER)
+        assert wait_for(lambda: blocker_on_wire(vbus), 5)
         b.send(can.Message(arbitration_id=0x300, data=b"\x00", is_extended_id=False))
         c.send(can.Message(arbitration_id=0x050, data=b"\x00", is_extended_id=False))
         assert [m.arbitration_id for _, m in recv_n(listener, 3)] == [0x400, 0x050, 0x300]
-        for i in range(6):  # ~50 ms a frame, a queue of 2: some of these cannot wait
-            a.send(can.Message(arbitration_id=0x600, data=bytes([i]), is_extended_id=False))
+        for i in range(6):  # 0.25 s a frame, a queue of 2: some of these cannot wait
+            a.send(can.Message(arbitration_id=0x600, data=bytes([i] * 8), is_extended_id=False))
         assert wait_for(lambda: sum(n["frames_sent"] + n["frames_dropped_tx_overflow"] for n in
                                     vbus.stats()["channels"]["vcan0"]["per_node"].values()) == 9, 10)
         ch = vbus.stats()["channels"]["vcan0"]
@@ -417,7 +429,6 @@ def test_capture_writing_never_holds_up_the_wire(tmp_path, monkeypatch):
     monkeypatch.setattr(can, "Logger", lambda path: StuckWriter())
     with VirtualCanBus(port=0, capture=tmp_path / "bus.log") as vbus, client(vbus.port) as tx, \
             client(vbus.port) as rx:
-        time.sleep(0.1)
         for i in range(20):
             tx.send(can.Message(arbitration_id=0x123, data=bytes([i]), is_extended_id=False))
         got = recv_n(rx, 20)
@@ -446,7 +457,6 @@ def test_hil_vbus_stops_on_sigterm_with_final_stats_and_a_complete_capture(tmp_p
         port = int(first.split("127.0.0.1:")[1].split()[0])
         with client(port) as a, client(port) as b:
             names = local_name(a), local_name(b)
-            time.sleep(0.1)
             for i in range(5):
                 a.send(can.Message(arbitration_id=0x7, data=bytes([i]), is_extended_id=False))
             assert len(recv_n(b, 5)) == 5
