@@ -33,21 +33,46 @@ from gymnasium import spaces
 
 from plant import make_world
 from plant.tasks import get_task
-from plant.world import substeps_for
+from plant.world import World, substeps_for
+
+# "human" (the PyBullet GUI) needs a display; declaring it only when there is one lets
+# gymnasium's check_env, which opens every declared mode, pass on headless machines.
+RENDER_MODES = ["rgb_array"] + (["human"] if os.environ.get("DISPLAY") else [])
 
 
-class PlantEnv(gymnasium.Env):
-    """A :class:`plant.world.World` and its :class:`plant.tasks.Task` as a Gymnasium env."""
+class WorldEnv(gymnasium.Env):
+    """What every env over a :class:`plant.world.World` shares: its render mode and its world.
 
-    # "human" (the PyBullet GUI) needs a display; declaring it only when there is one lets
-    # gymnasium's check_env, which opens every declared mode, pass on headless machines.
-    metadata = {"render_modes": ["rgb_array"] + (["human"] if os.environ.get("DISPLAY") else []), "render_fps": 50}
-    task_name: str = ""
+    A subclass calls ``super().__init__(render_mode)`` first (it refuses an unknown mode
+    before anything is built), then builds ``self.world`` with ``gui=self.render_mode ==
+    "human"``. ``render`` and ``close`` are the world's.
+    """
 
-    def __init__(self, *, physics_hz: float = 1000.0, render_mode: str | None = None, **world_options: Any) -> None:
+    metadata = {"render_modes": RENDER_MODES, "render_fps": 50}
+    world: World
+
+    def __init__(self, render_mode: str | None = None) -> None:
         if render_mode not in (None, "rgb_array", "human"):
             raise ValueError(f"render_mode={render_mode!r}: expected None, 'rgb_array' or 'human'")
         self.render_mode = render_mode
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: a (240, 320, 3) uint8 picture; ``human``: the GUI draws itself."""
+        if self.render_mode == "rgb_array":
+            return self.world.render_rgb()
+        return None
+
+    def close(self) -> None:
+        self.world.close()
+
+
+class PlantEnv(WorldEnv):
+    """A :class:`plant.world.World` and its :class:`plant.tasks.Task` as a Gymnasium env."""
+
+    task_name: str = ""
+
+    def __init__(self, *, physics_hz: float = 1000.0, render_mode: str | None = None, **world_options: Any) -> None:
+        super().__init__(render_mode)
         self.task = get_task(self.task_name)
         self.dt_s = self.task.control_dt_s
         substeps_for(self.dt_s, physics_hz)  # refuse e.g. 240 Hz physics under 20 ms control now
@@ -70,15 +95,6 @@ class PlantEnv(gymnasium.Env):
         reward = float(self.task.reward(obs))
         terminated = bool(self.task.success(obs))
         return obs, reward, terminated, False, {"clipped": result.clipped, "t_sim_s": result.t_sim_s}
-
-    def render(self) -> np.ndarray | None:
-        """``rgb_array``: a (240, 320, 3) uint8 picture; ``human``: the GUI draws itself."""
-        if self.render_mode == "rgb_array":
-            return self.world.render_rgb()
-        return None
-
-    def close(self) -> None:
-        self.world.close()
 
 
 class CargoDeliveryEnv(PlantEnv):

@@ -60,10 +60,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from plant.envs import RENDER_MODES, WorldEnv
 from plant.world import World, readonly
 
 log = logging.getLogger(__name__)
@@ -669,7 +669,7 @@ class QuadrupedWorld(World):
 # ------------------------------------------------------------------ Gymnasium env
 
 
-class SpringDogEnv(gymnasium.Env):
+class SpringDogEnv(WorldEnv):
     """Walk the Spring-Dog-like quadruped to a landmark (a Gymnasium env, ``hil/SpringDog-v0``).
 
     Observation: x = [θ_hip (4, rad), p (2, m)] as in the paper. Action: the hip
@@ -683,10 +683,7 @@ class SpringDogEnv(gymnasium.Env):
     ``info`` also carries ``t_sim_s``, ``heading_rad`` and ``distance_m``.
     """
 
-    metadata = {
-        "render_modes": ["rgb_array"] + (["human"] if os.environ.get("DISPLAY") else []),
-        "render_fps": 10,
-    }
+    metadata = {"render_modes": RENDER_MODES, "render_fps": 10}
 
     def __init__(
         self,
@@ -699,9 +696,7 @@ class SpringDogEnv(gymnasium.Env):
         render_mode: str | None = None,
         **world_options: Any,
     ) -> None:
-        if render_mode not in (None, "rgb_array", "human"):
-            raise ValueError(f"render_mode={render_mode!r}: expected None, 'rgb_array' or 'human'")
-        self.render_mode = render_mode
+        super().__init__(render_mode)
         self.dt_s = 1.0 / _positive("SpringDogEnv", "control_hz", control_hz)
         self.episode_s = _positive("SpringDogEnv", "episode_s", episode_s)
         self.reach_radius_m = _positive("SpringDogEnv", "reach_radius_m", reach_radius_m)
@@ -752,12 +747,3 @@ class SpringDogEnv(gymnasium.Env):
         terminated = info["distance_m"] <= self.reach_radius_m or info["fallen"]
         truncated = not terminated and result.t_sim_s >= self.episode_s - 1e-9
         return obs, float(reward), bool(terminated), bool(truncated), info
-
-    def render(self) -> np.ndarray | None:
-        """``rgb_array``: a (240, 320, 3) uint8 picture; ``human``: the GUI draws itself."""
-        if self.render_mode == "rgb_array":
-            return self.world.render_rgb()
-        return None
-
-    def close(self) -> None:
-        self.world.close()
