@@ -43,6 +43,7 @@ RENDEZVOUS_DIM, RENDEZVOUS_INPUTS = CARGO_DIM + GROUND3_DIM, CARGO_INPUTS + GROU
 def _batch(
     x: object, u: object, n: int, d: int, model: str, dt_s: float
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """x and u checked and broadcast to the batch shape ``lead``: (lead + (n,), lead + (d,), lead)."""
     if not (isinstance(dt_s, (int, float, np.floating)) and np.isfinite(dt_s) and dt_s > 0):
         raise ValueError(f"{model}: dt_s={dt_s!r}: expected a finite step > 0 s")
     xa = np.asarray(x, dtype=float)
@@ -57,7 +58,7 @@ def _batch(
         raise ValueError(
             f"{model}: batch shapes of x {xa.shape[:-1]} and u {ua.shape[:-1]} do not broadcast"
         ) from None
-    return xa, ua, lead
+    return np.broadcast_to(xa, lead + (n,)), np.broadcast_to(ua, lead + (d,)), lead
 
 
 def load_angular_acceleration(
@@ -109,10 +110,6 @@ def cargo_step(
     the load's pull (the model's main simplification; the PyBullet world has it).
     """
     xa, ua, lead = _batch(x, u, CARGO_DIM, CARGO_INPUTS, "cargo_step", dt_s)
-    if xa.shape[:-1] != lead:
-        xa = np.broadcast_to(xa, lead + (CARGO_DIM,))
-    if ua.shape[:-1] != lead:
-        ua = np.broadcast_to(ua, lead + (CARGO_INPUTS,))
     p, v, eta, eta_dot = xa[..., 0:3], xa[..., 3:6], xa[..., 6:8], xa[..., 8:10]
     eta_dd = load_angular_acceleration(eta, eta_dot, ua, tether_m, velocity_terms)
     half_dt2 = 0.5 * dt_s * dt_s
@@ -134,8 +131,6 @@ def ground_step(x: object, u: object, dt_s: float = CARGO_DT_S) -> np.ndarray:
     x = [p_x, p_y, v_x, v_y] (m, m/s), u = [a_x, a_y] (m/s^2).
     """
     xa, ua, lead = _batch(x, u, GROUND_DIM, GROUND_INPUTS, "ground_step", dt_s)
-    xa = np.broadcast_to(xa, lead + (GROUND_DIM,))
-    ua = np.broadcast_to(ua, lead + (GROUND_INPUTS,))
     out = np.empty(lead + (GROUND_DIM,))
     out[..., 0:2], out[..., 2:4] = _double_integrator(xa[..., 0:2], xa[..., 2:4], ua, dt_s)
     return out
@@ -158,8 +153,6 @@ def rendezvous_step(
     3-D differences (10 + 6 = 16, as in the paper). The two robots do not interact.
     """
     xa, ua, lead = _batch(x, u, RENDEZVOUS_DIM, RENDEZVOUS_INPUTS, "rendezvous_step", dt_s)
-    xa = np.broadcast_to(xa, lead + (RENDEZVOUS_DIM,))
-    ua = np.broadcast_to(ua, lead + (RENDEZVOUS_INPUTS,))
     out = np.empty(lead + (RENDEZVOUS_DIM,))
     out[..., :CARGO_DIM] = cargo_step(
         xa[..., :CARGO_DIM], ua[..., :CARGO_INPUTS], dt_s, tether_m=tether_m, velocity_terms=velocity_terms
