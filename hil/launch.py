@@ -63,14 +63,10 @@ class RunResult:
     child_error: str | None = None  # the failing process's own last error line, if one failed
 
 
-def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False, report: bool = True,
-           plots: bool = True, kill_controller_after_s: float | None = None, timeout_s: float | None = None) -> RunResult:
-    """Run one two-process experiment into ``run_dir``.
-
-    ``kill_controller_after_s`` SIGKILLs the controller that long after the plant starts
-    ticking (to test the failsafe); ``timeout_s`` bounds the whole run's wall time.
-    Raises :class:`~hil.config.ConfigError` before starting anything if ``cfg`` cannot run.
-    """
+def prepare_run_dir(cfg: RunConfig, run_dir: Path, params: dict | None, info: dict | None = None) -> Path:
+    """Check ``cfg`` (:func:`~hil.plan.preflight`) and lay out ``run_dir`` for one run: its
+    config, parameters and the plant's declared interface (``info``, else built here).
+    Raises :class:`~hil.config.ConfigError` before anything starts if ``cfg`` cannot run."""
     preflight(cfg)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -79,37 +75,73 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     cfg.write(run_dir / "config.json")
     if params is not None:
         (run_dir / "params.json").write_text(json.dumps(params) + "\n")
-    (run_dir / "plant_info.json").write_text(json.dumps(plant_info(cfg), indent=2) + "\n")
-    live = None
-    if cfg.live:
-        from hil.live import LiveView
+    (run_dir / "plant_info.json").write_text(json.dumps(info if info is not None else plant_info(cfg), indent=2) + "\n")
+    return run_dir
 
-        live = LiveView(cfg.live, cfg.task)  # ValueError (a ConfigError's base) if it cannot serve
+
+def default_timeout_s(cfg: RunConfig) -> float:
+    """How long a run may take in wall time before the launcher stops it."""
+    return 120.0 + (cfg.duration_s * 3 if cfg.mode == "realtime" else cfg.duration_s * 20)
+
+
+def open_live(cfg: RunConfig, stack: contextlib.ExitStack):
+    """The run's live view (``--live``), closed with ``stack``; None without one."""
+    if not cfg.live:
+        return None
+    from hil.live import LiveView
+
+    live = LiveView(cfg.live, cfg.task)  # ValueError (a ConfigError's base) if it cannot serve
+    stack.callback(live.close)
+    return live
+
+
+def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack):
+    """The virtual CAN bus the run needs (:func:`~hil.plan.needs_vbus`), stopped with ``stack``
+    after its statistics are written to ``vbus.json``; None when the run needs none."""
+    if not needs_vbus(cfg):
+        return None
+    from transport.vbus import VirtualCanBus
+
+    # The bus is part of the wire: in realtime its thread gets SCHED_FIFO like the two
+    # processes (threads inherit the policy of the thread that creates them); the
+    # launcher's own thread goes back to normal scheduling right after.
+    with _fifo_for_new_threads(cfg.mode == "realtime" and cfg.realtime_sched):
+        name = "bus.log" if cfg.bus_capture is None else cfg.bus_capture
+        capture = run_dir / name if name else None
+        bus = VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate, capture=capture)
+        bus.start()
+
+    def stop() -> None:
+        bus.stop()  # flushes and closes the capture
+        (run_dir / "vbus.json").write_text(json.dumps(bus.stats(), default=str, indent=2) + "\n")
+
+    stack.callback(stop)
+    return bus
+
+
+def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False, report: bool = True,
+           plots: bool = True, kill_controller_after_s: float | None = None, timeout_s: float | None = None) -> RunResult:
+    """Run one two-process experiment into ``run_dir``, with a new plant and controller process.
+
+    ``kill_controller_after_s`` SIGKILLs the controller that long after the plant starts
+    ticking (to test the failsafe); ``timeout_s`` bounds the whole run's wall time.
+    Raises :class:`~hil.config.ConfigError` before starting anything if ``cfg`` cannot run.
+    (:class:`hil.pair.ProcessPair` flies many runs with one pair of processes.)
+    """
+    run_dir = prepare_run_dir(cfg, run_dir, params)
+    if timeout_s is None:
+        timeout_s = default_timeout_s(cfg)
     rig = f"r{os.getpid()}x{time.monotonic_ns() % 100000}"
     zenoh_port = cfg.zenoh_port or free_port()
-    can_port = 0
-    if timeout_s is None:
-        timeout_s = 120.0 + (cfg.duration_s * 3 if cfg.mode == "realtime" else cfg.duration_s * 20)
 
     t_start = time.monotonic()
     stopped_by = "completed"
     codes: dict[str, int | None] = {"plant": None, "controller": None}
     controller_died = False
     with contextlib.ExitStack() as stack:
-        if live is not None:
-            stack.callback(live.close)
-        if needs_vbus(cfg):
-            from transport.vbus import VirtualCanBus
-
-            # The bus is part of the wire: in realtime its thread gets SCHED_FIFO like the two
-            # processes (threads inherit the policy of the thread that creates them); the
-            # launcher's own thread goes back to normal scheduling right after.
-            with _fifo_for_new_threads(cfg.mode == "realtime" and cfg.realtime_sched):
-                name = "bus.log" if cfg.bus_capture is None else cfg.bus_capture
-                capture = run_dir / name if name else None
-                bus = stack.enter_context(VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate, capture=capture))
-            can_port = bus.port
-        Session.new(rig, zenoh_port, can_port, live.telemetry_port if live else 0).write(run_dir)
+        live = open_live(cfg, stack)
+        bus = open_bus(cfg, run_dir, stack)
+        Session.new(rig, zenoh_port, bus.port if bus else 0, live.telemetry_port if live else 0).write(run_dir)
         procs = {
             "plant": _spawn("plant", run_dir),
             "controller": _spawn("controller", run_dir),
@@ -151,12 +183,16 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
         codes = {name: p.returncode for name, p in procs.items()}
         if codes["controller"] not in (0, None) and stopped_by == "completed":
             controller_died = True
-        if can_port:
-            bus.stop()  # flushes and closes the capture
-            (run_dir / "vbus.json").write_text(json.dumps(bus.stats(), default=str, indent=2) + "\n")
+    return finish_run(cfg, run_dir, codes, stopped_by, controller_died, time.monotonic() - t_start,
+                      report=report, plots=plots)
 
+
+def finish_run(cfg: RunConfig, run_dir: Path, codes: dict, stopped_by: str, controller_died: bool, wall_s: float, *,
+               report: bool, plots: bool) -> RunResult:
+    """Complete a run folder once both processes have stopped: recover unclosed logs, write
+    ``run.json`` (how it ended, the failing process's own error line), then the report and
+    the MCAP file when asked. Raises KeyboardInterrupt after writing if the run was interrupted."""
     _recover_logs(run_dir)
-    wall_s = time.monotonic() - t_start
     run_info = {"exit": codes, "controller_died": controller_died, "stopped_by": stopped_by, "wall_s": wall_s}
     plant_summary = _plant_summary(run_dir)
     if plant_summary:

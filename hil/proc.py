@@ -86,7 +86,7 @@ class _Progress:
             _write_progress(self.run_dir, *self._latest)
 
 
-def plant_main(run_dir: Path, p: Plan) -> int:
+def plant_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> int:
     from plant import make_world
     from plant.process import run_plant
     from plant.world import PlantInterface
@@ -125,7 +125,7 @@ def plant_main(run_dir: Path, p: Plan) -> int:
     link = open_link(p.link("plant"), role="plant")
     progress = _Progress(run_dir)
     try:
-        summary = run_plant(world, link, p.plant_loop(), run_dir, header, done=done, progress=progress,
+        summary = run_plant(world, link, p.plant_loop(), run_dir, header, done=done, progress=progress, stop=stop,
                             telemetry=(lambda row: sender.put("/plant/state", row, urgent=row["failsafe"])) if sender else None)
     finally:
         if sender is not None:
@@ -170,7 +170,7 @@ def builtin_policy(policy: str, task_name: str, params: dict | None):
     return policy_controller(task_name, policy, params)
 
 
-def controller_main(run_dir: Path, p: Plan) -> int:
+def controller_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> int:
     from controller.process import run_controller
     from transport.links import open_link
     from transport.pacing import try_realtime
@@ -206,7 +206,7 @@ def controller_main(run_dir: Path, p: Plan) -> int:
     sender = _telemetry(p)
     link = open_link(p.link("controller"), role="controller")
     try:
-        summary = run_controller(main_ctrl, fallback, link, loop_cfg, info, run_dir / "controller", header,
+        summary = run_controller(main_ctrl, fallback, link, loop_cfg, info, run_dir / "controller", header, stop=stop,
                                  telemetry=(lambda row: sender.put("/controller/tick", row, urgent=not row["deadline_met"]))
                                  if sender else None)
     finally:
@@ -217,20 +217,30 @@ def controller_main(run_dir: Path, p: Plan) -> int:
     return 0
 
 
+def run_one(role: str, run_dir: Path, stop: threading.Event | None = None) -> int:
+    """One run of ``role`` from its run folder; 0, or 1 after logging the failure as one
+    ``error:`` line on stderr (which the launcher repeats to the user)."""
+    try:
+        cfg = from_mapping(json.loads((run_dir / "config.json").read_text()), source="config.json")
+        p = Plan(cfg, Session.read(run_dir))
+        return plant_main(run_dir, p, stop) if role == "plant" else controller_main(run_dir, p, stop)
+    except Exception as exc:
+        log.exception("the %s process failed", role)
+        print(f"error: {role}: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)  # the launcher repeats this line
+        return 1
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hil.proc")
     parser.add_argument("role", choices=("plant", "controller"))
-    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("run_dir", type=Path, nargs="?", help="the run folder (without it: serve runs, see hil.pair)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {args.role} %(name)s %(levelname)s: %(message)s")
-    try:
-        cfg = from_mapping(json.loads((args.run_dir / "config.json").read_text()), source="config.json")
-        p = Plan(cfg, Session.read(args.run_dir))
-        return plant_main(args.run_dir, p) if args.role == "plant" else controller_main(args.run_dir, p)
-    except Exception as exc:
-        log.exception("the %s process failed", args.role)
-        print(f"error: {args.role}: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)  # the launcher repeats this line
-        return 1
+    if args.run_dir is None:
+        from hil.pair import serve
+
+        return serve(args.role, run_one)
+    return run_one(args.role, args.run_dir)
 
 
 if __name__ == "__main__":

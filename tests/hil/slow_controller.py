@@ -29,3 +29,28 @@ class ParamHold:
 
     def act(self, observation, t_s):
         return np.array([self.ax, 0.0, 0.0])
+
+
+class DiesAtTick20:
+    """Hover, then end the whole controller process at tick 20 (as a segfault in a controller would)."""
+
+    def reset(self, info):
+        self.rate_hz = float(info["rate_hz"])
+        self.n = len(info["cmd_names"])
+
+    def act(self, observation, t_s):
+        if round(t_s * self.rate_hz) >= 20:
+            import os
+
+            os._exit(3)
+        return np.zeros(self.n)
+
+
+class FailsInReset:
+    """A controller that cannot start: its reset raises."""
+
+    def reset(self, info):
+        raise RuntimeError("no calibration file")
+
+    def act(self, observation, t_s):
+        return np.zeros(3)

@@ -1,0 +1,86 @@
+"""Persistent sessions (hil.pair): one plant process and one controller process fly many runs,
+each leaving the run folder a new pair of processes would, bit for bit in lockstep."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from hil import logs
+from hil.config import ConfigError, RunConfig
+from hil.launch import launch
+from hil.pair import ProcessPair
+
+PD = "examples.pd_hover:PDHover"
+START = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
+FAULTS = "drop=0.1,duplicate=0.1,reorder=0.1,corrupt=0.1,latency=3ms,jitter=1ms"
+
+
+def cfg(**kw) -> RunConfig:
+    base = dict(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=2.0, link="zenoh",
+                start_state=START, seed=3, realtime_sched=False, faults=FAULTS)
+    base.update(kw)
+    return RunConfig(**base)
+
+
+def sim(run) -> dict[str, pd.DataFrame]:
+    """Every log column that does not hold a wall-clock stamp."""
+    out = {}
+    for name in ("plant", "plant_rx", "controller"):
+        df = getattr(run, name)
+        out[name] = df[[c for c in df.columns if not c.endswith("_ns") and not (c.startswith("t_") and "sim" not in c)
+                        and c != "compute_ns"]].reset_index(drop=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    with ProcessPair(tmp_path_factory.mktemp("pair-logs")) as p:
+        yield p
+
+
+def test_runs_through_a_pair_match_a_new_pair_of_processes_bit_for_bit(pair, tmp_path):
+    fresh = logs.load(launch(cfg(), tmp_path / "fresh", plots=False).run_dir)
+    first = pair.pids()
+    a = pair.run(cfg(), tmp_path / "a", plots=False)
+    other = pair.run(cfg(seed=4, link="both"), tmp_path / "other", plots=False)  # a different run in between
+    b = pair.run(cfg(), tmp_path / "b", plots=False)
+    assert pair.pids() == first  # the same two processes flew all three
+    assert (a.stopped_by, b.stopped_by, other.stopped_by) == ("completed",) * 3
+    want = sim(fresh)
+    for r in (a, b):
+        got = sim(logs.load(r.run_dir))
+        for name in want:
+            pd.testing.assert_frame_equal(got[name], want[name], check_exact=True)
+        assert json.loads((r.run_dir / "run.json").read_text())["exit"] == {"plant": 0, "controller": 0}
+        assert "zenoh link plant" in (r.run_dir / "plant.log").read_text()  # each run's own process output
+        assert "zenoh link controller" in (r.run_dir / "controller.log").read_text()
+    assert sim(logs.load(other.run_dir))["plant"]["x_px"].iloc[-1] != want["plant"]["x_px"].iloc[-1]
+    ma, mb = a.metrics["messages"], b.metrics["messages"]
+    for m in (ma, mb):  # how often state 0 was re-sent before the controller was up is the wall clock's
+        del m["state"]["handshake_resends"], m["state"]["duplicates"]
+    assert ma == mb
+
+
+def test_a_controller_process_that_dies_is_replaced_for_the_next_run(pair, tmp_path):
+    starts = pair.starts["controller"]
+    dead = pair.run(cfg(controller="tests.hil.slow_controller:DiesAtTick20", faults="", failsafe_silence_ticks=3),
+                    tmp_path / "dead", plots=False)
+    assert dead.controller_died and dead.exit_codes["controller"] == 3
+    plant = pd.read_parquet(dead.run_dir / "plant.parquet")
+    assert len(plant) == 100 and plant["failsafe"].iloc[-1]  # the plant flew to the end, in failsafe
+    ok = pair.run(cfg(), tmp_path / "ok", plots=False)
+    assert ok.stopped_by == "completed" and not ok.controller_died
+    assert pair.starts["controller"] == starts + 1
+
+
+def test_a_run_that_cannot_start_is_reported_and_the_pair_flies_on(pair, tmp_path):
+    with pytest.raises(ConfigError):
+        pair.run(cfg(faults="bogus=1"), tmp_path / "refused")
+    assert not (tmp_path / "refused" / "ports.json").exists()
+    bad = pair.run(cfg(controller="tests.hil.slow_controller:FailsInReset"), tmp_path / "bad", plots=False)
+    assert bad.stopped_by == "controller_failed_to_start" and "no calibration file" in (bad.child_error or "")
+    ok = pair.run(cfg(), tmp_path / "ok", plots=False)
+    assert ok.stopped_by == "completed"
