@@ -202,12 +202,18 @@ def _stream_to_parquet(stream_path: Path, parquet_path: Path, header: dict) -> i
 
 
 def recover(stream_path: Path, note: str) -> Path | None:
-    """Turn the stream file of a process that died into its Parquet file; None if there is none."""
+    """Turn the stream file of a process that died into its Parquet file; None if there is none
+    (or it holds not even its schema: the process died before its first flush; it is removed)."""
     stream_path = Path(stream_path)
     if not stream_path.exists():
         return None
-    with ipc.open_stream(str(stream_path)) as reader:
-        meta = reader.schema.metadata or {}
+    try:
+        with ipc.open_stream(str(stream_path)) as reader:
+            meta = reader.schema.metadata or {}
+    except (pa.ArrowInvalid, OSError):
+        # the process died before its first flush reached the file: nothing of it to keep
+        stream_path.unlink(missing_ok=True)
+        return None
     header = json.loads(meta.get(HEADER_KEY, b"{}"))
     header.update({"recovered": True, "recovered_note": note})
     parquet_path = stream_path.with_suffix(".parquet")

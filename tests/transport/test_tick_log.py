@@ -73,6 +73,12 @@ def test_a_stream_left_by_a_dead_process_is_recovered(tmp_path):
     assert read_header(path)["recovered"] is True
 
 
+def test_a_stream_left_empty_by_a_process_that_died_at_once_is_removed_not_fatal(tmp_path):
+    (tmp_path / "ctrl.arrows").write_bytes(b"")  # died before its first flush
+    assert recover(tmp_path / "ctrl.arrows", "killed") is None
+    assert not (tmp_path / "ctrl.arrows").exists() and not (tmp_path / "ctrl.parquet").exists()
+
+
 class _BlockedWriter:
     """Stands in for the Arrow stream writer: every write waits until ``release`` is set
     (a disk that stalls), then goes to the real writer."""
