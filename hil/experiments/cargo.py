@@ -136,7 +136,7 @@ def settings_from_args(args) -> dict:
     from plant.tasks import get_task
 
     policies = options.parse_list("--policies", args.policies, POLICIES)
-    plants = options.parse_list("--plants", args.plants, trials.PLANTS)
+    plants = options.parse_list("--plants", args.plants, trials.STAGES)
     options.positive_int("--trials", args.trials)
     options.positive_int("--realtime-workers", args.realtime_workers)
     if args.workers is not None:
@@ -326,7 +326,7 @@ def fly(plant: str, settings: dict, params: dict, starts, say) -> tuple[list[dic
             if plant != "model":
                 run_dir = str(settings["out"] / "runs" / plant / policy / f"trial-{i:03d}")
             jobs.append(trials.Trial(
-                task=TASK, plant=plant, policy=policy, theta=tuple(p["theta"]), trial=i,
+                task=TASK, stage=plant, policy=policy, theta=tuple(p["theta"]), trial=i,
                 x0=tuple(float(v) for v in x0), seed=trial_seed(settings["seed"], i), horizon_s=settings["horizon_s"],
                 keep=i < settings["keep"], run_dir=run_dir,
                 faults={"realtime": settings["faults"], "lockstep": settings["lockstep_faults"]}.get(plant, ""),
@@ -360,7 +360,7 @@ def shared_theta_trials(owner: str, settings: dict, params: dict, starts, say, r
     p = primary(owner, settings, params)
     own = [r for r in rows if r["plant"] == "model" and r["policy"] == owner]
     fly = [policy for policy in settings["policies"] if policy != owner or len(own) != len(starts)]
-    jobs = [trials.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
+    jobs = [trials.Trial(task=TASK, stage="model", policy=policy, theta=tuple(p["theta"]), trial=i,
                     x0=tuple(float(v) for v in x0), seed=trial_seed(settings["seed"], i), horizon_s=settings["horizon_s"],
                     store=str(settings["out"] / "trials" / "shared"))
             for policy in fly for i, x0 in enumerate(starts)]
@@ -388,7 +388,7 @@ def seed_spread(settings: dict, params: dict, rows: list[dict], say) -> list[dic
                 continue
             p = params[(policy, seed)]
             for i, x0 in enumerate(starts):
-                jobs.append(trials.Trial(task=TASK, plant="model", policy=policy, theta=tuple(p["theta"]), trial=i,
+                jobs.append(trials.Trial(task=TASK, stage="model", policy=policy, theta=tuple(p["theta"]), trial=i,
                                     x0=tuple(float(v) for v in x0), seed=seed, horizon_s=settings["horizon_s"],
                                     store=str(settings["out"] / "trials" / "seeds")))
     flown = []

@@ -87,19 +87,20 @@ def _params(policy: str, params_from: Path | None) -> dict:
 
 
 def fly(policy: str, setup: dict, trial: int, start, params: dict, args, run_dir: Path) -> dict:
-    """One flight; its row of hardware.csv."""
+    """One flight (:func:`hil.experiments.trials.fly_two_process`, with the setup's sensor and
+    actuator); its row of hardware.csv, from the run's ``metrics.json`` and logs."""
     from hil import logs
-    from hil.config import RunConfig
     from hil.energy import load_energy
-    from hil.launch import launch
+    from hil.experiments.trials import Trial, fly_two_process
 
-    cfg = RunConfig(task="cargo", policy=policy, mode=args.mode, rate_hz=50.0, duration_s=args.duration, link=args.link,
-                    seed=args.seed + trial, start_state=tuple(float(v) for v in start), stop_on_success=True,
-                    realtime_sched=args.mode == "realtime", **setup)
-    r = launch(cfg, run_dir, params=params, plots=False)
-    m = r.metrics or {}
-    row = {"policy": policy, "trial": trial, "seed": cfg.seed, "run_dir": str(run_dir)}
-    if not m:
+    flight = Trial(task="cargo", stage=args.mode, policy=policy, theta=tuple(params["theta"]), trial=trial,
+                   x0=tuple(float(v) for v in start), seed=args.seed + trial, horizon_s=args.duration, params=params,
+                   realtime_sched=args.mode == "realtime")
+    fly_two_process(flight, run_dir, link=args.link, **setup)
+    row = {"policy": policy, "trial": trial, "seed": flight.seed, "run_dir": str(run_dir)}
+    try:
+        m = json.loads((run_dir / "metrics.json").read_text())
+    except (OSError, ValueError):  # the run left no report: fly_two_process logged why
         return {**row, "completed": False}
     run = logs.load(run_dir)
     t_end = m.get("time_to_goal_s") if m.get("completed") else None

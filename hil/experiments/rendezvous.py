@@ -104,7 +104,7 @@ def settings_from_args(args) -> dict:
     return {
         "out": Path(args.out),
         "trials": options.positive_int("--trials", args.trials),
-        "plants": options.parse_list("--plants", args.plants, trials.PLANTS),
+        "plants": options.parse_list("--plants", args.plants, trials.STAGES),
         "policies": options.parse_list("--policies", args.policies, POLICIES),
         "executor": args.executor,
         "workers": options.positive_int("--workers", args.workers) if args.workers is not None else executors.default_workers(),
@@ -156,7 +156,7 @@ def run(settings: dict, say=lambda msg: None) -> dict:
         for policy in settings["policies"]:
             for i, x0 in enumerate(starts):
                 trial_jobs.append(trials.Trial(
-                    task=TASK, plant=plant, policy=policy, theta=tuple(params["theta"]), trial=i,
+                    task=TASK, stage=plant, policy=policy, theta=tuple(params["theta"]), trial=i,
                     x0=tuple(float(v) for v in x0), seed=settings["seed"] * 1000 + i, horizon_s=settings["horizon_s"],
                     keep=True, run_dir=str(out / "runs" / plant / policy / f"trial-{i:03d}") if plant != "model" else None,
                     faults=settings["faults"] if plant == "realtime" else "",

@@ -1,6 +1,6 @@
 """Trials: one seeded trajectory of a policy with a learned θ, flown on one of three stages.
 
-Stages (``--plants``):
+Stages (``--plants``; rows and output tables name a trial's stage in their ``plant`` column):
 
 - ``model``: the generative model itself (:attr:`plant.tasks.Task.model_step`), the
   setting of CAFVI Table III: a trajectory is planned on the model, one decision per
@@ -35,21 +35,24 @@ from hil.experiments.options import positive_int
 
 log = logging.getLogger(__name__)
 
-PLANTS = ("model", "lockstep", "realtime")
+STAGES = ("model", "lockstep", "realtime")
+"""Where a trial flies: on the generative model, or on the PyBullet plant through the harness
+in one of its timing modes (:data:`hil.config.MODES`)."""
 REALTIME_FAULTS = "latency=3ms,jitter=1ms"
 """Default link faults of the realtime plant: a few ms of latency and jitter, as a radio link."""
 
 
 @dataclass(frozen=True)
 class Trial:
-    """One trajectory: ``policy`` with ``theta`` from ``x0`` on ``plant``.
+    """One trajectory: ``policy`` with ``theta`` from ``x0`` on ``stage`` (one of :data:`STAGES`).
 
     ``seed`` seeds the plant's link faults (lockstep/realtime). ``run_dir`` is where a
     lockstep/realtime run folder goes. ``keep`` keeps the trajectory arrays in the result.
+    ``store``: the folder where the finished row is kept, so that a run resumes (:func:`run_trials`).
     """
 
     task: str
-    plant: str
+    stage: str
     policy: str
     theta: tuple[float, ...]
     trial: int
@@ -65,10 +68,13 @@ class Trial:
     store: str | None = field(default=None, compare=False)
 
     def key(self) -> str:
-        """What determines the trial's outcome (not where it is written): a short hash."""
+        """What determines the trial's outcome (not where it is written): a short hash.
+
+        The stage is hashed under the name ``plant``, as the rows stored by earlier runs were,
+        so that a run resumes from them."""
         import hashlib
 
-        what = {"task": self.task, "plant": self.plant, "policy": self.policy, "theta": list(self.theta),
+        what = {"task": self.task, "plant": self.stage, "policy": self.policy, "theta": list(self.theta),
                 "x0": list(self.x0), "seed": self.seed, "horizon_s": self.horizon_s, "faults": self.faults,
                 "physics_hz": self.physics_hz, "keep": self.keep}
         return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:12]
@@ -77,7 +83,7 @@ class Trial:
         """Where the finished trial's row is kept, under ``store`` (None: not kept)."""
         if self.store is None:
             return None
-        return Path(self.store) / self.plant / self.policy / f"trial-{self.trial:03d}-{self.key()}.json"
+        return Path(self.store) / self.stage / self.policy / f"trial-{self.trial:03d}-{self.key()}.json"
 
 
 def start_states(task_name: str, n: int, seed: int) -> np.ndarray:
@@ -102,12 +108,14 @@ def run_trial(trial: Trial) -> dict:
     """Fly one :class:`Trial`; returns its row (Table III's quantities and run figures) and,
     with ``keep``, the trajectory under ``"trajectory"`` (t_s, X, U, reward). With ``store``
     set, the row is also written there (see :func:`run_trials`)."""
-    if trial.plant == "model":
+    if trial.stage == "model":
         row = model_trial(trial)
-    elif trial.plant in ("lockstep", "realtime"):
-        row = plant_trial(trial)
+    elif trial.stage in ("lockstep", "realtime"):
+        if trial.run_dir is None:
+            raise ValueError(f"trial {trial.trial} on {trial.stage!r}: run_dir is required")
+        row = fly_two_process(trial, Path(trial.run_dir))
     else:
-        raise ValueError(f"plant={trial.plant!r}: expected one of {', '.join(PLANTS)}")
+        raise ValueError(f"stage={trial.stage!r}: expected one of {', '.join(STAGES)}")
     path = trial.store_path()
     if path is not None:
         from hil.learn import code_version
@@ -256,7 +264,7 @@ def _row(trial: Trial, task, t_s: np.ndarray, X: np.ndarray) -> dict:
         m["time_to_goal_s"] = math.nan
     reward = task.reward(X[np.all(np.isfinite(X), axis=1)])
     return {
-        "plant": trial.plant,
+        "plant": trial.stage,
         "policy": trial.policy,
         "trial": trial.trial,
         "seed": trial.seed,
@@ -280,8 +288,9 @@ def _trajectory(task, t_s, X, U) -> dict:
             "reward": r}
 
 
-def run_config(trial: Trial):
-    """The :class:`hil.config.RunConfig` of a lockstep/realtime trial."""
+def run_config(trial: Trial, **options):
+    """The :class:`hil.config.RunConfig` of a lockstep/realtime trial; ``options`` are further
+    RunConfig fields (``link``, ``sensor``, ...)."""
     from hil.config import RunConfig
     from plant.tasks import get_task
 
@@ -289,7 +298,7 @@ def run_config(trial: Trial):
     return RunConfig(
         task=trial.task,
         policy=trial.policy,
-        mode=trial.plant,
+        mode=trial.stage,
         rate_hz=1.0 / task.control_dt_s,
         duration_s=trial.horizon_s,
         faults=trial.faults,
@@ -298,36 +307,42 @@ def run_config(trial: Trial):
         stop_on_success=True,
         physics_hz=trial.physics_hz,
         realtime_sched=trial.realtime_sched,
+        **options,
     )
 
 
-def plant_trial(trial: Trial) -> dict:
-    """A trial on the PyBullet plant through the harness: :func:`hil.launch.launch` runs the
-    plant and controller processes over the transport links, the run stops at the first
-    state in the success set (or after ``horizon_s``), and its logs give the row."""
+def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:
+    """A trial on the PyBullet plant through the harness, its run folder in ``run_dir``; returns its row.
+
+    The one place the experiments start a plant process and a controller process
+    (:func:`hil.launch.launch`): they talk over the transport links, the run stops at the
+    first state in the success set (or after ``horizon_s``), ``hil report`` writes the run's
+    ``metrics.json`` (and its plots for kept trials), and the logs give the row. ``options``
+    are further :class:`hil.config.RunConfig` fields (``link``, ``sensor``, ``actuator``).
+    A run that left no usable logs still gets a row: not completed, with ``error`` naming the
+    exception and the processes' last log lines.
+    """
     from hil import logs
     from hil.launch import launch
     from hil.report import build
     from plant.tasks import get_task
 
-    if trial.run_dir is None:
-        raise ValueError(f"trial {trial.trial} on plant {trial.plant!r}: run_dir is required")
     if trial.params is None:
-        raise ValueError(f"trial {trial.trial} on plant {trial.plant!r}: params (learned θ) are required")
+        raise ValueError(f"trial {trial.trial} on {trial.stage!r}: params (learned θ) are required")
     task = get_task(trial.task)
-    cfg = run_config(trial)
+    cfg = run_config(trial, **options)
     t0 = time.perf_counter()
-    result = launch(cfg, Path(trial.run_dir), params=trial.params, report=False)
+    result = launch(cfg, run_dir, params=trial.params, report=False)
     wall_s = time.perf_counter() - t0
-    base = {"plant": trial.plant, "policy": trial.policy, "trial": trial.trial, "seed": trial.seed,
-            "x0": list(trial.x0), "run_dir": str(trial.run_dir), "stopped_by": result.stopped_by,
+    base = {"plant": trial.stage, "policy": trial.policy, "trial": trial.trial, "seed": trial.seed,
+            "x0": list(trial.x0), "run_dir": str(run_dir), "stopped_by": result.stopped_by,
             "controller_died": bool(result.controller_died), "wall_s": wall_s}
     try:
-        m = build(trial.run_dir, plots=trial.keep)  # hil report: metrics.json (+ plots for kept trials)
-        run = logs.load(trial.run_dir)
+        m = build(run_dir, plots=trial.keep)  # hil report: metrics.json (+ plots for kept trials)
+        run = logs.load(run_dir)
     except Exception as exc:  # a run that left no usable logs still gets a row saying so
-        why = f"{exc}; {_log_tail(Path(trial.run_dir))}"
-        log.error("trial %d on %s: no usable logs in %s (%s)", trial.trial, trial.plant, trial.run_dir, why)
+        why = f"{exc}; {_log_tail(run_dir)}"
+        log.error("trial %d on %s: no usable logs in %s (%s)", trial.trial, trial.stage, run_dir, why)
         return {**base, "completed": False, "time_to_goal_s": math.nan, "final_distance_m": math.nan,
                 "final_swing_deg": math.nan, "max_swing_deg": math.nan, "duration_s": 0.0,
                 "accumulated_reward": math.nan, "diverged": False, "compute_s": math.nan,

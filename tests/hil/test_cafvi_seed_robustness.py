@@ -33,7 +33,7 @@ def test_batched_model_trials_are_the_model_trials():
     theta = (-97.4, -1.0, -270.9, -1.12)
     reached = trials.model_completion("cargo", "manhattan", theta, STARTS[:2])
     for i, x0 in enumerate(STARTS[:2]):
-        row = trials.model_trial(trials.Trial(task="cargo", plant="model", policy="manhattan", theta=theta, trial=i,
+        row = trials.model_trial(trials.Trial(task="cargo", stage="model", policy="manhattan", theta=theta, trial=i,
                                     x0=tuple(x0), seed=0, horizon_s=30.0))
         assert row["completed"] and row["time_to_goal_s"] == pytest.approx(reached[i], abs=1e-9)
     # a θ that does not hold the load (velocity weight too small) reaches nothing: NaN, not a time

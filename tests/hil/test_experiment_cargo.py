@@ -118,7 +118,7 @@ def test_convex_sum_completes_from_a_fixed_start():
     params = learning_cache.learn_job(learning_cache.LearnJob(task="cargo", policy="convex-sum", seed=0, states_per_iteration=1000,
                                     max_iterations=150, window=20, eval_trials=0))
     assert all(t < 0 for t in params["theta"])
-    row = trials.model_trial(trials.Trial(task="cargo", plant="model", policy="convex-sum", theta=tuple(params["theta"]),
+    row = trials.model_trial(trials.Trial(task="cargo", stage="model", policy="convex-sum", theta=tuple(params["theta"]),
                                 trial=0, x0=FIXED_START, seed=0, horizon_s=30.0, keep=True))
     assert row["completed"] and 5.0 < row["time_to_goal_s"] < 30.0
     X = row["trajectory"]["X"]
@@ -132,7 +132,7 @@ def test_discrete_stalls_outside_the_strict_set_and_the_table_says_so():
     input improves Q, while Convex Sum with the same θ gets in."""
     params = learning_cache.learn_job(learning_cache.LearnJob(task="cargo", policy="convex-sum", seed=0, states_per_iteration=1000,
                                     max_iterations=150, window=20, eval_trials=0))
-    rows = [trials.model_trial(trials.Trial(task="cargo", plant="model", policy=pol, theta=tuple(params["theta"]), trial=0,
+    rows = [trials.model_trial(trials.Trial(task="cargo", stage="model", policy=pol, theta=tuple(params["theta"]), trial=0,
                                   x0=FIXED_START, seed=0, horizon_s=30.0, keep=True))
             for pol in ("convex-sum", "discrete")]
     convex, disc = rows
@@ -187,7 +187,7 @@ def test_summary_counts_failures_and_averages_time_over_completed_trials():
 def test_results_are_identical_whichever_executor_runs_them():
     theta = (-98.9, -1.86, -335.9, -2.55)
     starts = trials.start_states("cargo", 4, seed=3)
-    jobs = [trials.Trial(task="cargo", plant="model", policy=pol, theta=theta, trial=i, x0=tuple(x), seed=i, horizon_s=4.0)
+    jobs = [trials.Trial(task="cargo", stage="model", policy=pol, theta=theta, trial=i, x0=tuple(x), seed=i, horizon_s=4.0)
             for pol in ("convex-sum", "manhattan") for i, x in enumerate(starts)]
     serial = executors.run_jobs(trials.run_trial, jobs, executor="serial", progress=False)
     parallel = executors.run_jobs(trials.run_trial, jobs, executor="process", workers=2, progress=False)
@@ -206,7 +206,7 @@ def test_an_installed_distributed_engine_gives_the_same_trials(engine):
     pytest.importorskip(engine)
     theta = (-98.9, -1.86, -335.9, -2.55)
     starts = trials.start_states("cargo", 3, seed=4)
-    jobs = [trials.Trial(task="cargo", plant="model", policy="convex-sum", theta=theta, trial=i, x0=tuple(x), seed=i,
+    jobs = [trials.Trial(task="cargo", stage="model", policy="convex-sum", theta=theta, trial=i, x0=tuple(x), seed=i,
                     horizon_s=3.0) for i, x in enumerate(starts)]
     timing = {"compute_s", "compute_cpu_s", "decision_max_ms", "decision_mean_ms"}
 
@@ -268,7 +268,7 @@ def test_lockstep_trial_flies_through_the_harness(tmp_path):
     """One Convex Sum trial on the PyBullet plant in lockstep through the transport links."""
     theta = (-98.9, -1.86, -335.9, -2.55)
     params = {"task": "cargo", "policy": "convex-sum", "theta": list(theta)}
-    row = trials.run_trial(trials.Trial(task="cargo", plant="lockstep", policy="convex-sum", theta=theta, trial=0,
+    row = trials.run_trial(trials.Trial(task="cargo", stage="lockstep", policy="convex-sum", theta=theta, trial=0,
                               x0=FIXED_START, seed=0, horizon_s=20.0, run_dir=str(tmp_path / "run"), params=params))
     assert row["error"] == "", row["error"]
     assert row["stopped_by"] == "completed"

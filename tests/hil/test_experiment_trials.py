@@ -30,7 +30,7 @@ def test_a_logless_trial_names_the_error_it_met(error, tmp_path, monkeypatch):
     monkeypatch.setattr(hil.report, "build", build)
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "plant.log").write_text("starting\nplant: boom\n")
-    row = trials.run_trial(trials.Trial(task="cargo", plant="lockstep", policy="convex-sum", theta=THETA, trial=0,
+    row = trials.run_trial(trials.Trial(task="cargo", stage="lockstep", policy="convex-sum", theta=THETA, trial=0,
                                         x0=FIXED_START, seed=0, horizon_s=1.0, run_dir=str(tmp_path / "run"),
                                         params={"theta": list(THETA)}))
     assert row["error"].startswith(f"{type(error).__name__}: ")
