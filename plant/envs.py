@@ -75,7 +75,7 @@ class PlantEnv(WorldEnv):
         super().__init__(render_mode)
         self.task = get_task(self.task_name)
         self.dt_s = self.task.control_dt_s
-        substeps_for(self.dt_s, physics_hz)  # refuse e.g. 240 Hz physics under 20 ms control now
+        substeps_for(self.dt_s, physics_hz)  # whole physics steps, checked before the world is built
         self.world = make_world(self.task_name, physics_hz=physics_hz, gui=render_mode == "human", **world_options)
         n, d = self.task.obs_dim, self.task.cmd_dim
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)

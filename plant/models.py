@@ -32,7 +32,8 @@ import numpy as np
 G_MPS2 = 9.81  # gravitational acceleration (the worlds use the same value)
 TETHER_M = 0.62  # the paper's experiment: a 62 cm tether ...
 LOAD_KG = 0.045  # ... and a 45 g load
-CARGO_DT_S = 0.02  # 50 Hz; at 0.2 s the Taylor step grows the swing (DESIGN.md)
+CARGO_DT_S = 0.02  # 50 Hz, the paper's planning rate; a coarser Taylor step grows the swing
+# (docs/decisions/2026-12-17-cargo-model-step.md)
 
 CARGO_DIM, CARGO_INPUTS = 10, 3
 GROUND_DIM, GROUND_INPUTS = 4, 2
@@ -71,7 +72,7 @@ def load_angular_acceleration(
     """η̈ of a pendulum whose pivot accelerates at ``u`` (m/s^2), shape (..., 2).
 
     Projecting the load's equation of motion on the two tangent directions, with
-    w = u − g = (u_x, u_y, u_z + g) (DESIGN.md, "Facts measured"):
+    w = u − g = (u_x, u_y, u_z + g):
 
         θ̈ = −(cosθ w_x + sinθ w_z) / (L cosφ)               [+ 2 tanφ θ̇ φ̇]
         φ̈ = (sinθ sinφ w_x − cosφ w_y − cosθ sinφ w_z) / L    [− sinφ cosφ θ̇²]

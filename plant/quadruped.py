@@ -32,21 +32,22 @@ Conventions (world frame: x forward at the start, y left, z up):
 * The heading ψ is the body's yaw about +z, 0 when facing +x, positive
   counter-clockwise (a left turn).
 
-Gait and steering (measured with the defaults, see ``tests/plant/test_quadruped.py``):
-the CPG trots at 1 Hz (duty factor 0.6, amplitude 0.4 rad) and walks the robot straight
-ahead at about 0.15 m/s. Offsets steer it: the *turn pattern* u = s·[+1, -1, -1, +1]
-(front-left and hind-right feet forward, the other diagonal back) turns it left for
-s > 0 and right for s < 0, about 0.07 rad/s at |s| = 0.35 rad, roughly linearly in s.
+Gait and steering (``tests/plant/test_quadruped.py`` checks both; the figures are in
+``docs/decisions/2026-12-17-quadruped-turn-pattern.md``): under u = 0 the CPG trots (by
+default at 1 Hz, duty factor 0.6, amplitude 0.4 rad) and walks the robot straight ahead,
+at least half as fast as a trot whose stance feet never slip. Offsets steer it: the *turn
+pattern* u = s·[+1, -1, -1, +1] (front-left and hind-right feet forward, the other
+diagonal back) turns it left for s > 0 and right for s < 0, the faster the larger |s|.
 Why: a splayed leg's stride is longest when its sweep is centred under the hip, so
 moving the front-right and hind-left sweeps towards vertical (and the other two
 away) lengthens the right side's strides and shortens the left's. With sagittal legs
 and point feet a heading change needs the feet to slip, so the turning rate depends
-on PyBullet's friction model: it varies by about ±25 % with the heading relative to
-the world axes (its friction directions are fixed in the world).
+on PyBullet's friction model, and through it on the heading relative to the world
+axes (its friction directions are fixed in the world).
 
 Physics rate: the knee and head springs are explicit torques, stable for
-``physics_hz`` >= :meth:`QuadrupedWorld.min_physics_hz` (about 145 Hz with the
-defaults); the gait above holds at 240 Hz and 1 kHz.
+``physics_hz`` >= :meth:`QuadrupedWorld.min_physics_hz` (computed from their stiffness,
+damping and inertia); the tests walk the gait at 240 Hz and 1 kHz.
 """
 
 from __future__ import annotations
@@ -81,14 +82,12 @@ TURN_PATTERN = (1.0, -1.0, -1.0, 1.0)
 
 # Landmarks (x, y) in m: a row across the robot's path 1.5 m ahead, 0.3 m apart,
 # landmark 2 straight ahead as in the paper's Fig. 3, 1 to the right, 3 to the left. The
-# paper does not say on which side its landmark 1 stands; here it is on the side the walks do
-# not drift to (CPG walks with exploration noise end 0.033 m to the left on average, SE 0.007,
-# over the 600 passive episodes of the 10-run experiment), so that the
-# composite task "between landmarks 1 and 2" needs steering, as it did in the paper
-# (plant.quadruped_tasks).
-# 0.3 m, not wider: walks with the LMDP's exploration noise end within about ±0.17 m of the
-# centre line (std, 1.5 m ahead), and an LMDP can only steer the robot as far as its passive
-# dynamics explore (the reasons are in plant.quadruped_tasks).
+# paper does not say on which side its landmark 1 stands; here it is on the side the walks
+# do not drift to, so that the composite task "between landmarks 1 and 2" needs steering,
+# as it did in the paper. 0.3 m, not wider: an LMDP can only steer the robot about as far as
+# its passive dynamics explore, and the walks with the LMDP's exploration noise spread about
+# that far across the row (plant.quadruped_tasks says why; the measured drift and spread are
+# in docs/quadruped.md, "Decision notes": Landmarks, Noise).
 DEFAULT_LANDMARKS_M = ((1.5, -0.3), (1.5, 0.0), (1.5, 0.3))
 LANDMARK_RGBA = ((0.1, 0.7, 0.1, 1.0), (0.1, 0.2, 0.9, 1.0), (0.9, 0.1, 0.1, 1.0))
 
@@ -429,8 +428,8 @@ class QuadrupedWorld(World):
     as coloured posts without collision shapes), ``robot`` (:class:`SpringDogConfig`),
     ``cpg`` (:class:`HopfConfig`), ``start_yaw_noise_rad`` (0.05), ``start_pos_noise_m``
     (0.02), ``solver_iterations`` (PyBullet's PGS iterations per step; default 20 at
-    physics_hz >= 500, else 30: with fewer, the friction artefacts grow and at 240 Hz
-    the robot slows down).
+    physics_hz >= 500, else 30: with fewer the feet slip more and the walk slows, the more
+    so the coarser the step; docs/decisions/2026-12-17-quadruped-solver-iterations.md).
     """
 
     obs_names = OBS_NAMES

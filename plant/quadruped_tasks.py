@@ -18,25 +18,24 @@ Choices made here (the paper gives none of these numbers):
   the passive one reweighted by exp(-g): p*(p_N) ∝ p⁰(p_N) exp(-g(p_N)). With a passive
   end-point spread s across the row and a landmark at lateral distance l, the optimal mean
   end point is l·s²/(s² + w²): a landmark is only reached if the passive walks spread about
-  as far as the terminal cost is wide. Walks with the exploration noise of the experiment
-  (std 0.8 on the turn action per 1 s step, ``controller.lmdp_quadruped``) ended with
-  s = 0.17 m (600 passive episodes of the 10-run experiment; 0.10 m at std 0.5, about
-  0.19 m at 1.0: the turn rate saturates near 0.08 rad/s at the largest offset). With the
-  first geometry (0.5 m apart, w = 0.24 m) the optimum is 0.17 m towards a side landmark,
-  0.33 m short of it; with 0.3 m and w = 0.144 m it is 0.18 m of 0.3 m, with end-point
-  std 0.11 m.
+  as far as the terminal cost is wide. So the spacing follows the spread s of the walks
+  under the experiment's exploration noise (std 0.8 on the turn action per 1 s step,
+  ``controller.lmdp_quadruped``), which more noise widens only a little, since the turn
+  rate saturates at the largest offset. The measured spreads, and how far short of a side
+  landmark a wider geometry left the optimum, are in ``docs/quadruped.md``, "Decision
+  notes" (Noise, Landmarks).
 * **Episodes end at the landmark row** (first exit): when p_x reaches the landmarks' x
   (the robot cannot stop: the CPG always walks), or at a time limit (then the terminal
   cost is evaluated where the robot is). A first-exit episode
   makes the time-invariant desirability of ``controller.lmdp`` exact (no c_i(t)).
 * **State cost** q = 0.1 per second (the paper's 0.95 is :data:`PAPER_Q_PER_S`), applied as
-  exp(-q h) per LMDP step of h seconds (eq. 11). Our robot walks about 0.14 m/s, so an
-  episode lasts about 11 s and q = 0.95/s would scale z near the start by exp(-10), below
-  the error of the linear approximator: measured on 60 passive episodes, z <= 0 (ln z
-  undefined, the policy falls back to its base) at 36 % of the visited states with
-  q = 0.95/s against 0.4-4.5 % with q = 0.1/s. Since the CPG sets the walking speed, the
-  time to the landmark row hardly depends on the policy and q has little to select;
-  0.1/s still discounts the walk by about exp(-1.1).
+  exp(-q h) per LMDP step of h seconds (eq. 11). An episode lasts as long as the CPG takes
+  to walk 1.5 m to the row, and over that time q = 0.95/s would scale z near the start
+  below the error of the linear approximator, where z <= 0 (ln z undefined, the policy
+  falls back to its base) at a large share of the visited states; ``docs/quadruped.md``,
+  "Decision notes" (q), has the shares measured with both values. Since the CPG sets the
+  walking speed, the time to the landmark row hardly depends on the policy and q has
+  little to select.
 * **Distance to the target** (the learning curves' y axis): to landmark i for primitive i,
   to the weighted mean of the landmarks, Σ w_i l_i / Σ w_i, for a composite (the point
   halfway between landmarks 1 and 2).
