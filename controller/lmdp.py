@@ -648,7 +648,8 @@ def passive_likelihood_ratio(u_policy, u_applied, sigma: float, h_s: float, *, l
     P⁰(ũ ≥ hi) / Pᵘ(ũ ≥ hi) (or the lower tails), not of Gaussian densities. Without this,
     a policy far outside the box (|u| ≫ bound, where z is small and ∂ ln z large) gets
     ratios of 1e6 and more for samples that both policies produce at the bound alike, and
-    one such episode made A (eq. 20) singular in a measured run.
+    one such episode can make A (eq. 20) singular (``docs/quadruped.md``, "Decision notes":
+    censored likelihood ratios).
     Not in the paper: it lets :func:`accumulate_episode` use samples taken under a policy.
     """
     sigma = _positive("sigma", sigma)

@@ -22,8 +22,8 @@ window, ramp) are rescaled from the rate the params were learned at to ``info["r
 so the same seconds hold at 10 Hz or 50 Hz (h·rate must be a whole number of ticks).
 Between decision points it holds its decision: the command moves linearly from the
 previous action to the new one over the ramp (half a stride by default) and then stays
-there until the next decision (``controller.lmdp_quadruped.WalkerController``). The ticks
-between decisions cost a few microseconds; a decision tick costs one evaluation of the
+there until the next decision (``controller.lmdp_quadruped.WalkerController``). A tick
+between decisions only computes the ramp; a decision tick costs one evaluation of the
 Gaussian bases and their gradients.
 
 **Noise.** The LMDP's optimal policy is stochastic (eq. 2-3): ``noise_std`` (σ/√h per

@@ -8,8 +8,8 @@ by the plant's messages (x = [θ_hip (4), p (2)]), answering with hip offsets u 
 **LMDP state.** s = [p_x, p_y, ψ̂]: the position and the walking direction ψ̂, estimated
 by the controller as the direction of the displacement over the last gait cycle
 (:func:`heading_estimate`). The paper's x = [θ_hip, p] is not Markov on this robot: where
-it ends depends on its heading, which x does not contain, while the hip angles track
-θ_CPG + u within a few tens of ms and say nothing about it.
+it ends depends on its heading, which x does not contain, while the hip angles follow
+θ_CPG + u (position servos) and say nothing about it.
 
 **LMDP action.** ``action="turn"`` (the default): one number a, held for one LMDP step of
 ``decision_ticks`` control ticks (default one gait cycle); the command is the turn pattern
@@ -23,16 +23,15 @@ trot diagonal's hips forward, the other's back, which turns the robot left for a
 * *Ramped.* A step change of the hip offsets mid-stride makes a foot slip in a direction set
   by the gait phase, so each decision's change is spread over ``ramp_ticks`` ticks (default
   5, half a stride): the command goes linearly from the previous action to the new one (a
-  first-order hold of the same step-wise action), and the response no longer depends on the
+  first-order hold of the same step-wise action), and the response does not depend on the
   phase (``tests/hil/test_experiment_quadruped.py`` checks both on the robot).
 * *Authority.* Larger offsets do not turn faster but slow the walk, so a = ±1 maps to the
   plant's bound, 0.35 rad.
 
 The measurements behind these choices are in the dated decision notes of
-``docs/quadruped.md``. The other
-kinds stay available: ``"stride_gain"`` (a = (a_L, a_R), u = [a_L θ_fl, a_R θ_fr,
-a_L θ_hl, a_R θ_hr], :func:`stride_command`) and ``"side_offset"`` (constant hip offsets per
-side, the paper's u restricted to two values).
+``docs/quadruped.md``. The other kinds stay available: ``"stride_gain"`` (a = (a_L, a_R),
+u = [a_L θ_fl, a_R θ_fr, a_L θ_hl, a_R θ_hr], :func:`stride_command`) and ``"side_offset"``
+(constant hip offsets per side, the paper's u restricted to two values).
 
 **Policy.** a(s) = Σ base terms + correction (:class:`WalkerPolicy`). A term is one of the
 paper's policies on learned desirabilities z = Wφ(s): ``"primitive"`` (eq. 13),

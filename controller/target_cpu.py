@@ -10,8 +10,9 @@ each ``act``'s compute time by ``scale`` (the target is ``scale`` times slower):
   log), so the run is not slowed down;
 * ``realtime``: it busy-waits the extra ``(scale − 1) × host`` before returning, so the
   command leaves when it would on the target and the loop's own deadline check, on the
-  wall clock, means what it would mean there. A spin, not a sleep: a sleep's wake-up
-  lateness (about 90 µs here) would be added to every tick.
+  wall clock, means what it would mean there. A spin, not a sleep: a sleep wakes up late,
+  and the lateness would be added to every tick
+  (``docs/decisions/2026-12-17-target-cpu-spins.md``).
 
 The chosen input is never touched: ``act`` returns the inner controller's own object.
 A scale below 1 (a faster target) can only be reported, so it is refused in realtime.
@@ -23,9 +24,10 @@ cgroup's write access, which a user's run may not have. ``os.sched_setaffinity``
 (:func:`pin_to_cpu`) only keeps the controller on one core, away from the plant: it
 makes the host's compute times steadier, not slower; use it with the scale.
 
-The host compute includes the wrapper's two clock reads (tens of ns): below the noise of
-a Python ``act`` (hundreds of µs). In lockstep the reported compute still varies with
-this host's load, so a deadline decided on it is as repeatable as the host's timing.
+The host compute includes the wrapper's two clock reads, which cost far less than the
+noise of a Python ``act`` (the same note has both). In lockstep the reported compute still
+varies with this host's load, so a deadline decided on it is as repeatable as the host's
+timing.
 """
 
 from __future__ import annotations
