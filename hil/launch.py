@@ -369,17 +369,24 @@ def config_from_args(args, base: RunConfig | None = None) -> RunConfig:
 
 def add_arguments(parser) -> None:
     add_run_options(parser)
-    parser.add_argument("--out", required=True, help="run folder to create")
+    parser.add_argument("--out", required=True, help="run folder to create (with --repeat: the folder of the runs)")
     parser.add_argument("--no-report", action="store_true", help="skip `hil report` at the end")
+    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+                        help="fly N runs, seeds SEED, SEED+1, ..., into OUT/run-000, OUT/run-001, ... with one "
+                             "plant and one controller process (hil.pair)")
 
 
 def main(args) -> int:
     from hil.learn import params_for
 
     try:
+        if args.repeat < 1:
+            raise ValueError(f"--repeat {args.repeat}: expected a positive number of runs")
         cfg = config_from_args(args)
         preflight(cfg)
         params = params_for(cfg, progress=True)
+        if args.repeat > 1:
+            return _repeat(cfg, Path(args.out), args.repeat, params, report=not args.no_report)
         result = launch(cfg, Path(args.out), params=params, progress=True, report=not args.no_report)
     except ValueError as exc:  # ConfigError, or a params file that is not what it should be
         print(f"error: {exc}", file=sys.stderr)
@@ -394,3 +401,24 @@ def main(args) -> int:
 
         print(summary_text(result.metrics))
     return 0 if result.stopped_by == "completed" else 1
+
+
+def _repeat(cfg: RunConfig, out: Path, n: int, params: dict | None, *, report: bool) -> int:
+    """``hil run --repeat N``: N runs, one seed each, through one pair of processes."""
+    from hil.pair import ProcessPair
+
+    failed = 0
+    t0 = time.monotonic()
+    with ProcessPair() as pair:
+        for i in range(n):
+            c = from_mapping({**cfg.to_dict(), "seed": cfg.seed + i}, source="--repeat")
+            result = pair.run(c, out / f"run-{i:03d}", params=params, report=report, plots=False)
+            m = result.metrics or {}
+            failed += result.stopped_by != "completed"
+            line = f"{result.run_dir}: seed {c.seed}, stopped: {result.stopped_by}, wall {result.wall_s:.2f} s"
+            if m:
+                line += f", completed {m.get('completed')}, deadline misses {m.get('deadline_misses')}"
+            print(line + (f"  error: {result.child_error}" if result.child_error else ""))
+    print(f"{n} runs in {time.monotonic() - t0:.1f} s with one pair of processes ({pair.starts['plant']} plant, "
+          f"{pair.starts['controller']} controller process started); {failed} did not complete")
+    return 0 if failed == 0 else 1

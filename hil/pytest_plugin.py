@@ -12,8 +12,12 @@ is active in any test suite once the package is installed::
 TOML/JSON scenario file they override) and returns a :class:`RunOutcome`. Runs are
 **lockstep** by default, so the outcome is deterministic for a seed; pass
 ``mode="realtime"`` or run pytest with ``--hil-realtime`` to fly against the wall clock.
-Every process a run starts is stopped before ``hil_run`` returns; the run folder is
-deleted after the test unless pytest is given ``--hil-keep-runs``.
+The runs of a test session are flown by one plant process and one controller process
+(:class:`hil.pair.ProcessPair`, the ``hil_pair`` fixture), which cuts each short run's cost
+to the run itself and leaves the same logs as new processes would (bit for bit in
+lockstep); ``--hil-fresh-processes`` starts a new pair of processes for every run instead.
+Both processes are stopped at the end of the session; a run's folder is deleted after its
+test unless pytest is given ``--hil-keep-runs``.
 
 Assertions quote the measured figures and the run folder when they fail:
 
@@ -123,10 +127,24 @@ def pytest_addoption(parser) -> None:
     group = parser.getgroup("hil", "hil two-process runs")
     group.addoption("--hil-realtime", action="store_true", help="hil_run: realtime mode by default instead of lockstep")
     group.addoption("--hil-keep-runs", action="store_true", help="hil_run: keep run folders after the tests")
+    group.addoption("--hil-fresh-processes", action="store_true",
+                    help="hil_run: start a new plant and controller process for every run (default: one pair per session)")
+
+
+@pytest.fixture(scope="session")
+def hil_pair(request, tmp_path_factory):
+    """The session's :class:`hil.pair.ProcessPair` (None with ``--hil-fresh-processes``)."""
+    if request.config.getoption("--hil-fresh-processes"):
+        yield None
+        return
+    from hil.pair import ProcessPair
+
+    with ProcessPair(tmp_path_factory.mktemp("hil-pair")) as pair:
+        yield pair
 
 
 @pytest.fixture
-def hil_run(request, tmp_path_factory):
+def hil_run(request, tmp_path_factory, hil_pair):
     """Factory: ``hil_run(scenario=None, **RunConfig options) -> RunOutcome`` (see the module docs)."""
     from hil.config import RunConfig, from_mapping, load_scenario
     from hil.launch import launch
@@ -144,7 +162,8 @@ def hil_run(request, tmp_path_factory):
         cfg = from_mapping({**base, **options}, source="hil_run options")
         run_dir = tmp_path_factory.mktemp("hil-run")
         made.append(run_dir)
-        result = launch(cfg, run_dir, params=params_for(cfg), plots=plots)
+        fly = launch if hil_pair is None else hil_pair.run
+        result = fly(cfg, run_dir, params=params_for(cfg), plots=plots)
         return RunOutcome(run_dir, result.metrics or {}, result.stopped_by, result.controller_died, result.exit_codes)
 
     yield run

@@ -67,3 +67,31 @@ def test_keep_runs_keeps_the_folder(pytester):
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--hil-keep-runs", "-k", "holds", timeout=300)
     result.assert_outcomes(passed=1, deselected=1)
     assert len(list(pytester.path.glob("**/hil-run[0-9]*/plant.parquet"))) == 1
+
+
+PID_TESTS = textwrap.dedent(
+    '''
+    from transport.tick_log import read_header
+
+    START = (0.3, 0.0, 0.2, 0, 0, 0, 0, 0, 0, 0)
+
+    def test_two_runs(hil_run):
+        runs = [hil_run(task="cargo", controller="my_ctrl:Hover", duration_s=0.4, start_state=START) for _ in range(2)]
+        pids = [(read_header(r.run_dir / "plant.parquet")["pid"], read_header(r.run_dir / "controller.parquet")["pid"])
+                for r in runs]
+        same = pids[0] == pids[1]
+        print(f"SAME_PROCESSES={same}")
+        assert runs[0].run.plant.equals(runs[1].run.plant.assign(**{c: runs[0].run.plant[c] for c in runs[0].run.plant
+                                                                      if c.endswith("_ns")}))
+    '''
+)
+
+
+def test_a_session_flies_its_runs_with_one_pair_of_processes_unless_told_otherwise(pytester):
+    pytester.makepyfile(my_ctrl=USER_CONTROLLER, test_pids=PID_TESTS)
+    shared = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-s", timeout=300)
+    shared.assert_outcomes(passed=1)
+    assert "SAME_PROCESSES=True" in shared.stdout.str()
+    fresh = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-s", "--hil-fresh-processes", timeout=300)
+    fresh.assert_outcomes(passed=1)
+    assert "SAME_PROCESSES=False" in fresh.stdout.str()
