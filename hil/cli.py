@@ -36,6 +36,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
         "transport": "hil.bench.transport",
         "loop": "hil.bench.loop",
         "learn": "hil.bench.learning",
+        "sessions": "hil.bench.sessions",
     },
 }
 
