@@ -10,7 +10,8 @@ lost messages and the task metrics of the CAFVI paper's Table III.
 
 All timestamps are ``CLOCK_MONOTONIC`` nanoseconds (shared by every process on one
 Linux host, so stamps from the two processes can be subtracted); simulated times are
-seconds since reset.
+seconds since reset. A controller that ran on a clock of its own (``hil run --clock``)
+logged its stamps on that clock; :func:`load` maps them onto the plant's.
 """
 
 from __future__ import annotations
@@ -56,7 +57,9 @@ LOST_STATUSES = ("dropped", "corrupted")
 # copies of a duplicated command.
 NOT_RECEIVED_STATUSES = LOST_STATUSES + ("refused", "duplicate")
 
-# The stages of state-sent -> command-applied, in order; they sum to ``latency_ns``.
+# The stages of state-sent -> command-applied, in order; they sum to ``latency_ns`` when
+# ``compute_ns`` is the wall time from compute start to end, as the controller loop logs it
+# (except in lockstep on a ``--target-cpu`` model, where it logs the target's compute).
 STAGES: tuple[tuple[str, str], ...] = (
     ("uplink_ns", "plant sent the state -> controller received it"),
     ("wait_ns", "controller received the state -> compute started"),
@@ -97,27 +100,33 @@ class Run:
 
     @property
     def config(self) -> dict:
+        """``config.json``: the configuration the run was started with."""
         return self.meta["config"]
 
     @property
     def obs_names(self) -> list[str]:
+        """The observation's names, in vector order (the plant log's header)."""
         return list(self.meta["plant_header"]["obs_names"])
 
     @property
     def obs_units(self) -> list[str]:
+        """One unit per observation name ("" each when the header names none)."""
         return list(self.meta["plant_header"]["obs_units"])
 
     @property
     def cmd_names(self) -> list[str]:
+        """The command's names, in vector order (the plant log's header)."""
         return list(self.meta["plant_header"]["cmd_names"])
 
     @property
     def cmd_units(self) -> list[str]:
+        """One unit per command name ("" each when the header names none)."""
         return list(self.meta["plant_header"]["cmd_units"])
 
     @property
     def period_s(self) -> float | None:
-        """The control period: 1 / ``rate_hz`` of the config, else the median step of ``t_sim_s``."""
+        """The control period, s: 1 / ``rate_hz`` of the config, else the median step of
+        ``t_sim_s``; None when neither gives one (no rate and fewer than two ticks)."""
         return self.meta["period_s"]
 
     @property
@@ -130,7 +139,21 @@ class Run:
 
 
 def load(run_dir: str | Path) -> Run:
-    """Load and check a run folder; raise :class:`LogError` naming what is wrong."""
+    """Load and check a run folder: its three Parquet logs, ``config.json`` and ``run.json``.
+
+    Every column the writers declare (:data:`PLANT_COLUMNS`, :data:`PLANT_RX_COLUMNS`,
+    :data:`CONTROLLER_COLUMNS`, plus ``x_<obs>`` / ``u_<cmd>`` for the names in each
+    header) is checked: a missing file or column, a wrong type, a null outside a float
+    column, ticks that are not 0, 1, 2, ..., a state logged twice, or a ``status`` that
+    disagrees with ``t_applied_ns`` raises :class:`LogError` naming the file, the column
+    and the value. Integer columns of any width are widened to int64; columns a newer
+    writer added are kept, unchecked. ``run.meta``: ``config``, ``run`` (None without
+    ``run.json``), ``plant_header``, ``plant_rx_header`` (None when that log has none),
+    ``controller_header``, ``period_s`` and ``clock_fit``: None, unless the controller ran
+    on its own clock and round trips were logged; then its stamps are mapped onto the
+    plant's (the raw ones kept as ``<column>_local``) and ``clock_fit`` says how (offset,
+    drift, residual).
+    """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise LogError(f"run folder {str(run_dir)!r}: not a directory")
@@ -145,7 +168,7 @@ def load(run_dir: str | Path) -> Run:
     plant = _to_frame(plant_table, run_dir / PLANT_FILE, _with_vectors(PLANT_COLUMNS, obs_names, cmd_names))
 
     rx_table, rx_header = _read_parquet(run_dir / PLANT_RX_FILE, header_required=False)
-    if "reason" not in rx_table.column_names:  # written before commands were refused with a reason
+    if "reason" not in rx_table.column_names:  # an older writer's log: no command was refused with a reason
         rx_table = rx_table.append_column("reason", pa.array([""] * rx_table.num_rows, pa.string()))
     plant_rx = _to_frame(rx_table, run_dir / PLANT_RX_FILE, dict(PLANT_RX_COLUMNS))
 
@@ -429,6 +452,7 @@ def controller_t_s(run: Run, clock: str = "sim") -> pd.Series:
     ``clock="sim"``: simulated time of the state acted on (the plant's ``t_sim_s``; for a
     state missing from the plant log, extrapolated at one period per sequence number).
     ``clock="mono"``: compute start on the monotonic clock, from the plant's first tick.
+    A float Series named ``t_s``, one value per row of ``run.controller``, in its order.
     """
     ctrl, plant = run.controller, run.plant
     if clock == "mono":
@@ -514,7 +538,8 @@ def dropouts(run: Run, min_ticks: int = 1) -> pd.DataFrame:
 
 
 def dropout_summary(run: Run, min_ticks: int = 1) -> dict:
-    """pyulog-style summary of :func:`dropouts`: count, total, max and mean duration (s)."""
+    """pyulog-style summary of :func:`dropouts`: ``count``, and the ``total_s``, ``max_s`` and
+    ``mean_s`` of their durations in simulated seconds (all 0 when there is none)."""
     d = dropouts(run, min_ticks)
     if d.empty:
         return {"count": 0, "total_s": 0.0, "max_s": 0.0, "mean_s": 0.0}
@@ -533,8 +558,8 @@ class LostMessages:
     states_unanswered_at_end: states sent after the controller's last logged activity (it
                               had stopped or died): not counted as lost.
     commands_sent:            commands the controller sent (rows with ``cmd_seq >= 0``).
-    commands_received:        distinct commands in ``plant_rx`` that reached the plant's
-                              input (status not in :data:`LOST_STATUSES`).
+    commands_received:        distinct commands in ``plant_rx`` that the plant received
+                              (status not in :data:`NOT_RECEIVED_STATUSES`).
     commands_lost:            commands sent while the plant was running, never received
                               (including those a lockstep run's simulated link dropped).
     commands_after_plant_end: commands sent after the plant's last period ended.
@@ -554,9 +579,11 @@ class LostMessages:
 
     @property
     def total(self) -> int:
+        """``states_lost + commands_lost``: what never arrived while both ends were running."""
         return self.states_lost + self.commands_lost
 
     def as_dict(self) -> dict:
+        """The fields as JSON types (``lost_command_seqs`` a list), plus ``total``."""
         d = asdict(self)
         d["lost_command_seqs"] = list(self.lost_command_seqs)
         d["total"] = self.total
@@ -564,7 +591,16 @@ class LostMessages:
 
 
 def lost_messages(run: Run) -> LostMessages:
-    """Count states the controller never received and commands the plant never received."""
+    """Count states the controller never received and commands the plant never received.
+
+    A state is lost if it was sent no later than the controller's last logged activity
+    and never acted on, less those the controller reports as skipped; states sent after
+    that are ``states_unanswered_at_end``. If the controller logged nothing, every state
+    counts as lost, unless ``run.json`` says it died (then as unanswered). A command is
+    lost if it was sent no later than the end of the plant's last period and no
+    ``plant_rx`` row shows it received (a status outside :data:`NOT_RECEIVED_STATUSES`);
+    later ones are ``commands_after_plant_end``.
+    """
     plant, ctrl, rx = run.plant, run.controller, run.plant_rx
 
     if len(ctrl):
@@ -654,7 +690,8 @@ def bus_capture(run: Run, decode: bool = False) -> pd.DataFrame | None:
     python-can log format) as a DataFrame: ``t_s`` (bus time, s), ``can_id``, ``extended``,
     ``dlc``, ``data`` (hex), ``message`` (its name in ``transport/hil.dbc``, "" for an ID the
     DBC does not define: another node's), and with ``decode`` one column per DBC signal
-    (cantools; NaN where a frame does not carry it). None when the run has no capture."""
+    (cantools; NaN where a frame does not carry it). Error and remote frames are left out.
+    None when the run has no capture (``bus_capture`` is "" or the file is not there)."""
     import can
     import cantools
 
@@ -687,7 +724,10 @@ def bus_figures(run: Run) -> dict | None:
     and the frames that lost one), delivery_late_mean_us / _max_us (how late this
     process delivered frames against the modelled wire), and, where the bus names its
     nodes: frames_ours / frames_foreign (by the plant's and the controller's node
-    addresses, which their CAN links report), foreign_nodes, arbitration_losses_ours.
+    addresses, which their CAN links report), foreign_nodes, arbitration_losses_ours,
+    nodes_known, and with a capture ``capture`` {file, frames, by_message}. A key the bus
+    did not report is None. None when ``vbus.json`` is missing, unreadable (logged as a
+    warning) or has no entry for the run's channel.
     """
     path = run.run_dir / "vbus.json"
     if not path.is_file():
@@ -757,8 +797,9 @@ def harness_overhead(run: Run) -> pd.DataFrame | None:
     decision replayed: latency plus the drawn jitter, never earlier than the message
     before it, a reorder hold until the next message); 0 without faults.
     ``quantisation_ns``: from the plant's receipt to the next physics substep, where a
-    command takes effect by design. None for a lockstep run, where faults act in
-    simulated time and the wall-clock stages are all the two processes' own.
+    command takes effect by design. A value is NaN where its stage did not happen (no
+    answer, a dropped message). None for a lockstep run, where faults act in simulated time
+    and the wall-clock stages are all the two processes' own, and for a run with no ticks.
     """
     cfg = run.config
     if cfg.get("mode", "realtime") != "realtime" or run.plant.empty:
