@@ -56,6 +56,42 @@ class LearnJob:
                 "eval_seed": self.eval_seed}
 
 
+@dataclass(frozen=True)
+class LearnOptions:
+    """The learning options an experiment gives all its :class:`LearnJob`: CAFVI's states per
+    iteration (``--states``), moving-average window (``--window``) and iteration cap
+    (``--max-iterations``), and the learning curve's start states (``--eval-trials``, 0: no
+    curve), roll-out steps (``--eval-steps``) and spacing in iterations (``--eval-every``).
+    Validated on construction; errors name the option."""
+
+    states: int
+    window: int
+    max_iterations: int
+    eval_trials: int
+    eval_steps: int
+    eval_every: int
+
+    def __post_init__(self) -> None:
+        from hil.experiments.options import non_negative_int, positive_int
+
+        for name in ("states", "window", "max_iterations", "eval_every"):
+            positive_int(f"--{name.replace('_', '-')}", getattr(self, name))
+        for name in ("eval_trials", "eval_steps"):
+            non_negative_int(f"--{name.replace('_', '-')}", getattr(self, name))
+
+    @classmethod
+    def from_args(cls, args) -> "LearnOptions":
+        """The options as parsed by ``argparse`` (attributes of the same names)."""
+        return cls(states=args.states, window=args.window, max_iterations=args.max_iterations,
+                   eval_trials=args.eval_trials, eval_steps=args.eval_steps, eval_every=args.eval_every)
+
+    def job(self, task: str, policy: str, seed: int, progress_file: str | None = None) -> LearnJob:
+        """The :class:`LearnJob` of ``policy`` and learning ``seed`` on ``task`` with these options."""
+        return LearnJob(task=task, policy=policy, seed=seed, states_per_iteration=self.states,
+                        max_iterations=self.max_iterations, window=self.window, eval_trials=self.eval_trials,
+                        eval_steps=self.eval_steps, eval_every=self.eval_every, progress_file=progress_file)
+
+
 def learned_path(job: LearnJob) -> Path:
     """The cache file of a :class:`LearnJob`'s result (θ, verdict, history with the curve)."""
     import hashlib

@@ -1,23 +1,15 @@
-"""What the CAFVI experiments' report writers share: the policies' names as the paper prints
-them, numbers formatted for tables (``n/a`` for a missing value, never a made-up one),
-Markdown tables, the line saying where the numbers were measured, and JSON without NaN."""
+"""What the CAFVI experiments' report writers share: numbers formatted for tables (``n/a`` for
+a missing value, never a made-up one), Markdown tables, the head of a report (title, the
+command that repeats it, where it was measured), the wall-time table, and JSON without NaN."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 from pathlib import Path
 from typing import Any, Sequence
-
-LABEL = {
-    "discrete": "Discrete",
-    "hoot": "HOOT",
-    "manhattan": "Manhattan",
-    "axial-sum": "Axial Sum",
-    "convex-sum": "Convex Sum",
-}
-"""The CAFVI policies by their names in the paper's tables."""
 
 
 def fmt(value: Any, spec: str = ".2f") -> str:
@@ -63,3 +55,37 @@ def write_json(path: Path, data: Any) -> None:
     from hil.report import _jsonable
 
     Path(path).write_text(json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n")
+
+
+def report_head(title: str, command: str | None) -> list[str]:
+    """The first lines of an experiment's Markdown report: ``# title``, the command that
+    repeats the run (when known) and where the numbers were measured."""
+    lines = [f"# {title}", ""]
+    if command:
+        lines += [f"Command: `{command}`", ""]
+    return lines + [f"Measured on {machine_note()}.", ""]
+
+
+def wall_time_table(timings: dict[str, float]) -> str:
+    """The Markdown table of a run's stages (``timings`` keys end in ``_s``) and their wall time."""
+    return markdown_table(["stage", "s"], [[k[:-2], fmt(v, ".1f")] for k, v in timings.items()])
+
+
+def wall_time_line(timings: dict[str, float]) -> str:
+    """The same as one line for the terminal."""
+    return "wall time: " + ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in timings.items())
+
+
+def settings_json(settings: Any, rename: dict[str, str] | None = None) -> dict:
+    """A settings dataclass as the ``settings`` block of an experiment's JSON: fields in their
+    order, a nested dataclass's fields in its place, tuples as lists, paths as strings, and
+    the keys in ``rename`` under their output names."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(settings):
+        value = getattr(settings, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(settings_json(value))
+            continue
+        out[(rename or {}).get(f.name, f.name)] = (list(value) if isinstance(value, tuple) else
+                                                   str(value) if isinstance(value, Path) else value)
+    return out

@@ -220,7 +220,8 @@ def write_outputs(settings: dict, learned: list[dict], rows: list[dict], timings
 
 
 def table_markdown(table, settings: dict) -> str:
-    from hil.experiments.outputs import LABEL, markdown_table, mean_std
+    from hil.experiments.cafvi_paper import LABEL
+    from hil.experiments.outputs import markdown_table, mean_std
 
     header = ["plant", "Method", "solved", "trajectory time s", "compute s wall", "compute s CPU", "final distance cm",
               "max ‖η‖ °", "paper"]
@@ -239,7 +240,8 @@ def table_markdown(table, settings: dict) -> str:
 
 
 def report_markdown(settings, md_table, learning, timings, plots, rows) -> str:
-    from hil.experiments.outputs import LABEL, fmt, machine_note, markdown_table
+    from hil.experiments.cafvi_paper import LABEL
+    from hil.experiments.outputs import fmt, machine_note, markdown_table
 
     lines = ["# Rendezvous: CAFVI Section IV-C and Fig. 9 through the harness", ""]
     if settings.get("command"):
@@ -269,7 +271,8 @@ def report_markdown(settings, md_table, learning, timings, plots, rows) -> str:
 
 
 def terminal_text(table, timings, out) -> str:
-    from hil.experiments.outputs import LABEL, fmt
+    from hil.experiments.cafvi_paper import LABEL
+    from hil.experiments.outputs import fmt
 
     lines = ["plant     policy       solved   t s            compute s   max °"]
     for _, r in table.iterrows():
@@ -309,7 +312,7 @@ def plot_fig9(kept: list[dict], plant: str, plt):
     style: policy) and their heights, (b) load swing, (c) accumulated reward."""
     import numpy as np
 
-    from hil.experiments.outputs import LABEL
+    from hil.experiments.cafvi_paper import LABEL
     from plant.models import load_position
 
     fig, (ax1, ax1z, ax2, ax3) = plt.subplots(1, 4, figsize=(18, 4.2))

@@ -126,7 +126,8 @@ def hardware_section(folder: Path) -> list[str]:
 
 def summary_section(cargo: dict | None, rdv: dict | None) -> list[str]:
     """The headline findings, computed from the outputs."""
-    from hil.experiments.outputs import LABEL, fmt
+    from hil.experiments.cafvi_paper import LABEL
+    from hil.experiments.outputs import fmt
 
     lines = ["## Summary", ""]
     if cargo:
@@ -251,7 +252,8 @@ def _md(src: Path, name: str) -> str:
 
 
 def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
-    from hil.experiments.outputs import LABEL, fmt
+    from hil.experiments.cafvi_paper import LABEL
+    from hil.experiments.outputs import fmt
 
     s = c["settings"]
     lines = ["## Cargo delivery (CAFVI Section IV-B, Table III, Fig. 5 and 6)", ""]
@@ -285,7 +287,8 @@ def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
 
 def compare_cargo(c: dict) -> list[str]:
     """Where the numbers match the paper and where not, computed."""
-    from hil.experiments.outputs import LABEL, fmt
+    from hil.experiments.cafvi_paper import LABEL
+    from hil.experiments.outputs import fmt
     from hil.experiments.statistics import compute_time_s
 
     paper = c["paper"]
@@ -385,7 +388,8 @@ def compare_cargo(c: dict) -> list[str]:
 
 
 def rendezvous_section(r: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
-    from hil.experiments.outputs import LABEL, fmt
+    from hil.experiments.cafvi_paper import LABEL
+    from hil.experiments.outputs import fmt
 
     s = r["settings"]
     lines = ["## Rendezvous (CAFVI Section IV-C, Fig. 9)", ""]

@@ -235,6 +235,10 @@ def test_a_missing_distributed_engine_is_named_with_how_to_install_it(engine, tm
     (["--learn-seeds", "3-1"], "--learn-seeds='3-1'"),
     (["--horizon", "-1"], "--horizon=-1.0"),
     (["--shared-theta", "convex-sum,moon"], "--shared-theta='convex-sum,moon': 'moon' is not one of discrete"),
+    (["--keep", "-1"], "--keep=-1: expected an integer >= 0"),
+    (["--eval-every", "0"], "--eval-every=0: expected an integer >= 1"),
+    (["--faults", "latency=soon"], "--faults='latency=soon'"),
+    (["--lockstep-faults", "drop=2"], "--lockstep-faults='drop=2'"),
 ])
 def test_bad_options_are_named(argv, needle, tmp_path, capsys):
     assert hil_main(["experiment", "cargo", "--out", str(tmp_path), "--no-progress", *argv]) == 2
