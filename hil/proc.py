@@ -6,6 +6,11 @@ configuration from :mod:`hil.plan`, builds the world (plant side) or the control
 (controller side), and hands them to the loops in ``plant.process`` and
 ``controller.process``, which only meet through ``transport`` links. A failure is
 logged as one ``error:`` line that the launcher repeats to the user.
+
+Without a run folder the process serves runs for a persistent pair (:mod:`hil.pair`).
+With ``HIL_PROFILE=1`` in the environment each side writes a cProfile of its run to
+``RUN/plant.prof`` / ``RUN/controller.prof`` (``python -m pstats``), to see where a loop's
+time goes.
 """
 
 from __future__ import annotations
@@ -223,6 +228,14 @@ def run_one(role: str, run_dir: Path, stop: threading.Event | None = None) -> in
     try:
         cfg = from_mapping(json.loads((run_dir / "config.json").read_text()), source="config.json")
         p = Plan(cfg, Session.read(run_dir))
+        if os.environ.get("HIL_PROFILE"):
+            import cProfile
+
+            prof = cProfile.Profile()
+            try:
+                return prof.runcall(plant_main if role == "plant" else controller_main, run_dir, p, stop)
+            finally:
+                prof.dump_stats(str(run_dir / f"{role}.prof"))
         return plant_main(run_dir, p, stop) if role == "plant" else controller_main(run_dir, p, stop)
     except Exception as exc:
         log.exception("the %s process failed", role)
