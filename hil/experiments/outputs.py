@@ -76,10 +76,17 @@ def wall_time_line(timings: dict[str, float]) -> str:
     return "wall time: " + ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in timings.items())
 
 
+SETTINGS_ORDER = ("out", "trials", "plants", "policies", "executor", "workers", "realtime_workers", "faults",
+                  "lockstep_faults", "seed", "horizon_s", "learn_seeds", "grid_learn_seeds", "seed_trials", "states", "window",
+                  "max_iterations", "eval_trials", "eval_steps", "eval_every", "keep", "params_from", "shared_theta", "fresh",
+                  "progress", "command")
+"""The order ``cargo.json`` and ``rendezvous.json`` list their settings in (others follow)."""
+
+
 def settings_json(settings: Any, rename: dict[str, str] | None = None) -> dict:
-    """A settings dataclass as the ``settings`` block of an experiment's JSON: fields in their
-    order, a nested dataclass's fields in its place, tuples as lists, paths as strings, and
-    the keys in ``rename`` under their output names."""
+    """A settings dataclass as the ``settings`` block of an experiment's JSON: a nested
+    dataclass's fields in its place, tuples as lists, paths as strings, the keys in ``rename``
+    under their output names, in :data:`SETTINGS_ORDER`."""
     out: dict[str, Any] = {}
     for f in dataclasses.fields(settings):
         value = getattr(settings, f.name)
@@ -88,4 +95,5 @@ def settings_json(settings: Any, rename: dict[str, str] | None = None) -> dict:
             continue
         out[(rename or {}).get(f.name, f.name)] = (list(value) if isinstance(value, tuple) else
                                                    str(value) if isinstance(value, Path) else value)
-    return out
+    rank = {k: i for i, k in enumerate(SETTINGS_ORDER)}
+    return dict(sorted(out.items(), key=lambda kv: rank.get(kv[0], len(rank))))

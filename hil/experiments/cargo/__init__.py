@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -93,20 +92,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args) -> int:
     """``hil experiment cargo``: 2 (and the reason on stderr) for bad options, else 0."""
-    try:
-        settings = CargoSettings.from_args(args)
-    except ValueError as exc:  # ExecutorUnavailable included
-        print(f"hil experiment cargo: {exc}", file=sys.stderr)
-        return 2
-    say = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    summary = run(settings, say=say)
-    print(summary["text"])
-    if args.results_page:
-        from hil.experiments.results import write_page
+    from hil.experiments import cafvi_cli
 
-        write_page(args.results_page, cargo_dir=settings.out, rendezvous_dir=args.rendezvous_dir)
-        print(f"results page: {args.results_page}")
-    return 0
+    return cafvi_cli.main("cargo", args, CargoSettings.from_args, run, lambda s: {"cargo_dir": s.out, "rendezvous_dir": args.rendezvous_dir})
 
 
 def run(settings: CargoSettings, say=lambda msg: None) -> dict:

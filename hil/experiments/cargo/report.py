@@ -14,8 +14,8 @@ from hil.experiments.cargo.figures import write_plots
 from hil.experiments.cargo.settings import TASK, CargoSettings
 from hil.experiments.cargo.stages import primary
 from hil.experiments.cargo.statistics import curve_table, decision_times, failures, target_checks
-from hil.experiments.outputs import (fmt, markdown_table, mean_std, report_head, settings_json, wall_time_line,
-                                     wall_time_table, machine_note, write_json)
+from hil.experiments.outputs import (fmt, machine_note, markdown_table, mean_std, report_head, wall_time_line,
+                                     wall_time_table, write_json)
 from hil.experiments.statistics import SUMMARY_COLUMNS, harness_summary, summarise, trajectories_frame, trials_frame
 
 
@@ -67,7 +67,7 @@ def write_outputs(settings: CargoSettings, params: dict, rows: list[dict], sprea
     decision = decision_times(rows)
     summary = {
         "experiment": "cargo",
-        "settings": {**settings_json(settings, rename={"stages": "plants"}), "stage_times": stage_times},
+        "settings": {**settings.to_json(), "stage_times": stage_times},
         "timings_s": timings,
         "machine": machine_note(),
         "table3": table.to_dict(orient="records"),
