@@ -2,9 +2,12 @@
 
 Time is owned here, never by a policy.
 
-**Start.** The plant sends State 0 and re-sends it every ``handshake_resend_s`` until
-the first command arrives (the controller may still be starting); the re-sends are
-counted in the log header (``handshake_resends``) since the link sees them as
+**Start.** The plant sends State 0 and re-sends it until the first command arrives (the
+controller may still be starting, or its subscription not yet known to the plant's side,
+and a state sent before then reaches no one): 2 ms after the first send, then at doubling
+gaps up to ``handshake_resend_s``, so a controller that is up within milliseconds (a
+persistent pair, :mod:`hil.pair`) is not kept waiting for a fixed interval. The re-sends
+are counted in the log header (``handshake_resends``) since the link sees them as
 duplicates.
 
 **realtime.** Tick k starts at wall time T_k = T_0 + k·P. At T_k the plant integrates
@@ -59,6 +62,9 @@ from transport.pacing import sleep_until
 from transport.tick_log import TickLog
 
 log = logging.getLogger(__name__)
+
+
+HANDSHAKE_FIRST_GAP_NS = 2_000_000  # the first re-send of State 0; the gaps then double
 
 
 @dataclass(frozen=True)
@@ -456,9 +462,12 @@ class _PlantLoop:
     def _handshake(self, measured: tuple[np.ndarray, float]) -> int | None:
         deadline = time.monotonic_ns() + int(self.cfg.handshake_timeout_s * 1e9)
         t_sent = self._send_state(0, measured, False, first=True)
-        next_resend = t_sent + int(self.cfg.handshake_resend_s * 1e9)
+        longest_gap_ns = int(self.cfg.handshake_resend_s * 1e9)
+        gap_ns = min(HANDSHAKE_FIRST_GAP_NS, longest_gap_ns)
+        next_resend = t_sent + gap_ns
         while not self.stop.is_set():
-            if self._receive(0.01) and self.last_sent_seq >= 0 and 0 not in self.awaiting:
+            wait_s = min(max(0, next_resend - time.monotonic_ns()), 10_000_000) / 1e9
+            if self._receive(wait_s) and self.last_sent_seq >= 0 and 0 not in self.awaiting:
                 return t_sent
             now = time.monotonic_ns()
             if now > deadline:
@@ -467,7 +476,8 @@ class _PlantLoop:
             if now >= next_resend:
                 t_sent = self._send_state(0, measured, False, first=True)
                 self.counts["handshake_resends"] += 1
-                next_resend = t_sent + int(self.cfg.handshake_resend_s * 1e9)
+                gap_ns = min(2 * gap_ns, longest_gap_ns)
+                next_resend = t_sent + gap_ns
         return None
 
     def _await_answer(self, k: int) -> None:
