@@ -35,6 +35,9 @@ Array conventions (all batched, so one call handles thousands of states):
   (n, dx). It must not write to its arguments (they may be read-only views).
 - ``reward(X) -> (n,)`` and ``features(X) -> (n, k)``.
 - ``sample_states(rng, n) -> (n, dx)`` with ``rng`` a ``numpy.random.Generator``.
+- optionally, for :func:`make_policy`, ``next_features(x) -> phi_x``: the basis at the
+  model's next state for one state x (dx,), ``phi_x(U) = features(step(x, U))`` for
+  inputs U (n, du), the same bits, with what depends on x alone computed once.
 
 The numeric core neither prints nor sleeps; pass ``progress`` to watch it.
 """
@@ -268,21 +271,49 @@ def select_inputs(step: Step, features: Features, theta, policy, lo, hi, X, **op
     return select(_batched_q(step, features, theta, X, [0]), lo, hi, batch=X.shape[0], **options)
 
 
-def make_policy(step: Step, features: Features, theta, policy, lo, hi, **options) -> Callable[[np.ndarray], np.ndarray]:
+def make_policy(step: Step, features: Features, theta, policy, lo, hi, *, next_features=None,
+                **options) -> Callable[[np.ndarray], np.ndarray]:
     """The learned controller: ``act(x) -> u``, the input ``policy`` selects on
     ``Q(x, .)`` (see :func:`q_function`) inside the box ``[lo, hi]``.
 
     ``policy`` is one of :mod:`controller.policies`' functions or its name; ``options``
-    go to it (e.g. ``weights=`` for Convex Sum). Arguments are checked once, here.
+    go to it (e.g. ``weights=`` for Convex Sum). Arguments are checked once, here, and the
+    policy's axis samples and interpolation matrix made once
+    (:func:`controller.policies.prepare`).
+
+    ``next_features``, when given, is the basis at the model's next state for one state
+    under many inputs: ``next_features(x) -> phi_x`` with ``phi_x(U)`` equal, bit for bit,
+    to ``features(step(broadcast_to(x, (n, dx)), U))``, computing what depends on x alone
+    once (a task's ``next_features``). Q at each state is then ``phi_x(U) @ theta``.
+
+    Either way ``act(x)`` is ``policy(q_function(step, features, theta, x), lo, hi,
+    **options)``, the same bits.
     """
     theta = _check_theta(theta)
-    select = _policies.get_policy(policy)
-    lo, hi = _policies.check_box(lo, hi)
+    select = _policies.prepare(policy, lo, hi, **options)
+    if next_features is None:
+        def act(x: np.ndarray) -> np.ndarray:
+            return select(_q_function(step, features, theta, x))
+    else:
+        k = theta.size
 
-    def act(x: np.ndarray) -> np.ndarray:
-        return select(_q_function(step, features, theta, x), lo, hi, **options)
+        def act(x: np.ndarray) -> np.ndarray:
+            if x.__class__ is not np.ndarray or x.dtype != np.float64:
+                x = np.asarray(x, dtype=float)
+            if x.ndim != 1:
+                raise ValueError(f"x has shape {x.shape}: expected one state of shape (dx,)")
+            phi_x = next_features(x)
 
-    act.__doc__ = f"u = {getattr(select, '__name__', select)}(Q(x, .)) with theta = {theta.tolist()}"
+            def q(U: np.ndarray) -> np.ndarray:  # Q(x, u) = theta^T F(step(x, u)), eq. 4 with eq. 7
+                Phi = phi_x(U)
+                if Phi.__class__ is not np.ndarray or Phi.shape != (U.shape[0], k):
+                    Phi = _check_output("next_features", Phi, (U.shape[0], k))
+                return Phi @ theta
+
+            return select(q)
+
+    name = getattr(_policies.get_policy(policy), "__name__", policy)
+    act.__doc__ = f"u = {name}(Q(x, .)) with theta = {theta.tolist()}"
     return act
 
 

@@ -71,6 +71,13 @@ problems. CAFVI uses this to select inputs at thousands of states per ``q`` call
 The arrays a policy passes to ``q`` may be read-only views; ``q`` must not write to
 them.
 
+One state after another. A controller decides at one state, then the next, with the
+same policy, box and options: :func:`prepare` checks them once and returns
+``select(q)``, the policy's single-state mode with the axis samples, eq. 12's
+interpolation matrix (or ``discrete``'s grid) made once. Eq. 12's maximiser at one state
+is computed in Python floats, the same IEEE operations as the array version (and so the
+same bits), at a fraction of the cost of numpy calls on three numbers.
+
 Bad input raises :class:`ValueError` naming the argument, the bad value and what was
 expected; a non-finite value from ``q`` raises :class:`NonFiniteValueError` (a
 ``ValueError``) naming the input row that produced it.
@@ -97,6 +104,7 @@ __all__ = [
     "get_policy",
     "hoot",
     "manhattan",
+    "prepare",
 ]
 
 QFunction = Callable[[np.ndarray], np.ndarray]
@@ -178,7 +186,8 @@ def _values(q: QFunction, U: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
             raise ValueError(f"q returned {type(v).__name__}: expected a float array of shape {shape} ({exc})") from None
     if v.shape != shape:
         raise ValueError(f"q returned shape {v.shape} for inputs of shape {U.shape}: expected {shape}")
-    if not math.isfinite(v.sum()):
+    # (a Python sum of a short row costs a fraction of numpy's reduction; either is only a test)
+    if not math.isfinite(sum(v.tolist()) if v.ndim == 1 and v.size <= 64 else v.sum()):
         bad = ~np.isfinite(v)
         if bad.any():  # (the sum can also overflow on finite values; that is not an error)
             idx = tuple(int(i[0]) for i in np.nonzero(bad))
@@ -205,6 +214,11 @@ class _AxialPlan:
     Mn: np.ndarray  # (d, 3, 3): the same for one axis, for Manhattan
     reach: np.ndarray  # (d,) a distance beyond either end of the box
     weights: np.ndarray  # (d,) 1/d each
+    # the same numbers as Python floats, for one state at a time (:func:`_axis_argmax_floats`)
+    lo_f: tuple[float, ...]
+    hi_f: tuple[float, ...]
+    reach_f: tuple[float, ...]
+    S_f: tuple[tuple[float, float, float], ...]  # (d, 3): s_1, s_2, s_3 on axis i
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -246,6 +260,10 @@ def _axial_plan_cached(lo_key: bytes, hi_key: bytes, samples: tuple[float, float
         Mn=_readonly(Mn),
         reach=_readonly(hi - lo + 1.0),
         weights=_readonly(np.full(d, 1.0 / d)),
+        lo_f=tuple(lo.tolist()),
+        hi_f=tuple(hi.tolist()),
+        reach_f=tuple((hi - lo + 1.0).tolist()),
+        S_f=tuple(tuple(col) for col in S.T.tolist()),
     )
 
 
@@ -291,15 +309,50 @@ def _axis_argmax_1(num_half: float, den: float, crit: float, lo: float, hi: floa
     return hi if math.copysign(1.0, crit) > 0 else lo
 
 
+def _axis_argmax_floats(r: list[float], plan: _AxialPlan) -> list[float] | None:
+    """:func:`_axis_argmax` at one state, in Python floats, from ``r = values @ plan.M``
+    (``[num / 2 | den | crit]``, 3d floats): the same IEEE operations, so the same bits.
+
+    Returns None where numpy's ``maximum`` / ``minimum`` could pick either of two zeros of
+    opposite sign (a tie of the maximiser with a bound at 0), or the maximiser is NaN:
+    the caller then takes :func:`_axis_argmax` itself.
+    """
+    d = plan.d
+    u = []
+    for i in range(d):
+        num_half, den, crit = r[i], r[d + i], r[2 * d + i]
+        lo, hi = plan.lo_f[i], plan.hi_f[i]
+        if den > 0:  # concave: the vertex
+            t = num_half / den
+        elif den != 0 or crit != 0:  # convex or linear: beyond the better end
+            t = math.copysign(plan.reach_f[i], crit)
+        else:  # flat: a zero (signed as crit, as in the array version)
+            t = math.copysign(plan.reach_f[i], crit) * 0.0
+        if t != t or (t == 0 and (lo == 0 or hi == 0)) or (lo == 0 and hi == 0):
+            return None
+        u.append(lo if t < lo else hi if t > hi else t)
+    return u
+
+
 def _axis_maxima(q: QFunction, plan: _AxialPlan, batch: int | None) -> np.ndarray:
     """The maximum on every axis through the origin from one batched ``q`` call: (d,) or (S, d)."""
     d = plan.d
     if batch is None:
-        v = _values(q, plan.U, (3 * d,))
-    else:
-        v = _values(q, np.broadcast_to(plan.U, (batch, 3 * d, d)), (batch, 3 * d))
+        return np.array(_axis_maxima_1(q, plan))
+    v = _values(q, np.broadcast_to(plan.U, (batch, 3 * d, d)), (batch, 3 * d))
     r = v @ plan.M
     return _axis_argmax(r[..., :d], r[..., d : 2 * d], r[..., 2 * d :], plan.lo, plan.hi, plan.reach)
+
+
+def _axis_maxima_1(q: QFunction, plan: _AxialPlan) -> list[float]:
+    """:func:`_axis_maxima` at one state, as d Python floats: the 3d axis samples in one
+    ``q`` call, eq. 12 in floats (the same bits as in arrays)."""
+    d = plan.d
+    r = _values(q, plan.U, (3 * d,)) @ plan.M
+    u = _axis_argmax_floats(r.tolist(), plan)
+    if u is None:
+        u = _axis_argmax(r[:d], r[d : 2 * d], r[2 * d :], plan.lo, plan.hi, plan.reach).tolist()
+    return u
 
 
 def _convex_weights(weights: object, d: int) -> np.ndarray:
@@ -322,18 +375,28 @@ def manhattan(q: QFunction, lo, hi, *, samples=SAMPLES, batch: int | None = None
     through the point reached, and so on to axis d. One ``q`` call of 3 inputs per axis."""
     plan = _axial_plan(lo, hi, samples)
     batch = _check_batch(batch)
+    if batch is None:
+        return _manhattan_1(q, plan)
     d, S = plan.d, plan.S
-    u = np.zeros(d if batch is None else (batch, d))
-    shape = (3,) if batch is None else (batch, 3)
+    u = np.zeros((batch, d))
     for n in range(d):
-        U = np.repeat(u[..., None, :], 3, axis=-2)
+        U = np.repeat(u[:, None, :], 3, axis=-2)
         U[..., n] = S[:, n]
-        r = _values(q, U, shape) @ plan.Mn[n]
-        if batch is None:
-            u[n] = _axis_argmax_1(*r.tolist(), float(plan.lo[n]), float(plan.hi[n]))
-        else:
-            u[:, n] = _axis_argmax(r[:, 0], r[:, 1], r[:, 2], plan.lo[n], plan.hi[n], plan.reach[n])
+        r = _values(q, U, (batch, 3)) @ plan.Mn[n]
+        u[:, n] = _axis_argmax(r[:, 0], r[:, 1], r[:, 2], plan.lo[n], plan.hi[n], plan.reach[n])
     return u
+
+
+def _manhattan_1(q: QFunction, plan: _AxialPlan) -> np.ndarray:
+    """:func:`manhattan` at one state: u starts at the origin; on axis n the three inputs are
+    u with u_n = s_1, s_2, s_3."""
+    d = plan.d
+    u = [0.0] * d
+    for n, samples_n in enumerate(plan.S_f):
+        U = np.array([ui if i != n else s for s in samples_n for i, ui in enumerate(u)]).reshape(3, d)
+        r = _values(q, U, (3,)) @ plan.Mn[n]
+        u[n] = _axis_argmax_1(*r.tolist(), plan.lo_f[n], plan.hi_f[n])
+    return np.array(u)
 
 
 def axial_composition(q: QFunction, lo, hi, *, samples=SAMPLES, batch: int | None = None) -> np.ndarray:
@@ -343,12 +406,24 @@ def axial_composition(q: QFunction, lo, hi, *, samples=SAMPLES, batch: int | Non
     return _axis_maxima(q, _axial_plan(lo, hi, samples), _check_batch(batch))
 
 
+def _axial_composition_1(q: QFunction, plan: _AxialPlan) -> np.ndarray:
+    return np.array(_axis_maxima_1(q, plan))
+
+
 def convex_sum(q: QFunction, lo, hi, *, weights=None, samples=SAMPLES, batch: int | None = None) -> np.ndarray:
     """Convex Sum policy (eq. 14): sum_i lambda_i * (axis-i maximum) e_i with
     ``weights`` lambda (default 1/d each, as in CAFVI's evaluation). One ``q`` call."""
     plan = _axial_plan(lo, hi, samples)
     w = plan.weights if weights is None else _convex_weights(weights, plan.d)
-    return w * _axis_maxima(q, plan, _check_batch(batch))
+    batch = _check_batch(batch)
+    if batch is None:
+        return _convex_sum_1(q, plan, tuple(w.tolist()))
+    return w * _axis_maxima(q, plan, batch)
+
+
+def _convex_sum_1(q: QFunction, plan: _AxialPlan, w: tuple[float, ...]) -> np.ndarray:
+    """:func:`convex_sum` at one state, with the weights as floats."""
+    return np.array([wi * h for wi, h in zip(w, _axis_maxima_1(q, plan))])
 
 
 def axial_sum(q: QFunction, lo, hi, *, weights=None, samples=SAMPLES, batch: int | None = None) -> np.ndarray:
@@ -358,13 +433,21 @@ def axial_sum(q: QFunction, lo, hi, *, weights=None, samples=SAMPLES, batch: int
     plan = _axial_plan(lo, hi, samples)
     w = plan.weights if weights is None else _convex_weights(weights, plan.d)
     batch = _check_batch(batch)
+    if batch is None:
+        return _axial_sum_1(q, plan, tuple(w.tolist()))
     composition = _axis_maxima(q, plan, batch)
     convex = w * composition
-    if batch is None:
-        v = _values(q, np.stack([convex, composition]), (2,))
-        return convex if v[0] >= v[1] else composition
     v = _values(q, np.stack([convex, composition], axis=1), (batch, 2))
     return np.where((v[:, 0] >= v[:, 1])[:, None], convex, composition)
+
+
+def _axial_sum_1(q: QFunction, plan: _AxialPlan, w: tuple[float, ...]) -> np.ndarray:
+    """:func:`axial_sum` at one state, with the weights as floats."""
+    composition = _axis_maxima_1(q, plan)
+    convex = [wi * h for wi, h in zip(w, composition)]
+    U = np.array(convex + composition).reshape(2, plan.d)  # the rows: convex sum, composition
+    v = _values(q, U, (2,))
+    return U[0 if v[0] >= v[1] else 1].copy()
 
 
 # --------------------------------------------------------------------------- grid baselines
@@ -467,6 +550,59 @@ def hoot(q: QFunction, lo, hi, *, levels: int = 3, points: int = 11, shrink: flo
     return np.minimum(np.maximum(best_u, lo), hi)
 
 
+# --------------------------------------------------------------------------- one state after another
+
+
+def prepare(policy, lo, hi, **options) -> Callable[[QFunction], np.ndarray]:
+    """``policy`` for deciding at one state after another: ``select = prepare(policy, lo, hi,
+    **options)`` checks the policy, the box and the options once, and ``select(q)`` is then
+    ``policy(q, lo, hi, **options)``, the same bits, without checking them again.
+
+    For the axial policies the axis samples and eq. 12's interpolation matrix come from the
+    plan made here; for ``discrete`` the grid (when it fits one ``q`` call). A callable or
+    ``hoot`` is called as it is, with the box checked here. Single-state mode only: the
+    batch mode is the policy itself with ``batch=``.
+    """
+    select = get_policy(policy)
+    if "batch" in options:
+        raise ValueError("prepare() is the single-state mode: options must not set 'batch'")
+    prepared = _PREPARE.get(select)
+    if prepared is not None:
+        return prepared(lo, hi, **options)
+    lo, hi = check_box(lo, hi)
+    return lambda q: select(q, lo, hi, **options)
+
+
+def _prepare_axial(core, lo, hi, *, samples=SAMPLES):
+    return functools.partial(core, plan=_axial_plan(lo, hi, samples))
+
+
+def _prepare_weighted(core, lo, hi, *, weights=None, samples=SAMPLES):
+    plan = _axial_plan(lo, hi, samples)
+    w = plan.weights if weights is None else _convex_weights(weights, plan.d)
+    return functools.partial(core, plan=plan, w=tuple(w.tolist()))
+
+
+def _prepare_discrete(lo, hi, *, points: int = 13, max_rows: int = MAX_ROWS):
+    lo, hi = check_box(lo, hi)
+    points = _check_int("points", points, 2)
+    max_rows = _check_int("max_rows", max_rows, 1)
+    d = lo.size
+    if points**d > max_rows:  # the grid takes several q calls: the policy as it is
+        return functools.partial(discrete, lo=lo, hi=hi, points=points, max_rows=max_rows)
+    U = _readonly(np.linspace(lo, hi, points)[_unit_grid(points, d), np.arange(d)])
+    return functools.partial(_discrete_1, U=U)
+
+
+def _discrete_1(q: QFunction, U: np.ndarray) -> np.ndarray:
+    """:func:`discrete` at one state on its whole grid ``U`` in one ``q`` call: the first best."""
+    v = _values(q, U, (U.shape[0],))
+    return U[int(np.argmax(v))].copy()
+
+
+_PREPARE: dict[Callable[..., np.ndarray], Callable[..., Callable[[QFunction], np.ndarray]]] = {}  # filled below
+
+
 # --------------------------------------------------------------------------- registry
 
 POLICIES: dict[str, Callable[..., np.ndarray]] = {
@@ -478,6 +614,14 @@ POLICIES: dict[str, Callable[..., np.ndarray]] = {
     "hoot": hoot,
 }
 """The policies by name, in the order the papers discuss them."""
+
+_PREPARE.update({
+    manhattan: functools.partial(_prepare_axial, _manhattan_1),
+    axial_composition: functools.partial(_prepare_axial, _axial_composition_1),
+    convex_sum: functools.partial(_prepare_weighted, _convex_sum_1),
+    axial_sum: functools.partial(_prepare_weighted, _axial_sum_1),
+    discrete: _prepare_discrete,
+})
 
 
 def get_policy(policy: str | Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:

@@ -222,14 +222,17 @@ def load_params(path: str | Path, task_name: str, policy: str) -> dict:
 
 
 def policy_controller(task_name: str, policy: str, params: dict):
-    """The built-in controller: ``policy`` on Q(x, u) = θᵀF(model(x, u)), as a controller.api.Controller."""
+    """The built-in controller: ``policy`` on Q(x, u) = θᵀF(model(x, u)), as a controller.api.Controller,
+    with the policy prepared once and Q through the task's ``next_features`` where it has them
+    (:func:`controller.cafvi.make_policy`: the same inputs, chosen faster)."""
     from controller.api import CallableController
     from controller.cafvi import make_policy
     from plant.tasks import get_task
 
     task = get_task(task_name)
-    act = make_policy(task.model_step, task.features, np.asarray(params["theta"], dtype=float), policy_name(policy), task.cmd_lo, task.cmd_hi)
-    return CallableController(lambda obs, t_s: act(np.asarray(obs, dtype=float)))
+    act = make_policy(task.model_step, task.features, np.asarray(params["theta"], dtype=float), policy_name(policy),
+                      task.cmd_lo, task.cmd_hi, next_features=task.next_features)
+    return CallableController(lambda obs, t_s: act(obs))  # act takes x as a float array (converted if it must)
 
 
 def _bar(enabled: bool, total: int):

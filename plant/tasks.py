@@ -76,6 +76,11 @@ class Task:
     sample_start:  ``(rng, count) -> (count, n)``, start states of trials.
     success:       goal test, ``(..., n) -> bool (...)``.
     metrics:       ``(t_s (T,), X (T, n)) -> dict`` of Table III's columns, see :func:`trajectory_metrics`.
+    next_features: the basis at the model's next state, for one state under many inputs:
+                   ``next_features(x (n,)) -> phi_x`` with ``phi_x(U (m, d)) -> (m, k)`` equal,
+                   bit for bit, to ``features(model_step(broadcast_to(x, (m, n)), U))``; what
+                   depends on x alone is computed once (a controller's fast path, see
+                   ``controller.cafvi.make_policy``). None where the task has none.
     """
 
     name: str
@@ -94,6 +99,7 @@ class Task:
     sample_start: Callable[[np.random.Generator, int], np.ndarray]
     success: Callable[[np.ndarray], np.ndarray]
     metrics: Callable[[np.ndarray, np.ndarray], dict]
+    next_features: Callable[[np.ndarray], Callable[[np.ndarray], np.ndarray]] | None = None
 
     @property
     def obs_dim(self) -> int:
@@ -223,6 +229,54 @@ def _cargo_features(x: object) -> np.ndarray:
     return out
 
 
+FEW_INPUTS = 32
+"""Inputs per call up to which ``next_features`` takes its pass in Python floats; more go
+through the model and the basis as numpy arrays."""
+
+
+def _cargo_next_features(x: object, dt_s: float = models.CARGO_DT_S) -> Callable[[np.ndarray], np.ndarray]:
+    """F(D(x, u)) for one state x (10,) under many inputs: ``phi_x(U)`` with U (m, 3) returns
+    the (m, 4) features of the next states, the same bits as
+    ``_cargo_features(models.cargo_step(broadcast_to(x, (m, 10)), U, dt_s))``.
+
+    Eq. (16) with what depends on x alone (sin and cos of η, p + Δt v, η + Δt η̇) computed
+    once, here. A policy asks for a few inputs per call (3d axis samples, 3 per Manhattan
+    axis, 2 for Axial Sum): those go through one pass in Python floats, which are the
+    same IEEE double operations in the same order as the model's and the basis' numpy
+    arithmetic (the squared norms summed left to right, as ``_cargo_features`` does).
+    """
+    x = _states(x, 10, "cargo")
+    if x.ndim != 1:
+        raise ValueError(f"cargo: x has shape {x.shape}: expected one state of shape (10,)")
+    G, L = models.G_MPS2, models.TETHER_M
+    p0, p1, p2, v0, v1, v2, theta, phi, theta_d, phi_d = x.tolist()
+    st, sp = np.sin(x[6:8]).tolist()  # numpy's sine and cosine, as the model takes them (math's may
+    ct, cp = np.cos(x[6:8]).tolist()  # round differently where numpy has its own)
+    half_dt2 = 0.5 * dt_s * dt_s
+    pv0, pv1, pv2 = p0 + dt_s * v0, p1 + dt_s * v1, p2 + dt_s * v2  # p + Δt v
+    e0, e1 = theta + dt_s * theta_d, phi + dt_s * phi_d  # η + Δt η̇
+    l_cp, st_sp, ct_sp = L * cp, st * sp, ct * sp
+
+    def phi_x(U: np.ndarray) -> np.ndarray:
+        m = U.shape[0]
+        if not (0 < m <= FEW_INPUTS and U.shape == (m, 3) and U.dtype == np.float64 and l_cp != 0):
+            return _cargo_features(models.cargo_step(np.broadcast_to(x, (m, 10)), U, dt_s))
+        F = []  # row after row (one flat list: the quickest to turn into an array)
+        for ax, ay, az in U.tolist():
+            wz = az + G  # w = u - g
+            theta_dd = -(ct * ax + st * wz) / l_cp  # η̈ (plant.models.load_angular_acceleration)
+            phi_dd = (st_sp * ax - cp * ay - ct_sp * wz) / L
+            px, py, pz = pv0 + half_dt2 * ax, pv1 + half_dt2 * ay, pv2 + half_dt2 * az  # p' = p + Δt v + Δt²/2 u
+            vx, vy, vz = v0 + dt_s * ax, v1 + dt_s * ay, v2 + dt_s * az  # v' = v + Δt u
+            et, ep = e0 + half_dt2 * theta_dd, e1 + half_dt2 * phi_dd  # η' = η + Δt η̇ + Δt²/2 η̈
+            etd, epd = theta_d + dt_s * theta_dd, phi_d + dt_s * phi_dd  # η̇' = η̇ + Δt η̈
+            F += (px * px + py * py + pz * pz, vx * vx + vy * vy + vz * vz, et * et + ep * ep,
+                  etd * etd + epd * epd)  # F(x') = [|p'|², |v'|², |η'|², |η̇'|²]
+        return np.array(F).reshape(m, 4)
+
+    return phi_x
+
+
 def _cargo_sample_states(rng: np.random.Generator, count: int) -> np.ndarray:
     return _uniform(rng, count, [4.0] * 3 + [3.0] * 3 + [30 * DEG] * 2 + [120 * DEG] * 2)
 
@@ -278,6 +332,7 @@ def _cargo_task() -> Task:
             distance_m=_cargo_distance,
             swing_rad=_swing,
         ),
+        next_features=_cargo_next_features,
     )
 
 

@@ -254,3 +254,77 @@ def test_q_function_and_make_policy_check_their_arguments():
         q(np.zeros((3, 1)))
     with pytest.raises(ValueError, match=r"hi has shape"):
         cafvi.make_policy(step, features, [-1.0, -1.0], "convex_sum", [-1.0], [1.0, 1.0])
+
+
+# --------------------------------------------------------------------------- the controller's fast path (cargo)
+
+
+def _cargo():
+    from plant.tasks import get_task
+
+    return get_task("cargo")
+
+
+def _cargo_states(rng, n):
+    task = _cargo()
+    X = task.sample_states(rng, n)
+    X[: n // 4] *= 3.0  # some beyond the learning box (|eta| up to 90 degrees)
+    X[n // 4 : n // 3] = 0.0  # the goal, where the axes' samples tie
+    X[n // 3 : n // 2, 6:] = -0.0
+    return X
+
+
+CARGO_THETAS = ([-99.46651348941035, -2.1457132517916664, -304.63027333258106, -3.120118350173708],
+                [-98.0253641090528, -1.0868229650436827, -272.45426616166, -1.2320520779281456])
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_cargo_next_features_are_the_basis_at_the_model_step_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    task = _cargo()
+    for x in _cargo_states(rng, 8):
+        phi_x = task.next_features(x)
+        for m in (1, 2, 3, 9, 40):
+            U = rng.uniform(-3.0, 3.0, size=(m, 3)) * rng.integers(0, 2, size=(m, 3))  # zero inputs too
+            U[rng.random(U.shape) < 0.2] = -0.0
+            expected = task.features(task.model_step(np.broadcast_to(x, (m, 10)), U))
+            assert phi_x(U).tobytes() == expected.tobytes()
+
+
+@pytest.mark.parametrize("policy", ["manhattan", "convex_sum", "axial_sum", "axial_composition", "discrete", "hoot"])
+def test_make_policy_act_is_the_policy_on_q_function_bit_for_bit(policy):
+    # the fast path (policies.prepare, the task's next_features) against the definition
+    # u = policy(q_function(...), lo, hi) at random cargo states
+    task = _cargo()
+    rng = np.random.default_rng(sum(map(ord, policy)))
+    n = 40 if policy in ("discrete", "hoot") else 300
+    select = policies.POLICIES[policy]
+    for theta in CARGO_THETAS + (list(-rng.uniform(0.01, 300.0, 4)),):
+        act = cafvi.make_policy(task.model_step, task.features, theta, policy, task.cmd_lo, task.cmd_hi,
+                                next_features=task.next_features)
+        plain = cafvi.make_policy(task.model_step, task.features, theta, policy, task.cmd_lo, task.cmd_hi)
+        for x in _cargo_states(rng, n):
+            u = select(cafvi.q_function(task.model_step, task.features, theta, x), task.cmd_lo, task.cmd_hi)
+            assert act(x).tobytes() == u.tobytes(), (policy, x.tolist())
+            assert plain(x).tobytes() == u.tobytes(), (policy, x.tolist())
+
+
+def test_make_policy_passes_options_and_checks_next_features():
+    task = _cargo()
+    theta, w = CARGO_THETAS[0], [0.5, 0.3, 0.2]
+    act = cafvi.make_policy(task.model_step, task.features, theta, "convex_sum", task.cmd_lo, task.cmd_hi,
+                            next_features=task.next_features, weights=w)
+    x = _cargo_states(np.random.default_rng(5), 8)[-1]
+    q = cafvi.q_function(task.model_step, task.features, theta, x)
+    u = policies.convex_sum(q, task.cmd_lo, task.cmd_hi, weights=w)
+    assert act(x).tobytes() == u.tobytes()
+    wrong = cafvi.make_policy(task.model_step, task.features, theta, "convex_sum", task.cmd_lo, task.cmd_hi,
+                              next_features=lambda x: lambda U: np.zeros((U.shape[0], 3)))
+    with pytest.raises(ValueError, match=r"next_features returned shape \(9, 3\): expected \(9, 4\)"):
+        wrong(x)
+    with pytest.raises(ValueError, match=r"x has shape \(2, 10\)"):
+        act(np.zeros((2, 10)))
+    with pytest.raises(ValueError, match="weights"):
+        cafvi.make_policy(task.model_step, task.features, theta, "convex_sum", task.cmd_lo, task.cmd_hi,
+                          next_features=task.next_features, weights=[1.0])

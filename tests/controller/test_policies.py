@@ -331,3 +331,94 @@ def test_get_policy():
     assert P.get_policy(P.hoot) is P.hoot
     with pytest.raises(ValueError, match="policy='nope'"):
         P.get_policy("nope")
+
+
+# --------------------------------------------------------------------------- one state after another (prepare)
+
+special = st.sampled_from([0.0, -0.0, 1.0, -1.0, 1.5, -1.5, 3.0, -3.0, 2.0, 0.5,
+                           np.nan, np.inf, -np.inf, 1e308, 5e-324])
+r_values = st.one_of(special, st.floats(allow_nan=True, allow_infinity=True))
+
+
+@settings(max_examples=300, deadline=None)
+@given(d=st.integers(1, 4), data=st.data(),
+       lo0=st.sampled_from([-0.0, 0.0, -1.5, -3.0]), hi0=st.sampled_from([0.0, -0.0, 1.5, 3.0]))
+def test_axis_maxima_in_floats_are_the_array_versions_bits(d, data, lo0, hi0):
+    # eq. 12 at one state in Python floats against numpy's arrays, on values that make the
+    # maximiser tie a bound (at zeros of either sign too), overflow or turn NaN
+    lo, hi = np.full(d, lo0), np.full(d, hi0)
+    lo[0], hi[-1] = -1.5, 1.5  # one axis with a proper box
+    plan = P._axial_plan(lo, hi, P.SAMPLES)
+    r = data.draw(st.lists(r_values, min_size=3 * d, max_size=3 * d))
+    ra = np.array(r)
+    with np.errstate(all="ignore"):
+        expected = P._axis_argmax(ra[:d], ra[d : 2 * d], ra[2 * d :], plan.lo, plan.hi, plan.reach)
+    floats = P._axis_argmax_floats(r, plan)
+    if floats is not None:  # None: the caller takes the array version itself
+        assert np.array(floats).tobytes() == expected.tobytes()
+    finite = st.one_of(special.filter(np.isfinite), st.floats(-1e6, 1e6))
+    v = data.draw(st.lists(finite, min_size=3 * d, max_size=3 * d))
+    va = np.array(v)
+    with np.errstate(all="ignore"):
+        rv = va @ plan.M
+        expected = P._axis_argmax(rv[:d], rv[d : 2 * d], rv[2 * d :], plan.lo, plan.hi, plan.reach)
+        assert np.array(P._axis_maxima_1(lambda U: va.copy(), plan)).tobytes() == expected.tobytes()
+
+
+def _options(name, rng, d):
+    if name in ("convex_sum", "axial_sum") and rng.random() < 0.5:
+        w = rng.uniform(0.0, 1.0, d)
+        return {"weights": w / w.sum()}
+    if name in AXIAL + ("axial_composition",) and rng.random() < 0.3:
+        return {"samples": (0.0, 0.25, 1.0)}
+    if name == "discrete" and rng.random() < 0.5:
+        return {"points": int(rng.integers(2, 8)), "max_rows": int(rng.choice([5, P.MAX_ROWS]))}
+    if name == "hoot" and rng.random() < 0.5:
+        return {"levels": 2, "points": 5}
+    return {}
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=seeds, d=st.integers(1, 4))
+def test_prepared_policy_is_the_policy_bit_for_bit(seed, d):
+    rng = np.random.default_rng(seed)
+    for name in ALL:
+        H, g = random_concave(rng, d)
+        if rng.random() < 0.3:  # not concave, or flat along some axes
+            H = rng.normal(size=(d, d)) * rng.integers(0, 2, size=(d, 1))
+        lo, hi = random_box(rng, d, strict=False)
+        opts = _options(name, rng, d)
+        q = quadratic(H, g * rng.integers(0, 2, size=d))
+        u = P.prepare(name, lo, hi, **opts)(q)
+        assert u.tobytes() == P.POLICIES[name](q, lo, hi, **opts).tobytes(), (name, opts)
+
+
+def test_prepare_checks_everything_once():
+    calls = []
+
+    def mine(q, low, high, *, scale=1.0):
+        calls.append(scale)
+        return scale * np.asarray(low)
+
+    assert P.prepare(mine, [-1.0], [1.0], scale=2.0)(good_q).tolist() == [-2.0] and calls == [2.0]
+    with pytest.raises(ValueError, match="excludes 0"):
+        P.prepare("convex_sum", [0.5, -1.0], [1.0, 1.0])
+    with pytest.raises(ValueError, match="weights"):
+        P.prepare("axial_sum", [-1.0, -1.0], [1.0, 1.0], weights=[1.0, 1.0])
+    with pytest.raises(ValueError, match="points"):
+        P.prepare("discrete", [-1.0, -1.0], [1.0, 1.0], points=1)
+    with pytest.raises(ValueError, match="batch"):
+        P.prepare("manhattan", [-1.0, -1.0], [1.0, 1.0], batch=3)
+    with pytest.raises(TypeError):
+        P.prepare("convex_sum", [-1.0, -1.0], [1.0, 1.0], points=3)
+    with pytest.raises(ValueError, match="policy='nope'"):
+        P.prepare("nope", [-1.0], [1.0])
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_prepared_policy_still_checks_what_q_returns(name):
+    select = P.prepare(name, [-1.0, -1.0], [1.0, 1.0])
+    with pytest.raises(P.NonFiniteValueError):
+        select(lambda U: np.full(U.shape[0], np.nan))
+    with pytest.raises(ValueError, match=r"q returned shape"):
+        select(lambda U: good_q(U)[:, None])
