@@ -23,7 +23,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
     "export": "hil.export",
     "vbus": "hil.vbus_cmd",
     "experiment": {
-        "policies": "hil.experiments.policies",
+        "policies": "hil.experiments.policy_comparison",
         "model-gap": "hil.experiments.model_gap",
         "cargo": "hil.experiments.cargo",
         "rendezvous": "hil.experiments.rendezvous",

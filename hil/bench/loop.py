@@ -20,7 +20,8 @@
    simulated seconds per wall second of (a) and of (b)'s plant tick loop (from tick 1,
    once both processes are up, to the last tick), and their ratio (b) / (a), over
    ``--repeat`` alternating pairs (median of each); also (b) end to end (process start
-   to report).
+   to report), and where (b)'s tick goes (:func:`lockstep_stages`: the two link hops, the
+   controller's compute and the rest of each side).
 
 Re-run: ``hil bench loop [--links zenoh,can,both] [--rates 100,200,500,1000] [--seconds 20]``;
 the lockstep comparison alone: ``hil bench loop --links ''``.
@@ -179,7 +180,37 @@ def lockstep_loop(root: Path, start, duration_s: float, spec: str | None) -> dic
     loop_wall = (plant["t_tick_ns"].iloc[-1] - plant["t_tick_ns"].iloc[1]) / 1e9
     loop_rtf = (plant["t_sim_s"].iloc[-1] - plant["t_sim_s"].iloc[1]) / loop_wall
     return {"ticks": len(plant), "stopped_by": r.stopped_by, "wall_s": wall, "real_time_factor": duration_s / wall,
-            "loop_wall_s": loop_wall, "loop_real_time_factor": loop_rtf}
+            "loop_wall_s": loop_wall, "loop_real_time_factor": loop_rtf, "stages_us": lockstep_stages(r.run_dir)}
+
+
+STAGES = ("uplink", "controller_before_compute", "compute", "controller_after_compute", "downlink", "plant")
+
+
+def lockstep_stages(run_dir: Path) -> dict:
+    """Where a lockstep tick's wall time goes, median µs per stage over the ticks (from the
+    logs' monotonic stamps; both processes read the same clock): ``uplink`` state sent ->
+    received by the controller, ``controller_before_compute`` / ``compute`` /
+    ``controller_after_compute`` up to the command's send, ``downlink`` command sent ->
+    received by the plant, ``plant`` received -> the next state sent (integrating the
+    period, observing, logging). They add up to ``tick``."""
+    import numpy as np
+
+    from hil import logs
+
+    r = logs.load(run_dir)
+    c = r.controller.drop_duplicates("state_seq").set_index("state_seq")
+    rx = r.plant_rx.groupby("state_seq").first()
+    p = r.plant.set_index("state_seq")
+    k = np.array([s for s in p.index[1:-1] if s in c.index and s in rx.index and s + 1 in p.index])
+    if k.size == 0:
+        return {}
+    sent = p.loc[k, "t_state_sent_ns"].to_numpy()
+    marks = [sent, c.loc[k, "t_state_rx_ns"].to_numpy(), c.loc[k, "t_compute_start_ns"].to_numpy(),
+             c.loc[k, "t_compute_end_ns"].to_numpy(), c.loc[k, "t_cmd_sent_ns"].to_numpy(),
+             rx.loc[k, "t_rx_ns"].to_numpy(), p.loc[k + 1, "t_state_sent_ns"].to_numpy()]
+    out = {name: float(np.median(b - a)) / 1e3 for name, a, b in zip(STAGES, marks[:-1], marks[1:])}
+    out["tick"] = float(np.median(marks[-1] - sent)) / 1e3
+    return out
 
 
 def lockstep_vs_inprocess(root: Path, start, duration_s: float, repeat: int) -> dict:
@@ -210,7 +241,12 @@ def lockstep_vs_inprocess(root: Path, start, duration_s: float, repeat: int) -> 
     # of each is what the code does when it gets the CPU
     print(f"best: in-process loop {best['inprocess']:.1f}x, lockstep plant loop {best['lockstep']:.1f}x, "
           f"ratio {best['lockstep'] / best['inprocess']:.2f}; load average now {os.getloadavg()[0]:.2f}")
+    stages = {name: statistics.median(p["lockstep"]["stages_us"].get(name, float("nan")) for p in pairs)
+              for name in (*STAGES, "tick")}
+    print("lockstep tick, median µs: " + ", ".join(f"{name} {v:.0f}" for name, v in stages.items())
+          + " (the links' share: uplink + downlink)")
     return {"controller": name, "sim_s": duration_s, "load_average": load, "pairs": pairs,
             "inprocess_loop_real_time_factor": med["inprocess"], "loop_real_time_factor": med["lockstep"],
             "ratio": ratio, "real_time_factor": e2e, "best_inprocess_loop_real_time_factor": best["inprocess"],
-            "best_loop_real_time_factor": best["lockstep"], "best_ratio": best["lockstep"] / best["inprocess"]}
+            "best_loop_real_time_factor": best["lockstep"], "best_ratio": best["lockstep"] / best["inprocess"],
+            "stages_us": stages}

@@ -1,11 +1,12 @@
 """``hil bench policies``: median time per decision of each action selector.
 
 Each policy decides on a vectorised numpy concave quadratic ``q(U) = sum((U H) * U) + U g``
-in d = 3 and d = 5 (box [-3, 3]^d). The policies are timed in interleaved rounds (every
-round times a block of decisions of each policy in turn), so load from other processes
-on a shared machine hits them all alike; the median over rounds is reported, with each
-policy's ratio to ``discrete`` measured in the same run. Absolute numbers depend on the
-machine and its load; the ratios are the result.
+in d = 3 and d = 5 (box [-3, 3]^d), drawn as ``hil experiment policies`` draws those of its
+Fig. 4 (:func:`hil.experiments.policy_comparison.quadratics.random_concave`). The policies
+are timed in interleaved rounds (every round times a block of decisions of each policy in
+turn), so load from other processes on a shared machine hits them all alike; the median
+over rounds is reported, with each policy's ratio to ``discrete`` measured in the same run.
+Absolute numbers depend on the machine and its load; the ratios are the result.
 """
 
 from __future__ import annotations
@@ -18,16 +19,20 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import policies as P
+from controller.policies import POLICIES
+from hil.experiments.policy_comparison.quadratics import random_concave
 
 HELP = "median us per decision of each action selector at d = 3 and 5, and the ratio to discrete"
 
 TARGET_CONVEX_SUM_D3_US = 30.0
+"""Target: a Convex Sum decision at d = 3 within this many µs."""
 TARGET_SPEEDUP_D5 = 300.0
+"""Target: every axial policy at least this many times faster than discrete at d = 5."""
 AXIAL = ("manhattan", "convex_sum", "axial_sum", "axial_composition")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``hil bench policies``."""
     parser.add_argument("--dims", default="3,5", help="comma-separated input dimensions (default 3,5)")
     parser.add_argument("--rounds", type=int, default=15, help="interleaved timing rounds (default 15)")
     parser.add_argument("--block-s", type=float, default=0.01,
@@ -36,18 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, help="also write the results as JSON to this file")
 
 
-def concave_quadratic(d: int, rng: np.random.Generator):
-    A = rng.normal(size=(d, d))
-    H = -(A @ A.T / d + 0.5 * np.eye(d))
-    g = rng.normal(size=d) * 2.0
-
-    def q(U: np.ndarray) -> np.ndarray:
-        return ((U @ H) * U).sum(-1) + U @ g
-
-    return q
-
-
 def _block(fn, reps: int) -> float:
+    """Mean seconds per call of ``fn`` over ``reps`` back-to-back calls."""
     t0 = time.perf_counter()
     for _ in range(reps):
         fn()
@@ -55,14 +50,18 @@ def _block(fn, reps: int) -> float:
 
 
 def bench(dims: list[int], rounds: int, block_s: float, seed: int) -> dict:
+    """Per d of ``dims`` and per policy (and, for reference, ``q`` itself on the 3d rows that
+    one axial decision evaluates): median and p90 µs per decision over ``rounds`` interleaved rounds of about
+    ``block_s`` each, decisions timed, and the ratio to (and speed-up over) ``discrete`` in the
+    same rounds, so ``ratio_to_discrete * speedup_vs_discrete == 1``."""
     rng = np.random.default_rng(seed)
     results = {}
     for d in dims:
-        q = concave_quadratic(d, rng)
+        q = random_concave(d, rng)
         lo, hi = np.full(d, -3.0), np.full(d, 3.0)
         U3d = np.zeros((3 * d, d))
         calls = {"q (3d rows)": lambda: q(U3d)}
-        calls.update({name: (lambda p=policy: p(q, lo, hi)) for name, policy in P.POLICIES.items()})
+        calls.update({name: (lambda p=policy: p(q, lo, hi)) for name, policy in POLICIES.items()})
         reps = {}
         for name, fn in calls.items():  # warm up (caches, allocator) and size the blocks
             once = min(_block(fn, 1) for _ in range(3))
@@ -87,6 +86,8 @@ def bench(dims: list[int], rounds: int, block_s: float, seed: int) -> dict:
 
 
 def format_table(results: dict) -> str:
+    """:func:`bench`'s results as a text table: a row per policy, columns per d (and the growth
+    from the smallest d to the largest)."""
     dims = sorted(results)
     names = list(next(iter(results.values())))
     head = f"{'policy':<20}" + "".join(f"{f'd={d} us':>12}{'/discrete':>11}{'x faster':>10}" for d in dims)
@@ -105,6 +106,8 @@ def format_table(results: dict) -> str:
 
 
 def target_lines(results: dict) -> list[str]:
+    """The targets (:data:`TARGET_CONVEX_SUM_D3_US`, :data:`TARGET_SPEEDUP_D5`), each with its
+    measured value and ``met`` or ``MISSED``, for the dimensions that were measured."""
     out = []
     if 3 in results:
         cs = results[3]["convex_sum"]["median_us"]
@@ -120,6 +123,7 @@ def target_lines(results: dict) -> list[str]:
 
 
 def main(args: argparse.Namespace) -> int:
+    """``hil bench policies``: 2 for bad options, else 0 (the table and the targets printed)."""
     try:
         dims = [int(x) for x in str(args.dims).split(",") if x.strip()]
     except ValueError:

@@ -5,21 +5,21 @@ from __future__ import annotations
 
 import json
 
-from controller import policies as P
+from controller.policies import POLICIES
 from hil import cli
-from hil.bench import policies as B
+from hil.bench import policies as bench_policies
 
 
 def test_bench_reports_every_policy_with_ratios_to_discrete():
-    results = B.bench([2, 3], rounds=2, block_s=0.001, seed=0)
+    results = bench_policies.bench([2, 3], rounds=2, block_s=0.001, seed=0)
     assert sorted(results) == [2, 3]
     for d, rows in results.items():
-        assert set(P.POLICIES) <= set(rows)
+        assert set(POLICIES) <= set(rows)
         assert rows["discrete"]["ratio_to_discrete"] == 1.0
         for r in rows.values():
             assert r["median_us"] > 0 and r["decisions_timed"] >= 2
             assert abs(r["ratio_to_discrete"] * r["speedup_vs_discrete"] - 1) < 1e-9
-    table = B.format_table(results)
+    table = bench_policies.format_table(results)
     assert "convex_sum" in table and "d=3 us" in table
 
 

@@ -9,8 +9,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from controller.policies import POLICIES
 from hil import cli
-from hil.experiments import policies as E
+from hil.experiments.policy_comparison.quadratics import ASAP_A, BOX, box_maximiser_2d, quadratic_values
+from hil.experiments.policy_comparison.studies import TABLE2_POLICIES
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -33,14 +35,14 @@ def test_every_file_is_written(out):
 
 def test_table2_axial_policies_are_admissible_and_no_policy_beats_the_optimum(out):
     table = pd.read_csv(out / "table2.csv").set_index("policy")
-    assert set(table.index) == set(E.TABLE2_POLICIES)
+    assert set(table.index) == set(TABLE2_POLICIES)
     for name in ("manhattan", "axial_sum", "convex_sum"):
         assert table.loc[name, "min_dQ"] > 0
         assert table.loc[name, "share_dQ_le_0"] == 0
     assert table.loc["discrete", "min_dQ"] >= 0  # the grid contains the origin
     long = pd.read_csv(out / "gain_ratio.csv")
     assert (long.gain_ratio <= 1 + 1e-9).all()  # u* really is the box maximiser
-    assert ((long.u1.abs() <= E.BOX) & (long.u2.abs() <= E.BOX)).all()
+    assert ((long.u1.abs() <= BOX) & (long.u2.abs() <= BOX)).all()
     # CAFVI: Manhattan and Axial Sum are optimal on round paraboloids (eccentricity 0)
     round_ = long[(long.eccentricity == 0) & long.policy.isin(["manhattan", "axial_sum"])]
     np.testing.assert_allclose(round_.du, 0, atol=1e-9)
@@ -49,7 +51,7 @@ def test_table2_axial_policies_are_admissible_and_no_policy_beats_the_optimum(ou
 
 def test_decision_time_covers_all_policies_and_dimensions(out):
     df = pd.read_csv(out / "decision_time.csv")
-    assert set(df.policy) == set(E.P.POLICIES)
+    assert set(df.policy) == set(POLICIES)
     assert sorted(df.d.unique()) == [1, 2, 3, 4]
     assert (df.median_us > 0).all()
     calls = df.set_index(["policy", "d"]).q_calls_per_decision
@@ -61,7 +63,7 @@ def test_decision_time_covers_all_policies_and_dimensions(out):
 
 def test_asap_maps_grid_never_loses_value_and_summary_has_a_sentence_per_a(out):
     maps = pd.read_csv(out / "asap_maps.csv")
-    assert sorted(maps.a.unique()) == sorted(E.ASAP_A)
+    assert sorted(maps.a.unique()) == sorted(ASAP_A)
     grids = maps[maps.policy.isin(["discrete", "discrete_fine"])]
     assert (grids.dQ >= -1e-9).all()
     assert not maps[maps.a > 0].concave.any()  # a > 0 is never concave
@@ -69,7 +71,7 @@ def test_asap_maps_grid_never_loses_value_and_summary_has_a_sentence_per_a(out):
     assert len(concave) > 0 and (concave.dQ > 0).all()
     assert (maps.dM >= 0).all()
     text = (out / "asap_summary.md").read_text()
-    for a in E.ASAP_A:
+    for a in ASAP_A:
         assert f"a = {a:+g}:" in text
     report = (out / "policies.md").read_text()
     assert "fig3_gain_ratio.png" in report and "asap_maps.png" in report
@@ -81,10 +83,10 @@ def test_box_maximiser_2d_matches_a_fine_search():
     H = rng.normal(size=(S, 2, 2)) * 3
     H = (H + H.transpose(0, 2, 1)) / 2  # any curvature
     g = rng.normal(size=(S, 2)) * 5
-    u = E.box_maximiser_2d(H, g, -3.0, 3.0)
+    u = box_maximiser_2d(H, g, -3.0, 3.0)
     grid = np.array(list(itertools.product(np.linspace(-3, 3, 241), repeat=2)))
     values = np.einsum("nj,sjk,nk->sn", grid, H, grid) + g @ grid.T
-    best = E.quadratic_values(H, g, 0.0, u)
+    best = quadratic_values(H, g, 0.0, u)
     assert np.all(best >= values.max(axis=1) - 1e-9)
     assert np.all(np.abs(u) <= 3.0)
 
