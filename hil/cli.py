@@ -37,6 +37,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
         "loop": "hil.bench.loop",
         "learn": "hil.bench.learning",
         "sessions": "hil.bench.sessions",
+        "decide": "hil.bench.decisions",
     },
 }
 
