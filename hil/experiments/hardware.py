@@ -35,8 +35,9 @@ HELP = "CAFVI Table IV: the policies flown with motion-capture and vehicle model
 
 log = logging.getLogger(__name__)
 
-POLICIES = ("discrete", "hoot", "manhattan", "axial-sum", "convex-sum")
-DEFAULT_POLICIES = ("manhattan", "axial-sum", "convex-sum")  # discrete / hoot need hours of learning: --params-from
+DEFAULT_POLICIES = ("manhattan", "axial-sum", "convex-sum")
+"""The axial policies: the grid policies (:data:`~hil.experiments.cargo.settings.GRID_POLICIES`)
+fly only with θ learned beforehand (``--params-from``)."""
 SETUPS = {
     "hardware": {"sensor": "preset=mocap", "actuator": "preset=hummingbird"},
     "simulation": {"sensor": "", "actuator": ""},
@@ -47,6 +48,9 @@ FIELDS = ("policy", "setup", "trial", "seed", "completed", "time_to_goal_s", "ma
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``hil experiment hardware``."""
+    from hil.experiments.cargo.settings import POLICIES
+
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--policies", default=",".join(DEFAULT_POLICIES),
                         help=f"comma-separated, from {', '.join(POLICIES)} (default: %(default)s)")
@@ -63,15 +67,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="CI version: convex-sum, 1 trial, lockstep, 12 s")
 
 
-def _policies(text: str) -> tuple[str, ...]:
-    names = tuple(p.strip() for p in text.split(",") if p.strip())
-    bad = [p for p in names if p not in POLICIES]
-    if bad or not names:
-        raise ValueError(f"--policies {text!r}: expected a comma-separated list from {', '.join(POLICIES)}")
-    return names
-
-
 def _params(policy: str, params_from: Path | None) -> dict:
+    """θ of ``policy``: ``params_from/POLICY.json`` when given (it must be there), else
+    ``hil learn``'s cache (learning it once); a grid policy is never learned here."""
+    from hil.experiments.cargo.settings import GRID_POLICIES
     from hil.learn import LearnSettings, cached_params, load_params
 
     if params_from is not None:  # what the user points at must be there: never learn behind their back
@@ -80,7 +79,7 @@ def _params(policy: str, params_from: Path | None) -> dict:
             raise ValueError(f"--params-from {str(params_from)!r}: no {path.name} (write it with "
                              f"`hil learn --task cargo --policy {policy} --out {path}`)")
         return load_params(path, "cargo", policy)
-    if policy in ("discrete", "hoot"):
+    if policy in GRID_POLICIES:
         raise ValueError(f"--policies {policy}: learning its θ takes hours here; learn it once with `hil learn` "
                          "and pass --params-from DIR")
     return cached_params("cargo", policy, LearnSettings(), announce=log.info)
@@ -113,6 +112,7 @@ def fly(policy: str, setup: dict, trial: int, start, params: dict, args, run_dir
 
 
 def _mean_sd(values) -> str:
+    """``mean ± sd`` of the values that are there (None and NaN left out); ``n/a`` if none."""
     v = np.asarray([x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))], dtype=float)
     if v.size == 0:
         return "n/a"
@@ -120,6 +120,8 @@ def _mean_sd(values) -> str:
 
 
 def table(rows: list[dict], command: str, setups: dict) -> str:
+    """``hardware.md``: one row per policy and setup, mean ± sd over its flights, the paper's
+    Table IV beside the hardware rows."""
     from hil.energy import TABLE_IV
 
     lines = [
@@ -150,12 +152,15 @@ def table(rows: list[dict], command: str, setups: dict) -> str:
 
 
 def main(args) -> int:
+    """``hil experiment hardware``: 2 for bad options (before anything flies), else 0."""
+    from hil.experiments.cargo.settings import POLICIES
+    from hil.experiments.options import parse_list
     from plant.tasks import get_task
 
     if args.quick:
         args.policies, args.trials, args.mode, args.duration = "convex-sum", 1, "lockstep", 12.0
     try:
-        policies = _policies(args.policies)
+        policies = parse_list("--policies", args.policies, POLICIES)
         if args.trials < 1:
             raise ValueError(f"--trials {args.trials}: expected at least 1")
         if args.duration <= 0:

@@ -10,7 +10,7 @@ import pytest
 
 from controller import cafvi
 from hil import cli
-from hil.bench import learning as B
+from hil.bench.learning import BASELINE_REVISION, load_baseline, stop_on
 from plant.tasks import get_task
 
 
@@ -21,7 +21,7 @@ def own_cache(tmp_path, monkeypatch):
 
 def test_same_work_against_the_baseline_is_the_same_bits(tmp_path, capsys):
     try:
-        B.load_baseline(B.BASELINE_REVISION)
+        load_baseline(BASELINE_REVISION)
     except ValueError as exc:  # not a git checkout with that history
         pytest.skip(str(exc))
     out = tmp_path / "bench.json"
@@ -45,7 +45,7 @@ def test_the_sweeps_stopping_rule_is_the_learners():
     assert stopped.converged
     longer = cafvi.learn(*args, states_per_iteration=200, window=5, max_iterations=stopped.iterations + 20,
                          min_iterations=stopped.iterations + 20, rng=4)
-    iterations, theta, converged = B.stop_on(np.array([r.theta for r in longer.history]), 5, 0.05)
+    iterations, theta, converged = stop_on(np.array([r.theta for r in longer.history]), 5, 0.05)
     assert (iterations, converged) == (stopped.iterations, True)
     np.testing.assert_array_equal(theta, stopped.theta)
 

@@ -8,15 +8,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil import learn as L
+from hil import learn
 from hil.experiments import learning_cache, trials
 
 STARTS = trials.start_states("cargo", 20, 0)  # the first 20 start states of `hil experiment cargo`
-FORMER_DEFAULTS = L.LearnSettings(states_per_iteration=3000, max_iterations=1500, tol=1e-3, window=20)
+FORMER_DEFAULTS = learn.LearnSettings(states_per_iteration=3000, max_iterations=1500, tol=1e-3, window=20)
 
 
-def completed_pct(policy: str, settings: L.LearnSettings) -> float:
-    params = L.learn_params("cargo", policy, settings)
+def completed_pct(policy: str, settings: learn.LearnSettings) -> float:
+    params = learn.learn_params("cargo", policy, settings)
     assert params["stable"], params["verdict"]
     reached = trials.model_completion("cargo", policy, params["theta"], STARTS)
     return 100.0 * float(np.isfinite(reached).mean())
@@ -26,7 +26,7 @@ def test_manhattan_flies_with_the_defaults_where_the_former_defaults_did_not():
     # learning seed 0: the former defaults' θ completed 0% of 100 trials, the check must see that ...
     assert completed_pct("manhattan", FORMER_DEFAULTS) < 95.0
     # ... and the defaults' θ flies from the same seed
-    assert completed_pct("manhattan", L.LearnSettings(seed=0)) >= 95.0
+    assert completed_pct("manhattan", learn.LearnSettings(seed=0)) >= 95.0
 
 
 def test_batched_model_trials_are_the_model_trials():
@@ -45,13 +45,13 @@ def test_every_entry_point_learns_with_the_defaults():
 
     from hil.experiments import cargo, rendezvous
 
-    defaults = L.LearnSettings()
-    for module in (L, cargo, rendezvous):
+    defaults = learn.LearnSettings()
+    for module in (learn, cargo, rendezvous):
         parser = argparse.ArgumentParser()
         module.add_arguments(parser)
-        args = parser.parse_args(["--out", "x"] if module is not L else [])
+        args = parser.parse_args(["--out", "x"] if module is not learn else [])
         assert (args.states, args.max_iterations, args.window) == (
             defaults.states_per_iteration, defaults.max_iterations, defaults.window)
     job = learning_cache.LearnJob(task="cargo", policy="convex-sum", seed=3)
-    assert job.settings() == L.LearnSettings(seed=3)
-    assert L.cache_path("cargo", "convex-sum") == L.cache_path("cargo", "convex-sum", L.LearnSettings())
+    assert job.settings() == learn.LearnSettings(seed=3)
+    assert learn.cache_path("cargo", "convex-sum") == learn.cache_path("cargo", "convex-sum", learn.LearnSettings())

@@ -26,7 +26,7 @@ def test_quick_table_iv_stage_flies_both_setups_and_writes_the_table(tmp_path):
 
 def test_bad_options_are_refused(tmp_path, capsys):
     assert main(["experiment", "hardware", "--policies", "nope", "--out", str(tmp_path)]) == 2
-    assert "--policies 'nope'" in capsys.readouterr().out
+    assert "--policies='nope': 'nope' is not one of discrete, hoot, manhattan, axial-sum, convex-sum" in capsys.readouterr().out
     assert main(["experiment", "hardware", "--sensor", "preset=bogus", "--out", str(tmp_path)]) == 2
 
 

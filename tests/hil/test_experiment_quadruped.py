@@ -12,12 +12,14 @@ import pytest
 
 from controller import lmdp
 from controller.lmdp_quadruped import PolicyTerm, WalkerController, WalkerPolicy, decision_arrays, replay
-from hil.experiments import quadruped as Q
-from hil.experiments.quadruped import episodes as E
-from hil.experiments.quadruped import learning as L
-from hil.experiments.quadruped import settings as S
-from hil.experiments.quadruped import statistics as ST
-from plant.quadruped_tasks import composite_task, primitive_tasks
+from hil.experiments import quadruped
+from hil.experiments.quadruped.episodes import (EPISODE_ENV, Episode, EpisodeController, EpisodeSpec, ExperimentError,
+                                                InprocRunner, TwoProcessRunner, controller_for, episode_payload,
+                                                finish_episode, plant_info_dict)
+from hil.experiments.quadruped.learning import Transitions, importance_ratios, transitions
+from hil.experiments.quadruped.settings import POLICIES, QUICK, ExperimentConfig
+from hil.experiments.quadruped.statistics import energy_distance, episodes_before_level, summarise
+from plant.quadruped_tasks import composite_task
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -50,11 +52,11 @@ def test_quick_run_writes_every_output(quick):
 
 def test_quick_learning_curves_are_consistent(quick):
     out, summary = quick
-    cfg = S.ExperimentConfig(**S.QUICK)
+    cfg = ExperimentConfig(**QUICK)
     ep = pd.read_csv(out / "learning_curves.csv")
     # every policy, every run, every episode, once
-    assert len(ep) == cfg.runs * len(S.POLICIES) * cfg.composite_episodes
-    assert set(ep.policy) == set(S.POLICIES)
+    assert len(ep) == cfg.runs * len(POLICIES) * cfg.composite_episodes
+    assert set(ep.policy) == set(POLICIES)
     for _, grp in ep.groupby(["run", "policy"]):
         assert sorted(grp.episode) == list(range(1, cfg.composite_episodes + 1))
     # the distance is the distance of the logged end position to the composite target
@@ -76,12 +78,12 @@ def test_quick_learning_curves_are_consistent(quick):
     np.testing.assert_allclose(ep.cost_terminal, composite_task().terminal_cost(ep[["x_m", "y_m"]].to_numpy()), rtol=1e-9)
     assert (ep.cost_control[ep.policy == "scratch"][ep.episode == 1] == 0).all()  # no correction before any learning
     fp = pd.read_csv(out / "final_positions.csv")
-    assert len(fp) == cfg.runs * len(S.POLICIES) * k
+    assert len(fp) == cfg.runs * len(POLICIES) * k
 
 
 def test_quick_primitives_and_model(quick):
     out, summary = quick
-    cfg = S.ExperimentConfig(**S.QUICK)
+    cfg = ExperimentConfig(**QUICK)
     pc = pd.read_csv(out / "primitive_curves.csv")
     passive = pc[pc.source == "passive"]
     assert len(passive) == cfg.runs * cfg.passive_episodes * 3  # every passive episode, scored for every landmark
@@ -101,18 +103,18 @@ def test_quick_primitives_and_model(quick):
 # --------------------------------------------------------------------------- modes
 
 
-def _episode_specs(cfg: S.ExperimentConfig):
+def _episode_specs(cfg: ExperimentConfig):
     basis = cfg.basis()
     W = np.abs(np.random.default_rng(0).normal(size=(3, basis.n_features))) + 0.05
     B = np.array([[0.01], [0.0], [0.5]])  # the turn action; large enough that the policy visibly acts
     policy = WalkerPolicy(basis, np.asfortranarray(B), cfg.sigma, base=(PolicyTerm("composite", W, [0.86, 0.86, 0.0]),))
-    return [E.EpisodeSpec(None, 3, 4, cfg.noise_std), E.EpisodeSpec(policy, 5, 6, cfg.noise_std)]
+    return [EpisodeSpec(None, 3, 4, cfg.noise_std), EpisodeSpec(policy, 5, 6, cfg.noise_std)]
 
 
 def test_inprocess_episodes_are_deterministic_and_reset_cleanly():
-    cfg = S.ExperimentConfig(max_episode_s=2.0)
+    cfg = ExperimentConfig(max_episode_s=2.0)
     specs = _episode_specs(cfg)
-    runner = E.InprocRunner(cfg)
+    runner = InprocRunner(cfg)
     try:
         a = [runner.run(s) for s in specs]
         b = [runner.run(s) for s in reversed(specs)][::-1]  # other order: no state carried over
@@ -127,14 +129,14 @@ def test_inprocess_episodes_are_deterministic_and_reset_cleanly():
 def test_two_process_episodes_match_inprocess_bit_for_bit(tmp_path):
     pytest.importorskip("zenoh")
     pytest.importorskip("transport.links")
-    cfg = S.ExperimentConfig(max_episode_s=2.0)
+    cfg = ExperimentConfig(max_episode_s=2.0)
     specs = _episode_specs(cfg)
-    inproc = E.InprocRunner(cfg)
+    inproc = InprocRunner(cfg)
     try:
         a = [inproc.run(s) for s in specs]
     finally:
         inproc.close()
-    two = E.TwoProcessRunner(cfg, keep_dir=tmp_path)
+    two = TwoProcessRunner(cfg, keep_dir=tmp_path)
     b = [two.run(s) for s in specs]
     for x, y in zip(a, b):
         assert x.X.shape == y.X.shape == (20, 6)
@@ -148,45 +150,45 @@ def test_two_process_episodes_match_inprocess_bit_for_bit(tmp_path):
 
 
 def test_a_log_the_controller_cannot_have_written_is_refused():
-    cfg = S.ExperimentConfig()
+    cfg = ExperimentConfig()
     X = np.zeros((12, 6))
     X[:, 0:4] = 0.3
     X[:, 4] = np.linspace(0, 0.5, 12)
-    spec = E.EpisodeSpec(None, 0, 1, cfg.noise_std)
-    _, U = replay(E.controller_for(spec, cfg.spec), X, E.plant_info_dict())
-    ep = E.finish_episode(cfg, spec, X, U, E.plant_info_dict(), 1.5, 0.0)
+    spec = EpisodeSpec(None, 0, 1, cfg.noise_std)
+    _, U = replay(controller_for(spec, cfg.spec), X, plant_info_dict())
+    ep = finish_episode(cfg, spec, X, U, plant_info_dict(), 1.5, 0.0)
     assert not ep.reached and len(ep.X) == 12
     U_bad = U.copy()
     U_bad[7, 2] += 1e-12
-    with pytest.raises(E.ExperimentError, match="tick 7"):
-        E.finish_episode(cfg, spec, X, U_bad, E.plant_info_dict(), 1.5, 0.0)
+    with pytest.raises(ExperimentError, match="tick 7"):
+        finish_episode(cfg, spec, X, U_bad, plant_info_dict(), 1.5, 0.0)
     # the log is cut at the first exit, and the command of the terminal tick is ignored
     X2 = X.copy()
     X2[5:, 4] = 1.6
     U2 = U.copy()
     U2[5:] = 9.0
-    ep2 = E.finish_episode(cfg, spec, X2, U2, E.plant_info_dict(), 1.5, 0.0)
+    ep2 = finish_episode(cfg, spec, X2, U2, plant_info_dict(), 1.5, 0.0)
     assert ep2.reached and len(ep2.X) == 6
 
 
 def test_transitions_and_importance_ratios():
-    cfg = S.ExperimentConfig()
+    cfg = ExperimentConfig()
     n = 25
     X = np.zeros((n, 6))
     X[:, 4] = np.arange(n) * 0.015
     X[:, 5] = np.arange(n) * 0.003
-    spec = E.EpisodeSpec(None, 0, 1, cfg.noise_std)
-    decisions, _ = replay(E.controller_for(spec, cfg.spec), X, E.plant_info_dict())
-    ep = E.Episode(X=X, U=np.zeros((n, 4)), reached=False,
+    spec = EpisodeSpec(None, 0, 1, cfg.noise_std)
+    decisions, _ = replay(controller_for(spec, cfg.spec), X, plant_info_dict())
+    ep = Episode(X=X, U=np.zeros((n, 4)), reached=False,
                    decisions=decision_arrays([d for d in decisions if d.tick < n - 1], cfg.spec.n_action), wall_s=0.0)
-    tr = L.transitions(ep, cfg.spec)
+    tr = transitions(ep, cfg.spec)
     assert tr.S.shape == (4, 3)  # decisions at ticks 0, 10, 20, then the terminal state at tick 24
     np.testing.assert_allclose(tr.dt_s, [1.0, 1.0, 0.4])
     assert tr.full.tolist() == [True, True, False]
     np.testing.assert_allclose(tr.S[-1], [X[24, 4], X[24, 5], math.atan2(0.03, 0.15)])
-    assert np.all(L.importance_ratios(tr, cfg.sigma, cfg.spec.h_s) == 1.0)  # passive: no correction
-    corr = L.Transitions(tr.S, tr.dt_s, tr.applied, tr.base, np.full_like(tr.applied, 0.2), tr.full)
-    rho = L.importance_ratios(corr, cfg.sigma, cfg.spec.h_s)
+    assert np.all(importance_ratios(tr, cfg.sigma, cfg.spec.h_s) == 1.0)  # passive: no correction
+    corr = Transitions(tr.S, tr.dt_s, tr.applied, tr.base, np.full_like(tr.applied, 0.2), tr.full)
+    rho = importance_ratios(corr, cfg.sigma, cfg.spec.h_s)
     expect = lmdp.passive_likelihood_ratio(corr.correction, corr.applied, cfg.sigma, cfg.spec.h_s)
     np.testing.assert_allclose(rho, expect)
     assert np.all(rho > 0) and not np.allclose(rho, 1.0)
@@ -225,12 +227,12 @@ def _verdict(summary: dict, start: str, measure: str = "cost"):
 
 
 def test_summary_judges_the_claims_from_the_curves():
-    cfg = S.ExperimentConfig(runs=4, composite_episodes=40, final_episodes=10, bootstrap_samples=200)
+    cfg = ExperimentConfig(runs=4, composite_episodes=40, final_episodes=10, bootstrap_samples=200)
     e = np.arange(40)
     scratch = np.maximum(0.2, 0.6 - 0.02 * e)  # at its final level 0.2 from episode 21 on
     fast = np.maximum(0.15, 0.4 - 0.04 * e)  # its next 10 episodes average <= 0.2 after 2 episodes
     flat = np.full(40, 0.45)
-    s = ST.summarise(cfg, _records({"composite": flat, "composite+learning": fast, "scratch": scratch, "value-weighted": flat},
+    s = summarise(cfg, _records({"composite": flat, "composite+learning": fast, "scratch": scratch, "value-weighted": flat},
                                    shift={"value-weighted": 0.2}))
     P = s["policies"]
     assert P["scratch"]["cost"]["improved"] and abs(P["composite"]["cost"]["improvement"]["mean"]) < 0.01
@@ -245,9 +247,9 @@ def test_summary_judges_the_claims_from_the_curves():
     assert _verdict(s, "u'_v ends quite differently", "final positions") is True
     assert _verdict(s, "u'*_z ends in similar areas", "final positions") is True
     slow = np.maximum(0.15, 0.8 - 0.02 * e)  # gets there only after 26 episodes
-    s2 = ST.summarise(cfg, _records({"composite": flat, "composite+learning": slow, "scratch": scratch, "value-weighted": flat}))
+    s2 = summarise(cfg, _records({"composite": flat, "composite+learning": slow, "scratch": scratch, "value-weighted": flat}))
     assert _verdict(s2, "composite + learning u'*_z learns faster") is False
-    s3 = ST.summarise(cfg, _records({"composite": flat, "composite+learning": flat, "scratch": flat, "value-weighted": flat}))
+    s3 = summarise(cfg, _records({"composite": flat, "composite+learning": flat, "scratch": flat, "value-weighted": flat}))
     c3 = [c for c in s3["claims"] if c["claim"].startswith("composite + learning u'*_z learns faster")][0]
     assert c3["verdict"] is None and "did not improve" in c3["why"]
     assert s["primitives"]["1"]["improvement_m"]["mean"] == pytest.approx(0.1)
@@ -255,73 +257,73 @@ def test_summary_judges_the_claims_from_the_curves():
 
 
 def test_episodes_before_level_is_not_floored_by_its_window():
-    assert ST.episodes_before_level(np.array([4.0, 2.0, 0.0, 2.0]), 1.0, 2) == 1
-    assert ST.episodes_before_level(np.array([4.0, 2.0]), 1.0, 2) is None
-    assert ST.episodes_before_level(np.array([0.5, 0.5, 3.0]), 1.0, 2) == 0  # at the level from the start
+    assert episodes_before_level(np.array([4.0, 2.0, 0.0, 2.0]), 1.0, 2) == 1
+    assert episodes_before_level(np.array([4.0, 2.0]), 1.0, 2) is None
+    assert episodes_before_level(np.array([0.5, 0.5, 3.0]), 1.0, 2) == 0  # at the level from the start
     # one lucky episode does not count: the window looks ahead
-    assert ST.episodes_before_level(np.array([0.5, 3.0, 3.0, 0.0, 0.0]), 1.0, 2) == 3
+    assert episodes_before_level(np.array([0.5, 3.0, 3.0, 0.0, 0.0]), 1.0, 2) == 3
 
 
 def test_energy_distance():
     d = 0.3
     P = np.array([0.0, 0.0, 0.0, d, d, d])
     D = np.abs(P[:, None] - P[None])
-    assert ST.energy_distance(D, np.arange(3), np.arange(3, 6)) == pytest.approx(2 * d)  # two point masses
+    assert energy_distance(D, np.arange(3), np.arange(3, 6)) == pytest.approx(2 * d)  # two point masses
     rng = np.random.default_rng(0)
     Q = rng.normal(size=(400, 2))
     DQ = np.linalg.norm(Q[:, None] - Q[None], axis=2)
-    assert abs(ST.energy_distance(DQ, np.arange(200), np.arange(200, 400))) < 0.02  # one distribution
+    assert abs(energy_distance(DQ, np.arange(200), np.arange(200, 400))) < 0.02  # one distribution
     # a resample's repeated points do not count as within-sample pairs, nor matched pairs as between-sample ones
     ix = np.array([0, 0, 1, 1, 2, 2])
-    assert ST.energy_distance(D, ix, ix + 3, ix, ix) == pytest.approx(2 * d)
+    assert energy_distance(D, ix, ix + 3, ix, ix) == pytest.approx(2 * d)
     # paired samples whose matched pairs sit together: the matched pairs do not make them look alike
     X = rng.normal(size=(100, 2))
     Y = np.r_[X[:50] + 0.01, X[50:] + 0.01]  # each y_i next to its x_i, but the same distribution
     P = np.vstack([X, Y])
     DP = np.linalg.norm(P[:, None] - P[None], axis=2)
     ids = np.arange(100)
-    assert abs(ST.energy_distance(DP, ids, ids + 100, ids, ids)) < 0.05
+    assert abs(energy_distance(DP, ids, ids + 100, ids, ids)) < 0.05
 
 
 def test_configuration_errors_name_the_option():
     with pytest.raises(ValueError, match="runs"):
-        S.ExperimentConfig(runs=0)
+        ExperimentConfig(runs=0)
     with pytest.raises(ValueError, match="final_episodes"):
-        S.ExperimentConfig(composite_episodes=4, final_episodes=5)
+        ExperimentConfig(composite_episodes=4, final_episodes=5)
     with pytest.raises(ValueError, match="physics_hz"):
-        S.ExperimentConfig(physics_hz=255.0)
+        ExperimentConfig(physics_hz=255.0)
     with pytest.raises(ValueError, match="noise_std"):
-        S.ExperimentConfig(noise_std=0.0)
+        ExperimentConfig(noise_std=0.0)
     with pytest.raises(ValueError, match="action"):
-        S.ExperimentConfig(action="hop")
+        ExperimentConfig(action="hop")
     parser = argparse.ArgumentParser()
-    Q.add_arguments(parser)
+    quadruped.add_arguments(parser)
     args = parser.parse_args(["--out", "x", "--quick", "--runs", "3", "--two-process"])
-    cfg = Q.config_from_args(args)
-    assert cfg.runs == 3 and cfg.passive_episodes == S.QUICK["passive_episodes"] and cfg.two_process
-    assert Q.command_line(args) == "hil experiment quadruped --out x --quick --runs 3 --two-process"
-    cfg = Q.config_from_args(parser.parse_args(["--out", "x", "--composite-episodes", "8"]))
+    cfg = quadruped.config_from_args(args)
+    assert cfg.runs == 3 and cfg.passive_episodes == QUICK["passive_episodes"] and cfg.two_process
+    assert quadruped.command_line(args) == "hil experiment quadruped --out x --quick --runs 3 --two-process"
+    cfg = quadruped.config_from_args(parser.parse_args(["--out", "x", "--composite-episodes", "8"]))
     assert cfg.composite_episodes == 8 and cfg.final_episodes == 2
-    assert Q.main(parser.parse_args(["--out", "x", "--runs", "0"])) == 2
+    assert quadruped.main(parser.parse_args(["--out", "x", "--runs", "0"])) == 2
 
 
 def test_the_plug_in_refuses_to_start_without_its_episode_file(monkeypatch, tmp_path):
-    monkeypatch.delenv(E.EPISODE_ENV, raising=False)
-    with pytest.raises(ValueError, match=E.EPISODE_ENV):
-        E.EpisodeController()
-    monkeypatch.setenv(E.EPISODE_ENV, str(tmp_path / "missing.json"))
+    monkeypatch.delenv(EPISODE_ENV, raising=False)
+    with pytest.raises(ValueError, match=EPISODE_ENV):
+        EpisodeController()
+    monkeypatch.setenv(EPISODE_ENV, str(tmp_path / "missing.json"))
     with pytest.raises(ValueError, match="cannot read"):
-        E.EpisodeController()
-    cfg = S.ExperimentConfig()
+        EpisodeController()
+    cfg = ExperimentConfig()
     spec = _episode_specs(cfg)[1]
-    (tmp_path / "ep.json").write_text(json.dumps(E.episode_payload(spec, cfg.spec)))
-    monkeypatch.setenv(E.EPISODE_ENV, str(tmp_path / "ep.json"))
-    plug = E.EpisodeController()
+    (tmp_path / "ep.json").write_text(json.dumps(episode_payload(spec, cfg.spec)))
+    monkeypatch.setenv(EPISODE_ENV, str(tmp_path / "ep.json"))
+    plug = EpisodeController()
     X = np.zeros((3, 6))
     X[:, :4] = 0.3
-    plug.reset(E.plant_info_dict())
+    plug.reset(plant_info_dict())
     ref = WalkerController(spec.policy, cfg.spec, noise_std=spec.noise_std, noise_seed=spec.noise_seed)
-    ref.reset(E.plant_info_dict())
+    ref.reset(plant_info_dict())
     for k, x in enumerate(X):
         assert np.array_equal(plug.act(x, k / 10.0), ref.act(x, k / 10.0))
 
