@@ -15,15 +15,17 @@ goal, at rest, load hanging) and records, at every control tick:
 Input profiles: ``manoeuvre`` (accelerate towards the goal for 1.5 s, decelerate for
 1.5 s, then hover: a 3 m transfer) and ``random`` (uniform in ±``--random-accel``
 m/s^2, default 1, each held ``--random-hold-s``, default 1 s; seeded). Open-loop
-random inputs near the swing period pump the load up to 20-30°, where the gap is
-large: a controller keeps the swing small, the model is judged there by the
-one-step error. What to expect (1 kHz physics): positions stay within a few cm over 10 s, but the
-swing drifts apart for two reasons. (1) The body in PyBullet is pulled by its load,
-so a hovering load swings about 4 % faster (a pendulum on a free cart) and the phases
-separate. (2) The Taylor step of eq. (16) is not energy-conserving: its velocity
-update uses η̈ at the start of the step, so a free swing grows by a factor
-sqrt(1 + (ωΔt)²/2) per step, about 0.16 % at 50 Hz (×2.2 in 10 s) — while the
-PyBullet swing keeps its amplitude. The velocity-squared terms change nothing visible.
+random inputs near the swing period pump the load to swings a controller never
+allows, where the open-loop gap is large: the model is judged where a controller keeps
+it, by the one-step error.
+
+Why the open-loop swings drift apart (how far is in ``summary.json`` and the terminal
+summary): (1) the body in PyBullet is pulled by its load, so a hovering load swings as a
+pendulum on a free cart, faster than on the fixed pivot of eq. (16) (ω² = g/L (1 + m/M),
+m the load's and M the body's mass), and the phases separate; (2) the Taylor step of
+eq. (16) is not energy-conserving: its velocity update uses η̈ at the start of the step,
+so a free swing grows by a factor sqrt(1 + (ωΔt)²/2) per step, while the PyBullet swing
+keeps its amplitude.
 
 Writes ``model_gap.csv`` (one row per profile and tick),
 ``model_gap.png`` and ``summary.json`` into ``--out``.
@@ -49,6 +51,7 @@ DEG = 180.0 / math.pi
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``hil experiment model-gap``."""
     parser.add_argument("--out", type=Path, default=Path("out/model-gap"), help="output folder (default: %(default)s)")
     parser.add_argument("--seconds", type=float, default=10.0, help="length of each input sequence, s (default: %(default)s)")
     parser.add_argument("--physics-hz", type=float, default=1000.0, help="PyBullet rate, a multiple of 50 Hz (default: %(default)s)")
@@ -147,6 +150,9 @@ def compare(
 
 
 def summarise(run: dict[str, np.ndarray]) -> dict:
+    """One profile's numbers for ``summary.json``: the open-loop gaps (position m, swing deg;
+    with and without the velocity terms) at :data:`REPORT_TIMES_S` within the run and their
+    maximum, the largest swing of each, and the one-step errors' median and maximum."""
     t = run["t_s"]
 
     def at(key: str) -> dict[str, float]:
@@ -176,6 +182,8 @@ def summarise(run: dict[str, np.ndarray]) -> dict:
 
 
 def to_frame(profile: str, run: dict[str, np.ndarray]):
+    """One profile's rows of ``model_gap.csv``: one per tick, the input applied from it, both
+    states and every gap (NaN where a quantity has no value at that tick)."""
     import pandas as pd
 
     from plant.tasks import CARGO_CMD, CARGO_OBS
@@ -202,6 +210,8 @@ def to_frame(profile: str, run: dict[str, np.ndarray]):
 
 
 def plot(runs: dict[str, dict[str, np.ndarray]], path: Path, physics_hz: float) -> None:
+    """``model_gap.png`` at ``path``: per profile, the open-loop position gap, both swings and
+    their gap, and the one-step errors (log scale)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -235,6 +245,8 @@ def plot(runs: dict[str, dict[str, np.ndarray]], path: Path, physics_hz: float) 
 
 
 def main(args: argparse.Namespace) -> int:
+    """``hil experiment model-gap``: exits naming the option for a bad one, else writes the
+    outputs, prints the summary and returns 0."""
     import pandas as pd
 
     from plant.world import substeps_for

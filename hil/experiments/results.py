@@ -72,6 +72,7 @@ def stopping_rule(settings: dict | None) -> str:
 
 
 def load(path: Path | None, name: str) -> dict | None:
+    """``path/name`` as JSON (None for no ``path``); raises ValueError when the file is missing."""
     if path is None:
         return None
     f = Path(path) / name
@@ -252,6 +253,8 @@ def _md(src: Path, name: str) -> str:
 
 
 def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
+    """The cargo section: ``cargo.json`` (``c``) and the Markdown tables of its folder ``src``,
+    the comparisons with the paper, and its figures copied into ``figs``."""
     from hil.experiments.cafvi_paper import LABEL
     from hil.experiments.outputs import fmt
 
@@ -388,6 +391,8 @@ def compare_cargo(c: dict) -> list[str]:
 
 
 def rendezvous_section(r: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
+    """The rendezvous section: ``rendezvous.json`` (``r``), the table of its folder ``src``,
+    per stage and policy whether it agrees with the paper, and its figures copied into ``figs``."""
     from hil.experiments.cafvi_paper import LABEL
     from hil.experiments.outputs import fmt
 
@@ -422,6 +427,7 @@ def rendezvous_section(r: dict, src: Path, figs: Path, page_dir: Path) -> list[s
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m hil.experiments.results``: 2 (the reason on stderr) for missing outputs, else 0."""
     parser = argparse.ArgumentParser(prog="python -m hil.experiments.results", description=__doc__.splitlines()[0])
     parser.add_argument("--cargo", type=Path, help="`hil experiment cargo` output folder")
     parser.add_argument("--rendezvous", type=Path, help="`hil experiment rendezvous` output folder")

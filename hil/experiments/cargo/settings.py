@@ -16,8 +16,9 @@ TASK = "cargo"
 POLICIES = tuple(sorted(CAFVI_POLICIES, key=list(TABLE3).index))
 """The CAFVI policies in Table III's order (its rows, and ours)."""
 GRID_POLICIES = ("discrete", "hoot")
-"""The policies that search a grid of inputs: each learns for tens of minutes, so they get
-their own learning seeds (``--grid-learn-seeds``)."""
+"""The policies that search a grid of inputs: every state of every iteration costs them far
+more model evaluations than an axial policy, so they get their own learning seeds
+(``--grid-learn-seeds``)."""
 FRESH = ("model", "lockstep", "realtime", "seeds", "shared")
 """The trial sets ``--fresh`` can fly again: the three stages, the learning-seed spread and the shared θ."""
 
