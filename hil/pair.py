@@ -376,6 +376,9 @@ def shared() -> ProcessPair:
     experiments that fly many runs from each worker process)."""
     global _shared
     if _shared is None:
+        from multiprocessing import util
+
         _shared = ProcessPair()
         atexit.register(_shared.close)
+        util.Finalize(_shared, _shared.close, exitpriority=10)  # a pool's worker process skips atexit
     return _shared
