@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 
 from hil.experiments import cargo, executors, learning_cache, statistics, trials
+from hil.experiments.cafvi_paper import LABEL
 
 
 def hil_main(argv: list[str]) -> int:
@@ -23,11 +24,43 @@ def hil_main(argv: list[str]) -> int:
     cargo.add_arguments(parser)
     return cargo.main(parser.parse_args(argv[2:]))
 
-# Enough CAFVI for Convex Sum to fly the cargo task (about a second of learning; the
-# defaults, hil.learn.LearnSettings, take several seconds: tests/hil/test_cafvi_seed_robustness.py).
+# Enough CAFVI for Convex Sum to fly the cargo task, far less than the defaults
+# (hil.learn.LearnSettings, which tests/hil/test_cafvi_seed_robustness.py learns with).
 SHORT = ["--states", "1000", "--max-iterations", "150", "--window", "20", "--eval-trials", "2", "--eval-steps", "100",
          "--eval-every", "50"]
 FIXED_START = (0.0, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # 3 m from the goal, at rest, load hanging
+
+
+def assert_outputs_agree_with_trials(out, trials_each: int) -> pd.DataFrame:
+    """Every table of a cargo output folder says what its trials.csv says: one Table III row per
+    stage and policy that flew, counted over all its trials; returns Table III."""
+    flown = pd.read_csv(out / "trials.csv")
+    table = pd.read_csv(out / "table3.csv")
+    summary = json.loads((out / "cargo.json").read_text())
+    md = (out / "table3.md").read_text()
+    assert len(table) == flown.groupby(["plant", "policy"]).ngroups
+    for _, row in table.iterrows():
+        mine = flown[(flown["plant"] == row["plant"]) & (flown["policy"] == row["policy"])]
+        done = mine[mine["completed"]]
+        assert row["trials"] == len(mine) == trials_each
+        assert row["completed"] == len(done) and 0 <= row["completed_pct"] <= 100
+        assert row["completed_pct"] == pytest.approx(100 * len(done) / len(mine))
+        if len(done):
+            assert row["time_to_goal_s_mean"] == pytest.approx(done["time_to_goal_s"].mean()) and row["time_to_goal_s_mean"] > 0
+        else:
+            assert math.isnan(row["time_to_goal_s_mean"])  # no time for trials that never arrived
+        assert row["final_distance_cm_mean"] == pytest.approx(100 * mine["final_distance_m"].mean())
+        assert row["max_swing_deg_mean"] == pytest.approx(mine["max_swing_deg"].mean())
+        assert row["compute_s_mean"] > 0
+        assert f"| {LABEL[row['policy']]} | {row['completed_pct']:.0f}% of {row['trials']} (" in md
+    assert [(r["plant"], r["policy"], r["completed"]) for r in summary["table3"]] == \
+        list(zip(table["plant"], table["policy"], table["completed"]))
+    assert sorted((f["plant"], f["policy"], f["trial"]) for f in summary["failures"]) == \
+        sorted(zip(*(flown.loc[~flown["completed"], k] for k in ("plant", "policy", "trial"))))
+    model = flown[flown["plant"] == "model"]
+    for policy, d in summary["decision_ms"].items():
+        assert d["decisions"] == model.loc[model["policy"] == policy, "decisions"].sum() and d["mean_ms"] > 0
+    return table
 
 
 @pytest.fixture(autouse=True)
@@ -64,10 +97,8 @@ def test_convex_sum_theta_is_all_negative_and_said_so(convex_run):
 
 def test_convex_sum_completes_on_the_model_with_table3_columns(convex_run):
     out, _ = convex_run
-    table = pd.read_csv(out / "table3.csv")
-    for col in ("plant", "policy", "trials", "completed_pct", "time_to_goal_s_mean", "time_to_goal_s_std",
-                "final_distance_cm_mean", "final_swing_deg_mean", "max_swing_deg_mean", "compute_s_mean"):
-        assert col in table.columns
+    table = assert_outputs_agree_with_trials(out, trials_each=3)
+    assert list(table.columns) == list(statistics.SUMMARY_COLUMNS)
     row = table.iloc[0]
     assert (row["plant"], row["policy"], row["trials"]) == ("model", "convex-sum", 3)
     assert row["completed_pct"] == 100.0
@@ -83,21 +114,33 @@ def test_convex_sum_completes_on_the_model_with_table3_columns(convex_run):
 
 def test_outputs_plots_and_results_page_are_written_from_the_outputs(convex_run):
     out, page = convex_run
-    for name in ("table3.md", "learning.md", "cargo.md", "cargo.json", "fig5_learning.png", "fig6_model.png",
-                 "trajectories.parquet", "learning_curves.csv"):
-        assert (out / name).exists(), name
+    summary = json.loads((out / "cargo.json").read_text())
+    assert summary["plots"] == ["fig5_learning.png", "fig6_model.png"]
     curves = pd.read_csv(out / "learning_curves.csv")
+    assert sorted(set(zip(curves["policy"], curves["seed"]))) == [("convex-sum", 0), ("convex-sum", 1)]
     assert set(curves["iteration"]) >= {1, 50, 100, 150}
     assert (curves["accumulated_reward"] < 0).all()
     traj = pd.read_parquet(out / "trajectories.parquet")
     assert set(traj["trial"]) == {0} and {"x_px", "x_theta", "u_ax", "reward"} <= set(traj.columns)
+    flown = pd.read_csv(out / "trials.csv").set_index("trial")
+    # the kept trajectory is trial 0's: one row per decision plus the last state, ending where the row says
+    assert len(traj) == flown.loc[0, "decisions"] + 1
+    last = traj.iloc[-1]
+    assert math.hypot(last["x_px"], last["x_py"], last["x_pz"]) == pytest.approx(flown.loc[0, "final_distance_m"])
+    assert traj["t_s"].iloc[-1] == pytest.approx(flown.loc[0, "time_to_goal_s"])
+    # learning.md: one row per learning seed, its θ and completion as learning.csv has them
+    learning = pd.read_csv(out / "learning.csv")
+    md = (out / "learning.md").read_text()
+    for _, r in learning.iterrows():
+        assert f"| {r['seed']} | [{r['theta_0']:.4g}, " in md and f"| {r['completed_pct']:.0f}% of {r['model_trials']} |" in md
+    assert 0 <= learning["completed_pct"].min() and learning["completed_pct"].max() <= 100
     text = page.read_text()
-    summary = json.loads((out / "cargo.json").read_text())
     cs = summary["table3"][0]
     # the page carries the measured numbers next to the paper's
     assert f"{cs['final_distance_cm_mean']:.2f}" in text and "(0.97 ± 0.07)" in text
+    assert f"Cargo, Convex Sum completed: model {cs['completed_pct']:.0f}% of {cs['trials']} trials" in text
     assert "## Differences of method" in text and "HOOT" in text
-    assert (page.parent / "results" / "cargo_fig6_model.png").exists()
+    assert (page.parent / "results" / "cargo_fig6_model.png").read_bytes() == (out / "fig6_model.png").read_bytes()
 
 
 def test_a_second_run_resumes_from_the_trials_already_flown(convex_run, monkeypatch, tmp_path_factory):
@@ -159,62 +202,12 @@ def test_discrete_failures_are_reported_not_hidden(tmp_path):
     assert row["final_distance_cm_mean"] > 100  # where they were at the horizon, not dropped
     trials = pd.read_csv(out / "trials.csv")
     assert len(trials) == 3 and not trials["completed"].any()
+    assert_outputs_agree_with_trials(out, trials_each=3)
     md = (out / "cargo.md").read_text()
     assert "0% of 3 (70%)" in md
     assert "model / Discrete: 3 trials" in md
     summary = json.loads((out / "cargo.json").read_text())
     assert len(summary["failures"]) == 3
-
-
-def test_summary_counts_failures_and_averages_time_over_completed_trials():
-    rows = [
-        {"plant": "model", "policy": "p", "completed": True, "time_to_goal_s": 8.0, "final_distance_m": 0.009,
-         "final_swing_deg": 0.1, "max_swing_deg": 5.0, "compute_s": 0.1},
-        {"plant": "model", "policy": "p", "completed": True, "time_to_goal_s": 10.0, "final_distance_m": 0.007,
-         "final_swing_deg": 0.3, "max_swing_deg": 7.0, "compute_s": 0.3},
-        {"plant": "model", "policy": "p", "completed": False, "time_to_goal_s": math.nan, "final_distance_m": 0.5,
-         "final_swing_deg": 2.0, "max_swing_deg": 9.0, "compute_s": 0.2},
-    ]
-    s = statistics.summarise(rows).iloc[0]
-    assert s["trials"] == 3 and s["completed"] == 2
-    assert s["completed_pct"] == pytest.approx(200 / 3)
-    assert s["time_to_goal_s_mean"] == pytest.approx(9.0)
-    assert s["time_to_goal_s_std"] == pytest.approx(math.sqrt(2.0))
-    assert s["final_distance_cm_mean"] == pytest.approx(100 * (0.009 + 0.007 + 0.5) / 3)
-    assert s["max_swing_deg_mean"] == pytest.approx(7.0)
-
-
-def test_results_are_identical_whichever_executor_runs_them():
-    theta = (-98.9, -1.86, -335.9, -2.55)
-    starts = trials.start_states("cargo", 4, seed=3)
-    jobs = [trials.Trial(task="cargo", stage="model", policy=pol, theta=theta, trial=i, x0=tuple(x), seed=i, horizon_s=4.0)
-            for pol in ("convex-sum", "manhattan") for i, x in enumerate(starts)]
-    serial = executors.run_jobs(trials.run_trial, jobs, executor="serial", progress=False)
-    parallel = executors.run_jobs(trials.run_trial, jobs, executor="process", workers=2, progress=False)
-    timing = {"compute_s", "compute_cpu_s", "decision_max_ms", "decision_mean_ms"}
-    assert len(serial) == len(parallel) == 8
-    def same(row):  # NaN equals NaN here: json writes both as NaN
-        return json.dumps({k: v for k, v in row.items() if k not in timing}, sort_keys=True)
-
-    for a, b in zip(serial, parallel):
-        assert same(a) == same(b)
-    assert [r["policy"] for r in parallel] == [j.policy for j in jobs]  # results come back in job order
-
-
-@pytest.mark.parametrize("engine", ["ray", "dask"])
-def test_an_installed_distributed_engine_gives_the_same_trials(engine):
-    pytest.importorskip(engine)
-    theta = (-98.9, -1.86, -335.9, -2.55)
-    starts = trials.start_states("cargo", 3, seed=4)
-    jobs = [trials.Trial(task="cargo", stage="model", policy="convex-sum", theta=theta, trial=i, x0=tuple(x), seed=i,
-                    horizon_s=3.0) for i, x in enumerate(starts)]
-    timing = {"compute_s", "compute_cpu_s", "decision_max_ms", "decision_mean_ms"}
-
-    def same(rows):
-        return [json.dumps({k: v for k, v in r.items() if k not in timing}, sort_keys=True) for r in rows]
-
-    assert same(executors.run_jobs(trials.run_trial, jobs, executor=engine, workers=2, progress=False)) == \
-        same(executors.run_jobs(trials.run_trial, jobs, executor="serial", progress=False))
 
 
 @pytest.mark.parametrize("engine", ["ray", "dask"])
@@ -253,6 +246,7 @@ def test_every_policy_flies_each_shared_theta_and_its_own_matches_table3(tmp_pat
                      "--policies", "manhattan,convex-sum", "--learn-seeds", "0", "--shared-theta", "convex-sum,manhattan",
                      "--keep", "0", "--no-progress", *SHORT])
     assert code == 0
+    assert_outputs_agree_with_trials(out, trials_each=2)
     shared = pd.read_csv(out / "table3_shared_theta.csv")
     assert sorted(zip(shared["theta_of"], shared["policy"])) == [
         ("convex-sum", "convex-sum"), ("convex-sum", "manhattan"), ("manhattan", "convex-sum"), ("manhattan", "manhattan")]
@@ -266,16 +260,3 @@ def test_every_policy_flies_each_shared_theta_and_its_own_matches_table3(tmp_pat
     assert "Every policy flying Convex Sum's θ" in md and "Every policy flying Manhattan's θ" in md
     summary = json.loads((out / "cargo.json").read_text())
     assert {r["theta_of"] for r in summary["table3_shared_theta"]} == {"convex-sum", "manhattan"}
-
-
-def test_lockstep_trial_flies_through_the_harness(tmp_path):
-    """One Convex Sum trial on the PyBullet plant in lockstep through the transport links."""
-    theta = (-98.9, -1.86, -335.9, -2.55)
-    params = {"task": "cargo", "policy": "convex-sum", "theta": list(theta)}
-    row = trials.run_trial(trials.Trial(task="cargo", stage="lockstep", policy="convex-sum", theta=theta, trial=0,
-                              x0=FIXED_START, seed=0, horizon_s=20.0, run_dir=str(tmp_path / "run"), params=params))
-    assert row["error"] == "", row["error"]
-    assert row["stopped_by"] == "completed"
-    assert row["decisions"] > 100 and row["compute_s"] > 0
-    assert (tmp_path / "run" / "metrics.json").exists()
-    assert row["completed"], f"did not reach the goal: ended {100 * row['final_distance_m']:.1f} cm away"

@@ -8,13 +8,12 @@ import itertools
 import numpy as np
 import pandas as pd
 import pytest
+from matplotlib.image import imread
 
 from controller.policies import POLICIES
 from hil import cli
 from hil.experiments.policy_comparison.quadratics import ASAP_A, BOX, box_maximiser_2d, quadratic_values
 from hil.experiments.policy_comparison.studies import TABLE2_POLICIES
-
-PNG = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
@@ -24,13 +23,25 @@ def out(tmp_path_factory):
     return path
 
 
-def test_every_file_is_written(out):
-    for name in ("table2.csv", "table2.md", "gain_ratio.csv", "decision_time.csv", "decision_time.md",
-                 "asap_maps.csv", "asap_summary.csv", "asap_summary.md", "policies.md"):
-        assert (out / name).stat().st_size > 0, name
+def test_the_markdown_says_what_the_tables_say(out):
+    table = pd.read_csv(out / "table2.csv")
+    md = (out / "table2.md").read_text()
+    assert md.count("\n") == len(table) + 2  # header, rule, one row per policy
+    for _, r in table.iterrows():
+        assert f"| {r['policy']} | {r['functions']} | {r['min_dQ']:.4g} | {r['max_dQ']:.4g} |" in md
+    timing = pd.read_csv(out / "decision_time.csv")
+    wide = (out / "decision_time.md").read_text().splitlines()
+    assert wide[0] == "| d | " + " | ".join(POLICIES) + " |" and len(wide) == 2 + timing["d"].nunique()
+    summary = pd.read_csv(out / "asap_summary.csv")
+    selections = 6  # the four axial ones and the two grids
+    assert len(summary) == sum(selections * (2 if a < 0 else 1) for a in ASAP_A)  # concave cells exist only for a < 0
+    report = (out / "policies.md").read_text()
+    axial = table[table.policy.isin(["manhattan", "axial_sum", "convex_sum"])]
+    assert f"gain value on every function (min dQ {axial.min_dQ.min():.3g} > 0)" in report
+    assert f"{table.functions.iloc[0]} functions Q = a u1^2" in report
     for name in ("fig3_gain_ratio.png", "fig4_decision_time.png", "asap_maps.png"):
-        data = (out / name).read_bytes()
-        assert data.startswith(PNG) and len(data) > 10_000, name
+        image = imread(out / name)
+        assert image.shape[0] > 300 and image.shape[1] > 500 and image.std() > 0.05, name  # drawn, not blank
 
 
 def test_table2_axial_policies_are_admissible_and_no_policy_beats_the_optimum(out):

@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 
 from hil.experiments import rendezvous
+from hil.experiments.cafvi_paper import LABEL
 
 
 def run_cli(argv: list[str]) -> int:
@@ -35,6 +36,26 @@ def short_run(tmp_path_factory):
     return out
 
 
+def assert_outputs_agree_with_trials(out) -> pd.DataFrame:
+    """table.csv, table.md and rendezvous.json of an output folder say what its trials.csv says; returns the table."""
+    flown = pd.read_csv(out / "trials.csv")
+    table = pd.read_csv(out / "table.csv")
+    summary = json.loads((out / "rendezvous.json").read_text())
+    md = (out / "table.md").read_text()
+    assert len(table) == flown.groupby(["plant", "policy"]).ngroups
+    for _, row in table.iterrows():
+        mine = flown[(flown["plant"] == row["plant"]) & (flown["policy"] == row["policy"])]
+        done = mine[mine["completed"]]
+        assert row["trials"] == len(mine) and row["completed"] == len(done) and 0 <= row["completed_pct"] <= 100
+        assert row["compute_s_mean"] == pytest.approx(mine["compute_s"].mean()) and row["compute_s_mean"] > 0
+        if len(done):
+            assert row["time_to_goal_s_mean"] == pytest.approx(done["time_to_goal_s"].mean())
+        assert f"| {row['plant']} | {LABEL[row['policy']]} | {row['completed']} of {row['trials']} |" in md
+    assert [(r["policy"], r["trial"], r["completed"]) for r in summary["trials"]] == \
+        list(zip(flown["policy"], flown["trial"], flown["completed"]))
+    return table
+
+
 def test_convex_sum_learns_an_all_negative_theta_and_solves_the_rendezvous(short_run):
     learning = pd.read_csv(short_run / "cs" / "learning.csv")
     theta = learning[[c for c in learning.columns if c.startswith("theta_")]].to_numpy()
@@ -45,15 +66,19 @@ def test_convex_sum_learns_an_all_negative_theta_and_solves_the_rendezvous(short
     assert 3.0 < row["time_to_goal_s"] < 30.0
     assert row["final_distance_m"] <= 0.010
     assert 0 < row["compute_s"] < row["time_to_goal_s"]
+    assert_outputs_agree_with_trials(short_run / "cs")
     traj = pd.read_parquet(short_run / "cs" / "trajectories.parquet")
+    assert len(traj) == row["decisions"] + 1 and traj["t_s"].iloc[-1] == pytest.approx(row["time_to_goal_s"])
     last = traj.iloc[-1]
     # the ground robot moved towards the rendezvous and the load ended above it
     assert math.hypot(last["x_gx"], last["x_gy"]) > 0.1
-    assert (short_run / "cs" / "fig9_model.png").exists()
+    summary = json.loads((short_run / "cs" / "rendezvous.json").read_text())
+    assert summary["plots"] == ["fig9_model.png"] and summary["settings"]["plants"] == ["model"]
+    assert summary["learning"][0]["iterations"] == learning["iterations"].iloc[0] and summary["learning"][0]["all_negative"]
 
 
 def test_a_policy_that_runs_out_of_time_is_reported_as_not_solved(short_run):
-    table = pd.read_csv(short_run / "hoot" / "table.csv")
+    table = assert_outputs_agree_with_trials(short_run / "hoot")
     row = table.iloc[0]
     assert (row["policy"], row["trials"], row["completed"]) == ("hoot", 1, 0)
     assert math.isnan(row["time_to_goal_s_mean"])

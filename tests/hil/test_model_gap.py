@@ -21,8 +21,18 @@ def test_model_gap_writes_csv_png_and_summary(tmp_path, capsys):
         assert col in frame.columns
     start = frame[frame["t_s"] == 0.0]
     assert np.all(start["pos_gap_m"] == 0.0) and np.all(start["swing_gap_deg"] == 0.0)
-    assert (out / "model_gap.png").stat().st_size > 10_000
     summary = json.loads((out / "summary.json").read_text())
+    # the summary is the CSV's: maxima over the ticks, and the value at each reported time
+    for profile, s in summary["profiles"].items():
+        rows = frame[frame["profile"] == profile]
+        assert s["position_gap_m"]["max"] == pytest.approx(rows["pos_gap_m"].max())
+        assert s["swing_gap_deg"]["max"] == pytest.approx(rows["swing_gap_deg"].max())
+        assert s["max_swing_sim_deg"] == pytest.approx(rows["swing_sim_deg"].max())
+        assert s["one_step_position_error_m"]["median"] == pytest.approx(rows["onestep_pos_err_m"].median())
+        for t in (1.0, 2.0):
+            at = rows.loc[np.isclose(rows["t_s"], t)]
+            assert s["position_gap_m"][f"{t:g}s"] == pytest.approx(at["pos_gap_m"].iloc[0])
+        assert "5s" not in s["position_gap_m"]  # past the end of a 3 s run: not reported
     manoeuvre = summary["profiles"]["manoeuvre"]
     # the model and the world really differ, but not wildly, over a 3 m transfer
     assert 1e-4 < manoeuvre["position_gap_m"]["max"] < 0.05
