@@ -18,7 +18,9 @@ log = logging.getLogger(__name__)
 
 TABLE2_POLICIES = ("manhattan", "axial_sum", "convex_sum", "axial_composition", "discrete", "hoot")
 """The selectors of the Table II analogue (:data:`controller.policies.POLICIES`' names)."""
-MAP_POLICIES = ("manhattan", "axial_sum", "convex_sum", "axial_composition")
+GRIDS = ("discrete", "hoot")
+"""The selectors that search a grid of inputs."""
+MAP_POLICIES = tuple(p for p in TABLE2_POLICIES if p not in GRIDS)
 """The axial selections, whose loss of value the ASAP maps look for."""
 LABEL = {
     "manhattan": "Manhattan",
