@@ -267,7 +267,7 @@ def _spawn(role: str, run_dir: Path) -> subprocess.Popen:
     err = open(run_dir / f"{role}.log", "wb")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen(
-        [sys.executable, "-m", "hil.proc", role, str(run_dir)],
+        [sys.executable, "-m", "hil.process_main", role, str(run_dir)],
         stdin=subprocess.DEVNULL, stdout=err, stderr=subprocess.STDOUT, env=env,
         start_new_session=True,  # Ctrl-C reaches the launcher only; it stops the children in order
     )

@@ -47,7 +47,7 @@ READY_TIMEOUT_S = 120.0  # importing the stack on a loaded 2-core machine
 STOP_GRACE_S = 10.0  # a stopped run flushes its logs within this
 
 
-# -- the process side: python -m hil.proc plant|controller (no run folder) -------------------
+# -- the process side: python -m hil.process_main plant|controller (no run folder) ---------
 def _preload(role: str) -> None:
     """Import what every run of ``role`` needs, so that a run does not pay for it."""
     import importlib
@@ -102,7 +102,7 @@ def _process_state_kept():
 
 def serve(role: str, run_one: Callable[[str, Path, threading.Event], int]) -> int:
     """Serve runs of ``role`` as the module docstring describes; ``run_one(role, run_dir,
-    stop)`` flies one (``hil.proc.run_one``). Returns the process's exit code."""
+    stop)`` flies one (``hil.process_main.run_one``). Returns the process's exit code."""
     reply = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)  # a stray print goes to the process's own log, never into the replies
     _preload(role)
@@ -154,7 +154,7 @@ class _Server:
         self.role = role
         self._log = open(log_path, "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hil.proc", role],
+            [sys.executable, "-m", "hil.process_main", role],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
             env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=os.getcwd(),
             start_new_session=True,  # Ctrl-C reaches the launcher only

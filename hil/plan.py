@@ -149,7 +149,7 @@ def preflight(cfg: RunConfig) -> None:
 
         from controller.api import load_controller
 
-        # the controller process runs `python -m hil.proc`, which puts the current folder first
+        # the controller process runs `python -m hil.process_main`, which puts the current folder first
         # on sys.path: look where it will look
         sys.path.insert(0, os.getcwd())
         try:

@@ -1,4 +1,4 @@
-"""Entry point of the two processes a run starts: ``python -m hil.proc plant|controller RUN_DIR``.
+"""Entry point of the two processes a run starts: ``python -m hil.process_main plant|controller RUN_DIR``.
 
 This is the only place that knows both sides: it reads ``RUN_DIR/config.json`` and
 ``RUN_DIR/ports.json`` (the run's :class:`~hil.plan.Session`), takes each side's
@@ -29,7 +29,7 @@ import numpy as np
 from hil.config import RunConfig, from_mapping
 from hil.plan import Plan, Session
 
-log = logging.getLogger("hil.proc")
+log = logging.getLogger("hil.process_main")
 
 
 def start_state(cfg: RunConfig, task) -> np.ndarray | None:
@@ -244,7 +244,7 @@ def run_one(role: str, run_dir: Path, stop: threading.Event | None = None) -> in
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hil.proc")
+    parser = argparse.ArgumentParser(prog="python -m hil.process_main")
     parser.add_argument("role", choices=("plant", "controller"))
     parser.add_argument("run_dir", type=Path, nargs="?", help="the run folder (without it: serve runs, see hil.pair)")
     args = parser.parse_args(argv)

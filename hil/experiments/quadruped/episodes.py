@@ -283,7 +283,7 @@ def episode_payload(spec: EpisodeSpec, walker: WalkerSpec) -> dict:
 class EpisodeController:
     """The plug-in the two-process controller loads ("hil.experiments.quadruped.episodes:EpisodeController").
 
-    ``hil.proc`` builds plug-ins with no arguments and passes them no parameters, so the
+    ``hil.process_main`` builds plug-ins with no arguments and passes them no parameters, so the
     episode's policy travels in a JSON file named by the environment variable
     ``$HIL_QUADRUPED_EPISODE`` (set by :class:`TwoProcessRunner`, inherited by the process).
     """
