@@ -25,7 +25,7 @@ pendulum on a free cart, faster than on the fixed pivot of eq. (16) (ω² = g/L 
 m the load's and M the body's mass), and the phases separate; (2) the Taylor step of
 eq. (16) is not energy-conserving: its velocity update uses η̈ at the start of the step,
 so a free swing grows by a factor sqrt(1 + (ωΔt)²/2) per step, while the PyBullet swing
-keeps its amplitude.
+keeps its amplitude (docs/decisions/2026-12-17-cargo-model-step.md measures the growth).
 
 Writes ``model_gap.csv`` (one row per profile and tick),
 ``model_gap.png`` and ``summary.json`` into ``--out``.
