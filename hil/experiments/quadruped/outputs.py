@@ -14,8 +14,6 @@ from hil.experiments.quadruped.settings import POLICIES, ExperimentConfig
 from hil.experiments.quadruped.statistics import MEASURES, _iv as _ci
 
 def write_tables(cfg: ExperimentConfig, results: list[dict], out: Path) -> list[str]:
-    import pandas as pd
-
     names = cfg.spec.action_names
     tables = {
         "primitive_curves.csv": [r for res in results for r in res["primitive_curves"]],
