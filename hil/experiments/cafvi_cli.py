@@ -99,8 +99,14 @@ def main(experiment: str, args, from_args: Callable[[Any], CafviSettings], run: 
     except ValueError as exc:  # ExecutorUnavailable included
         print(f"hil experiment {experiment}: {exc}", file=sys.stderr)
         return 2
+    from hil.experiments.learning_cache import CannotReuse
+
     say = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    summary = run(settings, say=say)
+    try:
+        summary = run(settings, say=say)
+    except CannotReuse as exc:  # found when the learning stage looks at --params-from, before any trial
+        print(f"hil experiment {experiment}: {exc}", file=sys.stderr)
+        return 2
     print(summary["text"])
     if args.results_page:
         from hil.experiments.results import write_page

@@ -135,19 +135,26 @@ def learn_job(job: LearnJob) -> dict:
     return params
 
 
+class CannotReuse(ValueError):
+    """``--params-from`` names θ learned with other settings than this run's (a bad option:
+    the experiment stops with this message and exit status 2)."""
+
+
 def reuse_learned(folder: str | Path, job: LearnJob) -> dict | None:
     """``folder/learning/<policy>-seed<k>.json`` from an earlier experiment run, if it was learned
     with the same settings and learning-curve set-up as ``job`` (whatever the code version,
     which stays in the file as ``code_version``); None when there is no such file.
-    Raises ValueError when the file exists but was learned with other settings."""
+    Raises :class:`CannotReuse` when the file exists but was learned with other settings."""
     f = Path(folder) / "learning" / f"{job.policy}-seed{job.seed}.json"
     if not f.exists():
         return None
     p = json.loads(f.read_text())
     want = dict(job.settings().__dict__)
     if p.get("task") != job.task or p.get("settings") != want or p.get("curve") != job.curve_key():
-        raise ValueError(f"{f}: learned with task {p.get('task')!r}, settings {p.get('settings')} and curve "
-                         f"{p.get('curve')}, not {job.task!r}, {want} and {job.curve_key()}: cannot reuse it")
+        raise CannotReuse(f"--params-from {str(folder)!r}: {f.name} was learned with task {p.get('task')!r}, settings "
+                          f"{p.get('settings')} and curve {p.get('curve')}, not {job.task!r}, {want} and "
+                          f"{job.curve_key()} (the learning-curve options --eval-trials / --eval-steps / --eval-every "
+                          "must match too): cannot reuse it")
     p["reused_from"] = str(f)
     return p
 

@@ -101,7 +101,8 @@ def _policy(task_name: str, policy: str, theta: tuple[float, ...]):
     from plant.tasks import get_task
 
     task = get_task(task_name)
-    return make_policy(task.model_step, task.features, np.asarray(theta), policy_name(policy), task.cmd_lo, task.cmd_hi)
+    return make_policy(task.model_step, task.features, np.asarray(theta), policy_name(policy), task.cmd_lo, task.cmd_hi,
+                       next_features=task.next_features)  # the same inputs, bit for bit, with less work per decision
 
 
 def run_trial(trial: Trial) -> dict:
@@ -314,8 +315,11 @@ def run_config(trial: Trial, **options):
 def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:
     """A trial on the PyBullet plant through the harness, its run folder in ``run_dir``; returns its row.
 
-    The one place the experiments start a plant process and a controller process
-    (:func:`hil.launch.launch`): they talk over the transport links, the run stops at the
+    The one place the experiments fly a plant process and a controller process: each worker
+    process keeps one persistent pair for all its trials (:func:`hil.pair.shared`; the same
+    logs as new processes per trial, bit for bit in lockstep), or starts new ones per trial
+    with ``HIL_FRESH_PROCESSES=1`` in the environment (:func:`hil.launch.launch`). They talk
+    over the transport links, the run stops at the
     first state in the success set (or after ``horizon_s``), ``hil report`` writes the run's
     ``metrics.json`` (and its plots for kept trials), and the logs give the row. ``options``
     are further :class:`hil.config.RunConfig` fields (``link``, ``sensor``, ``actuator``).
@@ -324,6 +328,7 @@ def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:
     """
     from hil import logs
     from hil.launch import launch
+    from hil.pair import shared as shared_pair
     from hil.report import build
     from plant.tasks import get_task
 
@@ -331,8 +336,9 @@ def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:
         raise ValueError(f"trial {trial.trial} on {trial.stage!r}: params (learned θ) are required")
     task = get_task(trial.task)
     cfg = run_config(trial, **options)
+    fly = launch if os.environ.get("HIL_FRESH_PROCESSES") else shared_pair().run
     t0 = time.perf_counter()
-    result = launch(cfg, run_dir, params=trial.params, report=False)
+    result = fly(cfg, run_dir, params=trial.params, report=False)
     wall_s = time.perf_counter() - t0
     base = {"plant": trial.stage, "policy": trial.policy, "trial": trial.trial, "seed": trial.seed,
             "x0": list(trial.x0), "run_dir": str(run_dir), "stopped_by": result.stopped_by,

@@ -25,6 +25,7 @@ def test_a_logless_trial_names_the_error_it_met(error, tmp_path, monkeypatch):
     import hil.launch
     import hil.report
 
+    monkeypatch.setenv("HIL_FRESH_PROCESSES", "1")  # through hil.launch.launch, which this test stands in for
     monkeypatch.setattr(hil.launch, "launch", lambda cfg, run_dir, **kw: _Result())
 
     def build(run_dir, plots=False):
