@@ -147,44 +147,57 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
             "controller": _spawn("controller", run_dir),
         }
         stack.callback(_stop_all, procs)
-        bar = _progress_bar(progress and sys.stderr.isatty())
         killed_at = None
-        try:
-            while True:
-                time.sleep(0.05)
-                codes = {name: p.poll() for name, p in procs.items()}
-                _update_bar(bar, run_dir)
-                if codes["plant"] is not None:
-                    stopped_by = "completed" if codes["plant"] == 0 else "child_crash"
-                    break
-                if codes["controller"] is not None and not (run_dir / "progress").exists():
-                    controller_died = True
-                    stopped_by = "controller_failed_to_start"
-                    log.error("the controller process exited with %s before the run started; see %s",
-                              codes["controller"], run_dir / "controller.log")
-                    break
-                if codes["controller"] is not None and not controller_died:
-                    controller_died = True
-                    log.warning("controller process exited with %s; the plant keeps running (failsafe)", codes["controller"])
-                if kill_controller_after_s is not None and killed_at is None and (run_dir / "progress").exists():
-                    if time.monotonic() - t_start > 0 and _ticks(run_dir) * cfg.period_s >= kill_controller_after_s:
-                        procs["controller"].kill()
-                        killed_at = time.monotonic()
-                if time.monotonic() - t_start > timeout_s:
-                    stopped_by = "timeout"
-                    log.error("run exceeded %.0f s of wall time; stopping it", timeout_s)
-                    break
-        except KeyboardInterrupt:
-            stopped_by = "interrupt"
-        finally:
-            if bar is not None:
-                bar.close()
+
+        def step() -> str | None:
+            nonlocal codes, controller_died, killed_at
+            time.sleep(0.05)
+            codes = {name: p.poll() for name, p in procs.items()}
+            if codes["plant"] is not None:
+                return "completed" if codes["plant"] == 0 else "child_crash"
+            if codes["controller"] is not None and not (run_dir / "progress").exists():
+                controller_died = True
+                log.error("the controller process exited with %s before the run started; see %s",
+                          codes["controller"], run_dir / "controller.log")
+                return "controller_failed_to_start"
+            if codes["controller"] is not None and not controller_died:
+                controller_died = True
+                log.warning("controller process exited with %s; the plant keeps running (failsafe)", codes["controller"])
+            if kill_controller_after_s is not None and killed_at is None and (run_dir / "progress").exists():
+                if _ticks(run_dir) * cfg.period_s >= kill_controller_after_s:
+                    procs["controller"].kill()
+                    killed_at = time.monotonic()
+            return None
+
+        stopped_by = watch(step, run_dir, t_start, timeout_s, progress)
         _stop_all(procs)
         codes = {name: p.returncode for name, p in procs.items()}
         if codes["controller"] not in (0, None) and stopped_by == "completed":
             controller_died = True
     return finish_run(cfg, run_dir, codes, stopped_by, controller_died, time.monotonic() - t_start,
                       report=report, plots=plots)
+
+
+def watch(step, run_dir: Path, t_start: float, timeout_s: float, progress: bool) -> str:
+    """Call ``step()`` until it says how the run ended (it returns None while the run goes
+    on, and waits a little each call), the run exceeds ``timeout_s`` of wall time
+    (``"timeout"``) or the user interrupts (``"interrupt"``); with ``progress``, a progress
+    bar from ``run_dir/progress`` meanwhile."""
+    bar = _progress_bar(progress and sys.stderr.isatty())
+    try:
+        while True:
+            stopped_by = step()
+            _update_bar(bar, run_dir)
+            if stopped_by is not None:
+                return stopped_by
+            if time.monotonic() - t_start > timeout_s:
+                log.error("run exceeded %.0f s of wall time; stopping it", timeout_s)
+                return "timeout"
+    except KeyboardInterrupt:
+        return "interrupt"
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def finish_run(cfg: RunConfig, run_dir: Path, codes: dict, stopped_by: str, controller_died: bool, wall_s: float, *,

@@ -286,8 +286,7 @@ class ProcessPair:
     def run(self, cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False,
             report: bool = True, plots: bool = True, timeout_s: float | None = None):
         """Fly one run into ``run_dir`` with this pair's processes; see :func:`hil.launch.launch`."""
-        from hil.launch import (_progress_bar, _update_bar, default_timeout_s, finish_run, free_port, open_bus,
-                                open_live, prepare_run_dir)
+        from hil.launch import default_timeout_s, finish_run, free_port, open_bus, open_live, prepare_run_dir, watch
         from hil.plan import Session
 
         run_dir = prepare_run_dir(cfg, run_dir, params, self._plant_info(cfg)).resolve()
@@ -307,44 +306,33 @@ class ProcessPair:
             run = str(run_dir)
             for s in (plant, ctrl):
                 s.send({"run": run})
-            bar = _progress_bar(progress and sys.stderr.isatty())
-            try:
-                while True:
-                    msg = plant.reply(0.05)
-                    _update_bar(bar, run_dir)
-                    if msg is not None:
-                        codes["plant"] = msg.get("rc")
-                        stopped_by = "completed" if codes["plant"] == 0 else "child_crash"
-                        break
-                    if not plant.alive():
-                        codes["plant"] = plant.proc.returncode
-                        stopped_by = "child_crash"
-                        break
-                    if codes["controller"] is None and not controller_died:
-                        cmsg = ctrl.reply(0)
-                        if cmsg is not None:  # the controller's run ended on its own (an error, or idle)
-                            codes["controller"] = cmsg.get("rc")
-                            if codes["controller"] != 0:
-                                controller_died = True
-                                if not (run_dir / "progress").exists():
-                                    stopped_by = "controller_failed_to_start"
-                                    log.error("the controller failed before the run started; see %s",
-                                              run_dir / "controller.log")
-                                    break
-                        elif not ctrl.alive():
+
+            def step() -> str | None:
+                nonlocal controller_died
+                msg = plant.reply(0.05)
+                if msg is not None:
+                    codes["plant"] = msg.get("rc")
+                    return "completed" if codes["plant"] == 0 else "child_crash"
+                if not plant.alive():
+                    codes["plant"] = plant.proc.returncode
+                    return "child_crash"
+                if codes["controller"] is None and not controller_died:
+                    cmsg = ctrl.reply(0)
+                    if cmsg is not None:  # the controller's run ended on its own (an error, or idle)
+                        codes["controller"] = cmsg.get("rc")
+                        if codes["controller"] != 0:
                             controller_died = True
-                            codes["controller"] = ctrl.proc.returncode
-                            log.warning("controller process exited with %s; the plant keeps running (failsafe)",
-                                        codes["controller"])
-                    if time.monotonic() - t_start > timeout_s:
-                        stopped_by = "timeout"
-                        log.error("run exceeded %.0f s of wall time; stopping it", timeout_s)
-                        break
-            except KeyboardInterrupt:
-                stopped_by = "interrupt"
-            finally:
-                if bar is not None:
-                    bar.close()
+                            if not (run_dir / "progress").exists():
+                                log.error("the controller failed before the run started; see %s", run_dir / "controller.log")
+                                return "controller_failed_to_start"
+                    elif not ctrl.alive():
+                        controller_died = True
+                        codes["controller"] = ctrl.proc.returncode
+                        log.warning("controller process exited with %s; the plant keeps running (failsafe)",
+                                    codes["controller"])
+                return None
+
+            stopped_by = watch(step, run_dir, t_start, timeout_s, progress)
             # end the run on both sides: the controller's always, the plant's when it has not ended
             for role, s in (("controller", ctrl), ("plant", plant)):
                 if codes[role] is None and s.alive():
