@@ -397,7 +397,7 @@ def test_the_injected_latency_replay_matches_the_realtime_injector(monkeypatch):
     decisions gives each message the departure the injector itself scheduled."""
     import types
 
-    from hil.logs import _replay_injection
+    from hil.logs.overhead import _replay_injection
     from transport import faults as F
 
     cfg = F.parse_faults("latency=2ms,jitter=1.5ms,drop=0.1,reorder=0.1,duplicate=0.05,reorder_hold=1s", seed=7)

@@ -1,0 +1,100 @@
+"""The task's own metrics of a run (the CAFVI paper's Table III), as each task defines them."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Mapping
+
+from hil.logs.schema import CONFIG_FILE, Run
+
+log = logging.getLogger(__package__)  # one logger for the package: its warnings name hil.logs
+
+# Keys every task's ``metrics(t_s, X)`` returns (CAFVI Table III).
+TASK_METRIC_KEYS = ("completed", "time_to_goal_s", "final_distance_m", "final_swing_deg", "max_swing_deg")
+
+
+def task_metrics(run: Run, task: Any = None) -> dict:
+    """The task's own metrics of the run plus ``compute_s`` (total controller compute time).
+
+    ``task``: an object with ``metrics(t_s, X) -> dict``; by default
+    ``plant.tasks.get_task(config["task"])``. ``X`` holds the observations in
+    ``obs_names`` order, ``t_s`` their simulated times. Returns the keys of
+    :data:`TASK_METRIC_KEYS` (None when unavailable), ``compute_s``, ``task_extra``
+    (any further keys the task returned) and ``task_metrics_note`` (None, or why the
+    task metrics are missing: no task named, unknown task, a task without metrics).
+    """
+    out: dict[str, Any] = {k: None for k in TASK_METRIC_KEYS}
+    out["compute_s"] = float(run.controller["compute_ns"].sum()) / 1e9
+    out["task_extra"] = {}
+    out["task_metrics_note"] = None
+    if task is None:
+        task, note = _find_task(run.config)
+        if task is None:
+            out["task_metrics_note"] = note
+            return out
+    metrics = getattr(task, "metrics", None)
+    name = getattr(task, "name", None) or run.config.get("task") or type(task).__name__
+    if metrics is None:
+        out["task_metrics_note"] = f"task {name!r} defines no metrics"
+        return out
+    if run.plant.empty:
+        out["task_metrics_note"] = "no plant ticks were logged"
+        return out
+    try:
+        result = metrics(run.plant["t_sim_s"].to_numpy(dtype=float), run.X)
+    except NotImplementedError:
+        out["task_metrics_note"] = f"task {name!r} defines no metrics"
+        return out
+    except Exception as exc:  # the report still reports everything else
+        log.warning("metrics of task %r failed: %s: %s", name, type(exc).__name__, exc)
+        log.debug("metrics of task %r failed", name, exc_info=True)
+        out["task_metrics_note"] = f"metrics of task {name!r} failed: {type(exc).__name__}: {exc}"
+        return out
+    if not isinstance(result, Mapping):
+        out["task_metrics_note"] = f"metrics of task {name!r} returned a {type(result).__name__}, expected a dict"
+        return out
+    absent = [k for k in TASK_METRIC_KEYS if k not in result]
+    for k, v in result.items():
+        if k in TASK_METRIC_KEYS:
+            out[k] = v
+        elif k != "compute_s":
+            out["task_extra"][k] = v
+    if absent:
+        out["task_metrics_note"] = f"task {name!r} does not report {absent}"
+    return out
+
+
+class QuadrupedNavigation:
+    """The quadruped's navigation task as a report sees it (``plant.quadruped_tasks.task_metrics``
+    at the last tick): ``completed`` is whether it reached the landmark row, ``final_distance_m``
+    the distance to the composite target (eq. 14's weighted landmarks); the per-landmark
+    distances, terminal costs g_i and g' go to ``task_extra``. Times to goal and swings do
+    not apply (None)."""
+
+    name = "quadruped"
+
+    def metrics(self, t_s, X) -> dict:
+        from plant.quadruped import OBS_NAMES
+        from plant.quadruped_tasks import task_metrics
+
+        p = X[-1, [OBS_NAMES.index("p_x_m"), OBS_NAMES.index("p_y_m")]]
+        m = task_metrics(p)
+        return {"completed": bool(m["reached_row"]), "time_to_goal_s": None,
+                "final_distance_m": float(m["distance_to_composite_target_m"]), "final_swing_deg": None,
+                "max_swing_deg": None, **m}
+
+
+def _find_task(config: dict) -> tuple[Any, str | None]:
+    name = config.get("task")
+    if not isinstance(name, str) or not name:
+        return None, f"{CONFIG_FILE} names no task (task={name!r})"
+    if name == "quadruped":
+        return QuadrupedNavigation(), None
+    try:
+        from plant.tasks import get_task
+    except ImportError as exc:
+        return None, f"task metrics unavailable: cannot import plant.tasks.get_task ({exc})"
+    try:
+        return get_task(name), None
+    except (KeyError, ValueError, LookupError) as exc:
+        return None, f"unknown task {name!r}: {exc}"
