@@ -34,19 +34,18 @@ is built the way ``hil.learn.policy_controller`` built it there. θ is the cache
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import platform
 import re
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+
+from hil.bench.revision import load_module_at
 
 HELP = "time per decision of the built-in cargo controllers against the bare axial policies; same bits as a reference"
 
@@ -85,25 +84,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def load_reference(revision: str) -> SimpleNamespace:
     """The model, policies, tasks and CAFVI modules of ``revision`` as modules named
     ``<name>_<revision>``, each importing the others of the same revision."""
-    root = Path(__file__).resolve().parents[2]
     tag = re.sub(r"\W", "_", revision)
     folder = Path(tempfile.mkdtemp(prefix="hil-bench-decide-"))
-    modules = {}
-    for name, path in REFERENCE_FILES:
-        try:
-            source = subprocess.run(["git", "show", f"{revision}:{path}"], cwd=root, check=True,
-                                    capture_output=True, text=True).stdout
-        except (OSError, subprocess.CalledProcessError) as exc:
-            detail = getattr(exc, "stderr", "") or exc
-            raise ValueError(f"--reference={revision!r}: cannot read {path} at it from the git checkout {root} "
-                             f"({str(detail).strip()})") from None
-        file = folder / f"{name}_{tag}.py"
-        file.write_text(source)
-        spec = importlib.util.spec_from_file_location(f"{name}_{tag}", file)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = module  # dataclasses look their module up here
-        spec.loader.exec_module(module)
-        modules[name] = module
+    modules = {name: load_module_at(revision, path, f"{name}_{tag}", folder, option="--reference")
+               for name, path in REFERENCE_FILES}
     # each module imported today's siblings at its top level: point it at the revision's
     modules["tasks"].models = modules["models"]
     modules["cafvi"]._policies = modules["policies"]

@@ -23,17 +23,16 @@ wall clock is inflated by neighbours, the process CPU time much less.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import platform
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from hil.bench.revision import load_module_at
 
 HELP = "CAFVI learning time on cargo: this learner against a baseline revision's, as ratios and seconds"
 
@@ -74,21 +73,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_baseline(revision: str):
     """``controller/cafvi.py`` at ``revision`` as a module (``cafvi_baseline``)."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        source = subprocess.run(["git", "show", f"{revision}:controller/cafvi.py"], cwd=root, check=True,
-                                capture_output=True, text=True).stdout
-    except (OSError, subprocess.CalledProcessError) as exc:
-        detail = getattr(exc, "stderr", "") or exc
-        raise ValueError(f"--baseline={revision!r}: cannot read controller/cafvi.py at it from the git checkout "
-                         f"{root} ({str(detail).strip()})") from None
-    path = Path(tempfile.mkdtemp(prefix="hil-bench-learn-")) / "cafvi_baseline.py"
-    path.write_text(source)
-    spec = importlib.util.spec_from_file_location("cafvi_baseline", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["cafvi_baseline"] = module  # dataclasses look their module up here
-    spec.loader.exec_module(module)
-    return module
+    folder = Path(tempfile.mkdtemp(prefix="hil-bench-learn-"))
+    return load_module_at(revision, "controller/cafvi.py", "cafvi_baseline", folder, option="--baseline")
 
 
 def _learn(module, policy: str, seed: int, gamma: float, **settings) -> dict:
