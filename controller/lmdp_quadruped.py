@@ -46,6 +46,10 @@ flagged: the controller falls back to its base.
 eq. 3), clipped to ±``a_max``; ε comes from a seeded generator, so the same observations
 and seed give the same decisions: :func:`replay` recomputes an episode's decisions from
 the plant's log, which is how the learner gets its data in one process or two.
+
+Why one module: the state estimate, the action's command, the policy and the controller are
+one decision, the one :func:`replay` recomputes from the plant's log; they change together
+or the replayed decisions stop being the controller's.
 """
 
 from __future__ import annotations

@@ -9,6 +9,10 @@ writes into the run folder
 - ``latency.png``: histogram of state-sent -> command-applied latency;
 - ``compute.png``: compute time per controller tick against the deadline budget;
 - ``report.md``: a short summary linking the plots.
+
+Why one module: metrics.json, the summary text, report.md and the plots are views of one
+dict (:func:`metrics`), whose keys they all read; the analysis behind it lives in
+:mod:`hil.logs`.
 """
 
 from __future__ import annotations

@@ -48,6 +48,11 @@ axes (its friction directions are fixed in the world).
 Physics rate: the knee and head springs are explicit torques, stable for
 ``physics_hz`` >= :meth:`QuadrupedWorld.min_physics_hz` (computed from their stiffness,
 damping and inertia); the tests walk the gait at 240 Hz and 1 kHz.
+
+Why one module: the URDF, the CPG and the world are one robot, built from one
+:class:`SpringDogConfig` and one :class:`HopfConfig`: the hip limits behind
+:data:`U_MAX_RAD`, the spring torques the world applies at every step and the physics rate
+they need all come from the parameters the URDF and the CPG are made of.
 """
 
 from __future__ import annotations

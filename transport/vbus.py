@@ -47,6 +47,11 @@ ever opened the channel (departed ones kept), keyed by its name (the client's TC
 address ``host:port``, which is the local address of its socket), the frames it put on
 the wire, its transmit-queue drops, its arbitration losses, its bits and wire time, and
 when its first and last frames ended (seconds since the bus started).
+
+Why one module: the wire model, the socketcand server and the statistics run on one serve
+thread, one monotonic clock and one lock (``stats()`` reads under it what the serve loop
+writes), so the timeline above (no frame delivered before the wire could have carried it)
+is kept in one place.
 """
 
 from __future__ import annotations

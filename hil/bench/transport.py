@@ -27,6 +27,10 @@ Re-run: ``hil bench transport [--realtime] [--n 2000] [--rows zenoh,can,codec,rx
 [--out results.json]``.
 The machine is shared with other work: absolute numbers move from run to run; the
 ratios, measured in the same run, move less.
+
+Why one module: each row is the two ends of one ping-pong, the row class that times it and
+the echo process it spawns, and the rows share one interleaved timing loop and one set of
+payloads; apart, either end would be read without the other.
 """
 
 from __future__ import annotations
