@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 from transport.messages import Command, State
 
+_WAKE = object()  # what interrupt() queues: recv returns None for it, as on a timeout
+
 
 @dataclass
 class InprocLink:
@@ -37,8 +39,15 @@ class InprocLink:
                 msg = self._rx.get(timeout=timeout_s)
         except queue.Empty:
             return None
+        if msg is _WAKE:
+            return None
         self._counts["received"] += 1
         return msg
+
+    def interrupt(self) -> None:
+        """End a ``recv`` waiting on this end now (it returns None, as on a timeout), so a loop
+        that has been told to stop sees it at once."""
+        self._rx.put(_WAKE)
 
     def stats(self) -> dict:
         return dict(self._counts, kind="inproc")

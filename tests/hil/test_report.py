@@ -150,16 +150,14 @@ def test_docs_name_every_metric(tmp_path):
 def test_report_on_logs_written_by_the_real_loops(tmp_path):
     """The plant and controller loops write the logs (in one process, lockstep, the real
     cargo world); the plant's simulated link drops 10% of the commands."""
-    import threading
-
     import numpy as np
 
     from controller.api import ZeroController
-    from controller.process import ControllerLoopConfig, run_controller
+    from controller.process import ControllerLoopConfig
+    from hil.runtime import fly_in_process
     from plant import make_world
-    from plant.process import PlantLoopConfig, run_plant
+    from plant.process import PlantLoopConfig
     from transport.faults import ChannelFaults, FaultConfig
-    from transport.inproc import inproc_pair
 
     run_dir = tmp_path / "run"
     run_dir.mkdir()
@@ -170,21 +168,15 @@ def test_report_on_logs_written_by_the_real_loops(tmp_path):
     names = {"obs_names": list(world.obs_names), "obs_units": list(world.obs_units),
              "cmd_names": list(world.cmd_names), "cmd_units": list(world.cmd_units)}
     info = {**names, "cmd_lo": np.asarray(world.cmd_lo).tolist(), "cmd_hi": np.asarray(world.cmd_hi).tolist(), "rate_hz": 50.0}
-    plant_end, ctrl_end = inproc_pair()
-    stop = threading.Event()
-    ctrl = threading.Thread(target=run_controller, args=(
-        ZeroController(), ZeroController(), ctrl_end, ControllerLoopConfig(rate_hz=50.0, deadline_s=0.5, mode="lockstep"),
-        info, run_dir / "controller", {"process": "controller", **names, "config": cfg}, stop))
-    ctrl.start()
     try:
-        summary = run_plant(world, plant_end, PlantLoopConfig(rate_hz=50.0, duration_s=2.0, mode="lockstep",
-                                                              faults=ChannelFaults(command=FaultConfig(drop=0.1, seed=3))),
-                            run_dir, {"process": "plant", **names, "config": cfg})
+        summary = fly_in_process(
+            world, ZeroController(),
+            PlantLoopConfig(rate_hz=50.0, duration_s=2.0, mode="lockstep",
+                            faults=ChannelFaults(command=FaultConfig(drop=0.1, seed=3))),
+            ControllerLoopConfig(rate_hz=50.0, deadline_s=0.5, mode="lockstep"), info, run_dir,
+            plant_header={**names, "config": cfg}, controller_header={**names, "config": cfg}).plant
     finally:
-        stop.set()
-        ctrl.join(timeout=10)
         world.close()
-    assert not ctrl.is_alive()
     dropped = summary["kept_from_input"]["dropped"]
     assert dropped > 0 and dropped == summary["channel"]["command"]["fault_dropped"]
 

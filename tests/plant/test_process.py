@@ -1,4 +1,4 @@
-"""The plant and controller loops, joined in one process by the in-process link.
+"""The plant and controller loops, joined in one process by the in-process link (hil.runtime).
 
 The world here is an exact 1-D double integrator (numpy, no physics engine), so every
 effect of the loop (when a command takes effect, the zero-order hold, the failsafe,
@@ -8,19 +8,17 @@ real links are tested in tests/hil.
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from controller.api import ZeroController
-from controller.process import ControllerLoopConfig, run_controller
-from plant.process import PlantLoopConfig, run_plant
+from controller.process import ControllerLoopConfig
+from hil.runtime import fly_in_process
+from plant.process import PlantLoopConfig
 from plant.world import World
 from transport.faults import ChannelFaults, FaultConfig
-from transport.inproc import inproc_pair
 
 
 class DoubleIntegrator(World):
@@ -83,32 +81,9 @@ INFO = {"cmd_names": ["a"], "cmd_lo": [-1.0], "cmd_hi": [1.0], "obs_names": ["p"
 def run_pair(tmp_path, ctrl, plant_cfg, ctrl_cfg, kill_controller_at_tick=None):
     world = DoubleIntegrator()
     world.reset(state=[0.0, 0.0])
-    plant_end, ctrl_end = inproc_pair()
-    stop_ctrl = threading.Event()
-    results = {}
-
-    def controller_thread():
-        results["controller"] = run_controller(ctrl, ZeroController(), ctrl_end, ctrl_cfg, INFO, tmp_path / "controller", {"process": "controller"}, stop=stop_ctrl)
-
-    def progress(k, n):
-        pass
-
-    t = threading.Thread(target=controller_thread, daemon=True)
-    t.start()
-    if kill_controller_at_tick is not None:
-        orig_send = plant_end.send
-
-        def send(msg):
-            if msg.seq >= kill_controller_at_tick:
-                stop_ctrl.set()
-                t.join(timeout=10)
-            orig_send(msg)
-
-        plant_end.send = send
-    results["plant"] = run_plant(world, plant_end, plant_cfg, tmp_path, {"process": "plant"}, progress=progress)
-    stop_ctrl.set()
-    t.join(timeout=10)
-    assert not t.is_alive()
+    run = fly_in_process(world, ctrl, plant_cfg, ctrl_cfg, INFO, tmp_path, progress=lambda k, n: None,
+                         stop_controller_at_state=kill_controller_at_tick)
+    results = {"plant": run.plant, "controller": run.controller}
     plant = pd.read_parquet(tmp_path / "plant.parquet")
     rx = pd.read_parquet(tmp_path / "plant_rx.parquet")
     ctl = pd.read_parquet(tmp_path / "controller.parquet")
@@ -220,13 +195,7 @@ def test_a_state_that_cannot_be_sent_ends_the_run_cleanly(tmp_path):
 
     world = Diverging()
     world.reset(state=[0.0, 0.0])
-    plant_end, ctrl_end = inproc_pair()
-    stop = threading.Event()
-    t = threading.Thread(target=run_controller, args=(Echo(), ZeroController(), ctrl_end, ctrl_lockstep(), INFO, tmp_path / "controller", {}), kwargs={"stop": stop}, daemon=True)
-    t.start()
-    summary = run_plant(world, plant_end, lockstep(), tmp_path, {})
-    stop.set()
-    t.join(timeout=10)
+    summary = fly_in_process(world, Echo(), lockstep(), ctrl_lockstep(), INFO, tmp_path).plant
     assert summary["stopped_by"] == "state_unsendable" and "x[0]=nan" in summary["unsendable"]
     plant = pd.read_parquet(tmp_path / "plant.parquet")
     assert len(plant) == 10  # ticks 0..9 completed and logged

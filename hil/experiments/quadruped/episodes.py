@@ -1,7 +1,7 @@
 """One episode through the runtime: the plant loop and the controller loop in lockstep.
 
-:class:`InprocRunner` joins ``plant.process.run_plant`` and ``controller.process.run_controller``
-in this process over ``transport.inproc``; :class:`TwoProcessRunner` runs a full ``hil run``
+:class:`InprocRunner` flies both runtime loops in this process (:func:`hil.runtime.fly_in_process`,
+over ``transport.inproc``); :class:`TwoProcessRunner` runs a full ``hil run``
 (plant and controller processes over Zenoh). Either way the learner sees only the plant's
 log: :func:`finish_episode` replays the controller (deterministic in its observations and
 seed) to recover the LMDP decisions and checks the replay reproduces the logged commands.
@@ -13,7 +13,6 @@ import json
 import os
 import shutil
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,21 +117,6 @@ def finish_episode(cfg: ExperimentConfig, spec: EpisodeSpec, X: np.ndarray, U: n
     return Episode(X=X, U=U, reached=bool(hit.size), decisions=decision_arrays(before, cfg.spec.n_action), wall_s=wall_s)
 
 
-def _signal_handlers() -> dict | None:
-    import signal
-
-    if threading.current_thread() is not threading.main_thread():
-        return None
-    return {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-
-def _restore_signal_handlers(handlers: dict | None) -> None:
-    import signal
-
-    for sig, handler in (handlers or {}).items():
-        signal.signal(sig, handler)
-
-
 class InprocRunner:
     """Episodes through both runtime loops in this process (threads, lockstep, inproc link)."""
 
@@ -157,47 +141,24 @@ class InprocRunner:
         row or ``max_episode_s``."""
         import pandas as pd
 
-        from controller.api import ZeroController
-        from controller.process import ControllerLoopConfig, run_controller
-        from plant.process import PlantLoopConfig, run_plant
-        from transport import State
-        from transport.inproc import inproc_pair
+        from controller.process import ControllerLoopConfig
+        from hil.runtime import ControllerLoopFailed, fly_in_process
+        from plant.process import PlantLoopConfig
 
         cfg = self.cfg
         log_dir = self._tmp / f"ep{self._count}"
         self._count += 1
         self.world.reset(seed=int(start_seed))
-        plant_end, ctrl_end = inproc_pair()
-        stop = threading.Event()
-        failure: list[BaseException] = []
-
-        def controller_thread() -> None:
-            try:
-                run_controller(
-                    ctrl, ZeroController(), ctrl_end,
-                    ControllerLoopConfig(rate_hz=cfg.rate_hz, deadline_s=1.0, mode="lockstep", idle_timeout_s=30.0),
-                    self.info, log_dir / "controller", {"process": "controller"}, stop=stop,
-                )
-            except BaseException as exc:  # surfaced below
-                failure.append(exc)
-
-        thread = threading.Thread(target=controller_thread, name="quadruped-controller", daemon=True)
-        thread.start()
-        handlers = _signal_handlers()  # run_plant installs its own (they set its stop event)
         try:
-            summary = run_plant(
-                self.world, plant_end,
+            run = fly_in_process(
+                self.world, ctrl,
                 PlantLoopConfig(rate_hz=cfg.rate_hz, duration_s=cfg.max_episode_s, mode="lockstep", stop_on_success=True,
                                 lockstep_timeout_s=10.0),
-                log_dir, {"process": "plant"}, done=lambda obs: bool(obs[4] >= self.goal_x),
-            )
-        finally:
-            _restore_signal_handlers(handlers)
-            stop.set()
-            plant_end.send(State(seq=0, t_mono_ns=time.monotonic_ns(), t_sim_ns=0, x=(0.0,) * 6))  # wakes the loop
-            thread.join(timeout=10)
-        if failure:
-            raise ExperimentError(f"the controller loop failed: {failure[0]!r}") from failure[0]
+                ControllerLoopConfig(rate_hz=cfg.rate_hz, deadline_s=1.0, mode="lockstep", idle_timeout_s=30.0),
+                self.info, log_dir, done=lambda obs: bool(obs[4] >= self.goal_x))
+        except ControllerLoopFailed as exc:
+            raise ExperimentError(str(exc)) from exc
+        summary = run.plant
         if summary.get("stopped_by") == "stop":
             raise KeyboardInterrupt
         if summary.get("lockstep_timeouts", 0) or summary.get("failsafe_ticks", 0):
