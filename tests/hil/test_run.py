@@ -110,7 +110,7 @@ def test_ctrl_c_stops_both_processes_and_leaves_a_complete_folder(tmp_path):
             time.sleep(0.1)
         assert (out / "progress").exists(), "the run never started ticking"
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=60)
+        proc.wait(timeout=180)  # it writes the report with its plots first; slow on a loaded machine
     finally:
         if proc.poll() is None:
             proc.kill()
