@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.config import CAFVI_POLICIES  # the one list of the built-in CAFVI policies
+
 HELP = "learn a controller's parameters with CAFVI on the task's generative model"
 
-CAFVI_POLICIES = ("convex-sum", "manhattan", "axial-sum", "discrete", "hoot")
 LEARNABLE_TASKS = ("cargo", "rendezvous")
 
 
