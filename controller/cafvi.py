@@ -24,7 +24,8 @@ Stopping rules (``stop=``):
   return that mean. With fresh states every iteration the iterates are noisy and
   approach the fixed point slowly (a contraction by about ``gamma`` per iteration),
   so a small step does not mean a small distance to the fixed point: on the cargo
-  task the paper's rule stopped 10-40% short of it (``shared/DESIGN.md``).
+  task the paper's rule stops well short of it (the measurement that chose this rule
+  and its window: ``docs/cafvi-defaults.md``).
 - ``"paper"``: Algorithm 1's rule, stop once ``||theta_l - theta_(l-1)|| <= eps``
   with ``eps = tol * ||theta_l||`` (relative, so that ``tol`` means the same for both
   rules); return the last iterate.
@@ -40,6 +41,9 @@ Array conventions (all batched, so one call handles thousands of states):
   inputs U (n, du), the same bits, with what depends on x alone computed once.
 
 The numeric core neither prints nor sleeps; pass ``progress`` to watch it.
+
+Why one module: Algorithm 1, the Q function it selects on and the controller it yields
+read top to bottom in the paper's order (as CleanRL keeps one algorithm per file).
 """
 
 from __future__ import annotations

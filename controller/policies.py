@@ -81,6 +81,10 @@ same bits), at a fraction of the cost of numpy calls on three numbers.
 Bad input raises :class:`ValueError` naming the argument, the bad value and what was
 expected; a non-finite value from ``q`` raises :class:`NonFiniteValueError` (a
 ``ValueError``) naming the input row that produced it.
+
+Why one module: the five selections of the paper's Section III share one set of axis
+samples, one interpolation (eq. 12) and one grid search, and are read side by side
+(Table II compares them); splitting them would part each from the code it is built on.
 """
 
 from __future__ import annotations

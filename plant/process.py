@@ -39,6 +39,10 @@ is held too, but that is start-up, not a failsafe: it is counted in the summary 
 ``startup_hold_substeps`` and the ``u_*`` columns show the input. The
 plant keeps running when the controller dies; in lockstep it then waits only
 ``lost_wait_s`` per tick once one wait has timed out.
+
+Why one module: both timing modes share the loop's state (the held command, the awaited
+states, the failsafe count, the logs) tick by tick; the modes differ in a few lines of
+:meth:`_PlantLoop.run`, which reads best with both in view.
 """
 
 from __future__ import annotations
