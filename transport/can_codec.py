@@ -3,10 +3,8 @@
 The DBC is the contract: it is read once with cantools and the frame IDs and signal
 positions, lengths, signedness and scales used here all come from it (a test checks
 that every frame this module builds decodes identically with cantools). Encoding
-and decoding then use plain integer bit operations: measured here, encoding and
-decoding a cargo State's 8 frames (CRCs, counters and reassembly included) took
-about half the time cantools' default ``encode``/``decode`` take for the same frames
-without any of that, and about as long as cantools with ``strict=False``.
+and decoding then use plain integer bit operations, cheaper than cantools' own
+``encode``/``decode`` per tick (docs/decisions/2026-12-17-transport-waits.md).
 
 Every frame is 8 bytes::
 

@@ -104,7 +104,7 @@ class CanConfig:
         if self.interface == "socketcand":
             kwargs.setdefault("host", self.host)
             kwargs.setdefault("port", self.port)
-            kwargs.setdefault("tcp_tune", True)  # DESIGN.md: without it Nagle + delayed ACK cost 44 ms
+            kwargs.setdefault("tcp_tune", True)  # without it Nagle + delayed ACKs hold frames (docs/decisions/)
         return kwargs
 
 

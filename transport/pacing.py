@@ -1,8 +1,8 @@
 """Real-time pacing shared by the plant and controller processes.
 
-``sleep_until`` sleeps until shortly before a monotonic deadline and then spins on
-``time.perf_counter_ns`` (DESIGN.md: ``time.sleep`` alone was late by ~90 µs at p50
-at 500 Hz; sleep-then-spin gave p99 ~10 µs). ``try_realtime`` asks the OS for
+``sleep_until`` sleeps until shortly before a monotonic deadline and then spins on the
+clock, because ``time.sleep`` alone wakes too late for a realtime tick
+(docs/decisions/2026-12-17-transport-waits.md). ``try_realtime`` asks the OS for
 SCHED_FIFO and reports what it got, for the log header.
 """
 

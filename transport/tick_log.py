@@ -9,9 +9,8 @@ Parquet key-value metadata (key ``hil.header``) and the stream file removed.
 marking the header ``"recovered": true``.
 
 The file writes happen on a writer thread, never in the control loop: under disk
-pressure a ``write()`` can block for hundreds of ms (measured here: a realtime cargo
-run beside a ``dd ... conv=fsync`` had 30 states sent more than 10 ms late and 8
-failsafe ticks with the writes in the loop). The loop only builds each batch and
+pressure a ``write()`` can block for hundreds of ms, far past a realtime tick
+(docs/decisions/2026-12-17-transport-waits.md). The loop only builds each batch and
 queues it; ``close`` waits for the queue to drain.
 """
 

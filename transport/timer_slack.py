@@ -1,9 +1,8 @@
 """Sub-100 µs sleeps for the threads that model wire and link timing.
 
 Linux adds up to the thread's *timer slack* (50 µs by default) to every sleep and
-``select`` timeout so it can batch wake-ups. Measured here: a 120 µs ``select``
-overshot by 62 µs at p50 with the default slack and by 8 µs with a slack of 1 ns.
-The slack is per thread, so the virtual CAN bus loop and the fault delay thread set
+``select`` timeout so it can batch wake-ups, which would blur the wire's timing
+(docs/decisions/2026-12-17-transport-waits.md). The slack is per thread, so the virtual CAN bus loop and the fault delay thread set
 it for themselves; other threads are unaffected.
 """
 

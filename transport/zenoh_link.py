@@ -4,7 +4,7 @@ Sessions are peers on loopback by default: the plant listens on
 ``tcp/127.0.0.1:PORT``, the controller connects to it and listens on nothing;
 multicast and gossip scouting are off and ``scouting.delay`` is 0 (without it
 ``open()`` can block 500 ms). The unicast transport runs in low-latency mode with
-QoS off (measured here: pub/sub round trip p50 99 -> 72 µs). A user's JSON5 config
+QoS off, which shortens a round trip (docs/decisions/2026-12-17-transport-waits.md). A user's JSON5 config
 file replaces all of this (``ZenohConfig.config_file``). Either side may start first:
 the connecting side retries in the background.
 
@@ -16,13 +16,9 @@ payload that is not is refused and counted as ``foreign``.
 Receiving uses the subscriber's FIFO channel and its blocking ``recv()``. The Python
 API has no ``recv(timeout)``, so a waker thread delivers an empty sample tagged with
 a random attachment to our own subscriber (session-local) when a wait's deadline
-passes. Measured here (p50 of round trips of raw bytes between two processes, both
-ends alike, blocks in shuffled order, 4 runs): the waker 1.01-1.09x plain ``recv()``;
-a ``RingChannel`` 0.99-1.02x; a callback into a ``queue.SimpleQueue`` with
-``get(timeout=)`` 1.25-1.30x; spinning on ``try_recv()`` + ``sched_yield`` for up to
-150 µs before blocking 0.83-0.93x, but with a worse p99 and a core kept busy while
-waiting; ``try_recv()`` plus 20 µs sleeps kept a core busy even when idle and slowed
-everything else on the machine.
+passes. It costs about what a plain ``recv()`` does, where a Python queue with a
+timeout costs more and spinning keeps a core busy while waiting (the comparison:
+docs/decisions/2026-12-17-transport-waits.md).
 
 Sending and receiving without faults are the hot path of every control tick, so
 :meth:`ZenohLink.send` and :meth:`ZenohLink.recv` do LinkBase's work in one frame each
