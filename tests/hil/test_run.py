@@ -12,6 +12,7 @@ import pytest
 
 from hil.config import ConfigError, RunConfig
 from hil.launch import launch
+from tests.transport.peers import sigint_as_from_a_terminal
 from transport.tick_log import read_header
 
 PD = "examples.pd_hover:PDHover"
@@ -103,6 +104,7 @@ def test_ctrl_c_stops_both_processes_and_leaves_a_complete_folder(tmp_path):
         [sys.executable, "-m", "hil", "run", "--task", "cargo", "--controller", PD, "--mode", "realtime",
          "--duration", "60", "--link", "both", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        preexec_fn=sigint_as_from_a_terminal,  # as a user's Ctrl-C: a background pytest starts children with SIGINT ignored
     )
     try:
         deadline = time.monotonic() + 60

@@ -9,10 +9,17 @@ import ipaddress
 import multiprocessing as mp
 import os
 import select
+import signal
 import socket
 import time
 
 SPAWN = mp.get_context("spawn")
+
+
+def sigint_as_from_a_terminal() -> None:
+    """``preexec_fn`` for a child a test stops with SIGINT: a shell starts background jobs
+    with SIGINT ignored, and the child would inherit that (``pytest ... &`` or a CI runner)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def wait_for(pred, timeout_s: float = 10.0, poll_s: float = 0.005) -> bool:

@@ -23,7 +23,8 @@ import cantools
 import pytest
 
 import transport
-from tests.transport.peers import inet_sockets, is_blocked, is_loopback, unread_bytes, wait_for, wait_for_line
+from tests.transport.peers import (inet_sockets, is_blocked, is_loopback, sigint_as_from_a_terminal, unread_bytes, wait_for,
+                                   wait_for_line)
 from transport.can_wire import frame_bits
 from transport.vbus import VirtualCanBus
 
@@ -216,7 +217,7 @@ def test_python_can_logger_attaches_and_sees_the_traffic(tmp_path):
         logger = subprocess.Popen(
             [sys.executable, "-u", "-m", "can.logger", "-i", "socketcand", "-c", "vcan0", "--bus-kwargs",
              "host=127.0.0.1", f"port={vbus.port}", "tcp_tune=True", "-f", str(log_file)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=sigint_as_from_a_terminal)
         try:
             assert wait_for_line(logger.stdout, "Connected to", 30), "can.logger did not connect"
             assert vbus.stats()["clients"] == 1
@@ -259,7 +260,7 @@ def test_hil_vbus_cli_serves_until_interrupted():
     proc = subprocess.Popen([sys.executable, "-c", "import sys; from hil.vbus_cmd import main, add_arguments; "
                              "import argparse; p = argparse.ArgumentParser(); add_arguments(p); "
                              "sys.exit(main(p.parse_args(sys.argv[1:])))", "--port", "0", "--bitrate", "500000"],
-                            stdout=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, text=True, preexec_fn=sigint_as_from_a_terminal)
     try:
         first = proc.stdout.readline()
         assert "listening on 127.0.0.1:" in first and "500000 bit/s" in first
