@@ -20,12 +20,19 @@ Models
 :func:`rendezvous_step`
     Both side by side (CAFVI Section IV-C): 16-D state, 5-D input.
 
+:func:`cargo_step_at` and :func:`rendezvous_step_at` are the same steps for one state under
+a few inputs, in Python floats (a controller's fast path): the same bits as the batched
+functions, with what depends on the state alone computed once.
+
 Load angles (θ, φ): the load sits at ``L·(sinθ cosφ, sinφ, −cosθ cosφ)`` from the
 body, so θ = φ = 0 is hanging straight down, θ swings it towards +x and φ
 towards +y.
 """
 
 from __future__ import annotations
+
+import math
+from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -40,13 +47,23 @@ GROUND_DIM, GROUND_INPUTS = 4, 2
 GROUND3_DIM = 6  # the ground robot inside the rendezvous state (see rendezvous_step)
 RENDEZVOUS_DIM, RENDEZVOUS_INPUTS = CARGO_DIM + GROUND3_DIM, CARGO_INPUTS + GROUND_INPUTS
 
+Steps = Callable[[Iterable[Sequence[float]]], Iterator[tuple[float, ...]]]
+"""What :func:`cargo_step_at` and :func:`rendezvous_step_at` return: ``steps(U)`` yields the
+next states of their one state under the inputs ``U`` (rows of floats, e.g. ``U.tolist()``),
+one tuple of floats per input."""
+_FLOAT64 = np.dtype(np.float64)
+
+
+def _check_dt(dt_s: float, model: str) -> None:
+    if not (isinstance(dt_s, (float, int, np.floating)) and 0 < dt_s < math.inf):
+        raise ValueError(f"{model}: dt_s={dt_s!r}: expected a finite step > 0 s")
+
 
 def _batch(
     x: object, u: object, n: int, d: int, model: str, dt_s: float
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
     """x and u checked and broadcast to the batch shape ``lead``: (lead + (n,), lead + (d,), lead)."""
-    if not (isinstance(dt_s, (int, float, np.floating)) and np.isfinite(dt_s) and dt_s > 0):
-        raise ValueError(f"{model}: dt_s={dt_s!r}: expected a finite step > 0 s")
+    _check_dt(dt_s, model)
     xa = np.asarray(x, dtype=float)
     ua = np.asarray(u, dtype=float)
     if xa.ndim == 0 or xa.shape[-1] != n:
@@ -60,6 +77,22 @@ def _batch(
             f"{model}: batch shapes of x {xa.shape[:-1]} and u {ua.shape[:-1]} do not broadcast"
         ) from None
     return np.broadcast_to(xa, lead + (n,)), np.broadcast_to(ua, lead + (d,)), lead
+
+
+def _one_state(x: object, n: int, model: str, dt_s: float) -> tuple[np.ndarray, float, float]:
+    """x checked as one state of shape (n,) (an ndarray of float64 as it is) and dt_s as a step:
+    (x, Δt, Δt²/2), the two as Python floats of the values the batch computes with (Δt²/2
+    rounded in dt_s's own type, as there)."""
+    if dt_s.__class__ is float and 0.0 < dt_s < math.inf:  # a float step, the usual case: _check_dt's test, quicker
+        dt, half_dt2 = dt_s, 0.5 * dt_s * dt_s
+    else:
+        _check_dt(dt_s, model)
+        dt, half_dt2 = float(dt_s), float(0.5 * dt_s * dt_s)
+    if not (x.__class__ is np.ndarray and x.dtype is _FLOAT64 and x.shape == (n,)):
+        x = np.asarray(x, dtype=float)
+        if x.shape != (n,):
+            raise ValueError(f"{model}: x has shape {x.shape}: expected one state of shape ({n},)")
+    return x, dt, half_dt2
 
 
 def load_angular_acceleration(
@@ -122,6 +155,50 @@ def cargo_step(
     return out
 
 
+def cargo_step_at(x: object, dt_s: float = CARGO_DT_S, *, tether_m: float = TETHER_M) -> Steps:
+    """:func:`cargo_step` at one state x (10,) for a few inputs, in Python floats.
+
+    ``steps = cargo_step_at(x)``; ``steps(U)`` yields, for each input [a_x, a_y, a_z] of U,
+    the next state as a tuple of 10 floats, the same bits as the rows of
+    ``cargo_step(broadcast_to(x, (m, 10)), U, dt_s, tether_m=tether_m)``: eq. (16) in the
+    same IEEE double operations and order, with what depends on x alone (numpy's sin and
+    cos of η, as the batch takes them; p + Δt v; η + Δt η̇; L cos φ) computed once. On a
+    policy's few inputs per state numpy's cost per call outweighs its arithmetic; on
+    many, :func:`cargo_step` is the quicker. The velocity terms are off (the default).
+    """
+    x, dt, half_dt2 = _one_state(x, CARGO_DIM, "cargo_step_at", dt_s)
+    L = float(tether_m)
+    p0, p1, p2, v0, v1, v2, theta, phi, theta_d, phi_d = x.tolist()
+    sin, cos = np.sin, np.cos  # numpy's, as the batch takes them (math's may round differently)
+    st, sp, ct, cp = float(sin(theta)), float(sin(phi)), float(cos(theta)), float(cos(phi))
+    l_cp, st_sp, ct_sp = L * cp, st * sp, ct * sp
+    if l_cp == 0.0 or L == 0.0:  # numpy's ±inf or NaN where a Python float division raises
+
+        def steps(U: Iterable[Sequence[float]]) -> Iterator[tuple[float, ...]]:
+            Ua = np.asarray(U, dtype=float).reshape(-1, CARGO_INPUTS)
+            yield from map(tuple, cargo_step(np.broadcast_to(x, (Ua.shape[0], CARGO_DIM)), Ua, dt_s,
+                                             tether_m=tether_m).tolist())
+
+        return steps
+    pv0, pv1, pv2 = p0 + dt * v0, p1 + dt * v1, p2 + dt * v2  # p + Δt v
+    e0, e1 = theta + dt * theta_d, phi + dt * phi_d  # η + Δt η̇
+    at_x = (pv0, pv1, pv2, v0, v1, v2, e0, e1, theta_d, phi_d, st, ct, cp, l_cp, st_sp, ct_sp, L, dt, half_dt2)
+
+    def steps(U: Iterable[Sequence[float]]) -> Iterator[tuple[float, ...]]:
+        # locals: the loop reads these ~30 times an input, quicker than from the closure's cells
+        pv0, pv1, pv2, v0, v1, v2, e0, e1, theta_d, phi_d, st, ct, cp, l_cp, st_sp, ct_sp, L, dt, half_dt2 = at_x
+        for ax, ay, az in U:
+            wz = az + G_MPS2  # w = u − g
+            theta_dd = -(ct * ax + st * wz) / l_cp  # η̈, as load_angular_acceleration
+            phi_dd = (st_sp * ax - cp * ay - ct_sp * wz) / L
+            yield (pv0 + half_dt2 * ax, pv1 + half_dt2 * ay, pv2 + half_dt2 * az,  # p' = p + Δt v + Δt²/2 u
+                   v0 + dt * ax, v1 + dt * ay, v2 + dt * az,  # v' = v + Δt u
+                   e0 + half_dt2 * theta_dd, e1 + half_dt2 * phi_dd,  # η' = η + Δt η̇ + Δt²/2 η̈
+                   theta_d + dt * theta_dd, phi_d + dt * phi_dd)  # η̇' = η̇ + Δt η̈
+
+    return steps
+
+
 def _double_integrator(p: np.ndarray, v: np.ndarray, a: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     return p + dt_s * v + 0.5 * dt_s * dt_s * a, v + dt_s * a
 
@@ -163,6 +240,31 @@ def rendezvous_step(
     a_g[..., 0:2] = ua[..., CARGO_INPUTS:]
     out[..., 10:13], out[..., 13:16] = _double_integrator(g[..., 0:3], g[..., 3:6], a_g, dt_s)
     return out
+
+
+def rendezvous_step_at(x: object, dt_s: float = CARGO_DT_S, *, tether_m: float = TETHER_M) -> Steps:
+    """:func:`rendezvous_step` at one state x (16,) for a few inputs, in Python floats.
+
+    ``steps(U)`` yields, for each input [a_q (3), a_g (2)] of U, the next state as a tuple
+    of 16 floats, the same bits as the rows of ``rendezvous_step(broadcast_to(x, (m, 16)),
+    U, dt_s, tether_m=tether_m)``: the quadrotor's 10 from :func:`cargo_step_at`, then the
+    ground robot's double integrator with what depends on x alone computed once (g_z' and
+    g_vz' do: the batch adds a vertical acceleration of 0).
+    """
+    x, dt, half_dt2 = _one_state(x, RENDEZVOUS_DIM, "rendezvous_step_at", dt_s)
+    quadrotor = cargo_step_at(x[:CARGO_DIM], dt_s, tether_m=tether_m)
+    gx, gy, gz, gvx, gvy, gvz = x[CARGO_DIM:].tolist()
+    gpx, gpy = gx + dt * gvx, gy + dt * gvy  # p_g + Δt v_g
+    gz_next, gvz_next = gz + dt * gvz + half_dt2 * 0.0, gvz + dt * 0.0  # + 0.0 turns −0.0 into 0.0, as there
+
+    def steps(U: Iterable[Sequence[float]]) -> Iterator[tuple[float, ...]]:
+        U = U if isinstance(U, list) else list(U)  # read twice
+        for q, u in zip(quadrotor([u[:CARGO_INPUTS] for u in U]), U):
+            agx, agy = u[3], u[4]
+            yield q + (gpx + half_dt2 * agx, gpy + half_dt2 * agy, gz_next,
+                       gvx + dt * agx, gvy + dt * agy, gvz_next)
+
+    return steps
 
 
 def load_position(x: np.ndarray, tether_m: float = TETHER_M) -> np.ndarray:

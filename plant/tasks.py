@@ -26,6 +26,7 @@ import numpy as np
 from plant import models
 
 DEG = math.pi / 180.0
+_FLOAT64 = np.dtype(np.float64)
 
 CARGO_OBS = ("px", "py", "pz", "vx", "vy", "vz", "theta", "phi", "dtheta", "dphi")
 CARGO_UNITS = ("m",) * 3 + ("m/s",) * 3 + ("rad",) * 2 + ("rad/s",) * 2
@@ -80,7 +81,7 @@ class Task:
                    ``next_features(x (n,)) -> phi_x`` with ``phi_x(U (m, d)) -> (m, k)`` equal,
                    bit for bit, to ``features(model_step(broadcast_to(x, (m, n)), U))``; what
                    depends on x alone is computed once (a controller's fast path, see
-                   ``controller.cafvi.make_policy``). None where the task has none.
+                   ``controller.cafvi.make_policy``); cargo and rendezvous have it, None elsewhere.
     """
 
     name: str
@@ -148,6 +149,12 @@ def _sq(x: np.ndarray) -> np.ndarray:
 
 def _norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt(_sq(x))
+
+
+FEW_INPUTS = 32
+"""Inputs per call up to which a task's ``next_features`` takes the model's one-state pass and
+the basis in Python floats (the same IEEE double operations in the same order as the numpy
+arrays'); more go through the model and the basis as numpy arrays."""
 
 
 def _uniform(rng: np.random.Generator, count: int, half_widths: list[float]) -> np.ndarray:
@@ -229,50 +236,22 @@ def _cargo_features(x: object) -> np.ndarray:
     return out
 
 
-FEW_INPUTS = 32
-"""Inputs per call up to which ``next_features`` takes its pass in Python floats; more go
-through the model and the basis as numpy arrays."""
-
-
 def _cargo_next_features(x: object, dt_s: float = models.CARGO_DT_S) -> Callable[[np.ndarray], np.ndarray]:
     """F(D(x, u)) for one state x (10,) under many inputs: ``phi_x(U)`` with U (m, 3) returns
     the (m, 4) features of the next states, the same bits as
-    ``_cargo_features(models.cargo_step(broadcast_to(x, (m, 10)), U, dt_s))``.
-
-    Eq. (16) with what depends on x alone (sin and cos of η, p + Δt v, η + Δt η̇) computed
-    once, here. A policy asks for a few inputs per call (3d axis samples, 3 per Manhattan
-    axis, 2 for Axial Sum): those go through one pass in Python floats, which are the
-    same IEEE double operations in the same order as the model's and the basis' numpy
-    arithmetic (the squared norms summed left to right, as ``_cargo_features`` does).
-    """
-    x = _states(x, 10, "cargo")
-    if x.ndim != 1:
-        raise ValueError(f"cargo: x has shape {x.shape}: expected one state of shape (10,)")
-    G, L = models.G_MPS2, models.TETHER_M
-    p0, p1, p2, v0, v1, v2, theta, phi, theta_d, phi_d = x.tolist()
-    st, sp = np.sin(x[6:8]).tolist()  # numpy's sine and cosine, as the model takes them (math's may
-    ct, cp = np.cos(x[6:8]).tolist()  # round differently where numpy has its own)
-    half_dt2 = 0.5 * dt_s * dt_s
-    pv0, pv1, pv2 = p0 + dt_s * v0, p1 + dt_s * v1, p2 + dt_s * v2  # p + Δt v
-    e0, e1 = theta + dt_s * theta_d, phi + dt_s * phi_d  # η + Δt η̇
-    l_cp, st_sp, ct_sp = L * cp, st * sp, ct * sp
+    ``_cargo_features(models.cargo_step(broadcast_to(x, (m, 10)), U, dt_s))``. A few inputs go
+    through the model's one-state pass (:func:`plant.models.cargo_step_at`) and the basis in
+    Python floats, each squared norm summed left to right as ``_cargo_features`` sums it."""
+    steps = models.cargo_step_at(x, dt_s)
 
     def phi_x(U: np.ndarray) -> np.ndarray:
         m = U.shape[0]
-        if not (0 < m <= FEW_INPUTS and U.shape == (m, 3) and U.dtype == np.float64 and l_cp != 0):
+        if not (0 < m <= FEW_INPUTS and U.shape == (m, 3) and U.dtype is _FLOAT64):
             return _cargo_features(models.cargo_step(np.broadcast_to(x, (m, 10)), U, dt_s))
         F = []  # row after row (one flat list: the quickest to turn into an array)
-        for ax, ay, az in U.tolist():
-            wz = az + G  # w = u - g
-            theta_dd = -(ct * ax + st * wz) / l_cp  # η̈ (plant.models.load_angular_acceleration)
-            phi_dd = (st_sp * ax - cp * ay - ct_sp * wz) / L
-            px, py, pz = pv0 + half_dt2 * ax, pv1 + half_dt2 * ay, pv2 + half_dt2 * az  # p' = p + Δt v + Δt²/2 u
-            vx, vy, vz = v0 + dt_s * ax, v1 + dt_s * ay, v2 + dt_s * az  # v' = v + Δt u
-            et, ep = e0 + half_dt2 * theta_dd, e1 + half_dt2 * phi_dd  # η' = η + Δt η̇ + Δt²/2 η̈
-            etd, epd = theta_d + dt_s * theta_dd, phi_d + dt_s * phi_dd  # η̇' = η̇ + Δt η̈
-            F += (px * px + py * py + pz * pz, vx * vx + vy * vy + vz * vz, et * et + ep * ep,
-                  etd * etd + epd * epd)  # F(x') = [|p'|², |v'|², |η'|², |η̇'|²]
-        return np.array(F).reshape(m, 4)
+        for px, py, pz, vx, vy, vz, et, ep, etd, epd in steps(U.tolist()):
+            F += (px * px + py * py + pz * pz, vx * vx + vy * vy + vz * vz, et * et + ep * ep, etd * etd + epd * epd)
+        return np.array(F, _FLOAT64).reshape(m, 4)
 
     return phi_x
 
@@ -435,6 +414,30 @@ def _rendezvous_features(x: object) -> np.ndarray:
     )
 
 
+def _rendezvous_next_features(x: object, dt_s: float = models.CARGO_DT_S) -> Callable[[np.ndarray], np.ndarray]:
+    """F(D(x, u)) for one state x (16,) under many inputs: ``phi_x(U)`` with U (m, 5) returns
+    the (m, 5) features of the next states, the same bits as
+    ``_rendezvous_features(models.rendezvous_step(broadcast_to(x, (m, 16)), U, dt_s))``. A few
+    inputs go through :func:`plant.models.rendezvous_step_at` and the basis in Python floats:
+    Δ as :func:`handover_offset` takes it, each squared norm summed left to right as ``np.sum``
+    sums a short axis."""
+    steps = models.rendezvous_step_at(x, dt_s)
+    L = models.TETHER_M
+
+    def phi_x(U: np.ndarray) -> np.ndarray:
+        m = U.shape[0]
+        if not (0 < m <= FEW_INPUTS and U.shape == (m, 5) and U.dtype is _FLOAT64):
+            return _rendezvous_features(models.rendezvous_step(np.broadcast_to(x, (m, 16)), U, dt_s))
+        F = []
+        for px, py, pz, vx, vy, vz, et, ep, etd, epd, gx, gy, gz, gvx, gvy, gvz in steps(U.tolist()):
+            dx, dy, dz = px - gx, py - gy, pz - gz - L
+            F += (dx * dx + dy * dy + dz * dz, vx * vx + vy * vy + vz * vz, et * et + ep * ep, etd * etd + epd * epd,
+                  gvx * gvx + gvy * gvy + gvz * gvz)
+        return np.array(F, _FLOAT64).reshape(m, 5)
+
+    return phi_x
+
+
 def _rendezvous_from_parts(ground: np.ndarray, offset: np.ndarray, rest: np.ndarray) -> np.ndarray:
     """Assemble 16-D states from ground [gx, gy, gvx, gvy], Δ (3) and [v_q, η, η̇] (7)."""
     x = np.zeros((ground.shape[0], 16))
@@ -503,6 +506,7 @@ def _rendezvous_task() -> Task:
             distance_m=_rendezvous_distance,
             swing_rad=_swing,
         ),
+        next_features=_rendezvous_next_features,
     )
 
 

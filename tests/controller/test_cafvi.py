@@ -328,3 +328,32 @@ def test_make_policy_passes_options_and_checks_next_features():
     with pytest.raises(ValueError, match="weights"):
         cafvi.make_policy(task.model_step, task.features, theta, "convex_sum", task.cmd_lo, task.cmd_hi,
                           next_features=task.next_features, weights=[1.0])
+
+
+# --------------------------------------------------------------------------- the controller's fast path (rendezvous)
+
+
+def _rendezvous_states(rng, n):
+    from plant.tasks import get_task
+
+    X = get_task("rendezvous").sample_states(rng, n)
+    X[: n // 4, :10] *= 3.0  # beyond the learning box
+    X[n // 4 : n // 3] = 0.0  # the goal's neighbourhood, where the axes' samples tie
+    X[n // 3 : n // 2, 6:10] = -0.0
+    return X
+
+
+@pytest.mark.parametrize("policy", ["manhattan", "convex_sum", "axial_sum", "axial_composition", "hoot"])
+def test_rendezvous_make_policy_act_is_the_policy_on_q_function_bit_for_bit(policy):
+    from plant.tasks import get_task
+
+    task = get_task("rendezvous")
+    rng = np.random.default_rng(sum(map(ord, policy)) + 16)
+    n = 3 if policy == "hoot" else 150  # hoot: 11^5-point grids a state at d = 5 (the numpy path)
+    select = policies.POLICIES[policy]
+    for theta in (list(-rng.uniform(0.01, 300.0, 5)), [-1.0, -0.1, -5.0, -0.1, -0.1]):
+        act = cafvi.make_policy(task.model_step, task.features, theta, policy, task.cmd_lo, task.cmd_hi,
+                                next_features=task.next_features)
+        for x in _rendezvous_states(rng, n):
+            u = select(cafvi.q_function(task.model_step, task.features, theta, x), task.cmd_lo, task.cmd_hi)
+            assert act(x).tobytes() == u.tobytes(), (policy, x.tolist())

@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from plant import models
-from plant.models import cargo_step, ground_step, load_angular_acceleration, rendezvous_step
+from plant.models import (cargo_step, cargo_step_at, ground_step, load_angular_acceleration, rendezvous_step,
+                          rendezvous_step_at)
 
 G, L = models.G_MPS2, models.TETHER_M
 
@@ -128,6 +129,55 @@ def test_rendezvous_is_the_two_models_side_by_side():
     np.testing.assert_array_equal(y[:, :10], cargo_step(x[:, :10], u[:, :3]))
     np.testing.assert_allclose(y[:, [10, 11, 13, 14]], ground_step(x[:, [10, 11, 13, 14]], u[:, 3:]), atol=1e-15)
     np.testing.assert_array_equal(y[:, [12, 15]], 0.0)  # the ground robot stays in its plane
+
+
+def _states_with_edges(rng, n, dim):
+    """Random states with zeros, signed zeros and swings up to 90 degrees among them."""
+    X = rng.uniform(-4, 4, size=(n, dim)) * rng.integers(0, 2, size=(n, dim))
+    X[:, 6:8] = rng.uniform(-math.pi / 2, math.pi / 2, size=(n, 2))
+    X[rng.random(X.shape) < 0.1] = -0.0
+    X[0] = 0.0
+    return X
+
+
+@pytest.mark.parametrize("one, batch, dim, inputs", [(cargo_step_at, cargo_step, 10, 3),
+                                                     (rendezvous_step_at, rendezvous_step, 16, 5)])
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_one_state_steps_are_the_batch_steps_bit_for_bit(one, batch, dim, inputs, seed):
+    rng = np.random.default_rng(seed)
+    for x in _states_with_edges(rng, 6, dim):
+        for dt_s, tether_m in ((models.CARGO_DT_S, L), (0.1, 1.5), (np.float32(0.03), np.float32(0.5))):
+            steps = one(x, dt_s, tether_m=tether_m)
+            for m in (1, 2, 9, 40):
+                U = rng.uniform(-3, 3, size=(m, inputs)) * rng.integers(0, 2, size=(m, inputs))
+                U[rng.random(U.shape) < 0.2] = -0.0
+                expected = batch(np.broadcast_to(x, (m, dim)), U, dt_s, tether_m=tether_m)
+                assert np.array(list(steps(U.tolist()))).tobytes() == expected.tobytes()
+                assert np.array(list(steps(iter(U)))).tobytes() == expected.tobytes()  # any rows of floats
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("one, batch, dim, inputs", [(cargo_step_at, cargo_step, 10, 3),
+                                                     (rendezvous_step_at, rendezvous_step, 16, 5)])
+def test_one_state_steps_divide_by_zero_as_numpy_does(one, batch, dim, inputs):
+    # no tether: numpy's inf and NaN where Python's float division would raise
+    x = _states_with_edges(np.random.default_rng(1), 1, dim)[0]
+    U = np.array([[1.0] * inputs, [0.0] * inputs])
+    expected = batch(np.broadcast_to(x, (2, dim)), U, tether_m=0.0)
+    assert np.array(list(one(x, tether_m=0.0)(U.tolist()))).tobytes() == expected.tobytes()
+
+
+def test_one_state_steps_refuse_what_is_not_one_state():
+    with pytest.raises(ValueError, match=r"cargo_step_at: x has shape \(2, 10\): expected one state of shape \(10,\)"):
+        cargo_step_at(np.zeros((2, 10)))
+    with pytest.raises(ValueError, match=r"rendezvous_step_at: x has shape \(10,\): expected one state"):
+        rendezvous_step_at(np.zeros(10))
+    with pytest.raises(ValueError, match=r"cargo_step_at: dt_s=-0.02: expected a finite step > 0 s"):
+        cargo_step_at(np.zeros(10), -0.02)
+    with pytest.raises(ValueError, match="dt_s=nan"):
+        rendezvous_step_at(np.zeros(16), float("nan"))
+    assert len(list(cargo_step_at([0] * 10)([[0.0, 0.0, 1.0]]))[0]) == 10  # a list of ints is one state too
 
 
 def test_load_position():

@@ -51,6 +51,35 @@ def test_cargo_reward_and_features():
     assert task.features(np.zeros((2, 3, 10))).shape == (2, 3, 4)
 
 
+@pytest.mark.parametrize("name", ["cargo", "rendezvous"])
+def test_next_features_are_the_basis_at_the_model_step_bit_for_bit(name):
+    task = get_task(name)
+    n, d = task.obs_dim, task.cmd_dim
+    rng = np.random.default_rng(sum(map(ord, name)))
+    X = task.sample_states(rng, 60)
+    X[:15] *= 3.0  # beyond the learning box
+    X[15:20] = 0.0
+    X[20:30, 6:] = -0.0
+    X[30:40] = rng.uniform(-4, 4, size=(10, n)) * rng.integers(0, 2, size=(10, n))  # g_z, g_vz off their plane too
+    for x in X:
+        phi_x = task.next_features(x)
+        for m in (1, 2, 3, 3 * d, tasks.FEW_INPUTS, tasks.FEW_INPUTS + 1):  # the last through numpy
+            U = rng.uniform(-3.0, 3.0, size=(m, d)) * rng.integers(0, 2, size=(m, d))
+            U[rng.random(U.shape) < 0.2] = -0.0
+            expected = task.features(task.model_step(np.broadcast_to(x, (m, n)), U))
+            assert phi_x(U).tobytes() == expected.tobytes(), (x.tolist(), U.tolist())
+        U32 = rng.uniform(-3.0, 3.0, size=(4, d)).astype(np.float32)  # not float64: through numpy
+        assert phi_x(U32).tobytes() == task.features(task.model_step(np.broadcast_to(x, (4, n)), U32)).tobytes()
+
+
+def test_next_features_are_for_one_state():
+    assert get_task("ground").next_features is None
+    with pytest.raises(ValueError, match=r"x has shape \(2, 16\): expected one state of shape \(16,\)"):
+        get_task("rendezvous").next_features(np.zeros((2, 16)))
+    with pytest.raises(ValueError, match=r"x has shape \(16,\): expected one state of shape \(10,\)"):
+        get_task("cargo").next_features(np.zeros(16))
+
+
 def test_cargo_success_set_is_the_papers_strict_one():
     task = get_task("cargo")
     edge = np.zeros(10)
