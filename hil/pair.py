@@ -234,7 +234,6 @@ class ProcessPair:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self._servers: dict[str, _Server] = {}
         self._info: dict[tuple, dict] = {}
-        self.runs = 0
         self.starts = {role: 0 for role in ROLES}  # processes started, per role (restarts included)
 
     # -- processes
@@ -296,7 +295,7 @@ class ProcessPair:
         plant, ctrl = self._servers["plant"], self._servers["controller"]
         t_start = time.monotonic()
         codes: dict[str, int | None] = {"plant": None, "controller": None}
-        stopped_by, controller_died = "completed", False
+        controller_died = False
         with contextlib.ExitStack() as stack:
             live = open_live(cfg, stack)
             bus = open_bus(cfg, run_dir, stack)
@@ -351,7 +350,6 @@ class ProcessPair:
                     codes[role] = s.proc.returncode
             if codes["controller"] not in (0, None) and stopped_by == "completed":
                 controller_died = True
-        self.runs += 1
         return finish_run(cfg, run_dir, codes, stopped_by, controller_died, time.monotonic() - t_start,
                           report=report, plots=plots)
 

@@ -55,7 +55,10 @@ def main(args) -> int:
     from hil.pair import ProcessPair
 
     if args.trials < 1 or args.duration <= 0:
-        print(f"error: --trials {args.trials} / --duration {args.duration}: expected at least 1 run of a positive duration")
+        import sys
+
+        print(f"error: --trials {args.trials} / --duration {args.duration}: expected at least 1 run of a positive "
+              "duration", file=sys.stderr)
         return 2
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hil-bench-sessions-"))
     base = RunConfig(task="cargo", policy=args.policy, mode="lockstep", duration_s=args.duration, link="zenoh",
