@@ -60,7 +60,7 @@ START_DISTANCE_M = 3.0
 HORIZON_S = 30.0
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class Task:
     """One control task: model, reward, basis, samplers, goal test, metrics.
 
@@ -68,7 +68,7 @@ class Task:
     obs_names:     state components, in order (the world's ``obs_names``).
     obs_units:     their units.
     cmd_names:     input components; ``cmd_lo`` / ``cmd_hi`` bound them (box).
-    control_dt_s:  the control period, s; ``model_step`` advances by exactly this.
+    control_dt_s:  the control period, s; ``model_step`` advances by exactly this (CAFVI's 0.02 s).
     horizon_s:     longest trajectory a run should fly before giving up, s.
     model_step:    generative model ``(x (..., n), u (..., d)) -> x' (..., n)`` (black box).
     reward:        ρ(x), ``(..., n) -> (...)``.
@@ -76,7 +76,8 @@ class Task:
     sample_states: ``(rng, count) -> (count, n)``, states to learn on.
     sample_start:  ``(rng, count) -> (count, n)``, start states of trials.
     success:       goal test, ``(..., n) -> bool (...)``.
-    metrics:       ``(t_s (T,), X (T, n)) -> dict`` of Table III's columns, see :func:`trajectory_metrics`.
+    distance_m:    distance to the goal, ``(..., n) -> (...)``, for Table III's final distance.
+    swing_rad:     the load's swing ‖η‖, ``(..., n) -> (...)``; None for a task without a load.
     next_features: the basis at the model's next state, for one state under many inputs:
                    ``next_features(x (n,)) -> phi_x`` with ``phi_x(U (m, d)) -> (m, k)`` equal,
                    bit for bit, to ``features(model_step(broadcast_to(x, (m, n)), U))``; what
@@ -90,8 +91,6 @@ class Task:
     cmd_names: tuple[str, ...]
     cmd_lo: np.ndarray
     cmd_hi: np.ndarray
-    control_dt_s: float
-    horizon_s: float
     model_step: Callable[[np.ndarray, np.ndarray], np.ndarray]
     reward: Callable[[np.ndarray], np.ndarray]
     features: Callable[[np.ndarray], np.ndarray]
@@ -99,8 +98,11 @@ class Task:
     sample_states: Callable[[np.random.Generator, int], np.ndarray]
     sample_start: Callable[[np.random.Generator, int], np.ndarray]
     success: Callable[[np.ndarray], np.ndarray]
-    metrics: Callable[[np.ndarray, np.ndarray], dict]
+    distance_m: Callable[[np.ndarray], np.ndarray]
+    swing_rad: Callable[[np.ndarray], np.ndarray] | None
     next_features: Callable[[np.ndarray], Callable[[np.ndarray], np.ndarray]] | None = None
+    control_dt_s: float = models.CARGO_DT_S
+    horizon_s: float = HORIZON_S
 
     @property
     def obs_dim(self) -> int:
@@ -109,6 +111,36 @@ class Task:
     @property
     def cmd_dim(self) -> int:
         return len(self.cmd_names)
+
+    def metrics(self, t_s: object, X: object) -> dict:
+        """Table III's columns for one trajectory (states ``X[k]`` at times ``t_s[k]``).
+
+        completed:       the trajectory entered the success set.
+        time_to_goal_s:  time of the first state in the success set, measured from
+                         ``t_s[0]``; NaN if never.
+        final_distance_m, final_swing_deg: at the last state.
+        max_swing_deg:   largest ‖η‖ along the trajectory.
+        Swing entries are NaN for a task without a load.
+        """
+        n, task = self.obs_dim, self.name
+        t = np.asarray(t_s, dtype=float)
+        Xa = np.asarray(X, dtype=float)
+        if t.ndim != 1 or t.size == 0:
+            raise ValueError(f"{task} metrics: t_s has shape {t.shape}: expected (T,) with T >= 1")
+        if Xa.shape != (t.size, n):
+            raise ValueError(f"{task} metrics: X has shape {Xa.shape}: expected ({t.size}, {n}) to match t_s")
+        if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+            raise ValueError(f"{task} metrics: t_s must be finite and strictly increasing")
+        inside = np.flatnonzero(self.success(Xa))
+        completed = bool(inside.size)
+        swing = self.swing_rad(Xa) / DEG if self.swing_rad is not None else np.full(t.size, math.nan)
+        return {
+            "completed": completed,
+            "time_to_goal_s": float(t[inside[0]] - t[0]) if completed else math.nan,
+            "final_distance_m": float(self.distance_m(Xa[-1])),
+            "final_swing_deg": float(swing[-1]),
+            "max_swing_deg": float(np.max(swing)) if self.swing_rad is not None else math.nan,
+        }
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -170,45 +202,6 @@ def _directions(rng: np.random.Generator, count: int, upper_half: bool = False) 
     if upper_half:
         d[:, 2] = np.abs(d[:, 2])
     return d
-
-
-def trajectory_metrics(
-    t_s: object,
-    X: object,
-    *,
-    n: int,
-    task: str,
-    success: Callable[[np.ndarray], np.ndarray],
-    distance_m: Callable[[np.ndarray], np.ndarray],
-    swing_rad: Callable[[np.ndarray], np.ndarray] | None,
-) -> dict:
-    """Table III's columns for one trajectory (states ``X[k]`` at times ``t_s[k]``).
-
-    completed:       the trajectory entered the success set.
-    time_to_goal_s:  time of the first state in the success set, measured from
-                     ``t_s[0]``; NaN if never.
-    final_distance_m, final_swing_deg: at the last state.
-    max_swing_deg:   largest ‖η‖ along the trajectory.
-    Swing entries are NaN for a task without a load.
-    """
-    t = np.asarray(t_s, dtype=float)
-    Xa = np.asarray(X, dtype=float)
-    if t.ndim != 1 or t.size == 0:
-        raise ValueError(f"{task} metrics: t_s has shape {t.shape}: expected (T,) with T >= 1")
-    if Xa.shape != (t.size, n):
-        raise ValueError(f"{task} metrics: X has shape {Xa.shape}: expected ({t.size}, {n}) to match t_s")
-    if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
-        raise ValueError(f"{task} metrics: t_s must be finite and strictly increasing")
-    inside = np.flatnonzero(success(Xa))
-    completed = bool(inside.size)
-    swing = swing_rad(Xa) / DEG if swing_rad is not None else np.full(t.size, math.nan)
-    return {
-        "completed": completed,
-        "time_to_goal_s": float(t[inside[0]] - t[0]) if completed else math.nan,
-        "final_distance_m": float(distance_m(Xa[-1])),
-        "final_swing_deg": float(swing[-1]),
-        "max_swing_deg": float(np.max(swing)) if swing_rad is not None else math.nan,
-    }
 
 
 # ----------------------------------------------------------------------------- cargo
@@ -294,8 +287,6 @@ def _cargo_task() -> Task:
         cmd_names=CARGO_CMD,
         cmd_lo=_readonly(-lim),
         cmd_hi=_readonly(lim),
-        control_dt_s=models.CARGO_DT_S,
-        horizon_s=HORIZON_S,
         model_step=functools.partial(models.cargo_step, dt_s=models.CARGO_DT_S),
         reward=_cargo_reward,
         features=_cargo_features,
@@ -303,14 +294,8 @@ def _cargo_task() -> Task:
         sample_states=_cargo_sample_states,
         sample_start=_cargo_sample_start,
         success=_cargo_success,
-        metrics=functools.partial(
-            trajectory_metrics,
-            n=10,
-            task="cargo",
-            success=_cargo_success,
-            distance_m=_cargo_distance,
-            swing_rad=_swing,
-        ),
+        distance_m=_cargo_distance,
+        swing_rad=_swing,
         next_features=_cargo_next_features,
     )
 
@@ -359,8 +344,6 @@ def _ground_task() -> Task:
         cmd_names=GROUND_CMD,
         cmd_lo=_readonly(-lim),
         cmd_hi=_readonly(lim),
-        control_dt_s=models.CARGO_DT_S,
-        horizon_s=HORIZON_S,
         model_step=functools.partial(models.ground_step, dt_s=models.CARGO_DT_S),
         reward=_ground_reward,
         features=_ground_features,
@@ -368,14 +351,8 @@ def _ground_task() -> Task:
         sample_states=_ground_sample_states,
         sample_start=_ground_sample_start,
         success=_ground_success,
-        metrics=functools.partial(
-            trajectory_metrics,
-            n=4,
-            task="ground",
-            success=_ground_success,
-            distance_m=_ground_distance,
-            swing_rad=None,
-        ),
+        distance_m=_ground_distance,
+        swing_rad=None,
     )
 
 
@@ -489,8 +466,6 @@ def _rendezvous_task() -> Task:
         cmd_names=RENDEZVOUS_CMD,
         cmd_lo=_readonly(-lim),
         cmd_hi=_readonly(lim),
-        control_dt_s=models.CARGO_DT_S,
-        horizon_s=HORIZON_S,
         model_step=functools.partial(models.rendezvous_step, dt_s=models.CARGO_DT_S),
         reward=_rendezvous_reward,
         features=_rendezvous_features,
@@ -498,14 +473,8 @@ def _rendezvous_task() -> Task:
         sample_states=_rendezvous_sample_states,
         sample_start=_rendezvous_sample_start,
         success=_rendezvous_success,
-        metrics=functools.partial(
-            trajectory_metrics,
-            n=16,
-            task="rendezvous",
-            success=_rendezvous_success,
-            distance_m=_rendezvous_distance,
-            swing_rad=_swing,
-        ),
+        distance_m=_rendezvous_distance,
+        swing_rad=_swing,
         next_features=_rendezvous_next_features,
     )
 
