@@ -52,9 +52,9 @@ GOAL_SWING_RAD = 1.0 * DEG
 GOAL_SWING_RATE_RADPS = 5.0 * DEG
 
 SWING_WEIGHT = 5.0  # c in ρ = −‖p‖² − c‖η‖²
-# The rendezvous reward also penalises the robots' speeds (CAFVI Section IV-C), lightly:
-# a numpy CAFVI prototype with Convex Sum on the model completed 100 of 100 trials from
-# 3 m with 0.01 (12.5 s on average) and with 0 (10.7 s), but only 11 within 30 s with 0.1.
+# The rendezvous reward also penalises the robots' speeds (CAFVI Section IV-C), lightly: a
+# heavier weight keeps the robots from closing the gap within the horizon (the measurement
+# behind 0.01 is in docs/decisions/2026-12-17-rendezvous-speed-weight.md).
 RENDEZVOUS_SPEED_WEIGHT = 0.01
 START_DISTANCE_M = 3.0
 HORIZON_S = 30.0

@@ -8,8 +8,8 @@
    <= the same fraction of the ticks, and latency p99 <= ``--max-latency-periods``
    control periods (default 2). Deadline misses alone are not enough: a saturated
    CAN bus queues frames, so the controller meets every deadline while its commands
-   arrive ever later (measured: 0 misses but p50 0.6 s and 5,352 lost messages for
-   CAN at 1 kHz). Physics runs at >= 5 kHz so that the substep
+   arrive ever later (CAN at 1 kHz can show no misses while its latency grows
+   without bound). Physics runs at >= 5 kHz so that the substep
    at which a command takes effect adds at most 0.2 ms.
 2. The lockstep loop against the in-process loop of the same flight, side by side:
    the cargo task from one start state with one fixed controller
@@ -176,7 +176,7 @@ def lockstep_loop(root: Path, start, duration_s: float, spec: str | None) -> dic
     wall = time.monotonic() - t0
     plant = pd.read_parquet(r.run_dir / "plant.parquet", columns=["t_tick_ns", "t_sim_s"])
     # from tick 1: tick 0's time stamp is taken before the handshake, which waits for the
-    # controller process to start (measured ~0.9 s here) and is part of the start-up, not the loop
+    # controller process to start, which is start-up, not the loop
     loop_wall = (plant["t_tick_ns"].iloc[-1] - plant["t_tick_ns"].iloc[1]) / 1e9
     loop_rtf = (plant["t_sim_s"].iloc[-1] - plant["t_sim_s"].iloc[1]) / loop_wall
     return {"ticks": len(plant), "stopped_by": r.stopped_by, "wall_s": wall, "real_time_factor": duration_s / wall,
