@@ -10,13 +10,25 @@ Reported: each arm's runs per minute (runs over the sum of their wall times, lau
 side, from the call to its return; the pair's arm also pays for starting the pair), the ratio pair / new, and whether every run's logs are
 the same in both arms (every column but wall-clock stamps, bit for bit).
 
-Re-run: ``hil bench sessions [--trials 100] [--duration 15] [--out FILE]``.
+``--baseline-rev REV`` adds a third arm: the same runs flown by the launcher of an older
+revision of this checkout (``git archive REV``, unpacked beside the bench), called run after
+run from one long-lived worker process of that revision, as its experiments called it. The
+worker gets the same θ and the same configuration; its runs are timed from this side (request
+to answer) and checked to complete, and whether their logs match today's is reported, not
+required (an older revision may differ in bits). Issue 15's throughput target is measured
+against ``--baseline-rev c451ac8``, the harness before persistent sessions.
+
+Re-run: ``hil bench sessions [--trials 100] [--duration 15] [--baseline-rev c451ac8] [--out FILE]``.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
+import tarfile
 import tempfile
 import time
 from pathlib import Path
@@ -31,6 +43,74 @@ def add_arguments(parser) -> None:
     parser.add_argument("--report", action="store_true", help="build every run's report (both arms)")
     parser.add_argument("--out", help="write the results as JSON here")
     parser.add_argument("--keep", help="keep the run folders under this directory")
+    parser.add_argument("--baseline-rev", metavar="REV",
+                        help="also fly every run with the launcher of this git revision (e.g. c451ac8)")
+
+
+# The baseline worker: the revision's own launcher, one run per request line, in one process.
+_BASELINE_WORKER = r"""
+import json, sys, time
+from pathlib import Path
+from hil.config import RunConfig
+from hil.launch import launch
+params = json.loads(sys.stdin.readline())
+print(json.dumps({"ready": True}), flush=True)
+for line in sys.stdin:
+    req = json.loads(line)
+    r = launch(RunConfig(**req["config"]), Path(req["run_dir"]), params=params, report=req["report"], plots=False)
+    print(json.dumps({"stopped_by": r.stopped_by, "run_dir": str(r.run_dir), "error": r.child_error}), flush=True)
+"""
+
+
+class BaselineWorker:
+    """A process of an older revision that flies runs with that revision's ``launch``."""
+
+    def __init__(self, revision: str, folder: Path, params: dict | None) -> None:
+        from hil.bench.revision import CHECKOUT
+
+        tree = folder / f"rev-{revision}"
+        tree.mkdir(parents=True)
+        archive = folder / "rev.tar"
+        try:
+            with archive.open("wb") as out:
+                subprocess.run(["git", "archive", "--format=tar", revision], cwd=CHECKOUT, check=True, stdout=out,
+                               stderr=subprocess.PIPE)
+        except (OSError, subprocess.CalledProcessError) as exc:
+            detail = (getattr(exc, "stderr", b"") or b"").decode(errors="replace").strip() or exc
+            raise ValueError(f"--baseline-rev={revision!r}: git cannot archive it from {CHECKOUT} ({detail})") from None
+        with tarfile.open(archive) as tar:
+            tar.extractall(tree, filter="data")
+        archive.unlink()
+        env = {**os.environ, "PYTHONPATH": str(tree)}
+        self.revision = revision
+        self.proc = subprocess.Popen([sys.executable, "-c", _BASELINE_WORKER], cwd=tree, env=env, text=True,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self._ask(params)
+        if "ready" not in self._answer():
+            raise RuntimeError(f"the {revision} worker did not start")
+
+    def _ask(self, obj) -> None:
+        self.proc.stdin.write(json.dumps(obj) + "\n")
+        self.proc.stdin.flush()
+
+    def _answer(self) -> dict:
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"the {self.revision} worker exited (rc {self.proc.wait()})")
+        return json.loads(line)
+
+    def run(self, cfg, run_dir: Path, report: bool) -> dict:
+        self._ask({"config": cfg.to_dict(), "run_dir": str(run_dir), "report": report})
+        return self._answer()
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            try:
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
 
 
 def same_logs(a: Path, b: Path) -> bool:
@@ -47,45 +127,68 @@ def same_logs(a: Path, b: Path) -> bool:
 
 
 def main(args) -> int:
-    import os
-
     from hil.config import RunConfig
     from hil.launch import launch
     from hil.learn import params_for
     from hil.pair import ProcessPair
 
     if args.trials < 1 or args.duration <= 0:
-        import sys
-
         print(f"error: --trials {args.trials} / --duration {args.duration}: expected at least 1 run of a positive "
               "duration", file=sys.stderr)
         return 2
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hil-bench-sessions-"))
-    base = RunConfig(task="cargo", policy=args.policy, mode="lockstep", duration_s=args.duration, link="zenoh",
-                     realtime_sched=False)
+    settings = {"task": "cargo", "policy": args.policy, "mode": "lockstep", "duration_s": args.duration,
+                "link": "zenoh", "realtime_sched": False}  # what every revision's RunConfig takes
+    base = RunConfig(**settings)
     params = params_for(base, progress=True)
-    walls = {"new": [], "pair": []}
-    same = 0
+    baseline = None
+    if args.baseline_rev:
+        try:
+            baseline = BaselineWorker(args.baseline_rev, root / "baseline", params)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        # the worker's first run pays for its imports, as the pair's start does: fly one untimed
+        first = baseline.run(RunConfig(**settings, seed=10**6), root / "baseline" / "warm-up", args.report)
+        if first["stopped_by"] != "completed":
+            print(f"error: the {args.baseline_rev} launcher's warm-up run stopped: {first}")
+            return 1
+    arms = ["new", "pair"] + ([args.baseline_rev] if baseline else [])
+    walls = {arm: [] for arm in arms}
+    same = same_as_baseline = 0
     t_pair_start = time.monotonic()
-    with ProcessPair() as pair:
-        pair_start_s = time.monotonic() - t_pair_start
-        for i in range(args.trials):
-            cfg = RunConfig(**{**base.to_dict(), "seed": i})
-            dirs = {}
-            for arm in ("new", "pair") if i % 2 == 0 else ("pair", "new"):
-                fly = launch if arm == "new" else pair.run
-                t0 = time.monotonic()
-                r = fly(cfg, root / arm / f"run-{i:03d}", params=params, report=args.report, plots=False)
-                walls[arm].append(time.monotonic() - t0)
-                if r.stopped_by != "completed":
-                    print(f"error: run {i} ({arm}) stopped: {r.stopped_by} {r.child_error or ''}")
-                    return 1
-                dirs[arm] = r.run_dir
-            same += same_logs(dirs["new"], dirs["pair"])
-            if (i + 1) % 10 == 0 or i + 1 == args.trials:
-                print(f"{i + 1} of {args.trials}: new {sum(walls['new']):.1f} s, pair {sum(walls['pair']):.1f} s", flush=True)
-        starts = dict(pair.starts)
-    total = {"new": sum(walls["new"]), "pair": sum(walls["pair"]) + pair_start_s}  # the pair's start is its cost too
+    try:
+        with ProcessPair() as pair:
+            pair_start_s = time.monotonic() - t_pair_start
+            for i in range(args.trials):
+                cfg = RunConfig(**settings, seed=i)
+                dirs = {}
+                for arm in arms[i % len(arms):] + arms[:i % len(arms)]:  # each arm goes first in turn
+                    run_dir = root / arm / f"run-{i:03d}"
+                    t0 = time.monotonic()
+                    if arm == "new" or arm == "pair":
+                        fly = launch if arm == "new" else pair.run
+                        r = fly(cfg, run_dir, params=params, report=args.report, plots=False)
+                        stopped, error = r.stopped_by, r.child_error
+                    else:
+                        answer = baseline.run(cfg, run_dir, args.report)
+                        stopped, error = answer["stopped_by"], answer["error"]
+                    walls[arm].append(time.monotonic() - t0)
+                    if stopped != "completed":
+                        print(f"error: run {i} ({arm}) stopped: {stopped} {error or ''}")
+                        return 1
+                    dirs[arm] = run_dir
+                same += same_logs(dirs["new"], dirs["pair"])
+                if baseline:
+                    same_as_baseline += same_logs(dirs[args.baseline_rev], dirs["pair"])
+                if (i + 1) % 10 == 0 or i + 1 == args.trials:
+                    print(f"{i + 1} of {args.trials}: " + ", ".join(f"{a} {sum(walls[a]):.1f} s" for a in arms), flush=True)
+            starts = dict(pair.starts)
+    finally:
+        if baseline:
+            baseline.close()
+    total = {arm: sum(w) for arm, w in walls.items()}
+    total["pair"] += pair_start_s  # the pair's start is its cost too
     per_min = {arm: 60.0 * len(walls[arm]) / total[arm] for arm in walls}
     load = os.getloadavg()
     results = {
@@ -95,12 +198,20 @@ def main(args) -> int:
         "processes_started_by_pair": starts, "same_logs": same,
         "load_average": load,
     }
-    print(f"{'arm':5} {'runs':>5} {'wall s':>8} {'runs/min':>9}")
-    for arm in ("new", "pair"):
-        print(f"{arm:5} {len(walls[arm]):5d} {total[arm]:8.1f} {per_min[arm]:9.1f}")
+    if baseline:
+        results.update({"baseline_rev": args.baseline_rev,
+                        "ratio_pair_over_baseline": per_min["pair"] / per_min[args.baseline_rev],
+                        "same_logs_as_baseline": same_as_baseline})
+    print(f"{'arm':8} {'runs':>5} {'wall s':>8} {'runs/min':>9}")
+    for arm in arms:
+        print(f"{arm:8} {len(walls[arm]):5d} {total[arm]:8.1f} {per_min[arm]:9.1f}")
     print(f"throughput pair / new: {results['ratio_pair_over_new']:.2f}x (the pair's own start, {pair_start_s:.1f} s, "
           f"counted; processes it started: {starts}); same logs: {same} of {args.trials}; "
           f"load average {load[0]:.2f} at the end")
+    if baseline:
+        print(f"throughput pair / {args.baseline_rev}'s launcher: {results['ratio_pair_over_baseline']:.2f}x "
+              f"(its worker's import and first run not counted); its logs the same as the pair's: "
+              f"{same_as_baseline} of {args.trials}")
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
     if not args.keep:
