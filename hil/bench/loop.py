@@ -169,7 +169,7 @@ def lockstep_loop(root: Path, start, duration_s: float, spec: str | None) -> dic
     from hil.config import RunConfig
     from hil.launch import launch
 
-    cfg = RunConfig(task="cargo", policy="zero", controller=spec, mode="lockstep", rate_hz=50.0,
+    cfg = RunConfig(task="cargo", policy="zero", controller=spec, mode="lockstep", rate_hz=LOCKSTEP_RATE_HZ,
                     duration_s=duration_s, link="zenoh", start_state=start, realtime_sched=False)
     t0 = time.monotonic()
     r = launch(cfg, root)
@@ -183,6 +183,7 @@ def lockstep_loop(root: Path, start, duration_s: float, spec: str | None) -> dic
             "loop_wall_s": loop_wall, "loop_real_time_factor": loop_rtf, "stages_us": lockstep_stages(r.run_dir)}
 
 
+LOCKSTEP_RATE_HZ = 50.0  # the cargo task's control rate (CAFVI's Δt = 0.02 s)
 STAGES = ("uplink", "controller_before_compute", "compute", "controller_after_compute", "downlink", "plant")
 
 
@@ -245,8 +246,18 @@ def lockstep_vs_inprocess(root: Path, start, duration_s: float, repeat: int) -> 
               for name in (*STAGES, "tick")}
     print("lockstep tick, median µs: " + ", ".join(f"{name} {v:.0f}" for name, v in stages.items())
           + " (the links' share: uplink + downlink)")
+    # The ceiling: the in-process tick plus one raw Zenoh round trip, i.e. what the lockstep
+    # loop would reach if the harness cost nothing on either side of the two hops.
+    from hil.bench.transport import raw_zenoh_round_trips_ns
+
+    raw_us = statistics.median(raw_zenoh_round_trips_ns()) / 1000.0
+    inproc_tick_us = 1e6 / LOCKSTEP_RATE_HZ / med["inprocess"]  # µs of wall time per simulated period
+    ceiling = inproc_tick_us / (inproc_tick_us + raw_us)
+    print(f"ceiling over Zenoh: a raw Zenoh round trip here has p50 {raw_us:.0f} µs (plain zenoh, the link's session "
+          f"configuration, measured now); with the in-process tick of {inproc_tick_us:.0f} µs, a lockstep loop that "
+          f"paid nothing but those two hops would reach a ratio of {ceiling:.2f}")
     return {"controller": name, "sim_s": duration_s, "load_average": load, "pairs": pairs,
             "inprocess_loop_real_time_factor": med["inprocess"], "loop_real_time_factor": med["lockstep"],
             "ratio": ratio, "real_time_factor": e2e, "best_inprocess_loop_real_time_factor": best["inprocess"],
             "best_loop_real_time_factor": best["lockstep"], "best_ratio": best["lockstep"] / best["inprocess"],
-            "stages_us": stages}
+            "stages_us": stages, "raw_zenoh_round_trip_p50_us": raw_us, "ratio_ceiling_over_zenoh": ceiling}

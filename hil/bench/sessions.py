@@ -65,7 +65,8 @@ for line in sys.stdin:
 class BaselineWorker:
     """A process of an older revision that flies runs with that revision's ``launch``."""
 
-    def __init__(self, revision: str, folder: Path, params: dict | None) -> None:
+    def __init__(self, revision: str, folder: Path) -> None:
+        """Unpack ``revision``'s tree (ValueError if git cannot); :meth:`start` starts the worker."""
         from hil.bench.revision import CHECKOUT
 
         tree = folder / f"rev-{revision}"
@@ -81,8 +82,11 @@ class BaselineWorker:
         with tarfile.open(archive) as tar:
             tar.extractall(tree, filter="data")
         archive.unlink()
-        env = {**os.environ, "PYTHONPATH": str(tree)}
-        self.revision = revision
+        self.revision, self.tree, self.proc = revision, tree, None
+
+    def start(self, params: dict | None) -> None:
+        env = {**os.environ, "PYTHONPATH": str(self.tree)}
+        tree, revision = self.tree, self.revision
         self.proc = subprocess.Popen([sys.executable, "-c", _BASELINE_WORKER], cwd=tree, env=env, text=True,
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self._ask(params)
@@ -104,7 +108,7 @@ class BaselineWorker:
         return self._answer()
 
     def close(self) -> None:
-        if self.proc.poll() is None:
+        if self.proc is not None and self.proc.poll() is None:
             self.proc.stdin.close()
             try:
                 self.proc.wait(30)
@@ -140,14 +144,16 @@ def main(args) -> int:
     settings = {"task": "cargo", "policy": args.policy, "mode": "lockstep", "duration_s": args.duration,
                 "link": "zenoh", "realtime_sched": False}  # what every revision's RunConfig takes
     base = RunConfig(**settings)
-    params = params_for(base, progress=True)
     baseline = None
     if args.baseline_rev:
         try:
-            baseline = BaselineWorker(args.baseline_rev, root / "baseline", params)
+            baseline = BaselineWorker(args.baseline_rev, root / "baseline")
         except ValueError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
+    params = params_for(base, progress=True)
+    if baseline:
+        baseline.start(params)
         # the worker's first run pays for its imports, as the pair's start does: fly one untimed
         first = baseline.run(RunConfig(**settings, seed=10**6), root / "baseline" / "warm-up", args.report)
         if first["stopped_by"] != "completed":

@@ -34,3 +34,10 @@ def test_the_in_process_loop_flies_the_same_controller_the_lockstep_run_gets():
     assert name == "examples/pd_hover.py:PDHover" and spec.endswith("examples/pd_hover.py:PDHover")
     r = inprocess_loop((1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0), 0.2, spec)
     assert r["ticks"] == 10 and r["loop_wall_s"] > 0 and r["loop_real_time_factor"] > 0
+
+
+def test_the_raw_zenoh_floor_is_one_round_trip_per_measurement():
+    from hil.bench.transport import raw_zenoh_round_trips_ns
+
+    rtts = raw_zenoh_round_trips_ns(n=20, warmup=5)
+    assert len(rtts) == 20 and all(t > 0 for t in rtts)

@@ -15,3 +15,21 @@ def test_bench_sessions_flies_both_arms_with_the_same_logs(tmp_path):
     assert r["processes_started_by_pair"] == {"plant": 1, "controller": 1}
     assert r["runs_per_min"]["new"] > 0 and r["runs_per_min"]["pair"] > 0
     assert abs(r["ratio_pair_over_new"] - r["runs_per_min"]["pair"] / r["runs_per_min"]["new"]) < 1e-9
+
+
+def test_a_baseline_revision_flies_the_same_runs_from_its_own_tree(tmp_path):
+    # HEAD's launcher, unpacked from git and run from its own worker, is today's code: same logs
+    out = tmp_path / "sessions.json"
+    assert main(["bench", "sessions", "--trials", "1", "--duration", "0.5", "--baseline-rev", "HEAD",
+                 "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["baseline_rev"] == "HEAD" and r["same_logs_as_baseline"] == 1
+    assert r["runs_per_min"]["HEAD"] > 0
+
+
+def test_a_revision_git_does_not_know_is_refused_before_any_run(tmp_path, capsys):
+    assert main(["bench", "sessions", "--trials", "1", "--baseline-rev", "no-such-revision",
+                 "--keep", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err
+    assert "--baseline-rev='no-such-revision'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "runs" / "new").exists()
