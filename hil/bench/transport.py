@@ -19,11 +19,17 @@ harness (no codec, sequence tracking or fault layer), in the same run:
 * ``vbus raw 8+5``: the State's 8 frames and the Command's 5 frames, plain python-can;
 * ``can link``: ``open_link(kind="can")`` on both sides over the same virtual bus.
 
+``--gap-ms G`` sleeps G ms before every round trip (untimed), as a loop at 1000/G Hz idles
+between messages: a process woken from a long sleep pays for it (its core's idle state, its
+caches), and the raw rows show how much of that Zenoh or the bus pays by itself, without the
+harness. A realtime run's harness overhead (``hil report``) counts the transport's own one-way
+time too, so a raw row at the run's period is the floor to read it against.
+
 ``wire us`` is the time the modelled wire needs for the frames of one round trip
 (stuffing included, at ``--bitrate``); the bus honours the bitrate when no round
 trip is shorter than that. Ratios compare p50 (and p99) with the row's baseline.
 
-Re-run: ``hil bench transport [--realtime] [--n 2000] [--rows zenoh,can,codec,rx] [--bitrate 1000000]
+Re-run: ``hil bench transport [--realtime] [--n 2000] [--gap-ms 20] [--rows zenoh,can,codec,rx] [--bitrate 1000000]
 [--out results.json]``.
 The machine is shared with other work: absolute numbers move from run to run; the
 ratios, measured in the same run, move less.
@@ -55,6 +61,9 @@ def add_arguments(parser) -> None:
                         help="which groups to run: zenoh, can, codec, rx (Zenoh receive mechanisms on raw bytes)")
     parser.add_argument("--realtime", action="store_true",
                         help="run this process and the echo processes under SCHED_FIFO (less noise from other load)")
+    parser.add_argument("--gap-ms", type=float, default=0.0,
+                        help="sleep this long before each round trip, as a loop at 1000/GAP Hz idles between "
+                             "messages (default 0: back to back)")
     parser.add_argument("--out", help="write the results as JSON here")
 
 
@@ -86,10 +95,13 @@ def _wait_ready(ready, proc, timeout_s: float = 60.0) -> None:
             raise RuntimeError(f"echo process {proc.name} did not start (exit code {proc.exitcode})")
 
 
-def _measure(roundtrip, n: int, warmup: int) -> list[int]:
+def _measure(roundtrip, n: int, warmup: int, gap_s: float = 0.0) -> list[int]:
+    """``warmup + n`` round trips, the last ``n`` timed (ns); each after ``gap_s`` of sleep (not timed)."""
     perf = time.perf_counter_ns
     out = []
     for k in range(warmup + n):
+        if gap_s:
+            time.sleep(gap_s)
         t0 = perf()
         roundtrip(k)
         dt = perf() - t0
@@ -540,7 +552,7 @@ class _VbusRaw(_Row):
         self.bus.shutdown()
 
 
-def _run_interleaved(rows: list[_Row], n: int, warmup: int, block: int) -> dict[str, list[int]]:
+def _run_interleaved(rows: list[_Row], n: int, warmup: int, block: int, gap_s: float = 0.0) -> dict[str, list[int]]:
     """Round trips of every row in alternating blocks, so load drift on a shared machine hits all alike.
 
     The rows take their turns in a freshly shuffled (seeded) order each round: a fixed
@@ -557,7 +569,7 @@ def _run_interleaved(rows: list[_Row], n: int, warmup: int, block: int) -> dict[
     while done < n:
         size = min(block, n - done)
         for row in order.sample(rows, len(rows)):
-            samples[row.name] += _measure(lambda j: row.roundtrip(k + j), size, 0)
+            samples[row.name] += _measure(lambda j: row.roundtrip(k + j), size, 0, gap_s)
         k += size
         done += size
     return samples
@@ -618,12 +630,16 @@ def main(args) -> int:
     if args.n < 10 or args.warmup < 0:
         print("hil bench transport: --n must be >= 10 and --warmup >= 0", file=sys.stderr)
         return 2
+    if not 0 <= args.gap_ms <= 1000:
+        print(f"hil bench transport: --gap-ms {args.gap_ms:g}: expected 0 to 1000 ms", file=sys.stderr)
+        return 2
     groups = {g.strip() for g in args.rows.split(",") if g.strip()}
     unknown = groups - {"zenoh", "can", "codec", "rx"}
     if unknown:
         print(f"hil bench transport: unknown --rows {sorted(unknown)}: expected zenoh, can, codec, rx", file=sys.stderr)
         return 2
     results: dict = {"n": args.n, "warmup": args.warmup, "block": args.block, "bitrate_bps": args.bitrate,
+                      "gap_ms": args.gap_ms,
                       "realtime": _realtime(args.realtime), "rows": {}}
     rows = results["rows"]
     state_frames, cmd_frames = _cargo_frames()
@@ -658,7 +674,7 @@ def main(args) -> int:
                     row.start()
                     started.append(row)
                 print(f"measuring {args.n} round trips each, interleaved in blocks of {args.block} ...", flush=True)
-                samples = _run_interleaved(group, args.n, args.warmup, args.block)
+                samples = _run_interleaved(group, args.n, args.warmup, args.block, args.gap_ms / 1000.0)
             finally:
                 for row in reversed(started):
                     row.stop()
@@ -688,7 +704,8 @@ def main(args) -> int:
 
     print()
     print(f"round trips between two processes, n={args.n} per row after {args.warmup} warm-up, rows interleaved in "
-          f"blocks of {args.block}, CAN at {args.bitrate} bit/s, scheduling {results['realtime']}")
+          f"blocks of {args.block}, CAN at {args.bitrate} bit/s, scheduling {results['realtime']}"
+          + (f", each after {args.gap_ms:g} ms idle" if args.gap_ms else ", back to back"))
     print(f"{'row':16} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'min us':>8} {'wire us':>8} {'p50-wire':>9} "
           f"{'x p50':>6} {'x p99':>6}  baseline")
     for name, r in rows.items():

@@ -1,0 +1,29 @@
+"""hil bench transport, small: the rows it measures and the options it refuses."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hil.cli import main
+
+
+def test_zenoh_rows_after_an_idle_gap_each_measure_n_round_trips(tmp_path):
+    out = tmp_path / "transport.json"
+    assert main(["bench", "transport", "--rows", "zenoh", "--n", "20", "--warmup", "2", "--block", "10",
+                 "--gap-ms", "2", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["gap_ms"] == 2.0
+    assert set(r["rows"]) == {"zenoh raw", "zenoh raw+codec", "zenoh link"}
+    for row in r["rows"].values():
+        assert row["n"] == 20 and 0 < row["min_us"] <= row["p50_us"] <= row["p99_us"] <= row["max_us"]
+    # a round trip after a 2 ms sleep cannot be shorter than the sleep is long: the sleep is not timed
+    assert r["rows"]["zenoh raw"]["min_us"] < 2000
+
+
+@pytest.mark.parametrize("argv", [["--gap-ms", "-1"], ["--gap-ms", "5000"], ["--n", "3"], ["--rows", "bogus"]])
+def test_bad_options_exit_2_with_one_line(argv, capsys):
+    assert main(["bench", "transport", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("hil bench transport:")
