@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import numbers
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,6 +94,9 @@ class RunConfig:
             raise ConfigError(
                 f"physics_hz={self.physics_hz} / rate_hz={self.rate_hz} = {ratio:g}: expected an integer number of physics substeps per control period"
             )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or self.seed < 0:
+            raise ConfigError(f"seed={self.seed!r}: expected an integer >= 0")
+        object.__setattr__(self, "seed", int(self.seed))  # a numpy integer too, stored as one JSON writes
         if self.failsafe_silence_ticks < 1:
             raise ConfigError(f"failsafe_silence_ticks={self.failsafe_silence_ticks!r}: expected an integer >= 1")
         for name in ("zenoh_port", "can_port", "live"):

@@ -387,6 +387,21 @@ def add_arguments(parser) -> None:
     parser.add_argument("--repeat", type=int, default=1, metavar="N",
                         help="fly N runs, seeds SEED, SEED+1, ..., into OUT/run-000, OUT/run-001, ... with one "
                              "plant and one controller process (hil.pair)")
+    # a RunConfig error names the field ("rate_hz=-5.0: ..."); the CLI adds the option that sets it
+    parser.set_defaults(_options={a.dest: a.option_strings[0] for a in parser._actions
+                                  if a.option_strings and a.dest != "help"})
+
+
+def with_option(message: str, options: dict[str, str]) -> str:
+    """``message`` with the command-line option that sets its field named after the value:
+    ``rate_hz=-5.0: expected ...`` becomes ``rate_hz=-5.0 (--rate): expected ...``; a field
+    no option sets, or a message that names none, is left as it is."""
+    field, eq, rest = message.partition("=")
+    value, colon, tail = rest.partition(": ")
+    option = options.get(field) if eq and colon and field.isidentifier() else None
+    if option is None or option == "--" + field:
+        return message
+    return f"{field}={value} ({option}): {tail}"
 
 
 def main(args) -> int:
@@ -402,7 +417,7 @@ def main(args) -> int:
             return _repeat(cfg, Path(args.out), args.repeat, params, report=not args.no_report)
         result = launch(cfg, Path(args.out), params=params, progress=True, report=not args.no_report)
     except ValueError as exc:  # ConfigError, or a params file that is not what it should be
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {with_option(str(exc), getattr(args, '_options', {}))}", file=sys.stderr)
         return 2
     print(f"run folder: {result.run_dir}  (stopped: {result.stopped_by}, wall {result.wall_s:.1f} s)")
     if result.child_error:

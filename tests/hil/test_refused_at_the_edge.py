@@ -49,6 +49,20 @@ def test_an_option_the_run_cannot_honour_is_refused(tmp_path, args, named):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("args, named", [
+    (["--rate", "-5"], "error: rate_hz=-5.0 (--rate): expected a number > 0"),
+    (["--duration", "0"], "error: duration_s=0.0 (--duration): expected a number > 0"),
+    (["--deadline", "-1"], "error: deadline_s=-1.0 (--deadline): expected a number > 0"),
+    (["--seed", "-3"], "error: seed=-3: expected an integer >= 0"),
+])
+def test_a_bad_number_names_the_field_and_the_option_that_set_it(tmp_path, args, named):
+    r = hil("run", "--task", "cargo", "--policy", "zero", "--mode", "lockstep", *args,
+            "--out", str(tmp_path / "run"), cwd=tmp_path)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("pybullet build time")]
+    assert r.returncode == 2 and lines == [lines[0]] and lines[0].startswith(named), r.stderr
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_bus_capture_is_refused_where_the_launcher_runs_no_bus(tmp_path):
     scenario = tmp_path / "s.toml"
     scenario.write_text('task = "cargo"\npolicy = "zero"\nmode = "lockstep"\nlink = "zenoh"\nbus_capture = "bus.asc"\n')
