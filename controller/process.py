@@ -192,6 +192,17 @@ def run_controller(
     n_replay = cfg.replay_states if cfg.mode == "realtime" else 0
     recent: collections.deque = collections.deque(maxlen=n_replay)  # (State.x, t_s, compute_ns) of the main controller's ticks
     replay = None
+    finished = threading.Event()
+
+    def interrupt_on_stop() -> None:  # a stop ends the wait for a state now, not at its 50 ms timeout
+        while not stop.wait(0.25):
+            if finished.is_set():
+                return
+        if not finished.is_set():
+            link.interrupt()
+
+    if hasattr(link, "interrupt"):
+        threading.Thread(target=interrupt_on_stop, name="controller-stop", daemon=True).start()
     try:
         while not stop.is_set():
             if cfg.max_ticks is not None and counts["ticks"] >= cfg.max_ticks:
@@ -286,6 +297,7 @@ def run_controller(
         if recent:
             replay = replay_compute(controller, list(recent), n_cmd, lo, hi, cfg.replay_budget_s)
     finally:
+        finished.set()
         summary = dict(counts, stopped_by=stopped_by, link_stats=_stats(link), compute_replay=replay)
         tick_log.close({"summary": summary, "link_stats": summary["link_stats"]})
         for sig, handler in old_handlers.items():

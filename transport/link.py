@@ -152,6 +152,8 @@ class Link(Protocol):
 
     def stats(self) -> dict: ...
 
+    def interrupt(self) -> None: ...
+
     def close(self) -> None: ...
 
     def __enter__(self) -> "Link": ...
@@ -246,6 +248,11 @@ class LinkBase:
             self.counts["received"] += 1
             return msg
 
+    def interrupt(self) -> None:
+        """End a ``recv`` waiting on this link now, from any thread: it returns None, as on a
+        timeout, so a loop told to stop sees it at once. A link that cannot do it (CAN: python-can
+        waits out the timeout it was given) leaves the wait to end by its timeout."""
+
     def _reject(self, reason: str, detail: str) -> None:
         self.rejected[reason] += 1
         log.debug("%s link rejected a payload: %s: %s", self.kind, reason, detail)
@@ -312,6 +319,9 @@ class SplitLink:
 
     def recv(self, timeout_s: float | None = None) -> State | Command | None:
         return self.rx_link.recv(timeout_s)
+
+    def interrupt(self) -> None:
+        self.rx_link.interrupt()
 
     def stats(self) -> dict:
         tx, rx = self.tx_link.stats(), self.rx_link.stats()

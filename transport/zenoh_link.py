@@ -105,6 +105,13 @@ class _Waker:
             if self._waiting_until is None or deadline < self._waiting_until:
                 self._cond.notify()
 
+    def wake_now(self) -> None:
+        """Publish the wake-up from the caller's thread, now (whatever deadline is armed)."""
+        try:
+            self._pub.put(b"", attachment=self.tag)
+        except Exception as exc:  # session closing
+            log.debug("waker put failed: %s", exc)
+
     def is_wake(self, sample) -> bool:
         att = sample.attachment
         return att is not None and att.to_bytes() == self.tag
@@ -150,6 +157,7 @@ class ZenohLink(LinkBase):
         self._pub = self._sub = self._waker = None
         self._key = cfg.key
         self._direct = False  # send() may skip LinkBase: set once open, sending and unfaulted
+        self._interrupted = False
         try:
             conf = session_config(cfg.zenoh, listen=(role == "plant"))
             try:
@@ -209,6 +217,9 @@ class ZenohLink(LinkBase):
                     raise ConnectionError(f"zenoh subscriber failed: {exc}") from None
             payload = sample.payload.to_bytes()
             if not payload and waker.is_wake(sample):
+                if self._interrupted:
+                    self._interrupted = False
+                    return None
                 continue  # ours: the loop's first test returns None if the deadline has passed
             try:
                 msg = decode(payload, expect, key)
@@ -219,6 +230,12 @@ class ZenohLink(LinkBase):
                 continue
             self.counts["received"] += 1
             return msg
+
+    def interrupt(self) -> None:
+        """See :meth:`LinkBase.interrupt`: a wake-up published now ends the wait."""
+        if self._waker is not None and not self._closed:
+            self._interrupted = True
+            self._waker.wake_now()
 
     # -- LinkBase hooks (the faulted send path) ------------------------------------------
     def _prepare(self, msg) -> bytes:

@@ -297,6 +297,37 @@ def test_recv_times_out_and_send_checks_the_message_type():
         ctrl.send(Command(seq=0, t_mono_ns=0, state_seq=0, u=()))
 
 
+def test_interrupt_ends_a_waiting_recv_from_another_thread_and_only_that_one():
+    import threading
+
+    cfg = make_cfg("zenoh")
+    with open_link(cfg, role="plant") as plant, open_link(cfg, role="controller") as ctrl:
+        got, t_back = [], []
+
+        def wait():
+            got.append(ctrl.recv(timeout_s=60.0))  # no message comes: only the interrupt can end this soon
+            t_back.append(time.monotonic())
+
+        waiter = threading.Thread(target=wait)
+        waiter.start()
+        time.sleep(0.2)  # let it block (the interrupt is ordered after the wait began)
+        t0 = time.monotonic()
+        ctrl.interrupt()
+        waiter.join(30.0)
+        assert not waiter.is_alive() and got == [None]
+        assert t_back[0] - t0 < 30.0  # far short of the 60 s timeout
+        # the interrupt was used up: the next wait times out on its own, then messages flow as before
+        t1 = time.monotonic()
+        assert ctrl.recv(timeout_s=0.1) is None and time.monotonic() - t1 >= 0.1
+        msg = None
+        for seq in range(100):  # until the subscription has reached the publisher
+            plant.send(state(seq))
+            msg = ctrl.recv(timeout_s=0.1)
+            if msg is not None:
+                break
+        assert msg is not None and msg.x == state(msg.seq).x
+
+
 def test_can_link_refuses_values_outside_the_signal_range(vbus):
     cfg = make_cfg("can", vbus)
     with open_link(cfg, role="plant") as plant:
