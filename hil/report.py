@@ -265,9 +265,13 @@ def _harness_text(m: dict) -> str:
     parts = []
     h = m.get("harness_overhead_us")
     if h:
-        parts.append("harness overhead one way (measured minus wire, injected latency and substep wait): "
+        period_ms = 1e3 / m["rate_hz"] if m.get("rate_hz") else 0
+        floor = f"; the transport alone after the same idle: `hil bench transport --gap-ms {period_ms:g}`" if period_ms else ""
+        parts.append("harness overhead one way (measured minus wire, injected latency and substep wait; the link's "
+                     "library and the kernel's loopback included): "
                      f"state p50 {_fmt(h['state']['p50'], '.0f')} µs, p99 {_fmt(h['state']['p99'], '.0f')} µs; "
-                     f"command p50 {_fmt(h['command']['p50'], '.0f')} µs, p99 {_fmt(h['command']['p99'], '.0f')} µs")
+                     f"command p50 {_fmt(h['command']['p50'], '.0f')} µs, p99 {_fmt(h['command']['p99'], '.0f')} µs"
+                     + floor)
     r = m.get("compute_replay")
     if r and r.get("states"):
         parts.append(f"compute in the run p50 {_fmt(r['in_run_us']['p50'], '.0f')} µs, p99 {_fmt(r['in_run_us']['p99'], '.0f')} µs; "
