@@ -7,8 +7,8 @@ UDP datagrams ``{"topic": ..., "data": {...}}`` to the live view (``hil.live``),
 
 The datagram is encoded and sent in the caller's thread, on a non-blocking socket: a
 helper thread would hold the interpreter lock at the mercy of the OS scheduler, and a
-realtime loop waiting for that lock is late (measured: failsafe ticks at 500 Hz with a
-telemetry thread under load). Nothing waits on the receiver: if nobody listens or its
+realtime loop waiting for that lock is late (a telemetry thread under load cost failsafe
+ticks at 500 Hz; ``benchmarks/live_view_cost.py`` measures the live view's cost). Nothing waits on the receiver: if nobody listens or its
 buffer is full, the datagram is counted as ``dropped``; the loop goes on.
 """
 

@@ -48,8 +48,7 @@ def loopback_config(port: int, listen: bool) -> dict:
         "mode": "peer",
         "listen": {"endpoints": [endpoint] if listen else []},
         # Zenoh retries a refused connect after 1 s by default; the controller usually starts
-        # before the plant listens, so that cost ~0.9 s per run (measured: first message
-        # 904 ms after the listener opened, 70 ms with these retries).
+        # before the plant listens, so the first retry would come most of a second late.
         "connect": {"endpoints": [] if listen else [endpoint],
                     "retry": {"period_init_ms": 20, "period_max_ms": 1000, "period_increase_factor": 1.5}},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}, "delay": 0},
