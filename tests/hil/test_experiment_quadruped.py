@@ -13,7 +13,7 @@ import pytest
 from controller import lmdp
 from controller.lmdp_quadruped import PolicyTerm, WalkerController, WalkerPolicy, decision_arrays, replay
 from hil.experiments import quadruped
-from hil.experiments.quadruped.episodes import (EPISODE_ENV, Episode, EpisodeController, EpisodeSpec, ExperimentError,
+from hil.experiments.quadruped.episodes import (Episode, EpisodeController, EpisodeSpec, ExperimentError,
                                                 InprocRunner, TwoProcessRunner, controller_for, episode_payload,
                                                 finish_episode, plant_info_dict)
 from hil.experiments.quadruped.learning import Transitions, importance_ratios, transitions
@@ -307,21 +307,18 @@ def test_configuration_errors_name_the_option():
     assert quadruped.main(parser.parse_args(["--out", "x", "--runs", "0"])) == 2
 
 
-def test_the_plug_in_refuses_to_start_without_its_episode_file(monkeypatch, tmp_path):
-    monkeypatch.delenv(EPISODE_ENV, raising=False)
-    with pytest.raises(ValueError, match=EPISODE_ENV):
-        EpisodeController()
-    monkeypatch.setenv(EPISODE_ENV, str(tmp_path / "missing.json"))
-    with pytest.raises(ValueError, match="cannot read"):
-        EpisodeController()
+def test_the_plug_in_flies_the_episode_its_run_params_carry_and_refuses_a_run_without_one():
+    plug = EpisodeController()
+    with pytest.raises(ValueError, match="params must be an episode"):
+        plug.reset(plant_info_dict())  # a run with no params
+    with pytest.raises(ValueError, match="params must be an episode"):
+        plug.reset(dict(plant_info_dict(), params={"theta": [1.0]}))  # a CAFVI θ, not an episode
     cfg = ExperimentConfig()
     spec = _episode_specs(cfg)[1]
-    (tmp_path / "ep.json").write_text(json.dumps(episode_payload(spec, cfg.spec)))
-    monkeypatch.setenv(EPISODE_ENV, str(tmp_path / "ep.json"))
-    plug = EpisodeController()
+    params = json.loads(json.dumps(episode_payload(spec, cfg.spec)))  # as params.json carries it
+    plug.reset(dict(plant_info_dict(), params=params))
     X = np.zeros((3, 6))
     X[:, :4] = 0.3
-    plug.reset(plant_info_dict())
     ref = WalkerController(spec.policy, cfg.spec, noise_std=spec.noise_std, noise_seed=spec.noise_seed)
     ref.reset(plant_info_dict())
     for k, x in enumerate(X):

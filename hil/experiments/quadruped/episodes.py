@@ -9,7 +9,6 @@ seed) to recover the LMDP decisions and checks the replay reproduces the logged 
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import tempfile
@@ -23,8 +22,7 @@ from controller.lmdp_quadruped import WalkerController, WalkerPolicy, WalkerSpec
 from hil.experiments.quadruped.settings import ExperimentConfig
 from plant.quadruped_tasks import primitive_tasks
 
-#: Environment variable naming the JSON file the two-process controller loads (see EpisodeController).
-EPISODE_ENV = "HIL_QUADRUPED_EPISODE"
+#: The plug-in the two-process episodes load in the controller process (see EpisodeController).
 CONTROLLER_SPEC = "hil.experiments.quadruped.episodes:EpisodeController"
 
 
@@ -175,9 +173,11 @@ class InprocRunner:
 
 
 class TwoProcessRunner:
-    """Episodes as full two-process runs (``hil.launch.launch``: plant and controller
-    processes over Zenoh, lockstep). The controller process loads :class:`EpisodeController`,
-    which reads the episode's policy from the file named by ``$HIL_QUADRUPED_EPISODE``."""
+    """Episodes as full two-process runs (plant and controller processes over Zenoh, lockstep):
+    through this worker's persistent pair (:func:`hil.pair.shared`), or new processes per
+    episode with ``HIL_FRESH_PROCESSES=1`` (:func:`hil.launch.launch`), the same logs either
+    way. The controller process loads :class:`EpisodeController`; the episode's policy is the
+    run's parameters (``params.json``, handed to the plug-in in ``reset(info)``)."""
 
     def __init__(self, cfg: ExperimentConfig, keep_dir: Path | None = None) -> None:
         from plant.quadruped import QuadrupedWorld
@@ -196,28 +196,20 @@ class TwoProcessRunner:
 
         from hil.config import RunConfig
         from hil.launch import launch
+        from hil.pair import shared as shared_pair
 
         t0 = time.perf_counter()
         cfg = self.cfg
         run_dir = self._tmp / f"ep{self._count}"
         self._count += 1
-        run_dir.mkdir(parents=True, exist_ok=True)
-        episode_file = run_dir / "episode_controller.json"
-        episode_file.write_text(json.dumps(episode_payload(spec, cfg.spec)) + "\n")
         run_cfg = RunConfig(
             task="quadruped", controller=CONTROLLER_SPEC, mode="lockstep", rate_hz=cfg.rate_hz, physics_hz=cfg.physics_hz,
             duration_s=cfg.max_episode_s, seed=spec.start_seed, realtime_sched=False, link="zenoh", deadline_s=1.0,
             lockstep_timeout_s=10.0,
         )
-        previous = os.environ.get(EPISODE_ENV)
-        os.environ[EPISODE_ENV] = str(episode_file)
-        try:
-            result = launch(run_cfg, run_dir, report=False, timeout_s=120.0 + 20 * cfg.max_episode_s)
-        finally:
-            if previous is None:
-                os.environ.pop(EPISODE_ENV, None)
-            else:
-                os.environ[EPISODE_ENV] = previous
+        fly = launch if os.environ.get("HIL_FRESH_PROCESSES") else shared_pair().run
+        result = fly(run_cfg, run_dir, params=episode_payload(spec, cfg.spec), report=False,
+                     timeout_s=120.0 + 20 * cfg.max_episode_s)
         if result.stopped_by != "completed" or result.controller_died:
             raise ExperimentError(f"two-process episode in {run_dir} ended with {result.stopped_by} (exit codes {result.exit_codes}); see its plant.log / controller.log")
         plant = pd.read_parquet(run_dir / "plant.parquet")
@@ -244,23 +236,21 @@ def episode_payload(spec: EpisodeSpec, walker: WalkerSpec) -> dict:
 class EpisodeController:
     """The plug-in the two-process controller loads ("hil.experiments.quadruped.episodes:EpisodeController").
 
-    ``hil.process_main`` builds plug-ins with no arguments and passes them no parameters, so the
-    episode's policy travels in a JSON file named by the environment variable
-    ``$HIL_QUADRUPED_EPISODE`` (set by :class:`TwoProcessRunner`, inherited by the process).
+    ``hil.process_main`` builds plug-ins with no arguments; the episode (its policy, the walker,
+    the exploration noise and its seed, as :func:`episode_payload` lays them out) comes as the
+    run's parameters in ``reset(info)``, so one controller process can fly episode after episode.
     """
 
     def __init__(self) -> None:
-        path = os.environ.get(EPISODE_ENV)
-        if not path:
-            raise ValueError(f"${EPISODE_ENV} is not set: expected the path of an episode file written by hil experiment quadruped")
-        try:
-            d = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"${EPISODE_ENV}={path!r}: cannot read the episode file ({exc})") from None
-        policy = None if d.get("policy") is None else WalkerPolicy.from_dict(d["policy"])
-        self._ctrl = WalkerController(policy, WalkerSpec(**d["walker"]), noise_std=d["noise_std"], noise_seed=d["noise_seed"])
+        self._ctrl = None
 
     def reset(self, info: dict) -> None:
+        d = info.get("params")
+        if not isinstance(d, dict) or not {"walker", "noise_std", "noise_seed"} <= set(d):
+            raise ValueError("EpisodeController: the run's params must be an episode (policy, walker, noise_std, "
+                             f"noise_seed) as hil experiment quadruped writes it; got {type(d).__name__}")
+        policy = None if d.get("policy") is None else WalkerPolicy.from_dict(d["policy"])
+        self._ctrl = WalkerController(policy, WalkerSpec(**d["walker"]), noise_std=d["noise_std"], noise_seed=d["noise_seed"])
         self._ctrl.reset(info)
 
     def act(self, observation, t_s: float):
