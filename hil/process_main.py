@@ -16,6 +16,7 @@ time goes.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -91,6 +92,30 @@ class _Progress:
             _write_progress(self.run_dir, *self._latest)
 
 
+_kept_world: dict = {}  # a served plant's last world, {"key": (task, physics_hz), "world": World}
+_serving = False  # set by main() when this process serves runs (hil.pair)
+
+
+def _world_for(cfg, make_world):
+    """The world for this run: a served plant process reuses its last run's world when the
+    run builds the same one (task and physics rate, no GUI), saving PyBullet's connect and
+    load; ``reset`` then sets every state the run starts from, so the run's logs are the same
+    bits as in a new world (tests/hil/test_pair.py, tests/hil/test_experiment_quadruped.py)."""
+    key = (cfg.task, float(cfg.physics_hz))
+    kept = _kept_world.pop("world", None)
+    if kept is not None and (_kept_world.pop("key") != key or cfg.gui):
+        kept.close()
+        kept = None
+    return kept if kept is not None else make_world(cfg.task, physics_hz=cfg.physics_hz, gui=cfg.gui)
+
+
+def _keep_or_close(cfg, world, ok: bool) -> None:
+    if _serving and ok and not cfg.gui:
+        _kept_world.update(key=(cfg.task, float(cfg.physics_hz)), world=world)
+    else:
+        world.close()
+
+
 def plant_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> int:
     from plant import make_world
     from plant.process import run_plant
@@ -101,43 +126,44 @@ def plant_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> i
     cfg = p.cfg
     rt = try_realtime(cfg.realtime_sched and cfg.mode == "realtime")
     task = get_task(cfg.task)
-    world = make_world(cfg.task, physics_hz=cfg.physics_hz, gui=cfg.gui)
-    x0 = start_state(cfg, task)
-    if x0 is not None:
-        world.reset(state=x0)
-    else:
-        world.reset(seed=cfg.seed)
-    header = {
-        "process": "plant",
-        "pid": os.getpid(),
-        **PlantInterface.of(world, cfg.task).as_dict(),
-        "start_state": None if x0 is None else x0.tolist(),
-        "config": cfg.to_dict(),
-        "ports": p.session.public(),
-        "realtime": rt.as_dict(),
-        "started_unix_s": time.time(),
-    }
-    done = None
-    if task is not None and hasattr(task, "success"):
-        done = lambda obs: bool(task.success(np.asarray(obs)[None, :])[0])  # noqa: E731
-    elif cfg.task == "quadruped":  # the navigation task ends at the landmark row (plant.quadruped_tasks)
-        from plant.quadruped import OBS_NAMES
-        from plant.quadruped_tasks import composite_task
+    with contextlib.ExitStack() as stack:  # on any way out: everything opened is closed, the world kept or closed
+        world = _world_for(cfg, make_world)
+        ok = []
+        stack.callback(lambda: _keep_or_close(cfg, world, bool(ok)))
+        x0 = start_state(cfg, task)
+        if x0 is not None:
+            world.reset(state=x0)
+        else:
+            world.reset(seed=cfg.seed)
+        header = {
+            "process": "plant",
+            "pid": os.getpid(),
+            **PlantInterface.of(world, cfg.task).as_dict(),
+            "start_state": None if x0 is None else x0.tolist(),
+            "config": cfg.to_dict(),
+            "ports": p.session.public(),
+            "realtime": rt.as_dict(),
+            "started_unix_s": time.time(),
+        }
+        done = None
+        if task is not None and hasattr(task, "success"):
+            done = lambda obs: bool(task.success(np.asarray(obs)[None, :])[0])  # noqa: E731
+        elif cfg.task == "quadruped":  # the navigation task ends at the landmark row (plant.quadruped_tasks)
+            from plant.quadruped import OBS_NAMES
+            from plant.quadruped_tasks import composite_task
 
-        row, ix = composite_task(), [OBS_NAMES.index("p_x_m"), OBS_NAMES.index("p_y_m")]
-        done = lambda obs: bool(row.reached(np.asarray(obs)[ix]))  # noqa: E731
-    sender = _telemetry(p)
-    link = open_link(p.link("plant"), role="plant")
-    progress = _Progress(run_dir)
-    try:
+            row, ix = composite_task(), [OBS_NAMES.index("p_x_m"), OBS_NAMES.index("p_y_m")]
+            done = lambda obs: bool(row.reached(np.asarray(obs)[ix]))  # noqa: E731
+        sender = _telemetry(p)
+        if sender is not None:
+            stack.callback(sender.close)
+        link = open_link(p.link("plant"), role="plant")
+        stack.callback(link.close)
+        progress = _Progress(run_dir)
+        stack.callback(progress.close)
         summary = run_plant(world, link, p.plant_loop(), run_dir, header, done=done, progress=progress, stop=stop,
                             telemetry=(lambda row: sender.put("/plant/state", row, urgent=row["failsafe"])) if sender else None)
-    finally:
-        if sender is not None:
-            sender.close()
-        progress.close()
-        link.close()
-        world.close()
+        ok.append(True)
     log.info("plant finished: %s", summary)
     return 0
 
@@ -252,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.run_dir is None:
         from hil.pair import serve
 
+        global _serving
+        _serving = True
         return serve(args.role, run_one)
     return run_one(args.role, args.run_dir)
 

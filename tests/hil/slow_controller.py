@@ -54,3 +54,17 @@ class FailsInReset:
 
     def act(self, observation, t_s):
         return np.zeros(3)
+
+
+class Wiggle:
+    """Half the input range, each component a sine of its own frequency: moves every world's
+    bodies (and the quadruped's gait) so that state a world kept from a run before would show."""
+
+    def reset(self, info):
+        self.hi = np.asarray(info["cmd_hi"], dtype=float)
+        self.lo = np.asarray(info["cmd_lo"], dtype=float)
+        self.f = 0.7 + 0.45 * np.arange(len(self.hi))
+
+    def act(self, observation, t_s):
+        mid, half = (self.hi + self.lo) / 2, (self.hi - self.lo) / 2
+        return mid + 0.5 * half * np.sin(2 * np.pi * self.f * t_s)

@@ -84,3 +84,22 @@ def test_a_run_that_cannot_start_is_reported_and_the_pair_flies_on(pair, tmp_pat
     assert bad.stopped_by == "controller_failed_to_start" and "no calibration file" in (bad.child_error or "")
     ok = pair.run(cfg(), tmp_path / "ok", plots=False)
     assert ok.stopped_by == "completed"
+
+
+@pytest.mark.parametrize("task", ["cargo", "ground", "rendezvous", "quadruped"])
+def test_a_world_kept_from_run_to_run_flies_as_a_new_one(pair, tmp_path, task):
+    # the plant process keeps its last world for a run that builds the same one: after runs of
+    # another start and of another task, a run's logs are still a new world's, bit for bit
+    wiggle = dict(task=task, controller="tests.hil.slow_controller:Wiggle", start_state=None, faults="",
+                  duration_s=2.0, rate_hz=10.0 if task == "quadruped" else 50.0,
+                  physics_hz=500.0 if task == "quadruped" else 1000.0)
+    fresh = logs.load(launch(cfg(**wiggle, seed=5), tmp_path / "fresh", plots=False).run_dir)
+    other = dict(wiggle, task="ground" if task == "cargo" else "cargo", rate_hz=50.0, physics_hz=1000.0)
+    pair.run(cfg(**other), tmp_path / "other-task", plots=False)  # another world, closed when the next is built
+    pair.run(cfg(**wiggle, seed=6), tmp_path / "same-task", plots=False)  # the world the next run keeps
+    kept = pair.run(cfg(**wiggle, seed=5), tmp_path / "kept", plots=False)
+    assert kept.stopped_by == "completed"
+    want, got = sim(fresh), sim(logs.load(kept.run_dir))
+    assert want["plant"]["x_" + fresh.obs_names[0]].nunique() > 10  # the bodies moved
+    for name in want:
+        pd.testing.assert_frame_equal(got[name], want[name], check_exact=True)
