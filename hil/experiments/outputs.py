@@ -71,9 +71,13 @@ def wall_time_table(timings: dict[str, float]) -> str:
     return markdown_table(["stage", "s"], [[k[:-2], fmt(v, ".1f")] for k, v in timings.items()])
 
 
-def wall_time_line(timings: dict[str, float]) -> str:
-    """The same as one line for the terminal."""
-    return "wall time: " + ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in timings.items())
+REUSED_NOTE = " (trials reused from earlier runs into the same DIR)"
+
+
+def wall_time_line(timings: dict[str, float], reused: set[str] | frozenset = frozenset(), head: str = "wall time: ") -> str:
+    """The same as one line for the terminal; a stage in ``reused`` (its trials were read, in
+    part or whole, from an earlier run into the same folder) says so beside its time."""
+    return head + ", ".join(f"{k[:-2]} {v:.0f} s" + (REUSED_NOTE if k[:-2] in reused else "") for k, v in timings.items())
 
 
 SETTINGS_ORDER = ("out", "trials", "plants", "policies", "executor", "workers", "realtime_workers", "faults",

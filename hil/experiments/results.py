@@ -256,17 +256,15 @@ def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
     """The cargo section: ``cargo.json`` (``c``) and the Markdown tables of its folder ``src``,
     the comparisons with the paper, and its figures copied into ``figs``."""
     from hil.experiments.cafvi_paper import LABEL
-    from hil.experiments.outputs import fmt
+    from hil.experiments.outputs import fmt, wall_time_line
 
     s = c["settings"]
     lines = ["## Cargo delivery (CAFVI Section IV-B, Table III, Fig. 5 and 6)", ""]
     if s.get("command"):
         lines += [f"Command: `{s['command']}`", ""]
     fresh = set((s.get("stage_times") or {}).keys())
-    lines += [f"Measured on {c['machine']}. Wall time of this run: "
-              + ", ".join(f"{k[:-2]} {v:.0f} s" + ("" if k[:-2] in fresh or k[:-2] not in ("model", "lockstep", "realtime")
-                                                    else " (trials reused from earlier runs into the same DIR)")
-                          for k, v in c["timings_s"].items()) + ".",
+    reused = {"model", "lockstep", "realtime"} - fresh
+    lines += [wall_time_line(c["timings_s"], reused, head=f"Measured on {c['machine']}. Wall time of this run: ") + ".",
               "", "### Table III, ours beside the paper's (in brackets)", "", _md(src, "table3.md"), ""]
     if c.get("checks"):
         lines += ["### Targets", ""]

@@ -115,3 +115,11 @@ def test_a_trials_store_key_is_the_one_earlier_runs_wrote():
     trial = trials.Trial(task="cargo", stage="lockstep", policy="convex-sum", theta=(-98.9, -1.86, -335.9, -2.55), trial=2,
                          x0=FIXED_START, seed=7, horizon_s=30.0, faults="latency=1ms", store="S")
     assert str(trial.store_path()) == "S/lockstep/convex-sum/trial-002-5947f6f59d76.json"
+
+
+def test_a_stage_whose_trials_were_read_says_so_beside_its_time():
+    from hil.experiments.outputs import REUSED_NOTE, wall_time_line
+
+    line = wall_time_line({"learning_s": 1.2, "model_s": 0.4, "realtime_s": 1338.0}, {"model"})
+    assert line == f"wall time: learning 1 s, model 0 s{REUSED_NOTE}, realtime 1338 s"
+    assert REUSED_NOTE not in wall_time_line({"model_s": 12.0})

@@ -86,7 +86,7 @@ def write_outputs(settings: CargoSettings, params: dict, rows: list[dict], sprea
     text = report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, summary["failures"],
                            harness_md, shared_md, stage_times)
     (out / "cargo.md").write_text(text)
-    summary["text"] = terminal_text(table, checks, timings, out)
+    summary["text"] = terminal_text(table, checks, timings, out, reused={"model", "lockstep", "realtime"} - set(stage_times or {}))
     return summary
 
 
@@ -215,7 +215,7 @@ def report_markdown(settings: CargoSettings, table3_md, learning_md, checks, tim
     return "\n".join(lines)
 
 
-def terminal_text(table, checks, timings, out: Path) -> str:
+def terminal_text(table, checks, timings, out: Path, reused: set[str] = frozenset()) -> str:
     """The summary printed at the end: Table III's rows, the targets, wall times, the report's path."""
     lines = ["plant     policy       done%   t_goal s        final cm   final °  max °          compute s"]
     for _, r in table.iterrows():
@@ -225,6 +225,6 @@ def terminal_text(table, checks, timings, out: Path) -> str:
                      f"{fmt(r['max_swing_deg_mean'], '6.2f')} ± {fmt(r['max_swing_deg_std'], '4.2f')}   {fmt(r['compute_s_mean'], '.4f')}")
     for c in checks:
         lines.append(f"[{ {True: 'ok', False: 'MISS', None: '--'}[c['ok']] }] {c['target']}: {c['measured']}")
-    lines.append(wall_time_line(timings))
+    lines.append(wall_time_line(timings, reused))
     lines.append(f"report: {out / 'cargo.md'}")
     return "\n".join(lines)
