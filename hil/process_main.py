@@ -163,7 +163,8 @@ def plant_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> i
         stack.callback(progress.close)
         summary = run_plant(world, link, p.plant_loop(), run_dir, header, done=done, progress=progress, stop=stop,
                             telemetry=(lambda row: sender.put("/plant/state", row, urgent=row["failsafe"])) if sender else None)
-        ok.append(True)
+        if summary.get("stopped_by") != "state_unsendable":  # diverged physics (NaN): not a world to fly again
+            ok.append(True)
     log.info("plant finished: %s", summary)
     return 0
 
