@@ -3,11 +3,12 @@
 Starting the two processes (the interpreter, numpy, PyBullet, Zenoh, pyarrow) costs more
 than a short lockstep run itself. A :class:`ProcessPair` starts them once and then flies
 each run as :func:`hil.launch.launch` would: the run gets its own run folder, session (rig
-name, Zenoh port, key), links, world, controller, logs, ``run.json`` and report, and its
-processes' output goes to ``RUN/plant.log`` / ``RUN/controller.log``. Nothing of one run is
-carried into the next except what was imported, so in lockstep a run flown through a pair
-leaves the same logs, bit for bit, as the same run flown by a new pair of processes
-(``tests/hil/test_pair.py``; ``hil bench sessions`` measures the throughput).
+name, Zenoh port, key), links, controller, logs, ``run.json`` and report, and its
+processes' output goes to ``RUN/plant.log`` / ``RUN/controller.log``. What is carried into
+the next run: what was imported, and the plant's PyBullet world when the next run builds the
+same one (``hil.process_main``), reset to that run's start state. In lockstep a run flown
+through a pair leaves the same logs, bit for bit, as the same run flown by a new pair of
+processes (``tests/hil/test_pair.py``; ``hil bench sessions`` measures the throughput).
 
 The launcher talks to each process over its stdin and stdout (the supervision channel,
 never the plant-controller link). Requests, one JSON object per line:
