@@ -49,7 +49,7 @@ def add_arguments(parser) -> None:
 
 # The baseline worker: the revision's own launcher, one run per request line, in one process.
 _BASELINE_WORKER = r"""
-import json, sys, time
+import json, sys
 from pathlib import Path
 from hil.config import RunConfig
 from hil.launch import launch
@@ -57,8 +57,11 @@ params = json.loads(sys.stdin.readline())
 print(json.dumps({"ready": True}), flush=True)
 for line in sys.stdin:
     req = json.loads(line)
-    r = launch(RunConfig(**req["config"]), Path(req["run_dir"]), params=params, report=req["report"], plots=False)
-    print(json.dumps({"stopped_by": r.stopped_by, "run_dir": str(r.run_dir), "error": r.child_error}), flush=True)
+    try:
+        r = launch(RunConfig(**req["config"]), Path(req["run_dir"]), params=params, report=req["report"], plots=False)
+        print(json.dumps({"stopped_by": r.stopped_by, "error": r.child_error}), flush=True)
+    except Exception as exc:  # this revision cannot fly the run: say why, one line
+        print(json.dumps({"stopped_by": None, "error": f"{type(exc).__name__}: {exc}"}), flush=True)
 """
 
 
@@ -103,8 +106,10 @@ class BaselineWorker:
             raise RuntimeError(f"the {self.revision} worker exited (rc {self.proc.wait()})")
         return json.loads(line)
 
-    def run(self, cfg, run_dir: Path, report: bool) -> dict:
-        self._ask({"config": cfg.to_dict(), "run_dir": str(run_dir), "report": report})
+    def run(self, config: dict, run_dir: Path, report: bool) -> dict:
+        """Fly the run ``config`` (RunConfig fields that revision's RunConfig takes) into ``run_dir``:
+        ``{"stopped_by", "error"}``."""
+        self._ask({"config": config, "run_dir": str(run_dir), "report": report})
         return self._answer()
 
     def close(self) -> None:
@@ -132,9 +137,7 @@ def same_logs(a: Path, b: Path) -> bool:
 
 def main(args) -> int:
     from hil.config import RunConfig
-    from hil.launch import launch
     from hil.learn import params_for
-    from hil.pair import ProcessPair
 
     if args.trials < 1 or args.duration <= 0:
         print(f"error: --trials {args.trials} / --duration {args.duration}: expected at least 1 run of a positive "
@@ -143,56 +146,65 @@ def main(args) -> int:
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hil-bench-sessions-"))
     settings = {"task": "cargo", "policy": args.policy, "mode": "lockstep", "duration_s": args.duration,
                 "link": "zenoh", "realtime_sched": False}  # what every revision's RunConfig takes
-    base = RunConfig(**settings)
-    baseline = None
-    if args.baseline_rev:
-        try:
-            baseline = BaselineWorker(args.baseline_rev, root / "baseline")
-        except ValueError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-    params = params_for(base, progress=True)
+    try:
+        base = RunConfig(**settings)
+        baseline = BaselineWorker(args.baseline_rev, root / "baseline") if args.baseline_rev else None
+    except ValueError as exc:  # a bad --policy (ConfigError), or a revision git cannot archive
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return _fly_arms(args, root, settings, params_for(base, progress=True), baseline)
+    finally:
+        if baseline:
+            baseline.close()
+
+
+def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker | None) -> int:
+    from hil.config import RunConfig
+    from hil.launch import launch
+    from hil.pair import ProcessPair
+
     if baseline:
-        baseline.start(params)
-        # the worker's first run pays for its imports, as the pair's start does: fly one untimed
-        first = baseline.run(RunConfig(**settings, seed=10**6), root / "baseline" / "warm-up", args.report)
+        try:
+            baseline.start(params)
+            # the worker's first run pays for its imports, as the pair's start does: fly one untimed
+            first = baseline.run({**settings, "seed": 10**6}, root / "baseline" / "warm-up", args.report)
+        except RuntimeError as exc:  # the worker died: that revision cannot run here
+            first = {"stopped_by": None, "error": str(exc)}
         if first["stopped_by"] != "completed":
-            print(f"error: the {args.baseline_rev} launcher's warm-up run stopped: {first}")
-            return 1
+            print(f"error: --baseline-rev={args.baseline_rev!r}: its launcher cannot fly the bench's run "
+                  f"({first['stopped_by'] or 'refused'}: {first['error']})", file=sys.stderr)
+            return 2
     arms = ["new", "pair"] + ([args.baseline_rev] if baseline else [])
     walls = {arm: [] for arm in arms}
     same = same_as_baseline = 0
     t_pair_start = time.monotonic()
-    try:
-        with ProcessPair() as pair:
-            pair_start_s = time.monotonic() - t_pair_start
-            for i in range(args.trials):
-                cfg = RunConfig(**settings, seed=i)
-                dirs = {}
-                for arm in arms[i % len(arms):] + arms[:i % len(arms)]:  # each arm goes first in turn
-                    run_dir = root / arm / f"run-{i:03d}"
-                    t0 = time.monotonic()
-                    if arm == "new" or arm == "pair":
-                        fly = launch if arm == "new" else pair.run
-                        r = fly(cfg, run_dir, params=params, report=args.report, plots=False)
-                        stopped, error = r.stopped_by, r.child_error
-                    else:
-                        answer = baseline.run(cfg, run_dir, args.report)
-                        stopped, error = answer["stopped_by"], answer["error"]
-                    walls[arm].append(time.monotonic() - t0)
-                    if stopped != "completed":
-                        print(f"error: run {i} ({arm}) stopped: {stopped} {error or ''}")
-                        return 1
-                    dirs[arm] = run_dir
-                same += same_logs(dirs["new"], dirs["pair"])
-                if baseline:
-                    same_as_baseline += same_logs(dirs[args.baseline_rev], dirs["pair"])
-                if (i + 1) % 10 == 0 or i + 1 == args.trials:
-                    print(f"{i + 1} of {args.trials}: " + ", ".join(f"{a} {sum(walls[a]):.1f} s" for a in arms), flush=True)
-            starts = dict(pair.starts)
-    finally:
-        if baseline:
-            baseline.close()
+    with ProcessPair() as pair:
+        pair_start_s = time.monotonic() - t_pair_start
+        for i in range(args.trials):
+            cfg = RunConfig(**settings, seed=i)
+            dirs = {}
+            for arm in arms[i % len(arms):] + arms[:i % len(arms)]:  # each arm goes first in turn
+                run_dir = root / arm / f"run-{i:03d}"
+                t0 = time.monotonic()
+                if arm == "new" or arm == "pair":
+                    fly = launch if arm == "new" else pair.run
+                    r = fly(cfg, run_dir, params=params, report=args.report, plots=False)
+                    stopped, error = r.stopped_by, r.child_error
+                else:
+                    answer = baseline.run({**settings, "seed": i}, run_dir, args.report)
+                    stopped, error = answer["stopped_by"], answer["error"]
+                walls[arm].append(time.monotonic() - t0)
+                if stopped != "completed":
+                    print(f"error: run {i} ({arm}) stopped: {stopped} {error or ''}")
+                    return 1
+                dirs[arm] = run_dir
+            same += same_logs(dirs["new"], dirs["pair"])
+            if baseline:
+                same_as_baseline += same_logs(dirs[args.baseline_rev], dirs["pair"])
+            if (i + 1) % 10 == 0 or i + 1 == args.trials:
+                print(f"{i + 1} of {args.trials}: " + ", ".join(f"{a} {sum(walls[a]):.1f} s" for a in arms), flush=True)
+        starts = dict(pair.starts)
     total = {arm: sum(w) for arm, w in walls.items()}
     total["pair"] += pair_start_s  # the pair's start is its cost too
     per_min = {arm: 60.0 * len(walls[arm]) / total[arm] for arm in walls}

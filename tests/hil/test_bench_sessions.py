@@ -33,3 +33,21 @@ def test_a_revision_git_does_not_know_is_refused_before_any_run(tmp_path, capsys
     err = capsys.readouterr().err
     assert "--baseline-rev='no-such-revision'" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "runs" / "new").exists()
+
+
+def test_a_revision_that_cannot_fly_the_run_is_refused_in_one_line(tmp_path, capsys):
+    import subprocess
+
+    root = subprocess.run(["git", "rev-list", "--max-parents=0", "HEAD"], capture_output=True, text=True,
+                          check=True).stdout.split()[0]  # the first commit: its launcher predates the bench's run
+    assert main(["bench", "sessions", "--trials", "1", "--duration", "0.5", "--policy", "zero",
+                 "--baseline-rev", root, "--keep", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: --baseline-rev={root!r}: its launcher cannot fly")
+    assert not (tmp_path / "runs" / "new").exists()
+
+
+def test_a_bad_policy_exits_2_in_one_line(capsys):
+    assert main(["bench", "sessions", "--trials", "1", "--policy", "bogus"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: policy='bogus'")
