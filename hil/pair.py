@@ -369,3 +369,14 @@ def shared() -> ProcessPair:
         atexit.register(_shared.close)
         util.Finalize(_shared, _shared.close, exitpriority=10)  # a pool's worker process skips atexit
     return _shared
+
+
+def fly(cfg: RunConfig, run_dir: Path, **options):
+    """One run the way the experiments fly theirs: through this process's :func:`shared` pair,
+    or by new processes (:func:`hil.launch.launch`) with ``HIL_FRESH_PROCESSES=1`` in the
+    environment; the same logs either way. ``options`` are :meth:`ProcessPair.run`'s."""
+    if os.environ.get("HIL_FRESH_PROCESSES"):
+        from hil.launch import launch
+
+        return launch(cfg, run_dir, **options)
+    return shared().run(cfg, run_dir, **options)

@@ -92,28 +92,38 @@ class _Progress:
             _write_progress(self.run_dir, *self._latest)
 
 
-_kept_world: dict = {}  # a served plant's last world, {"key": (task, physics_hz), "world": World}
-_serving = False  # set by main() when this process serves runs (hil.pair)
-
-
-def _world_for(cfg, make_world):
-    """The world for this run: a served plant process reuses its last run's world when the
-    run builds the same one (task and physics rate, no GUI), saving PyBullet's connect and
-    load; ``reset`` then sets every state the run starts from, so the run's logs are the same
+class _Worlds:
+    """Where a plant run gets its world. One-shot (``keep=False``): a new world, closed after
+    the run. Served (:mod:`hil.pair`, ``keep=True``): the last run's world is kept for the next
+    run that builds the same one (task and physics rate, no GUI), saving PyBullet's connect
+    and load; ``reset`` then sets every state the run starts from, so its logs are the same
     bits as in a new world (tests/hil/test_pair.py, tests/hil/test_experiment_quadruped.py)."""
-    key = (cfg.task, float(cfg.physics_hz))
-    kept = _kept_world.pop("world", None)
-    if kept is not None and (_kept_world.pop("key") != key or cfg.gui):
-        kept.close()
-        kept = None
-    return kept if kept is not None else make_world(cfg.task, physics_hz=cfg.physics_hz, gui=cfg.gui)
+
+    def __init__(self, keep: bool) -> None:
+        self.keep = keep
+        self._kept_key = self._world = None
+
+    @staticmethod
+    def _key(cfg) -> tuple:
+        return cfg.task, float(cfg.physics_hz), bool(cfg.gui)
+
+    def take(self, cfg, make_world):
+        world, self._world = self._world, None
+        if world is not None and self._kept_key != self._key(cfg):
+            world.close()
+            world = None
+        return world if world is not None else make_world(cfg.task, physics_hz=cfg.physics_hz, gui=cfg.gui)
+
+    def give_back(self, cfg, world, in_order: bool) -> None:
+        """After the run: kept if this process serves runs, the world is headless and the run
+        left it in order; closed otherwise."""
+        if self.keep and in_order and not cfg.gui:
+            self._kept_key, self._world = self._key(cfg), world
+        else:
+            world.close()
 
 
-def _keep_or_close(cfg, world, ok: bool) -> None:
-    if _serving and ok and not cfg.gui:
-        _kept_world.update(key=(cfg.task, float(cfg.physics_hz)), world=world)
-    else:
-        world.close()
+_worlds = _Worlds(keep=False)  # main() makes it a keeping one when this process serves runs
 
 
 def plant_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> int:
@@ -127,9 +137,9 @@ def plant_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> i
     rt = try_realtime(cfg.realtime_sched and cfg.mode == "realtime")
     task = get_task(cfg.task)
     with contextlib.ExitStack() as stack:  # on any way out: everything opened is closed, the world kept or closed
-        world = _world_for(cfg, make_world)
-        ok = []
-        stack.callback(lambda: _keep_or_close(cfg, world, bool(ok)))
+        world = _worlds.take(cfg, make_world)
+        in_order = []
+        stack.callback(lambda: _worlds.give_back(cfg, world, bool(in_order)))
         x0 = start_state(cfg, task)
         if x0 is not None:
             world.reset(state=x0)
@@ -164,7 +174,7 @@ def plant_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> i
         summary = run_plant(world, link, p.plant_loop(), run_dir, header, done=done, progress=progress, stop=stop,
                             telemetry=(lambda row: sender.put("/plant/state", row, urgent=row["failsafe"])) if sender else None)
         if summary.get("stopped_by") != "state_unsendable":  # diverged physics (NaN): not a world to fly again
-            ok.append(True)
+            in_order.append(True)
     log.info("plant finished: %s", summary)
     return 0
 
@@ -279,8 +289,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.run_dir is None:
         from hil.pair import serve
 
-        global _serving
-        _serving = True
+        global _worlds
+        _worlds = _Worlds(keep=True)
         return serve(args.role, run_one)
     return run_one(args.role, args.run_dir)
 

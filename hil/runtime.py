@@ -74,8 +74,7 @@ def fly_in_process(world, controller, plant_cfg, controller_cfg, info: dict, log
 
         def send_unless_stopped(msg) -> None:
             if msg.seq >= stop_controller_at_state and thread.is_alive():
-                stop.set()
-                ctrl_end.interrupt()
+                stop.set()  # run_controller interrupts its link's wait on a stop
                 thread.join(timeout=10)
             send(msg)
 
@@ -89,8 +88,7 @@ def fly_in_process(world, controller, plant_cfg, controller_cfg, info: dict, log
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
-        stop.set()
-        ctrl_end.interrupt()  # the controller loop is waiting for a state: let it see the stop now
+        stop.set()  # the controller loop's wait for a state ends at once (run_controller interrupts its link)
         thread.join(timeout=10)
     if failure:
         raise ControllerLoopFailed(f"the controller loop failed: {failure[0]!r}") from failure[0]

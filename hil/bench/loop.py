@@ -126,6 +126,9 @@ def main(args) -> int:
     return 0
 
 
+LOCKSTEP_RATE_HZ = 50.0  # the cargo task's control rate (CAFVI's Δt = 0.02 s)
+
+
 def loop_controller() -> tuple[str | None, str]:
     """The controller both loops fly: (``controller`` spec or None for the zero policy, its name)."""
     pd_hover = Path(__file__).resolve().parents[2] / "examples" / "pd_hover.py"
@@ -183,7 +186,6 @@ def lockstep_loop(root: Path, start, duration_s: float, spec: str | None) -> dic
             "loop_wall_s": loop_wall, "loop_real_time_factor": loop_rtf, "stages_us": lockstep_stages(r.run_dir)}
 
 
-LOCKSTEP_RATE_HZ = 50.0  # the cargo task's control rate (CAFVI's Δt = 0.02 s)
 STAGES = ("uplink", "controller_before_compute", "compute", "controller_after_compute", "downlink", "plant")
 
 

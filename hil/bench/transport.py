@@ -110,7 +110,6 @@ def _measure(roundtrip, n: int, warmup: int, gap_s: float = 0.0) -> list[int]:
     return out
 
 
-
 def raw_zenoh_round_trips_ns(n: int = 1000, warmup: int = 200) -> list[int]:
     """``n`` round trips of a State-sized payload over plain zenoh (the ``zenoh raw`` row: the
     same session configuration as the link, no harness), each in ns: the floor any two-process
@@ -121,6 +120,7 @@ def raw_zenoh_round_trips_ns(n: int = 1000, warmup: int = 200) -> list[int]:
         return _measure(row.roundtrip, n, warmup)
     finally:
         row.stop()
+
 
 def _cargo_messages():
     from transport.messages import Command, State

@@ -257,13 +257,14 @@ def cargo_section(c: dict, src: Path, figs: Path, page_dir: Path) -> list[str]:
     the comparisons with the paper, and its figures copied into ``figs``."""
     from hil.experiments.cafvi_paper import LABEL
     from hil.experiments.outputs import fmt, wall_time_line
+    from hil.experiments.trials import STAGES
 
     s = c["settings"]
     lines = ["## Cargo delivery (CAFVI Section IV-B, Table III, Fig. 5 and 6)", ""]
     if s.get("command"):
         lines += [f"Command: `{s['command']}`", ""]
     fresh = set((s.get("stage_times") or {}).keys())
-    reused = {"model", "lockstep", "realtime"} - fresh
+    reused = set(STAGES) - fresh  # a flown stage with no whole-stage time read (part of) its trials
     lines += [wall_time_line(c["timings_s"], reused, head=f"Measured on {c['machine']}. Wall time of this run: ") + ".",
               "", "### Table III, ours beside the paper's (in brackets)", "", _md(src, "table3.md"), ""]
     if c.get("checks"):

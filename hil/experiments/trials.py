@@ -327,8 +327,7 @@ def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:
     exception and the processes' last log lines.
     """
     from hil import logs
-    from hil.launch import launch
-    from hil.pair import shared as shared_pair
+    from hil.pair import fly
     from hil.report import build
     from plant.tasks import get_task
 
@@ -336,7 +335,6 @@ def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:
         raise ValueError(f"trial {trial.trial} on {trial.stage!r}: params (learned θ) are required")
     task = get_task(trial.task)
     cfg = run_config(trial, **options)
-    fly = launch if os.environ.get("HIL_FRESH_PROCESSES") else shared_pair().run
     t0 = time.perf_counter()
     result = fly(cfg, run_dir, params=trial.params, report=False)
     wall_s = time.perf_counter() - t0

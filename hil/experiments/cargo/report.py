@@ -86,7 +86,7 @@ def write_outputs(settings: CargoSettings, params: dict, rows: list[dict], sprea
     text = report_markdown(settings, table3_md, learning_md, checks, timings, decision, plots, summary["failures"],
                            harness_md, shared_md, stage_times)
     (out / "cargo.md").write_text(text)
-    summary["text"] = terminal_text(table, checks, timings, out, reused={"model", "lockstep", "realtime"} - set(stage_times or {}))
+    summary["text"] = terminal_text(table, checks, timings, out, reused=set(settings.stages) - set(stage_times or {}))
     return summary
 
 

@@ -9,7 +9,6 @@ seed) to recover the LMDP decisions and checks the replay reproduces the logged 
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 import time
@@ -195,8 +194,7 @@ class TwoProcessRunner:
         import pandas as pd
 
         from hil.config import RunConfig
-        from hil.launch import launch
-        from hil.pair import shared as shared_pair
+        from hil.pair import fly
 
         t0 = time.perf_counter()
         cfg = self.cfg
@@ -207,7 +205,6 @@ class TwoProcessRunner:
             duration_s=cfg.max_episode_s, seed=spec.start_seed, realtime_sched=False, link="zenoh", deadline_s=1.0,
             lockstep_timeout_s=10.0,
         )
-        fly = launch if os.environ.get("HIL_FRESH_PROCESSES") else shared_pair().run
         result = fly(run_cfg, run_dir, params=episode_payload(spec, cfg.spec), report=False,
                      timeout_s=120.0 + 20 * cfg.max_episode_s)
         if result.stopped_by != "completed" or result.controller_died:
