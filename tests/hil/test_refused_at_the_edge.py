@@ -12,6 +12,11 @@ def hil(*args: str, cwd) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "hil", *args], cwd=cwd, capture_output=True, text=True, timeout=120)
 
 
+def error_lines(r: subprocess.CompletedProcess) -> list[str]:
+    """What the command said on stderr, but PyBullet's build-time banner."""
+    return [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("pybullet build time")]
+
+
 @pytest.fixture
 def bad_zenoh_config(tmp_path):
     path = tmp_path / "zenoh.json5"
@@ -31,7 +36,7 @@ def test_each_bad_option_exits_2_with_one_line_and_starts_nothing(tmp_path, bad_
     r = hil("run", "--task", "cargo", "--policy", "zero", "--mode", "lockstep", "--duration", "1", option,
             value if value is not None else bad_zenoh_config, "--out", str(out), cwd=tmp_path)
     assert r.returncode == 2, r
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("pybullet build time")]
+    lines = error_lines(r)
     assert len(lines) == 1 and lines[0].startswith("error: ") and named in lines[0], r.stderr
     assert not out.exists()  # nothing was started: no run folder, so no process wrote one
 
@@ -58,7 +63,7 @@ def test_an_option_the_run_cannot_honour_is_refused(tmp_path, args, named):
 def test_a_bad_number_names_the_field_and_the_option_that_set_it(tmp_path, args, named):
     r = hil("run", "--task", "cargo", "--policy", "zero", "--mode", "lockstep", *args,
             "--out", str(tmp_path / "run"), cwd=tmp_path)
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("pybullet build time")]
+    lines = error_lines(r)
     assert r.returncode == 2 and lines == [lines[0]] and lines[0].startswith(named), r.stderr
     assert not (tmp_path / "run").exists()
 
