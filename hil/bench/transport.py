@@ -638,6 +638,10 @@ def main(args) -> int:
     if unknown:
         print(f"hil bench transport: unknown --rows {sorted(unknown)}: expected zenoh, can, codec, rx", file=sys.stderr)
         return 2
+    if args.gap_ms and not groups - {"codec"}:
+        print(f"hil bench transport: --gap-ms {args.gap_ms:g} applies to round trips (--rows zenoh, can, rx); "
+              "the codec rows time one process back to back", file=sys.stderr)
+        return 2
     results: dict = {"n": args.n, "warmup": args.warmup, "block": args.block, "bitrate_bps": args.bitrate,
                       "gap_ms": args.gap_ms,
                       "realtime": _realtime(args.realtime), "rows": {}}

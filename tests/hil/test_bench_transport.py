@@ -22,7 +22,8 @@ def test_zenoh_rows_after_an_idle_gap_each_measure_n_round_trips(tmp_path):
     assert r["rows"]["zenoh raw"]["min_us"] < 2000
 
 
-@pytest.mark.parametrize("argv", [["--gap-ms", "-1"], ["--gap-ms", "5000"], ["--n", "3"], ["--rows", "bogus"]])
+@pytest.mark.parametrize("argv", [["--gap-ms", "-1"], ["--gap-ms", "5000"], ["--n", "3"], ["--rows", "bogus"],
+                                  ["--rows", "codec", "--gap-ms", "20"]])
 def test_bad_options_exit_2_with_one_line(argv, capsys):
     assert main(["bench", "transport", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
