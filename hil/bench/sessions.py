@@ -151,12 +151,16 @@ def main(args) -> int:
         baseline = BaselineWorker(args.baseline_rev, root / "baseline") if args.baseline_rev else None
     except ValueError as exc:  # a bad --policy (ConfigError), or a revision git cannot archive
         print(f"error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        return _fly_arms(args, root, settings, params_for(base, progress=True), baseline)
-    finally:
-        if baseline:
-            baseline.close()
+        rc = 2
+    else:
+        try:
+            rc = _fly_arms(args, root, settings, params_for(base, progress=True), baseline)
+        finally:
+            if baseline:
+                baseline.close()
+    if not args.keep:
+        shutil.rmtree(root, ignore_errors=True)
+    return rc
 
 
 def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker | None) -> int:
@@ -232,6 +236,4 @@ def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker
               f"{same_as_baseline} of {args.trials}")
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
-    if not args.keep:
-        shutil.rmtree(root, ignore_errors=True)
     return 0 if same == args.trials else 1
