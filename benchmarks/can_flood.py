@@ -6,10 +6,13 @@
 
 metrics.json's "bus" then shows the load, our frames and the foreign node's, and the
 arbitration contests our frames lost."""
-import json, sys, time
+import json
+import sys
+import time
 from pathlib import Path
 import can
-run = Path(sys.argv[1]); rate = float(sys.argv[2])
+run = Path(sys.argv[1])
+rate = float(sys.argv[2])
 while not (run / "ports.json").exists():
     time.sleep(0.01)
 ports = json.loads((run / "ports.json").read_text())
@@ -21,7 +24,8 @@ try:
         if time.monotonic() < due:
             time.sleep(max(0.0, due - time.monotonic() - 0.0005))
             continue
-        bus.send(can.Message(arbitration_id=0x010, data=bytes(8), is_extended_id=False)); n += 1
+        bus.send(can.Message(arbitration_id=0x010, data=bytes(8), is_extended_id=False))
+        n += 1
 except OSError:
     pass
 print(f"flood sent {n} frames in {time.monotonic() - t0:.1f} s", flush=True)

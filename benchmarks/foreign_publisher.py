@@ -8,14 +8,18 @@ state_seq from 1,000,000), as a separate Zenoh peer connected to the plant's por
 
 The run must complete as without it, with every payload counted in metrics.json
 (rejected_by_reason)."""
-import json, os, sys, time
+import json
+import os
+import sys
+import time
 from pathlib import Path
 import zenoh
 from transport.messages import Command
 from transport.zenoh_codec import encode
 from transport.zenoh_link import loopback_config
 
-run = Path(sys.argv[1]); delay = float(sys.argv[2]) if len(sys.argv) > 2 else 2.0
+run = Path(sys.argv[1])
+delay = float(sys.argv[2]) if len(sys.argv) > 2 else 2.0
 while not (run / "ports.json").exists():
     time.sleep(0.01)
 ports = json.loads((run / "ports.json").read_text())
@@ -24,11 +28,16 @@ pub = s.declare_publisher(f"hil/{ports['rig']}/cmd")
 time.sleep(delay)
 n = 0
 for k in range(50):
-    pub.put(os.urandom(60)); n += 1; time.sleep(0.002)
+    pub.put(os.urandom(60))
+    n += 1
+    time.sleep(0.002)
 for k in range(50):
-    pub.put(encode(Command(seq=k, t_mono_ns=1, state_seq=0, u=(3.0, 3.0, 3.0)))[:30]); n += 1; time.sleep(0.002)
+    pub.put(encode(Command(seq=k, t_mono_ns=1, state_seq=0, u=(3.0, 3.0, 3.0)))[:30])
+    n += 1
+    time.sleep(0.002)
 for k in range(200):
-    pub.put(encode(Command(seq=1_000_000 + k, t_mono_ns=time.monotonic_ns(), state_seq=1_000_000 + k, u=(3.0, -3.0, 3.0)))); n += 1
+    pub.put(encode(Command(seq=1_000_000 + k, t_mono_ns=time.monotonic_ns(), state_seq=1_000_000 + k, u=(3.0, -3.0, 3.0))))
+    n += 1
     time.sleep(0.005)
 print(f"attacker published {n} payloads", flush=True)
 s.close()

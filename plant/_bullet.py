@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 
+import numpy as np
 import pybullet as p
 
 from plant.models import G_MPS2
@@ -62,10 +63,8 @@ def camera_image(
     distance_m: float = 3.0,
     yaw_deg: float = 30.0,
     pitch_deg: float = -25.0,
-) -> "np.ndarray":
+) -> np.ndarray:
     """An RGB picture (height, width, 3) uint8 of the scene around ``target`` (works headless)."""
-    import numpy as np
-
     view = p.computeViewMatrixFromYawPitchRoll(target, distance_m, yaw_deg, pitch_deg, 0.0, 2, physicsClientId=cid)
     proj = p.computeProjectionMatrixFOV(60.0, width / height, 0.05, 100.0, physicsClientId=cid)
     _, _, rgba, _, _ = p.getCameraImage(

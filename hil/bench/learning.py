@@ -198,7 +198,9 @@ def sweep_table(rows: list[dict]) -> str:
     head = ("| states | window | tol | policy | completed % per seed | worst | seeds >= 95% | iterations (median, max) "
             "| M state-iterations (median, max) |")
     lines = [head, "|" + "---|" * 9]
-    key = lambda r: (r["states"], r["window"], r["tol"], r["policy"])
+    def key(r):
+        return r["states"], r["window"], r["tol"], r["policy"]
+
     for (n, w, tol, policy), grp in groupby(sorted(rows, key=key), key=key):
         grp = sorted(grp, key=lambda r: r["seed"])
         pct = [r["completed_pct"] for r in grp]
