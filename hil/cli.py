@@ -93,11 +93,17 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_main", None):
         parser.print_help()
         return 2
+    from hil.signals import Stopped, as_exceptions, describe
+
     try:
-        return int(args._main(args) or 0)
+        with as_exceptions():  # SIGTERM and SIGHUP end a command as Ctrl-C does
+            return int(args._main(args) or 0)
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print(describe("interrupted"), file=sys.stderr)
         return 130
+    except Stopped as exc:
+        print(describe(exc.ending), file=sys.stderr)
+        return exc.exit_code
 
 
 if __name__ == "__main__":

@@ -29,8 +29,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.config import FIELDS, RunConfig, from_mapping, load_scenario
+from hil import rundir
+from hil.config import FIELDS, ConfigError, RunConfig, from_mapping, load_scenario
 from hil.plan import Session, needs_vbus, preflight
+from hil.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
 
 log = logging.getLogger(__name__)
 
@@ -56,22 +58,31 @@ def plant_info(cfg: RunConfig) -> dict:
 class RunResult:
     run_dir: Path
     exit_codes: dict
-    stopped_by: str
+    stopped_by: str  # how the run ended: a key of hil.signals.ENDINGS
     controller_died: bool
     wall_s: float
     metrics: dict | None
     child_error: str | None = None  # the failing process's own last error line, if one failed
 
+    @property
+    def ok(self) -> bool:
+        """The run ended as its configuration said it would (its duration, or stop on success);
+        whether the task was completed is in ``metrics``."""
+        return self.stopped_by in AS_PLANNED
+
 
 def prepare_run_dir(cfg: RunConfig, run_dir: Path, params: dict | None, info: dict | None = None) -> Path:
     """Check ``cfg`` (:func:`~hil.plan.preflight`) and lay out ``run_dir`` for one run: its
-    config, parameters and the plant's declared interface (``info``, else built here).
+    config, parameters and the plant's declared interface (``info``, else built here). The
+    previous run's files in ``run_dir`` are removed first (:func:`hil.rundir.clear`); the
+    command line refuses such a folder unless ``--overwrite`` (:func:`hil.rundir.claim`).
     Raises :class:`~hil.config.ConfigError` before anything starts if ``cfg`` cannot run."""
     preflight(cfg)
     run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"run folder {str(run_dir)!r}: is a file; expected a folder")
     run_dir.mkdir(parents=True, exist_ok=True)
-    for stale in ("run.json", "metrics.json", "progress"):
-        (run_dir / stale).unlink(missing_ok=True)
+    rundir.clear(run_dir)
     cfg.write(run_dir / "config.json")
     if params is not None:
         (run_dir / "params.json").write_text(json.dumps(params) + "\n")
@@ -120,11 +131,16 @@ def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack):
 
 
 def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False, report: bool = True,
-           plots: bool = True, kill_controller_after_s: float | None = None, timeout_s: float | None = None) -> RunResult:
+           plots: bool = True, kill_controller_after_s: float | None = None, timeout_s: float | None = None,
+           reraise: bool = True) -> RunResult:
     """Run one two-process experiment into ``run_dir``, with a new plant and controller process.
 
     ``kill_controller_after_s`` SIGKILLs the controller that long after the plant starts
-    ticking (to test the failsafe); ``timeout_s`` bounds the whole run's wall time.
+    ticking (to test the failsafe); ``timeout_s`` bounds the whole run's wall time. Ctrl-C,
+    SIGTERM and SIGHUP (under :func:`hil.signals.as_exceptions`) stop both processes in
+    order and complete the run folder; the report is then left for ``hil report``. With
+    ``reraise`` the KeyboardInterrupt or :class:`~hil.signals.Stopped` goes on up after
+    that; without, the returned result says how the run ended.
     Raises :class:`~hil.config.ConfigError` before starting anything if ``cfg`` cannot run.
     (:class:`hil.pair.ProcessPair` flies many runs with one pair of processes.)
     """
@@ -135,34 +151,30 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     zenoh_port = cfg.zenoh_port or free_port()
 
     t_start = time.monotonic()
-    stopped_by = "completed"
-    codes: dict[str, int | None] = {"plant": None, "controller": None}
-    controller_died = False
+    deaths = Deaths(run_dir)
     with contextlib.ExitStack() as stack:
         live = open_live(cfg, stack)
         bus = open_bus(cfg, run_dir, stack)
         Session.new(rig, zenoh_port, bus.port if bus else 0, live.telemetry_port if live else 0).write(run_dir)
-        procs = {
-            "plant": _spawn("plant", run_dir),
-            "controller": _spawn("controller", run_dir),
-        }
+        procs: dict[str, subprocess.Popen] = {}
         stack.callback(_stop_all, procs)
+        for role in ("plant", "controller"):
+            procs[role] = _spawn(role, run_dir)
         killed_at = None
 
         def step() -> str | None:
-            nonlocal codes, controller_died, killed_at
+            nonlocal killed_at
             time.sleep(0.05)
-            codes = {name: p.poll() for name, p in procs.items()}
-            if codes["plant"] is not None:
-                return "completed" if codes["plant"] == 0 else "child_crash"
-            if codes["controller"] is not None and not (run_dir / "progress").exists():
-                controller_died = True
-                log.error("the controller process exited with %s before the run started; see %s",
-                          codes["controller"], run_dir / "controller.log")
-                return "controller_failed_to_start"
-            if codes["controller"] is not None and not controller_died:
-                controller_died = True
-                log.warning("controller process exited with %s; the plant keeps running (failsafe)", codes["controller"])
+            plant, ctrl = procs["plant"].poll(), procs["controller"].poll()
+            if plant is not None:
+                return "duration" if plant == 0 else deaths.died("plant", plant)
+            if ctrl is not None and "controller" not in deaths.codes:
+                deaths.died("controller", ctrl)
+                if not (run_dir / "progress").exists():
+                    log.error("the controller process exited with %s before the run started; see %s",
+                              ctrl, run_dir / "controller.log")
+                    return "controller_failed_to_start"
+                log.warning("controller process exited with %s; the plant keeps running (failsafe)", ctrl)
             if kill_controller_after_s is not None and killed_at is None and (run_dir / "progress").exists():
                 if _ticks(run_dir) * cfg.period_s >= kill_controller_after_s:
                     procs["controller"].kill()
@@ -170,19 +182,95 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
             return None
 
         stopped_by = watch(step, run_dir, t_start, timeout_s, progress)
-        _stop_all(procs)
-        codes = {name: p.returncode for name, p in procs.items()}
-        if codes["controller"] not in (0, None) and stopped_by == "completed":
-            controller_died = True
-    return finish_run(cfg, run_dir, codes, stopped_by, controller_died, time.monotonic() - t_start,
-                      report=report, plots=plots)
+        with deferred():
+            _stop_all(procs)
+            codes = {name: p.returncode for name, p in procs.items()}
+            if codes["controller"] not in (0, None) and "controller" not in deaths.codes and stopped_by in AS_PLANNED:
+                deaths.died("controller", codes["controller"])
+            stack.close()
+            result = finish_run(cfg, run_dir, codes, stopped_by, deaths, time.monotonic() - t_start,
+                                report=report, plots=plots)
+    return _reraise(result) if reraise else result
+
+
+def _reraise(result: RunResult) -> RunResult:
+    """``result``, or the KeyboardInterrupt / Stopped that ended it, raised again."""
+    code = exit_code(result.stopped_by)
+    if code == 130:
+        raise KeyboardInterrupt
+    if code is not None:
+        raise Stopped(code - 128)
+    return result
+
+
+class Deaths:
+    """The processes of a run that died before their run ended: exit code or signal, the tick
+    of the run they died at, and their own last error line (for run.json and the terminal)."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.run_dir = run_dir
+        self.codes: dict[str, int | None] = {}
+        self.ticks: dict[str, int | None] = {}  # None: it died before the plant's first tick
+
+    def died(self, role: str, code: int | None) -> str:
+        """Note that ``role`` ended with ``code`` (negative: the signal that killed it) at the
+        plant's current tick; returns the ending word a plant death gives a run."""
+        self.codes.setdefault(role, code)
+        self.ticks.setdefault(role, _ticks(self.run_dir) if (self.run_dir / "progress").exists() else None)
+        return "plant_died"
+
+    @property
+    def controller_died(self) -> bool:
+        return "controller" in self.codes
+
+    def records(self) -> dict:
+        """``{role: {"exit", "signal", "tick", "error"}}`` for run.json (after the logs are recovered)."""
+        out = {}
+        for role, code in self.codes.items():
+            tick = self.ticks[role]
+            out[role] = {"exit": code, "signal": _signal_name(code),
+                         "tick": None if tick is None else _last_tick(self.run_dir, role, tick),
+                         "error": _own_error(self.run_dir, role)}
+        return out
+
+    def line(self) -> str | None:
+        """One line naming each dead process: how it ended, at which tick, its own last error."""
+        parts = []
+        for role, r in self.records().items():
+            how = f"was killed by {r['signal']}" if r["signal"] else f"exited with code {r['exit']}"
+            when = "before the run started" if r["tick"] is None else f"at tick {r['tick']}"
+            text = f"the {role} process {how} {when}"
+            parts.append(text + (f" ({r['error']})" if r["error"] else ""))
+        return "; ".join(parts) or None
+
+
+def _signal_name(code: int | None) -> str | None:
+    if code is None or code >= 0:
+        return None
+    try:
+        return signal.Signals(-code).name
+    except ValueError:
+        return f"signal {-code}"
+
+
+def _last_tick(run_dir: Path, role: str, fallback: int) -> int:
+    """The run's tick when ``role`` died: the last state the controller answered, or the plant's
+    last logged tick; ``fallback`` (the progress counter when the death was seen) without a log."""
+    import pyarrow.parquet as pq
+
+    path, column = (run_dir / "plant_rx.parquet", "state_seq") if role == "controller" else (run_dir / "plant.parquet", "tick")
+    try:
+        values = pq.read_table(path, columns=[column]).column(column).to_pylist()
+    except Exception:  # no log, or one the process could not finish: what the launcher saw instead
+        return fallback
+    return int(max(values)) if values else fallback
 
 
 def watch(step, run_dir: Path, t_start: float, timeout_s: float, progress: bool) -> str:
     """Call ``step()`` until it says how the run ended (it returns None while the run goes
     on, and waits a little each call), the run exceeds ``timeout_s`` of wall time
-    (``"timeout"``) or the user interrupts (``"interrupt"``); with ``progress``, a progress
-    bar from ``run_dir/progress`` meanwhile."""
+    (``"timeout"``) or a signal stops it (``"interrupted"``, ``"terminated"``, ``"hangup"``:
+    :mod:`hil.signals`); with ``progress``, a progress bar from ``run_dir/progress`` meanwhile."""
     bar = _progress_bar(progress and sys.stderr.isatty())
     try:
         while True:
@@ -193,33 +281,40 @@ def watch(step, run_dir: Path, t_start: float, timeout_s: float, progress: bool)
             if time.monotonic() - t_start > timeout_s:
                 log.error("run exceeded %.0f s of wall time; stopping it", timeout_s)
                 return "timeout"
-    except KeyboardInterrupt:
-        return "interrupt"
+    except (KeyboardInterrupt, Stopped) as exc:
+        return ending_of(exc)
     finally:
         if bar is not None:
             bar.close()
 
 
-def finish_run(cfg: RunConfig, run_dir: Path, codes: dict, stopped_by: str, controller_died: bool, wall_s: float, *,
+def finish_run(cfg: RunConfig, run_dir: Path, codes: dict, stopped_by: str, deaths: Deaths, wall_s: float, *,
                report: bool, plots: bool) -> RunResult:
     """Complete a run folder once both processes have stopped: recover unclosed logs, write
-    ``run.json`` (how it ended, the failing process's own error line), then the report and
-    the MCAP file when asked. Raises KeyboardInterrupt after writing if the run was interrupted."""
+    ``run.json`` (how it ended; which process died, how, at which tick, its own error line),
+    then the report and the MCAP file when asked. A run ended by a signal leaves the report
+    for ``hil report`` (run.json says so)."""
     _recover_logs(run_dir)
-    run_info = {"exit": codes, "controller_died": controller_died, "stopped_by": stopped_by, "wall_s": wall_s}
     plant_summary = _plant_summary(run_dir)
+    if stopped_by == "duration" and plant_summary.get("stopped_by") in ("success", "no_controller", "state_unsendable"):
+        stopped_by = plant_summary["stopped_by"]
+    run_info = {"stopped_by": stopped_by, "ended": describe(stopped_by), "exit": codes,
+                "controller_died": deaths.controller_died, "wall_s": wall_s}
     if plant_summary:
         run_info["plant_stopped_by"] = plant_summary.get("stopped_by")
-        if stopped_by == "completed" and plant_summary.get("stopped_by") in ("no_controller", "state_unsendable", "error"):
-            stopped_by = run_info["stopped_by"] = plant_summary["stopped_by"]
-    child_error = None
-    if stopped_by != "completed" or controller_died:
-        child_error = _child_error(run_dir, "controller" if controller_died else "plant")
-        if child_error:
-            run_info["child_error"] = child_error
-    (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
+    if deaths.codes:
+        run_info["died"] = deaths.records()
+    child_error = deaths.line()
+    if child_error is None and stopped_by not in AS_PLANNED:
+        child_error = _child_error(run_dir, "plant")
+    if child_error:
+        run_info["child_error"] = child_error
+    by_signal = exit_code(stopped_by) is not None
+    if by_signal and report:
+        run_info["report"] = f"not written: the run was {stopped_by}; `hil report {run_dir}` writes it"
+    _write_run_json(run_dir, run_info)
     metrics = None
-    if report and (run_dir / "plant.parquet").exists():
+    if report and not by_signal and (run_dir / "plant.parquet").exists():
         from hil.logs import LogError
         from hil.report import build
 
@@ -228,8 +323,8 @@ def finish_run(cfg: RunConfig, run_dir: Path, codes: dict, stopped_by: str, cont
         except LogError as exc:  # e.g. the controller died before it opened its log
             log.error("no report for %s: %s (see controller.log / plant.log there)", run_dir, exc)
             run_info["report_error"] = str(exc)
-            (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
-    if cfg.mcap and (run_dir / "plant.parquet").exists():
+            _write_run_json(run_dir, run_info)
+    if cfg.mcap and not by_signal and (run_dir / "plant.parquet").exists():
         from hil.export import export_mcap
         from hil.logs import LogError
 
@@ -238,28 +333,39 @@ def finish_run(cfg: RunConfig, run_dir: Path, codes: dict, stopped_by: str, cont
         except (LogError, OSError) as exc:
             log.error("no MCAP for %s: %s", run_dir, exc)
             run_info["mcap_error"] = str(exc)
-        (run_dir / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
-    if stopped_by == "interrupt":
-        raise KeyboardInterrupt
-    return RunResult(run_dir, codes, stopped_by, controller_died, wall_s, metrics, child_error)
+        _write_run_json(run_dir, run_info)
+    return RunResult(run_dir, codes, stopped_by, deaths.controller_died, wall_s, metrics, child_error)
+
+
+def _write_run_json(run_dir: Path, run_info: dict) -> None:
+    tmp = run_dir / "run.json.tmp"
+    tmp.write_text(json.dumps(run_info, indent=2) + "\n")
+    os.replace(tmp, run_dir / "run.json")
+
+
+def _own_error(run_dir: Path, role: str) -> str | None:
+    """``role``'s own last error line in its log: its ``error:`` line, else a traceback's last line."""
+    try:
+        lines = (run_dir / f"{role}.log").read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        if line.startswith("error: "):
+            return line[len("error: "):]
+    for i in range(len(lines) - 1, -1, -1):
+        if lines[i].startswith("Traceback (most recent call last)"):
+            tail = [ln for ln in lines[i + 1:] if ln.strip() and not ln.startswith(" ")]
+            if tail:
+                return f"{role}: {tail[-1]}"
+    return None
 
 
 def _child_error(run_dir: Path, first: str) -> str | None:
-    """The failing process's own last error line: its ``error:`` line, else the last line of a
-    traceback, from ``first``'s log, then the other's."""
+    """The failing process's own last error line, from ``first``'s log, then the other's."""
     for role in (first, "plant" if first == "controller" else "controller"):
-        try:
-            lines = (run_dir / f"{role}.log").read_text(errors="replace").splitlines()
-        except OSError:
-            continue
-        for line in reversed(lines):
-            if line.startswith("error: "):
-                return line[len("error: "):]
-        for i in range(len(lines) - 1, -1, -1):
-            if lines[i].startswith("Traceback (most recent call last)"):
-                tail = [ln for ln in lines[i + 1:] if ln.strip() and not ln.startswith(" ")]
-                if tail:
-                    return f"{role}: {tail[-1]}"
+        line = _own_error(run_dir, role)
+        if line:
+            return line
     return None
 
 
@@ -289,8 +395,8 @@ def _spawn(role: str, run_dir: Path) -> subprocess.Popen:
 def _stop_all(procs: dict[str, subprocess.Popen]) -> None:
     """SIGTERM (both processes flush their logs on it), then SIGKILL after a grace period."""
     for name in ("controller", "plant"):
-        p = procs[name]
-        if p.poll() is None:
+        p = procs.get(name)
+        if p is not None and p.poll() is None:
             p.send_signal(signal.SIGTERM)
     deadline = time.monotonic() + 10.0
     for p in procs.values():
@@ -383,6 +489,10 @@ def config_from_args(args, base: RunConfig | None = None) -> RunConfig:
 def add_arguments(parser) -> None:
     add_run_options(parser)
     parser.add_argument("--out", required=True, help="run folder to create (with --repeat: the folder of the runs)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="OUT may hold an earlier run: remove that run's files first (other files are left)")
+    parser.add_argument("--resume", action="store_true",
+                        help="with --repeat: keep the runs in OUT that finished and fly the rest")
     parser.add_argument("--no-report", action="store_true", help="skip `hil report` at the end")
     parser.add_argument("--repeat", type=int, default=1, metavar="N",
                         help="fly N runs, seeds SEED, SEED+1, ..., into OUT/run-000, OUT/run-001, ... with one "
@@ -407,46 +517,85 @@ def with_option(message: str, options: dict[str, str]) -> str:
 def main(args) -> int:
     from hil.learn import params_for
 
+    options = getattr(args, "_options", {})
     try:
         if args.repeat < 1:
             raise ValueError(f"--repeat {args.repeat}: expected a positive number of runs")
+        if args.resume and args.repeat == 1:
+            raise ValueError("--resume: continues a --repeat series; expected --repeat N with N > 1")
         cfg = config_from_args(args)
+        out = Path(args.out)
+        if args.repeat > 1:
+            series = rundir.claim_series(out, args.repeat, cfg.to_dict(), overwrite=args.overwrite, resume=args.resume)
+        else:
+            left = rundir.claim(out, overwrite=args.overwrite)
         preflight(cfg)
         params = params_for(cfg, progress=True)
-        if args.repeat > 1:
-            return _repeat(cfg, Path(args.out), args.repeat, params, report=not args.no_report)
-        result = launch(cfg, Path(args.out), params=params, progress=True, report=not args.no_report)
     except ValueError as exc:  # ConfigError, or a params file that is not what it should be
-        print(f"error: {with_option(str(exc), getattr(args, '_options', {}))}", file=sys.stderr)
+        print(f"error: {with_option(str(exc), options)}", file=sys.stderr)
         return 2
-    print(f"run folder: {result.run_dir}  (stopped: {result.stopped_by}, wall {result.wall_s:.1f} s)")
+    if args.repeat > 1:
+        _say_left(series.left, out)
+        return _repeat(cfg, series, args.repeat, params, report=not args.no_report)
+    _say_left(left, out)
+    result = launch(cfg, out, params=params, progress=True, report=not args.no_report, reraise=False)
+    print_result(result)
+    code = exit_code(result.stopped_by)
+    return code if code is not None else 0 if result.ok else 1
+
+
+def _say_left(left, out: Path) -> None:
+    if left:
+        print(f"left in {out}: {', '.join(str(Path(p).relative_to(out)) for p in left)} (not a run's files)")
+
+
+def print_result(result: RunResult) -> None:
+    """The terminal's lines for one run: where it is, how it ended, what failed, the summary."""
+    print(f"run folder: {result.run_dir}  (ended: {describe(result.stopped_by)}; wall {result.wall_s:.1f} s)")
     if result.child_error:
         print(f"error: {result.child_error}", file=sys.stderr)
-    if result.controller_died:
+    if result.controller_died and result.stopped_by in AS_PLANNED:
         print("the controller process died during the run; the plant entered failsafe (see plant.parquet)")
+    if exit_code(result.stopped_by) is not None:
+        print(f"the report was not written: `hil report {result.run_dir}` writes it")
     if result.metrics:
         from hil.report import summary_text
 
         print(summary_text(result.metrics))
-    return 0 if result.stopped_by == "completed" else 1
 
 
-def _repeat(cfg: RunConfig, out: Path, n: int, params: dict | None, *, report: bool) -> int:
-    """``hil run --repeat N``: N runs, one seed each, through one pair of processes."""
+def _repeat(cfg: RunConfig, series: rundir.Series, n: int, params: dict | None, *, report: bool) -> int:
+    """``hil run --repeat N``: N runs, one seed each, through one pair of processes; runs that
+    ``series`` keeps (``--resume``) are not flown again."""
     from hil.pair import ProcessPair
 
-    failed = 0
+    ended: dict[str, int] = {}
+    not_completed = 0
     t0 = time.monotonic()
+    stopped = None
     with ProcessPair() as pair:
         for i in range(n):
             c = from_mapping({**cfg.to_dict(), "seed": cfg.seed + i}, source="--repeat")
-            result = pair.run(c, out / f"run-{i:03d}", params=params, report=report, plots=False)
+            if i in series.kept:
+                print(f"{series.run_dir(i)}: seed {c.seed}, kept (finished before; --resume)")
+                continue
+            result = pair.run(c, series.run_dir(i), params=params, report=report, plots=False, reraise=False)
             m = result.metrics or {}
-            failed += result.stopped_by != "completed"
-            line = f"{result.run_dir}: seed {c.seed}, stopped: {result.stopped_by}, wall {result.wall_s:.2f} s"
+            ended[result.stopped_by] = ended.get(result.stopped_by, 0) + 1
+            not_completed += bool(m) and not m.get("completed")
+            line = f"{result.run_dir}: seed {c.seed}, ended: {describe(result.stopped_by)}, wall {result.wall_s:.2f} s"
             if m:
-                line += f", completed {m.get('completed')}, deadline misses {m.get('deadline_misses')}"
+                line += f"; task {'completed' if m.get('completed') else 'not completed'}, deadline misses {m.get('deadline_misses')}"
             print(line + (f"  error: {result.child_error}" if result.child_error else ""))
-    print(f"{n} runs in {time.monotonic() - t0:.1f} s with one pair of processes ({pair.starts['plant']} plant, "
-          f"{pair.starts['controller']} controller process started); {failed} did not complete")
-    return 0 if failed == 0 else 1
+            if exit_code(result.stopped_by) is not None:
+                stopped = result.stopped_by
+                break
+    flown = sum(ended.values())
+    endings = ", ".join(f"{k} {describe(w)}" for w, k in sorted(ended.items(), key=lambda kv: -kv[1]))
+    print(f"{flown} runs flown in {time.monotonic() - t0:.1f} s with one pair of processes ({pair.starts['plant']} plant, "
+          f"{pair.starts['controller']} controller process started), {len(series.kept)} kept: {endings or 'none flown'}"
+          + (f"; task not completed in {not_completed}" if report else ""))
+    if stopped is not None:
+        print(f"the series stopped early; `hil run ... --repeat {n} --out {series.out} --resume` flies the rest")
+        return exit_code(stopped)
+    return 0 if all(w in AS_PLANNED for w in ended) else 1

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Callable
 
 from hil.config import RunConfig
+from hil.signals import end_with_parent
 
 log = logging.getLogger(__name__)
 
@@ -106,6 +107,7 @@ def serve(role: str, run_one: Callable[[str, Path, threading.Event], int]) -> in
     stop)`` flies one (``hil.process_main.run_one``). Returns the process's exit code."""
     reply = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)  # a stray print goes to the process's own log, never into the replies
+    end_with_parent()  # a launcher killed -9: the run in flight ends and flushes its logs
     _preload(role)
     requests: queue.Queue = queue.Queue()
     lock = threading.Lock()
@@ -284,10 +286,12 @@ class ProcessPair:
 
     # -- one run
     def run(self, cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False,
-            report: bool = True, plots: bool = True, timeout_s: float | None = None):
+            report: bool = True, plots: bool = True, timeout_s: float | None = None, reraise: bool = True):
         """Fly one run into ``run_dir`` with this pair's processes; see :func:`hil.launch.launch`."""
-        from hil.launch import default_timeout_s, finish_run, free_port, open_bus, open_live, prepare_run_dir, watch
+        from hil.launch import (Deaths, _reraise, default_timeout_s, finish_run, free_port, open_bus, open_live,
+                                prepare_run_dir, watch)
         from hil.plan import Session
+        from hil.signals import AS_PLANNED, deferred
 
         run_dir = prepare_run_dir(cfg, run_dir, params, self._plant_info(cfg)).resolve()
         if timeout_s is None:
@@ -296,7 +300,7 @@ class ProcessPair:
         plant, ctrl = self._servers["plant"], self._servers["controller"]
         t_start = time.monotonic()
         codes: dict[str, int | None] = {"plant": None, "controller": None}
-        controller_died = False
+        deaths = Deaths(run_dir)
         with contextlib.ExitStack() as stack:
             live = open_live(cfg, stack)
             bus = open_bus(cfg, run_dir, stack)
@@ -308,51 +312,58 @@ class ProcessPair:
                 s.send({"run": run})
 
             def step() -> str | None:
-                nonlocal controller_died
                 msg = plant.reply(0.05)
                 if msg is not None:
                     codes["plant"] = msg.get("rc")
-                    return "completed" if codes["plant"] == 0 else "child_crash"
+                    return "duration" if codes["plant"] == 0 else deaths.died("plant", codes["plant"])
                 if not plant.alive():
                     codes["plant"] = plant.proc.returncode
-                    return "child_crash"
-                if codes["controller"] is None and not controller_died:
+                    return deaths.died("plant", codes["plant"])
+                if codes["controller"] is None and not deaths.controller_died:
                     cmsg = ctrl.reply(0)
                     if cmsg is not None:  # the controller's run ended on its own (an error, or idle)
                         codes["controller"] = cmsg.get("rc")
                         if codes["controller"] != 0:
-                            controller_died = True
+                            deaths.died("controller", codes["controller"])
                             if not (run_dir / "progress").exists():
                                 log.error("the controller failed before the run started; see %s", run_dir / "controller.log")
                                 return "controller_failed_to_start"
                     elif not ctrl.alive():
-                        controller_died = True
                         codes["controller"] = ctrl.proc.returncode
+                        deaths.died("controller", codes["controller"])
                         log.warning("controller process exited with %s; the plant keeps running (failsafe)",
                                     codes["controller"])
                 return None
 
             stopped_by = watch(step, run_dir, t_start, timeout_s, progress)
-            # end the run on both sides: the controller's always, the plant's when it has not ended
-            for role, s in (("controller", ctrl), ("plant", plant)):
-                if codes[role] is None and s.alive():
-                    s.send({"stop": run})
-            for role, s in (("controller", ctrl), ("plant", plant)):
-                if codes[role] is not None or not s.alive():
-                    if codes[role] is None:
-                        codes[role] = s.proc.returncode
-                    continue
-                msg = s.reply(STOP_GRACE_S)
-                if msg is not None:
-                    codes[role] = msg.get("rc")
-                else:
-                    log.error("the %s process did not end its run within %.0f s; restarting it", role, STOP_GRACE_S)
-                    s.kill()
+            with deferred():
+                self._end_run(run, codes)
+                if codes["controller"] not in (0, None) and not deaths.controller_died and stopped_by in AS_PLANNED:
+                    deaths.died("controller", codes["controller"])
+                stack.close()
+                result = finish_run(cfg, run_dir, codes, stopped_by, deaths, time.monotonic() - t_start,
+                                    report=report, plots=plots)
+        return _reraise(result) if reraise else result
+
+    def _end_run(self, run: str, codes: dict) -> None:
+        """End the run on both sides: the controller's always, the plant's when it has not
+        ended; a process that does not end its run in time is killed (and started again later)."""
+        servers = [(role, self._servers[role]) for role in ("controller", "plant")]
+        for role, s in servers:
+            if codes[role] is None and s.alive():
+                s.send({"stop": run})
+        for role, s in servers:
+            if codes[role] is not None or not s.alive():
+                if codes[role] is None:
                     codes[role] = s.proc.returncode
-            if codes["controller"] not in (0, None) and stopped_by == "completed":
-                controller_died = True
-        return finish_run(cfg, run_dir, codes, stopped_by, controller_died, time.monotonic() - t_start,
-                          report=report, plots=plots)
+                continue
+            msg = s.reply(STOP_GRACE_S)
+            if msg is not None:
+                codes[role] = msg.get("rc")
+            else:
+                log.error("the %s process did not end its run within %.0f s; restarting it", role, STOP_GRACE_S)
+                s.kill()
+                codes[role] = s.proc.returncode
 
 
 _shared: ProcessPair | None = None

@@ -29,6 +29,7 @@ import numpy as np
 
 from hil.config import RunConfig, from_mapping
 from hil.plan import Plan, Session
+from hil.signals import end_with_parent
 
 log = logging.getLogger("hil.process_main")
 
@@ -292,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
         global _worlds
         _worlds = _Worlds(keep=True)
         return serve(args.role, run_one)
+    end_with_parent()  # a launcher killed -9: end the run, flushing the logs, rather than run on
     return run_one(args.role, args.run_dir)
 
 

@@ -39,6 +39,8 @@ from typing import Any
 
 import pytest
 
+from hil.signals import describe
+
 
 @dataclass
 class RunOutcome:
@@ -67,7 +69,7 @@ class RunOutcome:
             f"ticks {m.get('ticks')}, deadline misses {m.get('deadline_misses')} "
             f"(rate {m.get('deadline_miss_rate')}), latency p50/p99/max {lat.get('p50')}/{lat.get('p99')}/{lat.get('max')} µs, "
             f"lost messages {m.get('lost_messages')}, failsafe ticks {m.get('failsafe_ticks')}, "
-            f"completed {m.get('completed')}, time to goal {m.get('time_to_goal_s')} s, stopped by {self.stopped_by}; "
+            f"task completed {m.get('completed')}, time to goal {m.get('time_to_goal_s')} s, run ended: {describe(self.stopped_by)}; "
             f"run folder {self.run_dir}"
         )
 

@@ -222,13 +222,22 @@ def _jitter_us(sent_ns, period_s: float | None) -> dict | None:
     return {"std": float(np.std(dev)), "p99_abs": float(np.percentile(np.abs(dev), 99)), "max_abs": float(np.max(np.abs(dev)))}
 
 
+def _ended(m: dict) -> str:
+    """How the run ended, in hil.signals' words (not whether the task was completed)."""
+    from hil.signals import describe
+
+    if not m.get("stopped_by"):
+        return "unknown (no run.json: the launcher did not finish)"
+    return describe(m["stopped_by"])
+
+
 def summary_text(m: dict) -> str:
     """A few lines for a terminal."""
     lat = m["latency_us"]
     lines = [
         f"{m.get('task')} / {m.get('policy')} / {m.get('mode')} over {m.get('link')}: {m['ticks']} ticks at "
         f"{_fmt(m.get('rate_hz'), '.1f')} Hz (measured {_fmt(m.get('control_rate_hz'), '.1f')} Hz), "
-        f"stopped by {m.get('stopped_by') or 'unknown (no run.json)'}",
+        f"ended: {_ended(m)}",
         f"deadline misses {m['deadline_misses']} / {m['controller_ticks']} ({_fmt(_times(m['deadline_miss_rate'], 100), '.2f')}%); "
         f"latency (wall clock) p50 {_fmt(lat['p50'], '.0f')} µs, p99 {_fmt(lat['p99'], '.0f')} µs, max {_fmt(lat['max'], '.0f')} µs"
         + (f"; in simulated time p50 {_fmt(m['sim_latency_us']['p50'], '.0f')} µs, max {_fmt(m['sim_latency_us']['max'], '.0f')} µs"
@@ -253,7 +262,7 @@ def summary_text(m: dict) -> str:
             + f" cm; g' {_fmt(extra['terminal_cost_composite'], '.3f')}; compute {_fmt(m['compute_s'], '.3f')} s")
     else:
         lines.append(
-            f"task: completed {'yes' if m['completed'] else 'no'}, time to goal {_fmt(m['time_to_goal_s'], '.2f')} s, "
+            f"task: {'completed' if m['completed'] else 'not completed (its success set was not reached)'}, time to goal {_fmt(m['time_to_goal_s'], '.2f')} s, "
             f"final distance {_fmt(_times(m['final_distance_m'], 100), '.2f')} cm, final swing {_fmt(m['final_swing_deg'], '.2f')}°, "
             f"max swing {_fmt(m['max_swing_deg'], '.2f')}°, compute {_fmt(m['compute_s'], '.3f')} s"
         )
@@ -357,13 +366,13 @@ def markdown(m: dict) -> str:
             rows.append(("commanded − realised input (RMS)", ", ".join(f"{k} {v:.3g}" for k, v in r["actuator_rms_lag"].items())))
     if m.get("task_metrics_note"):
         rows.append(("task metrics", m["task_metrics_note"]))
-    for key, label, spec in (("completed", "completed", ""), ("time_to_goal_s", "time to goal (s)", ".2f"),
+    for key, label, spec in (("completed", "task completed", ""), ("time_to_goal_s", "time to goal (s)", ".2f"),
                              ("final_distance_m", "final distance (m)", ".4f"), ("final_swing_deg", "final swing (°)", ".2f"),
                              ("max_swing_deg", "max swing (°)", ".2f")):
         if m.get(key) is not None:
             rows.append((label, str(m[key]) if not spec else _fmt(m[key], spec)))
     title = f"# Run report: {m.get('task')} / {m.get('policy')} / {m.get('mode')} over {m.get('link')}"
-    head = [title, "", f"Run folder `{m['run_dir']}`, stopped by {m.get('stopped_by') or 'unknown (no run.json: the launcher did not finish)'}"]
+    head = [title, "", f"Run folder `{m['run_dir']}`, ended: {_ended(m)}"]
     if m.get("controller_died"):
         head.append("The controller died during the run.")
     if m.get("recovered_logs"):

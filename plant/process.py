@@ -452,7 +452,7 @@ class _PlantLoop:
                     stopped_by = "stop"
                     break
                 if self.done is not None and self.cfg.stop_on_success and self.done(obs):
-                    stopped_by = "completed"
+                    stopped_by = "success"
                     break
             return self._finish(stopped_by)
         except _Unsendable as exc:

@@ -35,6 +35,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from hil.signals import AS_PLANNED, describe
+
 HELP = "highest control rate each link sustains in realtime; lockstep real-time factor"
 
 
@@ -61,8 +63,8 @@ def _physics_hz(rate: float) -> float:
 
 def _not_kept_up(stopped_by: str, row: dict, rate_hz: float, max_miss: float, max_periods: float) -> str:
     """Why a realtime run did not keep up ('' if it did)."""
-    if stopped_by != "completed":
-        return f"the run stopped by {stopped_by}"
+    if stopped_by not in AS_PLANNED:
+        return f"the run ended: {describe(stopped_by)}"
     ticks = row.get("ticks") or 0
     miss = row.get("deadline_miss_rate")
     if miss is None or not ticks:

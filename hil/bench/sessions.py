@@ -33,6 +33,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from hil.signals import AS_PLANNED
+
+PLANNED = AS_PLANNED + ("completed",)  # an older revision's launcher said "completed" for both
 HELP = "throughput of many short lockstep runs: a new pair of processes per run vs one persistent pair"
 
 
@@ -175,7 +178,7 @@ def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker
             first = baseline.run({**settings, "seed": 10**6}, root / "baseline" / "warm-up", args.report)
         except RuntimeError as exc:  # the worker died: that revision cannot run here
             first = {"stopped_by": None, "error": str(exc)}
-        if first["stopped_by"] != "completed":
+        if first["stopped_by"] not in PLANNED:
             print(f"error: --baseline-rev={args.baseline_rev!r}: its launcher cannot fly the bench's run "
                   f"({first['stopped_by'] or 'refused'}: {first['error']})", file=sys.stderr)
             return 2
@@ -199,7 +202,7 @@ def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker
                     answer = baseline.run({**settings, "seed": i}, run_dir, args.report)
                     stopped, error = answer["stopped_by"], answer["error"]
                 walls[arm].append(time.monotonic() - t0)
-                if stopped != "completed":
+                if stopped not in PLANNED:
                     print(f"error: run {i} ({arm}) stopped: {stopped} {error or ''}")
                     return 1
                 dirs[arm] = run_dir

@@ -10,21 +10,21 @@ def row(ticks=5000, miss=0.0, lost=0, p99=700.0):
 
 
 def test_a_run_within_all_three_limits_kept_up():
-    assert _not_kept_up("completed", row(), 500.0, 0.001, 2.0) == ""
+    assert _not_kept_up("duration", row(), 500.0, 0.001, 2.0) == ""
 
 
 def test_a_saturated_bus_meets_its_deadlines_but_did_not_keep_up():
     # measured on the virtual CAN bus at 1 kHz: no deadline misses, commands 0.8 s late, 5,352 lost
-    why = _not_kept_up("completed", row(ticks=10000, lost=5352, p99=796316.0), 1000.0, 0.001, 2.0)
+    why = _not_kept_up("duration", row(ticks=10000, lost=5352, p99=796316.0), 1000.0, 0.001, 2.0)
     assert why == "5352 lost messages in 10000 ticks > 0.1%"
     assert "latency p99 796316 µs > 2 periods (2000 µs)" == _not_kept_up(
-        "completed", row(ticks=10000, p99=796316.0), 1000.0, 0.001, 2.0)
+        "duration", row(ticks=10000, p99=796316.0), 1000.0, 0.001, 2.0)
 
 
 def test_misses_stops_and_missing_statistics_are_named():
-    assert _not_kept_up("completed", row(miss=0.01), 500.0, 0.001, 2.0) == "deadline-miss rate 1.000% > 0.1%"
-    assert _not_kept_up("timeout", row(), 500.0, 0.001, 2.0) == "the run stopped by timeout"
-    assert _not_kept_up("completed", row(ticks=0), 500.0, 0.001, 2.0) == "no deadline statistics (no ticks logged)"
+    assert _not_kept_up("duration", row(miss=0.01), 500.0, 0.001, 2.0) == "deadline-miss rate 1.000% > 0.1%"
+    assert _not_kept_up("timeout", row(), 500.0, 0.001, 2.0) == "the run ended: stopped at its wall-time limit"
+    assert _not_kept_up("duration", row(ticks=0), 500.0, 0.001, 2.0) == "no deadline statistics (no ticks logged)"
 
 
 def test_the_in_process_loop_flies_the_same_controller_the_lockstep_run_gets():

@@ -29,7 +29,7 @@ def fly(run_dir, faults: str):
     cfg = RunConfig(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=TICKS * PERIOD, link="zenoh",
                     start_state=START, seed=SEED, realtime_sched=False, faults=faults)
     r = launch(cfg, run_dir, plots=False)
-    assert r.stopped_by == "completed", r
+    assert r.ok, r
     run = logs.load(run_dir)
     # the plant never waited in vain: it waits exactly for the answers the channel lets through
     assert run.meta["plant_header"]["summary"]["lockstep_timeouts"] == 0

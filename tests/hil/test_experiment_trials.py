@@ -101,7 +101,7 @@ def test_lockstep_trial_flies_through_the_harness(tmp_path):
     row = trials.run_trial(trials.Trial(task="cargo", stage="lockstep", policy="convex-sum", theta=theta, trial=0,
                                         x0=FIXED_START, seed=0, horizon_s=20.0, run_dir=str(tmp_path / "run"), params=params))
     assert row["error"] == "", row["error"]
-    assert row["stopped_by"] == "completed" and row["plant"] == "lockstep"
+    assert row["stopped_by"] == "success" and row["plant"] == "lockstep"
     assert row["completed"], f"did not reach the goal: ended {100 * row['final_distance_m']:.1f} cm away"
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert row["decisions"] == metrics["controller_ticks"] > 100

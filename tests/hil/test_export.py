@@ -57,7 +57,7 @@ def cargo_run(tmp_path_factory):
     cfg = RunConfig(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=1.0, link="zenoh",
                     start_state=START, seed=1, realtime_sched=False)
     r = launch(cfg, tmp_path_factory.mktemp("cargo"), plots=False)
-    assert r.stopped_by == "completed"
+    assert r.ok
     return r.run_dir
 
 
@@ -66,7 +66,7 @@ def quadruped_run(tmp_path_factory):
     cfg = RunConfig(task="quadruped", policy="zero", mode="lockstep", rate_hz=50.0, duration_s=1.0, link="zenoh",
                     seed=2, realtime_sched=False)
     r = launch(cfg, tmp_path_factory.mktemp("quadruped"), plots=False)
-    assert r.stopped_by == "completed"
+    assert r.ok
     return r.run_dir
 
 
@@ -239,7 +239,7 @@ def test_ground_and_rendezvous_runs_get_their_scene(tmp_path, task, bodies):
     cfg = RunConfig(task=task, policy="zero", mode="lockstep", rate_hz=50.0, duration_s=0.2, link="zenoh",
                     seed=4, realtime_sched=False)
     r = launch(cfg, tmp_path / task, plots=False)
-    assert r.stopped_by == "completed"
+    assert r.ok
     m = read_mcap(export_mcap(r.run_dir))
     plant_ns = check_logs_in_mcap(r.run_dir, m)
     scene = m["messages"]["/scene"]
@@ -294,7 +294,7 @@ def test_a_can_run_on_a_capturing_bus_holds_every_state_and_command_sent(tmp_pat
                     start_state=START, seed=5, realtime_sched=False)
     with VirtualCanBus(port=0, capture=capture) as vbus:
         r = launch(dataclasses.replace(cfg, can_port=vbus.port), tmp_path / "run", plots=False)
-    assert r.stopped_by == "completed"
+    assert r.ok
     run = logs.load(r.run_dir)
     with can.LogReader(capture) as reader:
         frames = [(db.get_message_by_frame_id(m.arbitration_id).name, db.decode_message(m.arbitration_id, m.data))

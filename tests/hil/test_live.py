@@ -34,7 +34,7 @@ def test_a_websocket_client_receives_the_run_as_it_flies(tmp_path):
     finally:
         stop.set()
         t.join(timeout=10)
-    assert r.stopped_by == "completed"
+    assert r.ok
     states = [json.loads(p) for p in got.get("/plant/state", [])]
     assert states, f"no state messages; topics seen: {sorted(got)}"
     ticks = [s["tick"] for s in states]

@@ -28,7 +28,7 @@ def test_each_lmdp_policy_flies_through_the_two_processes(tmp_path, params, poli
                     link="zenoh", seed=1, realtime_sched=False)
     r = launch(cfg, tmp_path / policy, params=params, plots=False)
     m = r.metrics
-    assert r.stopped_by == "completed" and m["controller_ticks"] == m["ticks"] == 80
+    assert r.ok and m["controller_ticks"] == m["ticks"] == 80
     assert m["controller_errors"] == 0 and m["lost_messages"] == 0 and m["task_metrics_note"] is None
     extra = m["task_extra"]
     assert len(extra["distance_to_landmark_m"]) == 3 and m["final_distance_m"] == extra["distance_to_composite_target_m"]

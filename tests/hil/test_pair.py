@@ -48,7 +48,7 @@ def test_runs_through_a_pair_match_a_new_pair_of_processes_bit_for_bit(pair, tmp
     other = pair.run(cfg(seed=4, link="both"), tmp_path / "other", plots=False)  # a different run in between
     b = pair.run(cfg(), tmp_path / "b", plots=False)
     assert pair.pids() == first  # the same two processes flew all three
-    assert (a.stopped_by, b.stopped_by, other.stopped_by) == ("completed",) * 3
+    assert (a.stopped_by, b.stopped_by, other.stopped_by) == ("duration",) * 3
     want = sim(fresh)
     for r in (a, b):
         got = sim(logs.load(r.run_dir))
@@ -72,7 +72,7 @@ def test_a_controller_process_that_dies_is_replaced_for_the_next_run(pair, tmp_p
     plant = pd.read_parquet(dead.run_dir / "plant.parquet")
     assert len(plant) == 100 and plant["failsafe"].iloc[-1]  # the plant flew to the end, in failsafe
     ok = pair.run(cfg(), tmp_path / "ok", plots=False)
-    assert ok.stopped_by == "completed" and not ok.controller_died
+    assert ok.ok and not ok.controller_died
     assert pair.starts["controller"] == starts + 1
 
 
@@ -83,7 +83,7 @@ def test_a_run_that_cannot_start_is_reported_and_the_pair_flies_on(pair, tmp_pat
     bad = pair.run(cfg(controller="tests.hil.slow_controller:FailsInReset"), tmp_path / "bad", plots=False)
     assert bad.stopped_by == "controller_failed_to_start" and "no calibration file" in (bad.child_error or "")
     ok = pair.run(cfg(), tmp_path / "ok", plots=False)
-    assert ok.stopped_by == "completed"
+    assert ok.ok
 
 
 @pytest.mark.parametrize("task", ["cargo", "ground", "rendezvous", "quadruped"])
@@ -98,7 +98,7 @@ def test_a_world_kept_from_run_to_run_flies_as_a_new_one(pair, tmp_path, task):
     pair.run(cfg(**other), tmp_path / "other-task", plots=False)  # another world, closed when the next is built
     pair.run(cfg(**wiggle, seed=6), tmp_path / "same-task", plots=False)  # the world the next run keeps
     kept = pair.run(cfg(**wiggle, seed=5), tmp_path / "kept", plots=False)
-    assert kept.stopped_by == "completed"
+    assert kept.ok
     want, got = sim(fresh), sim(logs.load(kept.run_dir))
     assert want["plant"]["x_" + fresh.obs_names[0]].nunique() > 10  # the bodies moved
     for name in want:

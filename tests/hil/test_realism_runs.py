@@ -19,7 +19,7 @@ def fly(run_dir, **kw):
     base = dict(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=2.0, link="zenoh",
                 start_state=START, seed=5, realtime_sched=False)
     r = launch(RunConfig(**{**base, **kw}), run_dir, plots=False)
-    assert r.stopped_by == "completed", r
+    assert r.ok, r
     return r, logs.load(run_dir)
 
 

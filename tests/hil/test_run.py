@@ -43,7 +43,7 @@ def test_lockstep_runs_over_each_link_and_repeats_exactly(tmp_path, link):
     a = launch(cfg(link=link), tmp_path / "a")
     b = launch(cfg(link=link), tmp_path / "b")
     for r in (a, b):
-        assert r.stopped_by == "completed" and not r.controller_died
+        assert r.ok and not r.controller_died
         assert r.exit_codes == {"plant": 0, "controller": 0}
         pids_gone(r.run_dir)
     pa, pb = (pd.read_parquet(r.run_dir / "plant.parquet") for r in (a, b))
@@ -112,19 +112,21 @@ def test_ctrl_c_stops_both_processes_and_leaves_a_complete_folder(tmp_path):
             time.sleep(0.1)
         assert (out / "progress").exists(), "the run never started ticking"
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=180)  # it writes the report with its plots first; slow on a loaded machine
+        proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     assert proc.returncode == 130
     info = json.loads((out / "run.json").read_text())
-    assert info["stopped_by"] == "interrupt"
+    assert info["stopped_by"] == "interrupted" and "hil report" in info["report"]
     plant = pd.read_parquet(out / "plant.parquet")
     ctl = pd.read_parquet(out / "controller.parquet")
     assert 0 < len(plant) < 3000 and len(ctl) > 0
-    assert (out / "metrics.json").exists()
+    assert not (out / "metrics.json").exists()  # left for `hil report`, as run.json says
     pids_gone(out)
+    assert subprocess.run([sys.executable, "-m", "hil", "report", str(out)], capture_output=True).returncode == 0
+    assert json.loads((out / "metrics.json").read_text())["stopped_by"] == "interrupted"
 
 
 def test_plugin_receives_its_params_file(tmp_path):
@@ -145,7 +147,7 @@ def test_controller_by_file_path_and_a_controller_that_cannot_load(tmp_path):
 
     example = Path(__file__).resolve().parents[2] / "examples" / "pd_hover.py"
     r = launch(cfg(controller=f"{example}:PDHover", duration_s=0.2), tmp_path / "ok", plots=False)
-    assert r.stopped_by == "completed" and r.metrics["controller_ticks"] == 10
+    assert r.ok and r.metrics["controller_ticks"] == 10
     with pytest.raises(ConfigError, match="--controller 'no_such_module:X': cannot import module 'no_such_module'"):
         launch(cfg(controller="no_such_module:X", duration_s=0.2), tmp_path / "bad", plots=False, timeout_s=60)
     assert not (tmp_path / "bad").exists()  # refused before anything started
@@ -157,5 +159,6 @@ def test_a_child_that_fails_later_is_named_by_its_own_error_line(tmp_path):
                       "    def act(self, x, t):\n        return [0.0, 0.0, 0.0]\n")
     r = launch(cfg(controller=f"{plugin}:Fussy", duration_s=0.2), tmp_path / "run", plots=False, timeout_s=60)
     assert r.stopped_by == "controller_failed_to_start" and r.controller_died
-    assert r.child_error == "controller: RuntimeError: no calibration file"
+    assert r.child_error == ("the controller process exited with code 1 before the run started "
+                             "(controller: RuntimeError: no calibration file)")
     assert json.loads((r.run_dir / "run.json").read_text())["child_error"] == r.child_error

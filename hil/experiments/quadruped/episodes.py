@@ -207,7 +207,7 @@ class TwoProcessRunner:
         )
         result = fly(run_cfg, run_dir, params=episode_payload(spec, cfg.spec), report=False,
                      timeout_s=120.0 + 20 * cfg.max_episode_s)
-        if result.stopped_by != "completed" or result.controller_died:
+        if not result.ok or result.controller_died:
             raise ExperimentError(f"two-process episode in {run_dir} ended with {result.stopped_by} (exit codes {result.exit_codes}); see its plant.log / controller.log")
         plant = pd.read_parquet(run_dir / "plant.parquet")
         X = plant[[f"x_{n}" for n in self.info["obs_names"]]].to_numpy()
