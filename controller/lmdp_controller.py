@@ -2,7 +2,7 @@
 
 ``quadruped_controller(policy, params)`` builds an :class:`LMDPController` (``reset(info)``,
 ``act(observation, t_s)``, the contract of :mod:`controller.api`) from a plain JSON-able
-params dict, as ``learn_quadruped_params`` (``hil.experiments.quadruped.params``) writes it.
+params dict, as ``learn_quadruped_params`` (``hil.learn_lmdp``) writes it.
 The policies (``LMDP_POLICIES``), all on the learned desirabilities z_i = W[i]ᵀφ(s) and the
 constant B of eq. (22):
 

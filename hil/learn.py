@@ -1,10 +1,15 @@
-"""``hil learn``: CAFVI (Algorithm 1) on a task's generative model, producing the
-parameters a run flies with.
+"""``hil learn``: CAFVI (Algorithm 1) on a task's generative model, or LMDP on the quadruped
+(:mod:`hil.learn_lmdp`), producing the parameters a run flies with.
 
 The parameters file (JSON) holds the task, the policy, θ, the stability verdict and
-the learning history. Runs that need parameters and were given none use a cache in
-``$HIL_CACHE`` (default ``~/.cache/hil``), keyed by task, policy and learning
-settings, and learn once when it is empty.
+the learning history (LMDP: every LMDP policy's parameters in one document). Runs that
+need parameters and were given none use a cache in ``$HIL_CACHE`` (default
+``~/.cache/hil``), keyed by task, policy, learning settings and the code they depend on,
+and learn once when it is empty (:func:`cached_params`, the one way into the cache).
+
+Learning takes seconds to minutes: with ``progress`` the wait says what it does, with a
+bar on stderr when stderr is a terminal, otherwise a line when it starts and one when it
+ends; a cache hit names the file, task, policy and key it used.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import logging
 import os
 import sys
 import time
@@ -20,7 +26,16 @@ from pathlib import Path
 
 import numpy as np
 
+from controller import cafvi, policies
+from controller.api import CallableController
+from controller.cafvi import learn, make_policy
+from controller.lmdp_controller import LMDP_POLICIES, PARAMS_FORMAT as LMDP_FORMAT
+from hil import learn_lmdp
 from hil.config import CAFVI_POLICIES  # the one list of the built-in CAFVI policies
+from plant import models, tasks
+from plant.tasks import get_task
+
+log = logging.getLogger(__name__)
 
 HELP = "learn a controller's parameters with CAFVI on the task's generative model"
 
@@ -100,9 +115,6 @@ def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSet
     reward is stored in ``history[i]["accumulated_reward"]`` (None where not evaluated).
     The roll-outs draw no random numbers, so θ is the same with or without them.
     """
-    from controller.cafvi import learn
-    from plant.tasks import get_task
-
     if task_name not in LEARNABLE_TASKS:
         raise ValueError(f"task={task_name!r}: CAFVI learning is defined for {', '.join(LEARNABLE_TASKS)}")
     if policy not in CAFVI_POLICIES:
@@ -147,16 +159,17 @@ def cache_dir() -> Path:
 def code_version() -> str:
     """A hash of the code learned parameters depend on: the learner, the policies, and the
     task (reward, basis, samplers) and its generative model."""
-    from controller import cafvi, policies
-    from plant import models, tasks
-
     blob = b"".join(Path(m.__file__).read_bytes() for m in (cafvi, policies, tasks, models))
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
-def cache_path(task_name: str, policy: str, settings: LearnSettings = LearnSettings()) -> Path:
-    """Where :func:`cached_params` keeps the parameters for these arguments."""
-    key = hashlib.sha256(f"{task_name}|{policy}|{settings.key()}|{code_version()}".encode()).hexdigest()[:16]
+def cache_path(task_name: str, policy: str, settings=LearnSettings()) -> Path:
+    """Where :func:`cached_params` keeps the parameters for these arguments: task, policy,
+    settings and the version of the code they depend on, hashed. The quadruped learns every
+    LMDP policy at once, so its file is the same for every ``lmdp-*`` policy (``settings``: a
+    :class:`hil.learn_lmdp.ExperimentConfig`, e.g. :func:`hil.learn_lmdp.learn_settings`)."""
+    policy, version = ("lmdp", learn_lmdp.code_version()) if task_name == "quadruped" else (policy, code_version())
+    key = hashlib.sha256(f"{task_name}|{policy}|{settings.key()}|{version}".encode()).hexdigest()[:16]
     return cache_dir() / f"{task_name}-{policy}-{key}.json"
 
 
@@ -169,32 +182,76 @@ def store_params(path: Path, params: dict) -> None:
     os.replace(tmp, path)
 
 
-def cached_params(task_name: str, policy: str, settings: LearnSettings = LearnSettings(), progress: bool = False, announce=None) -> dict:
-    """Parameters from the cache, learning them (once) when the cache has none."""
+def cached_params(task_name: str, policy: str, settings=LearnSettings(), progress: bool = False, announce=None) -> dict:
+    """Parameters from the cache, learning them (once) when the cache has none.
+
+    ``task_name`` "quadruped": every LMDP policy (``policy`` one of them or "lmdp", ``settings``
+    a :class:`hil.learn_lmdp.ExperimentConfig`); otherwise CAFVI's θ for ``policy`` with
+    :class:`LearnSettings`. ``announce(line)`` hears what happens: the cache file used (with
+    task, policy and key), or that learning starts and how it ended; ``progress`` shows a bar
+    on stderr while learning when stderr is a terminal. Every line is logged too."""
     path = cache_path(task_name, policy, settings)
+    say = _teller(announce)
+    key = path.stem.rsplit("-", 1)[1]
+    what = "every LMDP policy (lmdp-*)" if task_name == "quadruped" else policy
     if path.exists():
-        if announce:
-            announce(f"using cached {policy} parameters for {task_name}: {path}")
-        return json.loads(path.read_text())
-    if announce:
-        announce(f"learning {policy} parameters for {task_name} with CAFVI (cached afterwards in {path.parent})...")
-    params = learn_params(task_name, policy, settings, progress=_bar(progress, settings.max_iterations))
+        params = json.loads(path.read_text())
+        say(f"using cached parameters: task {task_name}, policy {what}, key {key}: {path}")
+        return params
+    params = _learn(task_name, policy, settings, progress, say, f"cached afterwards as {path}")
     store_params(path, params)
-    if announce:
-        announce(f"learned in {params['learn_s']:.1f} s, {params['iterations']} iterations; {params['verdict']}")
     return params
 
 
+def _learn(task_name: str, policy: str, settings, progress: bool, say, where: str) -> dict:
+    """Learn (LMDP for the quadruped, CAFVI otherwise), saying so before and after, with a bar when asked."""
+    if task_name == "quadruped":
+        total = learn_lmdp.episodes_flown(settings)
+        say(f"learning every LMDP policy (lmdp-*) for quadruped: {total} episodes through the runtime loops "
+            f"({where})...")
+        t0 = time.perf_counter()
+        with _Progress(progress, total, "LMDP", "episode") as bar:
+            params = learn_lmdp.learn_quadruped_params(settings, settings.seed, progress=bar.tick)
+        params["learn_s"] = time.perf_counter() - t0
+        say(f"learned in {params['learn_s']:.1f} s from {params['diagnostics']['learning_episodes']} episodes")
+        return params
+    say(f"learning {policy} parameters for {task_name} with CAFVI, at most {settings.max_iterations} iterations ({where})...")
+    with _Progress(progress, settings.max_iterations, "CAFVI", "it") as bar:
+        params = learn_params(task_name, policy, settings, progress=bar.record)
+    say(f"learned in {params['learn_s']:.1f} s, {params['iterations']} iterations; {params['verdict']}")
+    return params
+
+
+def _teller(announce):
+    """``announce`` and the log: every line :func:`cached_params` says is logged at INFO too."""
+    def say(line: str) -> None:
+        log.info("%s", line)
+        if announce is not None:
+            announce(line)
+
+    return say
+
+
+def stderr_line(line: str) -> None:
+    """Print one line on stderr (what a run says about its parameters, beside its own output)."""
+    print(line, file=sys.stderr, flush=True)
+
+
 def params_for(cfg, progress: bool = False, announce=None) -> dict | None:
-    """The parameters a run's config needs: its ``params`` file, the cache, or none."""
+    """The parameters a run's config needs: its ``params`` file, the cache, or none.
+
+    ``progress``: the wait says on the terminal what it does (:func:`cached_params`); its
+    lines go to ``announce``, or to stderr when none is given."""
+    if progress and announce is None:
+        announce = stderr_line
     if cfg.controller:  # a plug-in's parameters are its own: passed through as given
         return _read_json(cfg.params) if cfg.params else None
     if cfg.policy == "zero":
         return None
-    if cfg.policy.startswith("lmdp-"):  # the quadruped's LMDP policies (hil.learn_lmdp)
-        from hil import learn_lmdp
-
-        return learn_lmdp.params_for(cfg, announce=announce)
+    if cfg.policy in LMDP_POLICIES:  # the quadruped's LMDP policies, learned together (hil.learn_lmdp)
+        if cfg.params:
+            return load_lmdp_params(cfg.params)
+        return cached_params("quadruped", cfg.policy, learn_lmdp.learn_settings(), progress=progress, announce=announce)
     if cfg.params:
         return load_params(cfg.params, cfg.task, cfg.policy)
     return cached_params(cfg.task, cfg.policy, LearnSettings(), progress=progress, announce=announce)
@@ -222,33 +279,53 @@ def load_params(path: str | Path, task_name: str, policy: str) -> dict:
     return params
 
 
+def load_lmdp_params(path: str | Path) -> dict:
+    """A params file written by ``hil learn --task quadruped``; ValueError if it is not one."""
+    params = _read_json(path)
+    if params.get("format") != LMDP_FORMAT:
+        raise ValueError(f"params file {str(path)!r}: not LMDP quadruped parameters (format {LMDP_FORMAT!r}; "
+                         "write them with `hil learn --task quadruped`)")
+    return params
+
+
 def policy_controller(task_name: str, policy: str, params: dict):
     """The built-in controller: ``policy`` on Q(x, u) = θᵀF(model(x, u)), as a controller.api.Controller,
     with the policy prepared once and Q through the task's ``next_features`` where it has them
     (:func:`controller.cafvi.make_policy`: the same inputs, chosen faster)."""
-    from controller.api import CallableController
-    from controller.cafvi import make_policy
-    from plant.tasks import get_task
-
     task = get_task(task_name)
     act = make_policy(task.model_step, task.features, np.asarray(params["theta"], dtype=float), policy_name(policy),
                       task.cmd_lo, task.cmd_hi, next_features=task.next_features)
     return CallableController(lambda obs, t_s: act(obs))  # act takes x as a float array (converted if it must)
 
 
-def _bar(enabled: bool, total: int):
-    if not enabled or not sys.stderr.isatty():
-        return None
-    from tqdm import tqdm
+class _Progress:
+    """A tqdm bar on stderr while learning, when ``enabled`` and stderr is a terminal (a log
+    file gets the start and end lines instead). ``tick()`` counts one step, ``record(r)`` one
+    CAFVI iteration (:class:`controller.cafvi.IterationRecord`, its change shown beside the bar)."""
 
-    bar = tqdm(total=total, unit="it", desc="CAFVI", leave=False, file=sys.stderr)
+    def __init__(self, enabled: bool, total: int, desc: str, unit: str) -> None:
+        self._bar = None
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
 
-    def progress(record) -> None:
-        bar.update(1)
-        if record.average_change == record.average_change:  # not NaN
-            bar.set_postfix(change=f"{record.average_change:.2%}")
+            self._bar = tqdm(total=total, unit=unit, desc=desc, leave=False, file=sys.stderr, dynamic_ncols=True)
 
-    return progress
+    def __enter__(self) -> "_Progress":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+    def tick(self) -> None:
+        if self._bar is not None:
+            self._bar.update(1)
+
+    def record(self, record) -> None:
+        if self._bar is not None:
+            self._bar.update(1)
+            if record.average_change == record.average_change:  # not NaN
+                self._bar.set_postfix(change=f"{record.average_change:.2%}")
 
 
 def add_arguments(parser) -> None:
@@ -276,7 +353,6 @@ class _Given(argparse.Action):
         namespace.given = getattr(namespace, "given", ()) + (option_string,)
 
 
-
 def main(args) -> int:
     if args.task == "quadruped":
         given = list(getattr(args, "given", ()))
@@ -284,9 +360,7 @@ def main(args) -> int:
             print(f"error: {', '.join(given)}: CAFVI options; --task quadruped learns every LMDP policy "
                   "(its options: --out, --seed, --quick)", file=sys.stderr)
             return 2
-        from hil import learn_lmdp
-
-        return learn_lmdp.main(args)
+        return _main_lmdp(args)
     if args.quick:
         print(f"error: --quick: the quadruped's small LMDP budget; --task {args.task} learns with CAFVI "
               "(set --states / --max-iterations instead)", file=sys.stderr)
@@ -298,7 +372,7 @@ def main(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.out:
-        params = learn_params(args.task, args.policy, settings, progress=_bar(True, settings.max_iterations))
+        params = _learn(args.task, args.policy, settings, True, _teller(print), f"written to {args.out} afterwards")
         Path(args.out).write_text(json.dumps(params, indent=1) + "\n")
         where = args.out
     else:
@@ -308,3 +382,23 @@ def main(args) -> int:
     print(params["verdict"])
     print(f"{params['iterations']} iterations in {params['learn_s']:.1f} s; written to {where}")
     return 0 if params["stable"] else 1
+
+
+def _main_lmdp(args) -> int:
+    """``hil learn --task quadruped [--out FILE] [--seed N] [--quick]``: every LMDP policy at once."""
+    if args.seed < 0:
+        print(f"error: --seed {args.seed}: expected an integer >= 0", file=sys.stderr)
+        return 2
+    settings = learn_lmdp.learn_settings(args.quick, args.seed)
+    if args.out:
+        out = Path(args.out)
+        params = _learn("quadruped", "lmdp", settings, True, _teller(print), f"written to {out} afterwards")
+        store_params(out, params)
+    else:
+        out = cache_path("quadruped", "lmdp", settings)
+        params = cached_params("quadruped", "lmdp", settings, progress=True, announce=print)
+    d = params.get("diagnostics", {})
+    print(f"the quadruped's LMDP policies ({', '.join(LMDP_POLICIES)}): value-weighted weights {params['value_weights']}; "
+          f"held-out error of the fits {d.get('heldout_error')}")
+    print(f"written to {out}; fly one with `hil run --task quadruped --policy lmdp-composite --params {out}`")
+    return 0

@@ -10,7 +10,9 @@ whatever the code version, and the report names that version.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import math
 import os
 import time
@@ -18,6 +20,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from hil.experiments.options import non_negative_int, positive_int
+from hil.learn import LearnSettings, cache_dir, cache_path, code_version, learn_params, store_params
+from plant.tasks import get_task
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -44,8 +52,6 @@ class LearnJob:
     def settings(self):
         """The job's :class:`hil.learn.LearnSettings`: the fields given here, LearnSettings'
         defaults for those left None."""
-        from hil.learn import LearnSettings
-
         given = {"gamma": self.gamma, "states_per_iteration": self.states_per_iteration,
                  "max_iterations": self.max_iterations, "window": self.window}
         return LearnSettings(seed=self.seed, **{k: v for k, v in given.items() if v is not None})
@@ -72,8 +78,6 @@ class LearnOptions:
     eval_every: int
 
     def __post_init__(self) -> None:
-        from hil.experiments.options import non_negative_int, positive_int
-
         for name in ("states", "window", "max_iterations", "eval_every"):
             positive_int(f"--{name.replace('_', '-')}", getattr(self, name))
         for name in ("eval_trials", "eval_steps"):
@@ -94,10 +98,6 @@ class LearnOptions:
 
 def learned_path(job: LearnJob) -> Path:
     """The cache file of a :class:`LearnJob`'s result (θ, verdict, history with the curve)."""
-    import hashlib
-
-    from hil.learn import cache_dir, code_version
-
     key = json.dumps({"task": job.task, "policy": job.policy, "settings": job.settings().key(),
                       "curve": job.curve_key(), "code": code_version()}, sort_keys=True)
     digest = hashlib.sha256(key.encode()).hexdigest()[:16]
@@ -107,14 +107,15 @@ def learned_path(job: LearnJob) -> Path:
 def learn_job(job: LearnJob) -> dict:
     """Run (or read from the cache) one :class:`LearnJob`; returns :func:`hil.learn.learn_params`'s dict
     plus ``cached`` (bool) and ``code_version``. Also fills ``hil learn``'s own cache for this
-    policy and seed (same θ: the curve's roll-outs draw no random numbers)."""
-    from hil.learn import cache_path, code_version, learn_params, store_params
-    from plant.tasks import get_task
-
+    policy and seed (same θ: the curve's roll-outs draw no random numbers). A cached result
+    also names its file (``cache_file``), and the log says which it used."""
     path = learned_path(job)
     if path.exists():
         params = json.loads(path.read_text())
         params["cached"] = True
+        params["cache_file"] = str(path)
+        log.info("using cached parameters: task %s, policy %s, learning seed %d, key %s: %s",
+                 job.task, job.policy, job.seed, path.stem.rsplit("-", 1)[1], path)
         return params
     task = get_task(job.task)
     eval_states = None

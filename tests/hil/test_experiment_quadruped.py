@@ -12,12 +12,12 @@ import pytest
 
 from controller import lmdp
 from controller.lmdp_quadruped import PolicyTerm, WalkerController, WalkerPolicy, decision_arrays, replay
+from controller.lmdp_learning import Transitions, importance_ratios, transitions
 from hil.experiments import quadruped
-from hil.experiments.quadruped.episodes import (Episode, EpisodeController, EpisodeSpec, ExperimentError,
-                                                InprocRunner, TwoProcessRunner, controller_for, episode_payload,
-                                                finish_episode, plant_info_dict)
-from hil.experiments.quadruped.learning import Transitions, importance_ratios, transitions
-from hil.experiments.quadruped.settings import POLICIES, QUICK, ExperimentConfig
+from hil.experiments.quadruped import QUICK
+from hil.experiments.quadruped.episodes import EpisodeController, TwoProcessRunner, episode_payload
+from hil.learn_lmdp.episodes import Episode, EpisodeSpec, ExperimentError, InprocRunner, controller_for, finish_episode, plant_info_dict
+from hil.learn_lmdp.settings import POLICIES, ExperimentConfig
 from hil.experiments.quadruped.statistics import energy_distance, episodes_before_level, summarise
 from plant.quadruped_tasks import composite_task
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from controller.lmdp_controller import LMDP_POLICIES, PARAMS_FORMAT, quadruped_controller
-from hil.experiments.quadruped.episodes import InprocRunner
-from hil.experiments.quadruped.params import learn_quadruped_params
-from hil.experiments.quadruped.runs import run_one
-from hil.experiments.quadruped.settings import ExperimentConfig
+from hil.learn_lmdp import learn_quadruped_params
+from hil.learn_lmdp.episodes import InprocRunner
+from hil.learn_lmdp.runs import run_one
+from hil.learn_lmdp.settings import ExperimentConfig
 
 TINY = ExperimentConfig(runs=1, passive_episodes=5, eval_every=5, eval_episodes=1, composite_episodes=2, final_episodes=1,
                         value_grid=((0.5, 1.0), (1.0,), (0.0,)), value_search_episodes=1, bootstrap_samples=10)

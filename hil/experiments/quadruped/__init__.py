@@ -45,9 +45,11 @@ Outputs in ``--out DIR``: ``primitive_curves.csv``, ``primitive_final_positions.
 ``fig7_primitive_positions.png``, ``fig8_composite_learning.png``,
 ``fig9_composite_positions.png``.
 
-Modules: ``settings`` (the frozen :class:`ExperimentConfig`), ``episodes`` (one episode
-through the runtime loops), ``learning`` (LMDP data from episodes), ``runs`` (one run),
-``statistics`` (the numbers), ``figures`` and ``outputs`` (the figures, CSV and Markdown).
+The learning itself is the product's (:mod:`hil.learn_lmdp`: the settings, an episode through
+the runtime loops, one run of the protocol; :mod:`controller.lmdp_learning`: LMDP data from
+episodes), which ``hil learn --task quadruped`` runs without the measuring episodes. Modules
+here: ``episodes`` (the ``--two-process`` runner), ``statistics`` (the numbers), ``figures``
+and ``outputs`` (the figures, CSV and Markdown), ``basis_study`` (held-out error of other bases).
 """
 
 from __future__ import annotations
@@ -55,14 +57,26 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from hil.experiments.quadruped.settings import POLICIES, QUICK, ExperimentConfig
+import numpy as np
 
-__all__ = ["HELP", "add_arguments", "main", "command_line", "config_from_args", "run_experiment"]
+from hil.experiments.quadruped.episodes import make_runner
+from hil.experiments.quadruped.figures import write_figures
+from hil.experiments.quadruped.statistics import summarise
+from hil.learn_lmdp.runs import progress_ticks, run_one
+from hil.learn_lmdp.settings import POLICIES, ExperimentConfig
+
+__all__ = ["HELP", "QUICK", "add_arguments", "main", "command_line", "config_from_args", "run_experiment"]
+
+#: ``--quick``: a few episodes and 2 runs (for CI); explicit options override it.
+QUICK = dict(runs=2, passive_episodes=5, eval_every=5, eval_episodes=1, composite_episodes=3, final_episodes=1,
+             value_grid=((0.5, 1.0), (1.0,), (0.0,)), value_search_episodes=1, bootstrap_samples=200)
 
 HELP = "LMDP on the quadruped: learn three primitives, compare four composite policies (LMDP paper Fig. 6-9)"
 
@@ -118,38 +132,36 @@ def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
 
 
 def _run_worker(args: tuple[dict, int]) -> dict:
-    from hil.experiments.quadruped.runs import run_one
-
     cfg_d, run = args
     logging.basicConfig(level=logging.WARNING)
-    return run_one(ExperimentConfig.from_dict(cfg_d), run)
+    return run_one(ExperimentConfig.from_dict(cfg_d), run, make_runner=make_runner)
 
 
 def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experiment quadruped", progress: bool = False) -> dict:
-    """All runs, then the CSV, figures, ``summary.json`` and ``quadruped.md`` in ``out``; returns the summary."""
-    from hil.experiments.quadruped.runs import run_one
+    """All runs, then the CSV, figures, ``summary.json`` and ``quadruped.md`` in ``out``; returns the summary.
 
+    ``progress``: a bar of the episodes flown on stderr when it is a terminal, else a line
+    when the episodes start (the CLI prints the end)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if cfg.jobs > 1 and cfg.runs > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
         with ProcessPoolExecutor(max_workers=min(cfg.jobs, cfg.runs), mp_context=multiprocessing.get_context("spawn")) as pool:
             results = list(pool.map(_run_worker, [(cfg.to_dict(), r) for r in range(cfg.runs)]))
     else:
         bar = None
-        if progress:
+        total = progress_ticks(cfg) * cfg.runs
+        if progress and sys.stderr.isatty():
             from tqdm import tqdm
 
-            per_run = (cfg.passive_episodes + 4 * cfg.composite_episodes + len(cfg.value_candidates())
-                       + 3 * cfg.eval_episodes * len(range(cfg.eval_every, cfg.passive_episodes + 1, cfg.eval_every)))
-            bar = tqdm(total=per_run * cfg.runs, unit="episode", desc="quadruped", file=sys.stderr)
+            bar = tqdm(total=total, unit="episode", desc="quadruped", file=sys.stderr)
+        elif progress:
+            print(f"hil experiment quadruped: {cfg.runs} runs, about {total} episodes "
+                  f"({'two processes' if cfg.two_process else 'in process'}, lockstep)...", file=sys.stderr, flush=True)
         results = []
         try:
             for r in range(cfg.runs):
-                results.append(run_one(cfg, r, progress=(bar.update if bar is not None else None)))
+                results.append(run_one(cfg, r, progress=(bar.update if bar is not None else None), make_runner=make_runner))
         finally:
             if bar is not None:
                 bar.close()
@@ -160,8 +172,6 @@ def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experim
 
 
 def _json_default(v):
-    import numpy as np
-
     if isinstance(v, np.generic):
         return v.item()
     if isinstance(v, np.ndarray):
@@ -171,9 +181,7 @@ def _json_default(v):
 
 def write_report(cfg: ExperimentConfig, results: list[dict], out: Path, command: str, elapsed: float) -> dict:
     """The CSV, figures, ``summary.json`` and ``quadruped.md`` from the runs' records."""
-    from hil.experiments.quadruped.figures import write_figures
-    from hil.experiments.quadruped.outputs import write_markdown, write_tables
-    from hil.experiments.quadruped.statistics import summarise
+    from hil.experiments.quadruped.outputs import write_markdown, write_tables  # pandas: kept out of `hil --help`
 
     summary = summarise(cfg, results)
     summary["elapsed_s"] = elapsed

@@ -5,7 +5,7 @@ flies ``--episodes`` passive episodes (CPG + exploration noise, the experiment's
 then for every candidate basis fits the three primitives and the composite by LSTD (eq.
 20-21) on 60 episodes (the experiment's budget) and scores the fit on all the others, for
 three disjoint training sets. The score is the experiment's held-out error
-(``learning.split_error``): the fraction of the Monte-Carlo desirability's variance the fit
+(``controller.lmdp_learning.split_error``): the fraction of the Monte-Carlo desirability's variance the fit
 leaves unexplained. Beside it, the same bases regressed directly on the training targets,
 and a finer basis regressed on 140 episodes: what a fit of this data can reach at all
 (the targets are single noisy returns, so nothing reaches 0). Writes ``basis_study.csv``
@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from controller import lmdp
-from hil.experiments.quadruped.episodes import EpisodeSpec, InprocRunner
-from hil.experiments.quadruped.learning import split_error, transitions
-from hil.experiments.quadruped.settings import ExperimentConfig
+from controller.lmdp_learning import split_error, transitions
+from hil.learn_lmdp.episodes import EpisodeSpec, InprocRunner
+from hil.learn_lmdp.settings import ExperimentConfig
 
 #: (centres per axis over [p_x, p_y, ψ̂], width in spacings, ridge); the first is the experiment's.
 CANDIDATES = (((4, 7, 5), 1.0, 1e-3), ((4, 7, 5), 1.0, 1e-2), ((4, 7, 5), 1.5, 1e-3), ((4, 7, 5), 2.0, 1e-3),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from hil.experiments.quadruped.settings import LABEL, POLICIES, ExperimentConfig
+from hil.learn_lmdp.settings import LABEL, POLICIES, ExperimentConfig
 from plant.quadruped_tasks import composite_task, primitive_tasks
 
 COLOR = {"composite": "black", "composite+learning": "tab:gray", "scratch": "tab:purple", "value-weighted": "tab:orange"}

@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 
 from controller.lmdp_quadruped import STATE_NAMES
-from hil.experiments.quadruped.settings import POLICIES, ExperimentConfig
 from hil.experiments.quadruped.statistics import MEASURES, _iv as _ci
+from hil.learn_lmdp.settings import POLICIES, ExperimentConfig
 
 def write_tables(cfg: ExperimentConfig, results: list[dict], out: Path) -> list[str]:
     names = cfg.spec.action_names

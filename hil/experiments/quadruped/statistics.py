@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from hil.experiments.quadruped.settings import LABEL, POLICIES, ExperimentConfig
+from hil.learn_lmdp.settings import LABEL, POLICIES, ExperimentConfig
 from plant.quadruped_tasks import composite_peak
 
 #: The measures of a composite-task episode: column, label, unit.

@@ -1,4 +1,7 @@
-"""One run of the experiment: learn the primitives from passive walks, then fly the four composite-task policies."""
+"""One run of the quadruped's LMDP protocol (LMDP paper Sec. IV): learn the primitives from passive walks,
+search the value-weighted weights, then fly the four composite-task policies, the two learning ones
+learning as they go. ``evaluate=False`` flies only the episodes the learned parameters depend on
+(what ``hil learn --task quadruped`` does); ``hil experiment quadruped`` flies the measuring ones too."""
 
 from __future__ import annotations
 
@@ -9,13 +12,14 @@ from typing import Any
 import numpy as np
 
 from controller.lmdp_quadruped import PolicyTerm, WalkerPolicy
-from hil.experiments.quadruped.episodes import Episode, EpisodeSpec, ExperimentError, make_runner
-from hil.experiments.quadruped.learning import (Transitions, add_episode, episode_cost, fit_input_matrix, heldout_error,
-                                                importance_ratios, learner_for, transitions)
-from hil.experiments.quadruped.params import params_dict
-from hil.experiments.quadruped.settings import POLICIES, ExperimentConfig
+from controller.lmdp_learning import (Transitions, add_episode, episode_cost, fit_input_matrix, heldout_error,
+                                     importance_ratios, learner_for, transitions)
+from hil.learn_lmdp.episodes import Episode, EpisodeSpec, ExperimentError, InprocRunner
+from hil.learn_lmdp.params import params_dict
+from hil.learn_lmdp.settings import POLICIES, ExperimentConfig
 
 log = logging.getLogger(__name__)
+
 
 def _seeds(cfg: ExperimentConfig, run: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([cfg.seed, run])
@@ -25,13 +29,37 @@ def _ints(ss: np.random.SeedSequence, n: int) -> list[int]:
     return [int(v) for v in ss.generate_state(n, dtype=np.uint32)]
 
 
-def run_one(cfg: ExperimentConfig, run: int, progress=None, *, evaluate: bool = True) -> dict:
+def checkpoints(cfg: ExperimentConfig) -> list[int]:
+    """The passive-episode counts after which the primitives are solved (and, when evaluating, flown)."""
+    return sorted(set(range(cfg.eval_every, cfg.passive_episodes + 1, cfg.eval_every)) | {cfg.passive_episodes})
+
+
+def progress_ticks(cfg: ExperimentConfig, evaluate: bool = True) -> int:
+    """How many times :func:`run_one` calls ``progress``: once per episode, once per value-weight
+    candidate (its ``value_search_episodes`` count as one); at most this many when a checkpoint
+    cannot evaluate yet (too few episodes for B)."""
+    n = cfg.passive_episodes + len(cfg.value_candidates()) + 2 * cfg.composite_episodes
+    if evaluate:
+        n += 3 * cfg.eval_episodes * len(checkpoints(cfg)) + 2 * cfg.composite_episodes
+    return n
+
+
+def run_one(cfg: ExperimentConfig, run: int, progress=None, *, evaluate: bool = True, make_runner=None) -> dict:
     """One complete run (all phases); returns plain records (lists of dicts) and numbers.
 
     ``out["params"]``: the learned policies as a params dict (``controller.lmdp_controller``).
     ``evaluate=False`` skips the episodes that only measure (the primitives' evaluations and
     the fixed composite-task policies); the learned params are the same either way, because
-    every phase draws its seeds from its own branch of the run's seed sequence."""
+    every phase draws its seeds from its own branch of the run's seed sequence.
+    ``progress``: called with no argument once per episode flown (or None).
+    ``make_runner(cfg)``: what flies the episodes (``run(EpisodeSpec) -> Episode``, ``close()``);
+    default :class:`~hil.learn_lmdp.episodes.InprocRunner`. ``cfg.two_process`` needs the
+    experiment's runner (``hil.experiments.quadruped.episodes.make_runner``)."""
+    if make_runner is None:
+        if cfg.two_process:
+            raise ValueError("two_process=True: pass make_runner (hil.experiments.quadruped.episodes.make_runner); "
+                             "the in-process runner flies both loops in this process")
+        make_runner = InprocRunner
     ss_passive, ss_eval, ss_search, ss_comp = _seeds(cfg, run).spawn(4)
     inner = make_runner(cfg)
     out: dict[str, Any] = {"run": run, "primitive_curves": [], "primitive_positions": [], "episodes": [], "final_positions": []}
@@ -69,8 +97,8 @@ def learn_primitives(cfg: ExperimentConfig, run: int, runner, ss_passive, ss_eva
     t0 = time.perf_counter()
     learner = learner_for(basis, prims, cfg.ridge)
     samples: list[Transitions] = []
-    checkpoints = sorted({n for n in range(cfg.eval_every, cfg.passive_episodes + 1, cfg.eval_every)} | {cfg.passive_episodes})
-    eval_ss = ss_eval.spawn(len(checkpoints))
+    checks = checkpoints(cfg)
+    eval_ss = ss_eval.spawn(len(checks))
     dyn = None
     learn_s = 0.0
     for n, (start, noise) in enumerate(passive_seeds, start=1):
@@ -84,7 +112,7 @@ def learn_primitives(cfg: ExperimentConfig, run: int, runner, ss_passive, ss_eva
         for i, task in enumerate(prims):
             out["primitive_curves"].append({"run": run, "primitive": i + 1, "passive_episodes": 0, "eval": n - 1,
                                             "distance_m": task.distance_m(ep.end_position), "source": "passive"})
-        if n not in checkpoints or (not evaluate and n != cfg.passive_episodes):
+        if n not in checks or (not evaluate and n != cfg.passive_episodes):
             continue
         t_learn = time.perf_counter()
         fit = learner.solve()
@@ -102,7 +130,7 @@ def learn_primitives(cfg: ExperimentConfig, run: int, runner, ss_passive, ss_eva
         final = n == cfg.passive_episodes
         if not evaluate:
             continue
-        seeds = np.array(_ints(eval_ss[checkpoints.index(n)], 2 * cfg.eval_episodes * len(prims))).reshape(len(prims), -1, 2)
+        seeds = np.array(_ints(eval_ss[checks.index(n)], 2 * cfg.eval_episodes * len(prims))).reshape(len(prims), -1, 2)
         for i, task in enumerate(prims):
             policy = WalkerPolicy(basis, dyn.B, cfg.sigma, base=(PolicyTerm("primitive", fit.w[i]),))
             for e, (start, noise) in enumerate(seeds[i]):

@@ -1,8 +1,17 @@
-"""The quadruped experiment's settings: one frozen dataclass, validated once, and its policies' names."""
+"""The settings of the quadruped's LMDP learning (LMDP paper Sec. IV): one frozen dataclass, validated
+once, and the names of the four composite-task policies.
+
+One :class:`ExperimentConfig` sets one run of the paper's protocol: what ``hil learn --task
+quadruped`` learns with (its defaults) and what ``hil experiment quadruped`` repeats and
+measures (``runs``, the evaluation episodes, the bootstrap). The walker's defaults (rate,
+action bound and kind, ramp) are :class:`controller.lmdp_quadruped.WalkerSpec`'s own.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import json
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -11,6 +20,7 @@ import numpy as np
 
 from controller import lmdp
 from controller.lmdp_quadruped import WalkerSpec
+from plant.quadruped import HopfConfig
 from plant.quadruped_tasks import COMPOSITE_WEIGHTS, Q_PER_S, TERMINAL_WIDTH_M, NavigationTask, composite_task, primitive_tasks
 
 POLICIES = ("composite", "composite+learning", "scratch", "value-weighted")
@@ -55,15 +65,15 @@ class ExperimentConfig:
     value_search_episodes: int = 2
     heldout_folds: int = 5
     bootstrap_samples: int = 2000
-    rate_hz: float = 10.0
+    rate_hz: float = WalkerSpec.rate_hz
     physics_hz: float = 250.0
     stride_ticks: int | None = None
     strides_per_step: int = 1
     max_episode_s: float = 20.0
     noise_std: float = 0.8
-    a_max: float = 1.0
-    action: str = "turn"
-    ramp_ticks: int = 5
+    a_max: float = WalkerSpec.a_max
+    action: str = WalkerSpec.action
+    ramp_ticks: int = WalkerSpec.ramp_ticks
     basis_lo: tuple[float, float, float] = (0.0, -0.45, -0.4)
     basis_hi: tuple[float, float, float] = (1.5, 0.45, 0.4)
     basis_n: tuple[int, int, int] = (4, 7, 5)
@@ -113,8 +123,6 @@ class ExperimentConfig:
         """Control ticks per gait cycle: ``stride_ticks``, or 1/f of the world's default CPG."""
         if self.stride_ticks is not None:
             return self.stride_ticks
-        from plant.quadruped import HopfConfig
-
         return max(1, round(self.rate_hz / HopfConfig().gait_hz))
 
     @property
@@ -138,12 +146,14 @@ class ExperimentConfig:
 
     def value_candidates(self) -> list[tuple[float, float, float]]:
         """Every weight vector of ``value_grid`` except all zero, in grid order."""
-        import itertools
-
         return [tuple(float(v) for v in c) for c in itertools.product(*self.value_grid) if any(v > 0 for v in c)]
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    def key(self) -> str:
+        """Every setting as one string (part of the parameters' cache key)."""
+        return json.dumps(self.to_dict(), sort_keys=True)
 
     @classmethod
     def from_dict(cls, d: dict) -> "ExperimentConfig":
@@ -157,6 +167,3 @@ def _int_at_least(name: str, v: Any, lo: int) -> None:
     if isinstance(v, bool) or not isinstance(v, int) or v < lo:
         raise ValueError(f"{name}={v!r}: expected an integer >= {lo}")
 
-
-QUICK = dict(runs=2, passive_episodes=5, eval_every=5, eval_episodes=1, composite_episodes=3, final_episodes=1,
-             value_grid=((0.5, 1.0), (1.0,), (0.0,)), value_search_episodes=1, bootstrap_samples=200)

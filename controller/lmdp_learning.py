@@ -1,16 +1,40 @@
-"""LMDP data from episodes: the steps of an episode, their importance ratios, B (eq. 22), z (eq. 20-21)."""
+"""LMDP data from the walker's episodes: the steps of an episode, their importance ratios, B (eq. 22),
+z (eq. 20-21), the episode's cost and the held-out error of the desirability fits.
+
+Pure numpy on what the plant logged: an episode is anything with ``X`` (n, 6), the plant's
+observations (the body position in columns 4-5), and ``decisions``, the controller's
+replayed decisions (:func:`controller.lmdp_quadruped.decision_arrays`); a task is anything
+with ``q_step(dt)`` and ``terminal_cost(s)`` (``plant.quadruped_tasks.NavigationTask``,
+which this package does not import: the controller never imports the plant).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 
 from controller import lmdp
 from controller.lmdp_quadruped import WalkerSpec, state_from_positions
-from hil.experiments.quadruped.episodes import Episode
-from plant.quadruped_tasks import NavigationTask
+
+
+class EpisodeLog(Protocol):
+    """What an episode offers the learner: the plant's observations ``X`` (n, 6) and the
+    controller's decisions as :func:`controller.lmdp_quadruped.decision_arrays` lays them out."""
+
+    X: np.ndarray
+    decisions: dict
+
+
+class NavigationTask(Protocol):
+    """The costs of a first-exit navigation task (LMDP Sec. II-B-C): the state cost of a step
+    of ``dt`` seconds, and the terminal cost g at the exit state s."""
+
+    def q_step(self, dt: float) -> float: ...
+
+    def terminal_cost(self, s) -> float: ...
+
 
 @dataclass(frozen=True, eq=False)
 class Transitions:
@@ -26,7 +50,7 @@ class Transitions:
     full: np.ndarray
 
 
-def transitions(ep: Episode, walker: WalkerSpec) -> Transitions:
+def transitions(ep: EpisodeLog, walker: WalkerSpec) -> Transitions:
     d = ep.decisions
     n = len(ep.X)
     P = ep.X[:, 4:6]
