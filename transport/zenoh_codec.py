@@ -52,19 +52,11 @@ _VALUES = [struct.Struct(f"<{n}d") for n in range(MAX_VECTOR + 1)]
 _BODY = [struct.Struct(f"<BBBBIQQ{n}d") for n in range(MAX_VECTOR + 1)]  # header and values, no trailer
 _BODY_BY_SIZE = {body.size + TRAILER_BYTES: body for body in _BODY}
 _CRC_RESIDUE = 0x2144DF1C  # zlib.crc32(data + struct.pack("<I", zlib.crc32(data))), for any data
-_KIND_NAMES = {KIND_STATE: "State", KIND_COMMAND: "Command"}
 
 
 def encoded_size(n_values: int) -> int:
     """Bytes of a message carrying ``n_values`` floats."""
     return MIN_BYTES + 8 * n_values
-
-
-def check_key(key: object) -> bytes:
-    """``key`` as bytes, if it can key BLAKE2b (at most 64 bytes); ValueError otherwise."""
-    if not isinstance(key, (bytes, bytearray)) or len(key) > 64:
-        raise ValueError(f"key={key!r}: expected at most 64 bytes")
-    return bytes(key)
 
 
 def _mac(body: bytes, key: bytes) -> bytes:
