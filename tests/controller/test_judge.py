@@ -59,7 +59,14 @@ def test_what_is_sent_is_always_within_the_bounds(a, b, met, used_fallback, left
     assume(left > 0 or not used_fallback)  # the loop runs the fallback only while ticks are left
     u = np.array([a, b])
     oor = bool(np.any(u < LO) or np.any(u > HI))
-    v = judge(u, "", oor, met, used_fallback, left, cfg(overrun=overrun, out_of_range=out_of_range), LO, HI)
+    c = cfg(overrun=overrun, out_of_range=out_of_range)
+    v = judge(u, "", oor, met, used_fallback, left, c, LO, HI)
     if v.u is not None:
         assert np.all(v.u >= LO) and np.all(v.u <= HI)
-    assert v.action in ("policy", "fallback", "late", "skip", "error") and v.fallback_left >= 0
+    withheld = oor and out_of_range == "withhold"
+    expected_action = ("error" if withheld else "skip" if not met and overrun == "skip" else "late" if not met
+                       else "fallback" if used_fallback else "policy")
+    assert v.action == expected_action
+    # a fallback tick uses one of its ticks; a late policy tick under overrun=fallback starts a new period
+    restarts = expected_action == "late" and overrun == "fallback" and not used_fallback
+    assert v.fallback_left == (c.fallback_ticks if restarts else left - used_fallback)

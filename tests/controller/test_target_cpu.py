@@ -64,7 +64,12 @@ def test_the_wrapper_returns_the_inner_controllers_commands_unchanged(mode: str,
         expected = inner.act(obs, k * 0.02)
         got = wrapped.act(obs, k * 0.02)
         assert got.tobytes() == expected.tobytes()
-        assert wrapped.last is not None and wrapped.last.host_ns >= 0
+        t = wrapped.last  # the inner act was timed, the target's time scaled from it, and waited for only in realtime
+        assert t.host_ns > 0 and t.target_ns == round(scale * t.host_ns)
+        if mode == "realtime" and scale > 1.0:
+            assert t.waited_ns >= t.target_ns - t.host_ns > 0
+        else:
+            assert t.waited_ns == 0
 
 
 def test_the_returned_object_is_the_inner_controllers_own() -> None:

@@ -22,11 +22,13 @@ def test_quick_table_iv_stage_flies_both_setups_and_writes_the_table(tmp_path):
     assert hw_run.plant["x_px"].iloc[0] == sim_run.plant["x_px"].iloc[0]  # the same start state
     md = (tmp_path / "hardware.md").read_text()
     assert "| convex-sum | hardware | 1 |" in md and "12.36 | 0.0031 |" in md  # beside the paper's Table IV
-    for r in rows:  # one flight per setup: the table's cells are that flight's numbers
+    for r, run in ((hw, hw_run), (sim, sim_run)):  # one flight per setup: the table's cells are that flight's numbers
         done = int(r["completed"] == "True")
         assert (f"| convex-sum | {r['setup']} | 1 | {done} / 1 | {float(r['max_swing_deg']):.4g} | "
                 f"{float(r['energy_mean_j']):.4g} |") in md
-        assert float(r["energy_max_j"]) >= float(r["energy_mean_j"]) and int(r["deadline_misses"]) >= 0
+        assert float(r["energy_max_j"]) >= float(r["energy_mean_j"])  # the load's energy over the flight
+        # the table's misses are the ticks this flight's controller logged as late
+        assert int(r["deadline_misses"]) == int((~run.controller["deadline_met"]).sum())
 
 
 def test_bad_options_are_refused(tmp_path, capsys):
