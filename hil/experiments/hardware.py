@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import logging
 import math
 import time
 from pathlib import Path
@@ -33,7 +32,6 @@ import numpy as np
 
 HELP = "CAFVI Table IV: the policies flown with motion-capture and vehicle models (realtime, Zenoh + CAN)"
 
-log = logging.getLogger(__name__)
 
 DEFAULT_POLICIES = ("manhattan", "axial-sum", "convex-sum")
 """The axial policies: the grid policies (:data:`~hil.experiments.cargo.settings.GRID_POLICIES`)
@@ -71,7 +69,7 @@ def _params(policy: str, params_from: Path | None) -> dict:
     """θ of ``policy``: ``params_from/POLICY.json`` when given (it must be there), else
     ``hil learn``'s cache (learning it once); a grid policy is never learned here."""
     from hil.experiments.cargo.settings import GRID_POLICIES
-    from hil.learn import LearnSettings, cached_params, load_params
+    from hil.learn import LearnSettings, cached_params, load_params, stderr_line
 
     if params_from is not None:  # what the user points at must be there: never learn behind their back
         path = params_from / f"{policy}.json"
@@ -82,7 +80,7 @@ def _params(policy: str, params_from: Path | None) -> dict:
     if policy in GRID_POLICIES:
         raise ValueError(f"--policies {policy}: learning its θ takes hours here; learn it once with `hil learn` "
                          "and pass --params-from DIR")
-    return cached_params("cargo", policy, LearnSettings(), announce=log.info)
+    return cached_params("cargo", policy, LearnSettings(), progress=True, announce=stderr_line)  # tens of seconds: say so
 
 
 def fly(policy: str, setup: dict, trial: int, start, params: dict, args, run_dir: Path) -> dict:

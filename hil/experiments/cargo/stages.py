@@ -49,7 +49,7 @@ def learn_all(settings: CargoSettings, say) -> dict[tuple[str, int], dict]:
         p = params[(job.policy, job.seed)] = by_key[(job.policy, job.seed)]
         (learn_dir / f"{job.policy}-seed{job.seed}.json").write_text(json.dumps(p) + "\n")
         say(f"  {LABEL[job.policy]} seed {job.seed}: {p['iterations']} iterations, {p['learn_s']:.1f} s"
-            f"{' (cached)' if p.get('cached') else ''}{' (reused from ' + p['reused_from'] + ')' if p.get('reused_from') else ''}"
+            f"{' (cached: ' + p.get('cache_file', 'the cache') + ')' if p.get('cached') else ''}{' (reused from ' + p['reused_from'] + ')' if p.get('reused_from') else ''}"
             f"; {p['verdict'].split(' Learning')[0]}")
     return params
 

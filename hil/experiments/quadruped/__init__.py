@@ -140,24 +140,27 @@ def _run_worker(args: tuple[dict, int]) -> dict:
 def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experiment quadruped", progress: bool = False) -> dict:
     """All runs, then the CSV, figures, ``summary.json`` and ``quadruped.md`` in ``out``; returns the summary.
 
-    ``progress``: a bar of the episodes flown on stderr when it is a terminal, else a line
-    when the episodes start (the CLI prints the end)."""
+    ``progress``: a bar of the episodes flown on stderr when it is a terminal (and the runs
+    are flown here), else a line when the episodes start (the CLI prints the end)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    if cfg.jobs > 1 and cfg.runs > 1:
+    total = progress_ticks(cfg) * cfg.runs
+    parallel = cfg.jobs > 1 and cfg.runs > 1
+    bar = None
+    if progress and sys.stderr.isatty() and not parallel:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="episode", desc="quadruped", file=sys.stderr)
+    elif progress:
+        how = f"{min(cfg.jobs, cfg.runs)} worker processes" if parallel else "in this process"
+        print(f"hil experiment quadruped: {cfg.runs} runs, at most {total} episodes "
+              f"({'two processes per episode' if cfg.two_process else 'both loops in process'}, lockstep; {how})...",
+              file=sys.stderr, flush=True)
+    if parallel:
         with ProcessPoolExecutor(max_workers=min(cfg.jobs, cfg.runs), mp_context=multiprocessing.get_context("spawn")) as pool:
             results = list(pool.map(_run_worker, [(cfg.to_dict(), r) for r in range(cfg.runs)]))
     else:
-        bar = None
-        total = progress_ticks(cfg) * cfg.runs
-        if progress and sys.stderr.isatty():
-            from tqdm import tqdm
-
-            bar = tqdm(total=total, unit="episode", desc="quadruped", file=sys.stderr)
-        elif progress:
-            print(f"hil experiment quadruped: {cfg.runs} runs, about {total} episodes "
-                  f"({'two processes' if cfg.two_process else 'in process'}, lockstep)...", file=sys.stderr, flush=True)
         results = []
         try:
             for r in range(cfg.runs):

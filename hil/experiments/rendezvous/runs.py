@@ -24,7 +24,7 @@ def learn(settings: RendezvousSettings, say) -> list[dict]:
     for job, p in zip(jobs, learned):
         (folder / f"{LEARN_POLICY}-seed{job.seed}.json").write_text(json.dumps(p) + "\n")
         say(f"Convex Sum seed {job.seed}: {p['iterations']} iterations, {p['learn_s']:.1f} s"
-            f"{' (cached)' if p.get('cached') else ''}; {p['verdict']}")
+            f"{' (cached: ' + p.get('cache_file', 'the cache') + ')' if p.get('cached') else ''}; {p['verdict']}")
     return learned
 
 
