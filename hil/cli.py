@@ -22,6 +22,8 @@ COMMANDS: dict[str, str | dict[str, str]] = {
     "report": "hil.report",
     "export": "hil.export",
     "vbus": "hil.vbus_cmd",
+    "node": "hil.node",
+    "key": "hil.key_cmd",
     "experiment": {
         "policies": "hil.experiments.policy_comparison",
         "model-gap": "hil.experiments.model_gap",

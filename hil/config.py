@@ -67,6 +67,9 @@ class RunConfig:
     # None: bus.log whenever the launcher runs the bus
     mcap: bool = False  # also write run.mcap (hil export) at the end
     live: int = 0  # serve the run to Foxglove on ws://127.0.0.1:live while it flies (hil.live); 0: no
+    controller_at: str | None = None  # "tcp/ADDR:PORT": a controller node on another host (hil node); None: started here
+    plant_at: str | None = None  # "tcp/ADDR:PORT": a plant node on another host; None: started here
+    key_file: str | None = None  # the pairing key file of the remote nodes (hil key new FILE)
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -23,7 +23,6 @@ import logging
 import os
 import signal
 import socket
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -31,8 +30,8 @@ from pathlib import Path
 
 from hil import rundir
 from hil.config import FIELDS, ConfigError, RunConfig, from_mapping, load_scenario
-from hil.plan import Session, needs_vbus, preflight
-from hil.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
+from hil.plan import needs_vbus, preflight
+from hil.signals import AS_PLANNED, Stopped, describe, ending_of, exit_code
 
 log = logging.getLogger(__name__)
 
@@ -106,9 +105,10 @@ def open_live(cfg: RunConfig, stack: contextlib.ExitStack):
     return live
 
 
-def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack):
-    """The virtual CAN bus the run needs (:func:`~hil.plan.needs_vbus`), stopped with ``stack``
-    after its statistics are written to ``vbus.json``; None when the run needs none."""
+def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack, host: str = "127.0.0.1"):
+    """The virtual CAN bus the run needs (:func:`~hil.plan.needs_vbus`), listening on ``host``
+    (loopback, or this host's address toward a remote node), stopped with ``stack`` after its
+    statistics are written to ``vbus.json``; None when the run needs none."""
     if not needs_vbus(cfg):
         return None
     from transport.vbus import VirtualCanBus
@@ -119,7 +119,7 @@ def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack):
     with _fifo_for_new_threads(cfg.mode == "realtime" and cfg.realtime_sched):
         name = "bus.log" if cfg.bus_capture is None else cfg.bus_capture
         capture = run_dir / name if name else None
-        bus = VirtualCanBus(host="127.0.0.1", port=0, bitrate=cfg.can_bitrate, capture=capture)
+        bus = VirtualCanBus(host=host, port=0, bitrate=cfg.can_bitrate, capture=capture)
         bus.start()
 
     def stop() -> None:
@@ -133,64 +133,22 @@ def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack):
 def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False, report: bool = True,
            plots: bool = True, kill_controller_after_s: float | None = None, timeout_s: float | None = None,
            reraise: bool = True) -> RunResult:
-    """Run one two-process experiment into ``run_dir``, with a new plant and controller process.
-
-    ``kill_controller_after_s`` SIGKILLs the controller that long after the plant starts
-    ticking (to test the failsafe); ``timeout_s`` bounds the whole run's wall time. Ctrl-C,
-    SIGTERM and SIGHUP (under :func:`hil.signals.as_exceptions`) stop both processes in
-    order and complete the run folder; the report is then left for ``hil report``. With
-    ``reraise`` the KeyboardInterrupt or :class:`~hil.signals.Stopped` goes on up after
-    that; without, the returned result says how the run ended.
-    Raises :class:`~hil.config.ConfigError` before starting anything if ``cfg`` cannot run.
-    (:class:`hil.pair.ProcessPair` flies many runs with one pair of processes.)
+    """Fly one run into ``run_dir`` with a new pair of nodes (:class:`hil.pair.ProcessPair`):
+    started here for a local run, or the remote ones ``cfg.controller_at`` / ``cfg.plant_at``
+    name. ``kill_controller_after_s`` SIGKILLs a local controller that long after the plant
+    starts ticking (to test the failsafe); ``timeout_s`` bounds the run's wall time. Ctrl-C,
+    SIGTERM and SIGHUP (under :func:`hil.signals.as_exceptions`) stop both ends in order and
+    complete the run folder; the report is then left for ``hil report``. With ``reraise``
+    the KeyboardInterrupt or :class:`~hil.signals.Stopped` goes on up after that; without,
+    the returned result says how the run ended. Raises :class:`~hil.config.ConfigError`
+    before starting anything if ``cfg`` cannot run.
     """
-    run_dir = prepare_run_dir(cfg, run_dir, params)
-    if timeout_s is None:
-        timeout_s = default_timeout_s(cfg)
-    rig = f"r{os.getpid()}x{time.monotonic_ns() % 100000}"
-    zenoh_port = cfg.zenoh_port or free_port()
+    from hil.pair import Ends, ProcessPair
 
-    t_start = time.monotonic()
-    deaths = Deaths(run_dir)
-    with contextlib.ExitStack() as stack:
-        live = open_live(cfg, stack)
-        bus = open_bus(cfg, run_dir, stack)
-        Session.new(rig, zenoh_port, bus.port if bus else 0, live.telemetry_port if live else 0).write(run_dir)
-        procs: dict[str, subprocess.Popen] = {}
-        stack.callback(_stop_all, procs)
-        for role in ("plant", "controller"):
-            procs[role] = _spawn(role, run_dir)
-        killed_at = None
-
-        def step() -> str | None:
-            nonlocal killed_at
-            time.sleep(0.05)
-            plant, ctrl = procs["plant"].poll(), procs["controller"].poll()
-            if plant is not None:
-                return "duration" if plant == 0 else deaths.died("plant", plant)
-            if ctrl is not None and "controller" not in deaths.codes:
-                deaths.died("controller", ctrl)
-                if not (run_dir / "progress").exists():
-                    log.error("the controller process exited with %s before the run started; see %s",
-                              ctrl, run_dir / "controller.log")
-                    return "controller_failed_to_start"
-                log.warning("controller process exited with %s; the plant keeps running (failsafe)", ctrl)
-            if kill_controller_after_s is not None and killed_at is None and (run_dir / "progress").exists():
-                if _ticks(run_dir) * cfg.period_s >= kill_controller_after_s:
-                    procs["controller"].kill()
-                    killed_at = time.monotonic()
-            return None
-
-        stopped_by = watch(step, run_dir, t_start, timeout_s, progress)
-        with deferred():
-            _stop_all(procs)
-            codes = {name: p.returncode for name, p in procs.items()}
-            if codes["controller"] not in (0, None) and "controller" not in deaths.codes and stopped_by in AS_PLANNED:
-                deaths.died("controller", codes["controller"])
-            stack.close()
-            result = finish_run(cfg, run_dir, codes, stopped_by, deaths, time.monotonic() - t_start,
-                                report=report, plots=plots)
-    return _reraise(result) if reraise else result
+    preflight(cfg)
+    with ProcessPair(ends=Ends.of(cfg)) as pair:
+        return pair.run(cfg, run_dir, params=params, progress=progress, report=report, plots=plots,
+                        kill_controller_after_s=kill_controller_after_s, timeout_s=timeout_s, reraise=reraise)
 
 
 def _reraise(result: RunResult) -> RunResult:
@@ -382,31 +340,6 @@ def _fifo_for_new_threads(enable: bool):
             normal_scheduling()
 
 
-def _spawn(role: str, run_dir: Path) -> subprocess.Popen:
-    err = open(run_dir / f"{role}.log", "wb")
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen(
-        [sys.executable, "-m", "hil.process_main", role, str(run_dir)],
-        stdin=subprocess.DEVNULL, stdout=err, stderr=subprocess.STDOUT, env=env,
-        start_new_session=True,  # Ctrl-C reaches the launcher only; it stops the children in order
-    )
-
-
-def _stop_all(procs: dict[str, subprocess.Popen]) -> None:
-    """SIGTERM (both processes flush their logs on it), then SIGKILL after a grace period."""
-    for name in ("controller", "plant"):
-        p = procs.get(name)
-        if p is not None and p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + 10.0
-    for p in procs.values():
-        try:
-            p.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=5)
-
-
 def _recover_logs(run_dir: Path) -> None:
     from transport.tick_log import recover
 
@@ -476,6 +409,10 @@ def add_run_options(parser) -> None:
     parser.add_argument("--mcap", action="store_const", const=True, help="also write RUN/run.mcap for Foxglove / PlotJuggler")
     parser.add_argument("--live", nargs="?", type=int, const=8765, metavar="PORT",
                         help="watch the run in Foxglove while it flies: ws://127.0.0.1:PORT (default 8765)")
+    parser.add_argument("--controller-at", dest="controller_at", metavar="tcp/ADDR:PORT",
+                        help="fly the controller on a node on another host (hil node controller --listen ...; docs/deploy.md)")
+    parser.add_argument("--plant-at", dest="plant_at", metavar="tcp/ADDR:PORT", help="the same for the plant end")
+    parser.add_argument("--key", dest="key_file", metavar="FILE", help="the remote nodes' pairing key (hil key new FILE)")
     parser.add_argument("--clock", help="the controller's clock against the plant's, e.g. offset=5ms,drift=50ppm "
                                         "(hil report aligns the logs)")
 

@@ -12,17 +12,19 @@ processes; nothing else translates the run config.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from hil.config import ConfigError, RunConfig
+from hil.session import Ends
 
 # RunConfig field -> the command-line option a user typed (scenario files use the field names)
 OPTION = {"faults": "--fault", "controller": "--controller", "zenoh_config": "--zenoh-config",
           "can_interface": "can_interface", "policy": "--policy", "task": "--task", "sensor": "--sensor",
-          "actuator": "--actuator", "target_cpu": "--target-cpu", "clock": "--clock"}
+          "actuator": "--actuator", "target_cpu": "--target-cpu", "clock": "--clock", "live": "--live"}
 SESSION_FILE = "ports.json"
 # robot-model presets and the tasks whose hardware they model (docs/realism.md); "ideal" fits every task
 PRESET_TASKS = {"mocap": ("cargo", "ground", "rendezvous"), "imu_encoder": ("quadruped",),
@@ -39,8 +41,9 @@ class Session:
     """What binds one run's processes to each other and to nothing else.
 
     rig:         names the Zenoh key expressions ``hil/<rig>/...``.
-    zenoh_port:  where the plant's Zenoh session listens (127.0.0.1).
-    can_port:    the virtual CAN bus's port, 0 when the run uses none.
+    zenoh_port:  where the plant's Zenoh session listens (``zenoh_host``: 127.0.0.1, or the
+                 plant node's address when the controller is on another host).
+    can_port:    the virtual CAN bus's port (on ``can_host``), 0 when the run uses none.
     key:         the run's secret (16 random bytes): Zenoh payloads are signed with it and
                  CAN frames sealed with a CRC keyed by it, so nothing else steers the plant.
     """
@@ -50,29 +53,37 @@ class Session:
     can_port: int = 0
     key: bytes = b""
     telemetry_port: int = 0  # the live view's telemetry receiver (hil.live); 0: none
+    zenoh_host: str = "127.0.0.1"
+    can_host: str = "127.0.0.1"
 
     @classmethod
-    def new(cls, rig: str, zenoh_port: int, can_port: int = 0, telemetry_port: int = 0) -> "Session":
-        return cls(rig=rig, zenoh_port=zenoh_port, can_port=can_port, key=os.urandom(16), telemetry_port=telemetry_port)
+    def new(cls, rig: str, zenoh_port: int, can_port: int = 0, telemetry_port: int = 0, **hosts) -> "Session":
+        return cls(rig=rig, zenoh_port=zenoh_port, can_port=can_port, key=os.urandom(16), telemetry_port=telemetry_port,
+                   **hosts)
+
+    def replace(self, **changes) -> "Session":
+        return dataclasses.replace(self, **changes)
 
     def write(self, run_dir: Path) -> None:
         path = Path(run_dir) / SESSION_FILE
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)  # it holds the key
+        tmp = path.with_suffix(".tmp")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)  # it holds the key
         with os.fdopen(fd, "w") as f:
-            json.dump({"rig": self.rig, "zenoh_port": self.zenoh_port, "can_port": self.can_port,
-                       "telemetry_port": self.telemetry_port, "key": self.key.hex()}, f)
+            json.dump(dict(self.public(), key=self.key.hex()), f)
             f.write("\n")
+        os.replace(tmp, path)
 
     @classmethod
-    def read(cls, run_dir: Path) -> "Session":
-        d = json.loads((Path(run_dir) / SESSION_FILE).read_text())
+    def read(cls, run_dir: Path, name: str | None = None) -> "Session":
+        d = json.loads((Path(run_dir) / (name or SESSION_FILE)).read_text())
         return cls(rig=d["rig"], zenoh_port=int(d["zenoh_port"]), can_port=int(d.get("can_port") or 0),
-                   key=bytes.fromhex(d.get("key", "")), telemetry_port=int(d.get("telemetry_port") or 0))
+                   key=bytes.fromhex(d.get("key", "")), telemetry_port=int(d.get("telemetry_port") or 0),
+                   zenoh_host=d.get("zenoh_host") or "127.0.0.1", can_host=d.get("can_host") or "127.0.0.1")
 
     def public(self) -> dict:
         """What may go into logs and reports (everything but the key)."""
         return {"rig": self.rig, "zenoh_port": self.zenoh_port, "can_port": self.can_port,
-                "telemetry_port": self.telemetry_port}
+                "telemetry_port": self.telemetry_port, "zenoh_host": self.zenoh_host, "can_host": self.can_host}
 
 
 def _refuse(field: str, value, problem: str) -> ConfigError:
@@ -137,27 +148,14 @@ def preflight(cfg: RunConfig) -> None:
     """Refuse, with one line, anything in ``cfg`` that would make a process fail later.
 
     Raises :class:`~hil.config.ConfigError` naming the option, the value and what was
-    expected. Imports the plug-in controller (in this process) to check it.
+    expected. The checks of an end that runs on this host (:func:`check_end`) run here; a
+    remote node runs its own when it receives the run.
     """
     channel_faults(cfg)
     sensor_config(cfg)
     actuator_config(cfg)
     target_cpu_config(cfg)
     clock_config(cfg)
-    if cfg.controller:
-        import sys
-
-        from controller.api import load_controller
-
-        # the controller process runs `python -m hil.process_main`, which puts the current folder first
-        # on sys.path: look where it will look
-        sys.path.insert(0, os.getcwd())
-        try:
-            load_controller(cfg.controller)
-        except (ValueError, TypeError) as exc:
-            raise _refuse("controller", cfg.controller, str(exc).removeprefix(f"controller spec {cfg.controller!r}: ")) from None
-        finally:
-            sys.path.remove(os.getcwd())
     if cfg.link in ("zenoh", "both") and cfg.zenoh_config:
         from transport.links import ZenohConfig
         from transport.zenoh_link import session_config
@@ -174,20 +172,49 @@ def preflight(cfg: RunConfig) -> None:
         if fits is not None and cfg.task not in fits:
             raise _refuse(field, getattr(cfg, field), f"preset {model.preset!r} models {' / '.join(fits)} hardware, "
                           f"not the {cfg.task} task's")
-    tc = target_cpu_config(cfg)
-    if tc is not None and tc.cpu is not None and hasattr(os, "sched_getaffinity") and tc.cpu not in os.sched_getaffinity(0):
-        raise _refuse("target_cpu", cfg.target_cpu, f"cpu={tc.cpu}: expected one of the cores here, "
-                      f"{sorted(os.sched_getaffinity(0))}")
     if cfg.link in ("can", "both"):
         import can
 
         if cfg.can_interface not in can.VALID_INTERFACES:
             raise _refuse("can_interface", cfg.can_interface,
                           f"not a python-can interface; expected one of {', '.join(sorted(can.VALID_INTERFACES))}")
-    from plant import WORLDS
+    ends = Ends.of(cfg)  # a malformed endpoint, a missing or world-readable key: refused here
+    if ends.remote and cfg.live:
+        raise _refuse("live", cfg.live, "the live view receives telemetry on this host's loopback; it cannot with a "
+                      "remote end")
+    for role in ("plant", "controller"):
+        if ends.endpoints[role] is None:
+            check_end(cfg, role)
 
-    if cfg.task not in WORLDS:
-        raise _refuse("task", cfg.task, f"expected one of {', '.join(WORLDS)}")
+
+def check_end(cfg: RunConfig, role: str) -> None:
+    """What one end needs of its own host: the plant the task's world; the controller its
+    plug-in (importable from the current folder, as its process will import it) and the
+    core its ``--target-cpu`` pins it to. Raises :class:`~hil.config.ConfigError`."""
+    if role == "plant":
+        from plant import WORLDS
+
+        if cfg.task not in WORLDS:
+            raise _refuse("task", cfg.task, f"expected one of {', '.join(WORLDS)}")
+        return
+    if cfg.controller:
+        import sys
+
+        from controller.api import load_controller
+
+        # the controller process runs `python -m ...`, which puts the current folder first on sys.path:
+        # look where it will look
+        sys.path.insert(0, os.getcwd())
+        try:
+            load_controller(cfg.controller)
+        except (ValueError, TypeError) as exc:
+            raise _refuse("controller", cfg.controller, str(exc).removeprefix(f"controller spec {cfg.controller!r}: ")) from None
+        finally:
+            sys.path.remove(os.getcwd())
+    tc = target_cpu_config(cfg)
+    if tc is not None and tc.cpu is not None and hasattr(os, "sched_getaffinity") and tc.cpu not in os.sched_getaffinity(0):
+        raise _refuse("target_cpu", cfg.target_cpu, f"cpu={tc.cpu}: expected one of the cores here, "
+                      f"{sorted(os.sched_getaffinity(0))}")
 
 
 @dataclass(frozen=True)
@@ -207,8 +234,8 @@ class Plan:
         return LinkConfig(
             kind=cfg.link,
             rig=s.rig,
-            zenoh=ZenohConfig(port=s.zenoh_port, config_file=cfg.zenoh_config),
-            can=CanConfig(interface=cfg.can_interface, channel=cfg.can_channel, host="127.0.0.1",
+            zenoh=ZenohConfig(port=s.zenoh_port, config_file=cfg.zenoh_config, host=s.zenoh_host),
+            can=CanConfig(interface=cfg.can_interface, channel=cfg.can_channel, host=s.can_host,
                           port=s.can_port or cfg.can_port or CanConfig.port),  # socketcand's usual 29536
             faults=faults,
             key=s.key,

@@ -7,7 +7,7 @@ configuration from :mod:`hil.plan`, builds the world (plant side) or the control
 ``controller.process``, which only meet through ``transport`` links. A failure is
 logged as one ``error:`` line that the launcher repeats to the user.
 
-Without a run folder the process serves runs for a persistent pair (:mod:`hil.pair`).
+A node (:mod:`hil.node`) calls :func:`run_one` for each run it is sent.
 With ``HIL_PROFILE=1`` in the environment each side writes a cProfile of its run to
 ``RUN/plant.prof`` / ``RUN/controller.prof`` (``python -m pstats``), to see where a loop's
 time goes.
@@ -260,12 +260,13 @@ def controller_main(run_dir: Path, p: Plan, stop: threading.Event | None = None)
     return 0
 
 
-def run_one(role: str, run_dir: Path, stop: threading.Event | None = None) -> int:
-    """One run of ``role`` from its run folder; 0, or 1 after logging the failure as one
-    ``error:`` line on stderr (which the launcher repeats to the user)."""
+def run_one(role: str, run_dir: Path, stop: threading.Event | None = None, session_file: str | None = None) -> int:
+    """One run of ``role`` from its run folder (its session from ``session_file``, default
+    ``ports.json``); 0, or 1 after logging the failure as one ``error:`` line on stderr
+    (which the launcher repeats to the user)."""
     try:
         cfg = from_mapping(json.loads((run_dir / "config.json").read_text()), source="config.json")
-        p = Plan(cfg, Session.read(run_dir))
+        p = Plan(cfg, Session.read(run_dir, session_file))
         if os.environ.get("HIL_PROFILE"):
             import cProfile
 
@@ -281,18 +282,18 @@ def run_one(role: str, run_dir: Path, stop: threading.Event | None = None) -> in
         return 1
 
 
+def keep_worlds() -> None:
+    """From now on, a plant run keeps its world for the next run that builds the same one (a node)."""
+    global _worlds
+    _worlds = _Worlds(keep=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hil.process_main")
     parser.add_argument("role", choices=("plant", "controller"))
-    parser.add_argument("run_dir", type=Path, nargs="?", help="the run folder (without it: serve runs, see hil.pair)")
+    parser.add_argument("run_dir", type=Path, help="the run folder (a node serves many: hil.node)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {args.role} %(name)s %(levelname)s: %(message)s")
-    if args.run_dir is None:
-        from hil.pair import serve
-
-        global _worlds
-        _worlds = _Worlds(keep=True)
-        return serve(args.role, run_one)
     end_with_parent()  # a launcher killed -9: end the run, flushing the logs, rather than run on
     return run_one(args.role, args.run_dir)
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from hil.config import ConfigError
 
 # what a run writes: its configuration and session, both processes' logs, how it ended, the report
-RUN_FILES = ("config.json", "ports.json", "plant_info.json", "params.json", "run.json", "run.json.tmp", "progress",
+RUN_FILES = ("config.json", "ports.json", "ports-*.json", "clock_sync.json", "plant_info.json", "params.json", "run.json", "run.json.tmp", "progress",
              "progress.tmp",
              "metrics.json", "metrics.json.tmp", "report.md", "report.md.tmp", "vbus.json", "run.mcap",
              "plant.log", "controller.log", "bus.log", "*.parquet", "*.arrows", "*.png", "*.prof")

@@ -109,9 +109,9 @@ def deferred():
             raise Stopped(pending[0])
 
 
-def end_with_parent(poll_s: float = 0.25) -> threading.Thread | None:
-    """Send this process SIGTERM (which ends its run and flushes its logs) once the process
-    that started it is gone: a daemon thread watches the parent's pid."""
+def end_with_parent(poll_s: float = 0.25, on_gone=None) -> threading.Thread | None:
+    """Call ``on_gone()`` (default: send this process SIGTERM, which ends its run and flushes
+    its logs) once the process that started it is gone: a daemon thread watches the parent's pid."""
     parent = os.getppid()
     if parent <= 1:
         return None
@@ -121,7 +121,10 @@ def end_with_parent(poll_s: float = 0.25) -> threading.Thread | None:
         while not stop.wait(poll_s):
             if os.getppid() != parent:
                 log.error("the launcher (pid %d) is gone; ending the run", parent)
-                os.kill(os.getpid(), signal.SIGTERM)
+                if on_gone is None:
+                    os.kill(os.getpid(), signal.SIGTERM)
+                else:
+                    on_gone()
                 return
 
     thread = threading.Thread(target=watch, name="parent-watch", daemon=True)

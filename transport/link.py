@@ -53,8 +53,10 @@ def _check_port(name: str, port: object, lo: int) -> None:
 class ZenohConfig:
     """Zenoh session settings.
 
-    port:         the plant listens on ``tcp/127.0.0.1:port``; the controller connects there.
-                  Multicast and gossip scouting are off, so nothing leaves loopback.
+    port:         the plant listens on ``tcp/HOST:port``; the controller connects there.
+                  Multicast and gossip scouting are off, so nothing reaches another address.
+    host:         the plant's address: 127.0.0.1, or the address its node listens on when
+                  the controller runs on another host (hil.node).
     config_file:  a Zenoh JSON5 config file used *instead* of the loopback default (for
                   example to listen on / connect to another host). Each process passes
                   its own file; both must agree on the transport settings (the default
@@ -63,6 +65,7 @@ class ZenohConfig:
 
     port: int = 7447
     config_file: str | Path | None = None
+    host: str = "127.0.0.1"
 
     def __post_init__(self) -> None:
         _check_port("zenoh.port", self.port, 1)

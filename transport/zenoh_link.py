@@ -41,9 +41,10 @@ from transport.zenoh_codec import decode, encode
 
 log = logging.getLogger(__name__)
 
-def loopback_config(port: int, listen: bool) -> dict:
-    """The loopback-only peer configuration (as a dict for ``zenoh.Config.from_json5``)."""
-    endpoint = f"tcp/127.0.0.1:{port}"
+def loopback_config(port: int, listen: bool, host: str = "127.0.0.1") -> dict:
+    """The peer configuration with one explicit endpoint (as a dict for ``zenoh.Config.from_json5``):
+    on loopback by default, or the plant's address when the controller is on another host."""
+    endpoint = f"tcp/[{host}]:{port}" if ":" in host else f"tcp/{host}:{port}"
     return {
         "mode": "peer",
         "listen": {"endpoints": [endpoint] if listen else []},
@@ -68,7 +69,7 @@ def session_config(cfg: ZenohConfig, listen: bool):
             return zenoh.Config.from_file(str(path))
         except Exception as exc:  # zenoh raises its own ZError for bad JSON5 / unknown keys
             raise ValueError(f"zenoh.config_file={str(path)!r}: not a valid Zenoh config ({exc})") from None
-    return zenoh.Config.from_json5(json.dumps(loopback_config(cfg.port, listen)))
+    return zenoh.Config.from_json5(json.dumps(loopback_config(cfg.port, listen, cfg.host)))
 
 
 def keys(rig: str) -> dict[str, str]:
@@ -162,7 +163,7 @@ class ZenohLink(LinkBase):
             try:
                 self._session = zenoh.open(conf)
             except Exception as exc:
-                where = cfg.zenoh.config_file or f"tcp/127.0.0.1:{cfg.zenoh.port}"
+                where = cfg.zenoh.config_file or f"tcp/{cfg.zenoh.host}:{cfg.zenoh.port}"
                 raise ConnectionError(f"Zenoh session ({role}, {where}) cannot open: {exc}") from None
             if tx:
                 self._pub = self._session.declare_publisher(self._keys[send_key], express=True,

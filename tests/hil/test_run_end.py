@@ -27,17 +27,18 @@ def run_cmd(out: Path, *extra: str, duration: str = "60", link: str = "zenoh") -
             "--rate", "50", "--duration", duration, "--link", link, "--out", str(out), *extra]
 
 
-def children_of_run(out: Path) -> list[int]:
-    """The pids of the processes flying the run in ``out`` (by their command line)."""
+def children_of_run(launcher: int) -> list[int]:
+    """The pids of the nodes the launcher ``launcher`` started (by their parent and command line)."""
     pids = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
             cmd = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
+            ppid = int((entry / "stat").read_text().rsplit(") ", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
             continue
-        if b"hil.process_main" in cmd and str(out).encode() in cmd:
+        if b"hil.node" in cmd and ppid == launcher:
             pids.append(int(entry.name))
     return pids
 
@@ -65,18 +66,20 @@ def started():
     def start(out: Path, *extra: str, **kw) -> subprocess.Popen:
         proc = subprocess.Popen(run_cmd(out, *extra, **kw), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 preexec_fn=sigint_as_from_a_terminal)
-        procs.append((proc, out))
         assert wait_for(lambda: (out / "progress").exists() or proc.poll() is not None, timeout_s=90), "never ticked"
+        procs.append((proc, children_of_run(proc.pid)))
         assert proc.poll() is None, proc.communicate()
+        proc.kids = procs[-1][1]
         return proc
 
     yield start
-    for proc, out in procs:
+    for proc, kids in procs:
+        for pid in kids:
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-        for pid in children_of_run(out):
-            os.kill(pid, signal.SIGKILL)
 
 
 @pytest.mark.parametrize("sig, code, ending", [(signal.SIGTERM, 143, "terminated"), (signal.SIGHUP, 129, "hangup"),
@@ -84,7 +87,7 @@ def started():
 def test_a_signal_stops_both_processes_and_completes_the_folder(tmp_path, started, sig, code, ending):
     out = tmp_path / "run"
     proc = started(out)
-    kids = children_of_run(out)
+    kids = proc.kids
     assert len(kids) == 2
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
@@ -99,16 +102,35 @@ def test_a_signal_stops_both_processes_and_completes_the_folder(tmp_path, starte
 
 def test_timeout_5_leaves_a_complete_folder(tmp_path):
     out = tmp_path / "run"
-    r = subprocess.run(["timeout", "5", *run_cmd(out)], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 124  # timeout's own code once it had to send SIGTERM
-    assert json.loads((out / "run.json").read_text())["stopped_by"] in ("terminated", "duration")
-    assert not children_of_run(out)
+    proc = subprocess.Popen(["timeout", "5", *run_cmd(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(lambda: (out / "progress").exists() or proc.poll() is not None, timeout_s=90)
+        launcher = next(p for p in _children(proc.pid))
+        kids = children_of_run(launcher)
+        proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 124  # timeout's own code once it had to send SIGTERM
+    assert len(kids) == 2 and not any(alive(p) for p in kids)
+    assert json.loads((out / "run.json").read_text())["stopped_by"] == "terminated"
+
+
+def _children(parent: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        try:
+            if entry.name.isdigit() and int((entry / "stat").read_text().rsplit(") ", 1)[1].split()[1]) == parent:
+                out.append(int(entry.name))
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
 
 
 def test_a_launcher_killed_9_takes_its_children_with_it(tmp_path, started):
     out = tmp_path / "run"
     proc = started(out)
-    kids = children_of_run(out)
+    kids = proc.kids
     assert len(kids) == 2
     proc.kill()
     proc.wait()
@@ -122,7 +144,7 @@ def test_a_child_killed_by_a_signal_is_named(tmp_path, started, victim):
     out = tmp_path / "run"
     proc = started(out, duration="8")
     wait_for(lambda: ticks(out) >= 30, timeout_s=30)
-    pid = next(p for p in children_of_run(out) if victim.encode() in Path(f"/proc/{p}/cmdline").read_bytes())
+    pid = next(p for p in proc.kids if victim.encode() in Path(f"/proc/{p}/cmdline").read_bytes())
     os.kill(pid, signal.SIGKILL)
     stdout, stderr = proc.communicate(timeout=120)
     info = json.loads((out / "run.json").read_text())
@@ -132,7 +154,7 @@ def test_a_child_killed_by_a_signal_is_named(tmp_path, started, victim):
     assert line in stderr and line in info["child_error"]
     if victim == "plant":
         assert info["stopped_by"] == "plant_died" and proc.returncode == 1
-        assert not children_of_run(out)
+        assert not any(alive(p) for p in proc.kids)
     else:  # the plant flies on in failsafe to the run's end
         assert info["stopped_by"] == "duration" and info["controller_died"] and proc.returncode == 0
         plant = pd.read_parquet(out / "plant.parquet")

@@ -1,0 +1,419 @@
+"""``hil node plant|controller``: a long-lived process that flies the runs a launcher sends it.
+
+A node is given no run folder. It listens on the address its user names (``--listen
+tcp/ADDR:PORT``), pairs with a launcher that holds the same key (:mod:`hil.session`), and
+then, for each run, receives the run's configuration, learned parameters, the plant's
+declared interface, the run key and the links' endpoints; it writes them into a folder of
+its own (``--home``), flies its end of the run there (:func:`hil.process_main.run_one`,
+as a local run does), and sends its logs back at the end, so the launcher's run folder
+holds the same files as a run whose processes it started itself. It then waits for the
+next run. The launcher sends configuration and parameters, never code: the node's host
+has the project and the task's package installed, and a run it cannot fly (a task,
+policy or controller it lacks) is refused with one line naming it.
+
+A node that loses its launcher mid-run ends that run, keeps what it logged in its own
+folder (``hil node fetch`` gets it, as does the next launcher's ``fetch``), and goes back to
+listening. One launcher at a time: another is told the node is busy. A node a launcher
+started for a local run (``--with-parent``) ends with that launcher.
+
+Messages, launcher -> node: ``run`` (the run's files and session), ``stop`` (end the run
+in flight), ``clock`` (a four-timestamp clock exchange), ``fetch`` / ``forget`` (runs kept
+after a lost launcher), ``exit``. Node -> launcher: ``started`` (with the ports it chose),
+``refused``, ``progress``, ``file`` (one log file), ``done`` (the run's exit status),
+``clock``, ``kept``.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import json
+import logging
+import os
+import queue
+import shutil
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+from hil.session import Channel, Endpoint, SessionError, pair_as_node, read_key
+
+log = logging.getLogger("hil.node")
+
+HELP = "serve runs on this host: the plant or the controller end, for a launcher on another (docs/deploy.md)"
+ROLES = ("plant", "controller")
+INPUTS = ("config.json", "plant_info.json", "params.json", "ports.json")  # what the launcher sends, never sent back
+PROGRESS_EVERY_S = 0.25
+
+
+def add_arguments(parser) -> None:
+    sub = parser.add_subparsers(dest="node_command", metavar="ROLE|fetch")
+    for role in ROLES:
+        p = sub.add_parser(role, help=f"serve the {role} end of runs", description=f"serve the {role} end of runs")
+        p.add_argument("--listen", required=True, metavar="tcp/ADDR:PORT", help="the address to listen on (port 0: any free)")
+        p.add_argument("--key", required=True, metavar="FILE", help="the pairing key (hil key new FILE), mode 600")
+        p.add_argument("--home", metavar="DIR", help="where runs are flown and kept (default: ~/.local/share/hil/node-ROLE)")
+        p.add_argument("--ports", default="0", metavar="LO-HI",
+                       help="the range the run's own link ports are taken from, for a firewall (default: any free)")
+        p.add_argument("--with-parent", action="store_true", help=argparse_hidden())
+        p.set_defaults(_role=role)
+    f = sub.add_parser("fetch", help="fetch the runs a node kept after it lost its launcher")
+    f.add_argument("--node", required=True, metavar="tcp/ADDR:PORT")
+    f.add_argument("--key", required=True, metavar="FILE")
+    f.add_argument("--out", required=True, metavar="DIR", help="one folder per kept run is made here")
+    f.set_defaults(_role="fetch")
+
+
+def argparse_hidden():
+    import argparse
+
+    return argparse.SUPPRESS
+
+
+def port_range(text: str) -> tuple[int, int]:
+    from hil.config import ConfigError
+
+    if text in ("", "0"):
+        return 0, 0
+    lo, dash, hi = text.partition("-")
+    if not (dash and lo.isdigit() and hi.isdigit() and 1024 <= int(lo) <= int(hi) <= 65535):
+        raise ConfigError(f"--ports {text!r}: expected LO-HI, two ports 1024..65535, e.g. 47000-47100")
+    return int(lo), int(hi)
+
+
+def main(args) -> int:
+    from hil.config import ConfigError
+
+    if getattr(args, "_role", None) is None:
+        print("error: hil node: expected plant, controller or fetch (hil node --help)", file=sys.stderr)
+        return 2
+    try:
+        if args._role == "fetch":
+            endpoint = Endpoint.parse(args.node, "--node")
+            key = read_key(args.key)
+        else:
+            endpoint = Endpoint.parse(args.listen, "--listen", listen=True)
+            key = read_key(args.key)
+            ports = port_range(args.ports)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args._role == "fetch":
+        return fetch_main(endpoint, key, Path(args.out))
+    home = Path(args.home) if args.home else Path.home() / ".local" / "share" / "hil" / f"node-{args._role}"
+    try:
+        node = Node(args._role, endpoint, key, home, ports=ports)
+    except OSError as exc:
+        print(f"error: --listen {args.listen!r}: cannot listen there ({exc.strerror or exc})", file=sys.stderr)
+        return 2
+    print(f"hil node {args._role}: listening on {node.endpoint} (home {home})", flush=True)
+    if args.with_parent:
+        from hil.signals import end_with_parent
+
+        end_with_parent(on_gone=node.end)  # the launcher killed -9: end the run in flight, flushing its logs
+        os.dup2(2, 1)  # the launcher read the line above; anything else goes to the node's log
+    return node.serve()
+
+
+class Node:
+    """One node: the listening socket, the session thread, and the main thread flying runs."""
+
+    def __init__(self, role: str, endpoint: Endpoint, key: bytes, home: Path, *, ports: tuple[int, int] = (0, 0)) -> None:
+        self.role = role
+        self.key = key
+        self.home = Path(home)
+        (self.home / "runs").mkdir(parents=True, exist_ok=True)
+        os.chmod(self.home, 0o700)  # run keys are written here
+        self.ports = ports
+        self.sock = socket.socket(endpoint.family, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind((endpoint.host, endpoint.port))
+        self.sock.listen(4)
+        self.endpoint = Endpoint(endpoint.host, self.sock.getsockname()[1])
+        self.runs: queue.Queue = queue.Queue()
+        self._channel: Channel | None = None
+        self._send_lock = threading.Lock()
+        self._busy_with: str | None = None
+        self._current: tuple[str, threading.Event] | None = None
+        self._closing = threading.Event()
+
+    # -- the session ---------------------------------------------------------------------
+    def serve(self) -> int:
+        """Accept launchers (one at a time) in a thread; fly runs in this (the main) thread."""
+        from hil.pair import preload
+        from hil.process_main import keep_worlds
+
+        keep_worlds()
+        preload(self.role)
+        threading.Thread(target=self._accept, name="accept", daemon=True).start()
+        import signal
+
+        signal.signal(signal.SIGTERM, lambda *_: self.runs.put(None))  # between runs; a run installs its own
+        while True:
+            item = self.runs.get()
+            if item is None:
+                break
+            self._fly(*item)
+        self._closing.set()
+        with contextlib.suppress(OSError):
+            self.sock.close()
+        return 0
+
+    def end(self) -> None:
+        """End the run in flight (its logs are flushed as at any stop), then the node."""
+        current = self._current
+        if current is not None:
+            current[1].set()
+        self.runs.put(None)
+
+    def _accept(self) -> None:
+        while not self._closing.is_set():
+            try:
+                conn, addr = self.sock.accept()
+            except OSError:
+                return
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            threading.Thread(target=self._session, args=(conn, addr), name="session", daemon=True).start()
+
+    def _session(self, conn: socket.socket, addr) -> None:
+        busy = self._busy_with
+        try:
+            channel = pair_as_node(conn, self.key, self.role, busy=busy)
+        except (SessionError, OSError, ValueError) as exc:
+            log.warning("%s (from %s)", exc, addr[0])
+            conn.close()
+            return
+        self._busy_with = f"the launcher at {addr[0]} (pid {channel.peer.get('pid')})"
+        self._channel = channel
+        log.info("paired with the launcher at %s, pid %s", addr[0], channel.peer.get("pid"))
+        self.send({"ready": os.getpid(), "kept": self.kept()})
+        try:
+            while True:
+                msg = channel.recv()
+                if not self._handle(msg):
+                    break
+        except (SessionError, OSError, ValueError) as exc:
+            log.warning("the session with %s ended: %s", addr[0], exc)
+        finally:
+            self._channel = None
+            self._busy_with = None
+            current = self._current
+            if current is not None:  # the launcher is gone: end its run, keep the logs
+                log.error("lost the launcher during run %s; ending it and keeping its logs in %s", current[0],
+                          self.home / "runs" / current[0])
+                current[1].set()
+            channel.close()
+
+    def send(self, msg: dict) -> bool:
+        channel = self._channel
+        if channel is None:
+            return False
+        try:
+            with self._send_lock:
+                channel.send(msg)
+            return True
+        except (OSError, SessionError):
+            return False
+
+    def _handle(self, msg: dict) -> bool:
+        if "run" in msg:
+            self._prepare(msg)
+        elif "stop" in msg:
+            current = self._current
+            if current is not None and current[0] == msg["stop"]:
+                current[1].set()
+        elif "clock" in msg:
+            t2 = time.monotonic_ns()
+            self.send({"clock": msg["clock"], "t2": t2, "t3": time.monotonic_ns()})
+        elif "fetch" in msg:
+            self._send_files(str(msg["fetch"]), kept=True)
+            self.send({"fetched": msg["fetch"]})
+        elif "forget" in msg:
+            shutil.rmtree(self._run_dir(str(msg["forget"])), ignore_errors=True)
+        elif "exit" in msg:
+            self.runs.put(None)
+            return False
+        return True
+
+    # -- one run -------------------------------------------------------------------------
+    def _run_dir(self, run_id: str) -> Path:
+        name = Path(run_id).name
+        if not name or name in (".", "..") or name != run_id:
+            raise ValueError(f"run id {run_id!r}: expected a plain name")
+        return self.home / "runs" / name
+
+    def _prepare(self, msg: dict) -> None:
+        """Write the run's inputs into this node's folder for it, check it can be flown here,
+        choose the ports this end listens on, and queue it for the main thread."""
+        from hil.config import ConfigError
+
+        run_id = str(msg["run"])
+        try:
+            in_place = msg.get("folder")  # a node on the launcher's host flies in the launcher's run folder
+            run_dir = Path(in_place) if in_place else self._run_dir(run_id)
+            if not in_place:
+                if run_dir.exists():
+                    shutil.rmtree(run_dir)
+                run_dir.mkdir(parents=True)
+            session = dict(msg["session"])
+            session["key"] = self._channel.unwrap(msg["run_key"]).hex()
+            if self.role == "plant":
+                session["zenoh_port"] = session.get("zenoh_port") or self._free_port()
+                session["zenoh_host"] = self.endpoint.host
+            files = {"config.json": msg["config"], "plant_info.json": msg["plant_info"], "ports.json": session}
+            if msg.get("params") is not None:
+                files["params.json"] = msg["params"]
+            if in_place:  # the launcher wrote the run's files; this end's session is its own
+                files = {f"ports-{self.role}.json": session}
+            for name, content in files.items():
+                _write_private(run_dir / name, content)
+            self.check(run_dir)
+        except (ConfigError, ValueError, KeyError, TypeError) as exc:
+            self.send({"refused": run_id, "error": f"the {self.role} node at {self.endpoint}: {exc}"})
+            return
+        stop = threading.Event()
+        self._current = (run_id, stop)
+        self.send({"started": run_id, "zenoh": f"tcp/{session.get('zenoh_host', '127.0.0.1')}:{session['zenoh_port']}"
+                   if self.role == "plant" else None})
+        self.runs.put((run_id, run_dir, stop, bool(in_place)))
+
+    def check(self, run_dir: Path) -> None:
+        """Refuse, with one line, a run this node cannot fly: a task, policy or controller
+        this host lacks, or an option that cannot act here."""
+        from hil.config import from_mapping
+        from hil.plan import check_end
+
+        cfg = from_mapping(json.loads((run_dir / "config.json").read_text()), source="the launcher's run")
+        check_end(cfg, self.role)
+
+    def _free_port(self) -> int:
+        lo, hi = self.ports
+        for port in range(lo, hi + 1) if lo else [0]:
+            with socket.socket(self.endpoint.family, socket.SOCK_STREAM) as s:
+                try:
+                    s.bind((self.endpoint.host, port))
+                except OSError:
+                    continue
+                return s.getsockname()[1]
+        raise ValueError(f"no free port in --ports {lo}-{hi} on {self.endpoint.host}")
+
+    def _fly(self, run_id: str, run_dir: Path, stop: threading.Event, in_place: bool) -> None:
+        """Fly one run in this (the main) thread, its output in its own log, progress to the launcher."""
+        from hil.pair import output_to, process_state_kept
+        from hil.process_main import run_one
+
+        watcher = threading.Thread(target=self._progress, args=(run_dir, stop), name="progress", daemon=True)
+        done = threading.Event()
+        watcher.done = done
+        watcher.start()
+        try:
+            with output_to(run_dir / f"{self.role}.log"), process_state_kept():
+                rc = run_one(self.role, run_dir, stop, session_file=f"ports-{self.role}.json" if in_place else None)
+        finally:
+            done.set()
+            self._current = None
+            if in_place:
+                (run_dir / f"ports-{self.role}.json").unlink(missing_ok=True)
+        if in_place:
+            self.send({"done": run_id, "rc": rc})
+        elif self._send_files(run_id):
+            self.send({"done": run_id, "rc": rc})
+            shutil.rmtree(run_dir, ignore_errors=True)
+        else:
+            log.warning("run %s ended with no launcher to take its logs: kept in %s", run_id, run_dir)
+
+    def _progress(self, run_dir: Path, stop: threading.Event) -> None:
+        last = None
+        done = threading.current_thread().done
+        while not done.wait(PROGRESS_EVERY_S):
+            try:
+                text = (run_dir / "progress").read_text().split()
+            except OSError:
+                continue
+            if text != last and len(text) == 2:
+                last = text
+                self.send({"progress": [int(text[0]), int(text[1])]})
+
+    def _send_files(self, run_id: str, kept: bool = False) -> bool:
+        """Send every file of the run's folder but its inputs; False if the launcher is gone."""
+        try:
+            run_dir = self._run_dir(run_id)
+        except ValueError:
+            return False
+        if not run_dir.is_dir():
+            return self.send({"file": None, "run": run_id, "error": f"no run {run_id!r} kept here"})
+        for path in sorted(run_dir.iterdir()):
+            if path.name in INPUTS or not path.is_file():
+                continue
+            if not self.send({"file": path.name, "run": run_id, "data": base64.b64encode(path.read_bytes()).decode()}):
+                return False
+        if kept:
+            self.send({"file": None, "run": run_id, "config": json.loads((run_dir / "config.json").read_text())})
+        return True
+
+    def kept(self) -> list[str]:
+        """Runs flown here whose launcher went away before it took their logs."""
+        return sorted(p.name for p in (self.home / "runs").iterdir() if p.is_dir())
+
+
+def _write_private(path: Path, content) -> None:
+    """``content`` as JSON in ``path``, readable by its owner only (a session holds the run key),
+    replaced at once so that no reader sees half of it."""
+    tmp = path.with_name(path.name + ".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        json.dump(content, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def fetch_main(endpoint: Endpoint, key: bytes, out: Path) -> int:
+    """``hil node fetch``: copy every run the node kept into ``out/RUN`` and let it forget them."""
+    from hil.session import connect
+
+    try:
+        channel = connect(endpoint, key)
+    except SessionError as exc:
+        print(f"error: --node {str(endpoint)!r}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        ready = channel.recv(30)
+        kept = (ready or {}).get("kept", [])
+        for run_id in kept:
+            got = fetch_run(channel, run_id, out / run_id)
+            channel.send({"forget": run_id})
+            print(f"{out / run_id}: {len(got)} files from the {channel.peer.get('hello')} node")
+        if not kept:
+            print(f"the node at {endpoint} keeps no runs")
+    finally:
+        channel.close()
+    return 0
+
+
+def fetch_run(channel: Channel, run_id: str, run_dir: Path) -> list[str]:
+    """Ask for a kept run and write its files into ``run_dir``."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    channel.send({"fetch": run_id})
+    got = []
+    while True:
+        msg = channel.recv(60)
+        if msg is None:
+            raise SessionError(f"the node sent no more of run {run_id} within 60 s")
+        if msg.get("fetched") == run_id:
+            return got
+        if msg.get("file"):
+            (run_dir / Path(msg["file"]).name).write_bytes(base64.b64decode(msg["data"]))
+            got.append(msg["file"])
+        elif msg.get("config") is not None:
+            (run_dir / "config.json").write_text(json.dumps(msg["config"], indent=2) + "\n")
+
+
+if __name__ == "__main__":  # python -m hil.node ROLE ... (how a launcher starts its local nodes)
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m hil.node")
+    add_arguments(parser)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s node %(name)s %(levelname)s: %(message)s")
+    sys.exit(main(parser.parse_args()))
