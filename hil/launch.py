@@ -169,11 +169,15 @@ class Deaths:
         self.run_dir = run_dir
         self.codes: dict[str, int | None] = {}
         self.ticks: dict[str, int | None] = {}  # None: it died before the plant's first tick
+        self.remote: dict[str, str] = {}  # role -> "tcp/ADDR:PORT: why" for a node on another host
 
-    def died(self, role: str, code: int | None) -> str:
-        """Note that ``role`` ended with ``code`` (negative: the signal that killed it) at the
-        plant's current tick; returns the ending word a plant death gives a run."""
+    def died(self, role: str, code: int | None, remote: str | None = None) -> str:
+        """Note that ``role`` ended with ``code`` (negative: the signal that killed it; None for
+        a ``remote`` node, ``"tcp/ADDR:PORT: why"``, whose session ended) at the plant's current
+        tick; returns the ending word a plant death gives a run."""
         self.codes.setdefault(role, code)
+        if remote:
+            self.remote.setdefault(role, remote)
         self.ticks.setdefault(role, _ticks(self.run_dir) if (self.run_dir / "progress").exists() else None)
         return "plant_died"
 
@@ -188,16 +192,20 @@ class Deaths:
             tick = self.ticks[role]
             out[role] = {"exit": code, "signal": _signal_name(code),
                          "tick": None if tick is None else _last_tick(self.run_dir, role, tick),
-                         "error": _own_error(self.run_dir, role)}
+                         "error": _own_error(self.run_dir, role), "node": self.remote.get(role)}
         return out
 
     def line(self) -> str | None:
         """One line naming each dead process: how it ended, at which tick, its own last error."""
         parts = []
         for role, r in self.records().items():
-            how = f"was killed by {r['signal']}" if r["signal"] else f"exited with code {r['exit']}"
             when = "before the run started" if r["tick"] is None else f"at tick {r['tick']}"
-            text = f"the {role} process {how} {when}"
+            if r["node"]:
+                at, _, why = r["node"].partition(": ")
+                text = f"the {role} node at {at} went away {when} ({why})"
+            else:
+                how = f"was killed by {r['signal']}" if r["signal"] else f"exited with code {r['exit']}"
+                text = f"the {role} process {how} {when}"
             parts.append(text + (f" ({r['error']})" if r["error"] else ""))
         return "; ".join(parts) or None
 
@@ -453,6 +461,8 @@ def with_option(message: str, options: dict[str, str]) -> str:
 
 def main(args) -> int:
     from hil.learn import params_for
+    from hil.pair import ProcessPair
+    from hil.session import Ends
 
     options = getattr(args, "_options", {})
     try:
@@ -468,14 +478,16 @@ def main(args) -> int:
             left = rundir.claim(out, overwrite=args.overwrite)
         preflight(cfg)
         params = params_for(cfg, progress=True)
+        pair = ProcessPair(ends=Ends.of(cfg)).start()  # a remote node that refuses this launcher: refused here
     except ValueError as exc:  # ConfigError, or a params file that is not what it should be
         print(f"error: {with_option(str(exc), options)}", file=sys.stderr)
         return 2
-    if args.repeat > 1:
-        _say_left(series.left, out)
-        return _repeat(cfg, series, args.repeat, params, report=not args.no_report)
-    _say_left(left, out)
-    result = launch(cfg, out, params=params, progress=True, report=not args.no_report, reraise=False)
+    with pair:
+        if args.repeat > 1:
+            _say_left(series.left, out)
+            return _repeat(pair, cfg, series, args.repeat, params, report=not args.no_report)
+        _say_left(left, out)
+        result = pair.run(cfg, out, params=params, progress=True, report=not args.no_report, reraise=False)
     print_result(result)
     code = exit_code(result.stopped_by)
     return code if code is not None else 0 if result.ok else 1
@@ -501,36 +513,33 @@ def print_result(result: RunResult) -> None:
         print(summary_text(result.metrics))
 
 
-def _repeat(cfg: RunConfig, series: rundir.Series, n: int, params: dict | None, *, report: bool) -> int:
-    """``hil run --repeat N``: N runs, one seed each, through one pair of processes; runs that
+def _repeat(pair, cfg: RunConfig, series: rundir.Series, n: int, params: dict | None, *, report: bool) -> int:
+    """``hil run --repeat N``: N runs, one seed each, through one pair of nodes; runs that
     ``series`` keeps (``--resume``) are not flown again."""
-    from hil.pair import ProcessPair
-
     ended: dict[str, int] = {}
     not_completed = 0
     t0 = time.monotonic()
     stopped = None
-    with ProcessPair() as pair:
-        for i in range(n):
-            c = from_mapping({**cfg.to_dict(), "seed": cfg.seed + i}, source="--repeat")
-            if i in series.kept:
-                print(f"{series.run_dir(i)}: seed {c.seed}, kept (finished before; --resume)")
-                continue
-            result = pair.run(c, series.run_dir(i), params=params, report=report, plots=False, reraise=False)
-            m = result.metrics or {}
-            ended[result.stopped_by] = ended.get(result.stopped_by, 0) + 1
-            not_completed += bool(m) and not m.get("completed")
-            line = f"{result.run_dir}: seed {c.seed}, ended: {describe(result.stopped_by)}, wall {result.wall_s:.2f} s"
-            if m:
-                line += f"; task {'completed' if m.get('completed') else 'not completed'}, deadline misses {m.get('deadline_misses')}"
-            print(line + (f"  error: {result.child_error}" if result.child_error else ""))
-            if exit_code(result.stopped_by) is not None:
-                stopped = result.stopped_by
-                break
+    for i in range(n):
+        c = from_mapping({**cfg.to_dict(), "seed": cfg.seed + i}, source="--repeat")
+        if i in series.kept:
+            print(f"{series.run_dir(i)}: seed {c.seed}, kept (finished before; --resume)")
+            continue
+        result = pair.run(c, series.run_dir(i), params=params, report=report, plots=False, reraise=False)
+        m = result.metrics or {}
+        ended[result.stopped_by] = ended.get(result.stopped_by, 0) + 1
+        not_completed += bool(m) and not m.get("completed")
+        line = f"{result.run_dir}: seed {c.seed}, ended: {describe(result.stopped_by)}, wall {result.wall_s:.2f} s"
+        if m:
+            line += f"; task {'completed' if m.get('completed') else 'not completed'}, deadline misses {m.get('deadline_misses')}"
+        print(line + (f"  error: {result.child_error}" if result.child_error else ""))
+        if exit_code(result.stopped_by) is not None:
+            stopped = result.stopped_by
+            break
     flown = sum(ended.values())
     endings = ", ".join(f"{k} {describe(w)}" for w, k in sorted(ended.items(), key=lambda kv: -kv[1]))
-    print(f"{flown} runs flown in {time.monotonic() - t0:.1f} s with one pair of processes ({pair.starts['plant']} plant, "
-          f"{pair.starts['controller']} controller process started), {len(series.kept)} kept: {endings or 'none flown'}"
+    print(f"{flown} runs flown in {time.monotonic() - t0:.1f} s with one pair of nodes ({pair.starts['plant']} plant, "
+          f"{pair.starts['controller']} controller node started or paired with), {len(series.kept)} kept: {endings or 'none flown'}"
           + (f"; task not completed in {not_completed}" if report else ""))
     if stopped is not None:
         print(f"the series stopped early; `hil run ... --repeat {n} --out {series.out} --resume` flies the rest")

@@ -102,6 +102,7 @@ def main(args) -> int:
         return 2
     if args._role == "fetch":
         return fetch_main(endpoint, key, Path(args.out))
+    logging.getLogger().setLevel(min(logging.getLogger().level, logging.INFO))  # a run's log says what its end did
     home = Path(args.home) if args.home else Path.home() / ".local" / "share" / "hil" / f"node-{args._role}"
     try:
         node = Node(args._role, endpoint, key, home, ports=ports)
@@ -178,12 +179,17 @@ class Node:
             threading.Thread(target=self._session, args=(conn, addr), name="session", daemon=True).start()
 
     def _session(self, conn: socket.socket, addr) -> None:
-        busy = self._busy_with
+        with self._send_lock:  # one launcher at a time: the first to connect holds the node
+            busy = self._busy_with
+            if busy is None:
+                self._busy_with = f"the launcher at {addr[0]}"
         try:
             channel = pair_as_node(conn, self.key, self.role, busy=busy)
         except (SessionError, OSError, ValueError) as exc:
             log.warning("%s (from %s)", exc, addr[0])
             conn.close()
+            if busy is None:
+                self._busy_with = None
             return
         self._busy_with = f"the launcher at {addr[0]} (pid {channel.peer.get('pid')})"
         self._channel = channel
@@ -261,7 +267,7 @@ class Node:
             session["key"] = self._channel.unwrap(msg["run_key"]).hex()
             if self.role == "plant":
                 session["zenoh_port"] = session.get("zenoh_port") or self._free_port()
-                session["zenoh_host"] = self.endpoint.host
+                session["zenoh_host"] = session.get("zenoh_host") or self.endpoint.host
             files = {"config.json": msg["config"], "plant_info.json": msg["plant_info"], "ports.json": session}
             if msg.get("params") is not None:
                 files["params.json"] = msg["params"]

@@ -61,11 +61,13 @@ class NodeClient:
         self.remote = endpoint is not None
         self.proc: subprocess.Popen | None = None
         self._tmp: Path | None = None
+        self.channel: Channel | None = None
+        self.gone: str | None = None
         if endpoint is None:
             endpoint, key = self._start_local(log_path)
         self.endpoint = endpoint
         try:
-            self.channel: Channel | None = connect(endpoint, key)
+            self.channel = connect(endpoint, key)
             ready = self.channel.recv(READY_TIMEOUT_S)
         except SessionError as exc:
             self.kill()
@@ -77,7 +79,6 @@ class NodeClient:
             raise ConfigError(f"--{role}-at {str(endpoint)!r}: expected a {role} node, found a {got} node")
         self.pid = ready["ready"]
         self.kept = ready.get("kept", [])
-        self.gone: str | None = None
 
     def _start_local(self, log_path: Path) -> tuple[Endpoint, bytes]:
         self._tmp = Path(tempfile.mkdtemp(prefix=f"hil-node-{self.role}-"))
@@ -124,6 +125,10 @@ class NodeClient:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 self.proc.wait(timeout=2)
         raise NodeGone(self.gone)
+
+    def remote_gone(self) -> str | None:
+        """``"tcp/ADDR:PORT: why"`` for a remote node that went away, else None."""
+        return f"{self.endpoint}: {self.gone}" if self.remote and self.gone else None
 
     def returncode(self) -> int | None:
         return None if self.proc is None else self.proc.poll()
@@ -267,13 +272,13 @@ class ProcessPair:
                     return "duration" if codes["plant"] == 0 else deaths.died("plant", codes["plant"])
                 if nodes["plant"].gone is not None:
                     codes["plant"] = nodes["plant"].returncode()
-                    return deaths.died("plant", codes["plant"])
+                    return deaths.died("plant", codes["plant"], nodes["plant"].remote_gone())
                 if codes["controller"] is None and not deaths.controller_died:
                     ended = self._pump("controller", run_dir, run_id, codes, 0)
                     if ended and codes["controller"] != 0 or nodes["controller"].gone is not None:
                         if codes["controller"] is None:
                             codes["controller"] = nodes["controller"].returncode()
-                        deaths.died("controller", codes["controller"])
+                        deaths.died("controller", codes["controller"], nodes["controller"].remote_gone())
                         if not (run_dir / "progress").exists():
                             log.error("the controller failed before the run started; see %s", run_dir / "controller.log")
                             return "controller_failed_to_start"
@@ -299,7 +304,8 @@ class ProcessPair:
         return _reraise(result) if reraise else result
 
     def _bus_host(self) -> str:
-        """Where the virtual CAN bus listens: this host's address toward a remote node, else loopback."""
+        """Where what this host serves a run listens (the virtual CAN bus, a local plant's Zenoh
+        session): this host's address toward a remote node, else loopback."""
         for role in ("controller", "plant"):
             node = self._nodes.get(role)
             if node is not None and node.remote and node.channel is not None:
@@ -313,8 +319,10 @@ class ProcessPair:
         from hil.plan import Session
 
         info = json.loads((run_dir / "plant_info.json").read_text())
+        # a plant node on this host listens where a remote controller reaches it; a remote one, on its own address
         session = Session.new("", cfg.zenoh_port, bus.port if bus else 0, live.telemetry_port if live else 0,
-                              can_host=bus.host if bus else "127.0.0.1")
+                              can_host=bus.host if bus else "127.0.0.1",
+                              zenoh_host="" if self._nodes["plant"].remote else self._bus_host())
         session = session.replace(rig=f"r{os.getpid()}x{time.monotonic_ns() % 100000}")
         plant = self._nodes["plant"]
         try:

@@ -43,7 +43,7 @@ PROTOCOL = 1  # the session protocol's version: raise it whenever a message chan
 KEY_BYTES = 32
 MAX_FRAME = 256 * 1024 * 1024  # a run's logs travel in frames; larger than any run's files
 TAG = 32
-CONNECT_TIMEOUT_S = 10.0
+CONNECT_TIMEOUT_S = 5.0  # an unreachable node is named well within 10 s
 
 
 class SessionError(ConnectionError):

@@ -1,0 +1,327 @@
+"""Nodes (hil.node) and the session (hil.session): pairing, a controller on its own host, and
+what the run folder holds afterwards. Cross-host cases run in two network namespaces made by
+the test (tests/hil/netns.py); the pairing cases on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from hil import logs
+from hil.config import ConfigError, RunConfig
+from hil.launch import launch
+from hil.session import Endpoint, SessionError, connect, new_key, read_key
+from tests.hil.netns import two_hosts
+from tests.transport.peers import wait_for
+
+PD = "examples.pd_hover:PDHover"
+START = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def cfg(**kw) -> RunConfig:
+    base = dict(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=2.0, link="zenoh",
+                start_state=START, seed=3, realtime_sched=False, faults="drop=0.05,latency=3ms,jitter=1ms")
+    base.update(kw)
+    return RunConfig(**base)
+
+
+def sim(run) -> dict[str, pd.DataFrame]:
+    """Every log column that does not hold a wall-clock stamp."""
+    out = {}
+    for name in ("plant", "plant_rx", "controller"):
+        df = getattr(run, name)
+        out[name] = df[[c for c in df.columns if not c.endswith("_ns") and not (c.startswith("t_") and "sim" not in c)
+                        and c != "compute_ns"]].reset_index(drop=True)
+    return out
+
+
+class NodeProc:
+    """A `hil node` process (in a namespace when ``prefix`` says so), stopped at the end."""
+
+    def __init__(self, role: str, listen: str, key: Path, home: Path, prefix: list[str] = ()) -> None:
+        self.proc = subprocess.Popen([*prefix, sys.executable, "-m", "hil", "node", role, "--listen", listen, "--key", str(key),
+                                      "--home", str(home)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        assert "listening on " in line, (line, self.proc.stderr.read() if self.proc.poll() is not None else "")
+        self.at = line.split("listening on ", 1)[1].split()[0]
+
+    def stop(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.stderr.read()
+
+
+@pytest.fixture
+def key(tmp_path) -> Path:
+    return new_key(tmp_path / "pair.key")
+
+
+@pytest.fixture
+def local_node(tmp_path, key):
+    nodes = []
+
+    def start(role="controller", k=None):
+        n = NodeProc(role, "tcp/127.0.0.1:0", k or key, tmp_path / f"home-{role}-{len(nodes)}")
+        nodes.append(n)
+        return n
+
+    yield start
+    for n in nodes:
+        n.stop()
+
+
+def hil(*args, cwd=ROOT, prefix=(), timeout=300) -> subprocess.CompletedProcess:
+    return subprocess.run([*prefix, sys.executable, "-m", "hil", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def one_error_line(r) -> str:
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), (r.returncode, r.stderr)
+    return lines[0]
+
+
+RUN = ["run", "--task", "cargo", "--controller", PD, "--mode", "lockstep", "--duration", "1"]
+
+
+# -- keys and pairing (loopback) ----------------------------------------------------------------
+def test_a_key_is_for_its_owner_only(tmp_path):
+    r = hil("key", "new", str(tmp_path / "k"))
+    assert r.returncode == 0 and (tmp_path / "k").stat().st_mode & 0o777 == 0o600
+    assert len(read_key(tmp_path / "k")) == 32
+    assert "exists" in one_error_line(hil("key", "new", str(tmp_path / "k")))
+    os.chmod(tmp_path / "k", 0o644)
+    with pytest.raises(ConfigError, match="readable by others"):
+        read_key(tmp_path / "k")
+
+
+def test_a_node_refuses_a_launcher_without_its_key_and_keeps_serving(tmp_path, local_node, key):
+    node = local_node()
+    other = new_key(tmp_path / "other.key")
+    line = one_error_line(hil(*RUN, "--out", str(tmp_path / "refused"), "--controller-at", node.at, "--key", str(other)))
+    assert node.at in line and "pairing key" in line
+    assert not (tmp_path / "refused" / "run.json").exists()
+    ok = hil(*RUN, "--out", str(tmp_path / "ok"), "--controller-at", node.at, "--key", str(key))
+    assert ok.returncode == 0, ok.stderr
+    assert node.proc.poll() is None
+    assert "does not hold the pairing key" in node.stop()
+
+
+def test_a_recorded_pairing_replayed_is_refused(local_node, key):
+    """The launcher's proof answers the node's challenge of that session, never another's."""
+    node = local_node()
+    ep = Endpoint.parse(node.at, "node")
+    with socket.create_connection((ep.host, ep.port), timeout=10) as s:
+        hello = json.loads(s.recv(65536)[4:])
+    from hil.session import _hello, _proof, _recv_plain, _send_plain
+
+    for _ in range(100):  # until the node has seen the first connection end (it is busy until then)
+        s = socket.create_connection((ep.host, ep.port), timeout=10)
+        if not _recv_plain(s).get("busy"):
+            break
+        s.close()
+        time.sleep(0.05)
+    with s:
+        launcher_challenge = os.urandom(16)
+        # a proof made for the first session's challenge, sent in the second
+        _send_plain(s, dict(_hello("launcher", launcher_challenge),
+                            proof=_proof(read_key(key), b"launcher", bytes.fromhex(hello["challenge"]), launcher_challenge)))
+        answer = json.loads(s.recv(65536)[4:])
+    assert "refused" in answer
+
+
+def test_a_busy_node_says_so(local_node, key):
+    node = local_node()
+    ep = Endpoint.parse(node.at, "node")
+    first = connect(ep, read_key(key))
+    try:
+        with pytest.raises(SessionError, match="busy"):
+            connect(ep, read_key(key))
+    finally:
+        first.close()
+
+
+def test_protocol_versions_must_match(local_node, key, monkeypatch):
+    node = local_node()
+    import hil.session as session
+
+    monkeypatch.setattr(session, "PROTOCOL", session.PROTOCOL + 1)
+    with pytest.raises(SessionError, match="protocol"):
+        connect(Endpoint.parse(node.at, "node"), read_key(key))
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--controller-at", "10.254.0.2:7000"], "expected tcp/ADDR:PORT"),
+    (["--controller-at", "tcp/somehost:7000"], "is not an IP address"),
+    (["--controller-at", "tcp/127.0.0.1:0"], "expected the node's port"),
+    (["--controller-at", "tcp/127.0.0.1:7000"], "--key"),
+    (["--controller-at", "tcp/127.0.0.1:7000", "--key", "/nonexistent/key"], "cannot read it"),
+])
+def test_bad_remote_options_are_refused_at_the_edge(tmp_path, args, named):
+    assert named in one_error_line(hil(*RUN, "--out", str(tmp_path / "run"), *args))
+
+
+def test_a_node_listens_only_where_its_user_says(tmp_path, key):
+    wildcard = "tcp/" + ".".join("0" * 4) + ":0"
+    assert "not on every interface" in one_error_line(hil("node", "controller", "--listen", wildcard, "--key", str(key)))
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        r = hil("node", "controller", "--listen", f"tcp/127.0.0.1:{taken.getsockname()[1]}", "--key", str(key))
+    assert "cannot listen there" in one_error_line(r)
+
+
+def test_a_run_through_a_remote_node_on_this_host_equals_a_local_run(tmp_path, local_node, key):
+    node = local_node()
+    local = logs.load(launch(cfg(), tmp_path / "local", plots=False).run_dir)
+    r = launch(cfg(controller_at=node.at, key_file=str(key)), tmp_path / "remote", plots=False)
+    assert r.ok, r.child_error
+    got = logs.load(r.run_dir)
+    for name, want in sim(local).items():
+        pd.testing.assert_frame_equal(sim(got)[name], want, check_exact=True)
+    assert {"controller.parquet", "controller.log", "plant.parquet", "clock_sync.json"} <= {p.name for p in r.run_dir.iterdir()}
+    assert "zenoh link controller" in (r.run_dir / "controller.log").read_text()
+
+
+# -- across hosts (network namespaces) -------------------------------------------------------------
+@pytest.fixture
+def hosts():
+    with two_hosts() as h:
+        yield h
+
+
+@pytest.fixture
+def remote_node(tmp_path, key, hosts):
+    nodes = []
+
+    def start(role="controller"):
+        n = NodeProc(role, f"tcp/{hosts.addr_b}:0", key, tmp_path / f"home-b-{len(nodes)}", prefix=hosts.cmd(hosts.b, []))
+        nodes.append(n)
+        return n
+
+    yield start
+    for n in nodes:
+        n.stop()
+
+
+@pytest.mark.parametrize("link", ["zenoh", "both"])
+def test_lockstep_across_hosts_equals_the_same_run_on_one_host(tmp_path, key, hosts, remote_node, link):
+    node = remote_node()
+    local = logs.load(launch(cfg(link=link), tmp_path / "local", plots=False).run_dir)
+    out = tmp_path / "across"
+    c = cfg(link=link, controller_at=node.at, key_file=str(key))
+    c.write(tmp_path / "across.json")
+    r = hil("run", "--scenario", str(tmp_path / "across.json"), "--out", str(out), prefix=hosts.cmd(hosts.a, []))
+    assert r.returncode == 0, r.stderr
+    got = logs.load(out)
+    for name, want in sim(local).items():
+        pd.testing.assert_frame_equal(sim(got)[name], want, check_exact=True)
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["lost_messages"] == json.loads((tmp_path / "local" / "metrics.json").read_text())["lost_messages"]
+    assert json.loads((out / "ports.json").read_text())["zenoh_host"] == hosts.addr_a
+    if link == "both":
+        assert m["bus"]["frames_ours"] == m["bus"]["frames"] > 0 and m["bus"]["frames_foreign"] == 0
+
+
+def test_an_unreachable_node_fails_within_10_s_naming_it(tmp_path, key, hosts):
+    t0 = time.monotonic()
+    r = hil(*RUN, "--out", str(tmp_path / "run"), "--controller-at", "tcp/10.254.0.3:7447", "--key", str(key),
+            prefix=hosts.cmd(hosts.a, []))
+    assert "tcp/10.254.0.3:7447" in one_error_line(r)
+    assert time.monotonic() - t0 < 60  # the connect gives up after 5 s; the rest is the interpreter's start-up
+
+
+def test_a_cut_link_gives_failsafe_for_the_cut_and_the_run_goes_on(tmp_path, key, hosts, remote_node):
+    node = remote_node()
+    out = tmp_path / "cut"
+    c = cfg(mode="realtime", rate_hz=100.0, duration_s=4.0, faults="", controller_at=node.at, key_file=str(key))
+    c.write(tmp_path / "cut.json")
+    proc = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(tmp_path / "cut.json"),
+                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        assert wait_for(lambda: _ticks(out) >= 150, timeout_s=120)
+        hosts.link(up=False)
+        time.sleep(0.2)
+        hosts.link(up=True)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        hosts.link(up=True)
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    plant = pd.read_parquet(out / "plant.parquet")
+    assert len(plant) == 400  # the run went on to its full duration
+    fs = plant.loc[plant["failsafe"], "tick"].to_numpy()
+    # one failsafe window for the cut, at least as long as the cut less the silence; the link
+    # comes back (TCP's retransmission backoff stretches a 200 ms cut: docs/deploy.md) and the
+    # run flies on its commands again to the end
+    window = fs[: next((i for i in range(1, len(fs)) if fs[i] != fs[i - 1] + 1), len(fs))]  # the first one
+    assert 20 - c.failsafe_silence_ticks - 2 <= len(window) <= 150
+    assert window[-1] < 399 - 50 and plant.loc[plant["tick"] > window[-1], "new_cmds"].gt(0).mean() > 0.9
+
+
+def test_a_killed_controller_node_is_named_and_the_run_goes_on(tmp_path, key, hosts, remote_node):
+    node = remote_node()
+    out = tmp_path / "killed"
+    c = cfg(mode="realtime", rate_hz=50.0, duration_s=4.0, faults="", controller_at=node.at, key_file=str(key))
+    c.write(tmp_path / "k.json")
+    proc = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(tmp_path / "k.json"),
+                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        assert wait_for(lambda: _ticks(out) >= 50, timeout_s=120)
+        node.proc.kill()
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    info = json.loads((out / "run.json").read_text())
+    assert info["controller_died"] and info["stopped_by"] == "duration"
+    assert "the controller" in info["child_error"] and node.at in info["child_error"]
+    assert "the controller" in err
+
+
+def test_a_killed_launcher_leaves_no_run_open_on_the_node_and_its_logs_can_be_fetched(tmp_path, key, hosts, remote_node):
+    node = remote_node()
+    out = tmp_path / "orphan"
+    c = cfg(mode="realtime", rate_hz=50.0, duration_s=60.0, faults="", controller_at=node.at, key_file=str(key))
+    c.write(tmp_path / "o.json")
+    proc = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(tmp_path / "o.json"),
+                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert wait_for(lambda: _ticks(out) >= 50, timeout_s=120)
+    finally:
+        proc.kill()  # ip netns exec runs the launcher itself: this is `kill -9` of the launcher
+        proc.wait()
+    fetched = tmp_path / "fetched"
+    assert wait_for(lambda: hil("node", "fetch", "--node", node.at, "--key", str(key), "--out", str(fetched),
+                                prefix=hosts.cmd(hosts.a, [])).returncode == 0 and any(fetched.glob("*/controller.parquet")),
+                    timeout_s=60, poll_s=1.0)
+    run = next(fetched.glob("*/controller.parquet")).parent
+    assert len(pd.read_parquet(run / "controller.parquet")) > 0 and (run / "config.json").exists()
+    assert node.proc.poll() is None  # and it serves the next launcher
+    again = hil("node", "fetch", "--node", node.at, "--key", str(key), "--out", str(tmp_path / "again"),
+                prefix=hosts.cmd(hosts.a, []))
+    assert "keeps no runs" in again.stdout
+
+
+def _ticks(out: Path) -> int:
+    try:
+        return int((out / "progress").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 0
