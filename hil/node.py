@@ -233,6 +233,14 @@ class Node:
         elif "clock" in msg:
             t2 = time.monotonic_ns()
             self.send({"clock": msg["clock"], "t2": t2, "t3": time.monotonic_ns()})
+        elif "info" in msg:  # the plant's declared interface, for a launcher that has no world of its own
+            try:
+                from hil.config import from_mapping
+                from hil.launch import plant_info
+
+                self.send({"info": plant_info(from_mapping(msg["info"], source="the launcher's run"))})
+            except (ValueError, KeyError, TypeError) as exc:
+                self.send({"info": None, "error": f"the {self.role} node at {self.endpoint}: {exc}"})
         elif "fetch" in msg:
             self._send_files(str(msg["fetch"]), kept=True)
             self.send({"fetched": msg["fetch"]})

@@ -234,7 +234,8 @@ def controller_main(run_dir: Path, p: Plan, stop: threading.Event | None = None)
         "pid": os.getpid(),
         "policy": cfg.controller or cfg.policy,
         "target_cpu": cfg.target_cpu,
-        "clock": cfg.clock,  # non-empty: this log's stamps are on the controller's own clock
+        # non-empty: this log's stamps are on the controller's own clock (simulated, or its own host's)
+        "clock": cfg.clock or ("host" if cfg.controller_at else ""),
         "fallback_policy": cfg.fallback_policy,
         "overrun_policy": cfg.overrun,
         "deadline_s": loop_cfg.deadline_s,

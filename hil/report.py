@@ -175,12 +175,17 @@ def _realism(run) -> dict | None:
     import numpy as np
 
     cfg, plant = run.config, run.plant
-    specs = {k: cfg.get(k) or "" for k in ("sensor", "actuator", "target_cpu", "clock")}
+    specs = {k: cfg.get(k) or "" for k in ("sensor", "actuator", "target_cpu", "clock", "controller_at")}
     if not any(specs.values()):
         return None
     out: dict[str, Any] = dict(specs)
     if run.meta.get("clock_fit"):
         out["clock_fit"] = run.meta["clock_fit"]
+    sync = run.run_dir / "clock_sync.json"
+    if sync.exists():  # a controller on another host: its clock measured over the session too
+        from hil.logs.clocks import session_clock
+
+        out["clock_session"] = session_clock(json.loads(sync.read_text()))
     if "t_sample_s" in plant:
         err = {n: float(np.sqrt(np.mean((plant[f"xm_{n}"] - plant[f"x_{n}"]) ** 2))) for n in run.obs_names}
         age = (plant["t_sim_s"] - plant["t_sample_s"]).to_numpy() * 1e3
@@ -354,7 +359,13 @@ def markdown(m: dict) -> str:
                      f"(the last {rep['states']} decisions, replayed back to back after the run)"))
     r = m.get("realism")
     if r:
-        rows.append(("robot models", ", ".join(f"{k} `{v}`" for k, v in r.items() if k in ("sensor", "actuator", "target_cpu", "clock") and v)))
+        rows.append(("robot models", ", ".join(f"{k} `{v}`" for k, v in r.items()
+                                               if k in ("sensor", "actuator", "target_cpu", "clock", "controller_at") and v)))
+        if r.get("clock_session"):
+            c = r["clock_session"]
+            rows.append(("controller host's clock, from the session", f"offset {c['offset_s'] * 1e3:.3f} ms ± "
+                         f"{c['uncertainty_s'] * 1e6:.0f} µs, drift {c['drift_ppm']:.1f} ppm ({c['exchanges']} exchanges over "
+                         f"{c['span_s']:.1f} s; the logs are put on the plant's clock by the fit below)"))
         if r.get("clock_fit"):
             f = r["clock_fit"]
             rows.append(("controller clock, as fitted from the logs", f"offset {f['offset_s'] * 1e3:.3f} ms, drift {f['drift_ppm']:.1f} ppm "

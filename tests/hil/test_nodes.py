@@ -39,7 +39,7 @@ def sim(run) -> dict[str, pd.DataFrame]:
     out = {}
     for name in ("plant", "plant_rx", "controller"):
         df = getattr(run, name)
-        out[name] = df[[c for c in df.columns if not c.endswith("_ns") and not (c.startswith("t_") and "sim" not in c)
+        out[name] = df[[c for c in df.columns if not c.endswith(("_ns", "_local")) and not (c.startswith("t_") and "sim" not in c)
                         and c != "compute_ns"]].reset_index(drop=True)
     return out
 
