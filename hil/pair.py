@@ -1,272 +1,586 @@
-"""Persistent sessions: one plant process and one controller process that fly many runs in a row.
+"""The run lifecycle: a launcher and two nodes, local or on other hosts, fly runs.
 
-Starting the two processes (the interpreter, numpy, PyBullet, Zenoh, pyarrow) costs more
-than a short lockstep run itself. A :class:`ProcessPair` starts them once and then flies
-each run as :func:`hil.launch.launch` would: the run gets its own run folder, session (rig
-name, Zenoh port, key), links, controller, logs, ``run.json`` and report, and its
-processes' output goes to ``RUN/plant.log`` / ``RUN/controller.log``. What is carried into
-the next run: what was imported, and the plant's PyBullet world when the next run builds the
-same one (``hil.process_main``), reset to that run's start state. In lockstep a run flown
-through a pair leaves the same logs, bit for bit, as the same run flown by a new pair of
-processes (``tests/hil/test_pair.py``; ``hil bench sessions`` measures the throughput).
+Every run, local or across hosts, one-shot or one of many, goes the same way. The
+launcher holds a session with a plant node and a controller node (:mod:`hil.node`,
+paired by :mod:`hil.session`). For each run it lays out the run folder (config,
+parameters, the plant's declared interface), starts the virtual CAN bus when the run
+needs one, sends the plant node the run (the plant node chooses the port its Zenoh
+session listens on), then the controller node (with that endpoint), watches progress,
+ends the run on both ends, and writes the logs each node sends back into the run folder,
+so that it holds the same files whether the processes ran here or elsewhere.
 
-The launcher talks to each process over its stdin and stdout (the supervision channel,
-never the plant-controller link). Requests, one JSON object per line:
-``{"run": RUN}`` starts a run from its folder, ``{"stop": RUN}`` ends that run (the
-controller's ends this way; the plant ends its own at the run's duration), ``{"exit":
-true}`` or end of input ends the process. Replies: ``{"ready": PID}`` once the process
-has imported what runs need, ``{"done": RUN, "rc": 0|1}`` after each run (1: the run
-failed; its ``error:`` line is in the run's log). A process that dies or does not answer
-is killed and started again before the next run.
+A :class:`ProcessPair` with no addresses starts both nodes itself, on 127.0.0.1, and they
+end with it; ``controller_at`` / ``plant_at`` (``tcp/ADDR:PORT`` with the pairing key
+file) use nodes already running on other hosts (``hil node controller --listen ...``).
+A local node that dies is started again before the next run; a remote one is reported.
+:func:`hil.launch.launch` is one run through a new pair; a pair kept from run to run
+(persistent sessions, ``hil run --repeat``, the experiments, the pytest fixture) saves
+starting the processes. What is carried into the next run: what was imported, and the
+plant's PyBullet world when the next run builds the same one (``hil.process_main``), reset
+to that run's start state. In lockstep a run leaves the same logs, bit for bit, through a
+new pair, a kept pair, or across hosts (``tests/hil/test_pair.py``, ``tests/hil/test_nodes.py``).
 """
 
 from __future__ import annotations
 
 import atexit
+import base64
 import contextlib
 import json
 import logging
 import os
-import queue
 import select
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
-from hil.config import RunConfig
-from hil.signals import end_with_parent
+from hil import rundir
+from hil.config import ConfigError, RunConfig
+from hil.plan import Session, needs_vbus, preflight
+from hil.session import Channel, Endpoint, Ends, SessionError, connect, new_key, read_key
+from hil.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
 
 log = logging.getLogger(__name__)
 
 ROLES = ("plant", "controller")
 READY_TIMEOUT_S = 120.0  # importing the stack on a loaded 2-core machine
-STOP_GRACE_S = 10.0  # a stopped run flushes its logs within this
+STOP_GRACE_S = 10.0  # a stopped run flushes its logs and sends them within this
+CLOCK_EVERY_S = 1.0  # a clock exchange with a remote node this often during a run
 
 
-# -- the process side: python -m hil.process_main plant|controller (no run folder) ---------
-def _preload(role: str) -> None:
-    """Import what every run of ``role`` needs, so that a run does not pay for it."""
-    import importlib
-
-    names = ["numpy", "pyarrow.parquet", "zenoh", "can", "transport.links", "transport.zenoh_link", "transport.can_link",
-             "transport.tick_log", "hil.plan"]
-    names += ["pybullet", "plant", "plant.process", "plant.tasks"] if role == "plant" else \
-        ["controller.process", "controller.cafvi", "controller.policies", "hil.learn", "plant.tasks"]
-    for name in names:
-        try:
-            importlib.import_module(name)
-        except ImportError as exc:  # a run that needs it fails with its own error line
-            log.warning("could not preload %s: %s", name, exc)
+# -- one run's folder and how it ends --------------------------------------------------------
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
-@contextlib.contextmanager
-def _output_to(path: Path):
-    """Send this process's stdout and stderr (file descriptors 1 and 2) to ``path`` meanwhile."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    saved = os.dup(1), os.dup(2)
-    os.dup2(fd, 1)
-    os.dup2(fd, 2)
-    os.close(fd)
+def plant_info(cfg: RunConfig) -> dict:
+    """The plant's declared interface (:class:`plant.world.PlantInterface`) and the control rate."""
+    from plant import make_world
+    from plant.world import PlantInterface
+
+    with make_world(cfg.task, physics_hz=cfg.physics_hz) as world:
+        return {**PlantInterface.of(world, cfg.task).as_dict(), "rate_hz": cfg.rate_hz}
+
+
+@dataclass(frozen=True)
+class RunResult:
+    run_dir: Path
+    exit_codes: dict
+    stopped_by: str  # how the run ended: a key of hil.signals.ENDINGS
+    controller_died: bool
+    wall_s: float
+    metrics: dict | None
+    child_error: str | None = None  # the failing process's own last error line, if one failed
+
+    @property
+    def ok(self) -> bool:
+        """The run ended as its configuration said it would (its duration, or stop on success);
+        whether the task was completed is in ``metrics``."""
+        return self.stopped_by in AS_PLANNED
+
+
+def prepare_run_dir(cfg: RunConfig, run_dir: Path, params: dict | None, info: dict | None = None) -> Path:
+    """Lay out ``run_dir`` for one run of ``cfg`` (checked by :func:`~hil.plan.preflight`): its
+    config, parameters and the plant's declared interface (``info``, else built here). The
+    previous run's files in ``run_dir`` are removed first (:func:`hil.rundir.clear`); the
+    command line refuses such a folder unless ``--overwrite`` (:func:`hil.rundir.claim`).
+    Raises :class:`~hil.config.ConfigError` for a run folder that is a file."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"run folder {str(run_dir)!r}: is a file; expected a folder")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    rundir.clear(run_dir)
+    cfg.write(run_dir / "config.json")
+    if params is not None:
+        (run_dir / "params.json").write_text(json.dumps(params) + "\n")
+    (run_dir / "plant_info.json").write_text(json.dumps(info if info is not None else plant_info(cfg), indent=2) + "\n")
+    return run_dir
+
+
+def default_timeout_s(cfg: RunConfig) -> float:
+    """How long a run may take in wall time before the launcher stops it."""
+    return 120.0 + (cfg.duration_s * 3 if cfg.mode == "realtime" else cfg.duration_s * 20)
+
+
+def open_live(cfg: RunConfig, stack: contextlib.ExitStack):
+    """The run's live view (``--live``), closed with ``stack``; None without one."""
+    if not cfg.live:
+        return None
+    from hil.live import LiveView
+
+    live = LiveView(cfg.live, cfg.task)  # ValueError (a ConfigError's base) if it cannot serve
+    stack.callback(live.close)
+    return live
+
+
+def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack, host: str = "127.0.0.1"):
+    """The virtual CAN bus the run needs (:func:`~hil.plan.needs_vbus`), listening on ``host``
+    (loopback, or this host's address toward a remote node), stopped with ``stack`` after its
+    statistics are written to ``vbus.json``; None when the run needs none."""
+    if not needs_vbus(cfg):
+        return None
+    from transport.vbus import VirtualCanBus
+
+    # The bus is part of the wire: in realtime its thread gets SCHED_FIFO like the two
+    # processes (threads inherit the policy of the thread that creates them); the
+    # launcher's own thread goes back to normal scheduling right after.
+    with _fifo_for_new_threads(cfg.mode == "realtime" and cfg.realtime_sched):
+        name = "bus.log" if cfg.bus_capture is None else cfg.bus_capture
+        capture = run_dir / name if name else None
+        bus = VirtualCanBus(host=host, port=0, bitrate=cfg.can_bitrate, capture=capture)
+        bus.start()
+
+    def stop() -> None:
+        bus.stop()  # flushes and closes the capture
+        (run_dir / "vbus.json").write_text(json.dumps(bus.stats(), default=str, indent=2) + "\n")
+
+    stack.callback(stop)
+    return bus
+
+
+def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False, report: bool = True,
+           plots: bool = True, kill_controller_after_s: float | None = None, timeout_s: float | None = None,
+           reraise: bool = True) -> RunResult:
+    """Fly one run into ``run_dir`` with a new pair of nodes (:class:`hil.pair.ProcessPair`):
+    started here for a local run, or the remote ones ``cfg.controller_at`` / ``cfg.plant_at``
+    name. ``kill_controller_after_s`` SIGKILLs a local controller that long after the plant
+    starts ticking (to test the failsafe); ``timeout_s`` bounds the run's wall time. Ctrl-C,
+    SIGTERM and SIGHUP (under :func:`hil.signals.as_exceptions`) stop both ends in order and
+    complete the run folder; the report is then left for ``hil report``. With ``reraise``
+    the KeyboardInterrupt or :class:`~hil.signals.Stopped` goes on up after that; without,
+    the returned result says how the run ended. Raises :class:`~hil.config.ConfigError`
+    before starting anything if ``cfg`` cannot run.
+    """
+    pair = ProcessPair(ends=Ends.of(cfg))  # its nodes start once the run is checked
     try:
-        yield
+        return pair.run(cfg, run_dir, params=params, progress=progress, report=report, plots=plots,
+                        kill_controller_after_s=kill_controller_after_s, timeout_s=timeout_s, reraise=reraise)
     finally:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for s in saved:
-            os.close(s)
+        pair.close()
 
 
-@contextlib.contextmanager
-def _process_state_kept():
-    """Undo what a run may change in the process: CPU affinity (``--target-cpu cpu=``) and
-    the main thread's scheduling class (``try_realtime``)."""
-    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    try:
-        yield
-    finally:
-        from transport.pacing import normal_scheduling
-
-        normal_scheduling()
-        if affinity is not None:
-            with contextlib.suppress(OSError):
-                os.sched_setaffinity(0, affinity)
+def _reraise(result: RunResult) -> RunResult:
+    """``result``, or the KeyboardInterrupt / Stopped that ended it, raised again."""
+    code = exit_code(result.stopped_by)
+    if code == 130:
+        raise KeyboardInterrupt
+    if code is not None:
+        raise Stopped(code - 128)
+    return result
 
 
-def serve(role: str, run_one: Callable[[str, Path, threading.Event], int]) -> int:
-    """Serve runs of ``role`` as the module docstring describes; ``run_one(role, run_dir,
-    stop)`` flies one (``hil.process_main.run_one``). Returns the process's exit code."""
-    reply = os.fdopen(os.dup(1), "w", buffering=1)
-    os.dup2(2, 1)  # a stray print goes to the process's own log, never into the replies
-    end_with_parent()  # a launcher killed -9: the run in flight ends and flushes its logs
-    _preload(role)
-    requests: queue.Queue = queue.Queue()
-    lock = threading.Lock()
-    stops: dict[str, threading.Event] = {}  # run folder -> its stop event, made by whichever comes first
+class Deaths:
+    """The processes of a run that died before their run ended: exit code or signal, the tick
+    of the run they died at, and their own last error line (for run.json and the terminal)."""
 
-    def stop_of(run: str) -> threading.Event:
-        with lock:
-            return stops.setdefault(run, threading.Event())
+    def __init__(self, run_dir: Path) -> None:
+        self.run_dir = run_dir
+        self.codes: dict[str, int | None] = {}
+        self.ticks: dict[str, int | None] = {}  # None: it died before the plant's first tick
+        self.remote: dict[str, str] = {}  # role -> "tcp/ADDR:PORT: why" for a node on another host
 
-    def read() -> None:
-        for line in sys.stdin:
-            try:
-                msg = json.loads(line)
-            except ValueError:
-                log.error("ignoring a request that is not JSON: %r", line[:200])
-                continue
-            if "stop" in msg:
-                stop_of(str(msg["stop"])).set()
+    def died(self, role: str, code: int | None, remote: str | None = None) -> str:
+        """Note that ``role`` ended with ``code`` (negative: the signal that killed it; None for
+        a ``remote`` node, ``"tcp/ADDR:PORT: why"``, whose session ended) at the plant's current
+        tick; returns the ending word a plant death gives a run."""
+        self.codes.setdefault(role, code)
+        if remote:
+            self.remote.setdefault(role, remote)
+        self.ticks.setdefault(role, _ticks(self.run_dir) if (self.run_dir / "progress").exists() else None)
+        return "plant_died"
+
+    @property
+    def controller_died(self) -> bool:
+        return "controller" in self.codes
+
+    def records(self) -> dict:
+        """``{role: {"exit", "signal", "tick", "error"}}`` for run.json (after the logs are recovered)."""
+        out = {}
+        for role, code in self.codes.items():
+            tick = self.ticks[role]
+            out[role] = {"exit": code, "signal": _signal_name(code),
+                         "tick": None if tick is None else _last_tick(self.run_dir, role, tick),
+                         "error": _own_error(self.run_dir, role), "node": self.remote.get(role)}
+        return out
+
+    def line(self) -> str | None:
+        """One line naming each dead process: how it ended, at which tick, its own last error."""
+        parts = []
+        for role, r in self.records().items():
+            when = "before the run started" if r["tick"] is None else f"at tick {r['tick']}"
+            if r["node"]:
+                at, _, why = r["node"].partition(": ")
+                text = f"the {role} node at {at} went away {when} ({why})"
             else:
-                requests.put(msg)
-        requests.put({"exit": True})
-        with lock:
-            for event in stops.values():
-                event.set()
-
-    threading.Thread(target=read, name="requests", daemon=True).start()
-    signal.signal(signal.SIGTERM, lambda *_: requests.put({"exit": True}))  # between runs; a run installs its own
-    reply.write(json.dumps({"ready": os.getpid()}) + "\n")
-    while True:
-        msg = requests.get()
-        if msg.get("exit") or "run" not in msg:
-            return 0
-        run = str(msg["run"])
-        stop = stop_of(run)
-        with _output_to(Path(run) / f"{role}.log"), _process_state_kept():
-            rc = run_one(role, Path(run), stop)
-        with lock:
-            stops.pop(run, None)
-        reply.write(json.dumps({"done": run, "rc": rc}) + "\n")
+                how = f"was killed by {r['signal']}" if r["signal"] else f"exited with code {r['exit']}"
+                text = f"the {role} process {how} {when}"
+            parts.append(text + (f" ({r['error']})" if r["error"] else ""))
+        return "; ".join(parts) or None
 
 
-# -- the launcher side --------------------------------------------------------------------------
-class _Server:
-    """One served process and the reply lines read from its stdout."""
+def _signal_name(code: int | None) -> str | None:
+    if code is None or code >= 0:
+        return None
+    try:
+        return signal.Signals(-code).name
+    except ValueError:
+        return f"signal {-code}"
 
-    def __init__(self, role: str, log_path: Path) -> None:
+
+def _last_tick(run_dir: Path, role: str, fallback: int) -> int:
+    """The run's tick when ``role`` died: the last state the controller answered, or the plant's
+    last logged tick; ``fallback`` (the progress counter when the death was seen) without a log."""
+    import pyarrow.parquet as pq
+
+    path, column = (run_dir / "plant_rx.parquet", "state_seq") if role == "controller" else (run_dir / "plant.parquet", "tick")
+    try:
+        values = pq.read_table(path, columns=[column]).column(column).to_pylist()
+    except Exception:  # no log, or one the process could not finish: what the launcher saw instead
+        return fallback
+    return int(max(values)) if values else fallback
+
+
+def watch(step, run_dir: Path, t_start: float, timeout_s: float, progress: bool) -> str:
+    """Call ``step()`` until it says how the run ended (it returns None while the run goes
+    on, and waits a little each call), the run exceeds ``timeout_s`` of wall time
+    (``"timeout"``) or a signal stops it (``"interrupted"``, ``"terminated"``, ``"hangup"``:
+    :mod:`hil.signals`); with ``progress``, a progress bar from ``run_dir/progress`` meanwhile."""
+    bar = _progress_bar(progress and sys.stderr.isatty())
+    try:
+        while True:
+            stopped_by = step()
+            _update_bar(bar, run_dir)
+            if stopped_by is not None:
+                return stopped_by
+            if time.monotonic() - t_start > timeout_s:
+                log.error("run exceeded %.0f s of wall time; stopping it", timeout_s)
+                return "timeout"
+    except (KeyboardInterrupt, Stopped) as exc:
+        return ending_of(exc)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def finish_run(cfg: RunConfig, run_dir: Path, codes: dict, stopped_by: str, deaths: Deaths, wall_s: float, *,
+               report: bool, plots: bool) -> RunResult:
+    """Complete a run folder once both processes have stopped: recover unclosed logs, write
+    ``run.json`` (how it ended; which process died, how, at which tick, its own error line),
+    then the report and the MCAP file when asked. A run ended by a signal leaves the report
+    for ``hil report`` (run.json says so)."""
+    _recover_logs(run_dir)
+    plant_summary = _plant_summary(run_dir)
+    if stopped_by == "duration" and plant_summary.get("stopped_by") in ("success", "no_controller", "state_unsendable"):
+        stopped_by = plant_summary["stopped_by"]
+    run_info = {"stopped_by": stopped_by, "ended": describe(stopped_by), "exit": codes,
+                "controller_died": deaths.controller_died, "wall_s": wall_s}
+    if plant_summary:
+        run_info["plant_stopped_by"] = plant_summary.get("stopped_by")
+    if deaths.codes:
+        run_info["died"] = deaths.records()
+    child_error = deaths.line()
+    if child_error is None and stopped_by not in AS_PLANNED:
+        child_error = _child_error(run_dir, "plant")
+    if child_error:
+        run_info["child_error"] = child_error
+    by_signal = exit_code(stopped_by) is not None
+    if by_signal and report:
+        run_info["report"] = f"not written: the run was {stopped_by}; `hil report {run_dir}` writes it"
+    _write_run_json(run_dir, run_info)
+    metrics = None
+    if report and not by_signal and (run_dir / "plant.parquet").exists():
+        from hil.logs import LogError
+        from hil.report import build
+
+        try:
+            metrics = build(run_dir, plots=plots)
+        except LogError as exc:  # e.g. the controller died before it opened its log
+            log.error("no report for %s: %s (see controller.log / plant.log there)", run_dir, exc)
+            run_info["report_error"] = str(exc)
+            _write_run_json(run_dir, run_info)
+    if cfg.mcap and not by_signal and (run_dir / "plant.parquet").exists():
+        from hil.export import export_mcap
+        from hil.logs import LogError
+
+        try:
+            run_info["mcap"] = str(export_mcap(run_dir))
+        except (LogError, OSError) as exc:
+            log.error("no MCAP for %s: %s", run_dir, exc)
+            run_info["mcap_error"] = str(exc)
+        _write_run_json(run_dir, run_info)
+    return RunResult(run_dir, codes, stopped_by, deaths.controller_died, wall_s, metrics, child_error)
+
+
+def _write_run_json(run_dir: Path, run_info: dict) -> None:
+    tmp = run_dir / "run.json.tmp"
+    tmp.write_text(json.dumps(run_info, indent=2) + "\n")
+    os.replace(tmp, run_dir / "run.json")
+
+
+def _own_error(run_dir: Path, role: str) -> str | None:
+    """``role``'s own last error line in its log: its ``error:`` line, else a traceback's last line."""
+    try:
+        lines = (run_dir / f"{role}.log").read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        if line.startswith("error: "):
+            return line[len("error: "):]
+    for i in range(len(lines) - 1, -1, -1):
+        if lines[i].startswith("Traceback (most recent call last)"):
+            tail = [ln for ln in lines[i + 1:] if ln.strip() and not ln.startswith(" ")]
+            if tail:
+                return f"{role}: {tail[-1]}"
+    return None
+
+
+def _child_error(run_dir: Path, first: str) -> str | None:
+    """The failing process's own last error line, from ``first``'s log, then the other's."""
+    for role in (first, "plant" if first == "controller" else "controller"):
+        line = _own_error(run_dir, role)
+        if line:
+            return line
+    return None
+
+
+@contextlib.contextmanager
+def _fifo_for_new_threads(enable: bool):
+    """Threads started inside this block run under SCHED_FIFO where the OS allows it."""
+    from transport.pacing import normal_scheduling, try_realtime
+
+    rt = try_realtime(enable)
+    try:
+        yield
+    finally:
+        if rt.sched == "SCHED_FIFO":
+            normal_scheduling()
+
+
+def _recover_logs(run_dir: Path) -> None:
+    from transport.tick_log import recover
+
+    for stream in run_dir.glob("*.arrows"):
+        recover(stream, "the process ended without closing its log")
+
+
+def _plant_summary(run_dir: Path) -> dict:
+    from transport.tick_log import read_header
+
+    path = run_dir / "plant.parquet"
+    return read_header(path).get("summary", {}) if path.exists() else {}
+
+
+def _ticks(run_dir: Path) -> int:
+    try:
+        return int((run_dir / "progress").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+def _progress_bar(enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=1, unit="tick", desc="run", leave=False, file=sys.stderr)
+
+
+def _update_bar(bar, run_dir: Path) -> None:
+    if bar is None:
+        return
+    try:
+        k, n = (int(v) for v in (run_dir / "progress").read_text().split())
+    except (OSError, ValueError):
+        return
+    if bar.n == k and bar.total == n:
+        return
+    bar.total = n
+    bar.n = k
+    bar.refresh()
+
+
+
+# -- nodes -----------------------------------------------------------------------------------
+class NodeGone(RuntimeError):
+    """A node went away (its process died, or its session ended)."""
+
+
+class NodeClient:
+    """The launcher's end of one node: a local node it started (``endpoint`` None) or a
+    remote one at ``endpoint``, paired with ``key``."""
+
+    def __init__(self, role: str, log_path: Path, endpoint: Endpoint | None = None, key: bytes | None = None) -> None:
         self.role = role
+        self.remote = endpoint is not None
+        self.proc: subprocess.Popen | None = None
+        self._tmp: Path | None = None
+        self.channel: Channel | None = None
+        self.gone: str | None = None
+        if endpoint is None:
+            endpoint, key = self._start_local(log_path)
+        self.endpoint = endpoint
+        try:
+            self.channel = connect(endpoint, key)
+            ready = self.channel.recv(READY_TIMEOUT_S)
+        except SessionError as exc:
+            self.kill()
+            raise ConfigError(f"--{role}-at {str(endpoint)!r}: {exc}") if self.remote else RuntimeError(
+                f"the local {role} node did not start: {exc} (see {log_path})") from None
+        if not ready or "ready" not in ready or self.channel.peer.get("hello") != role:
+            got = self.channel.peer.get("hello")
+            self.kill()
+            raise ConfigError(f"--{role}-at {str(endpoint)!r}: expected a {role} node, found a {got} node")
+        self.pid = ready["ready"]
+        self.kept = ready.get("kept", [])
+
+    def _start_local(self, log_path: Path) -> tuple[Endpoint, bytes]:
+        self._tmp = Path(tempfile.mkdtemp(prefix=f"hil-node-{self.role}-"))
+        key_file = new_key(self._tmp / "key")
         self._log = open(log_path, "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hil.process_main", role],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
+            [sys.executable, "-m", "hil.node", self.role, "--listen", "tcp/127.0.0.1:0", "--key", str(key_file),
+             "--home", str(self._tmp / "home"), "--with-parent"],
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._log,
             env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=os.getcwd(),
-            start_new_session=True,  # Ctrl-C reaches the launcher only
+            start_new_session=True,  # Ctrl-C reaches the launcher only; it stops the nodes in order
         )
-        self._buf = b""
-        self._lines: list[dict] = []
-        self.pid = None
+        line = _read_line(self.proc, READY_TIMEOUT_S)
+        if "listening on " not in line:
+            self.kill()
+            raise RuntimeError(f"the local {self.role} node did not start (see {log_path})")
+        endpoint = Endpoint.parse(line.split("listening on ", 1)[1].split()[0], "the local node")
+        return endpoint, read_key(key_file)
 
     def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def send(self, msg: dict) -> bool:
-        try:
-            self.proc.stdin.write((json.dumps(msg) + "\n").encode())
-            self.proc.stdin.flush()
-            return True
-        except (BrokenPipeError, OSError, ValueError):
+        if self.gone is not None or self.channel is None:
             return False
+        return self.proc is None or self.proc.poll() is None
 
-    def reply(self, timeout_s: float) -> dict | None:
-        """The next reply, waiting at most ``timeout_s``; None if none came (or the process ended)."""
-        deadline = time.monotonic() + timeout_s
-        while not self._lines:
-            fd = self.proc.stdout.fileno()
-            ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
-            if not ready:
-                return None
-            chunk = os.read(fd, 65536)
-            if not chunk:  # the process closed its stdout: it is ending
-                self.proc.wait(timeout=5)
-                return None
-            self._buf += chunk
-            *lines, self._buf = self._buf.split(b"\n")
-            for line in lines:
-                try:
-                    self._lines.append(json.loads(line))
-                except ValueError:
-                    log.warning("%s process: unreadable reply %r", self.role, line[:200])
-        return self._lines.pop(0)
+    def send(self, msg: dict) -> None:
+        try:
+            self.channel.send(msg)
+        except (OSError, SessionError, AttributeError) as exc:
+            self._lost(f"the session failed ({exc})")
+
+    def recv(self, timeout_s: float) -> dict | None:
+        """The node's next message within ``timeout_s``, else None; :class:`NodeGone` once it is gone."""
+        if not self.alive():
+            self.gone = self.gone or f"its process ended ({self.returncode()})"
+            raise NodeGone(self.gone)
+        try:
+            return self.channel.recv(timeout_s)
+        except (OSError, SessionError) as exc:
+            self._lost(str(exc))
+
+    def _lost(self, why: str) -> None:
+        self.gone = self.gone or why
+        if self.proc is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(timeout=2)
+        raise NodeGone(self.gone)
+
+    def remote_gone(self) -> str | None:
+        """``"tcp/ADDR:PORT: why"`` for a remote node that went away, else None."""
+        return f"{self.endpoint}: {self.gone}" if self.remote and self.gone else None
+
+    def returncode(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
 
     def kill(self) -> None:
-        if self.alive():
+        """A local node: SIGKILL its process. A remote one: close the session (it ends the run)."""
+        if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            self.proc.wait(timeout=5)
-        self.close_pipes()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(timeout=5)
+        self._close_channel()
+        self.gone = self.gone or "killed"
 
     def close(self) -> None:
-        if self.alive():
-            self.send({"exit": True})
-            with contextlib.suppress(OSError, ValueError):
-                self.proc.stdin.close()
+        if self.channel is not None and self.alive() and self.proc is not None:
+            with contextlib.suppress(OSError, SessionError):
+                self.channel.send({"exit": True})
+        self._close_channel()
+        if self.proc is not None:
             try:
                 self.proc.wait(timeout=STOP_GRACE_S)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=5)
-        self.close_pipes()
-
-    def close_pipes(self) -> None:
-        for f in (self.proc.stdin, self.proc.stdout, self._log):
             with contextlib.suppress(OSError, ValueError):
-                f.close()
+                self.proc.stdout.close()
+                self._log.close()
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def _close_channel(self) -> None:
+        if self.channel is not None:
+            self.channel.close()
+            self.channel = None
+
+
+def _read_line(proc: subprocess.Popen, timeout_s: float) -> str:
+    """The first line ``proc`` writes on stdout, or '' if none within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    buf = b""
+    fd = proc.stdout.fileno()
+    while b"\n" not in buf:
+        ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+        if not ready:
+            return ""
+        chunk = os.read(fd, 4096)
+        if not chunk:
+            return ""
+        buf += chunk
+    return buf.split(b"\n", 1)[0].decode(errors="replace")
 
 
 class ProcessPair:
-    """A plant process and a controller process that fly many runs in a row (module docs).
+    """A plant node and a controller node that fly many runs in a row (module docs).
 
-    ``run(cfg, run_dir, ...)`` takes the same arguments as :func:`hil.launch.launch` (but for
-    ``kill_controller_after_s``) and returns the same :class:`~hil.launch.RunResult`. Use it as
-    a context manager, or call :meth:`close`. Not for use from several threads at once.
+    ``run(cfg, run_dir, ...)`` takes the same arguments as :func:`hil.launch.launch` and
+    returns the same :class:`~hil.launch.RunResult`. Use it as a context manager, or call
+    :meth:`close`. Not for use from several threads at once. ``ends`` says where the nodes
+    are (default: both started here); a run whose ``controller_at`` / ``plant_at`` differ
+    from the pair's is refused.
     """
 
-    def __init__(self, log_dir: Path | None = None) -> None:
+    def __init__(self, log_dir: Path | None = None, ends: Ends | None = None) -> None:
         self._own_dir = log_dir is None
         self.log_dir = Path(tempfile.mkdtemp(prefix="hil-pair-")) if log_dir is None else Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self._servers: dict[str, _Server] = {}
+        self.ends = ends or Ends()
+        self._nodes: dict[str, NodeClient] = {}
         self._info: dict[tuple, dict] = {}
-        self.starts = {role: 0 for role in ROLES}  # processes started, per role (restarts included)
+        self.starts = {role: 0 for role in ROLES}  # nodes started or paired with, per role (restarts included)
 
-    # -- processes
-    def _start(self, role: str) -> _Server:
-        server = _Server(role, self.log_dir / f"{role}.log")
-        msg = server.reply(READY_TIMEOUT_S)
-        if not msg or "ready" not in msg:
-            server.kill()
-            raise RuntimeError(f"the {role} process did not start (see {self.log_dir / (role + '.log')})")
-        server.pid = msg["ready"]
-        self.starts[role] += 1
-        return server
-
+    # -- nodes
     def start(self) -> "ProcessPair":
-        """Start whichever of the two processes is not running (``run`` does this itself)."""
+        """Start (or pair with) whichever node is not there (``run`` does this itself)."""
         for role in ROLES:
-            s = self._servers.get(role)
-            if s is None or not s.alive():
-                if s is not None:
-                    s.close_pipes()
-                self._servers[role] = self._start(role)
+            node = self._nodes.get(role)
+            if node is None or not node.alive():
+                if node is not None:
+                    node.kill()
+                    node.close()
+                self._nodes[role] = NodeClient(role, self.log_dir / f"{role}.log", self.ends.endpoints[role], self.ends.key)
+                self.starts[role] += 1
         return self
 
     def pids(self) -> dict[str, int | None]:
-        return {role: s.pid for role, s in self._servers.items()}
+        return {role: n.pid for role, n in self._nodes.items()}
 
     def close(self) -> None:
-        for s in self._servers.values():
-            s.close()
-        self._servers.clear()
+        for node in self._nodes.values():
+            node.close()
+        self._nodes.clear()
         if self._own_dir:
             shutil.rmtree(self.log_dir, ignore_errors=True)
 
@@ -277,93 +591,230 @@ class ProcessPair:
         self.close()
 
     def _plant_info(self, cfg: RunConfig) -> dict:
-        from hil.launch import plant_info
-
         key = (cfg.task, cfg.physics_hz, cfg.rate_hz)
         if key not in self._info:
-            self._info[key] = plant_info(cfg)
+            plant = self._nodes.get("plant")
+            self._info[key] = self._remote_info(plant, cfg) if plant is not None and plant.remote else plant_info(cfg)
         return self._info[key]
+
+    @staticmethod
+    def _remote_info(node: NodeClient, cfg: RunConfig) -> dict:
+        """The plant's declared interface, from a plant node on another host (its world, not ours)."""
+        node.send({"info": cfg.to_dict()})
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while time.monotonic() < deadline:
+            msg = node.recv(1.0)
+            if msg is not None and "info" in msg:
+                if msg["info"] is None:
+                    raise ConfigError(msg["error"])
+                return msg["info"]
+        raise NodeGone(f"the plant node at {node.endpoint} did not describe its plant within {READY_TIMEOUT_S:.0f} s")
 
     # -- one run
     def run(self, cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False,
-            report: bool = True, plots: bool = True, timeout_s: float | None = None, reraise: bool = True):
-        """Fly one run into ``run_dir`` with this pair's processes; see :func:`hil.launch.launch`."""
-        from hil.launch import (Deaths, _reraise, default_timeout_s, finish_run, free_port, open_bus, open_live,
-                                prepare_run_dir, watch)
-        from hil.plan import Session
-        from hil.signals import AS_PLANNED, deferred
-
+            report: bool = True, plots: bool = True, timeout_s: float | None = None, reraise: bool = True,
+            kill_controller_after_s: float | None = None, checked: bool = False):
+        """Fly one run into ``run_dir`` with this pair's nodes; see :func:`hil.launch.launch`.
+        ``cfg`` is checked first (:func:`hil.plan.preflight`) unless the caller has (``checked``)."""
+        if not checked:
+            preflight(cfg)
+        if Ends.of(cfg) != self.ends:
+            raise ConfigError(f"controller_at={cfg.controller_at!r}, plant_at={cfg.plant_at!r}: this pair's nodes are at "
+                              f"{self.ends.at['controller']!r} / {self.ends.at['plant']!r}")
+        if kill_controller_after_s is not None and self.ends.remote:
+            raise ConfigError("kill_controller_after_s: only a controller node started here can be killed")
+        self.start()
         run_dir = prepare_run_dir(cfg, run_dir, params, self._plant_info(cfg)).resolve()
         if timeout_s is None:
             timeout_s = default_timeout_s(cfg)
-        self.start()
-        plant, ctrl = self._servers["plant"], self._servers["controller"]
+        nodes = self._nodes
+        run_id = f"{run_dir.name}-{os.getpid()}-{time.monotonic_ns() % 10**9}"
         t_start = time.monotonic()
         codes: dict[str, int | None] = {"plant": None, "controller": None}
         deaths = Deaths(run_dir)
+        clock = ClockSamples()
         with contextlib.ExitStack() as stack:
             live = open_live(cfg, stack)
-            bus = open_bus(cfg, run_dir, stack)
-            rig = f"r{os.getpid()}x{time.monotonic_ns() % 100000}"
-            Session.new(rig, cfg.zenoh_port or free_port(), bus.port if bus else 0,
-                        live.telemetry_port if live else 0).write(run_dir)
-            run = str(run_dir)
-            for s in (plant, ctrl):
-                s.send({"run": run})
+            bus = open_bus(cfg, run_dir, stack, host=self._bus_host())
+            session = self._start_ends(cfg, run_dir, run_id, params, bus, live, clock)
+            kill_at = None
 
             def step() -> str | None:
-                msg = plant.reply(0.05)
-                if msg is not None:
-                    codes["plant"] = msg.get("rc")
+                nonlocal kill_at
+                if self._pump("plant", run_dir, run_id, codes, 0.05):
                     return "duration" if codes["plant"] == 0 else deaths.died("plant", codes["plant"])
-                if not plant.alive():
-                    codes["plant"] = plant.proc.returncode
-                    return deaths.died("plant", codes["plant"])
+                if nodes["plant"].gone is not None:
+                    codes["plant"] = nodes["plant"].returncode()
+                    return deaths.died("plant", codes["plant"], nodes["plant"].remote_gone())
                 if codes["controller"] is None and not deaths.controller_died:
-                    cmsg = ctrl.reply(0)
-                    if cmsg is not None:  # the controller's run ended on its own (an error, or idle)
-                        codes["controller"] = cmsg.get("rc")
-                        if codes["controller"] != 0:
-                            deaths.died("controller", codes["controller"])
-                            if not (run_dir / "progress").exists():
-                                log.error("the controller failed before the run started; see %s", run_dir / "controller.log")
-                                return "controller_failed_to_start"
-                    elif not ctrl.alive():
-                        codes["controller"] = ctrl.proc.returncode
-                        deaths.died("controller", codes["controller"])
-                        log.warning("controller process exited with %s; the plant keeps running (failsafe)",
-                                    codes["controller"])
+                    ended = self._pump("controller", run_dir, run_id, codes, 0)
+                    if ended and codes["controller"] != 0 or nodes["controller"].gone is not None:
+                        if codes["controller"] is None:
+                            codes["controller"] = nodes["controller"].returncode()
+                        deaths.died("controller", codes["controller"], nodes["controller"].remote_gone())
+                        if not (run_dir / "progress").exists():
+                            log.error("the controller failed before the run started; see %s", run_dir / "controller.log")
+                            return "controller_failed_to_start"
+                        log.warning("the controller %s; the plant keeps running (failsafe)",
+                                    nodes["controller"].gone or f"ended its run with {codes['controller']}")
+                    elif nodes["controller"].remote:
+                        clock.maybe_ping(nodes["controller"])
+                if kill_controller_after_s is not None and kill_at is None and (run_dir / "progress").exists():
+                    if _ticks(run_dir) * cfg.period_s >= kill_controller_after_s:
+                        nodes["controller"].kill()
+                        kill_at = time.monotonic()
                 return None
 
-            stopped_by = watch(step, run_dir, t_start, timeout_s, progress)
+            stopped_by = watch(step, run_dir, t_start, timeout_s, progress) if session else "controller_failed_to_start"
             with deferred():
-                self._end_run(run, codes)
+                self._end_run(run_dir, run_id, codes)
                 if codes["controller"] not in (0, None) and not deaths.controller_died and stopped_by in AS_PLANNED:
                     deaths.died("controller", codes["controller"])
+                clock.write(run_dir)
                 stack.close()
                 result = finish_run(cfg, run_dir, codes, stopped_by, deaths, time.monotonic() - t_start,
                                     report=report, plots=plots)
         return _reraise(result) if reraise else result
 
-    def _end_run(self, run: str, codes: dict) -> None:
-        """End the run on both sides: the controller's always, the plant's when it has not
-        ended; a process that does not end its run in time is killed (and started again later)."""
-        servers = [(role, self._servers[role]) for role in ("controller", "plant")]
-        for role, s in servers:
-            if codes[role] is None and s.alive():
-                s.send({"stop": run})
-        for role, s in servers:
-            if codes[role] is not None or not s.alive():
-                if codes[role] is None:
-                    codes[role] = s.proc.returncode
+    def _bus_host(self) -> str:
+        """Where what this host serves a run listens (the virtual CAN bus, a local plant's Zenoh
+        session): this host's address toward a remote node, else loopback."""
+        for role in ("controller", "plant"):
+            node = self._nodes.get(role)
+            if node is not None and node.remote and node.channel is not None:
+                return node.channel.sock.getsockname()[0]
+        return "127.0.0.1"
+
+    def _start_ends(self, cfg, run_dir: Path, run_id: str, params, bus, live, clock) -> bool:
+        """Send the run to the plant node, then (with the plant's Zenoh endpoint) to the
+        controller node; write the run's session into ``run_dir``. False if the controller
+        node refused the run (its line is in controller.log)."""
+        info = json.loads((run_dir / "plant_info.json").read_text())
+        # a plant node on this host listens where a remote controller reaches it; a remote one, on its own address
+        session = Session.new("", cfg.zenoh_port, bus.port if bus else 0, live.telemetry_port if live else 0,
+                              can_host=bus.host if bus else "127.0.0.1",
+                              zenoh_host="" if self._nodes["plant"].remote else self._bus_host())
+        session = session.replace(rig=f"r{os.getpid()}x{time.monotonic_ns() % 100000}")
+        plant = self._nodes["plant"]
+        try:
+            started = self._send_run(plant, cfg, run_dir, run_id, params, info, session)
+        except _Refused as exc:
+            raise ConfigError(str(exc)) from None
+        host, _, port = started["zenoh"].removeprefix("tcp/").rpartition(":")
+        session = session.replace(zenoh_host=host, zenoh_port=int(port))
+        session.write(run_dir)
+        ctrl = self._nodes["controller"]
+        if ctrl.remote:
+            clock.exchange(ctrl, 16)
+        try:
+            self._send_run(ctrl, cfg, run_dir, run_id, params, info, session)
+        except _Refused as exc:
+            (run_dir / "controller.log").write_text(f"error: {exc}\n")
+            return False
+        return True
+
+    def _send_run(self, node: NodeClient, cfg, run_dir: Path, run_id: str, params, info: dict, session) -> dict:
+        """Send ``node`` its end of the run (a node on this host flies in ``run_dir`` itself);
+        its ``started`` answer, or :class:`_Refused` with its one line."""
+        node.send({"run": run_id, "config": cfg.to_dict(), "params": params, "plant_info": info,
+                   "session": session.public(), "run_key": node.channel.wrap(session.key),
+                   "folder": None if node.remote else str(run_dir)})
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while time.monotonic() < deadline:
+            msg = node.recv(1.0)
+            if msg is None:
                 continue
-            msg = s.reply(STOP_GRACE_S)
-            if msg is not None:
+            if msg.get("refused") == run_id:
+                raise _Refused(msg["error"])
+            if msg.get("started") == run_id:
+                return msg
+        raise NodeGone(f"the {node.role} node did not start run {run_id} within {READY_TIMEOUT_S:.0f} s")
+
+    def _pump(self, role: str, run_dir: Path, run_id: str, codes: dict, timeout_s: float) -> bool:
+        """Take the node's messages for this run (progress, log files, clock); True once it said done."""
+        node = self._nodes[role]
+        wait = timeout_s
+        while True:
+            try:
+                msg = node.recv(wait)
+            except NodeGone:
+                return False
+            if msg is None:
+                return False
+            wait = 0
+            if msg.get("run", run_id) != run_id and msg.get("done", run_id) != run_id:
+                continue  # a late message of an earlier run
+            if "progress" in msg:
+                _write_progress(run_dir, *msg["progress"])
+            elif "file" in msg and msg["file"]:
+                (run_dir / Path(msg["file"]).name).write_bytes(base64.b64decode(msg["data"]))
+            elif "done" in msg:
                 codes[role] = msg.get("rc")
-            else:
-                log.error("the %s process did not end its run within %.0f s; restarting it", role, STOP_GRACE_S)
-                s.kill()
-                codes[role] = s.proc.returncode
+                return True
+
+    def _end_run(self, run_dir: Path, run_id: str, codes: dict) -> None:
+        """End the run on both ends (the controller's always, the plant's when it has not
+        ended) and take their logs; a node that does not end its run in time is killed."""
+        for role in ("controller", "plant"):
+            node = self._nodes[role]
+            if codes[role] is None and node.alive():
+                node.send({"stop": run_id})
+        for role in ("controller", "plant"):
+            node = self._nodes[role]
+            if codes[role] is not None or not node.alive():
+                if codes[role] is None:
+                    codes[role] = node.returncode()
+                continue
+            deadline = time.monotonic() + STOP_GRACE_S
+            while codes[role] is None and node.alive() and time.monotonic() < deadline:
+                self._pump(role, run_dir, run_id, codes, 0.1)
+            if codes[role] is None:
+                if node.alive():
+                    log.error("the %s node did not end its run within %.0f s; %s", role, STOP_GRACE_S,
+                              "closing its session" if node.remote else "restarting it")
+                    node.kill()
+                codes[role] = node.returncode()
+
+
+class _Refused(RuntimeError):
+    """A node refused a run (its one line)."""
+
+
+def _write_progress(run_dir: Path, k: int, n: int) -> None:
+    tmp = run_dir / "progress.tmp"
+    tmp.write_text(f"{k} {n}\n")
+    os.replace(tmp, run_dir / "progress")
+
+
+class ClockSamples:
+    """Four-timestamp clock exchanges with a remote node: t1 (sent, here), t2 / t3 (received /
+    answered, the node's monotonic clock), t4 (answer received, here), in ns."""
+
+    def __init__(self) -> None:
+        self.samples: list[tuple[str, int, int, int, int]] = []
+        self._next = 0.0
+
+    def exchange(self, node: NodeClient, n: int) -> None:
+        for _ in range(n):
+            t1 = time.monotonic_ns()
+            node.send({"clock": t1})
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:
+                msg = node.recv(0.5)
+                if msg is not None and msg.get("clock") == t1:
+                    self.samples.append((node.role, t1, int(msg["t2"]), int(msg["t3"]), time.monotonic_ns()))
+                    break
+        self._next = time.monotonic() + CLOCK_EVERY_S
+
+    def maybe_ping(self, node: NodeClient) -> None:
+        """During a run: one exchange a second (the answer is taken with the node's other messages)."""
+        if time.monotonic() >= self._next:
+            self.exchange(node, 1)
+
+    def write(self, run_dir: Path) -> None:
+        if self.samples:
+            rows = [dict(zip(("node", "t1_ns", "t2_ns", "t3_ns", "t4_ns"), s)) for s in self.samples]
+            (run_dir / "clock_sync.json").write_text(json.dumps(rows) + "\n")
 
 
 _shared: ProcessPair | None = None
@@ -387,7 +838,58 @@ def fly(cfg: RunConfig, run_dir: Path, **options):
     or by new processes (:func:`hil.launch.launch`) with ``HIL_FRESH_PROCESSES=1`` in the
     environment; the same logs either way. ``options`` are :meth:`ProcessPair.run`'s."""
     if os.environ.get("HIL_FRESH_PROCESSES"):
-        from hil.launch import launch
-
         return launch(cfg, run_dir, **options)
     return shared().run(cfg, run_dir, **options)
+
+
+# -- the node side: what a node imports once, and how it keeps one run's effects to that run --
+def preload(role: str) -> None:
+    """Import what every run of ``role`` needs, so that a run does not pay for it."""
+    import importlib
+
+    names = ["numpy", "pyarrow.parquet", "zenoh", "can", "transport.links", "transport.zenoh_link", "transport.can_link",
+             "transport.tick_log", "hil.plan"]
+    names += ["pybullet", "plant", "plant.process", "plant.tasks"] if role == "plant" else \
+        ["controller.process", "controller.cafvi", "controller.policies", "hil.learn", "plant.tasks"]
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except ImportError as exc:  # a run that needs it fails with its own error line
+            log.warning("could not preload %s: %s", name, exc)
+
+
+@contextlib.contextmanager
+def output_to(path: Path):
+    """Send this process's stdout and stderr (file descriptors 1 and 2) to ``path`` meanwhile."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    saved = os.dup(1), os.dup(2)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for s in saved:
+            os.close(s)
+
+
+@contextlib.contextmanager
+def process_state_kept():
+    """Undo what a run may change in the process: CPU affinity (``--target-cpu cpu=``) and
+    the main thread's scheduling class (``try_realtime``)."""
+    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    try:
+        yield
+    finally:
+        from transport.pacing import normal_scheduling
+
+        normal_scheduling()
+        if affinity is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, affinity)
