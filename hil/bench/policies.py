@@ -21,6 +21,7 @@ import numpy as np
 
 from controller.policies import POLICIES
 from hil.experiments.policy_comparison.quadratics import random_concave
+from hil.fmt import sig
 
 HELP = "median us per decision of each action selector at d = 3 and 5, and the ratio to discrete"
 
@@ -98,9 +99,9 @@ def format_table(results: dict) -> str:
         row = f"{name:<20}"
         for d in dims:
             r = results[d][name]
-            row += f"{r['median_us']:>12.1f}{r['ratio_to_discrete']:>11.5f}{r['speedup_vs_discrete']:>10.0f}"
+            row += f"{sig(r['median_us']):>12}{sig(r['ratio_to_discrete']):>11}{sig(r['speedup_vs_discrete']):>10}"
         if len(dims) >= 2:
-            row += f"{results[dims[-1]][name]['median_us'] / results[dims[0]][name]['median_us']:>9.2f}"
+            row += f"{sig(results[dims[-1]][name]['median_us'] / results[dims[0]][name]['median_us']):>9}"
         lines.append(row)
     return "\n".join(lines)
 
@@ -112,13 +113,13 @@ def target_lines(results: dict) -> list[str]:
     if 3 in results:
         cs = results[3]["convex_sum"]["median_us"]
         verdict = "met" if cs <= TARGET_CONVEX_SUM_D3_US else "MISSED"
-        out.append(f"target convex_sum at d=3 <= {TARGET_CONVEX_SUM_D3_US:g} us: {cs:.1f} us ({verdict})")
+        out.append(f"target convex_sum at d=3 <= {TARGET_CONVEX_SUM_D3_US:g} us: {sig(cs)} us ({verdict})")
     if 5 in results:
         worst = min(AXIAL, key=lambda n: results[5][n]["speedup_vs_discrete"])
         s = results[5][worst]["speedup_vs_discrete"]
         verdict = "met" if s >= TARGET_SPEEDUP_D5 else "MISSED"
         out.append(f"target axial policies >= {TARGET_SPEEDUP_D5:g}x faster than discrete at d=5: slowest is "
-                   f"{worst} at {s:.0f}x ({verdict})")
+                   f"{worst} at {sig(s)}x ({verdict})")
     return out
 
 

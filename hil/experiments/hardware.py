@@ -111,6 +111,16 @@ def fly(policy: str, setup: dict, trial: int, start, params: dict, args, run_dir
             "rejected_messages": m.get("rejected_messages"), "latency_p50_us": (m.get("latency_us") or {}).get("p50")}
 
 
+def flight_line(row: dict) -> str:
+    """The terminal line of one flight: figures to 3 significant digits with SI prefixes
+    (:mod:`hil.fmt`), so a small energy reads ``3.10 mJ``, never ``0.0000 J``."""
+    from hil.fmt import si, sig
+
+    swing = row.get("max_swing_deg")
+    return (f"{row['policy']:10s} {row['setup']:10s} trial {row['trial']}: completed {row.get('completed')}, "
+            f"max swing {sig(swing)}{'°' if swing is not None else ''}, energy {si(row.get('energy_mean_j'), 'J')}")
+
+
 def _mean_sd(values) -> str:
     """``mean ± sd`` of the values that are there (None and NaN left out); ``n/a`` if none."""
     v = np.asarray([x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))], dtype=float)
@@ -187,9 +197,7 @@ def main(args) -> int:
                 run_dir = out / "runs" / f"{policy}-{setup}-{trial:02d}"
                 row = {**fly(policy, options, trial, start, params[policy], args, run_dir), "setup": setup}
                 rows.append(row)
-                print(f"{policy:10s} {setup:10s} trial {trial}: completed {row.get('completed')}, "
-                      f"max swing {row.get('max_swing_deg', float('nan')):.2f}°, energy {row.get('energy_mean_j', float('nan')):.4f} J",
-                      flush=True)
+                print(flight_line(row), flush=True)
     with open(out / "hardware.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=FIELDS, extrasaction="ignore")
         w.writeheader()

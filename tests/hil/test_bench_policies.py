@@ -37,3 +37,19 @@ def test_cli_refuses_bad_dims(capsys):
     assert cli.main(["bench", "policies", "--dims", "3,x"]) == 2
     assert cli.main(["bench", "policies", "--dims", "9"]) == 2
     assert "--dims" in capsys.readouterr().out
+
+
+def test_a_policy_slower_than_discrete_reads_as_a_fraction_not_zero():
+    # HOOT at d = 3 is about 2x slower than discrete: "0 x faster" read as no speed at all
+    def row(median_us, base_us=200.0):
+        return {"median_us": median_us, "p90_us": median_us, "decisions_timed": 2,
+                "ratio_to_discrete": median_us / base_us, "speedup_vs_discrete": base_us / median_us}
+
+    results = {3: {"hoot": row(480.0), "discrete": row(200.0), "convex_sum": row(0.0123)},
+               5: {"hoot": row(5e6, 5e4), "discrete": row(5e4, 5e4), "convex_sum": row(15.0, 5e4)}}
+    table = bench_policies.format_table(results)
+    hoot = next(line for line in table.splitlines() if line.startswith("hoot")).split()
+    assert hoot[1:] == ["480", "2.40", "0.417", "5000000", "100", "0.0100", "10417"]
+    convex = next(line for line in table.splitlines() if line.startswith("convex_sum")).split()
+    assert convex[1:4] == ["0.0123", "6.15e-05", "16260"] and convex[5:7] == ["3.00e-04", "3333"]
+    assert all(cell != "0" for line in table.splitlines()[2:] for cell in line.split()[1:])

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import csv
+import re
+
+import pytest
 
 from hil.cli import main
 
 
-def test_quick_table_iv_stage_flies_both_setups_and_writes_the_table(tmp_path):
+def test_quick_table_iv_stage_flies_both_setups_and_writes_the_table(tmp_path, capsys):
     assert main(["experiment", "hardware", "--quick", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
     rows = list(csv.DictReader(open(tmp_path / "hardware.csv")))
     assert [(r["policy"], r["setup"]) for r in rows] == [("convex-sum", "hardware"), ("convex-sum", "simulation")]
     hw, sim = rows
@@ -27,6 +31,12 @@ def test_quick_table_iv_stage_flies_both_setups_and_writes_the_table(tmp_path):
         assert (f"| convex-sum | {r['setup']} | 1 | {done} / 1 | {float(r['max_swing_deg']):.4g} | "
                 f"{float(r['energy_mean_j']):.4g} |") in md
         assert float(r["energy_max_j"]) >= float(r["energy_mean_j"]) and int(r["deadline_misses"]) >= 0
+        # the terminal's line of the flight: the energy with an SI prefix (a few mJ), never "0.0000 J"
+        line = next(x for x in printed.splitlines() if x.startswith(f"convex-sum {r['setup']}"))
+        energy = re.search(r"energy ([0-9.e+-]+) (µJ|mJ|J)$", line)
+        assert energy, line
+        scale = {"µJ": 1e-6, "mJ": 1e-3, "J": 1.0}[energy[2]]
+        assert float(energy[1]) * scale == pytest.approx(float(r["energy_mean_j"]), rel=5e-3)
 
 
 def test_bad_options_are_refused(tmp_path, capsys):
@@ -36,8 +46,6 @@ def test_bad_options_are_refused(tmp_path, capsys):
 
 
 def test_the_results_page_takes_the_table_iv_stage_under_its_own_heading(tmp_path):
-    import pytest
-
     from hil.experiments.results import hardware_section
 
     assert main(["experiment", "hardware", "--quick", "--no-simulation", "--out", str(tmp_path)]) == 0
