@@ -5,7 +5,10 @@ writes into the run folder
 
 - ``metrics.json``: the figures below (NaN and missing values as null);
 - ``trajectory.png``: observations grouped by unit, and the inputs, against simulated time;
-- ``swing.png``: load angles in degrees (tasks whose observations have theta/phi angles);
+- each task's own plots (:data:`TASK_PLOTS`): ``swing.png``, the load's angles in degrees
+  (cargo, rendezvous); ``path.png``, the ground robot's path to the goal; ``rendezvous.png``,
+  both robots' paths and the load's distance to the hand-over point; ``landmarks.png``, the
+  quadruped's position toward its landmarks; ``hips.png``, its hip angles;
 - ``latency.png``: histogram of state-sent -> command-applied latency;
 - ``compute.png``: compute time per controller tick against the deadline budget;
 - ``report.md``: a short summary linking the plots.
@@ -22,6 +25,8 @@ import math
 import os
 from pathlib import Path
 from typing import Any
+
+from hil.fmt import si, sig
 
 HELP = "summarise a run folder: metrics.json, plots and report.md"
 
@@ -229,35 +234,62 @@ def summary_text(m: dict) -> str:
         f"{m.get('task')} / {m.get('policy')} / {m.get('mode')} over {m.get('link')}: {m['ticks']} ticks at "
         f"{_fmt(m.get('rate_hz'), '.1f')} Hz (measured {_fmt(m.get('control_rate_hz'), '.1f')} Hz), "
         f"stopped by {m.get('stopped_by') or 'unknown (no run.json)'}",
-        f"deadline misses {m['deadline_misses']} / {m['controller_ticks']} ({_fmt(_times(m['deadline_miss_rate'], 100), '.2f')}%); "
+        f"deadline misses {m['deadline_misses']} / {m['controller_ticks']} ({_pct_text(m['deadline_miss_rate'])}); "
         f"latency (wall clock) p50 {_fmt(lat['p50'], '.0f')} µs, p99 {_fmt(lat['p99'], '.0f')} µs, max {_fmt(lat['max'], '.0f')} µs"
-        + (f"; in simulated time p50 {_fmt(m['sim_latency_us']['p50'], '.0f')} µs, max {_fmt(m['sim_latency_us']['max'], '.0f')} µs"
-           if m.get("mode") == "lockstep" and m.get("sim_latency_us") else ""),
+        + (f"; in simulated time {_sim_latency_text(m)}" if m.get("mode") == "lockstep" and m.get("sim_latency_us") else ""),
         f"lost messages {m['lost_messages']} (states {m['lost']['states_lost']}, commands {m['lost']['commands_lost']}); "
         f"refused messages {m.get('rejected_messages', 0)}{_reasons(m)}; "
-        f"failsafe ticks {m['failsafe_ticks']}; dropouts {m['dropouts']['count']} (max {_fmt(m['dropouts']['max_s'], '.3f')} s)",
+        f"failsafe ticks {m['failsafe_ticks']}; dropouts {m['dropouts']['count']} (max {_seconds(m['dropouts']['max_s'])})",
     ]
     if m.get("bus"):
         lines.append(_bus_text(m["bus"]))
     if m.get("harness_overhead_us") or m.get("compute_replay"):
         lines.append(_harness_text(m))
+    lines.append(task_text(m))
+    return "\n".join(lines)
+
+
+def task_text(m: dict) -> str:
+    """The task's line of the summary (also report.md's "task" row): the task's own figures."""
     extra = m.get("task_extra") or {}
     if m.get("task_metrics_note"):
-        lines.append(f"task metrics: {m['task_metrics_note']}; compute {_fmt(m['compute_s'], '.3f')} s")
-    elif "distance_to_landmark_m" in extra:  # the quadruped's navigation task
-        lines.append(
-            f"task: reached the landmark row {'yes' if m['completed'] else 'no'}, ended at "
-            f"({extra['final_position_m'][0]:.3f}, {extra['final_position_m'][1]:.3f}) m: "
-            f"{_fmt(_times(m['final_distance_m'], 100), '.1f')} cm from the composite target, landmarks "
-            + ", ".join(f"{100 * d:.1f}" for d in extra["distance_to_landmark_m"])
-            + f" cm; g' {_fmt(extra['terminal_cost_composite'], '.3f')}; compute {_fmt(m['compute_s'], '.3f')} s")
-    else:
-        lines.append(
-            f"task: completed {'yes' if m['completed'] else 'no'}, time to goal {_fmt(m['time_to_goal_s'], '.2f')} s, "
-            f"final distance {_fmt(_times(m['final_distance_m'], 100), '.2f')} cm, final swing {_fmt(m['final_swing_deg'], '.2f')}°, "
-            f"max swing {_fmt(m['max_swing_deg'], '.2f')}°, compute {_fmt(m['compute_s'], '.3f')} s"
-        )
-    return "\n".join(lines)
+        return f"task metrics: {m['task_metrics_note']}; compute {_seconds(m['compute_s'])}"
+    if "distance_to_landmark_m" in extra:  # the quadruped's navigation task
+        return (f"task: reached the landmark row {'yes' if m['completed'] else 'no'}, ended at "
+                f"({extra['final_position_m'][0]:.3f}, {extra['final_position_m'][1]:.3f}) m: "
+                f"{sig(_times(m['final_distance_m'], 100))} cm from the composite target, landmarks "
+                + ", ".join(sig(100 * d) for d in extra["distance_to_landmark_m"])
+                + f" cm; g' {sig(extra['terminal_cost_composite'])}; compute {_seconds(m['compute_s'])}")
+    swing = (f"final swing {_deg(m['final_swing_deg'])}, max swing {_deg(m['max_swing_deg'])}, "
+             if m["final_swing_deg"] is not None or m["max_swing_deg"] is not None else "")  # a task without a load: none
+    return (f"task: completed {'yes' if m['completed'] else 'no'}, time to goal {_fmt(m['time_to_goal_s'], '.2f')} s, "
+            f"final distance {sig(_times(m['final_distance_m'], 100))} cm, {swing}compute {_seconds(m['compute_s'])}")
+
+
+def _pct_text(rate) -> str:
+    """A rate (0..1) as a percentage to 3 significant digits (1 miss in 10^5 ticks is 0.00100%, not 0.00%)."""
+    v = _times(rate, 100)
+    return "n/a" if v is None else f"{sig(v)}%"
+
+
+def _seconds(value) -> str:
+    """Seconds with an SI prefix below 1 s (0.4 ms, not 0.000 s); ``n/a`` when missing."""
+    return si(value, "s", largest=0)
+
+
+def _deg(value) -> str:
+    return "n/a" if _times(value, 1) is None else f"{sig(value)}°"
+
+
+def _sim_latency_text(m: dict) -> str:
+    s = m["sim_latency_us"]
+    return f"p50 {_fmt(s['p50'], '.0f')} µs, max {_fmt(s['max'], '.0f')} µs"
+
+
+def _transport_hint(m: dict) -> str:
+    """The command that measures the transport alone after the run's idle gap ('' without a rate)."""
+    period_ms = 1e3 / m["rate_hz"] if m.get("rate_hz") else 0
+    return f"`hil bench transport --gap-ms {period_ms:g}`" if period_ms else ""
 
 
 def _harness_text(m: dict) -> str:
@@ -265,8 +297,8 @@ def _harness_text(m: dict) -> str:
     parts = []
     h = m.get("harness_overhead_us")
     if h:
-        period_ms = 1e3 / m["rate_hz"] if m.get("rate_hz") else 0
-        floor = f"; the transport alone after the same idle: `hil bench transport --gap-ms {period_ms:g}`" if period_ms else ""
+        hint = _transport_hint(m)
+        floor = f"; the transport alone after the same idle: {hint}" if hint else ""
         parts.append("harness overhead one way (measured minus wire, injected latency and substep wait; the link's "
                      "library and the kernel's loopback included): "
                      f"state p50 {_fmt(h['state']['p50'], '.0f')} µs, p99 {_fmt(h['state']['p99'], '.0f')} µs; "
@@ -288,10 +320,16 @@ def _reasons(m: dict) -> str:
 def _bus_text(bus: dict) -> str:
     ours, foreign = bus.get("frames_ours"), bus.get("frames_foreign")
     who = f" ({ours} ours, {foreign} from {bus.get('foreign_nodes', 0)} foreign node(s))" if ours is not None else ""
-    return (f"CAN bus {bus['channel']} at {bus['bitrate_bps'] / 1e3:g} kbit/s: load {_fmt(bus['load_pct'], '.1f')}%, "
+    load = "n/a" if bus.get("load_pct") is None else f"{sig(bus['load_pct'])}%"
+    return (f"CAN bus {bus['channel']} at {bus['bitrate_bps'] / 1e3:g} kbit/s: load {load}, "
             f"{bus['frames']} frames{who}; arbitration contests {bus['arbitrations_contested']}, "
             f"losses {bus['arbitration_losses']}" + (f" (ours {bus['arbitration_losses_ours']})" if bus.get("arbitration_losses_ours") is not None else "")
-            + f"; delivery late by mean {_fmt(bus['delivery_late_mean_us'], '.0f')} µs, max {_fmt(bus['delivery_late_max_us'], '.0f')} µs")
+            + f"; delivery late by mean {_us(bus['delivery_late_mean_us'])}, max {_us(bus['delivery_late_max_us'])}")
+
+
+def _us(value_us) -> str:
+    """µs as seconds with an SI prefix (0.4 µs, not 0 µs; 12.3 ms rather than 12345 µs)."""
+    return si(None if _times(value_us, 1) is None else value_us * 1e-6, "s", largest=0)
 
 
 def _times(value, k: float):
@@ -304,6 +342,27 @@ def _fmt(value, spec: str) -> str:
     return format(value, spec)
 
 
+def _ms(value_ms) -> str:
+    return si(None if _times(value_ms, 1) is None else value_ms * 1e-3, "s", largest=0)
+
+
+def _task_extra_rows(extra: dict) -> list[tuple[str, str]]:
+    """report.md's rows of a task's further figures: the quadruped's landmarks (position,
+    distance and terminal cost g_i of each, eq. 14) and its composite target."""
+    rows = []
+    if "distance_to_landmark_m" in extra:
+        n = len(extra["distance_to_landmark_m"])
+        costs = extra.get("terminal_cost_landmark") or [None] * n
+        places = extra.get("landmarks_m") or [None] * n
+        for i, (d, g, at) in enumerate(zip(extra["distance_to_landmark_m"], costs, places)):
+            where = f"at ({at[0]:g}, {at[1]:g}) m, " if at else ""
+            rows.append((f"landmark {i + 1}", f"{where}{sig(100 * d)} cm away at the end; terminal cost g_{i + 1} {sig(g)}"))
+    if extra.get("composite_target_m") is not None:
+        x, y = extra["composite_target_m"]
+        rows.append(("composite target", f"({x:g}, {y:g}) m; terminal cost g' {sig(extra.get('terminal_cost_composite'))}"))
+    return rows
+
+
 def markdown(m: dict) -> str:
     """report.md for metrics ``m`` (as returned by :func:`build`)."""
     lat, lost = m["latency_us"], m["lost"]
@@ -311,19 +370,20 @@ def markdown(m: dict) -> str:
         ("ticks", f"{m['ticks']} plant, {m['controller_ticks']} controller"),
         ("control rate", f"{_fmt(m.get('rate_hz'), '.1f')} Hz configured, {_fmt(m.get('control_rate_hz'), '.1f')} Hz measured"
                          f" (real-time factor {_fmt(m.get('real_time_factor'), '.2f')})"),
-        ("deadline misses", f"{m['deadline_misses']} ({_fmt(_times(m['deadline_miss_rate'], 100), '.3f')}%)"),
+        ("deadline misses", f"{m['deadline_misses']} ({_pct_text(m['deadline_miss_rate'])})"),
         ("latency, state sent -> command applied", f"p50 {_fmt(lat['p50'], '.0f')} µs, p99 {_fmt(lat['p99'], '.0f')} µs, "
                                                    f"max {_fmt(lat['max'], '.0f')} µs ({lat['count']} states)"),
+        *((("latency in simulated time (lockstep)", _sim_latency_text(m)),) if m.get("mode") == "lockstep" and m.get("sim_latency_us") else ()),
         ("lost messages", f"{m['lost_messages']}: {lost['states_lost']} states, {lost['commands_lost']} commands "
                           f"({lost['states_unanswered_at_end']} states unanswered and {lost['commands_after_plant_end']} "
                           "commands sent after the other side stopped, not counted)"),
-        ("refused messages", f"{m.get('rejected_messages', 0)}" + "".join(
+        ("refused messages", f"{m.get('rejected_messages', 0)}{_reasons(m)}" + "".join(
             f"; {label}: " + (", ".join(f"{r} {k}" for r, k in d["rejected"].items()) or "none")
             for label, d in (("states", (m.get("messages") or {}).get("state")), ("commands", (m.get("messages") or {}).get("command"))) if d)),
         ("failsafe ticks", str(m["failsafe_ticks"])),
-        ("dropouts", f"{m['dropouts']['count']}, total {_fmt(m['dropouts']['total_s'], '.3f')} s, max {_fmt(m['dropouts']['max_s'], '.3f')} s"),
+        ("dropouts", f"{m['dropouts']['count']}, total {_seconds(m['dropouts']['total_s'])}, max {_seconds(m['dropouts']['max_s'])}"),
         ("controller actions", ", ".join(f"{k} {v}" for k, v in m["actions"].items()) or "none"),
-        ("compute time (total)", f"{_fmt(m['compute_s'], '.3f')} s"),
+        ("compute time (total)", _seconds(m["compute_s"])),
     ]
     if m.get("bus"):
         rows.append(("CAN bus", _bus_text(m["bus"]).removeprefix("CAN bus ")))
@@ -334,6 +394,8 @@ def markdown(m: dict) -> str:
             d = h[key]
             rows.append((f"harness overhead, {label}", f"p50 {_fmt(d['p50'], '.0f')} µs, p99 {_fmt(d['p99'], '.0f')} µs, "
                                                       f"max {_fmt(d['max'], '.0f')} µs ({d['count']} messages)"))
+        if _transport_hint(m):
+            rows.append(("the transport alone after the same idle", _transport_hint(m)))
         rows.append(("taken out as modelled or injected (p50)",
                      f"wire: state {_fmt(sub['wire_state'], '.0f')} µs, command {_fmt(sub['wire_command'], '.0f')} µs; "
                      f"injected latency: state {_fmt(sub['injected_state'], '.0f')} µs, command {_fmt(sub['injected_command'], '.0f')} µs; "
@@ -348,20 +410,20 @@ def markdown(m: dict) -> str:
         rows.append(("robot models", ", ".join(f"{k} `{v}`" for k, v in r.items() if k in ("sensor", "actuator", "target_cpu", "clock") and v)))
         if r.get("clock_fit"):
             f = r["clock_fit"]
-            rows.append(("controller clock, as fitted from the logs", f"offset {f['offset_s'] * 1e3:.3f} ms, drift {f['drift_ppm']:.1f} ppm "
-                         f"({f['round_trips_used']} of {f['round_trips']} round trips; residual {f['residual_s'] * 1e6:.1f} µs)"))
+            rows.append(("controller clock, as fitted from the logs", f"offset {si(f['offset_s'], 's', largest=0)}, drift {sig(f['drift_ppm'])} ppm "
+                         f"({f['round_trips_used']} of {f['round_trips']} round trips; residual {si(f['residual_s'], 's', largest=0)})"))
         if r.get("sensor_rms_error"):
             rows.append(("sensor − true state (RMS)", ", ".join(f"{k} {v:.3g}" for k, v in r["sensor_rms_error"].items())
-                         + f"; sample age p50 {_fmt(r['sensor_age_ms']['p50'], '.1f')} ms, max {_fmt(r['sensor_age_ms']['max'], '.1f')} ms"))
+                         + f"; sample age p50 {_ms(r['sensor_age_ms']['p50'])}, max {_ms(r['sensor_age_ms']['max'])}"))
         if r.get("actuator_rms_lag"):
             rows.append(("commanded − realised input (RMS)", ", ".join(f"{k} {v:.3g}" for k, v in r["actuator_rms_lag"].items())))
-    if m.get("task_metrics_note"):
-        rows.append(("task metrics", m["task_metrics_note"]))
-    for key, label, spec in (("completed", "completed", ""), ("time_to_goal_s", "time to goal (s)", ".2f"),
-                             ("final_distance_m", "final distance (m)", ".4f"), ("final_swing_deg", "final swing (°)", ".2f"),
-                             ("max_swing_deg", "max swing (°)", ".2f")):
+    rows.append(("task", task_text(m).removeprefix("task: ")))
+    for key, label, text in (("completed", "completed", str), ("time_to_goal_s", "time to goal", lambda v: f"{_fmt(v, '.2f')} s"),
+                             ("final_distance_m", "final distance", lambda v: f"{sig(100 * v)} cm"),
+                             ("final_swing_deg", "final swing", _deg), ("max_swing_deg", "max swing", _deg)):
         if m.get(key) is not None:
-            rows.append((label, str(m[key]) if not spec else _fmt(m[key], spec)))
+            rows.append((label, text(m[key])))
+    rows += _task_extra_rows(m.get("task_extra") or {})
     title = f"# Run report: {m.get('task')} / {m.get('policy')} / {m.get('mode')} over {m.get('link')}"
     head = [title, "", f"Run folder `{m['run_dir']}`, stopped by {m.get('stopped_by') or 'unknown (no run.json: the launcher did not finish)'}"]
     if m.get("controller_died"):
@@ -376,22 +438,51 @@ def markdown(m: dict) -> str:
 # -- plots -----------------------------------------------------------------------------
 
 
-def write_plots(run, m: dict) -> list[str]:
-    """Write the PNG plots into the run folder; return their file names."""
+TASK_PLOTS: dict[str, tuple[str, ...]] = {
+    "cargo": ("trajectory.png", "swing.png", "latency.png", "compute.png"),
+    "ground": ("trajectory.png", "path.png", "latency.png", "compute.png"),
+    "rendezvous": ("trajectory.png", "swing.png", "rendezvous.png", "latency.png", "compute.png"),
+    "quadruped": ("trajectory.png", "landmarks.png", "hips.png", "latency.png", "compute.png"),
+}
+"""Each task's plots, its own quantities between the common ones: the load's swing (cargo,
+rendezvous), the ground robot's path to the goal, the two robots closing in (rendezvous),
+the quadruped's position toward its landmarks and its hip angles."""
+COMMON_PLOTS = ("trajectory.png", "latency.png", "compute.png")
+"""The plots of a run whose task is not in :data:`TASK_PLOTS` (or names none)."""
+
+
+def plot_names(task: str | None) -> tuple[str, ...]:
+    """The plots a run of ``task`` gets (a plot whose data the run lacks is left out when drawn)."""
+    return TASK_PLOTS.get(task, COMMON_PLOTS) if isinstance(task, str) else COMMON_PLOTS
+
+
+def figures(run, m: dict):
+    """Yield ``(file name, matplotlib figure)`` for each plot of the run's task that its logs can
+    draw (:func:`plot_names`); the caller closes each figure."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    for name in plot_names(run.config.get("task")):
+        fig = _DRAW[name](run, m, plt)
+        if fig is not None:
+            yield name, fig
+
+
+def write_plots(run, m: dict) -> list[str]:
+    """Write the PNG plots into the run folder; return their file names."""
+    import matplotlib.pyplot as plt
+
     written = []
-    for name, draw in (("trajectory.png", _plot_trajectory), ("swing.png", _plot_swing),
-                       ("latency.png", _plot_latency), ("compute.png", _plot_compute)):
-        fig = draw(run, m, plt)
-        if fig is None:
-            continue
-        fig.savefig(run.run_dir / name, dpi=100)
-        plt.close(fig)
+    for name, fig in figures(run, m):
+        try:
+            fig.savefig(run.run_dir / name, dpi=100)
+        finally:
+            plt.close(fig)
         written.append(name)
+    for name in set(_DRAW) - set(written):  # a plot an earlier report of this folder drew, and this one did not
+        (run.run_dir / name).unlink(missing_ok=True)
     return written
 
 
@@ -453,13 +544,134 @@ def _plot_swing(run, m, plt):
         v = run.plant[f"x_{name}"].to_numpy()
         ax.plot(t, np.degrees(v) if units[name].strip().lower() == "rad" else v, label=name, lw=1)
     if m.get("max_swing_deg") is not None:
-        ax.set_title(f"load swing (max {_fmt(m['max_swing_deg'], '.2f')}°, final {_fmt(m.get('final_swing_deg'), '.2f')}°)")
+        ax.set_title(f"load swing (max {_deg(m['max_swing_deg'])}, final {_deg(m.get('final_swing_deg'))})")
     else:
         ax.set_title("load swing")
     ax.set_xlabel("simulated time (s)")
-    ax.set_ylabel("angle (°)")
+    ax.set_ylabel("load angle (°)")
     ax.legend(loc="upper right")
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _columns(run, names) -> list[str]:
+    """Those of the observation ``names`` the run logged (``x_<name>`` columns)."""
+    return [n for n in names if f"x_{n}" in run.plant]
+
+
+def _plot_path(run, m, plt):
+    """ground: the robot's path in the plane to the goal at the origin."""
+    if len(_columns(run, ("px", "py"))) < 2:
+        return None
+    x, y = run.plant["x_px"].to_numpy(), run.plant["x_py"].to_numpy()
+    fig, ax = plt.subplots(figsize=(6, 5))
+    ax.plot(x, y, lw=1.2, label="path")
+    ax.plot(x[:1], y[:1], "o", color="tab:green", label="start")
+    ax.plot(x[-1:], y[-1:], "s", color="tab:red", label="end")
+    ax.plot([0], [0], "*", ms=14, color="k", label="goal")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"ground robot's path to the goal (final distance {sig(_times(m.get('final_distance_m'), 100))} cm)")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_rendezvous(run, m, plt):
+    """rendezvous: the quadrotor's and the ground robot's paths seen from above, and the load's
+    distance to the hand-over point on the ground robot against time."""
+    import numpy as np
+
+    if len(_columns(run, ("px", "py", "gx", "gy"))) < 4:
+        return None
+    plant = run.plant
+    fig, (top, dist) = plt.subplots(1, 2, figsize=(11, 4.5))
+    for prefix, label in (("p", "quadrotor"), ("g", "ground robot")):
+        x, y = plant[f"x_{prefix}x"].to_numpy(), plant[f"x_{prefix}y"].to_numpy()
+        (line,) = top.plot(x, y, lw=1.2, label=label)
+        top.plot(x[:1], y[:1], "o", color=line.get_color())
+        top.plot(x[-1:], y[-1:], "s", color=line.get_color())
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    top.set_title("paths from above (o start, ■ end)")
+    top.legend(loc="best", fontsize=8)
+    top.grid(alpha=0.3)
+    t = plant["t_sim_s"].to_numpy()
+    try:
+        from plant.tasks import get_task
+
+        d = get_task("rendezvous").distance_m(run.X)
+    except (ImportError, ValueError):
+        d = np.full(t.size, np.nan)
+    dist.plot(t, d, lw=1.2)
+    if np.all(np.isfinite(d)) and d.min() > 0 and d.max() / d.min() > 50:
+        dist.set_yscale("log")
+    dist.set_xlabel("simulated time (s)")
+    dist.set_ylabel("load to hand-over point (m)")
+    dist.set_title(f"closing in (final {sig(_times(m.get('final_distance_m'), 100))} cm)")
+    dist.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_landmarks(run, m, plt):
+    """quadruped: its position seen from above, walking toward the landmarks (eq. 14), with
+    the composite target and the landmark row that ends an episode."""
+    if len(_columns(run, ("p_x_m", "p_y_m"))) < 2:
+        return None
+    extra = m.get("task_extra") or {}
+    x, y = run.plant["x_p_x_m"].to_numpy(), run.plant["x_p_y_m"].to_numpy()
+    fig, ax = plt.subplots(figsize=(7, 5))
+    ax.plot(x, y, lw=1.2, label="body position")
+    ax.plot(x[:1], y[:1], "o", color="tab:green", label="start")
+    ax.plot(x[-1:], y[-1:], "s", color="tab:red", label="end")
+    marks = extra.get("landmarks_m") or []
+    for i, (lx, ly) in enumerate(marks):
+        ax.plot([lx], [ly], "^", ms=10, color="tab:purple", label="landmarks" if i == 0 else None)
+        ax.annotate(f"{i + 1}", (lx, ly), textcoords="offset points", xytext=(6, 4))
+    if marks:
+        ax.axvline(min(lx for lx, _ in marks), color="tab:purple", ls=":", lw=1, label="landmark row")
+    if extra.get("composite_target_m"):
+        tx, ty = extra["composite_target_m"]
+        ax.plot([tx], [ty], "*", ms=14, color="k", label="composite target")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"position toward the landmarks (end {sig(_times(m.get('final_distance_m'), 100))} cm from the target)")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_hips(run, m, plt):
+    """quadruped: the four hip angles (CPG plus the policy's offset u) and the offsets u."""
+    import numpy as np
+
+    hips = [n for n in run.obs_names if n.startswith("theta_hip_")]
+    cmds = [n for n in run.cmd_names if n.startswith("u_hip_")]
+    if not hips:
+        return None
+    t = run.plant["t_sim_s"].to_numpy()
+    fig, (ax, au) = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+    for n in hips:
+        ax.plot(t, np.degrees(run.plant[f"x_{n}"].to_numpy()), lw=0.8, label=n.removeprefix("theta_hip_").removesuffix("_rad"))
+    ax.set_ylabel("hip angle (°)")
+    ax.set_title("hip angles")
+    ax.legend(loc="upper right", fontsize=7, ncol=len(hips))
+    ax.grid(alpha=0.3)
+    for n in cmds:
+        au.step(t, np.degrees(run.plant[f"u_{n}"].to_numpy()), where="post", lw=0.8,
+                label=n.removeprefix("u_hip_").removesuffix("_rad"))
+    au.set_ylabel("hip offset u (°)")
+    au.set_xlabel("simulated time (s)")
+    if cmds:
+        au.legend(loc="upper right", fontsize=7, ncol=len(cmds))
+    au.grid(alpha=0.3)
     fig.tight_layout()
     return fig
 
@@ -512,6 +724,12 @@ def _plot_compute(run, m, plt):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+_DRAW = {"trajectory.png": _plot_trajectory, "swing.png": _plot_swing, "path.png": _plot_path,
+         "rendezvous.png": _plot_rendezvous, "landmarks.png": _plot_landmarks, "hips.png": _plot_hips,
+         "latency.png": _plot_latency, "compute.png": _plot_compute}
+"""Each plot file and the function that draws it (None when the run lacks its data)."""
 
 
 # -- output ----------------------------------------------------------------------------

@@ -67,21 +67,21 @@ def task_metrics(run: Run, task: Any = None) -> dict:
 class QuadrupedNavigation:
     """The quadruped's navigation task as a report sees it (``plant.quadruped_tasks.task_metrics``
     at the last tick): ``completed`` is whether it reached the landmark row, ``final_distance_m``
-    the distance to the composite target (eq. 14's weighted landmarks); the per-landmark
-    distances, terminal costs g_i and g' go to ``task_extra``. Times to goal and swings do
-    not apply (None)."""
+    the distance to the composite target (eq. 14's weighted landmarks); the landmarks, the
+    per-landmark distances, terminal costs g_i and g' go to ``task_extra``. Times to goal and
+    swings do not apply (None)."""
 
     name = "quadruped"
 
     def metrics(self, t_s, X) -> dict:
         from plant.quadruped import OBS_NAMES
-        from plant.quadruped_tasks import task_metrics
+        from plant.quadruped_tasks import DEFAULT_LANDMARKS_M, task_metrics
 
         p = X[-1, [OBS_NAMES.index("p_x_m"), OBS_NAMES.index("p_y_m")]]
-        m = task_metrics(p)
+        m = task_metrics(p, landmarks_m=DEFAULT_LANDMARKS_M)
         return {"completed": bool(m["reached_row"]), "time_to_goal_s": None,
                 "final_distance_m": float(m["distance_to_composite_target_m"]), "final_swing_deg": None,
-                "max_swing_deg": None, **m}
+                "max_swing_deg": None, "landmarks_m": [list(xy) for xy in DEFAULT_LANDMARKS_M], **m}
 
 
 def _find_task(config: dict) -> tuple[Any, str | None]:

@@ -45,7 +45,7 @@ def test_build_writes_metrics_plots_and_markdown(tmp_path):
         assert (run_dir / name).read_bytes()[:8] == PNG
     md = (run_dir / "report.md").read_text()
     assert md.startswith("# Run report: cargo / convex-sum / realtime over zenoh")
-    assert "| deadline misses | 1 (1.010%) |" in md and "![swing](swing.png)" in md and "lost messages | 2:" in md
+    assert "| deadline misses | 1 (1.01%) |" in md and "![swing](swing.png)" in md and "lost messages | 2:" in md
 
 
 def test_nan_becomes_null_and_missing_run_json_is_reported(tmp_path):
