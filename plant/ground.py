@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
+from plant._bullet import pybullet as p
 
 from plant import _bullet, tasks
 from plant.world import World, readonly

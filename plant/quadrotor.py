@@ -34,7 +34,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
+from plant._bullet import pybullet as p
 
 from plant import _bullet, tasks
 from plant.models import G_MPS2, LOAD_KG, TETHER_M

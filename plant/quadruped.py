@@ -544,7 +544,7 @@ class QuadrupedWorld(World):
 
     def _write(self, x: np.ndarray) -> None:
         """Rebuild the whole simulation with the robot at x (and the drawn heading)."""
-        import pybullet as p
+        from plant._bullet import pybullet as p
 
         from plant.models import G_MPS2
 
@@ -597,7 +597,7 @@ class QuadrupedWorld(World):
         self._u = [0.0] * 4
 
     def _read(self) -> np.ndarray:
-        import pybullet as p
+        from plant._bullet import pybullet as p
 
         cid, body = self._cid, self._body
         (h0, *_), (h1, *_), (h2, *_), (h3, *_) = p.getJointStates(body, self._hips, physicsClientId=cid)
@@ -608,7 +608,7 @@ class QuadrupedWorld(World):
         self._u = [float(v) for v in u]
 
     def _advance(self, n: int) -> None:
-        import pybullet as p
+        from plant._bullet import pybullet as p
 
         cid, body, hips, springs = self._cid, self._body, self._hips, self._springs
         motors, states, step = p.setJointMotorControlArray, p.getJointStates, p.stepSimulation
@@ -643,7 +643,7 @@ class QuadrupedWorld(World):
         ``theta_cpg_rad`` (4,), ``theta_knee_rad`` (4,), ``u_rad`` (4,), ``t_sim_s``.
         """
         self._check_open()
-        import pybullet as p
+        from plant._bullet import pybullet as p
 
         cid, body = self._cid, self._body
         pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)

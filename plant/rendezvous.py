@@ -22,7 +22,7 @@ with the model).
 from __future__ import annotations
 
 import numpy as np
-import pybullet as p
+from plant._bullet import pybullet as p
 
 from plant import _bullet, tasks
 from plant.ground import GROUND_KG, GroundParams, GroundRobot

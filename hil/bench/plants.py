@@ -60,7 +60,7 @@ def _timed(body, seconds: float) -> tuple[int, float]:
 
 def bare_pybullet(physics_hz: float, seconds: float) -> float:
     """Steps/s of a bare PyBullet loop over the quadrotor-load multibody (force, step, reads)."""
-    import pybullet as p
+    from plant._bullet import pybullet as p
 
     from plant import _bullet
     from plant.quadrotor import QuadrotorLoad, QuadrotorParams

@@ -66,7 +66,7 @@ def test_system_centre_of_mass_realises_the_commanded_acceleration():
         world.reset(np.zeros(10))
         world.step(u, 1.0)
         link = world.quad
-        import pybullet as p
+        from plant._bullet import pybullet as p
 
         v_body = np.array(p.getBaseVelocity(link.body, physicsClientId=link.cid)[0])
         v_load = np.array(p.getLinkState(link.body, 1, computeLinkVelocity=1, physicsClientId=link.cid)[6])
@@ -77,7 +77,7 @@ def test_system_centre_of_mass_realises_the_commanded_acceleration():
 
 
 def test_load_angles_follow_the_model_convention():
-    import pybullet as p
+    from plant._bullet import pybullet as p
 
     x = np.zeros(10)
     x[0:3] = [0.5, 0.2, 1.0]

@@ -128,7 +128,7 @@ def test_interface_names_units_and_bounds():
 
 
 def test_the_landmarks_are_bodies_in_the_world():
-    import pybullet as p
+    from plant._bullet import pybullet as p
 
     marks = ((1.0, 0.3), (2.0, -0.4))
     with QuadrupedWorld(physics_hz=240.0, landmarks_m=marks) as world:
