@@ -31,6 +31,7 @@ The machine is shared; absolute figures vary from run to run, ratios much less.
 from __future__ import annotations
 
 import json
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -82,12 +83,20 @@ def _not_kept_up(stopped_by: str, row: dict, rate_hz: float, max_miss: float, ma
 
 
 def main(args) -> int:
-    from hil.config import RunConfig
-    from hil.launch import launch
-
     links = [s for s in args.links.split(",") if s]
     rates = sorted(float(r) for r in args.rates.split(","))
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hil-bench-loop-"))
+    try:
+        return _run(args, links, rates, root)
+    finally:  # the scratch folder goes on every way out (errors and Ctrl-C included) unless --keep asked for it
+        if not args.keep:
+            shutil.rmtree(root, ignore_errors=True)
+
+
+def _run(args, links: list[str], rates: list[float], root: Path) -> int:
+    from hil.config import RunConfig
+    from hil.launch import launch
+
     start = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
     results = {"realtime": {}, "lockstep": None}
     if links:
@@ -120,7 +129,8 @@ def main(args) -> int:
               f"messages <= {100 * args.max_miss:g}%, latency p99 <= {args.max_latency_periods:g} periods)")
 
     results["lockstep"] = lockstep_vs_inprocess(root, start, args.lockstep_duration, args.repeat)
-    print(f"run folders: {root}")
+    if args.keep:
+        print(f"run folders: {root}")
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=2, default=float) + "\n")
     return 0

@@ -41,3 +41,81 @@ def test_the_raw_zenoh_floor_is_one_round_trip_per_measurement():
 
     rtts = raw_zenoh_round_trips_ns(n=20, warmup=5)
     assert len(rtts) == 20 and all(t > 0 for t in rtts)
+
+
+SMALLEST = ["bench", "loop", "--links", "zenoh", "--rates", "100", "--seconds", "0.5", "--lockstep-duration", "0.3",
+            "--repeat", "1"]
+
+
+def test_a_bench_loop_run_leaves_nothing_in_the_temp_folder(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    done = subprocess.run([sys.executable, "-m", "hil", *SMALLEST], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "TMPDIR": str(tmp)})
+    assert done.returncode == 0, done.stderr
+    assert "highest sustained rate" in done.stdout and "run folders:" not in done.stdout
+    assert list(tmp.iterdir()) == []
+
+
+def test_the_scratch_folder_goes_on_an_error_and_on_ctrl_c_and_stays_with_keep(tmp_path, monkeypatch):
+    import tempfile
+
+    import pytest
+
+    from hil import cli
+    from hil.bench import loop
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    seen = []
+
+    def fails(root, *a, exc=RuntimeError):
+        (root / "lockstep-0").mkdir(parents=True)  # a run folder was being written
+        seen.append(root)
+        raise exc("stopped here")
+
+    monkeypatch.setattr(loop, "lockstep_vs_inprocess", fails)
+    with pytest.raises(RuntimeError, match="stopped here"):
+        cli.main(["bench", "loop", "--links", ""])
+    assert seen[-1].parent == tmp and list(tmp.iterdir()) == []
+    monkeypatch.setattr(loop, "lockstep_vs_inprocess", lambda root, *a: fails(root, exc=KeyboardInterrupt))
+    assert cli.main(["bench", "loop", "--links", ""]) != 0  # the CLI's Ctrl-C exit
+    assert seen[-1].parent == tmp and list(tmp.iterdir()) == []
+    kept = tmp_path / "kept"
+    monkeypatch.setattr(loop, "lockstep_vs_inprocess", fails)
+    with pytest.raises(RuntimeError):
+        cli.main(["bench", "loop", "--links", "", "--keep", str(kept)])
+    assert (kept / "lockstep-0").is_dir()
+
+
+def test_ctrl_c_in_the_middle_of_a_run_leaves_nothing_in_the_temp_folder(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    args = [a if a != "0.5" else "20" for a in SMALLEST]  # a realtime run long enough to be interrupted
+    proc = subprocess.Popen([sys.executable, "-m", "hil", *args], env={**os.environ, "TMPDIR": str(tmp)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for _ in range(600):  # until the run's processes are writing their logs (at most 60 s)
+            if list(tmp.glob("hil-bench-loop-*/zenoh-100/plant.log")):
+                break
+            time.sleep(0.1)
+        assert list(tmp.glob("hil-bench-loop-*/zenoh-100/plant.log")), "the run never started"
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130 and "interrupted" in err
+    assert list(tmp.iterdir()) == []
