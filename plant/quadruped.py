@@ -57,10 +57,8 @@ they need all come from the parameters the URDF and the CPG are made of.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
-import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -384,15 +382,15 @@ def spring_dog_urdf(config: SpringDogConfig | None = None) -> str:
     return "".join(parts)
 
 
-def _urdf_file(text: str) -> str:
-    """Write ``text`` once to a content-addressed file in the temp dir; return its path."""
-    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    path = Path(tempfile.gettempdir()) / f"hil_spring_dog_{digest}.urdf"
-    if not path.exists():
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)  # atomic: concurrent writers leave one whole file
-    return str(path)
+def _urdf_file(text: str) -> tuple[tempfile.TemporaryDirectory, str]:
+    """``text`` as a URDF file in a folder of its own (PyBullet's ``loadURDF`` reads files
+    only): the folder and the file's path. The world removes the folder when it closes
+    (and the folder's finaliser at exit if it was never closed), so no run leaves one in the
+    temp dir; one file per world, because every reset loads it again."""
+    folder = tempfile.TemporaryDirectory(prefix="hil_spring_dog_")
+    path = Path(folder.name) / "spring_dog.urdf"
+    path.write_text(text)
+    return folder, str(path)
 
 
 def _knee_inertia_kgm2(c: SpringDogConfig) -> float:
@@ -490,7 +488,7 @@ class QuadrupedWorld(World):
 
         from plant import _bullet
 
-        self._urdf = _urdf_file(spring_dog_urdf(self.robot))
+        self._urdf_dir, self._urdf = _urdf_file(spring_dog_urdf(self.robot))
         self._cid = _bullet.connect(self.gui, self.physics_hz)
         c = self.robot
         self._spring_k = [c.knee_stiffness_nm_per_rad] * 4 + [c.head_stiffness_nm_per_rad] * 2
@@ -632,6 +630,7 @@ class QuadrupedWorld(World):
         from plant import _bullet
 
         _bullet.disconnect(self._cid)
+        self._urdf_dir.cleanup()
 
     # ------------------------------------------------------------------ extras
 

@@ -85,9 +85,9 @@ def load_reference(revision: str) -> SimpleNamespace:
     """The model, policies, tasks and CAFVI modules of ``revision`` as modules named
     ``<name>_<revision>``, each importing the others of the same revision."""
     tag = re.sub(r"\W", "_", revision)
-    folder = Path(tempfile.mkdtemp(prefix="hil-bench-decide-"))
-    modules = {name: load_module_at(revision, path, f"{name}_{tag}", folder, option="--reference")
-               for name, path in REFERENCE_FILES}
+    with tempfile.TemporaryDirectory(prefix="hil-bench-decide-") as folder:  # loaded modules need no files
+        modules = {name: load_module_at(revision, path, f"{name}_{tag}", Path(folder), option="--reference")
+                   for name, path in REFERENCE_FILES}
     # each module imported today's siblings at its top level: point it at the revision's
     modules["tasks"].models = modules["models"]
     modules["cafvi"]._policies = modules["policies"]

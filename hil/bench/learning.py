@@ -73,8 +73,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_baseline(revision: str):
     """``controller/cafvi.py`` at ``revision`` as a module (``cafvi_baseline``)."""
-    folder = Path(tempfile.mkdtemp(prefix="hil-bench-learn-"))
-    return load_module_at(revision, "controller/cafvi.py", "cafvi_baseline", folder, option="--baseline")
+    with tempfile.TemporaryDirectory(prefix="hil-bench-learn-") as folder:  # the module is loaded: its file can go
+        return load_module_at(revision, "controller/cafvi.py", "cafvi_baseline", Path(folder), option="--baseline")
 
 
 def _learn(module, policy: str, seed: int, gamma: float, **settings) -> dict:

@@ -64,3 +64,15 @@ def test_a_difference_from_the_reference_is_counted_and_shown():
     ref = lambda x, t_s: np.array([1.0, -0.0, 0.0])  # noqa: E731 (equal values, other bits)
     check = B.same_bits(act, ref, X)
     assert check["same"] == 0 and check["of"] == 4 and check["first_difference"]["index"] == 0
+
+
+def test_the_reference_modules_leave_no_file_behind(tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    try:
+        ref = B.load_reference(B.REFERENCE_REVISION)
+    except ValueError as exc:  # not a git checkout with that history
+        pytest.skip(str(exc))
+    assert ref.task.name == "cargo" and list((tmp_path / "tmp").iterdir()) == []

@@ -63,3 +63,15 @@ def test_sweep_rows_and_table(tmp_path, capsys):
     assert "| 200 | 2 | 0.5 | convex-sum |" in capsys.readouterr().out
     assert cli.main(argv) == 0  # the second time from the recorded iterates, same rows
     assert json.loads(out.read_text())["rows"] == rows
+
+
+def test_the_baseline_module_leaves_no_file_behind(tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    try:
+        module = load_baseline(BASELINE_REVISION)
+    except ValueError as exc:  # not a git checkout with that history
+        pytest.skip(str(exc))
+    assert callable(module.learn) and list((tmp_path / "tmp").iterdir()) == []

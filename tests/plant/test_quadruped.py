@@ -359,3 +359,14 @@ def test_env_terminates_at_the_landmark():
 def test_env_options_are_validated(kwargs, field):
     with pytest.raises(ValueError, match=field):
         SpringDogEnv(physics_hz=240.0, **kwargs)
+
+
+def test_a_world_leaves_no_urdf_in_the_temp_dir(tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    with QuadrupedWorld(physics_hz=250.0) as world:
+        world.reset(seed=0)
+        world.reset(seed=1)  # every reset loads the robot's file again
+        assert len(list(tmp_path.iterdir())) == 1
+    assert list(tmp_path.iterdir()) == []
