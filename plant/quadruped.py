@@ -57,10 +57,8 @@ they need all come from the parameters the URDF and the CPG are made of.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
-import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -384,15 +382,15 @@ def spring_dog_urdf(config: SpringDogConfig | None = None) -> str:
     return "".join(parts)
 
 
-def _urdf_file(text: str) -> str:
-    """Write ``text`` once to a content-addressed file in the temp dir; return its path."""
-    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    path = Path(tempfile.gettempdir()) / f"hil_spring_dog_{digest}.urdf"
-    if not path.exists():
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)  # atomic: concurrent writers leave one whole file
-    return str(path)
+def _urdf_file(text: str) -> tuple[tempfile.TemporaryDirectory, str]:
+    """``text`` as a URDF file in a folder of its own (PyBullet's ``loadURDF`` reads files
+    only): the folder and the file's path. The world removes the folder when it closes
+    (and the folder's finaliser at exit if it was never closed), so no run leaves one in the
+    temp dir; one file per world, because every reset loads it again."""
+    folder = tempfile.TemporaryDirectory(prefix="hil_spring_dog_")
+    path = Path(folder.name) / "spring_dog.urdf"
+    path.write_text(text)
+    return folder, str(path)
 
 
 def _knee_inertia_kgm2(c: SpringDogConfig) -> float:
@@ -490,7 +488,7 @@ class QuadrupedWorld(World):
 
         from plant import _bullet
 
-        self._urdf = _urdf_file(spring_dog_urdf(self.robot))
+        self._urdf_dir, self._urdf = _urdf_file(spring_dog_urdf(self.robot))
         self._cid = _bullet.connect(self.gui, self.physics_hz)
         c = self.robot
         self._spring_k = [c.knee_stiffness_nm_per_rad] * 4 + [c.head_stiffness_nm_per_rad] * 2
@@ -544,7 +542,7 @@ class QuadrupedWorld(World):
 
     def _write(self, x: np.ndarray) -> None:
         """Rebuild the whole simulation with the robot at x (and the drawn heading)."""
-        import pybullet as p
+        from plant._bullet import pybullet as p
 
         from plant.models import G_MPS2
 
@@ -597,7 +595,7 @@ class QuadrupedWorld(World):
         self._u = [0.0] * 4
 
     def _read(self) -> np.ndarray:
-        import pybullet as p
+        from plant._bullet import pybullet as p
 
         cid, body = self._cid, self._body
         (h0, *_), (h1, *_), (h2, *_), (h3, *_) = p.getJointStates(body, self._hips, physicsClientId=cid)
@@ -608,7 +606,7 @@ class QuadrupedWorld(World):
         self._u = [float(v) for v in u]
 
     def _advance(self, n: int) -> None:
-        import pybullet as p
+        from plant._bullet import pybullet as p
 
         cid, body, hips, springs = self._cid, self._body, self._hips, self._springs
         motors, states, step = p.setJointMotorControlArray, p.getJointStates, p.stepSimulation
@@ -632,6 +630,7 @@ class QuadrupedWorld(World):
         from plant import _bullet
 
         _bullet.disconnect(self._cid)
+        self._urdf_dir.cleanup()
 
     # ------------------------------------------------------------------ extras
 
@@ -643,7 +642,7 @@ class QuadrupedWorld(World):
         ``theta_cpg_rad`` (4,), ``theta_knee_rad`` (4,), ``u_rad`` (4,), ``t_sim_s``.
         """
         self._check_open()
-        import pybullet as p
+        from plant._bullet import pybullet as p
 
         cid, body = self._cid, self._body
         pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
