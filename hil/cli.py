@@ -57,7 +57,16 @@ def _exists(module: str) -> bool:
 
 
 def _add(subparsers, name: str, module_name: str) -> None:
-    module = importlib.import_module(module_name)
+    try:
+        module = importlib.import_module(module_name)
+        probe = argparse.ArgumentParser(add_help=False)
+        module.add_arguments(probe)  # what it imports to describe its options must be there too
+    except ImportError as exc:  # e.g. a controller node's host, installed without pybullet (docs/deploy.md)
+        why = f"not available on this host ({exc})"
+        parser = subparsers.add_parser(name, help=why, description=why, add_help=False, prefix_chars="\0")
+        parser.add_argument("rest", nargs="*")
+        parser.set_defaults(_main=lambda args: (print(f"error: hil {name}: {why}", file=sys.stderr), 2)[1])
+        return
     parser = subparsers.add_parser(name, help=module.HELP, description=module.HELP)
     module.add_arguments(parser)
     parser.set_defaults(_main=module.main)

@@ -24,13 +24,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 
 from controller import cafvi, policies
-from controller.api import CallableController
-from controller.cafvi import learn, make_policy
+from controller.cafvi import learn
 from controller.lmdp_controller import LMDP_POLICIES, PARAMS_FORMAT as LMDP_FORMAT
 from hil import learn_lmdp
+from hil.builtin import policy_controller, policy_name  # noqa: F401  (hil.learn.policy_controller: the API)
 from hil.config import CAFVI_POLICIES  # the one list of the built-in CAFVI policies
 from plant import models, tasks
 from plant.tasks import get_task
@@ -76,11 +75,6 @@ class LearnSettings:
 
     def key(self) -> str:
         return json.dumps(self.__dict__, sort_keys=True)
-
-
-def policy_name(policy: str) -> str:
-    """CLI name (``convex-sum``) to :mod:`controller.policies` name (``convex_sum``)."""
-    return policy.replace("-", "_")
 
 
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters (malloc.h)
@@ -286,16 +280,6 @@ def load_lmdp_params(path: str | Path) -> dict:
         raise ValueError(f"params file {str(path)!r}: not LMDP quadruped parameters (format {LMDP_FORMAT!r}; "
                          "write them with `hil learn --task quadruped`)")
     return params
-
-
-def policy_controller(task_name: str, policy: str, params: dict):
-    """The built-in controller: ``policy`` on Q(x, u) = θᵀF(model(x, u)), as a controller.api.Controller,
-    with the policy prepared once and Q through the task's ``next_features`` where it has them
-    (:func:`controller.cafvi.make_policy`: the same inputs, chosen faster)."""
-    task = get_task(task_name)
-    act = make_policy(task.model_step, task.features, np.asarray(params["theta"], dtype=float), policy_name(policy),
-                      task.cmd_lo, task.cmd_hi, next_features=task.next_features)
-    return CallableController(lambda obs, t_s: act(obs))  # act takes x as a float array (converted if it must)
 
 
 class _Progress:

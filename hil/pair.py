@@ -850,7 +850,7 @@ def preload(role: str) -> None:
     names = ["numpy", "pyarrow.parquet", "zenoh", "can", "transport.links", "transport.zenoh_link", "transport.can_link",
              "transport.tick_log", "hil.plan"]
     names += ["plant._bullet", "plant", "plant.process", "plant.tasks"] if role == "plant" else \
-        ["controller.process", "controller.cafvi", "controller.policies", "hil.learn", "plant.tasks"]
+        ["controller.process", "controller.cafvi", "controller.policies", "hil.builtin", "plant.tasks"]
     for name in names:
         try:
             importlib.import_module(name)

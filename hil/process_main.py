@@ -200,7 +200,7 @@ def build_controller(cfg: RunConfig, info: dict, params: dict | None):
 
 def builtin_policy(policy: str, task_name: str, params: dict | None):
     from controller.api import ZeroController
-    from hil.learn import policy_controller
+    from hil.builtin import policy_controller
 
     if policy == "zero":
         return ZeroController()
