@@ -70,6 +70,7 @@ class RunConfig:
     controller_at: str | None = None  # "tcp/ADDR:PORT": a controller node on another host (hil node); None: started here
     plant_at: str | None = None  # "tcp/ADDR:PORT": a plant node on another host; None: started here
     key_file: str | None = None  # the pairing key file of the remote nodes (hil key new FILE)
+    link_ports: str = ""  # "LO-HI": the ports this host's end of the links listens on (a firewall's range); "": any
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -105,6 +106,8 @@ class RunConfig:
         for name in ("zenoh_port", "can_port", "live"):
             if not 0 <= getattr(self, name) <= 65535:
                 raise ConfigError(f"{name}={getattr(self, name)!r}: expected a TCP port 0..65535")
+        if self.link_ports:
+            port_range("link_ports", self.link_ports)
         if self.start_state is not None:
             object.__setattr__(self, "start_state", tuple(float(v) for v in self.start_state))
         if self.bus_capture is not None and not isinstance(self.bus_capture, str):
@@ -133,6 +136,14 @@ class RunConfig:
 
     def write(self, path: Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+
+def port_range(name: str, text: str) -> tuple[int, int]:
+    """``"LO-HI"`` as two ports 1024..65535, LO <= HI; raises ConfigError naming ``name``."""
+    lo, dash, hi = str(text).partition("-")
+    if not (dash and lo.isdigit() and hi.isdigit() and 1024 <= int(lo) <= int(hi) <= 65535):
+        raise ConfigError(f"{name}={text!r}: expected LO-HI, two ports 1024..65535, e.g. 47000-47100")
+    return int(lo), int(hi)
 
 
 def _one_of(name: str, value: Any, allowed: tuple[str, ...]) -> None:

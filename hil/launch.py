@@ -62,6 +62,8 @@ def add_run_options(parser) -> None:
                         help="fly the controller on a node on another host (hil node controller --listen ...; docs/deploy.md)")
     parser.add_argument("--plant-at", dest="plant_at", metavar="tcp/ADDR:PORT", help="the same for the plant end")
     parser.add_argument("--key", dest="key_file", metavar="FILE", help="the remote nodes' pairing key (hil key new FILE)")
+    parser.add_argument("--link-ports", dest="link_ports", metavar="LO-HI",
+                        help="the ports this host's end of the links listens on, for a firewall (default: any free)")
     parser.add_argument("--clock", help="the controller's clock against the plant's, e.g. offset=5ms,drift=50ppm "
                                         "(hil report aligns the logs)")
 

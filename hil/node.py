@@ -73,14 +73,9 @@ def argparse_hidden():
 
 
 def port_range(text: str) -> tuple[int, int]:
-    from hil.config import ConfigError
+    from hil.config import port_range as parse
 
-    if text in ("", "0"):
-        return 0, 0
-    lo, dash, hi = text.partition("-")
-    if not (dash and lo.isdigit() and hi.isdigit() and 1024 <= int(lo) <= int(hi) <= 65535):
-        raise ConfigError(f"--ports {text!r}: expected LO-HI, two ports 1024..65535, e.g. 47000-47100")
-    return int(lo), int(hi)
+    return (0, 0) if text in ("", "0") else parse("--ports", text)
 
 
 def main(args) -> int:
@@ -303,15 +298,12 @@ class Node:
         check_end(cfg, self.role)
 
     def _free_port(self) -> int:
-        lo, hi = self.ports
-        for port in range(lo, hi + 1) if lo else [0]:
-            with socket.socket(self.endpoint.family, socket.SOCK_STREAM) as s:
-                try:
-                    s.bind((self.endpoint.host, port))
-                except OSError:
-                    continue
-                return s.getsockname()[1]
-        raise ValueError(f"no free port in --ports {lo}-{hi} on {self.endpoint.host}")
+        from hil.pair import free_port
+
+        port = free_port(self.endpoint.host, self.ports)
+        if port is None:
+            raise ValueError(f"no free port in --ports {self.ports[0]}-{self.ports[1]} on {self.endpoint.host}")
+        return port
 
     def _fly(self, run_id: str, run_dir: Path, stop: threading.Event, in_place: bool) -> None:
         """Fly one run in this (the main) thread, its output in its own log, progress to the launcher."""

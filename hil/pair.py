@@ -55,10 +55,18 @@ CLOCK_EVERY_S = 1.0  # a clock exchange with a remote node this often during a r
 
 
 # -- one run's folder and how it ends --------------------------------------------------------
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def free_port(host: str = "127.0.0.1", ports: tuple[int, int] = (0, 0)) -> int | None:
+    """A TCP port free on ``host`` now: any, or the first free one in ``ports`` (LO, HI); None if none is."""
+    lo, hi = ports
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    for port in range(lo, hi + 1) if lo else [0]:
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            return s.getsockname()[1]
+    return None
 
 
 def plant_info(cfg: RunConfig) -> dict:
@@ -105,6 +113,12 @@ def prepare_run_dir(cfg: RunConfig, run_dir: Path, params: dict | None, info: di
     return run_dir
 
 
+def _ports(cfg: RunConfig) -> tuple[int, int]:
+    from hil.config import port_range
+
+    return port_range("link_ports", cfg.link_ports) if cfg.link_ports else (0, 0)
+
+
 def default_timeout_s(cfg: RunConfig) -> float:
     """How long a run may take in wall time before the launcher stops it."""
     return 120.0 + (cfg.duration_s * 3 if cfg.mode == "realtime" else cfg.duration_s * 20)
@@ -123,8 +137,9 @@ def open_live(cfg: RunConfig, stack: contextlib.ExitStack):
 
 def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack, host: str = "127.0.0.1"):
     """The virtual CAN bus the run needs (:func:`~hil.plan.needs_vbus`), listening on ``host``
-    (loopback, or this host's address toward a remote node), stopped with ``stack`` after its
-    statistics are written to ``vbus.json``; None when the run needs none."""
+    (loopback, or this host's address toward a remote node) on a port of ``cfg.link_ports``,
+    stopped with ``stack`` after its statistics are written to ``vbus.json``; None when the
+    run needs none."""
     if not needs_vbus(cfg):
         return None
     from transport.vbus import VirtualCanBus
@@ -135,7 +150,10 @@ def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack, host: s
     with _fifo_for_new_threads(cfg.mode == "realtime" and cfg.realtime_sched):
         name = "bus.log" if cfg.bus_capture is None else cfg.bus_capture
         capture = run_dir / name if name else None
-        bus = VirtualCanBus(host=host, port=0, bitrate=cfg.can_bitrate, capture=capture)
+        port = free_port(host, _ports(cfg))
+        if port is None:
+            raise ConfigError(f"link_ports={cfg.link_ports!r}: no free port left on {host} for the virtual CAN bus")
+        bus = VirtualCanBus(host=host, port=port, bitrate=cfg.can_bitrate, capture=capture)
         bus.start()
 
     def stop() -> None:
@@ -691,7 +709,12 @@ class ProcessPair:
         node refused the run (its line is in controller.log)."""
         info = json.loads((run_dir / "plant_info.json").read_text())
         # a plant node on this host listens where a remote controller reaches it; a remote one, on its own address
-        session = Session.new("", cfg.zenoh_port, bus.port if bus else 0, live.telemetry_port if live else 0,
+        zenoh_port = cfg.zenoh_port
+        if not zenoh_port and cfg.link_ports and not self._nodes["plant"].remote:  # this host's range for the plant's Zenoh
+            zenoh_port = free_port(self._bus_host(), _ports(cfg))
+            if zenoh_port is None:
+                raise ConfigError(f"link_ports={cfg.link_ports!r}: no free port left on {self._bus_host()} for Zenoh")
+        session = Session.new("", zenoh_port, bus.port if bus else 0, live.telemetry_port if live else 0,
                               can_host=bus.host if bus else "127.0.0.1",
                               zenoh_host="" if self._nodes["plant"].remote else self._bus_host())
         session = session.replace(rig=f"r{os.getpid()}x{time.monotonic_ns() % 100000}")
@@ -835,9 +858,9 @@ def shared() -> ProcessPair:
 
 def fly(cfg: RunConfig, run_dir: Path, **options):
     """One run the way the experiments fly theirs: through this process's :func:`shared` pair,
-    or by new processes (:func:`hil.launch.launch`) with ``HIL_FRESH_PROCESSES=1`` in the
-    environment; the same logs either way. ``options`` are :meth:`ProcessPair.run`'s."""
-    if os.environ.get("HIL_FRESH_PROCESSES"):
+    or by new nodes (:func:`launch`) with ``HIL_FRESH_PROCESSES=1`` in the environment or a
+    remote end in ``cfg``; the same logs either way. ``options`` are :meth:`ProcessPair.run`'s."""
+    if os.environ.get("HIL_FRESH_PROCESSES") or cfg.controller_at or cfg.plant_at:
         return launch(cfg, run_dir, **options)
     return shared().run(cfg, run_dir, **options)
 

@@ -131,6 +131,9 @@ def pytest_addoption(parser) -> None:
     group.addoption("--hil-keep-runs", action="store_true", help="hil_run: keep run folders after the tests")
     group.addoption("--hil-fresh-processes", action="store_true",
                     help="hil_run: start a new plant and controller process for every run (default: one pair per session)")
+    group.addoption("--hil-controller-at", metavar="tcp/ADDR:PORT",
+                    help="hil_run: fly every run's controller on this node (hil node controller ...; docs/deploy.md)")
+    group.addoption("--hil-key", metavar="FILE", help="hil_run: the pairing key of --hil-controller-at's node")
 
 
 @pytest.fixture(scope="session")
@@ -154,6 +157,8 @@ def hil_run(request, tmp_path_factory, hil_pair):
 
     keep = request.config.getoption("--hil-keep-runs")
     default_mode = "realtime" if request.config.getoption("--hil-realtime") else "lockstep"
+    remote = {k: v for k, v in (("controller_at", request.config.getoption("--hil-controller-at")),
+                                ("key_file", request.config.getoption("--hil-key"))) if v}
     made: list[Path] = []
 
     def run(scenario: str | Path | None = None, *, plots: bool = False, **options) -> RunOutcome:
@@ -161,10 +166,11 @@ def hil_run(request, tmp_path_factory, hil_pair):
         if "mode" not in options and not scenario:
             options["mode"] = default_mode
         options.setdefault("realtime_sched", options.get("mode", base.get("mode")) == "realtime")
-        cfg = from_mapping({**base, **options}, source="hil_run options")
+        cfg = from_mapping({**base, **remote, **options}, source="hil_run options")
         run_dir = tmp_path_factory.mktemp("hil-run")
         made.append(run_dir)
-        fly = launch if hil_pair is None else hil_pair.run
+        # a controller on another host: each run pairs with its node (the session's pair is local)
+        fly = launch if hil_pair is None or cfg.controller_at or cfg.plant_at else hil_pair.run
         result = fly(cfg, run_dir, params=params_for(cfg), plots=plots)
         return RunOutcome(run_dir, result.metrics or {}, result.stopped_by, result.controller_died, result.exit_codes)
 

@@ -325,3 +325,17 @@ def _ticks(out: Path) -> int:
         return int((out / "progress").read_text().split()[0])
     except (OSError, ValueError, IndexError):
         return 0
+
+
+def test_the_links_listen_on_ports_from_the_range_a_firewall_allows(tmp_path, local_node, key):
+    node = local_node()
+    with socket.socket() as probe:  # a range of free ports here
+        probe.bind(("127.0.0.1", 0))
+        lo = probe.getsockname()[1]
+    r = launch(cfg(link="both", controller_at=node.at, key_file=str(key), link_ports=f"{lo}-{lo + 40}"), tmp_path / "run",
+               plots=False)
+    assert r.ok, r.child_error
+    ports = json.loads((tmp_path / "run" / "ports.json").read_text())
+    assert lo <= ports["zenoh_port"] <= lo + 40 and lo <= ports["can_port"] <= lo + 40
+    with pytest.raises(ConfigError, match="link_ports='80-90'"):
+        cfg(link_ports="80-90")

@@ -95,3 +95,28 @@ def test_a_session_flies_its_runs_with_one_pair_of_processes_unless_told_otherwi
     fresh = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-s", "--hil-fresh-processes", timeout=300)
     fresh.assert_outcomes(passed=1)
     assert "SAME_PROCESSES=False" in fresh.stdout.str()
+
+
+def test_a_suite_flies_its_controller_on_a_node_with_hil_controller_at(pytester):
+    """The same user suite with every controller on a node (here on this host; across hosts in
+    tests/hil/test_nodes.py): the node has the user's controller module, the launcher its tests."""
+    import subprocess
+    import sys
+
+    from hil.session import new_key
+
+    pytester.makepyfile(my_ctrl=USER_CONTROLLER, test_user=USER_TESTS)
+    key = new_key(pytester.path / "pair.key")
+    node = subprocess.Popen([sys.executable, "-m", "hil", "node", "controller", "--listen", "tcp/127.0.0.1:0", "--key",
+                             str(key), "--home", str(pytester.path / "home")], cwd=pytester.path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        at = node.stdout.readline().split("listening on ", 1)[1].split()[0]
+        result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--hil-controller-at", at, "--hil-key", str(key),
+                                               timeout=300)
+    finally:
+        node.terminate()
+        log = node.communicate(timeout=30)[1]
+    result.assert_outcomes(passed=1, failed=1)
+    assert "deadline_miss_rate 0.1 > 0.0 (5 misses in 50 ticks)" in result.stdout.str()
+    assert log.count("paired with the launcher") == 2  # both tests' runs flew on the node
