@@ -132,9 +132,11 @@ def message_accounting(run: Run) -> dict:
                 if n:
                     rejected[reason] = rejected.get(reason, 0) + int(n)
         faults = {k: int(v) for k, v in {**{k: v for k, v in tx.items() if k.startswith("fault_")}, **injected}.items() if v}
+        # what the channel model dropped is injected; anything else lost, the network (or the transport) did
+        lost_by_network = max(0, lost_n - faults.get("fault_dropped", 0))
         return {"sent": int(tx.get("sent", 0)), "delivered": int(rx.get("received", 0)), "lost": lost_n,
-                "rejected": dict(sorted(rejected.items())), "rejected_total": sum(rejected.values()),
-                "duplicates": int(rx.get("duplicates", 0)), "faults": faults}
+                "lost_by_network": lost_by_network, "rejected": dict(sorted(rejected.items())),
+                "rejected_total": sum(rejected.values()), "duplicates": int(rx.get("duplicates", 0)), "faults": faults}
 
     kept = summary.get("kept_from_input") or {}
     cmd_extra = dict(summary.get("refused") or {})

@@ -233,6 +233,9 @@ def test_lockstep_across_hosts_equals_the_same_run_on_one_host(tmp_path, key, ho
     m = json.loads((out / "metrics.json").read_text())
     assert m["lost_messages"] == json.loads((tmp_path / "local" / "metrics.json").read_text())["lost_messages"]
     assert json.loads((out / "ports.json").read_text())["zenoh_host"] == hosts.addr_a
+    # every loss was the channel model's own drop: the real network lost nothing
+    assert m["messages"]["state"]["lost_by_network"] == m["messages"]["command"]["lost_by_network"] == 0
+    assert m["messages"]["state"]["lost"] > 0
     if link == "both":
         assert m["bus"]["frames_ours"] == m["bus"]["frames"] > 0 and m["bus"]["frames_foreign"] == 0
 
