@@ -310,10 +310,11 @@ class Node:
         from hil.pair import output_to, process_state_kept
         from hil.process_main import run_one
 
-        watcher = threading.Thread(target=self._progress, args=(run_dir, stop), name="progress", daemon=True)
         done = threading.Event()
-        watcher.done = done
-        watcher.start()
+        if not in_place:  # in the launcher's own folder the launcher reads the progress file itself
+            watcher = threading.Thread(target=self._progress, args=(run_dir, stop), name="progress", daemon=True)
+            watcher.done = done
+            watcher.start()
         try:
             with output_to(run_dir / f"{self.role}.log"), process_state_kept():
                 rc = run_one(self.role, run_dir, stop, session_file=f"ports-{self.role}.json" if in_place else None)

@@ -179,6 +179,9 @@ def preflight(cfg: RunConfig) -> None:
             raise _refuse("can_interface", cfg.can_interface,
                           f"not a python-can interface; expected one of {', '.join(sorted(can.VALID_INTERFACES))}")
     ends = Ends.of(cfg)  # a malformed endpoint, a missing or world-readable key: refused here
+    if ends.remote and cfg.zenoh_config:
+        raise _refuse("zenoh_config", cfg.zenoh_config, "one file cannot configure both hosts' Zenoh sessions; with a "
+                      "remote end the session gives each its endpoint (docs/deploy.md)")
     if ends.remote and cfg.live:
         raise _refuse("live", cfg.live, "the live view receives telemetry on this host's loopback; it cannot with a "
                       "remote end")
