@@ -73,14 +73,9 @@ def argparse_hidden():
 
 
 def port_range(text: str) -> tuple[int, int]:
-    from hil.config import ConfigError
+    from hil.config import port_range as parse
 
-    if text in ("", "0"):
-        return 0, 0
-    lo, dash, hi = text.partition("-")
-    if not (dash and lo.isdigit() and hi.isdigit() and 1024 <= int(lo) <= int(hi) <= 65535):
-        raise ConfigError(f"--ports {text!r}: expected LO-HI, two ports 1024..65535, e.g. 47000-47100")
-    return int(lo), int(hi)
+    return (0, 0) if text in ("", "0") else parse("--ports", text)
 
 
 def main(args) -> int:
@@ -303,25 +298,23 @@ class Node:
         check_end(cfg, self.role)
 
     def _free_port(self) -> int:
-        lo, hi = self.ports
-        for port in range(lo, hi + 1) if lo else [0]:
-            with socket.socket(self.endpoint.family, socket.SOCK_STREAM) as s:
-                try:
-                    s.bind((self.endpoint.host, port))
-                except OSError:
-                    continue
-                return s.getsockname()[1]
-        raise ValueError(f"no free port in --ports {lo}-{hi} on {self.endpoint.host}")
+        from hil.pair import free_port
+
+        port = free_port(self.endpoint.host, self.ports)
+        if port is None:
+            raise ValueError(f"no free port in --ports {self.ports[0]}-{self.ports[1]} on {self.endpoint.host}")
+        return port
 
     def _fly(self, run_id: str, run_dir: Path, stop: threading.Event, in_place: bool) -> None:
         """Fly one run in this (the main) thread, its output in its own log, progress to the launcher."""
         from hil.pair import output_to, process_state_kept
         from hil.process_main import run_one
 
-        watcher = threading.Thread(target=self._progress, args=(run_dir, stop), name="progress", daemon=True)
         done = threading.Event()
-        watcher.done = done
-        watcher.start()
+        if not in_place:  # in the launcher's own folder the launcher reads the progress file itself
+            watcher = threading.Thread(target=self._progress, args=(run_dir, stop), name="progress", daemon=True)
+            watcher.done = done
+            watcher.start()
         try:
             with output_to(run_dir / f"{self.role}.log"), process_state_kept():
                 rc = run_one(self.role, run_dir, stop, session_file=f"ports-{self.role}.json" if in_place else None)

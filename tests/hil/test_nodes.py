@@ -233,6 +233,9 @@ def test_lockstep_across_hosts_equals_the_same_run_on_one_host(tmp_path, key, ho
     m = json.loads((out / "metrics.json").read_text())
     assert m["lost_messages"] == json.loads((tmp_path / "local" / "metrics.json").read_text())["lost_messages"]
     assert json.loads((out / "ports.json").read_text())["zenoh_host"] == hosts.addr_a
+    # every loss was the channel model's own drop: the real network lost nothing
+    assert m["messages"]["state"]["lost_by_network"] == m["messages"]["command"]["lost_by_network"] == 0
+    assert m["messages"]["state"]["lost"] > 0
     if link == "both":
         assert m["bus"]["frames_ours"] == m["bus"]["frames"] > 0 and m["bus"]["frames_foreign"] == 0
 
@@ -325,3 +328,17 @@ def _ticks(out: Path) -> int:
         return int((out / "progress").read_text().split()[0])
     except (OSError, ValueError, IndexError):
         return 0
+
+
+def test_the_links_listen_on_ports_from_the_range_a_firewall_allows(tmp_path, local_node, key):
+    node = local_node()
+    with socket.socket() as probe:  # a range of free ports here
+        probe.bind(("127.0.0.1", 0))
+        lo = probe.getsockname()[1]
+    r = launch(cfg(link="both", controller_at=node.at, key_file=str(key), link_ports=f"{lo}-{lo + 40}"), tmp_path / "run",
+               plots=False)
+    assert r.ok, r.child_error
+    ports = json.loads((tmp_path / "run" / "ports.json").read_text())
+    assert lo <= ports["zenoh_port"] <= lo + 40 and lo <= ports["can_port"] <= lo + 40
+    with pytest.raises(ConfigError, match="link_ports='80-90'"):
+        cfg(link_ports="80-90")
