@@ -665,7 +665,7 @@ class ProcessPair:
                     codes["plant"] = nodes["plant"].returncode()
                     return deaths.died("plant", codes["plant"], nodes["plant"].remote_gone())
                 if codes["controller"] is None and not deaths.controller_died:
-                    ended = self._pump("controller", run_dir, run_id, codes, 0)
+                    ended = self._pump("controller", run_dir, run_id, codes, 0, clock)
                     if ended and codes["controller"] != 0 or nodes["controller"].gone is not None:
                         if codes["controller"] is None:
                             codes["controller"] = nodes["controller"].returncode()
@@ -753,8 +753,9 @@ class ProcessPair:
                 return msg
         raise NodeGone(f"the {node.role} node did not start run {run_id} within {READY_TIMEOUT_S:.0f} s")
 
-    def _pump(self, role: str, run_dir: Path, run_id: str, codes: dict, timeout_s: float) -> bool:
-        """Take the node's messages for this run (progress, log files, clock); True once it said done."""
+    def _pump(self, role: str, run_dir: Path, run_id: str, codes: dict, timeout_s: float,
+              clock: "ClockSamples | None" = None) -> bool:
+        """Take the node's messages for this run (progress, log files, clock answers); True once it said done."""
         node = self._nodes[role]
         wait = timeout_s
         while True:
@@ -767,6 +768,8 @@ class ProcessPair:
             wait = 0
             if msg.get("run", run_id) != run_id and msg.get("done", run_id) != run_id:
                 continue  # a late message of an earlier run
+            if clock is not None and clock.take(node, msg) is not None:
+                continue
             if "progress" in msg:
                 _write_progress(run_dir, *msg["progress"])
             elif "file" in msg and msg["file"]:
@@ -811,7 +814,9 @@ def _write_progress(run_dir: Path, k: int, n: int) -> None:
 
 class ClockSamples:
     """Four-timestamp clock exchanges with a remote node: t1 (sent, here), t2 / t3 (received /
-    answered, the node's monotonic clock), t4 (answer received, here), in ns."""
+    answered, the node's monotonic clock), t4 (answer received, here), in ns. Before the run
+    they are taken one after another (:meth:`exchange`); during it one a second is sent
+    (:meth:`maybe_ping`) and its answer taken with the node's other messages (:meth:`take`)."""
 
     def __init__(self) -> None:
         self.samples: list[tuple[str, int, int, int, int]] = []
@@ -823,16 +828,23 @@ class ClockSamples:
             node.send({"clock": t1})
             deadline = time.monotonic() + 2.0
             while time.monotonic() < deadline:
-                msg = node.recv(0.5)
-                if msg is not None and msg.get("clock") == t1:
-                    self.samples.append((node.role, t1, int(msg["t2"]), int(msg["t3"]), time.monotonic_ns()))
+                msg = node.recv(0.5)  # before the run the node sends nothing else
+                if msg is not None and self.take(node, msg) == t1:
                     break
         self._next = time.monotonic() + CLOCK_EVERY_S
 
     def maybe_ping(self, node: NodeClient) -> None:
-        """During a run: one exchange a second (the answer is taken with the node's other messages)."""
         if time.monotonic() >= self._next:
-            self.exchange(node, 1)
+            node.send({"clock": time.monotonic_ns()})
+            self._next = time.monotonic() + CLOCK_EVERY_S
+
+    def take(self, node: NodeClient, msg: dict) -> int | None:
+        """Record ``msg`` if it answers a clock exchange; its t1, else None."""
+        if "clock" not in msg or "t2" not in msg:
+            return None
+        t1 = int(msg["clock"])
+        self.samples.append((node.role, t1, int(msg["t2"]), int(msg["t3"]), time.monotonic_ns()))
+        return t1
 
     def write(self, run_dir: Path) -> None:
         if self.samples:

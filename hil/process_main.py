@@ -1,13 +1,12 @@
-"""Entry point of the two processes a run starts: ``python -m hil.process_main plant|controller RUN_DIR``.
+"""One end of one run, from its run folder: what a node (:mod:`hil.node`) does for each run.
 
 This is the only place that knows both sides: it reads ``RUN_DIR/config.json`` and
-``RUN_DIR/ports.json`` (the run's :class:`~hil.plan.Session`), takes each side's
+the run's :class:`~hil.plan.Session` (``ports.json``), takes each side's
 configuration from :mod:`hil.plan`, builds the world (plant side) or the controller
 (controller side), and hands them to the loops in ``plant.process`` and
 ``controller.process``, which only meet through ``transport`` links. A failure is
 logged as one ``error:`` line that the launcher repeats to the user.
 
-A node (:mod:`hil.node`) calls :func:`run_one` for each run it is sent.
 With ``HIL_PROFILE=1`` in the environment each side writes a cProfile of its run to
 ``RUN/plant.prof`` / ``RUN/controller.prof`` (``python -m pstats``), to see where a loop's
 time goes.
@@ -15,7 +14,6 @@ time goes.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import logging
@@ -29,7 +27,6 @@ import numpy as np
 
 from hil.config import RunConfig, from_mapping
 from hil.plan import Plan, Session
-from hil.signals import end_with_parent
 
 log = logging.getLogger("hil.process_main")
 
@@ -287,17 +284,3 @@ def keep_worlds() -> None:
     """From now on, a plant run keeps its world for the next run that builds the same one (a node)."""
     global _worlds
     _worlds = _Worlds(keep=True)
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hil.process_main")
-    parser.add_argument("role", choices=("plant", "controller"))
-    parser.add_argument("run_dir", type=Path, help="the run folder (a node serves many: hil.node)")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {args.role} %(name)s %(levelname)s: %(message)s")
-    end_with_parent()  # a launcher killed -9: end the run, flushing the logs, rather than run on
-    return run_one(args.role, args.run_dir)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -342,3 +342,16 @@ def test_the_links_listen_on_ports_from_the_range_a_firewall_allows(tmp_path, lo
     assert lo <= ports["zenoh_port"] <= lo + 40 and lo <= ports["can_port"] <= lo + 40
     with pytest.raises(ConfigError, match="link_ports='80-90'"):
         cfg(link_ports="80-90")
+
+
+def test_the_hosts_clocks_are_measured_before_and_during_a_run(tmp_path, local_node, key):
+    node = local_node()
+    r = launch(cfg(mode="realtime", duration_s=3.0, faults="", controller_at=node.at, key_file=str(key)), tmp_path / "run",
+               plots=False)
+    assert r.ok, r.child_error
+    samples = json.loads((tmp_path / "run" / "clock_sync.json").read_text())
+    assert len(samples) >= 16 + 2  # 16 before the run, one a second during its 3 s
+    assert all(s["t1_ns"] <= s["t4_ns"] and s["t2_ns"] <= s["t3_ns"] for s in samples)
+    c = r.metrics["realism"]["clock_session"]
+    assert c["exchanges"] == len(samples) and abs(c["offset_s"]) < 0.01  # one host here: the same clock
+    assert r.metrics["realism"]["clock_fit"]["round_trips_used"] > 0  # and the logs were put on the plant's clock
