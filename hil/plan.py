@@ -21,10 +21,6 @@ from pathlib import Path
 from hil.config import ConfigError, RunConfig
 from hil.session import Ends
 
-# RunConfig field -> the command-line option a user typed (scenario files use the field names)
-OPTION = {"faults": "--fault", "controller": "--controller", "zenoh_config": "--zenoh-config",
-          "can_interface": "can_interface", "policy": "--policy", "task": "--task", "sensor": "--sensor",
-          "actuator": "--actuator", "target_cpu": "--target-cpu", "clock": "--clock", "live": "--live"}
 SESSION_FILE = "ports.json"
 # robot-model presets and the tasks whose hardware they model (docs/realism.md); "ideal" fits every task
 PRESET_TASKS = {"mocap": ("cargo", "ground", "rendezvous"), "imu_encoder": ("quadruped",),
@@ -87,8 +83,9 @@ class Session:
 
 
 def _refuse(field: str, value, problem: str) -> ConfigError:
-    text = str(problem)
-    return ConfigError(f"{OPTION.get(field, field)} {value!r}: {text}")
+    """``field=value: problem``, as RunConfig's own errors read (the command line adds the option
+    that sets the field, from its parser: the one map of fields to options)."""
+    return ConfigError(f"{field}={value!r}: {problem}")
 
 
 def channel_faults(cfg: RunConfig):

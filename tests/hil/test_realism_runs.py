@@ -68,9 +68,9 @@ def test_a_slower_target_cpu_scales_compute_in_lockstep(tmp_path):
 
 
 @pytest.mark.parametrize("option, value, match", [
-    ("sensor", "preset=nope", "--sensor 'preset=nope'"),
-    ("actuator", "tau=-1ms", "--actuator 'tau=-1ms'"),
-    ("target_cpu", "scale=0.5", "--target-cpu 'scale=0.5'"),
+    ("sensor", "preset=nope", "sensor='preset=nope'"),
+    ("actuator", "tau=-1ms", "actuator='tau=-1ms'"),
+    ("target_cpu", "scale=0.5", "target_cpu='scale=0.5'"),
 ])
 def test_bad_models_are_refused_before_anything_starts(tmp_path, option, value, match):
     with pytest.raises(ConfigError, match=match):

@@ -25,11 +25,11 @@ def bad_zenoh_config(tmp_path):
 
 
 @pytest.mark.parametrize("option, value, named", [
-    ("--fault", "bogus=1", "--fault 'bogus=1': faults: unknown key 'bogus'"),
-    ("--fault", "latency=abc", "--fault 'latency=abc': faults: latency='abc': expected a duration"),
-    ("--controller", "nope.mod:Foo", "--controller 'nope.mod:Foo': cannot import module 'nope.mod'"),
+    ("--fault", "bogus=1", "faults='bogus=1' (--fault): faults: unknown key 'bogus'"),
+    ("--fault", "latency=abc", "faults='latency=abc' (--fault): faults: latency='abc': expected a duration"),
+    ("--controller", "nope.mod:Foo", "controller='nope.mod:Foo': cannot import module 'nope.mod'"),
     ("--zenoh-config", None, "not a valid Zenoh config"),
-    ("--sensor", "preset=vicon", "--sensor 'preset=vicon'"),
+    ("--sensor", "preset=vicon", "sensor='preset=vicon'"),
 ])
 def test_each_bad_option_exits_2_with_one_line_and_starts_nothing(tmp_path, bad_zenoh_config, option, value, named):
     out = tmp_path / "run"
@@ -42,9 +42,9 @@ def test_each_bad_option_exits_2_with_one_line_and_starts_nothing(tmp_path, bad_
 
 
 @pytest.mark.parametrize("args, named", [
-    (["--actuator", "preset=servo"], "--actuator 'preset=servo': preset 'servo' models quadruped hardware"),
-    (["--sensor", "preset=imu_encoder"], "--sensor 'preset=imu_encoder': preset 'imu_encoder' models quadruped"),
-    (["--target-cpu", "scale=2,cpu=4096"], "--target-cpu 'scale=2,cpu=4096': cpu=4096: expected one of the cores"),
+    (["--actuator", "preset=servo"], "actuator='preset=servo': preset 'servo' models quadruped hardware"),
+    (["--sensor", "preset=imu_encoder"], "sensor='preset=imu_encoder': preset 'imu_encoder' models quadruped"),
+    (["--target-cpu", "scale=2,cpu=4096"], "target_cpu='scale=2,cpu=4096' (--target-cpu): cpu=4096: expected one of the cores"),
     (["--fault", "drop=0.1,drop=0.2"], "key 'drop' given twice"),
 ])
 def test_an_option_the_run_cannot_honour_is_refused(tmp_path, args, named):
@@ -72,7 +72,7 @@ def test_a_bus_capture_is_refused_where_the_launcher_runs_no_bus(tmp_path):
     scenario = tmp_path / "s.toml"
     scenario.write_text('task = "cargo"\npolicy = "zero"\nmode = "lockstep"\nlink = "zenoh"\nbus_capture = "bus.asc"\n')
     r = hil("run", "--scenario", str(scenario), "--out", str(tmp_path / "run"), cwd=tmp_path)
-    assert r.returncode == 2 and "bus_capture 'bus.asc': only the virtual bus the launcher starts can capture" in r.stderr
+    assert r.returncode == 2 and "bus_capture='bus.asc': only the virtual bus the launcher starts can capture" in r.stderr
 
 
 @pytest.mark.parametrize("args, named", [

@@ -148,7 +148,7 @@ def test_controller_by_file_path_and_a_controller_that_cannot_load(tmp_path):
     example = Path(__file__).resolve().parents[2] / "examples" / "pd_hover.py"
     r = launch(cfg(controller=f"{example}:PDHover", duration_s=0.2), tmp_path / "ok", plots=False)
     assert r.ok and r.metrics["controller_ticks"] == 10
-    with pytest.raises(ConfigError, match="--controller 'no_such_module:X': cannot import module 'no_such_module'"):
+    with pytest.raises(ConfigError, match="controller='no_such_module:X': cannot import module 'no_such_module'"):
         launch(cfg(controller="no_such_module:X", duration_s=0.2), tmp_path / "bad", plots=False, timeout_s=60)
     assert not (tmp_path / "bad").exists()  # refused before anything started
 
