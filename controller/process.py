@@ -164,145 +164,169 @@ def run_controller(
 ) -> dict:
     """Run until ``stop`` is set (SIGTERM/SIGINT set it too), the link goes idle or
     ``max_ticks`` ticks are done. Returns a summary dict (also stored in the log header)."""
-    stop = stop or threading.Event()
-    old_handlers = _install_stop_signals(stop)
-    cmd_names = list(info["cmd_names"])
-    n_cmd = len(cmd_names)
-    lo = np.asarray(info["cmd_lo"], dtype=float)
-    hi = np.asarray(info["cmd_hi"], dtype=float)
-    controller.reset(info)
-    fallback.reset(info)
-    deadline_ns = int(cfg.deadline_s * 1e9)
-    # Every stamp this process takes (its log, its commands' t_mono_ns) is on its own clock;
-    # with a clock model that is not the plant's (hil.logs aligns them afterwards).
-    clock = cfg.clock
-    now = (lambda: clock.now_ns(time.monotonic_ns())) if clock is not None else time.monotonic_ns
-    from controller.target_cpu import TargetCPU
+    return ControllerLoop(controller, fallback, link, cfg, info, log_path, header, stop, telemetry).run()
 
-    # lockstep on a slower target: compute and the deadline check use the target's time
-    # (realtime waits it out for real inside TargetCPU.act)
-    lockstep_target = isinstance(controller, TargetCPU) and cfg.mode == "lockstep"
-    tick_log = TickLog(Path(log_path), log_columns(cmd_names), header)
-    counts = {"ticks": 0, "deadline_misses": 0, "errors": 0, "withheld": 0, "states_skipped": 0, "old_states_ignored": 0}
-    last_seq = -1
-    cmd_seq = 0
-    fallback_left = 0
-    last_state_ns = now()
-    stopped_by = "stop"
-    n_replay = cfg.replay_states if cfg.mode == "realtime" else 0
-    recent: collections.deque = collections.deque(maxlen=n_replay)  # (State.x, t_s, compute_ns) of the main controller's ticks
-    replay = None
-    finished = threading.Event()
 
-    def interrupt_on_stop() -> None:  # a stop ends the wait for a state now, not at its 50 ms timeout
-        while not stop.wait(0.25):
+class ControllerLoop:
+    """The controller process's loop: read the newest state, decide within the deadline,
+    send the command (or withhold it, as the overrun policy says), log the tick."""
+
+    def __init__(self, controller: Controller, fallback: Controller, link, cfg: ControllerLoopConfig, info: dict,
+                 log_path: Path, header: dict, stop: threading.Event | None = None, telemetry=None) -> None:
+        from controller.target_cpu import TargetCPU
+
+        self.controller, self.fallback, self.link, self.cfg, self.telemetry = controller, fallback, link, cfg, telemetry
+        self.stop = stop or threading.Event()
+        self.cmd_names = list(info["cmd_names"])
+        self.lo = np.asarray(info["cmd_lo"], dtype=float)
+        self.hi = np.asarray(info["cmd_hi"], dtype=float)
+        self.deadline_ns = int(cfg.deadline_s * 1e9)
+        # Every stamp this process takes (its log, its commands' t_mono_ns) is on its own clock;
+        # with a clock model that is not the plant's (hil.logs aligns them afterwards).
+        clock = cfg.clock
+        self.now = (lambda: clock.now_ns(time.monotonic_ns())) if clock is not None else time.monotonic_ns
+        # lockstep on a slower target: compute and the deadline check use the target's time
+        # (realtime waits it out for real inside TargetCPU.act)
+        self.lockstep_target = isinstance(controller, TargetCPU) and cfg.mode == "lockstep"
+        self.counts = {"ticks": 0, "deadline_misses": 0, "errors": 0, "withheld": 0, "states_skipped": 0,
+                       "old_states_ignored": 0}
+        self.last_seq = -1
+        self.cmd_seq = 0
+        self.fallback_left = 0
+        n_replay = cfg.replay_states if cfg.mode == "realtime" else 0
+        self.recent: collections.deque = collections.deque(maxlen=n_replay)  # (x, t_s, compute_ns) of the main controller
+        self.info, self.log_path, self.header = info, Path(log_path), header
+
+    def run(self) -> dict:
+        old_handlers = _install_stop_signals(self.stop)
+        self.controller.reset(self.info)
+        self.fallback.reset(self.info)
+        tick_log = TickLog(self.log_path, log_columns(self.cmd_names), self.header)
+        finished = threading.Event()
+        if hasattr(self.link, "interrupt"):
+            threading.Thread(target=self._interrupt_on_stop, args=(finished,), name="controller-stop", daemon=True).start()
+        stopped_by, replay = "stop", None
+        try:
+            stopped_by = self._loop(tick_log)
+            if self.recent:
+                replay = replay_compute(self.controller, list(self.recent), len(self.cmd_names), self.lo, self.hi,
+                                        self.cfg.replay_budget_s)
+        finally:
+            finished.set()
+            summary = dict(self.counts, stopped_by=stopped_by, link_stats=_stats(self.link), compute_replay=replay)
+            tick_log.close({"summary": summary, "link_stats": summary["link_stats"]})
+            for sig, handler in old_handlers.items():
+                signal.signal(sig, handler)
+        return summary
+
+    def _interrupt_on_stop(self, finished: threading.Event) -> None:
+        """A stop ends the wait for a state now, not at its 50 ms timeout."""
+        while not self.stop.wait(0.25):
             if finished.is_set():
                 return
         if not finished.is_set():
-            link.interrupt()
+            self.link.interrupt()
 
-    if hasattr(link, "interrupt"):
-        threading.Thread(target=interrupt_on_stop, name="controller-stop", daemon=True).start()
-    try:
-        while not stop.is_set():
+    def _loop(self, tick_log: TickLog) -> str:
+        """Ticks until the loop ends; how it ended."""
+        cfg, counts = self.cfg, self.counts
+        last_state_ns = self.now()
+        while not self.stop.is_set():
             if cfg.max_ticks is not None and counts["ticks"] >= cfg.max_ticks:
-                stopped_by = "max_ticks"
-                break
-            msg = link.recv(timeout_s=0.05)
+                return "max_ticks"
+            msg = self.link.recv(timeout_s=0.05)
             if msg is None:
-                if now() - last_state_ns > cfg.idle_timeout_s * 1e9:
-                    stopped_by = "idle"
-                    break
+                if self.now() - last_state_ns > cfg.idle_timeout_s * 1e9:
+                    return "idle"
                 continue
-            t_rx = now()
+            t_rx = self.now()
             if not isinstance(msg, State):
                 continue
-            skipped = 0
-            while True:  # newest state wins
-                newer = link.recv(timeout_s=0)
-                if newer is None:
-                    break
-                if not isinstance(newer, State):
-                    continue
-                if newer.seq > msg.seq:
-                    if msg.seq > last_seq:  # a state not yet acted on, passed over for a newer one
-                        skipped += 1
-                    else:
-                        counts["old_states_ignored"] += 1
-                    msg, t_rx = newer, now()
-                else:
-                    counts["old_states_ignored"] += 1
-            if msg.seq <= last_seq:
+            msg, t_rx, skipped = self._newest(msg, t_rx)
+            if msg.seq <= self.last_seq:
                 counts["old_states_ignored"] += 1
                 continue
-            last_seq = msg.seq
+            self.last_seq = msg.seq
             last_state_ns = t_rx
-
-            use_fallback = fallback_left > 0
-            active = fallback if use_fallback else controller
-            t0 = now()
-            try:
-                raw = active.act(np.array(msg.x), msg.t_sim_ns / 1e9)
-                u, error, out_of_range = check_command(raw, n_cmd, lo, hi)
-            except Exception as exc:  # a user's controller must not crash the run
-                u, error, out_of_range = None, f"{type(exc).__name__}: {exc}", False
-            t1 = now()
-            compute_ns = t1 - t0
-            if n_replay and active is controller:
-                recent.append((msg.x, msg.t_sim_ns / 1e9, compute_ns))
-            if lockstep_target and active is controller and controller.last is not None:
-                compute_ns = controller.last.target_ns  # as long as the target's CPU would have taken
-            met = t0 + compute_ns <= t_rx + deadline_ns
-            verdict = judge(u, error, out_of_range, met, use_fallback, fallback_left, cfg, lo, hi)
-            u, action, error, fallback_left = verdict.u, verdict.action, verdict.error, verdict.fallback_left
-            counts["errors"] += action == "error"
-            counts["deadline_misses"] += not met
-
-            t_sent = -1
-            sent_seq = -1
-            if u is not None:
-                t_sent = now()
-                link.send(Command(seq=cmd_seq, t_mono_ns=t_sent, state_seq=msg.seq, u=tuple(u.tolist())))
-                sent_seq, cmd_seq = cmd_seq, cmd_seq + 1
-            else:
-                counts["withheld"] += 1
-                if cfg.mode == "lockstep":  # the plant waits for an answer to every state
-                    t_sent = now()
-                    link.send(Command(seq=cmd_seq, t_mono_ns=t_sent, state_seq=msg.seq, u=()))
-                    sent_seq, cmd_seq = cmd_seq, cmd_seq + 1
-            counts["states_skipped"] += skipped
-            row = {
-                "tick": counts["ticks"],
-                "state_seq": msg.seq,
-                "t_state_sent_ns": msg.t_mono_ns,
-                "t_state_rx_ns": t_rx,
-                "t_compute_start_ns": t0,
-                "t_compute_end_ns": t1,
-                "compute_ns": compute_ns,
-                "deadline_ns": t_rx + deadline_ns,
-                "deadline_met": met,
-                "t_cmd_sent_ns": t_sent,
-                "cmd_seq": sent_seq,
-                "action": action,
-                "states_skipped": skipped,
-                "state_age_ns": t0 - msg.t_mono_ns,
-                "error": error,
-            }
-            for i, name in enumerate(cmd_names):
-                row[f"u_{name}"] = float(u[i]) if u is not None else float("nan")
+            row = self._tick(msg, t_rx, skipped)
             tick_log.append(row)
-            if telemetry is not None:  # hil run --live: a non-blocking send, thinned to 50 Hz
-                telemetry(row)
+            if self.telemetry is not None:  # hil run --live: a non-blocking send, thinned to 50 Hz
+                self.telemetry(row)
             counts["ticks"] += 1
-        if recent:
-            replay = replay_compute(controller, list(recent), n_cmd, lo, hi, cfg.replay_budget_s)
-    finally:
-        finished.set()
-        summary = dict(counts, stopped_by=stopped_by, link_stats=_stats(link), compute_replay=replay)
-        tick_log.close({"summary": summary, "link_stats": summary["link_stats"]})
-        for sig, handler in old_handlers.items():
-            signal.signal(sig, handler)
-    return summary
+        return "stop"
+
+    def _newest(self, msg: State, t_rx: int) -> tuple[State, int, int]:
+        """The newest state waiting (newest state wins), its arrival, and how many not yet acted on it passed over."""
+        skipped = 0
+        while True:
+            newer = self.link.recv(timeout_s=0)
+            if newer is None:
+                return msg, t_rx, skipped
+            if not isinstance(newer, State):
+                continue
+            if newer.seq > msg.seq:
+                if msg.seq > self.last_seq:  # a state not yet acted on, passed over for a newer one
+                    skipped += 1
+                else:
+                    self.counts["old_states_ignored"] += 1
+                msg, t_rx = newer, self.now()
+            else:
+                self.counts["old_states_ignored"] += 1
+
+    def _tick(self, msg: State, t_rx: int, skipped: int) -> dict:
+        """Decide on ``msg`` within the deadline, send (or withhold) the command; the tick's log row."""
+        cfg, counts, now = self.cfg, self.counts, self.now
+        use_fallback = self.fallback_left > 0
+        active = self.fallback if use_fallback else self.controller
+        t0 = now()
+        try:
+            raw = active.act(np.array(msg.x), msg.t_sim_ns / 1e9)
+            u, error, out_of_range = check_command(raw, len(self.cmd_names), self.lo, self.hi)
+        except Exception as exc:  # a user's controller must not crash the run
+            u, error, out_of_range = None, f"{type(exc).__name__}: {exc}", False
+        t1 = now()
+        compute_ns = t1 - t0
+        if self.recent.maxlen and active is self.controller:
+            self.recent.append((msg.x, msg.t_sim_ns / 1e9, compute_ns))
+        if self.lockstep_target and active is self.controller and self.controller.last is not None:
+            compute_ns = self.controller.last.target_ns  # as long as the target's CPU would have taken
+        met = t0 + compute_ns <= t_rx + self.deadline_ns
+        verdict = judge(u, error, out_of_range, met, use_fallback, self.fallback_left, cfg, self.lo, self.hi)
+        u, action, error, self.fallback_left = verdict.u, verdict.action, verdict.error, verdict.fallback_left
+        counts["errors"] += action == "error"
+        counts["deadline_misses"] += not met
+
+        t_sent = sent_seq = -1
+        if u is not None or cfg.mode == "lockstep":  # lockstep: the plant waits for an answer to every state
+            if u is None:
+                counts["withheld"] += 1
+            t_sent = now()
+            self.link.send(Command(seq=self.cmd_seq, t_mono_ns=t_sent, state_seq=msg.seq,
+                                   u=tuple(u.tolist()) if u is not None else ()))
+            sent_seq, self.cmd_seq = self.cmd_seq, self.cmd_seq + 1
+        else:
+            counts["withheld"] += 1
+        counts["states_skipped"] += skipped
+        row = {
+            "tick": counts["ticks"],
+            "state_seq": msg.seq,
+            "t_state_sent_ns": msg.t_mono_ns,
+            "t_state_rx_ns": t_rx,
+            "t_compute_start_ns": t0,
+            "t_compute_end_ns": t1,
+            "compute_ns": compute_ns,
+            "deadline_ns": t_rx + self.deadline_ns,
+            "deadline_met": met,
+            "t_cmd_sent_ns": t_sent,
+            "cmd_seq": sent_seq,
+            "action": action,
+            "states_skipped": skipped,
+            "state_age_ns": t0 - msg.t_mono_ns,
+            "error": error,
+        }
+        for i, name in enumerate(self.cmd_names):
+            row[f"u_{name}"] = float(u[i]) if u is not None else float("nan")
+        return row
 
 
 def replay_compute(controller: Controller, states: list[tuple[tuple, float, int]], n_cmd: int, lo: np.ndarray,
