@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from transport.link import check_node_ids
+
 TASKS = ("cargo", "ground", "rendezvous", "quadruped")
 CAFVI_POLICIES = ("convex-sum", "manhattan", "axial-sum", "discrete", "hoot")
 LMDP_POLICIES = ("lmdp-primitive-1", "lmdp-primitive-2", "lmdp-primitive-3", "lmdp-composite", "lmdp-composite-learning",
@@ -21,6 +23,7 @@ POLICY_TASKS = {**{p: ("cargo", "rendezvous") for p in CAFVI_POLICIES}, **{p: ("
 MODES = ("realtime", "lockstep")
 LINKS = ("zenoh", "can", "both")
 OVERRUNS = ("late", "skip", "fallback")
+CAN_PROFILES = ("dbc", "dronecan")  # transport.can_codec.PROFILES (a test keeps them equal)
 
 
 class ConfigError(ValueError):
@@ -58,6 +61,9 @@ class RunConfig:
     can_channel: str = "vcan0"
     can_port: int = 0
     can_bitrate: int = 1_000_000
+    can_profile: str = "dbc"  # how messages become CAN frames: the project's DBC, or DroneCAN transfers
+    plant_node_id: int = 10  # DroneCAN node IDs (1..127, different) of the plant and the controller
+    controller_node_id: int = 20
     lockstep_timeout_s: float = 2.0
     sensor: str = ""  # what the controller is sent: "" (the true state) or a spec, e.g. "preset=mocap" (plant.sensors)
     actuator: str = ""  # commanded -> realised input: "" (as given) or a spec, e.g. "preset=hummingbird" (plant.actuators)
@@ -84,6 +90,11 @@ class RunConfig:
         _one_of("overrun", self.overrun, OVERRUNS)
         _one_of("fallback_policy", self.fallback_policy, ("zero",) + CAFVI_POLICIES)
         _one_of("out_of_range", self.out_of_range, ("clamp", "withhold"))
+        _one_of("can_profile", self.can_profile, CAN_PROFILES)
+        try:
+            check_node_ids(self.plant_node_id, self.controller_node_id)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         for name in ("rate_hz", "duration_s", "physics_hz", "lockstep_timeout_s"):
             if not float(getattr(self, name)) > 0:
                 raise ConfigError(f"{name}={getattr(self, name)!r}: expected a number > 0")

@@ -372,6 +372,12 @@ def add_run_options(parser) -> None:
                         help="watch the run in Foxglove while it flies: ws://127.0.0.1:PORT (default 8765)")
     parser.add_argument("--clock", help="the controller's clock against the plant's, e.g. offset=5ms,drift=50ppm "
                                         "(hil report aligns the logs)")
+    parser.add_argument("--can-profile", dest="can_profile",
+                        help="how messages become CAN frames: dbc (default, the project's DBC) or dronecan "
+                             "(DroneCAN transfers, docs/dronecan.md)")
+    parser.add_argument("--plant-node-id", dest="plant_node_id", type=int, help="the plant's DroneCAN node ID (default 10)")
+    parser.add_argument("--controller-node-id", dest="controller_node_id", type=int,
+                        help="the controller's DroneCAN node ID (default 20)")
 
 
 def config_from_args(args, base: RunConfig | None = None) -> RunConfig:

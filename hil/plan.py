@@ -22,7 +22,7 @@ from hil.config import ConfigError, RunConfig
 # RunConfig field -> the command-line option a user typed (scenario files use the field names)
 OPTION = {"faults": "--fault", "controller": "--controller", "zenoh_config": "--zenoh-config",
           "can_interface": "can_interface", "policy": "--policy", "task": "--task", "sensor": "--sensor",
-          "actuator": "--actuator", "target_cpu": "--target-cpu", "clock": "--clock"}
+          "actuator": "--actuator", "target_cpu": "--target-cpu", "clock": "--clock", "can_profile": "--can-profile"}
 SESSION_FILE = "ports.json"
 # robot-model presets and the tasks whose hardware they model (docs/realism.md); "ideal" fits every task
 PRESET_TASKS = {"mocap": ("cargo", "ground", "rendezvous"), "imu_encoder": ("quadruped",),
@@ -178,6 +178,15 @@ def preflight(cfg: RunConfig) -> None:
     if tc is not None and tc.cpu is not None and hasattr(os, "sched_getaffinity") and tc.cpu not in os.sched_getaffinity(0):
         raise _refuse("target_cpu", cfg.target_cpu, f"cpu={tc.cpu}: expected one of the cores here, "
                       f"{sorted(os.sched_getaffinity(0))}")
+    if cfg.can_profile != "dbc" and cfg.link not in ("can", "both"):
+        raise _refuse("can_profile", cfg.can_profile, f"a CAN profile needs a CAN link; this run's --link is {cfg.link!r} "
+                      "(use --link can or --link both)")
+    if cfg.can_profile == "dronecan":
+        from transport.dronecan.profile import task_refusal
+
+        why = task_refusal(cfg.task)
+        if why:
+            raise _refuse("can_profile", cfg.can_profile, why)
     if cfg.link in ("can", "both"):
         import can
 
@@ -188,6 +197,17 @@ def preflight(cfg: RunConfig) -> None:
 
     if cfg.task not in WORLDS:
         raise _refuse("task", cfg.task, f"expected one of {', '.join(WORLDS)}")
+
+
+def command_box(task: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The task's declared command box (``plant.tasks``), which DroneCAN's unitless actuator
+    commands scale to; empty for a task that declares none."""
+    from plant.tasks import TASK_NAMES, get_task
+
+    if task not in TASK_NAMES:
+        return (), ()
+    t = get_task(task)
+    return tuple(float(v) for v in t.cmd_lo), tuple(float(v) for v in t.cmd_hi)
 
 
 @dataclass(frozen=True)
@@ -204,12 +224,15 @@ class Plan:
 
         cfg, s = self.cfg, self.session
         faults = channel_faults(cfg).of(role) if cfg.mode == "realtime" else FaultConfig()
+        box = command_box(cfg.task) if cfg.can_profile != "dbc" else ((), ())
         return LinkConfig(
             kind=cfg.link,
             rig=s.rig,
             zenoh=ZenohConfig(port=s.zenoh_port, config_file=cfg.zenoh_config),
             can=CanConfig(interface=cfg.can_interface, channel=cfg.can_channel, host="127.0.0.1",
-                          port=s.can_port or cfg.can_port or CanConfig.port),  # socketcand's usual 29536
+                          port=s.can_port or cfg.can_port or CanConfig.port,  # socketcand's usual 29536
+                          profile=cfg.can_profile, plant_node_id=cfg.plant_node_id,
+                          controller_node_id=cfg.controller_node_id, cmd_lo=box[0], cmd_hi=box[1]),
             faults=faults,
             key=s.key,
         )

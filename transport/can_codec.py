@@ -412,3 +412,135 @@ class Reassembler:
             return Command(seq=seq, t_mono_ns=t_mono, state_seq=third, u=values)
         except MessageError as exc:
             raise DecodeError("bad_field", str(exc)) from None
+
+
+# -- CAN profiles ----------------------------------------------------------------------
+# A profile is how a run's messages become frames on one bus: the DBC above, or the bus a
+# deployed multirotor carries (DroneCAN, :mod:`transport.dronecan`; Cyphal/UDRAL would be a
+# third). A CAN link opens one end of its profile (:func:`open_profile`) and uses nothing
+# else of it: the interface is :class:`ProfileEnd`.
+PROFILES: dict[str, str] = {
+    "dbc": "transport.can_codec:DbcEnd",
+    "dronecan": "transport.dronecan.profile:DroneCanEnd",
+}
+
+
+class ProfileEnd:
+    """One end (the plant's or the controller's) of a CAN profile.
+
+    ``prepare(msg)``: encode in the caller's thread, raising MessageError for what the
+    profile cannot carry; ``frames(prepared)``: the frames to put on the wire now, as
+    (CAN ID, data, extended), advancing what advances per transmission (alive counters,
+    transfer IDs); ``feed(...)``: one received frame, returning a complete message or None,
+    never raising for bad input (rejected frames are counted in ``rejected`` by reason);
+    ``heartbeat()``: the frames the end publishes every ``heartbeat_period_s`` on its own
+    (None: nothing); ``stats()``: the profile's counters for the link's statistics.
+    """
+
+    name = "base"
+    heartbeat_period_s: float | None = None
+
+    def __init__(self, role: str, key: bytes, can_cfg) -> None:
+        self.role = role
+
+    def prepare(self, msg: State | Command):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def frames(self, prepared) -> list[tuple[int, bytes, bool]]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def feed(self, frame_id: int, data: bytes, *, extended: bool = False, remote: bool = False,
+             error: bool = False) -> State | Command | None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def heartbeat(self, health_warning: bool = False) -> list[tuple[int, bytes, bool]]:
+        return []
+
+    def stats(self) -> dict:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class DbcEnd(ProfileEnd):
+    """The project's DBC (this module): standard 8-byte frames, CRC keyed with the run's key byte."""
+
+    name = "dbc"
+
+    def __init__(self, role: str, key: bytes, can_cfg=None) -> None:
+        super().__init__(role, key, can_cfg)
+        self.codec = default_codec()
+        self._counters: dict[int, int] = {}
+        self._key_byte = key_byte(key)
+        self._reasm = Reassembler(self.codec, Command if role == "plant" else State, self._key_byte)
+
+    def prepare(self, msg):
+        return self.codec.payloads(msg)
+
+    def frames(self, prepared):
+        out = []
+        for frame_id, word in prepared:
+            counter = (self._counters.get(frame_id, -1) + 1) & 0xF
+            self._counters[frame_id] = counter
+            out.append((frame_id, self.codec.seal(frame_id, word, counter, self._key_byte), False))
+        return out
+
+    def feed(self, frame_id, data, *, extended=False, remote=False, error=False):
+        return self._reasm.feed(frame_id, data, extended=extended, remote=remote, error=error)
+
+    @property
+    def rejected(self):
+        return self._reasm.rejected
+
+    def stats(self) -> dict:
+        return {"frames_received": self._reasm.frames_ok, "counter_jumps": self._reasm.counter_jumps}
+
+
+def open_profile(name: str, role: str, key: bytes, can_cfg=None) -> ProfileEnd:
+    """``role``'s end of the CAN profile ``name`` (one of :data:`PROFILES`)."""
+    import importlib
+
+    if name not in PROFILES:
+        raise ValueError(f"can profile {name!r}: expected one of {', '.join(PROFILES)}")
+    module, _, cls = PROFILES[name].partition(":")
+    return getattr(importlib.import_module(module), cls)(role, key, can_cfg)
+
+
+def account(frames, key: bytes) -> collections.Counter:
+    """Whose are the frames of a bus capture, judged by the run's ``key`` alone (so a sender
+    that died before it could name itself is still ours): ``frames`` yields (CAN ID,
+    extended, data) in wire order. Counts ``ours`` (sealed with the key), ``foreign`` (not
+    a DBC frame, or a valid DBC frame not sealed with the key), ``corrupt`` (a DBC frame
+    whose CRC is right for no key: noise, or a rig with another key) and ``replayed``
+    (sealed with the key but repeating what was already on the bus: a frame identical to
+    one of the last 15 of its ID, which a fresh one cannot be with the 4-bit alive counter,
+    or any frame of a message whose header repeats a seq already seen)."""
+    codec = default_codec()
+    kb = key_byte(key)
+    hdrs = {codec.command.hdr_id: codec.command, codec.state.hdr_id: codec.state}
+    direction = {fid: lay.hdr_id for lay in (codec.command, codec.state) for fid in lay.ids}
+    recent: dict[int, collections.deque] = {}
+    seen: dict[int, set] = {hdr: set() for hdr in hdrs}
+    replaying: dict[int, int | None] = {hdr: None for hdr in hdrs}  # direction -> SEQ_FRAG of a replayed message
+    out: collections.Counter[str] = collections.Counter()
+    for frame_id, extended, data in frames:
+        data = bytes(data)
+        if extended or frame_id not in direction or len(data) != FRAME_BYTES:
+            out["foreign"] += 1
+            continue
+        crc = frame_crc(frame_id, data[:7])
+        if crc ^ kb != data[7]:
+            out["foreign" if kb and crc == data[7] else "corrupt"] += 1
+            continue
+        word = int.from_bytes(data, "little")
+        frag, hdr = codec.seq_frag.get(word), direction[frame_id]
+        window = recent.setdefault(frame_id, collections.deque(maxlen=15))
+        replay = data in window
+        if frame_id == hdr:
+            seq = hdrs[hdr].seq.get(word)
+            replaying[hdr] = frag if seq in seen[hdr] else None
+            replay = replay or replaying[hdr] is not None
+            seen[hdr].add(seq)
+        elif replaying[hdr] == frag:
+            replay = True
+        window.append(data)
+        out["replayed" if replay else "ours"] += 1
+    return out

@@ -1,25 +1,33 @@
-"""The CAN link: State and Command as DBC frames (:mod:`transport.can_codec`) on a python-can bus.
+"""The CAN link: State and Command as CAN frames on a python-can bus, laid out by the run's CAN
+profile: the project's DBC (:mod:`transport.can_codec`, the default) or DroneCAN
+(:mod:`transport.dronecan`), chosen by ``CanConfig.profile``.
 
 The bus is ``can.Bus(interface=..., channel=..., **options)`` from
 :class:`~transport.links.CanConfig`, so the package's virtual bus
 (``interface="socketcand"``, see :mod:`transport.vbus`), a kernel ``vcan0``
 (``interface="socketcan"``) or a real adapter work unchanged. One rig per CAN
-channel: the frame IDs are fixed by the DBC.
+channel: the frame IDs are fixed by the DBC (under DroneCAN: by the node IDs).
 
 Each message is encoded (and range-checked) in the caller's thread; the alive
 counters and CRCs are filled in when its frames are transmitted, so the counters
 advance in wire order even when faults delay or reorder messages. A corrupt fault
 flips one bit of one frame after its CRC was computed, as noise on the wire would.
 Every CRC is keyed with the run's key byte (:func:`~transport.can_codec.key_byte`),
-so frames of another rig or a tool on the same bus are refused as ``foreign``.
+so frames of another rig or a tool on the same bus are refused as ``foreign``; under
+DroneCAN each transfer carries a keyed tag instead (:mod:`transport.dronecan.profile`).
+
+A profile with a heartbeat (DroneCAN's NodeStatus, once a second) gets a thread that
+sends it, on either kind of end (``tx`` or ``rx`` only, as on ``--link both``): each
+process is a node of the bus. One lock keeps its frames and the link's own whole.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 
-from transport.can_codec import Reassembler, default_codec, key_byte
+from transport.can_codec import open_profile
 from transport.link import LinkBase, LinkConfig
 
 log = logging.getLogger(__name__)
@@ -35,12 +43,16 @@ class CanLink(LinkBase):
         import can
 
         self._can = can
-        self._codec = default_codec()
-        self._counters: dict[int, int] = {}
-        self._key_byte = key_byte(cfg.key)
-        self._reasm = Reassembler(self._codec, self.recv_type, self._key_byte)
-        self.counts.update(frames_transmitted=0)
         c = cfg.can
+        try:
+            self._profile = open_profile(c.profile, role, cfg.key, c)
+        except Exception:
+            self._closed = True
+            if self._injector is not None:
+                self._injector.close()
+            raise
+        self._send_lock = threading.Lock()
+        self.counts.update(frames_transmitted=0)
         where = f"{c.interface}:{c.channel}" + (f" at {c.host}:{c.port}" if c.interface == "socketcand" else "")
         try:
             self._bus = can.Bus(interface=c.interface, channel=c.channel, **c.bus_kwargs())
@@ -58,31 +70,48 @@ class CanLink(LinkBase):
             self.node = "%s:%d" % sock.getsockname()[:2] if sock is not None else None
         except OSError:
             self.node = None
-        log.info("can link %s on %s", role, where)
+        # the node's bus address goes into the process's log at once: the bus report tells
+        # our frames from others' by it, also when this process dies before its log header
+        log.info("can link %s on %s (profile %s) as node %s", role, where, c.profile, self.node)
+        self._beat_stop = threading.Event()
+        self._beat = None
+        if self._profile.heartbeat_period_s:
+            self._beat = threading.Thread(target=self._heartbeats, name=f"can-heartbeat:{role}", daemon=True)
+            self._beat.start()
 
-    def _prepare(self, msg) -> list[tuple[int, int]]:
-        return self._codec.payloads(msg)
+    def _heartbeats(self) -> None:
+        period = self._profile.heartbeat_period_s
+        while True:
+            try:
+                self._send_frames(self._profile.heartbeat())
+            except Exception as exc:  # the bus went away: the link's own calls report it
+                log.debug("CAN heartbeat not sent: %s", exc)
+            if self._beat_stop.wait(period):
+                return
 
-    def _transmit(self, payloads: list[tuple[int, int]], corrupt: int | None) -> None:
-        frames = []
-        for frame_id, word in payloads:
-            counter = (self._counters.get(frame_id, -1) + 1) & 0xF
-            self._counters[frame_id] = counter
-            frames.append((frame_id, self._codec.seal(frame_id, word, counter, self._key_byte)))
+    def _send_frames(self, frames: list[tuple[int, bytes, bool]]) -> None:
+        Message = self._can.Message
+        with self._send_lock:
+            for frame_id, data, extended in frames:
+                self._bus.send(Message(arbitration_id=frame_id, data=data, is_extended_id=extended))
+
+    def _prepare(self, msg):
+        return self._profile.prepare(msg)
+
+    def _transmit(self, prepared, corrupt: int | None) -> None:
+        frames = self._profile.frames(prepared)
         if corrupt is not None:
             k = corrupt % len(frames)
-            bit = (corrupt // len(frames)) % 64
-            frame_id, data = frames[k]
+            frame_id, data, extended = frames[k]
+            bit = (corrupt // len(frames)) % (8 * len(data))
             flipped = bytearray(data)
             flipped[bit // 8] ^= 1 << (bit % 8)
-            frames[k] = (frame_id, bytes(flipped))
-        Message = self._can.Message
-        for frame_id, data in frames:
-            self._bus.send(Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+            frames[k] = (frame_id, bytes(flipped), extended)
+        self._send_frames(frames)
         self.counts["frames_transmitted"] += len(frames)
 
     def _recv_one(self, deadline: float | None):
-        bus, reasm = self._bus, self._reasm
+        bus, reasm = self._bus, self._profile
         while True:
             timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
             try:
@@ -98,15 +127,18 @@ class CanLink(LinkBase):
 
     def stats(self) -> dict:
         out = super().stats()
-        rejected = dict(self._reasm.rejected)
+        rejected = dict(self._profile.rejected)
         out["rejected"] = rejected
         out["rejected_total"] = sum(rejected.values())
-        out["frames_received"] = self._reasm.frames_ok
-        out["counter_jumps"] = self._reasm.counter_jumps
+        out.update(self._profile.stats())
+        out["profile"] = self._profile.name
         out["node"] = self.node
         return out
 
     def _close(self) -> None:
+        self._beat_stop.set()
+        if self._beat is not None:
+            self._beat.join(timeout=2.0)
         bus = getattr(self, "_bus", None)
         if bus is not None:
             try:

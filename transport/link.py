@@ -70,6 +70,15 @@ class ZenohConfig:
             raise ValueError(f"zenoh.config_file={self.config_file!r}: expected a path to a JSON5 file or None")
 
 
+def check_node_ids(plant: object, controller: object) -> None:
+    """ValueError unless both are DroneCAN node IDs (1-127) and differ."""
+    for name, v in (("plant_node_id", plant), ("controller_node_id", controller)):
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 127:
+            raise ValueError(f"{name}={v!r}: expected a DroneCAN node ID in 1..127")
+    if plant == controller:
+        raise ValueError(f"controller_node_id={controller!r}: the same as plant_node_id; expected two different node IDs")
+
+
 @dataclass(frozen=True)
 class CanConfig:
     """python-can bus settings: the bus is ``can.Bus(interface=..., channel=..., **options)``.
@@ -80,6 +89,10 @@ class CanConfig:
     host, port: where the socketcand server listens; passed only when interface is
                 ``socketcand`` (``tcp_tune=True`` is added unless options say otherwise).
     options:    further keyword arguments for ``can.Bus``.
+    profile:    how messages become frames: ``dbc`` (the project's DBC) or ``dronecan``
+                (:mod:`transport.can_codec` ``PROFILES``).
+    plant_node_id, controller_node_id: the two DroneCAN nodes (1-127, different).
+    cmd_lo, cmd_hi: the command box, which DroneCAN's unitless actuator commands scale to.
     """
 
     interface: str = "socketcand"
@@ -87,8 +100,14 @@ class CanConfig:
     host: str = "127.0.0.1"
     port: int = 29536
     options: dict = field(default_factory=dict)
+    profile: str = "dbc"
+    plant_node_id: int = 10
+    controller_node_id: int = 20
+    cmd_lo: tuple[float, ...] = ()
+    cmd_hi: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        check_node_ids(self.plant_node_id, self.controller_node_id)
         if not isinstance(self.interface, str) or not self.interface:
             raise ValueError(f"can.interface={self.interface!r}: expected a python-can interface name such as 'socketcand'")
         if not isinstance(self.channel, str) or not self.channel:
