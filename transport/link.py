@@ -76,7 +76,7 @@ def check_node_ids(plant: object, controller: object) -> None:
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 127:
             raise ValueError(f"{name}={v!r}: expected a DroneCAN node ID in 1..127")
     if plant == controller:
-        raise ValueError(f"controller_node_id={controller!r}: the same as plant_node_id; expected two different node IDs")
+        raise ValueError(f"plant_node_id={plant!r}: the same as controller_node_id; expected two different DroneCAN node IDs")
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,11 @@
-"""The run's CAN bus: the virtual bus's figures (``vbus.json``) and its frame capture."""
+"""The run's CAN bus: the virtual bus's figures (``vbus.json``) and its frame capture, under
+the run's CAN profile (``config.can_profile``: the DBC, or DroneCAN transfers)."""
 
 from __future__ import annotations
 
 import json
 import logging
+import re
 
 import pandas as pd
 
@@ -11,24 +13,43 @@ from hil.logs.schema import Run
 
 log = logging.getLogger(__package__)  # one logger for the package: its warnings name hil.logs
 
+# what a CAN link logs when it opens (transport.can_link): read even when the process died before its header
+_NODE_LINE = re.compile(r"can link (plant|controller) on .* as node (\S+)")
+_COLUMNS = ["t_s", "can_id", "extended", "dlc", "data", "message"]
+
+
+def _capture_path(run: Run):
+    name = (run.config or {}).get("bus_capture", "bus.log")
+    name = "bus.log" if name is None else name
+    path = run.run_dir / name if name else None
+    return path if path is not None and path.is_file() else None
+
+
+def _profile(run: Run) -> str:
+    return (run.config or {}).get("can_profile") or "dbc"
+
 
 def bus_capture(run: Run, decode: bool = False) -> pd.DataFrame | None:
     """The run's CAN bus capture (``config.bus_capture``, written by the virtual bus; any
     python-can log format) as a DataFrame: ``t_s`` (bus time, s), ``can_id``, ``extended``,
-    ``dlc``, ``data`` (hex), ``message`` (its name in ``transport/hil.dbc``, "" for an ID the
-    DBC does not define: another node's), and with ``decode`` one column per DBC signal
-    (cantools; NaN where a frame does not carry it). Error and remote frames are left out.
+    ``dlc``, ``data`` (hex) and ``message``: under the DBC profile the frame's name in
+    ``transport/hil.dbc`` ("" for an ID the DBC does not define: another node's), and with
+    ``decode`` one column per DBC signal (cantools; NaN where a frame does not carry it);
+    under DroneCAN the data type's full name ("" for a type neither ``dronecan`` nor our
+    vendor DSDL defines, or a standard frame) with ``priority``, ``src`` (node ID) and the
+    tail byte's ``start`` / ``end`` / ``transfer_id``. Error and remote frames are left out.
     None when the run has no capture (``bus_capture`` is "" or the file is not there)."""
     import can
+
+    path = _capture_path(run)
+    if path is None:
+        return None
+    if _profile(run) == "dronecan":
+        return _dronecan_capture(path)
     import cantools
 
     from transport.can_codec import DBC_PATH
 
-    name = (run.config or {}).get("bus_capture", "bus.log")
-    name = "bus.log" if name is None else name
-    path = run.run_dir / name if name else None
-    if path is None or not path.is_file():
-        return None
     db = cantools.database.load_file(str(DBC_PATH))
     names = {m.frame_id: m.name for m in db.messages}
     rows = []
@@ -40,21 +61,91 @@ def bus_capture(run: Run, decode: bool = False) -> pd.DataFrame | None:
         if decode and row["message"]:
             row.update(db.decode_message(msg.arbitration_id, bytes(msg.data), decode_choices=False))
         rows.append(row)
-    return pd.DataFrame(rows, columns=None if rows else ["t_s", "can_id", "extended", "dlc", "data", "message"])
+    return pd.DataFrame(rows, columns=None if rows else _COLUMNS)
+
+
+def _dronecan_capture(path) -> pd.DataFrame:
+    import can
+    import dronecan
+
+    from transport.dronecan.dsdl import types
+
+    names = {(t.default_dtid, t.kind): name for name, t in dronecan.TYPENAMES.items() if t.default_dtid}
+    kind_service, kind_message = dronecan.dsdl.CompoundType.KIND_SERVICE, dronecan.dsdl.CompoundType.KIND_MESSAGE
+    ours = {lay.dtid: name for name, lay in types().items()}
+    rows = []
+    for msg in can.LogReader(str(path)):
+        if msg.is_error_frame or msg.is_remote_frame:
+            continue
+        cid, data = msg.arbitration_id, bytes(msg.data)
+        row = {"t_s": msg.timestamp, "can_id": cid, "extended": msg.is_extended_id, "dlc": msg.dlc, "data": data.hex(),
+               "message": ""}
+        if msg.is_extended_id and data:
+            service = bool(cid & 0x80)
+            dtid = (cid >> 16) & 0xFF if service else (cid >> 8) & 0xFFFF
+            row["message"] = ours.get(dtid, "") if not service else ""
+            row["message"] = row["message"] or names.get((dtid, kind_service if service else kind_message), "")
+            tail = data[-1]
+            row.update(priority=(cid >> 24) & 0x1F, src=cid & 0x7F, start=bool(tail & 0x80), end=bool(tail & 0x40),
+                       transfer_id=tail & 0x1F)
+        rows.append(row)
+    return pd.DataFrame(rows, columns=None if rows else _COLUMNS)
+
+
+def _frames(path):
+    import can
+
+    for msg in can.LogReader(str(path)):
+        if not (msg.is_error_frame or msg.is_remote_frame):
+            yield msg.arbitration_id, msg.is_extended_id, bytes(msg.data)
+
+
+def _run_key(run: Run) -> bytes | None:
+    """The run's key from ``ports.json`` (None without it: the capture cannot be judged)."""
+    try:
+        return bytes.fromhex(json.loads((run.run_dir / "ports.json").read_text()).get("key", ""))
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def our_nodes(run: Run) -> set[str]:
+    """The bus addresses of the run's own CAN nodes: from the processes' log headers, and
+    from the line each CAN link logs when it opens (there even when the process was killed
+    before it wrote a header)."""
+    ours = set()
+    for header in (run.meta.get("plant_header") or {}, run.meta.get("controller_header") or {}):
+        link = header.get("link_stats") or {}
+        for d in (link, link.get("can") or {}):
+            if d.get("node"):
+                ours.add(d["node"])
+    for role in ("plant", "controller"):
+        try:
+            text = (run.run_dir / f"{role}.log").read_text(errors="replace")
+        except OSError:
+            continue
+        ours.update(node for who, node in _NODE_LINE.findall(text) if who == role and node != "None")
+    return ours
 
 
 def bus_figures(run: Run) -> dict | None:
     """The run's CAN bus as the virtual bus saw it (``vbus.json``), or None without one.
 
-    channel, bitrate_bps, load_pct (wire busy time over the bus's life), frames,
+    channel, bitrate_bps, profile, load_pct (wire busy time over the bus's life), frames,
     arbitrations_contested / arbitration_losses (contests of two or more pending frames,
     and the frames that lost one), delivery_late_mean_us / _max_us (how late this
     process delivered frames against the modelled wire), and, where the bus names its
-    nodes: frames_ours / frames_foreign (by the plant's and the controller's node
-    addresses, which their CAN links report), foreign_nodes, arbitration_losses_ours,
-    nodes_known, and with a capture ``capture`` {file, frames, by_message}. A key the bus
-    did not report is None. None when ``vbus.json`` is missing, unreadable (logged as a
-    warning) or has no entry for the run's channel.
+    nodes: foreign_nodes (nodes that sent frames and are not the run's, see
+    :func:`our_nodes`), arbitration_losses_ours, nodes_known. frames_ours / frames_foreign,
+    with a capture, judge every frame by the run's key (``ports.json``), so a sender that
+    died before it named itself is still ours: ``frames_replayed`` (passes the key but
+    repeats what was already on the bus) and ``frames_corrupt`` (a frame of the profile
+    that no key makes, or no transfer assembles) are counted apart
+    (:func:`transport.can_codec.account`, :func:`transport.dronecan.profile.account`);
+    without a capture they count frames by node. With a capture also ``capture`` {file,
+    frames, by_message}, and under DroneCAN ``transfers`` and ``frames_per_transfer`` by
+    type, and ``nodestatus`` {by_node, frames, load_pct (their share of the wire's time)}.
+    A key the bus did not report is None. None when ``vbus.json`` is missing, unreadable
+    (logged as a warning) or has no entry for the run's channel.
     """
     path = run.run_dir / "vbus.json"
     if not path.is_file():
@@ -68,18 +159,14 @@ def bus_figures(run: Run) -> dict | None:
     ch = (stats.get("channels") or {}).get(channel)
     if ch is None:
         return None
-    out = {"channel": channel, "bitrate_bps": stats.get("bitrate_bps")}
+    profile = _profile(run)
+    out = {"channel": channel, "bitrate_bps": stats.get("bitrate_bps"), "profile": profile}
     for key in ("load_pct", "frames", "arbitrations_contested", "arbitration_losses", "delivery_late_mean_us",
                 "delivery_late_max_us", "tx_overflow", "rx_overflow"):
         out[key] = ch.get(key)
     nodes = ch.get("per_node")
     if isinstance(nodes, dict):
-        ours = set()
-        for header in (run.meta.get("plant_header") or {}, run.meta.get("controller_header") or {}):
-            link = header.get("link_stats") or {}
-            for d in (link, link.get("can") or {}):
-                if d.get("node"):
-                    ours.add(d["node"])
+        ours = our_nodes(run)
         mine = [n for name, n in nodes.items() if name in ours]
         other = {name: n for name, n in nodes.items() if name not in ours}
         out["frames_ours"] = sum(int(n.get("frames_sent", 0)) for n in mine)
@@ -87,9 +174,41 @@ def bus_figures(run: Run) -> dict | None:
         out["foreign_nodes"] = sum(1 for n in other.values() if n.get("frames_sent", 0))
         out["arbitration_losses_ours"] = sum(int(n.get("arbitration_losses", 0)) for n in mine)
         out["nodes_known"] = len(mine)
+    capture = _capture_path(run)
+    key = _run_key(run)
+    if capture is not None and key is not None:
+        out.update(_judged(run, capture, key, profile, stats))
     frames = bus_capture(run)
     if frames is not None:
-        counts = frames["message"].replace("", "(not in the DBC)").value_counts().sort_index()
+        label = "(not in the DBC)" if profile == "dbc" else "(not a known DroneCAN type)"
+        counts = frames["message"].replace("", label).value_counts().sort_index()
         out["capture"] = {"file": run.config.get("bus_capture") or "bus.log", "frames": len(frames),
                           "by_message": {str(k): int(v) for k, v in counts.items()}}
     return out
+
+
+def _judged(run: Run, capture, key: bytes, profile: str, stats: dict) -> dict:
+    """frames_ours / _foreign / _replayed / _corrupt of the capture, judged by the run's key."""
+    if profile == "dronecan":
+        from transport.can_wire import frame_bits
+        from transport.dronecan.profile import NODE_STATUS, account
+        from transport.dronecan.dsdl import types
+
+        cfg = run.config or {}
+        a = account(_frames(capture), key, (cfg.get("plant_node_id", 10), cfg.get("controller_node_id", 20)))
+        status = types()[NODE_STATUS].dtid
+        bits = n = 0
+        for can_id, extended, data in _frames(capture):
+            if extended and not can_id & 0x80 and (can_id >> 8) & 0xFFFF == status:
+                bits += frame_bits(can_id, data, True).total
+                n += 1
+        ch = (stats.get("channels") or {}).get(cfg.get("can_channel", "vcan0"), {})
+        wire_s = ch.get("elapsed_s") or 0.0
+        load = 100 * bits / stats["bitrate_bps"] / wire_s if wire_s and stats.get("bitrate_bps") else None
+        return {**{f"frames_{k}": a[k] for k in ("ours", "foreign", "replayed", "corrupt")},
+                "transfers": a["transfers"], "frames_per_transfer": a["frames_per_transfer"],
+                "nodestatus": {"by_node": a["nodestatus"], "frames": n, "load_pct": load}}
+    from transport.can_codec import account
+
+    a = account(_frames(capture), key)
+    return {f"frames_{k}": a[k] for k in ("ours", "foreign", "replayed", "corrupt")}

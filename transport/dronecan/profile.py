@@ -266,8 +266,10 @@ def account(frames, key: bytes, node_ids) -> dict:
     CommandRef binds, and NodeStatus from our node IDs), ``replayed`` (tagged with the key
     but repeating a seq already seen, with the ArrayCommand they bind), ``foreign`` (anything
     else that assembles: another node's types, tags not made with the key, an ArrayCommand
-    no CommandRef of ours binds), ``corrupt`` (frames that assemble into no transfer: a bad
-    transfer CRC, a broken toggle sequence, a transfer cut off). Also ``transfers`` and
+    from another node that no CommandRef binds), ``corrupt`` (frames that assemble into no
+    transfer: a bad transfer CRC, a broken toggle sequence, a transfer cut off, as when a
+    sender dies in the middle of one; and an ArrayCommand from our node IDs whose
+    CommandRef never came). Also ``transfers`` and
     ``frames_per_transfer`` by type name, and ``nodestatus`` by node ID.
     """
     t = types()
@@ -300,8 +302,8 @@ def account(frames, key: bytes, node_ids) -> dict:
             status[tr.src] += 1
             out["ours" if tr.src in ours_ids else "foreign"] += tr.frames
         elif lay.full_name == ARRAY_COMMAND:
-            if tr.src in pending:
-                out["foreign"] += pending[tr.src]  # bound by no CommandRef
+            if tr.src in pending:  # bound by no CommandRef
+                out["corrupt" if tr.src in ours_ids else "foreign"] += pending[tr.src]
             pending[tr.src], pending_payload[tr.src] = tr.frames, tr.payload
         elif lay.full_name in (STATE, COMMAND_REF):
             bound = pending.pop(tr.src, 0) if lay.full_name == COMMAND_REF else 0
@@ -316,7 +318,8 @@ def account(frames, key: bytes, node_ids) -> dict:
             out[verdict] += tr.frames + bound
         else:
             out["foreign"] += tr.frames
-    out["foreign"] += sum(pending.values())
+    for src, n in pending.items():
+        out["corrupt" if src in ours_ids else "foreign"] += n
     out["corrupt"] += rx.pending_frames()
     return {"frames": total, **{k: out[k] for k in ("ours", "foreign", "replayed", "corrupt")},
             "transfers": dict(sorted(transfers.items())),
