@@ -8,7 +8,8 @@ Attach any python-can tool, e.g.::
 ``--log FILE`` captures every frame on the wire (foreign nodes' too) with its bus
 timestamp, in the format of the suffix (``.asc``, ``.blf``, ``.log``: candump). On exit it
 prints the final statistics: one line for the bus, then one per channel with each node's
-frames.
+frames. With ``--can-profile dronecan`` and a ``--log``, it also reads the capture as DroneCAN
+transfers: one line per node with its transfers by type and its last NodeStatus.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="print frames and bus load every S seconds (default: only at exit)")
     parser.add_argument("--log", metavar="FILE",
                         help="capture every frame on the wire into FILE (.asc Vector ASC, .blf Vector BLF, .log candump)")
+    parser.add_argument("--can-profile", dest="can_profile", default="dbc",
+                        help="dronecan: at exit, also read the --log capture as DroneCAN transfers, per node")
 
 
 def _line(stats: dict, prev: dict | None, dt: float | None) -> str:
@@ -59,9 +62,51 @@ def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt  # SIGTERM ends the loop the way Ctrl-C does
 
 
+def dronecan_lines(capture) -> list[str]:
+    """One line per DroneCAN node in ``capture``: its transfers by data type and its last
+    NodeStatus (uptime, health, mode); then frames no transfer took, by reason."""
+    import can
+
+    from transport.dronecan.dsdl import types
+    from transport.dronecan.profile import NODE_STATUS
+    from transport.dronecan.wire import TransferReceiver
+
+    lays = {lay.dtid: lay for lay in types().values()}
+    rx = TransferReceiver({dtid: lay.crc_seed for dtid, lay in lays.items()})
+    by_node: dict[int, dict[str, int]] = {}
+    status: dict[int, tuple] = {}
+    for msg in can.LogReader(str(capture)):
+        t = rx.feed(msg.arbitration_id, bytes(msg.data), extended=msg.is_extended_id, remote=msg.is_remote_frame,
+                    error=msg.is_error_frame)
+        if t is None:
+            continue
+        name = lays[t.dtid].full_name
+        counts = by_node.setdefault(t.src, {})
+        counts[name] = counts.get(name, 0) + 1
+        if name == NODE_STATUS:
+            status[t.src] = lays[t.dtid].unpack(t.payload)[0]
+    health = ("OK", "WARNING", "ERROR", "CRITICAL")
+    lines = []
+    for node, counts in sorted(by_node.items()):
+        text = "  ".join(f"{k}={v}" for k, v in sorted(counts.items()))
+        if node in status:
+            uptime, (h, mode, _), _ = status[node]
+            text += f"  (NodeStatus: uptime {uptime} s, health {health[h]}, mode {mode})"
+        lines.append(f"dronecan node {node}: {text}")
+    if rx.rejected:
+        lines.append("dronecan: frames in no transfer: " + ", ".join(f"{k} {v}" for k, v in sorted(rx.rejected.items())))
+    return lines or ["dronecan: no transfers on the bus"]
+
+
 def main(args: argparse.Namespace) -> int:
     from transport.vbus import VirtualCanBus
 
+    if args.can_profile not in ("dbc", "dronecan"):
+        print(f"hil vbus: --can-profile {args.can_profile!r}: expected dbc or dronecan", file=sys.stderr)
+        return 2
+    if args.can_profile == "dronecan" and not args.log:
+        print("hil vbus: --can-profile dronecan reads the bus's capture: give --log FILE too", file=sys.stderr)
+        return 2
     try:
         bus = VirtualCanBus(host=args.host, port=args.port, bitrate=args.bitrate, capture=args.log)
         bus.start()
@@ -95,4 +140,7 @@ def main(args: argparse.Namespace) -> int:
         c = stats["capture"]
         print(f"capture {c['path']}: {c['frames_written']} frames" + (f", {c['errors']} errors" if c["errors"] else ""),
               flush=True)
+        if args.can_profile == "dronecan":
+            for line in dronecan_lines(c["path"]):
+                print(line, flush=True)
     return 0

@@ -150,7 +150,8 @@ def test_a_foreign_node_loading_the_bus_shows_in_the_run_s_bus_figures(tmp_path)
         t.join(timeout=30)
     bus = r.metrics["bus"]
     assert sent["n"] > 0 and bus["foreign_nodes"] == 1 and bus["nodes_known"] == 2
-    assert bus["frames_foreign"] > 0 and bus["frames_ours"] + bus["frames_foreign"] == bus["frames"]
+    # judged by the run's key; the plant's start-up re-sends of State 0 repeat a delivered seq: replays
+    assert bus["frames_foreign"] > 0 and bus["frames_ours"] + bus["frames_foreign"] + bus["frames_replayed"] == bus["frames"]
     assert bus["capture"]["by_message"]["(not in the DBC)"] == bus["frames_foreign"]  # the capture holds them all
     assert bus["capture"]["frames"] == bus["frames"]
     # every node hears the foreign frames and refuses them (what they do to our timing is the bus's
