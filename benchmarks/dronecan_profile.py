@@ -98,20 +98,31 @@ def costs(n: int) -> list[tuple[str, float, float]]:
                 got = tm.receive_frame(F(f.message_id, f.bytes))
                 if got:
                     T().from_frames(got)
+        built = build()
         out.append((f"{label} ({len(frames)} frames)",
                     _us(lambda build=build: [T(transfer_id=1, source_node_id=20, payload=p, transfer_priority=8).to_frames()
                                              for p in build()], n), _us(decode, n)))
+        out.append(("  the same, its objects built once", _us(lambda built=built: [
+            T(transfer_id=1, source_node_id=20, payload=p, transfer_priority=8).to_frames() for p in built], n), None))
     return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--seeds", type=int, default=8, help="flight seeds 0..N-1 (0: only the cost figures)")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--n", type=int, default=3000, help="repetitions per cost figure")
     args = ap.parse_args()
-    rows = flights(args.seeds, args.out, args.duration)
+    rows = flights(args.seeds, args.out, args.duration) if args.seeds else []
+    if rows:
+        report(rows)
+    print("\nper message, back to back (µs): encode  decode")
+    for label, enc, dec in costs(args.n):
+        print(f"  {label:58s} {enc:7.1f} " + (f"{dec:7.1f}" if dec is not None else "      -"))
+
+
+def report(rows: list[dict]) -> None:
     print("seed  profile   stopped    completed  t_goal_s  final_cm  max_swing_deg  frames")
     for r in rows:
         t = f"{r['t_goal_s']:.2f}" if r["t_goal_s"] is not None else "n/a"
@@ -125,9 +136,6 @@ def main() -> None:
     pairs = list(zip(rows[0::2], rows[1::2]))
     print(f"per seed |dronecan - dbc|: final distance max {max(abs(b['final_cm'] - a['final_cm']) for a, b in pairs):.3f} cm, "
           f"max swing max {max(abs(b['max_swing_deg'] - a['max_swing_deg']) for a, b in pairs):.3f}°")
-    print("\nper message, back to back (µs): encode  decode")
-    for label, enc, dec in costs(args.n):
-        print(f"  {label:58s} {enc:7.1f} {dec:7.1f}")
 
 
 if __name__ == "__main__":

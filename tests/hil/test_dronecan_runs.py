@@ -53,22 +53,24 @@ def decode_capture(path) -> tuple[collections.Counter, int, int]:
     return seen, errors, frames
 
 
-def test_a_lockstep_run_flies_on_dronecan_and_its_capture_decodes_with_dronecan(tmp_path):
-    r = launch(cfg(mcap=True), tmp_path / "run", plots=False)
+@pytest.mark.parametrize("link", ["can", "both"])
+def test_a_lockstep_run_flies_on_dronecan_and_its_capture_decodes_with_dronecan(tmp_path, link):
+    r = launch(cfg(mcap=True, link=link), tmp_path / "run", plots=False)
     assert r.stopped_by == "completed" and not r.child_error
     m = r.metrics
     ticks = m["ticks"]
     assert ticks == 300 and m["lost_messages"] == 0 and m["rejected_messages"] == 0
     seen, errors, frames = decode_capture(r.run_dir / "bus.log")
     assert errors == 0 and frames == m["bus"]["frames"]
-    assert seen[(STATE, 10)] >= ticks  # one transfer per control tick each way
+    # one transfer per control tick each way (on --link both the state travels over Zenoh)
+    assert seen[(STATE, 10)] >= ticks if link == "can" else seen[(STATE, 10)] == 0
     assert seen[(ARRAY_COMMAND, 20)] >= ticks and seen[(COMMAND_REF, 20)] == seen[(ARRAY_COMMAND, 20)]
     assert seen[(NODE_STATUS, 10)] >= 1 and seen[(NODE_STATUS, 20)] >= 1
-    assert {k[0] for k in seen} == {STATE, ARRAY_COMMAND, COMMAND_REF, NODE_STATUS}
+    assert {k[0] for k in seen} == {ARRAY_COMMAND, COMMAND_REF, NODE_STATUS} | ({STATE} if link == "can" else set())
     bus = m["bus"]
     assert bus["profile"] == "dronecan" and bus["frames_foreign"] == 0 and bus["frames_corrupt"] == 0
     assert bus["frames_ours"] + bus["frames_replayed"] == bus["frames"]
-    assert bus["transfers"][STATE] == seen[(STATE, 10)] and bus["frames_per_transfer"][ARRAY_COMMAND] == 2
+    assert bus["transfers"][ARRAY_COMMAND] == seen[(ARRAY_COMMAND, 20)] and bus["frames_per_transfer"][ARRAY_COMMAND] == 2
     assert set(bus["nodestatus"]["by_node"]) == {"10", "20"} and 0 < bus["nodestatus"]["load_pct"] < 1
     # quantisation is part of the run: the plant applied float16 values of u / 3 (the ±3 m/s² box)
     plant = pd.read_parquet(r.run_dir / "plant.parquet")
@@ -76,12 +78,21 @@ def test_a_lockstep_run_flies_on_dronecan_and_its_capture_decodes_with_dronecan(
     assert np.abs(u).max() > 0 and (u.astype(np.float16).astype(np.float64) == u).all()
     assert (r.run_dir / "run.mcap").stat().st_size > 0  # the export works under the profile
     frame = logs.bus_capture(logs.load(r.run_dir))
-    assert set(frame["message"]) == {STATE, ARRAY_COMMAND, COMMAND_REF, NODE_STATUS} and set(frame["src"]) == {10, 20}
+    assert set(frame["message"]) == {k[0] for k in seen} and set(frame["src"]) == {10, 20}
 
 
-def _observe(run_dir, stop: threading.Event, seen: collections.Counter, window_s: float) -> None:
+def _ending(run_dir) -> bool:
+    """Whether the run is in its last half second (its ``progress`` file: ticks done, ticks in all)."""
+    try:
+        k, n = (int(v) for v in (run_dir / "progress").read_text().split())
+    except (OSError, ValueError):
+        return False
+    return k >= n - 25
+
+
+def _observe(run_dir, stop: threading.Event, seen: collections.Counter, enough) -> None:
     """A dronecan node (node ID 100) on the run's virtual bus through python-can's socketcand
-    interface, counting what it hears for ``window_s`` once the run's bus is up."""
+    interface, counting what it hears until ``enough(seen)`` or the run is about to end."""
     t_end = time.monotonic() + 60
     while not stop.is_set() and time.monotonic() < t_end:
         try:
@@ -101,8 +112,9 @@ def _observe(run_dir, stop: threading.Event, seen: collections.Counter, window_s
                      dronecan.uavcan.equipment.actuator.ArrayCommand):
             node.add_handler(kind, lambda e: seen.update([(dronecan.get_dronecan_data_type(e.message).full_name,
                                                            e.transfer.source_node_id)]))
-        t_stop = time.monotonic() + window_s
-        while not stop.is_set() and time.monotonic() < t_stop:
+        node.broadcast(dronecan.uavcan.protocol.NodeStatus(uptime_sec=0, health=0, mode=0))  # one frame of its own, now
+        t_stop = time.monotonic() + 60
+        while not stop.is_set() and time.monotonic() < t_stop and not enough(seen) and not _ending(run_dir):
             node.spin(0.001)  # its python-can driver waits 1000x the timeout it is given: keep it small
     finally:
         node.close()  # before the bus goes: python-can's socketcand client spins once the server is gone
@@ -117,10 +129,15 @@ def test_a_dronecan_node_on_the_bus_sees_our_nodes_and_the_run_while_it_flies(tm
     monkeypatch.setattr(SocketCanDaemonBus, "flush_tx_buffer", lambda self: None, raising=False)
     run_dir = tmp_path / "run"
     stop, seen = threading.Event(), collections.Counter()
-    t = threading.Thread(target=_observe, args=(run_dir, stop, seen, 3.0), daemon=True)
+
+    def enough(seen) -> bool:
+        return (seen[(NODE_STATUS, 10)] >= 1 and seen[(NODE_STATUS, 20)] >= 1 and seen[(ARRAY_COMMAND, 20)] >= 50
+                and (link != "can" or seen[(STATE, 10)] >= 50))
+
+    t = threading.Thread(target=_observe, args=(run_dir, stop, seen, enough), daemon=True)
     t.start()
     try:
-        r = launch(cfg(mode="realtime", link=link, duration_s=6.0), run_dir, plots=False)
+        r = launch(cfg(mode="realtime", link=link, duration_s=8.0), run_dir, plots=False)
     finally:
         stop.set()
         t.join(timeout=30)
@@ -132,6 +149,8 @@ def test_a_dronecan_node_on_the_bus_sees_our_nodes_and_the_run_while_it_flies(tm
     decoded, errors, _ = decode_capture(run_dir / "bus.log")
     assert errors == 0
     ticks = r.metrics["ticks"]
+    if link == "can":
+        assert decoded[(STATE, 10)] >= ticks
     ctl_sent = logs.load(run_dir).meta["controller_header"]["link_stats"]["sent"]
     # every command the controller sent is one ArrayCommand + one CommandRef; at most a handful of
     # the plant's realtime ticks pass without one (the first, before the controller has a state)
