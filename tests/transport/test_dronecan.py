@@ -203,11 +203,13 @@ def test_capture_accounting_by_key_tells_ours_foreign_replayed_and_corrupt():
     cmd_frames = ctrl.frames(ctrl.prepare(cmd))
     foreign = stranger.frames(stranger.prepare(Command(seq=1, t_mono_ns=3, state_seq=0, u=(0.0,) * 3)))
     broken = ctrl.frames(ctrl.prepare(Command(seq=2, t_mono_ns=4, state_seq=0, u=(0.0,) * 3)))[:-1]  # cut off
-    wire = state_frames + cmd_frames + plant.heartbeat() + state_frames + foreign + broken
+    orphan = ctrl.frames(ctrl.prepare(Command(seq=3, t_mono_ns=5, state_seq=0, u=(0.0,) * 3)))[2:]  # its ArrayCommand lost
+    wire = state_frames + cmd_frames + plant.heartbeat() + state_frames + foreign + orphan + broken
     a = dc_account([(i, e, d) for i, d, e in wire], KEY, (10, 20))
     assert a["frames"] == len(wire) == a["ours"] + a["foreign"] + a["replayed"] + a["corrupt"]
     assert (a["ours"], a["replayed"], a["foreign"]) == (10 + 5 + 1, 10, 5)
-    assert a["corrupt"] == len(broken)  # a CommandRef cut off, and the ArrayCommand it would have bound
+    # a CommandRef whose ArrayCommand was lost; a CommandRef cut off, and the ArrayCommand it would have bound
+    assert a["corrupt"] == len(orphan) + len(broken)
     assert a["frames_per_transfer"][STATE] == 10 and a["nodestatus"] == {"10": 1}
 
 

@@ -268,8 +268,8 @@ def account(frames, key: bytes, node_ids) -> dict:
     else that assembles: another node's types, tags not made with the key, an ArrayCommand
     from another node that no CommandRef binds), ``corrupt`` (frames that assemble into no
     transfer: a bad transfer CRC, a broken toggle sequence, a transfer cut off, as when a
-    sender dies in the middle of one; and an ArrayCommand from our node IDs whose
-    CommandRef never came). Also ``transfers`` and
+    sender dies in the middle of one; and, from our node IDs, an ArrayCommand whose
+    CommandRef never came or a CommandRef whose ArrayCommand did not). Also ``transfers`` and
     ``frames_per_transfer`` by type name, and ``nodestatus`` by node ID.
     """
     t = types()
@@ -309,7 +309,10 @@ def account(frames, key: bytes, node_ids) -> dict:
             bound = pending.pop(tr.src, 0) if lay.full_name == COMMAND_REF else 0
             extra = pending_payload.pop(tr.src, b"") if bound else b""
             at = state_at if lay.full_name == STATE else ref_at
-            if (lay.full_name == COMMAND_REF and not bound) or _tag_check(key, lay.dtid, tr.src, tr.payload, at, extra):
+            if lay.full_name == COMMAND_REF and not bound:  # its ArrayCommand was lost: the tag cannot be checked
+                out["corrupt" if tr.src in ours_ids else "foreign"] += tr.frames
+                continue
+            if _tag_check(key, lay.dtid, tr.src, tr.payload, at, extra):
                 out["foreign"] += tr.frames + bound
                 continue
             seq = int.from_bytes(tr.payload[:4], "little")
