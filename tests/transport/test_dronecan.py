@@ -176,6 +176,10 @@ def test_only_the_other_end_s_node_is_listened_to():
     for i, d, e in other.frames(other.prepare(Command(seq=1, t_mono_ns=1, state_seq=0, u=(0.0,) * 3))):
         assert plant.feed(i, d, extended=e) is None
     assert plant.rejected["foreign_node"] == 2
+    twin = DroneCanEnd("plant", KEY, CFG)  # a second node with the plant's ID
+    for i, d, e in twin.heartbeat():
+        assert plant.feed(i, d, extended=e) is None
+    assert plant.rejected["node_id_clash"] == 1 and not plant.nodestatus_heard
 
 
 def test_what_the_profile_cannot_carry_is_refused():

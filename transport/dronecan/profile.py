@@ -28,12 +28,15 @@ from __future__ import annotations
 
 import collections
 import hashlib
+import logging
 import time
 
 from transport.can_codec import ProfileEnd
 from transport.dronecan.dsdl import types
 from transport.dronecan.wire import TransferReceiver, message_id, transfer_frames
 from transport.messages import Command, DecodeError, MessageError, State
+
+log = logging.getLogger(__name__)
 
 NODE_STATUS = "uavcan.protocol.NodeStatus"
 ARRAY_COMMAND = "uavcan.equipment.actuator.ArrayCommand"
@@ -90,7 +93,9 @@ class DroneCanEnd(ProfileEnd):
 
     ``can_cfg`` (a :class:`~transport.link.CanConfig`) gives the two node IDs and the
     command box. A node hears every transfer on the bus; it takes its messages only from
-    the other end's node ID, and counts what else it hears (``nodestatus_heard`` per node).
+    the other end's node ID, and counts what else it hears (``nodestatus_heard`` per node;
+    a transfer from its own node ID, which only another node can have sent, as
+    ``node_id_clash`` in ``rejected``, with one warning).
     """
 
     name = "dronecan"
@@ -186,6 +191,11 @@ class DroneCanEnd(ProfileEnd):
     def feed(self, frame_id, data, *, extended=False, remote=False, error=False):
         t = self._rx.feed(frame_id, bytes(data), extended=extended, remote=remote, error=error)
         if t is None:
+            return None
+        if t.src == self.node_id:  # the bus does not echo our own frames: another node has our ID
+            if not self._rejected["node_id_clash"]:
+                log.warning("dronecan: another node on the bus uses this %s's node ID %d", self.role, self.node_id)
+            self._rejected["node_id_clash"] += 1
             return None
         if t.dtid == self.t_status.dtid:
             self.nodestatus_heard[t.src] += 1
