@@ -64,22 +64,6 @@ def message_id(priority: int, dtid: int, src: int) -> int:
     return ((priority & 0x1F) << 24) | ((dtid & 0xFFFF) << 8) | (src & 0x7F)
 
 
-@dataclass(frozen=True, slots=True)
-class FrameId:
-    """A CAN ID read back: what a message transfer's ID says (``service`` True for a service frame)."""
-
-    priority: int
-    dtid: int
-    src: int
-    service: bool
-
-    @classmethod
-    def parse(cls, can_id: int) -> "FrameId":
-        service = bool(can_id & 0x80)
-        dtid = (can_id >> 16) & 0xFF if service else (can_id >> 8) & 0xFFFF
-        return cls((can_id >> 24) & 0x1F, dtid, can_id & 0x7F, service)
-
-
 def transfer_frames(payload: bytes, crc_seed: int, transfer_id: int) -> list[bytes]:
     """The data bytes of each frame of one transfer (see the module docstring)."""
     tid = transfer_id & TID_MASK
@@ -93,11 +77,6 @@ def transfer_frames(payload: bytes, crc_seed: int, transfer_id: int) -> list[byt
         tail = (0x80 if i == 0 else 0) | (0x40 if i == n - 1 else 0) | (0x20 if i & 1 else 0) | tid
         out.append(body[i * FRAME_PAYLOAD:(i + 1) * FRAME_PAYLOAD] + bytes((tail,)))
     return out
-
-
-def frames_for(payload_len: int) -> int:
-    """How many frames a payload of ``payload_len`` bytes takes."""
-    return 1 if payload_len <= FRAME_PAYLOAD else (payload_len + 2 + FRAME_PAYLOAD - 1) // FRAME_PAYLOAD
 
 
 @dataclass(frozen=True, slots=True)
