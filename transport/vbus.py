@@ -456,6 +456,7 @@ class VirtualCanBus:
             "clients_total": self._clients_total,
             "clients_dropped": self._clients_dropped,
             "elapsed_s": time.monotonic() - self._t0,
+            "wall_minus_mono_s": self._wall_minus_mono,  # a frame's bus timestamp minus this: CLOCK_MONOTONIC s
             "frames": sum(c["frames"] for c in channels.values()),
             "bits": sum(c["bits"] for c in channels.values()),
             "load_pct": max((c["load_pct"] for c in channels.values()), default=0.0),

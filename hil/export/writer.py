@@ -18,6 +18,9 @@ topic                     one message per                      from
 ``/controller/cmd``       command sent: ``u`` as sent          ``controller.parquet``
 ``/scene``                plant tick (``foxglove.SceneUpdate``)  :mod:`hil.export.scene`
 ``/tf``                   plant tick (``foxglove.FrameTransforms``)
+``/can/transfers``        DroneCAN transfer on the bus (runs   the bus capture
+                          under ``--can-profile dronecan``):   (:func:`hil.logs.bus.dronecan_transfers`)
+                          type, node, frames and its fields
 ``/run/info``             one, at the first tick: config,      the run folder's JSON files,
                           plant interface, run.json, metrics   the logs' headers
 ========================  ===================================  ================================
@@ -55,6 +58,7 @@ import numpy as np
 import pandas as pd
 
 from hil import logs
+from hil.logs.bus import dronecan_transfers
 
 log = logging.getLogger(__name__)
 
@@ -196,6 +200,14 @@ def channels(run: logs.Run, clock: str = "sim") -> list[dict]:
     t = sim_at(sent["t_cmd_sent_ns"])
     out.append({"topic": "/controller/cmd", "df": sent, "t_sim": t, "log_ns": _log_ns(t, sent["t_cmd_sent_ns"], clock),
                 "title": "hil.CommandSent", "what": "one command as the controller sent it (tick: the controller tick)"})
+
+    transfers = dronecan_transfers(run)
+    if transfers is not None and len(transfers):
+        t = sim_at(transfers["t_mono_ns"])
+        out.append({"topic": "/can/transfers", "df": transfers, "t_sim": t,
+                    "log_ns": _log_ns(t, transfers["t_mono_ns"], clock), "title": "hil.DroneCanTransfer",
+                    "what": "one DroneCAN transfer on the bus, at its last frame's end: data type, source node, "
+                            "frames and its fields (u in the command's units, x in the state's)"})
 
     for ch in out:
         ch["schema"] = _schema(ch.pop("title"), ch["df"], units, ch.pop("what"))

@@ -92,6 +92,67 @@ def _dronecan_capture(path) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=None if rows else _COLUMNS)
 
 
+def dronecan_transfers(run: Run) -> pd.DataFrame | None:
+    """The transfers of a DroneCAN run's capture, one row each, in wire order: ``t_mono_ns``
+    (its last frame's end on the wire, on the processes' CLOCK_MONOTONIC, from ``vbus.json``'s
+    ``wall_minus_mono_s``), ``type``, ``src``, ``priority``, ``transfer_id``, ``frames``, and
+    its fields: ``seq`` / ``state_seq`` / ``failsafe`` and ``x_<obs name>`` (hil.State,
+    hil.CommandRef), ``u_<cmd name>`` (ArrayCommand, scaled back to the command's units),
+    ``uptime_s`` / ``health`` / ``mode`` (NodeStatus); missing where a type has no such field.
+    None when the run is not a DroneCAN run, or has no capture or no clock offset."""
+    import can
+
+    from transport.dronecan.dsdl import types
+    from transport.dronecan.profile import ARRAY_COMMAND, COMMAND_REF, NODE_STATUS, STATE
+    from transport.dronecan.wire import TransferReceiver
+
+    path = _capture_path(run)
+    if _profile(run) != "dronecan" or path is None:
+        return None
+    try:
+        offset_s = json.loads((run.run_dir / "vbus.json").read_text())["wall_minus_mono_s"]
+    except (OSError, ValueError, KeyError):
+        return None
+    lays = {lay.dtid: lay for lay in types().values()}
+    rx = TransferReceiver({dtid: lay.crc_seed for dtid, lay in lays.items()})
+    header = run.meta.get("plant_header") or {}
+    obs, cmd = list(header.get("obs_names") or []), list(header.get("cmd_names") or [])
+    lo, hi = header.get("cmd_lo") or [], header.get("cmd_hi") or []
+    rows = []
+    for msg in can.LogReader(str(path)):
+        t = rx.feed(msg.arbitration_id, bytes(msg.data), extended=msg.is_extended_id, remote=msg.is_remote_frame,
+                    error=msg.is_error_frame)
+        if t is None:
+            continue
+        lay = lays[t.dtid]
+        row = {"t_mono_ns": round((msg.timestamp - offset_s) * 1e9), "type": lay.full_name, "src": t.src,
+               "priority": t.priority, "transfer_id": t.transfer_id, "frames": t.frames}
+        try:
+            fixed, items = lay.unpack(t.payload)
+        except ValueError:
+            rows.append(row)
+            continue
+        if lay.full_name == NODE_STATUS:
+            row.update(uptime_s=fixed[0], health=fixed[1][0], mode=fixed[1][1])
+        elif lay.full_name == STATE:
+            row.update(seq=fixed[0], failsafe=bool(fixed[3] & 1))
+            row.update({f"x_{name}": v for name, (v,) in zip(obs, items)})
+        elif lay.full_name == COMMAND_REF:
+            row.update(seq=fixed[0], state_seq=fixed[1])
+        elif lay.full_name == ARRAY_COMMAND and len(lo) == len(hi):
+            for a, _, v in items:
+                if a < len(cmd) and a < len(lo):
+                    row[f"u_{cmd[a]}"] = (hi[a] + lo[a]) / 2 + v * (hi[a] - lo[a]) / 2
+        rows.append(row)
+    df = pd.DataFrame(rows)
+    for name in ("seq", "state_seq", "uptime_s", "health", "mode"):
+        if name in df:
+            df[name] = df[name].astype("Int64")
+    if "failsafe" in df:
+        df["failsafe"] = df["failsafe"].astype("boolean")
+    return df
+
+
 def _frames(path):
     import can
 

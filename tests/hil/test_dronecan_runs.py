@@ -76,7 +76,12 @@ def test_a_lockstep_run_flies_on_dronecan_and_its_capture_decodes_with_dronecan(
     plant = pd.read_parquet(r.run_dir / "plant.parquet")
     u = plant[["u_ax", "u_ay", "u_az"]].to_numpy() / 3.0
     assert np.abs(u).max() > 0 and (u.astype(np.float16).astype(np.float64) == u).all()
-    assert (r.run_dir / "run.mcap").stat().st_size > 0  # the export works under the profile
+    from mcap.reader import make_reader  # the export works under the profile, with the bus's transfers in it
+
+    with open(r.run_dir / "run.mcap", "rb") as f:
+        topics = collections.Counter(json.loads(m.data)["type"] for _, ch, m in make_reader(f).iter_messages()
+                                     if ch.topic == "/can/transfers")
+    assert sum(topics.values()) == sum(seen.values()) and topics[ARRAY_COMMAND] == seen[(ARRAY_COMMAND, 20)]
     frame = logs.bus_capture(logs.load(r.run_dir))
     assert set(frame["message"]) == {k[0] for k in seen} and set(frame["src"]) == {10, 20}
 
