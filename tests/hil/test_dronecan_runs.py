@@ -59,7 +59,7 @@ def test_a_lockstep_run_flies_on_dronecan_and_its_capture_decodes_with_dronecan(
     assert r.stopped_by == "completed" and not r.child_error
     m = r.metrics
     ticks = m["ticks"]
-    assert ticks == 300 and m["lost_messages"] == 0 and m["rejected_messages"] == 0
+    assert ticks == 300 and m["lost_messages"] == 0 and m["rejected_messages"] == 0, m["rejected_by_reason"]
     seen, errors, frames = decode_capture(r.run_dir / "bus.log")
     assert errors == 0 and frames == m["bus"]["frames"]
     # one transfer per control tick each way (on --link both the state travels over Zenoh)

@@ -169,6 +169,20 @@ def test_transfers_another_key_made_are_foreign_and_corruption_is_caught():
     assert plant.feed(0x123, bytes(8), extended=False) is None and plant.rejected["not_extended"] == 1
 
 
+def test_a_node_that_joins_mid_transfer_ignores_its_tail_and_takes_the_next():
+    plant, ctrl = ends()
+    st_ = State(seq=1, t_mono_ns=1, t_sim_ns=0, x=[0.0] * 10)
+    first, second = plant.frames(plant.prepare(st_)), plant.frames(plant.prepare(st_.__class__(
+        seq=2, t_mono_ns=2, t_sim_ns=0, x=[0.0] * 10)))
+    for i, d, e in first[4:]:  # joined while frame 4 of 10 was on the wire
+        assert ctrl.feed(i, d, extended=e) is None
+    assert ctrl.rejected == {} and ctrl.stats()["frames_before_start"] == 6
+    assert [ctrl.feed(i, d, extended=e) for i, d, e in second][-1].seq == 2
+    for i, d, e in first[4:]:  # after a start: a transfer without its first frames is refused
+        assert ctrl.feed(i, d, extended=e) is None
+    assert ctrl.rejected["bad_tail"] == 6
+
+
 def test_only_the_other_end_s_node_is_listened_to():
     plant, _ = ends()
     other = DroneCanEnd("controller", KEY, CanConfig(profile="dronecan", cmd_lo=BOX[0], cmd_hi=BOX[1],

@@ -263,6 +263,7 @@ class DroneCanEnd(ProfileEnd):
 
     def stats(self) -> dict:
         return {"frames_received": self._rx.frames_ok, "counter_jumps": 0, "transfers_received": self.transfers_received,
+                "frames_before_start": self._rx.frames_before_start,
                 "node_id": self.node_id, "nodestatus_heard": {str(k): v for k, v in sorted(self.nodestatus_heard.items())}}
 
 
@@ -333,7 +334,7 @@ def account(frames, key: bytes, node_ids) -> dict:
             out["foreign"] += tr.frames
     for src, n in pending.items():
         out["corrupt" if src in ours_ids else "foreign"] += n
-    out["corrupt"] += rx.pending_frames()
+    out["corrupt"] += rx.pending_frames() + rx.frames_before_start
     return {"frames": total, **{k: out[k] for k in ("ours", "foreign", "replayed", "corrupt")},
             "transfers": dict(sorted(transfers.items())),
             "frames_per_transfer": {k: frames_of[k] / n for k, n in sorted(transfers.items())},

@@ -102,6 +102,10 @@ class TransferReceiver:
     with its transfer ID and toggle), ``incomplete`` (a transfer cut off by the start of
     the next one), ``bad_crc`` (the transfer CRC does not match) and ``remote_frame`` /
     ``error_frame``. ``frames_ok`` counts frames that went into completed transfers.
+    A node that joins the bus in the middle of a transfer hears its last frames without its
+    first: frames of a (source node, data type) before the first start of transfer heard
+    from it are not rejected but counted in ``frames_before_start`` (libcanard ignores them
+    the same way).
     """
 
     def __init__(self, crc_seeds: dict[int, int]) -> None:
@@ -109,6 +113,8 @@ class TransferReceiver:
         self._partial: dict[tuple[int, int], list] = {}  # (src, dtid) -> [tid, next toggle, chunks, priority]
         self.rejected: collections.Counter[str] = collections.Counter()
         self.frames_ok = 0
+        self.frames_before_start = 0
+        self._started: set[tuple[int, int]] = set()
         self.last_reason: str | None = None
 
     def _reject(self, reason: str, frames: int = 1) -> None:
@@ -142,6 +148,7 @@ class TransferReceiver:
         start, end, toggle, tid = tail & 0x80, tail & 0x40, (tail >> 5) & 1, tail & TID_MASK
         part = self._partial.get(key)
         if start:
+            self._started.add(key)
             if part is not None:
                 del self._partial[key]
                 self._reject("incomplete", len(part[2]))
@@ -152,6 +159,9 @@ class TransferReceiver:
                 self.frames_ok += 1
                 return Transfer(dtid, src, (can_id >> 24) & 0x1F, tid, bytes(data[:-1]), 1)
             self._partial[key] = [tid, 1, [bytes(data[:-1])], (can_id >> 24) & 0x1F]
+            return None
+        if part is None and key not in self._started:
+            self.frames_before_start += 1
             return None
         if part is None or part[0] != tid or part[1] != toggle:
             self._reject("bad_tail")
