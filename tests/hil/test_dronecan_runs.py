@@ -232,3 +232,15 @@ def test_hil_vbus_reads_its_capture_as_dronecan_nodes(tmp_path):
     r = subprocess.run([sys.executable, "-m", "hil", "vbus", "--can-profile", "dronecan"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and "give --log FILE" in r.stderr
+
+
+@pytest.mark.parametrize("task", ["cargo", "ground", "rendezvous"])
+def test_the_box_the_profile_scales_to_is_the_world_s_declared_box(task):
+    """The links take the box from plant.tasks (no world needed); the controller clamps to the world's."""
+    from hil.launch import plant_info
+    from hil.plan import command_box
+    from transport.dronecan.profile import MAPPINGS
+
+    assert task in MAPPINGS
+    info = plant_info(RunConfig(task=task, policy="zero"))
+    assert command_box(task) == (tuple(info["cmd_lo"]), tuple(info["cmd_hi"]))
