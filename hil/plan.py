@@ -169,6 +169,15 @@ def preflight(cfg: RunConfig) -> None:
         if fits is not None and cfg.task not in fits:
             raise _refuse(field, getattr(cfg, field), f"preset {model.preset!r} models {' / '.join(fits)} hardware, "
                           f"not the {cfg.task} task's")
+    if cfg.can_profile != "dbc" and cfg.link not in ("can", "both"):
+        raise _refuse("can_profile", cfg.can_profile, f"a CAN profile needs a CAN link; this run's --link is {cfg.link!r} "
+                      "(use --link can or --link both)")
+    if cfg.can_profile == "dronecan":
+        from transport.dronecan.profile import task_refusal
+
+        why = task_refusal(cfg.task)
+        if why:
+            raise _refuse("can_profile", cfg.can_profile, why)
     if cfg.link in ("can", "both"):
         import can
 
@@ -217,6 +226,17 @@ def check_end(cfg: RunConfig, role: str) -> None:
                       f"{sorted(os.sched_getaffinity(0))}")
 
 
+def command_box(task: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The task's declared command box (``plant.tasks``), which DroneCAN's unitless actuator
+    commands scale to; empty for a task that declares none."""
+    from plant.tasks import TASK_NAMES, get_task
+
+    if task not in TASK_NAMES:
+        return (), ()
+    t = get_task(task)
+    return tuple(float(v) for v in t.cmd_lo), tuple(float(v) for v in t.cmd_hi)
+
+
 @dataclass(frozen=True)
 class Plan:
     """Each process's configuration for one run (see :func:`plan`)."""
@@ -231,12 +251,15 @@ class Plan:
 
         cfg, s = self.cfg, self.session
         faults = channel_faults(cfg).of(role) if cfg.mode == "realtime" else FaultConfig()
+        box = command_box(cfg.task) if cfg.can_profile != "dbc" else ((), ())
         return LinkConfig(
             kind=cfg.link,
             rig=s.rig,
             zenoh=ZenohConfig(port=s.zenoh_port, config_file=cfg.zenoh_config, host=s.zenoh_host),
             can=CanConfig(interface=cfg.can_interface, channel=cfg.can_channel, host=s.can_host,
-                          port=s.can_port or cfg.can_port or CanConfig.port),  # socketcand's usual 29536
+                          port=s.can_port or cfg.can_port or CanConfig.port,  # socketcand's usual 29536
+                          profile=cfg.can_profile, plant_node_id=cfg.plant_node_id,
+                          controller_node_id=cfg.controller_node_id, cmd_lo=box[0], cmd_hi=box[1]),
             faults=faults,
             key=s.key,
         )
