@@ -12,7 +12,9 @@ One small protocol (as python-can hides adapters behind ``can.Bus``)::
 * ``"zenoh"``: both directions over Eclipse Zenoh (:mod:`transport.zenoh_link`);
 * ``"can"``: both directions as DBC frames on a python-can bus (:mod:`transport.can_link`);
 * ``"both"``: the hardware-like split: State over Zenoh (the network), Command over
-  CAN (the actuator bus).
+  CAN (the actuator bus);
+* ``"shm"``: both directions through shared memory on one host (:mod:`transport.shm_link`):
+  the Zenoh link's payloads and faults on a shorter path.
 
 The kinds are registered in :mod:`transport.links` (``BACKENDS``), which opens them.
 
@@ -39,7 +41,7 @@ from transport.sequence import DUPLICATE, SeqTracker
 
 log = logging.getLogger(__name__)
 
-KINDS = ("zenoh", "can", "both")
+KINDS = ("zenoh", "can", "both", "shm")
 ROLES = ("plant", "controller")
 _RIG = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
@@ -109,13 +111,38 @@ class CanConfig:
 
 
 @dataclass(frozen=True)
+class ShmConfig:
+    """Shared-memory link settings (:mod:`transport.shm_link`).
+
+    segment_bytes:  the largest payload one sample holds; a longer one is refused on send
+                    (the default holds the longest message the codec makes).
+    poll_s:         half the bounded window in which a receiver polls before it blocks; the
+                    window opens this long before the next expected message.
+    buffer:         samples a receiver keeps unread before the oldest is lost.
+    """
+
+    segment_bytes: int = 24 + 8 * 32 + 12  # transport.zenoh_codec.encoded_size(MAX_VECTOR)
+    poll_s: float = 200e-6
+    buffer: int = 16
+
+    def __post_init__(self) -> None:
+        if isinstance(self.segment_bytes, bool) or not isinstance(self.segment_bytes, int) or not 36 <= self.segment_bytes <= 1 << 20:
+            raise ValueError(f"shm.segment_bytes={self.segment_bytes!r}: expected bytes in [36, 1048576] (36: an empty message)")
+        if not isinstance(self.poll_s, (int, float)) or not 0.0 <= self.poll_s <= 0.01:
+            raise ValueError(f"shm.poll_s={self.poll_s!r}: expected seconds in [0, 0.01] (a bounded poll)")
+        if isinstance(self.buffer, bool) or not isinstance(self.buffer, int) or not 1 <= self.buffer <= 1024:
+            raise ValueError(f"shm.buffer={self.buffer!r}: expected a sample count in [1, 1024]")
+
+
+@dataclass(frozen=True)
 class LinkConfig:
     """Which link carries the messages of one rig, and what goes wrong on it.
 
-    kind:    ``"zenoh"``, ``"can"`` or ``"both"`` (State over Zenoh, Command over CAN).
+    kind:    ``"zenoh"``, ``"can"``, ``"both"`` (State over Zenoh, Command over CAN) or
+             ``"shm"`` (shared memory, both ends on this host).
     rig:     names the key expressions ``hil/<rig>/state``, ``hil/<rig>/cmd``
              (letters, digits, ``_`` and ``-``).
-    zenoh, can: settings of each transport.
+    zenoh, can, shm: settings of each transport.
     faults:  faults injected on the sending side (all zero: none).
     key:     the run's secret (up to 64 bytes) that binds its two ends: Zenoh payloads
              carry a MAC made with it, CAN frames a CRC keyed with its first byte; a
@@ -126,6 +153,7 @@ class LinkConfig:
     rig: str = "default"
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     can: CanConfig = field(default_factory=CanConfig)
+    shm: ShmConfig = field(default_factory=ShmConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
     key: bytes = field(default=b"", repr=False)
 
@@ -134,7 +162,7 @@ class LinkConfig:
             raise ValueError(f"kind={self.kind!r}: expected one of {', '.join(KINDS)}")
         if not isinstance(self.rig, str) or not _RIG.match(self.rig):
             raise ValueError(f"rig={self.rig!r}: expected 1-64 letters, digits, '_' or '-' (it becomes a Zenoh key chunk)")
-        for name, typ in (("zenoh", ZenohConfig), ("can", CanConfig), ("faults", FaultConfig)):
+        for name, typ in (("zenoh", ZenohConfig), ("can", CanConfig), ("shm", ShmConfig), ("faults", FaultConfig)):
             if not isinstance(getattr(self, name), typ):
                 raise ValueError(f"{name}={getattr(self, name)!r}: expected a {typ.__name__}")
         if not isinstance(self.key, bytes) or len(self.key) > 64:
@@ -179,6 +207,7 @@ class LinkBase:
     """
 
     kind = "base"
+    fault_stream: str | None = None  # the kind the fault streams are named by (``role/kind``); None: ``kind``
 
     def __init__(self, cfg: LinkConfig, role: str, *, tx: bool = True, rx: bool = True) -> None:
         self.role = role
@@ -189,7 +218,7 @@ class LinkBase:
         self.rejected: collections.Counter[str] = collections.Counter()
         self.tracker = SeqTracker()
         self.counts = {"sent": 0, "transmitted": 0, "received": 0}
-        self._injector = FaultInjector(cfg.faults, self._transmit_counted, stream=f"{role}/{self.kind}") if tx else None
+        self._injector = FaultInjector(cfg.faults, self._transmit_counted, stream=f"{role}/{self.fault_stream or self.kind}") if tx else None
         self._faulty = cfg.faults.active
 
     # -- sending -----------------------------------------------------------------------

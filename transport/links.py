@@ -9,23 +9,34 @@ python-can's ``BACKENDS`` maps interface names to classes::
         cmd = link.recv(timeout_s=0.01)
 
 ``"both"`` is the hardware-like split: State over Zenoh (the network), Command over
-CAN (the actuator bus).
+CAN (the actuator bus). ``"shm"`` is shared memory between two processes on one host.
 """
 
 from __future__ import annotations
 
 import importlib
 
-from transport.link import (KINDS, ROLES, CanConfig, Link, LinkBase, LinkConfig, SplitLink, ZenohConfig,
-                            _types)
+from transport.link import (KINDS, ROLES, CanConfig, Link, LinkBase, LinkConfig, ShmConfig, SplitLink,
+                            ZenohConfig, _types)
 
 # kind -> (module, class) of a link carrying both directions
 BACKENDS: dict[str, tuple[str, str]] = {
     "zenoh": ("transport.zenoh_link", "ZenohLink"),
     "can": ("transport.can_link", "CanLink"),
+    "shm": ("transport.shm_link", "ShmLink"),
 }
 # split kinds: kind -> (what the plant sends over, what the controller sends over)
 SPLITS: dict[str, tuple[str, str]] = {"both": ("zenoh", "can")}
+# kind -> the link kinds that name its (state, command) fault streams (``plant/<kind>``, ``controller/<kind>``):
+# shm stands in for the network link on one host, so it draws the Zenoh link's faults
+FAULT_STREAM_KINDS: dict[str, tuple[str, str]] = {"zenoh": ("zenoh", "zenoh"), "can": ("can", "can"),
+                                                   "both": ("zenoh", "can"), "shm": ("zenoh", "zenoh")}
+
+
+def fault_streams(kind: str) -> tuple[str, str]:
+    """The (state, command) fault streams' names of a run over link ``kind``, as its links name them."""
+    state_kind, cmd_kind = FAULT_STREAM_KINDS[kind]
+    return f"plant/{state_kind}", f"controller/{cmd_kind}"
 
 
 def _backend(kind: str) -> type:
@@ -50,5 +61,5 @@ def open_link(cfg: LinkConfig, role: str) -> Link:
         raise
 
 
-__all__ = ["BACKENDS", "KINDS", "ROLES", "SPLITS", "CanConfig", "Link", "LinkBase", "LinkConfig", "SplitLink",
-           "ZenohConfig", "open_link"]
+__all__ = ["BACKENDS", "FAULT_STREAM_KINDS", "KINDS", "ROLES", "SPLITS", "CanConfig", "Link", "LinkBase", "LinkConfig",
+           "ShmConfig", "SplitLink", "ZenohConfig", "fault_streams", "open_link"]

@@ -1,4 +1,4 @@
-"""Links end to end: two processes exchanging State and Command over Zenoh, CAN and both;
+"""Links end to end: two processes exchanging State and Command over Zenoh, CAN, both and shm;
 faults visible at the receiver; malformed input rejected and counted; loopback only."""
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def handshake(plant, t_max_s: float = 30.0) -> int:
     raise AssertionError("the controller process never answered")
 
 
-@pytest.mark.parametrize("kind", ["zenoh", "can", "both"])
+@pytest.mark.parametrize("kind", ["zenoh", "can", "both", "shm"])
 def test_round_trip_between_two_processes(kind, vbus):
     cfg = make_cfg(kind, vbus)
     with open_link(cfg, role="plant") as plant, Peer(controller_echo, cfg) as peer:
@@ -73,7 +73,7 @@ def test_round_trip_between_two_processes(kind, vbus):
                 reply = plant.recv(timeout_s=5.0)
             assert reply is not None, f"no answer to state {k}"
             assert isinstance(reply, Command) and reply.state_seq == k
-            tol = 0.0 if kind == "zenoh" else CAN_STEP / 2 + 1e-12
+            tol = 0.0 if kind in ("zenoh", "shm") else CAN_STEP / 2 + 1e-12
             assert reply.u == pytest.approx(msg.x[:3], abs=tol)
         result = peer.finish()
         plant_stats = plant.stats()
@@ -109,7 +109,7 @@ def stream_with_faults(kind: str, vbus, faults: FaultConfig, n: int = 300):
         return plant.stats(), ctrl, sent, received
 
 
-@pytest.mark.parametrize("kind", ["zenoh", "can"])
+@pytest.mark.parametrize("kind", ["zenoh", "can", "shm"])
 def test_drops_duplicates_and_reordering_are_counted_at_the_receiver(kind, vbus):
     faults = parse_faults("drop=0.05,duplicate=0.05,reorder=0.05", seed=7)
     plant, ctrl, sent, received = stream_with_faults(kind, vbus, faults)
@@ -125,17 +125,17 @@ def test_drops_duplicates_and_reordering_are_counted_at_the_receiver(kind, vbus)
     assert any(b < a for a, b in zip(seqs, seqs[1:])), "no reordered delivery seen"
 
 
-@pytest.mark.parametrize("kind", ["zenoh", "can"])
+@pytest.mark.parametrize("kind", ["zenoh", "can", "shm"])
 def test_corrupted_messages_are_rejected_never_applied(kind, vbus):
     faults = parse_faults("corrupt=0.2", seed=3)
     plant, ctrl, sent, received = stream_with_faults(kind, vbus, faults, n=200)
     assert ctrl["fault_corrupted"] >= 10
     assert plant["received"] == ctrl["sent"] - ctrl["fault_corrupted"]
-    if kind == "zenoh":
+    if kind in ("zenoh", "shm"):  # the same codec: its CRC catches the flipped bit
         assert plant["rejected_total"] == ctrl["fault_corrupted"]
     else:  # one flipped bit in one frame per corrupted message; its CRC catches it
         assert plant["rejected"]["bad_crc"] == ctrl["fault_corrupted"]
-    tol = 0.0 if kind == "zenoh" else CAN_STEP / 2 + 1e-12
+    tol = 0.0 if kind in ("zenoh", "shm") else CAN_STEP / 2 + 1e-12
     checked = 0
     for cmd in received:  # every command that got through carries exactly what was answered
         if cmd.state_seq in sent:  # (not one of the handshake states)
@@ -144,9 +144,10 @@ def test_corrupted_messages_are_rejected_never_applied(kind, vbus):
     assert checked >= 100
 
 
-def test_latency_fault_delays_every_message(vbus):
-    cfg = make_cfg("zenoh")
-    slow = LinkConfig(kind="zenoh", rig=cfg.rig, zenoh=cfg.zenoh, faults=parse_faults("latency=20ms,jitter=5ms", seed=1))
+@pytest.mark.parametrize("kind", ["zenoh", "shm"])
+def test_latency_fault_delays_every_message(kind):
+    cfg = make_cfg(kind)
+    slow = LinkConfig(kind=kind, rig=cfg.rig, zenoh=cfg.zenoh, faults=parse_faults("latency=20ms,jitter=5ms", seed=1))
     with open_link(slow, role="plant") as plant, open_link(cfg, role="controller") as ctrl:
         handshake_deadline = time.monotonic() + 20
         while time.monotonic() < handshake_deadline:  # wait until the sessions see each other
@@ -284,8 +285,9 @@ def test_bad_config_file_is_refused_naming_it(tmp_path):
         open_link(LinkConfig(kind="zenoh", zenoh=ZenohConfig(config_file=bad)), role="plant")
 
 
-def test_recv_times_out_and_send_checks_the_message_type():
-    cfg = make_cfg("zenoh")
+@pytest.mark.parametrize("kind", ["zenoh", "shm"])
+def test_recv_times_out_and_send_checks_the_message_type(kind):
+    cfg = make_cfg(kind)
     with open_link(cfg, role="controller") as ctrl:
         t0 = time.monotonic()
         assert ctrl.recv(timeout_s=0.05) is None
@@ -297,10 +299,11 @@ def test_recv_times_out_and_send_checks_the_message_type():
         ctrl.send(Command(seq=0, t_mono_ns=0, state_seq=0, u=()))
 
 
-def test_interrupt_ends_a_waiting_recv_from_another_thread_and_only_that_one():
+@pytest.mark.parametrize("kind", ["zenoh", "shm"])
+def test_interrupt_ends_a_waiting_recv_from_another_thread_and_only_that_one(kind):
     import threading
 
-    cfg = make_cfg("zenoh")
+    cfg = make_cfg(kind)
     with open_link(cfg, role="plant") as plant, open_link(cfg, role="controller") as ctrl:
         got, t_back = [], []
 

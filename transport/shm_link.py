@@ -1,0 +1,251 @@
+"""The shared-memory link: the Zenoh link's payloads (:mod:`transport.zenoh_codec`) through iceoryx2 on one host.
+
+Both ends on one host may pass the bytes through shared memory instead of a socket
+without changing what a run means: the timing a run mimics comes from the channel model
+(:mod:`transport.channel`, :mod:`transport.faults`), not the bytes' path. So this link
+carries exactly the Zenoh link's signed payload (same schema, the run key's MAC, the
+same rejections by reason), and its faults draw from the Zenoh link's fault streams
+(``plant/zenoh``, ``controller/zenoh``): one seed gives the same faults to the same
+messages over either link, and a lockstep run over shm equals the same run over Zenoh.
+
+iceoryx2 does the shared memory (do not hand-write it): one publish-subscribe service per
+direction, ``hil/<rig>/state`` and ``hil/<rig>/cmd``, whose samples are byte slices of at
+most ``ShmConfig.segment_bytes``, and one event service beside each that the sender
+notifies after every sample. The rig names a run, so two runs at once never share a
+service. iceoryx2 removes a dead node's segments (a ``kill -9``) when the next node on
+the host is created (its ``cleanup_dead_nodes_on_creation``); :func:`remove_stale` does
+the same on demand.
+
+Waiting: a receiver polls ``Subscriber.receive()`` only inside a bounded window, then
+blocks on the event ``Listener`` (``timed_wait``), which the sender's notify ends. The
+window opens ``poll_s`` before the next expected message (the last arrival plus the
+last inter-arrival gap; at once when none is known or it is already due) and lasts
+``2 * poll_s``; outside it the wait blocks, so no wait spins longer than that whatever
+its timeout. Polling is what makes a wake-up cheap (a blocked listener takes tens of
+µs to wake; the figures: docs/benchmarks.md).
+
+A payload longer than the segment is refused on send (``MessageError``) and counted as
+``oversize_refused``; nothing is ever truncated.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import time
+
+from transport.link import LinkBase, LinkConfig
+from transport.messages import DecodeError, MessageError
+from transport.zenoh_codec import decode, encode
+
+log = logging.getLogger(__name__)
+
+SHM_DIR = "/dev/shm"
+# what one run's four services take in /dev/shm, with room to spare (a run uses well under this)
+SHM_NEEDED_BYTES = 4 << 20
+
+
+def keys(rig: str) -> dict[str, str]:
+    """The run's service names, one per direction (as the Zenoh link's key expressions)."""
+    return {"state": f"hil/{rig}/state", "cmd": f"hil/{rig}/cmd"}
+
+
+def check_shm(path: str = SHM_DIR, needed: int = SHM_NEEDED_BYTES) -> None:
+    """Raise ConnectionError with one line if ``path`` (``/dev/shm``) is missing or has under ``needed`` bytes free."""
+    try:
+        st = os.statvfs(path)
+    except OSError as exc:
+        raise ConnectionError(f"shared memory: {path} is not there ({exc.strerror}); the shm link needs a tmpfs "
+                              f"mounted at {path} (or use --link zenoh)") from None
+    free = st.f_bavail * st.f_frsize
+    if free < needed:
+        raise ConnectionError(f"shared memory: {path} has {free // 1024} KiB free, the shm link needs at least "
+                              f"{needed // 1024} KiB (free some, or use --link zenoh)")
+
+
+def _iox():
+    """iceoryx2, with its own start-up chatter off the terminal (its log level, unless IOX2_LOG_LEVEL says
+    otherwise; and a config given, so it never looks for a file)."""
+    import iceoryx2
+
+    if not getattr(iceoryx2, "_hil_quiet", False):
+        iceoryx2.set_log_level_from_env_or(iceoryx2.LogLevel.Error)
+        iceoryx2._hil_quiet = True
+    return iceoryx2
+
+
+def _node(iox):
+    return (iox.NodeBuilder.new().config(iox.config.default())
+            .signal_handling_mode(iox.SignalHandlingMode.Disabled)  # the processes handle their own signals
+            .create(iox.ServiceType.Ipc))
+
+
+def remove_stale() -> int:
+    """Remove what dead iceoryx2 nodes on this host left (a killed run's segments); returns how many nodes."""
+    iox = _iox()
+    removed = 0
+    for node in iox.Node.list(iox.ServiceType.Ipc, iox.config.default()):
+        if isinstance(node, iox.DeadNodeView):
+            try:
+                node.try_remove_stale_resources()
+                removed += 1
+            except Exception as exc:  # another process removed it first, or no permission
+                log.debug("stale iceoryx2 node not removed: %s", exc)
+    return removed
+
+
+class ShmLink(LinkBase):
+    """One end of the shared-memory link (see the module docstring)."""
+
+    kind = "shm"
+    fault_stream = "zenoh"  # the shm link stands in for the network link on one host: same faults per seed
+
+    def __init__(self, cfg: LinkConfig, role: str, *, tx: bool = True, rx: bool = True) -> None:
+        super().__init__(cfg, role, tx=tx, rx=rx)
+        self._key = cfg.key
+        self._segment = cfg.shm.segment_bytes
+        self._poll_s = cfg.shm.poll_s
+        self.counts.update(bytes_transmitted=0, oversize_refused=0)
+        self._pub = self._sub = self._notifier = self._listener = self._waker = None
+        self._interrupted = False
+        self._last_arrival: float | None = None
+        self._gap_s: float | None = None
+        names = keys(cfg.rig)
+        send_key, recv_key = ("state", "cmd") if role == "plant" else ("cmd", "state")
+        try:
+            check_shm()
+            iox = _iox()
+            self._iox = iox
+            try:
+                self._node = _node(iox)
+                if tx:
+                    self._pub = (self._pubsub(names[send_key]).publisher_builder()
+                                 .initial_max_slice_len(self._segment).create())
+                    self._notifier = self._event(names[send_key]).notifier_builder().create()
+                if rx:
+                    self._sub = self._pubsub(names[recv_key]).subscriber_builder().create()
+                    ev = self._event(names[recv_key])
+                    self._listener = ev.listener_builder().create()
+                    self._waker = ev.notifier_builder().create()  # interrupt(): our own listener's notifier
+            except Exception as exc:  # iceoryx2's own errors name what failed
+                raise ConnectionError(f"shm link ({role}, service hil/{cfg.rig}) cannot open: "
+                                      f"{type(exc).__name__}: {exc}") from None
+        except BaseException:
+            self._closed = True
+            if self._injector is not None:
+                self._injector.close()
+            self._close()
+            raise
+        log.info("shm link %s: -> %s, <- %s", role, names[send_key] if tx else "-", names[recv_key] if rx else "-")
+
+    def _pubsub(self, name: str):
+        iox = self._iox
+        return (self._node.service_builder(iox.ServiceName.new(name))
+                .publish_subscribe(iox.Slice[ctypes.c_uint8])
+                .subscriber_max_buffer_size(self.cfg.shm.buffer)
+                .enable_safe_overflow(True)  # a full buffer loses its oldest sample, never blocks the sender
+                .history_size(0)
+                .open_or_create())
+
+    def _event(self, name: str):
+        iox = self._iox
+        return self._node.service_builder(iox.ServiceName.new(name + "/ready")).event().open_or_create()
+
+    # -- LinkBase hooks ----------------------------------------------------------------
+    def _prepare(self, msg) -> bytes:
+        payload = encode(msg, self._key)
+        if len(payload) > self._segment:
+            self.counts["oversize_refused"] += 1
+            raise MessageError(f"{type(msg).__name__} {msg.seq}: {len(payload)} bytes, larger than the shm "
+                               f"segment's {self._segment} (shm.segment_bytes); refused, not truncated")
+        return payload
+
+    def _transmit(self, payload: bytes, corrupt: int | None) -> None:
+        if corrupt is not None:
+            corrupted = bytearray(payload)
+            bit = corrupt % (8 * len(corrupted))
+            corrupted[bit // 8] ^= 1 << (bit % 8)
+            payload = bytes(corrupted)
+        n = len(payload)
+        sample = self._pub.loan_slice_uninit(n)
+        ctypes.memmove(sample.payload_ptr, payload, n)
+        sample.assume_init().send()
+        self._notifier.notify()
+        self.counts["bytes_transmitted"] += n
+
+    def _take(self) -> bytes | None:
+        sample = self._sub.receive()
+        if sample is None:
+            return None
+        try:
+            return ctypes.string_at(sample.payload_ptr, sample.header.number_of_elements)
+        finally:
+            sample.delete()  # back to the publisher's pool at once
+
+    def _recv_one(self, deadline: float | None):
+        expect, key = self.recv_type, self._key
+        start = time.monotonic()
+        poll_from = start
+        if self._gap_s is not None and self._last_arrival is not None:
+            poll_from = max(start, self._last_arrival + self._gap_s - self._poll_s)
+        poll_until = poll_from + 2 * self._poll_s
+        listener, Duration = self._listener, self._iox.Duration
+        while True:
+            payload = self._take()
+            if payload is not None:
+                now = time.monotonic()
+                if self._last_arrival is not None:
+                    self._gap_s = now - self._last_arrival
+                self._last_arrival = now
+                try:
+                    return decode(payload, expect, key)
+                except DecodeError as exc:
+                    self._reject(exc.reason, str(exc))
+                    continue
+            if self._interrupted:
+                self._interrupted = False
+                return None
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                return None
+            if poll_from <= now < poll_until:
+                continue  # inside the bounded window: poll
+            # outside it: block until a notify, the window's opening, or the deadline
+            until = poll_from if now < poll_from else deadline
+            wait_s = 1.0 if until is None else min(1.0, until - now)
+            try:
+                listener.timed_wait(Duration.from_secs_f64(max(wait_s, 0.0)))
+            except Exception as exc:  # the node was closed under us
+                raise ConnectionError(f"shm listener failed: {exc}") from None
+
+    def interrupt(self) -> None:
+        """See :meth:`LinkBase.interrupt`: a notify on our own listener ends the wait."""
+        if self._waker is not None and not self._closed:
+            self._interrupted = True
+            try:
+                self._waker.notify()
+            except Exception as exc:
+                log.debug("shm interrupt notify failed: %s", exc)
+
+    def stats(self) -> dict:
+        out = super().stats()
+        out["segment_bytes"] = self._segment
+        return out
+
+    def _close(self) -> None:
+        for name in ("_waker", "_listener", "_sub", "_notifier", "_pub"):
+            port = getattr(self, name, None)
+            if port is not None:
+                try:
+                    port.delete()
+                except Exception as exc:
+                    log.debug("shm %s delete failed: %s", name, exc)
+                setattr(self, name, None)
+        node = getattr(self, "_node", None)
+        if node is not None:
+            try:
+                node.delete()
+            except Exception as exc:
+                log.debug("shm node delete failed: %s", exc)
+            self._node = None
