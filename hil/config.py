@@ -19,7 +19,7 @@ LMDP_POLICIES = ("lmdp-primitive-1", "lmdp-primitive-2", "lmdp-primitive-3", "lm
 POLICIES = CAFVI_POLICIES + LMDP_POLICIES + ("zero",)
 POLICY_TASKS = {**{p: ("cargo", "rendezvous") for p in CAFVI_POLICIES}, **{p: ("quadruped",) for p in LMDP_POLICIES}}
 MODES = ("realtime", "lockstep")
-LINKS = ("zenoh", "can", "both")
+LINKS = ("zenoh", "can", "both", "shm")
 OVERRUNS = ("late", "skip", "fallback")
 
 
@@ -38,7 +38,7 @@ class RunConfig:
     mode: str = "realtime"
     rate_hz: float = 50.0
     duration_s: float = 15.0
-    link: str = "zenoh"
+    link: str | None = None  # None: not asked (resolve_link picks one); "shm": both ends on this host
     faults: str = ""  # "latency=2ms,jitter=1ms,drop=0.01"
     seed: int = 0
     deadline_s: float | None = None  # None: one control period
@@ -80,7 +80,8 @@ class RunConfig:
                 raise ConfigError(f"policy={self.policy!r} is not defined for task={self.task!r} "
                                   f"(it flies {', '.join(POLICY_TASKS[self.policy])}): use {hint}")
         _one_of("mode", self.mode, MODES)
-        _one_of("link", self.link, LINKS)
+        if self.link is not None:
+            _one_of("link", self.link, LINKS)
         _one_of("overrun", self.overrun, OVERRUNS)
         _one_of("fallback_policy", self.fallback_policy, ("zero",) + CAFVI_POLICIES)
         _one_of("out_of_range", self.out_of_range, ("clamp", "withhold"))
@@ -130,6 +131,16 @@ class RunConfig:
 
     def write(self, path: Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+
+def resolve_link(cfg: RunConfig, *, same_host_harness: bool) -> RunConfig:
+    """``cfg`` with the link it flies: the one asked for, always; else shared memory where the harness
+    starts both ends on one host for its own ends (experiments' trials, persistent sessions, the pytest
+    fixture, ``hil bench``: ``same_host_harness``), and Zenoh for the runs that exist to show the
+    transport (``hil run``, ``hil demo``, the documented HIL runs). The run's config.json records it."""
+    if cfg.link is not None:
+        return cfg
+    return dataclasses.replace(cfg, link="shm" if same_host_harness else "zenoh")
 
 
 def _one_of(name: str, value: Any, allowed: tuple[str, ...]) -> None:

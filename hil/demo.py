@@ -17,7 +17,7 @@ HELP = "learn (or load) a cargo controller, fly one delivery in real time over Z
 def add_arguments(parser) -> None:
     parser.add_argument("--out", help="run folder (default: runs/demo-YYYYmmdd-HHMMSS)")
     parser.add_argument("--mode", choices=("realtime", "lockstep"), help="override the demo's realtime mode")
-    parser.add_argument("--link", choices=("zenoh", "can", "both"), help="override the demo's link (both)")
+    parser.add_argument("--link", choices=("zenoh", "can", "both", "shm"), help="override the demo's link (both)")
 
 
 def main(args) -> int:

@@ -29,7 +29,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.config import FIELDS, RunConfig, from_mapping, load_scenario
+from hil.config import FIELDS, RunConfig, from_mapping, load_scenario, resolve_link
 from hil.plan import Session, needs_vbus, preflight
 
 log = logging.getLogger(__name__)
@@ -128,6 +128,7 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     Raises :class:`~hil.config.ConfigError` before starting anything if ``cfg`` cannot run.
     (:class:`hil.pair.ProcessPair` flies many runs with one pair of processes.)
     """
+    cfg = resolve_link(cfg, same_host_harness=False)  # a run that shows the transport: Zenoh unless asked
     run_dir = prepare_run_dir(cfg, run_dir, params)
     if timeout_s is None:
         timeout_s = default_timeout_s(cfg)
@@ -354,7 +355,8 @@ def add_run_options(parser) -> None:
     parser.add_argument("--mode", choices=("realtime", "lockstep"))
     parser.add_argument("--rate", dest="rate_hz", type=float, help="control rate, Hz")
     parser.add_argument("--duration", dest="duration_s", type=float, help="simulated seconds")
-    parser.add_argument("--link", choices=("zenoh", "can", "both"), help="both: state over Zenoh, commands over CAN")
+    parser.add_argument("--link", choices=("zenoh", "can", "both", "shm"),
+                        help="both: state over Zenoh, commands over CAN; shm: shared memory on this host (default zenoh)")
     parser.add_argument("--fault", dest="faults", help="e.g. latency=2ms,jitter=1ms,drop=0.01")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--deadline", dest="deadline_s", type=float, help="controller deadline, s (default: one period)")
@@ -410,7 +412,7 @@ def main(args) -> int:
     try:
         if args.repeat < 1:
             raise ValueError(f"--repeat {args.repeat}: expected a positive number of runs")
-        cfg = config_from_args(args)
+        cfg = resolve_link(config_from_args(args), same_host_harness=False)
         preflight(cfg)
         params = params_for(cfg, progress=True)
         if args.repeat > 1:

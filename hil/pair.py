@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from hil.config import RunConfig
+from hil.config import RunConfig, resolve_link
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +53,7 @@ def _preload(role: str) -> None:
     """Import what every run of ``role`` needs, so that a run does not pay for it."""
     import importlib
 
-    names = ["numpy", "pyarrow.parquet", "zenoh", "can", "transport.links", "transport.zenoh_link", "transport.can_link",
+    names = ["numpy", "pyarrow.parquet", "zenoh", "can", "transport.links", "transport.zenoh_link", "transport.can_link", "transport.shm_link",
              "transport.tick_log", "hil.plan"]
     names += ["pybullet", "plant", "plant.process", "plant.tasks"] if role == "plant" else \
         ["controller.process", "controller.cafvi", "controller.policies", "hil.learn", "plant.tasks"]
@@ -289,6 +289,7 @@ class ProcessPair:
         from hil.launch import default_timeout_s, finish_run, free_port, open_bus, open_live, prepare_run_dir, watch
         from hil.plan import Session
 
+        cfg = resolve_link(cfg, same_host_harness=True)  # both ends are this pair's, on this host: shm unless asked
         run_dir = prepare_run_dir(cfg, run_dir, params, self._plant_info(cfg)).resolve()
         if timeout_s is None:
             timeout_s = default_timeout_s(cfg)

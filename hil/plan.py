@@ -158,6 +158,16 @@ def preflight(cfg: RunConfig) -> None:
             raise _refuse("controller", cfg.controller, str(exc).removeprefix(f"controller spec {cfg.controller!r}: ")) from None
         finally:
             sys.path.remove(os.getcwd())
+    if cfg.link == "shm":
+        if cfg.zenoh_config:  # the seam where a remote end (another host) would be named: shm has none
+            raise _refuse("zenoh_config", cfg.zenoh_config, "--link shm keeps both ends on this host; a Zenoh config "
+                          "(another host's endpoints) needs --link zenoh or both")
+        from transport.shm_link import check_shm
+
+        try:
+            check_shm()
+        except ConnectionError as exc:
+            raise ConfigError(f"--link shm: {exc}") from None
     if cfg.link in ("zenoh", "both") and cfg.zenoh_config:
         from transport.links import ZenohConfig
         from transport.zenoh_link import session_config
@@ -216,8 +226,9 @@ class Plan:
 
     def fault_streams(self) -> tuple[str, str]:
         """The fault streams' names as the realtime links name them (sender role / link kind)."""
-        state_kind, cmd_kind = {"zenoh": ("zenoh", "zenoh"), "can": ("can", "can"), "both": ("zenoh", "can")}[self.cfg.link]
-        return f"plant/{state_kind}", f"controller/{cmd_kind}"
+        from transport.links import fault_streams
+
+        return fault_streams(self.cfg.link)
 
     def plant_loop(self):
         from plant.process import PlantLoopConfig

@@ -16,6 +16,8 @@ The runs of a test session are flown by one plant process and one controller pro
 (:class:`hil.pair.ProcessPair`, the ``hil_pair`` fixture), which cuts each short run's cost
 to the run itself and leaves the same logs as new processes would (bit for bit in
 lockstep); ``--hil-fresh-processes`` starts a new pair of processes for every run instead.
+Both ends being on this host, the runs go through shared memory (``link="shm"``) unless the
+options or the scenario name a link.
 Both processes are stopped at the end of the session; a run's folder is deleted after its
 test unless pytest is given ``--hil-keep-runs``.
 
@@ -146,7 +148,7 @@ def hil_pair(request, tmp_path_factory):
 @pytest.fixture
 def hil_run(request, tmp_path_factory, hil_pair):
     """Factory: ``hil_run(scenario=None, **RunConfig options) -> RunOutcome`` (see the module docs)."""
-    from hil.config import RunConfig, from_mapping, load_scenario
+    from hil.config import RunConfig, from_mapping, load_scenario, resolve_link
     from hil.launch import launch
     from hil.learn import params_for
 
@@ -159,7 +161,8 @@ def hil_run(request, tmp_path_factory, hil_pair):
         if "mode" not in options and not scenario:
             options["mode"] = default_mode
         options.setdefault("realtime_sched", options.get("mode", base.get("mode")) == "realtime")
-        cfg = from_mapping({**base, **options}, source="hil_run options")
+        # both ends are this session's, on this host: shared memory unless a link is asked for
+        cfg = resolve_link(from_mapping({**base, **options}, source="hil_run options"), same_host_harness=True)
         run_dir = tmp_path_factory.mktemp("hil-run")
         made.append(run_dir)
         fly = launch if hil_pair is None else hil_pair.run

@@ -51,8 +51,10 @@ def keys(rig: str) -> dict[str, str]:
     return {"state": f"hil/{rig}/state", "cmd": f"hil/{rig}/cmd"}
 
 
-def check_shm(path: str = SHM_DIR, needed: int = SHM_NEEDED_BYTES) -> None:
-    """Raise ConnectionError with one line if ``path`` (``/dev/shm``) is missing or has under ``needed`` bytes free."""
+def check_shm(path: str | None = None, needed: int = SHM_NEEDED_BYTES) -> None:
+    """Raise ConnectionError with one line if ``path`` (default ``SHM_DIR``, ``/dev/shm``) is missing or has
+    under ``needed`` bytes free."""
+    path = SHM_DIR if path is None else path
     try:
         st = os.statvfs(path)
     except OSError as exc:

@@ -291,12 +291,13 @@ def _trajectory(task, t_s, X, U) -> dict:
 
 def run_config(trial: Trial, **options):
     """The :class:`hil.config.RunConfig` of a lockstep/realtime trial; ``options`` are further
-    RunConfig fields (``link``, ``sensor``, ...)."""
-    from hil.config import RunConfig
+    RunConfig fields (``link``, ``sensor``, ...). Both processes are the harness's own on this
+    host, so a trial goes through shared memory unless ``link`` is given."""
+    from hil.config import RunConfig, resolve_link
     from plant.tasks import get_task
 
     task = get_task(trial.task)
-    return RunConfig(
+    return resolve_link(RunConfig(
         task=trial.task,
         policy=trial.policy,
         mode=trial.stage,
@@ -309,7 +310,7 @@ def run_config(trial: Trial, **options):
         physics_hz=trial.physics_hz,
         realtime_sched=trial.realtime_sched,
         **options,
-    )
+    ), same_host_harness=True)
 
 
 def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:

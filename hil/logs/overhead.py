@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from hil.logs.schema import Run, _read_json
+from transport.links import FAULT_STREAM_KINDS
 
 OVERHEAD_COLUMNS = ("wire_state_ns", "injected_state_ns", "overhead_state_ns", "wire_cmd_ns", "injected_cmd_ns",
                     "quantisation_ns", "overhead_cmd_ns")
@@ -41,8 +42,7 @@ def harness_overhead(run: Run) -> pd.DataFrame | None:
     j = run.joined
     n = len(j)
     out = pd.DataFrame(index=j.index)
-    state_kind, cmd_kind = {"zenoh": ("zenoh", "zenoh"), "can": ("can", "can"), "both": ("zenoh", "can")}.get(
-        cfg.get("link") or "zenoh", ("zenoh", "zenoh"))
+    state_kind, cmd_kind = FAULT_STREAM_KINDS.get(cfg.get("link") or "zenoh", ("zenoh", "zenoh"))  # shm: Zenoh's
     bitrate = _bus_bitrate(run)
     faults = _channel_faults(cfg)
     header = run.meta.get("plant_header") or {}

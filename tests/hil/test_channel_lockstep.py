@@ -1,7 +1,9 @@
 """Lockstep applies every fault kind, in each direction, in simulated time: each shows in the
 logs with exactly the count its seed implies, and one seed gives one run.
 
-Two real processes over Zenoh (as `hil run --mode lockstep` starts them). The expected
+Two real processes over Zenoh and over shared memory (as `hil run --mode lockstep` starts them);
+the shm link draws the Zenoh link's fault streams, so the same expectations hold on both, and a
+run over one equals the same run over the other. The expected
 counts come from replaying the fault stream's own decisions (transport.faults.FaultModel,
 seeded like the run), not from the run.
 """
@@ -25,8 +27,11 @@ SEED = 11
 PROB = {"drop": 0.2, "duplicate": 0.2, "reorder": 0.2, "corrupt": 0.2}
 
 
-def fly(run_dir, faults: str):
-    cfg = RunConfig(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=TICKS * PERIOD, link="zenoh",
+LINKS = ("zenoh", "shm")
+
+
+def fly(run_dir, faults: str, link: str = "zenoh"):
+    cfg = RunConfig(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=TICKS * PERIOD, link=link,
                     start_state=START, seed=SEED, realtime_sched=False, faults=faults)
     r = launch(cfg, run_dir, plots=False)
     assert r.stopped_by == "completed", r
@@ -53,9 +58,10 @@ def held(ds) -> list[int]:
     return out
 
 
+@pytest.mark.parametrize("link", LINKS)
 @pytest.mark.parametrize("kind", sorted(PROB))
-def test_each_state_fault_shows_with_the_count_its_seed_implies(tmp_path, kind):
-    r, run = fly(tmp_path / kind, f"state.{kind}={PROB[kind]}")
+def test_each_state_fault_shows_with_the_count_its_seed_implies(tmp_path, kind, link):
+    r, run = fly(tmp_path / kind, link=link, faults=f"state.{kind}={PROB[kind]}")
     ds = decisions(kind, PROB[kind], "plant/zenoh", TICKS - 1)  # states 1..99 (state 0 is the start-up handshake)
     ch = run.meta["plant_header"]["summary"]["channel"]["state"]
     ctrl_link = run.meta["controller_header"]["link_stats"]
@@ -83,9 +89,10 @@ def test_each_state_fault_shows_with_the_count_its_seed_implies(tmp_path, kind):
     assert r.metrics["deadline_misses"] == 0 and r.metrics["rejected_by_reason"].keys() <= {"bad_crc"}
 
 
+@pytest.mark.parametrize("link", LINKS)
 @pytest.mark.parametrize("kind", sorted(PROB))
-def test_each_command_fault_shows_with_the_count_its_seed_implies(tmp_path, kind):
-    r, run = fly(tmp_path / kind, f"cmd.{kind}={PROB[kind]}")
+def test_each_command_fault_shows_with_the_count_its_seed_implies(tmp_path, kind, link):
+    r, run = fly(tmp_path / kind, link=link, faults=f"cmd.{kind}={PROB[kind]}")
     ds = decisions(kind, PROB[kind], "controller/zenoh", TICKS)  # one per command: answers to states 0..99
     ch = run.meta["plant_header"]["summary"]["channel"]["command"]
     status = run.plant_rx.set_index("state_seq")["status"]
@@ -109,8 +116,9 @@ def test_each_command_fault_shows_with_the_count_its_seed_implies(tmp_path, kind
         assert applied.isdisjoint(swapped) and set(range(TICKS)) - applied - swapped <= {0, TICKS - 1}
 
 
-def test_latency_and_jitter_in_both_directions_add_up_in_simulated_time(tmp_path):
-    r, run = fly(tmp_path / "lat", "state.latency=7ms,cmd.latency=5ms,cmd.jitter=2ms")
+@pytest.mark.parametrize("link", LINKS)
+def test_latency_and_jitter_in_both_directions_add_up_in_simulated_time(tmp_path, link):
+    r, run = fly(tmp_path / "lat", link=link, faults="state.latency=7ms,cmd.latency=5ms,cmd.jitter=2ms")
     ds = decisions("latency_s", 0.005, "controller/zenoh", TICKS)
     jit = FaultModel(FaultConfig(seed=SEED, latency_s=0.005, jitter_s=0.002), stream="controller/zenoh")
     delays = [jit.decide().delay_s for _ in range(TICKS)]
@@ -129,10 +137,12 @@ def test_latency_and_jitter_in_both_directions_add_up_in_simulated_time(tmp_path
     assert r.metrics["sim_latency_us"]["p50"] > 10_000
 
 
-def test_all_faults_at_once_one_seed_one_run(tmp_path):
+def test_all_faults_at_once_one_seed_one_run_over_zenoh_or_shm(tmp_path):
+    """One seed, one run, whichever link carries the bytes: over shm bit for bit what it is over Zenoh."""
     spec = "drop=0.1,duplicate=0.1,reorder=0.1,corrupt=0.1,latency=3ms,jitter=1ms"
-    a, run_a = fly(tmp_path / "a", spec)
-    b, run_b = fly(tmp_path / "b", spec)
+    a, run_a = fly(tmp_path / "a", spec, link="zenoh")
+    b, run_b = fly(tmp_path / "b", spec, link="shm")
+    assert (run_a.config["link"], run_b.config["link"]) == ("zenoh", "shm")  # config.json: the link flown
     cols = [c for c in run_a.plant.columns if not c.startswith("t_") or c == "t_sim_s"]
     pd.testing.assert_frame_equal(run_a.plant[cols], run_b.plant[cols])
     rx_cols = ["cmd_seq", "state_seq", "t_applied_sim_s", "status", "reason"]

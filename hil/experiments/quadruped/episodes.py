@@ -202,7 +202,7 @@ class TwoProcessRunner:
         self._count += 1
         run_cfg = RunConfig(
             task="quadruped", controller=CONTROLLER_SPEC, mode="lockstep", rate_hz=cfg.rate_hz, physics_hz=cfg.physics_hz,
-            duration_s=cfg.max_episode_s, seed=spec.start_seed, realtime_sched=False, link="zenoh", deadline_s=1.0,
+            duration_s=cfg.max_episode_s, seed=spec.start_seed, realtime_sched=False, deadline_s=1.0,
             lockstep_timeout_s=10.0,
         )
         result = fly(run_cfg, run_dir, params=episode_payload(spec, cfg.spec), report=False,
