@@ -21,8 +21,10 @@ blocks on the event ``Listener`` (``timed_wait``), which the sender's notify end
 window opens ``poll_s`` before the next expected message (the last arrival plus the
 last inter-arrival gap; at once when none is known or it is already due) and lasts
 ``2 * poll_s``; outside it the wait blocks, so no wait spins longer than that whatever
-its timeout. Polling is what makes a wake-up cheap (a blocked listener takes tens of
-µs to wake; the figures: docs/benchmarks.md).
+its timeout. Each poll yields the core (``sched_yield``): on a loaded two-core machine a
+poll that does not yield keeps the sender it waits for off the core and costs more than it
+saves. Polling is what makes a wake-up cheap (a blocked listener takes tens of µs to wake;
+the figures: docs/benchmarks.md).
 
 A payload longer than the segment is refused on send (``MessageError``) and counted as
 ``oversize_refused``; nothing is ever truncated.
@@ -34,6 +36,7 @@ import ctypes
 import logging
 import os
 import time
+from os import sched_yield as yield_cpu
 
 from transport.link import LinkBase, LinkConfig
 from transport.messages import DecodeError, MessageError
@@ -110,6 +113,7 @@ class ShmLink(LinkBase):
         self._poll_s = cfg.shm.poll_s
         self.counts.update(bytes_transmitted=0, oversize_refused=0)
         self._pub = self._sub = self._notifier = self._listener = self._waker = None
+        self._direct = False  # send() may skip LinkBase: set once open, sending and unfaulted
         self._interrupted = False
         self._last_arrival: float | None = None
         self._gap_s: float | None = None
@@ -139,7 +143,22 @@ class ShmLink(LinkBase):
                 self._injector.close()
             self._close()
             raise
+        self._direct = tx and not self._faulty
         log.info("shm link %s: -> %s, <- %s", role, names[send_key] if tx else "-", names[recv_key] if rx else "-")
+
+    # -- the hot path ------------------------------------------------------------------
+    def send(self, msg) -> None:
+        """See :meth:`LinkBase.send`; without faults, done here in one frame (same checks, counters, errors)."""
+        if not self._direct or type(msg) is not self.send_type:  # faults, closed, receive-only, wrong type
+            return super().send(msg)
+        payload = self._prepare(msg)
+        counts = self.counts
+        counts["sent"] += 1
+        try:
+            self._transmit(payload, None)
+        except Exception as exc:  # as LinkBase.send names it
+            raise ConnectionError(f"shm link ({self.role}): send failed: {exc}") from exc
+        counts["transmitted"] += 1
 
     def _pubsub(self, name: str):
         iox = self._iox
@@ -212,7 +231,8 @@ class ShmLink(LinkBase):
             if deadline is not None and now >= deadline:
                 return None
             if poll_from <= now < poll_until:
-                continue  # inside the bounded window: poll
+                yield_cpu()  # inside the bounded window: poll, giving the core to whoever is runnable
+                continue
             # outside it: block until a notify, the window's opening, or the deadline
             until = poll_from if now < poll_from else deadline
             wait_s = 1.0 if until is None else min(1.0, until - now)
@@ -236,6 +256,7 @@ class ShmLink(LinkBase):
         return out
 
     def _close(self) -> None:
+        self._direct = False
         for name in ("_waker", "_listener", "_sub", "_notifier", "_pub"):
             port = getattr(self, name, None)
             if port is not None:
@@ -244,10 +265,4 @@ class ShmLink(LinkBase):
                 except Exception as exc:
                     log.debug("shm %s delete failed: %s", name, exc)
                 setattr(self, name, None)
-        node = getattr(self, "_node", None)
-        if node is not None:
-            try:
-                node.delete()
-            except Exception as exc:
-                log.debug("shm node delete failed: %s", exc)
-            self._node = None
+        self._node = None  # a node is released (its segments removed) when the last reference goes

@@ -17,7 +17,16 @@ harness (no codec, sequence tracking or fault layer), in the same run:
   frame each way, no wire model): the floor of the TCP + python-can path;
 * ``vbus raw 1+1``: one frame each way through the virtual bus (in its own process);
 * ``vbus raw 8+5``: the State's 8 frames and the Command's 5 frames, plain python-can;
-* ``can link``: ``open_link(kind="can")`` on both sides over the same virtual bus.
+* ``can link``: ``open_link(kind="can")`` on both sides over the same virtual bus;
+* ``shm floor``: the machine's floor for two Python processes: a POSIX shared-memory segment
+  and one POSIX semaphore each way (``posix_ipc``), the State's and Command's byte counts,
+  blocking waits;
+* ``shm raw``: the same bytes through iceoryx2 pub/sub (a byte-slice service each way, an
+  event notified after each sample), received as the shm link receives (a bounded poll, then
+  the event listener): the bytes' path of the shm link, no harness;
+* ``shm link``: ``open_link(kind="shm")`` on both sides (codec, MAC, sequence tracking).
+
+``x floor`` is every row's p50 over the ``shm floor`` row's, when that row ran.
 
 ``--gap-ms G`` sleeps G ms before every round trip (untimed), as a loop at 1000/G Hz idles
 between messages: a process woken from a long sleep pays for it (its core's idle state, its
@@ -29,7 +38,7 @@ time too, so a raw row at the run's period is the floor to read it against.
 (stuffing included, at ``--bitrate``); the bus honours the bitrate when no round
 trip is shorter than that. Ratios compare p50 (and p99) with the row's baseline.
 
-Re-run: ``hil bench transport [--realtime] [--n 2000] [--gap-ms 20] [--rows zenoh,can,codec,rx] [--bitrate 1000000]
+Re-run: ``hil bench transport [--realtime] [--n 2000] [--gap-ms 20] [--rows zenoh,shm,can,codec,rx] [--bitrate 1000000]
 [--out results.json]``.
 The machine is shared with other work: absolute numbers move from run to run; the
 ratios, measured in the same run, move less.
@@ -46,7 +55,7 @@ import socket
 import sys
 import time
 
-HELP = "round-trip latency of the Zenoh and CAN links against the raw libraries (two processes)"
+HELP = "round-trip latency of the Zenoh, shm and CAN links against the raw libraries (two processes)"
 
 STATE_X = tuple(0.25 * i - 1.0 for i in range(10))  # cargo state: 10 values
 CMD_N = 3
@@ -57,8 +66,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--warmup", type=int, default=200, help="round trips discarded first (default 200)")
     parser.add_argument("--bitrate", type=int, default=1_000_000, help="virtual CAN bus bitrate, bit/s")
     parser.add_argument("--block", type=int, default=100, help="round trips per row before switching rows (default 100)")
-    parser.add_argument("--rows", default="zenoh,can,codec",
-                        help="which groups to run: zenoh, can, codec, rx (Zenoh receive mechanisms on raw bytes)")
+    parser.add_argument("--rows", default="zenoh,shm,can,codec",
+                        help="which groups to run: zenoh, shm, can, codec, rx (Zenoh receive mechanisms on raw bytes)")
     parser.add_argument("--realtime", action="store_true",
                         help="run this process and the echo processes under SCHED_FIFO (less noise from other load)")
     parser.add_argument("--gap-ms", type=float, default=0.0,
@@ -265,6 +274,96 @@ def _link_echo(cfg, stop, ready) -> None:
                 continue
             link.send(Command(seq=seq, t_mono_ns=time.monotonic_ns(), state_seq=state.seq, u=state.x[:CMD_N]))
             seq += 1
+
+
+SHM_PING, SHM_PONG = 24 + 8 * len(STATE_X) + 12, 24 + 8 * CMD_N + 12  # zenoh_codec.encoded_size: State, Command
+
+
+def _floor_echo(name: str, ready) -> None:
+    """The shared-memory floor's far end: wait on the ping semaphore, answer through the pong one."""
+    import mmap
+
+    import posix_ipc
+
+    shm = posix_ipc.SharedMemory(name)
+    buf = mmap.mmap(shm.fd, shm.size)
+    shm.close_fd()
+    ping, pong = posix_ipc.Semaphore(name + "-ping"), posix_ipc.Semaphore(name + "-pong")
+    answer = bytes(SHM_PONG)
+    ready.set()
+    while True:
+        ping.acquire()
+        if buf[0] == 0xFF:  # stop
+            break
+        bytes(buf[:SHM_PING])
+        buf[SHM_PING:SHM_PING + SHM_PONG] = answer
+        pong.release()
+    buf.close()
+
+
+def _iox_ports(rig: str, send: str, recv: str):
+    """iceoryx2 ports for the raw row: (publisher, notifier, subscriber, listener, node), as the shm
+    link declares them."""
+    import ctypes
+
+    from transport.shm_link import _iox, _node
+
+    iox = _iox()
+    node = _node(iox)
+
+    def pubsub(name):
+        return (node.service_builder(iox.ServiceName.new(name)).publish_subscribe(iox.Slice[ctypes.c_uint8])
+                .subscriber_max_buffer_size(16).enable_safe_overflow(True).history_size(0).open_or_create())
+
+    def event(name):
+        return node.service_builder(iox.ServiceName.new(name + "/ready")).event().open_or_create()
+
+    pub = pubsub(f"{rig}/{send}").publisher_builder().initial_max_slice_len(512).create()
+    notifier = event(f"{rig}/{send}").notifier_builder().create()
+    sub = pubsub(f"{rig}/{recv}").subscriber_builder().create()
+    listener = event(f"{rig}/{recv}").listener_builder().create()
+    return pub, notifier, sub, listener, node
+
+
+def _iox_send(pub, notifier, payload: bytes) -> None:
+    import ctypes
+
+    sample = pub.loan_slice_uninit(len(payload))
+    ctypes.memmove(sample.payload_ptr, payload, len(payload))
+    sample.assume_init().send()
+    notifier.notify()
+
+
+def _iox_receive(sub, listener, duration, poll_s: float = 400e-6) -> bytes:
+    """The next sample's bytes: polled for up to ``poll_s``, then waited for on the listener (as the link)."""
+    import ctypes
+    import os
+
+    t_poll = time.perf_counter() + poll_s
+    while True:
+        sample = sub.receive()
+        if sample is not None:
+            data = ctypes.string_at(sample.payload_ptr, sample.header.number_of_elements)
+            sample.delete()
+            return data
+        if time.perf_counter() > t_poll:
+            listener.timed_wait(duration)
+        else:
+            os.sched_yield()
+
+
+def _iox_raw_echo(rig: str, ready) -> None:
+    from transport.shm_link import _iox
+
+    pub, notifier, sub, listener, node = _iox_ports(rig, "pong", "ping")
+    duration = _iox().Duration.from_millis(100)
+    answer = bytes(SHM_PONG)
+    ready.set()
+    while _iox_receive(sub, listener, duration) != b"stop":
+        _iox_send(pub, notifier, answer)
+    for port in (listener, sub, notifier, pub):
+        port.delete()
+    del node  # a node is released when dropped
 
 
 def _bare_socketcand_echo(conn) -> None:
@@ -495,6 +594,94 @@ class _LinkRow(_Row):
         self.link.close()
 
 
+class _ShmFloor(_Row):
+    """POSIX shared memory + one POSIX semaphore each way (``posix_ipc``): the machine's floor."""
+
+    name = "shm floor"
+
+    def start(self) -> None:
+        import mmap
+        import os
+
+        import posix_ipc
+
+        self.ipc = posix_ipc
+        self.key = f"/hil-bench-floor-{os.getpid()}"
+        shm = posix_ipc.SharedMemory(self.key, posix_ipc.O_CREX, size=SHM_PING + SHM_PONG)
+        self.buf = mmap.mmap(shm.fd, shm.size)
+        shm.close_fd()
+        self.sem_ping = posix_ipc.Semaphore(self.key + "-ping", posix_ipc.O_CREX)
+        self.sem_pong = posix_ipc.Semaphore(self.key + "-pong", posix_ipc.O_CREX)
+        self.ping = bytes(range(SHM_PING))
+        self._spawn(_floor_echo, self.key)
+
+    def roundtrip(self, k: int) -> None:
+        self.buf[:SHM_PING] = self.ping
+        self.sem_ping.release()
+        self.sem_pong.acquire(2.0)
+        bytes(self.buf[SHM_PING:SHM_PING + SHM_PONG])
+
+    def stop(self) -> None:
+        self.buf[0] = 0xFF
+        self.sem_ping.release()
+        super().stop()
+        self.buf.close()
+        for unlink, name in ((self.ipc.unlink_shared_memory, self.key), (self.ipc.unlink_semaphore, self.key + "-ping"),
+                             (self.ipc.unlink_semaphore, self.key + "-pong")):
+            try:
+                unlink(name)
+            except self.ipc.ExistentialError:
+                pass
+
+
+class _ShmRaw(_Row):
+    """The same bytes through iceoryx2, no harness: the shm link's bytes' path."""
+
+    name = "shm raw"
+    baseline = "shm floor"
+
+    def start(self) -> None:
+        import os
+
+        from transport.shm_link import _iox
+
+        rig = f"bench/shmraw{os.getpid()}"
+        self.pub, self.notifier, self.sub, self.listener, self.node = _iox_ports(rig, "ping", "pong")
+        self.duration = _iox().Duration.from_millis(100)
+        self._spawn(_iox_raw_echo, rig)
+        self.ping = bytes(SHM_PING)
+        t_end = time.monotonic() + 30
+        while True:  # until the echo's subscriber is connected
+            _iox_send(self.pub, self.notifier, self.ping)
+            if self.sub.has_samples() or _wait_sample(self.sub, 0.1):
+                break
+            if time.monotonic() > t_end:
+                raise RuntimeError("shm raw echo never answered")
+        time.sleep(0.1)
+        while self.sub.receive() is not None:
+            pass
+
+    def roundtrip(self, k: int) -> None:
+        _iox_send(self.pub, self.notifier, self.ping)
+        _iox_receive(self.sub, self.listener, self.duration)
+
+    def stop(self) -> None:
+        _iox_send(self.pub, self.notifier, b"stop")
+        super().stop()
+        for port in (self.listener, self.sub, self.notifier, self.pub):
+            port.delete()
+        self.node = None  # a node is released when dropped
+
+
+def _wait_sample(sub, timeout_s: float) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if sub.has_samples():
+            return True
+        time.sleep(0.001)
+    return False
+
+
 class _BareEcho(_Row):
     name = "socketcand echo"
 
@@ -634,12 +821,12 @@ def main(args) -> int:
         print(f"hil bench transport: --gap-ms {args.gap_ms:g}: expected 0 to 1000 ms", file=sys.stderr)
         return 2
     groups = {g.strip() for g in args.rows.split(",") if g.strip()}
-    unknown = groups - {"zenoh", "can", "codec", "rx"}
+    unknown = groups - {"zenoh", "shm", "can", "codec", "rx"}
     if unknown:
-        print(f"hil bench transport: unknown --rows {sorted(unknown)}: expected zenoh, can, codec, rx", file=sys.stderr)
+        print(f"hil bench transport: unknown --rows {sorted(unknown)}: expected zenoh, shm, can, codec, rx", file=sys.stderr)
         return 2
     if args.gap_ms and not groups - {"codec"}:
-        print(f"hil bench transport: --gap-ms {args.gap_ms:g} applies to round trips (--rows zenoh, can, rx); "
+        print(f"hil bench transport: --gap-ms {args.gap_ms:g} applies to round trips (--rows zenoh, shm, can, rx); "
               "the codec rows time one process back to back", file=sys.stderr)
         return 2
     results: dict = {"n": args.n, "warmup": args.warmup, "block": args.block, "bitrate_bps": args.bitrate,
@@ -652,6 +839,8 @@ def main(args) -> int:
     groups_rows: list[list[_Row]] = []
     if "zenoh" in groups:
         groups_rows.append([_ZenohRaw(), _ZenohRaw(codec=True), _LinkRow("zenoh", baseline="zenoh raw")])
+    if "shm" in groups:
+        groups_rows.append([_ShmFloor(), _ShmRaw(), _LinkRow("shm", baseline="shm floor")])
     if "rx" in groups:
         groups_rows.append([_ZenohRx(mech) for mech in RX_MECHANISMS])
     if "can" in groups:
@@ -697,7 +886,10 @@ def main(args) -> int:
             if vproc.is_alive():
                 vproc.kill()
 
+    floor = rows.get("shm floor")
     for row in rows.values():
+        if floor:
+            row["x_floor_p50"] = row["p50_us"] / floor["p50_us"]
         base = rows.get(row["baseline"]) if row["baseline"] else None
         if base:
             row["ratio_p50"] = row["p50_us"] / base["p50_us"]
@@ -711,13 +903,14 @@ def main(args) -> int:
           f"blocks of {args.block}, CAN at {args.bitrate} bit/s, scheduling {results['realtime']}"
           + (f", each after {args.gap_ms:g} ms idle" if args.gap_ms else ", back to back"))
     print(f"{'row':16} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'min us':>8} {'wire us':>8} {'p50-wire':>9} "
-          f"{'x p50':>6} {'x p99':>6}  baseline")
+          f"{'x p50':>6} {'x p99':>6} {'x floor':>7}  baseline")
     for name, r in rows.items():
         wire = f"{r['wire_us']:8.0f}" if r["wire_us"] is not None else f"{'-':>8}"
         over = f"{r['over_wire_p50_us']:9.0f}" if r["wire_us"] is not None else f"{'-':>9}"
         ratio = (f"{r['ratio_p50']:6.2f} {r['ratio_p99']:6.2f}" if "ratio_p50" in r else f"{'-':>6} {'-':>6}")
+        x_floor = f"{r['x_floor_p50']:7.2f}" if "x_floor_p50" in r else f"{'-':>7}"
         print(f"{name:16} {r['p50_us']:8.1f} {r['p99_us']:8.1f} {r['max_us']:9.0f} {r['min_us']:8.1f} {wire} {over} "
-              f"{ratio}  {r['baseline'] or ''}")
+              f"{ratio} {x_floor}  {r['baseline'] or ''}")
     if "vbus raw 1+1" in rows and "socketcand echo" in rows:
         r, b = rows["vbus raw 1+1"], rows["socketcand echo"]
         results["vbus_overhead_ratio"] = r["over_wire_p50_us"] / b["p50_us"]
