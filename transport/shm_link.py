@@ -238,7 +238,9 @@ class ShmLink(LinkBase):
             wait_s = 1.0 if until is None else min(1.0, until - now)
             try:
                 listener.timed_wait(Duration.from_secs_f64(max(wait_s, 0.0)))
-            except Exception as exc:  # the node was closed under us
+            except Exception as exc:
+                if "InterruptSignal" in str(exc):  # a signal arrived (a stop, a debugger): its handler runs now
+                    continue
                 raise ConnectionError(f"shm listener failed: {exc}") from None
 
     def interrupt(self) -> None:

@@ -11,26 +11,30 @@
    arrive ever later (CAN at 1 kHz can show no misses while its latency grows
    without bound). Physics runs at >= 5 kHz so that the substep
    at which a command takes effect adds at most 0.2 ms.
-2. The lockstep loop against the in-process loop of the same flight, side by side:
-   the cargo task from one start state with one fixed controller
-   (``examples/pd_hover.py:PDHover`` when the repository's ``examples`` folder is
-   there, else the zero-input controller; the output says which), flown
+2. The lockstep loop against the in-process loop of the same flight, side by side, for
+   each of ``--flights``: the cargo task from one start state with one fixed controller,
+   ``convex-sum`` (the learned Convex Sum policy, θ from the cache as ``hil run`` takes it)
+   and ``pd-hover`` (``examples/pd_hover.py:PDHover`` when the repository's ``examples``
+   folder is there, else the zero-input controller; the output says which), flown
    (a) in this process through ``gymnasium.make("hil/CargoDelivery-v0")`` and the
-   controller's ``act``, and (b) by ``hil run --mode lockstep --link zenoh``. Reported:
+   controller's ``act``, and (b) by ``hil run --mode lockstep --link L`` for each L of
+   ``--lockstep-links`` (shm and zenoh). Reported:
    simulated seconds per wall second of (a) and of (b)'s plant tick loop (from tick 1,
    once both processes are up, to the last tick), and their ratio (b) / (a), over
    ``--repeat`` alternating pairs (median of each); also (b) end to end (process start
    to report), and where (b)'s tick goes (:func:`lockstep_stages`: the two link hops, the
    controller's compute and the rest of each side).
 
-Re-run: ``hil bench loop [--links zenoh,can,both] [--rates 100,200,500,1000] [--seconds 20]``;
-the lockstep comparison alone: ``hil bench loop --links ''``.
+Re-run: ``hil bench loop [--links zenoh,can,both,shm] [--rates 100,200,500,1000] [--seconds 20]
+[--flights convex-sum,pd-hover] [--lockstep-links shm,zenoh]``; the lockstep comparison alone:
+``hil bench loop --links ''``.
 The machine is shared; absolute figures vary from run to run, ratios much less.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -48,6 +52,9 @@ def add_arguments(parser) -> None:
                         help="highest acceptable state-to-command-applied latency p99, in control periods")
     parser.add_argument("--lockstep-duration", type=float, default=15.0, help="simulated seconds of the lockstep run")
     parser.add_argument("--repeat", type=int, default=3, help="in-process / lockstep pairs to alternate (median of each)")
+    parser.add_argument("--flights", default="convex-sum,pd-hover",
+                        help="lockstep flights to compare with the in-process loop: convex-sum, pd-hover")
+    parser.add_argument("--lockstep-links", default="shm,zenoh", help="links the lockstep flights go over")
     parser.add_argument("--out", help="write the results as JSON here")
     parser.add_argument("--keep", help="keep the run folders under this directory")
 
@@ -86,6 +93,19 @@ def main(args) -> int:
     from hil.launch import launch
 
     links = [s for s in args.links.split(",") if s]
+    flights = [s for s in args.flights.split(",") if s]
+    lockstep_links = [s for s in args.lockstep_links.split(",") if s]
+    from hil.config import LINKS
+
+    for option, given, allowed in (("--links", links, LINKS), ("--flights", flights, FLIGHTS),
+                                   ("--lockstep-links", lockstep_links, LINKS)):
+        bad = [g for g in given if g not in allowed]
+        if bad:
+            print(f"hil bench loop: {option} {','.join(bad)}: expected some of {', '.join(allowed)}", file=sys.stderr)
+            return 2
+    if flights and not lockstep_links:
+        print("hil bench loop: --lockstep-links '': the lockstep flights need a link (or --flights '')", file=sys.stderr)
+        return 2
     rates = sorted(float(r) for r in args.rates.split(","))
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hil-bench-loop-"))
     start = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
@@ -119,7 +139,8 @@ def main(args) -> int:
         print(f"{link}: highest sustained rate {best if best else 'none of the tried'} Hz (deadline misses and lost "
               f"messages <= {100 * args.max_miss:g}%, latency p99 <= {args.max_latency_periods:g} periods)")
 
-    results["lockstep"] = lockstep_vs_inprocess(root, start, args.lockstep_duration, args.repeat)
+    results["lockstep"] = {flight: lockstep_vs_inprocess(root / flight, start, args.lockstep_duration, args.repeat,
+                                                         flight, lockstep_links) for flight in flights}
     print(f"run folders: {root}")
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=2, default=float) + "\n")
@@ -129,29 +150,49 @@ def main(args) -> int:
 LOCKSTEP_RATE_HZ = 50.0  # the cargo task's control rate (CAFVI's Δt = 0.02 s)
 
 
+FLIGHTS = ("convex-sum", "pd-hover")
+
+
 def loop_controller() -> tuple[str | None, str]:
-    """The controller both loops fly: (``controller`` spec or None for the zero policy, its name)."""
+    """The PD hover flight's controller: (``controller`` spec or None for the zero policy, its name)."""
     pd_hover = Path(__file__).resolve().parents[2] / "examples" / "pd_hover.py"
     if pd_hover.is_file():
         return f"{pd_hover}:PDHover", "examples/pd_hover.py:PDHover"
     return None, "the zero-input controller (examples/pd_hover.py not found)"
 
 
-def inprocess_loop(start, duration_s: float, spec: str | None) -> dict:
-    """The flight in this process: the Gymnasium env and the controller's ``act``; sim s per wall s
-    from step 1 to the last, as the lockstep plant loop is timed."""
+def flight_config(flight: str, start, duration_s: float):
+    """The flight's RunConfig (lockstep, no link yet), its learned parameters (None for none) and its name."""
+    from hil.config import RunConfig
+    from hil.learn import params_for
+
+    base = dict(task="cargo", mode="lockstep", rate_hz=LOCKSTEP_RATE_HZ, duration_s=duration_s, start_state=start,
+                realtime_sched=False)
+    if flight == "convex-sum":
+        cfg = RunConfig(policy="convex-sum", **base)
+        return cfg, params_for(cfg), "the learned Convex Sum policy"
+    spec, name = loop_controller()
+    return RunConfig(policy="zero", controller=spec, **base), None, name
+
+
+def inprocess_loop(start, duration_s: float, cfg, params: dict | None = None) -> dict:
+    """The flight in this process: the Gymnasium env and the controller's ``act`` (built as the
+    controller process builds it from ``cfg`` and ``params``); sim s per wall s from step 1 to the
+    last, as the lockstep plant loop is timed."""
     import gymnasium
     import numpy as np
 
     import plant  # noqa: F401  (registers the environments)
-    from controller.api import ZeroController, load_controller
+    from hil.process_main import build_controller
 
     env = gymnasium.make("hil/CargoDelivery-v0")
     try:
         world, task = env.unwrapped.world, env.unwrapped.task
         info = {"obs_names": list(world.obs_names), "cmd_names": list(world.cmd_names),
                 "cmd_lo": list(task.cmd_lo), "cmd_hi": list(task.cmd_hi), "rate_hz": 1.0 / task.control_dt_s}
-        ctrl = load_controller(spec) if spec else ZeroController()
+        if params is not None:
+            info["params"] = params
+        ctrl = build_controller(cfg, info, params)
         ctrl.reset(info)
         obs, _ = env.reset(options={"state": np.asarray(start, dtype=float)})
         n = max(2, int(round(duration_s / task.control_dt_s)))
@@ -165,17 +206,15 @@ def inprocess_loop(start, duration_s: float, spec: str | None) -> dict:
         env.close()
 
 
-def lockstep_loop(root: Path, start, duration_s: float, spec: str | None) -> dict:
-    """The same flight through ``hil run --mode lockstep --link zenoh``: its plant tick loop from tick 1."""
+def lockstep_loop(root: Path, cfg, params: dict | None = None) -> dict:
+    """The same flight through ``hil run --mode lockstep --link cfg.link``: its plant tick loop from tick 1."""
     import pandas as pd
 
-    from hil.config import RunConfig
     from hil.launch import launch
 
-    cfg = RunConfig(task="cargo", policy="zero", controller=spec, mode="lockstep", rate_hz=LOCKSTEP_RATE_HZ,
-                    duration_s=duration_s, link="zenoh", start_state=start, realtime_sched=False)
+    duration_s = cfg.duration_s
     t0 = time.monotonic()
-    r = launch(cfg, root)
+    r = launch(cfg, root, params=params)
     wall = time.monotonic() - t0
     plant = pd.read_parquet(r.run_dir / "plant.parquet", columns=["t_tick_ns", "t_sim_s"])
     # from tick 1: tick 0's time stamp is taken before the handshake, which waits for the
@@ -216,50 +255,63 @@ def lockstep_stages(run_dir: Path) -> dict:
     return out
 
 
-def lockstep_vs_inprocess(root: Path, start, duration_s: float, repeat: int) -> dict:
-    """``repeat`` alternating pairs of the in-process and the lockstep loop; medians and their ratio."""
+def lockstep_vs_inprocess(root: Path, start, duration_s: float, repeat: int, flight: str = "pd-hover",
+                          links: tuple[str, ...] | list[str] = ("zenoh",)) -> dict:
+    """``repeat`` alternating rounds of the in-process loop and the lockstep loop over each of
+    ``links``; medians and their ratios, per link."""
     import os
     import statistics
 
-    spec, name = loop_controller()
+    base, params, name = flight_config(flight, start, duration_s)
     load = os.getloadavg()
     print(f"lockstep vs in-process: cargo, {duration_s:g} s simulated at 50 Hz, 1 kHz physics, controller {name}; "
           f"load average {load[0]:.2f} on {os.cpu_count()} CPUs")
-    print(f"{'pair':>4} {'in-process x':>13} {'lockstep loop x':>16} {'ratio':>6} {'lockstep end to end x':>22}")
-    pairs = []
+    print(f"{'pair':>4} {'link':>6} {'in-process x':>13} {'lockstep loop x':>16} {'ratio':>6} {'lockstep end to end x':>22}")
+    rounds = []
     for i in range(max(1, repeat)):
-        a = inprocess_loop(start, duration_s, spec)
-        b = lockstep_loop(root / f"lockstep-{i}", start, duration_s, spec)
-        ratio = b["loop_real_time_factor"] / a["loop_real_time_factor"]
-        pairs.append({"inprocess": a, "lockstep": b, "ratio": ratio})
-        print(f"{i:4d} {a['loop_real_time_factor']:13.1f} {b['loop_real_time_factor']:16.1f} {ratio:6.2f} "
-              f"{b['real_time_factor']:22.1f}")
-    med = {k: statistics.median(p[k]["loop_real_time_factor"] for p in pairs) for k in ("inprocess", "lockstep")}
-    best = {k: max(p[k]["loop_real_time_factor"] for p in pairs) for k in ("inprocess", "lockstep")}
-    ratio = statistics.median(p["ratio"] for p in pairs)
-    e2e = statistics.median(p["lockstep"]["real_time_factor"] for p in pairs)
-    print(f"median: in-process loop {med['inprocess']:.1f}x real time, lockstep plant loop {med['lockstep']:.1f}x "
-          f"(from tick 1), ratio {ratio:.2f} (median of the pairs; target >= 0.7); lockstep end to end {e2e:.1f}x")
-    # on a shared machine each loop is slowed by whatever else runs at that moment: the best
-    # of each is what the code does when it gets the CPU
-    print(f"best: in-process loop {best['inprocess']:.1f}x, lockstep plant loop {best['lockstep']:.1f}x, "
-          f"ratio {best['lockstep'] / best['inprocess']:.2f}; load average now {os.getloadavg()[0]:.2f}")
-    stages = {name: statistics.median(p["lockstep"]["stages_us"].get(name, float("nan")) for p in pairs)
-              for name in (*STAGES, "tick")}
-    print("lockstep tick, median µs: " + ", ".join(f"{name} {v:.0f}" for name, v in stages.items())
-          + " (the links' share: uplink + downlink)")
-    # The ceiling: the in-process tick plus one raw Zenoh round trip, i.e. what the lockstep
-    # loop would reach if the harness cost nothing on either side of the two hops.
-    from hil.bench.transport import raw_zenoh_round_trips_ns
+        a = inprocess_loop(start, duration_s, base, params)
+        row = {"inprocess": a, "links": {}}
+        for link in links:
+            b = lockstep_loop(root / f"lockstep-{link}-{i}", base.replace(link=link), params)
+            ratio = b["loop_real_time_factor"] / a["loop_real_time_factor"]
+            row["links"][link] = {"lockstep": b, "ratio": ratio}
+            print(f"{i:4d} {link:>6} {a['loop_real_time_factor']:13.1f} {b['loop_real_time_factor']:16.1f} {ratio:6.2f} "
+                  f"{b['real_time_factor']:22.1f}")
+        rounds.append(row)
+    med_in = statistics.median(r["inprocess"]["loop_real_time_factor"] for r in rounds)
+    best_in = max(r["inprocess"]["loop_real_time_factor"] for r in rounds)
+    out = {"flight": flight, "controller": name, "sim_s": duration_s, "load_average": load, "rounds": rounds,
+           "inprocess_loop_real_time_factor": med_in, "best_inprocess_loop_real_time_factor": best_in, "links": {}}
+    inproc_tick_us = 1e6 / LOCKSTEP_RATE_HZ / med_in  # µs of wall time per simulated period
+    for link in links:
+        runs = [r["links"][link] for r in rounds]
+        med = statistics.median(p["lockstep"]["loop_real_time_factor"] for p in runs)
+        best = max(p["lockstep"]["loop_real_time_factor"] for p in runs)
+        ratio = statistics.median(p["ratio"] for p in runs)
+        e2e = statistics.median(p["lockstep"]["real_time_factor"] for p in runs)
+        print(f"{link}: median in-process loop {med_in:.1f}x real time, lockstep plant loop {med:.1f}x (from tick 1), "
+              f"ratio {ratio:.2f} (median of the pairs; target >= 0.7); lockstep end to end {e2e:.1f}x")
+        # on a shared machine each loop is slowed by whatever else runs at that moment: the best
+        # of each is what the code does when it gets the CPU
+        print(f"{link}: best in-process loop {best_in:.1f}x, lockstep plant loop {best:.1f}x, "
+              f"ratio {best / best_in:.2f}; load average now {os.getloadavg()[0]:.2f}")
+        stages = {s: statistics.median(p["lockstep"]["stages_us"].get(s, float("nan")) for p in runs)
+                  for s in (*STAGES, "tick")}
+        print(f"{link}: lockstep tick, median µs: " + ", ".join(f"{s} {v:.0f}" for s, v in stages.items())
+              + f" (in-process tick {inproc_tick_us:.0f}; the link's share: uplink + downlink)")
+        out["links"][link] = {"loop_real_time_factor": med, "ratio": ratio, "real_time_factor": e2e,
+                              "best_loop_real_time_factor": best, "best_ratio": best / best_in, "stages_us": stages}
+    # The ceiling: the in-process tick plus one raw round trip of the link's bytes' path, i.e. what
+    # the lockstep loop would reach if the harness cost nothing on either side of the two hops.
+    from hil.bench.transport import raw_shm_round_trips_ns, raw_zenoh_round_trips_ns
 
-    raw_us = statistics.median(raw_zenoh_round_trips_ns()) / 1000.0
-    inproc_tick_us = 1e6 / LOCKSTEP_RATE_HZ / med["inprocess"]  # µs of wall time per simulated period
-    ceiling = inproc_tick_us / (inproc_tick_us + raw_us)
-    print(f"ceiling over Zenoh: a raw Zenoh round trip here has p50 {raw_us:.0f} µs (plain zenoh, the link's session "
-          f"configuration, measured now); with the in-process tick of {inproc_tick_us:.0f} µs, a lockstep loop that "
-          f"paid nothing but those two hops would reach a ratio of {ceiling:.2f}")
-    return {"controller": name, "sim_s": duration_s, "load_average": load, "pairs": pairs,
-            "inprocess_loop_real_time_factor": med["inprocess"], "loop_real_time_factor": med["lockstep"],
-            "ratio": ratio, "real_time_factor": e2e, "best_inprocess_loop_real_time_factor": best["inprocess"],
-            "best_loop_real_time_factor": best["lockstep"], "best_ratio": best["lockstep"] / best["inprocess"],
-            "stages_us": stages, "raw_zenoh_round_trip_p50_us": raw_us, "ratio_ceiling_over_zenoh": ceiling}
+    for link, measure in (("zenoh", raw_zenoh_round_trips_ns), ("shm", raw_shm_round_trips_ns)):
+        if link not in links:
+            continue
+        raw_us = statistics.median(measure()) / 1000.0
+        ceiling = inproc_tick_us / (inproc_tick_us + raw_us)
+        print(f"ceiling over {link}: a raw {link} round trip here has p50 {raw_us:.0f} µs (the link's bytes' path, no "
+              f"harness, measured now); with the in-process tick of {inproc_tick_us:.0f} µs, a lockstep loop that "
+              f"paid nothing but those two hops would reach a ratio of {ceiling:.2f}")
+        out["links"][link].update(raw_round_trip_p50_us=raw_us, ratio_ceiling=ceiling)
+    return out

@@ -2,7 +2,8 @@
 persistent pair (:mod:`hil.pair`), in the same command.
 
 The runs are cargo deliveries flown by Convex Sum with its learned θ (learned first if the
-cache has none), each from the start state its seed gives, in lockstep over Zenoh, without
+cache has none), each from the start state its seed gives, in lockstep over shared memory
+(both ends are the bench's own, on this host; ``--link`` picks another), without
 a report (``--report`` adds one to every run of both arms). The two arms alternate run by
 run so that the machine's load falls on both alike: run ``i`` is flown by ``hil.launch.launch``
 (two new processes) and by one :class:`~hil.pair.ProcessPair` kept for the whole bench.
@@ -13,12 +14,13 @@ the same in both arms (every column but wall-clock stamps, bit for bit).
 ``--baseline-rev REV`` adds a third arm: the same runs flown by the launcher of an older
 revision of this checkout (``git archive REV``, unpacked beside the bench), called run after
 run from one long-lived worker process of that revision, as its experiments called it. The
-worker gets the same θ and the same configuration; its runs are timed from this side (request
+worker gets the same θ and the same configuration, over Zenoh (a revision before the shm
+link has no other); its runs are timed from this side (request
 to answer) and checked to complete, and whether their logs match today's is reported, not
 required (an older revision may differ in bits). Issue 15's throughput target is measured
 against ``--baseline-rev c451ac8``, the harness before persistent sessions.
 
-Re-run: ``hil bench sessions [--trials 100] [--duration 15] [--baseline-rev c451ac8] [--out FILE]``.
+Re-run: ``hil bench sessions [--trials 100] [--duration 15] [--link shm] [--baseline-rev c451ac8] [--out FILE]``.
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--duration", type=float, default=15.0, help="simulated seconds per run")
     parser.add_argument("--policy", default="convex-sum")
     parser.add_argument("--report", action="store_true", help="build every run's report (both arms)")
+    parser.add_argument("--link", choices=("zenoh", "can", "both", "shm"),
+                        help="the link of the new and the pair arm (default: shm, both ends on this host)")
     parser.add_argument("--out", help="write the results as JSON here")
     parser.add_argument("--keep", help="keep the run folders under this directory")
     parser.add_argument("--baseline-rev", metavar="REV",
@@ -136,7 +140,7 @@ def same_logs(a: Path, b: Path) -> bool:
 
 
 def main(args) -> int:
-    from hil.config import RunConfig
+    from hil.config import RunConfig, resolve_link
     from hil.learn import params_for
 
     if args.trials < 1 or args.duration <= 0:
@@ -147,6 +151,8 @@ def main(args) -> int:
     settings = {"task": "cargo", "policy": args.policy, "mode": "lockstep", "duration_s": args.duration,
                 "link": "zenoh", "realtime_sched": False}  # what every revision's RunConfig takes
     try:
+        # the new and the pair arm: the bench starts both ends on this host, so shm unless --link says
+        settings["link"] = resolve_link(RunConfig(**{**settings, "link": args.link}), same_host_harness=True).link
         base = RunConfig(**settings)
         baseline = BaselineWorker(args.baseline_rev, root / "baseline") if args.baseline_rev else None
     except ValueError as exc:  # a bad --policy (ConfigError), or a revision git cannot archive
@@ -172,7 +178,7 @@ def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker
         try:
             baseline.start(params)
             # the worker's first run pays for its imports, as the pair's start does: fly one untimed
-            first = baseline.run({**settings, "seed": 10**6}, root / "baseline" / "warm-up", args.report)
+            first = baseline.run({**settings, "link": "zenoh", "seed": 10**6}, root / "baseline" / "warm-up", args.report)
         except RuntimeError as exc:  # the worker died: that revision cannot run here
             first = {"stopped_by": None, "error": str(exc)}
         if first["stopped_by"] != "completed":
@@ -196,7 +202,7 @@ def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker
                     r = fly(cfg, run_dir, params=params, report=args.report, plots=False)
                     stopped, error = r.stopped_by, r.child_error
                 else:
-                    answer = baseline.run({**settings, "seed": i}, run_dir, args.report)
+                    answer = baseline.run({**settings, "link": "zenoh", "seed": i}, run_dir, args.report)
                     stopped, error = answer["stopped_by"], answer["error"]
                 walls[arm].append(time.monotonic() - t0)
                 if stopped != "completed":
@@ -215,6 +221,7 @@ def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker
     load = os.getloadavg()
     results = {
         "trials": args.trials, "duration_s": args.duration, "policy": args.policy, "report": args.report,
+        "link": settings["link"],
         "runs_per_min": per_min, "ratio_pair_over_new": per_min["pair"] / per_min["new"],
         "wall_s": total, "pair_start_s": pair_start_s,
         "processes_started_by_pair": starts, "same_logs": same,
@@ -227,6 +234,7 @@ def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker
     print(f"{'arm':8} {'runs':>5} {'wall s':>8} {'runs/min':>9}")
     for arm in arms:
         print(f"{arm:8} {len(walls[arm]):5d} {total[arm]:8.1f} {per_min[arm]:9.1f}")
+    print(f"link of the new and the pair arm: {settings['link']}" + (", the baseline's: zenoh" if baseline else ""))
     print(f"throughput pair / new: {results['ratio_pair_over_new']:.2f}x (the pair's own start, {pair_start_s:.1f} s, "
           f"counted; processes it started: {starts}); same logs: {same} of {args.trials}; "
           f"load average {load[0]:.2f} at the end")

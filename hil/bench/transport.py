@@ -131,6 +131,17 @@ def raw_zenoh_round_trips_ns(n: int = 1000, warmup: int = 200) -> list[int]:
         row.stop()
 
 
+def raw_shm_round_trips_ns(n: int = 1000, warmup: int = 200) -> list[int]:
+    """``n`` round trips of the State's and Command's byte counts through iceoryx2 (the ``shm raw``
+    row: the shm link's bytes' path, no harness), each in ns."""
+    row = _ShmRaw()
+    row.start()
+    try:
+        return _measure(row.roundtrip, n, warmup)
+    finally:
+        row.stop()
+
+
 def _cargo_messages():
     from transport.messages import Command, State
 

@@ -28,16 +28,41 @@ def test_misses_stops_and_missing_statistics_are_named():
 
 
 def test_the_in_process_loop_flies_the_same_controller_the_lockstep_run_gets():
-    from hil.bench.loop import inprocess_loop, loop_controller
+    from hil.bench.loop import flight_config, inprocess_loop, loop_controller
 
     spec, name = loop_controller()
     assert name == "examples/pd_hover.py:PDHover" and spec.endswith("examples/pd_hover.py:PDHover")
-    r = inprocess_loop((1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0), 0.2, spec)
+    start = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
+    cfg, params, name = flight_config("pd-hover", start, 0.2)
+    assert cfg.controller == spec and params is None and cfg.link is None  # the bench sets the link per run
+    r = inprocess_loop(start, 0.2, cfg, params)
     assert r["ticks"] == 10 and r["loop_wall_s"] > 0 and r["loop_real_time_factor"] > 0
 
 
-def test_the_raw_zenoh_floor_is_one_round_trip_per_measurement():
-    from hil.bench.transport import raw_zenoh_round_trips_ns
+def test_the_convex_sum_flight_flies_the_learned_policy_in_process():
+    from hil.bench.loop import flight_config, inprocess_loop
 
-    rtts = raw_zenoh_round_trips_ns(n=20, warmup=5)
-    assert len(rtts) == 20 and all(t > 0 for t in rtts)
+    start = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
+    cfg, params, name = flight_config("convex-sum", start, 0.2)
+    assert cfg.policy == "convex-sum" and cfg.controller is None and "theta" in str(params)
+    r = inprocess_loop(start, 0.2, cfg, params)
+    assert r["ticks"] == 10 and r["loop_real_time_factor"] > 0
+
+
+def test_the_raw_floors_are_one_round_trip_per_measurement():
+    from hil.bench.transport import raw_shm_round_trips_ns, raw_zenoh_round_trips_ns
+
+    for measure in (raw_zenoh_round_trips_ns, raw_shm_round_trips_ns):
+        rtts = measure(n=20, warmup=5)
+        assert len(rtts) == 20 and all(t > 0 for t in rtts)
+
+
+def test_bad_flight_or_link_names_are_refused(tmp_path):
+    import subprocess
+    import sys
+
+    for args, named in ((["--flights", "loop-the-loop"], "--flights loop-the-loop: expected some of convex-sum, pd-hover"),
+                        (["--lockstep-links", "tcp"], "--lockstep-links tcp: expected some of zenoh, can, both, shm")):
+        r = subprocess.run([sys.executable, "-m", "hil", "bench", "loop", "--links", "", *args], cwd=tmp_path,
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and named in r.stderr, r.stderr

@@ -129,6 +129,25 @@ def test_a_waiting_receiver_blocks_after_its_bounded_poll():
     assert cpu[0] < 0.25 * wall[0], f"the wait used {cpu[0]:.3f} s of CPU in {wall[0]:.3f} s"
 
 
+def test_a_signal_during_a_wait_is_not_a_link_failure():
+    """A signal (a stop handler's SIGTERM, a debugger attaching) ends the listener's wait early;
+    the wait goes on (its handler has run) and ends at its timeout, or with the message."""
+    got = []
+    old = signal.signal(signal.SIGUSR1, lambda *_: got.append("handled"))
+    try:
+        cfg = cfg_for(poll_s=0.0)
+        with open_link(cfg, role="controller") as ctrl:
+            timer = threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGUSR1))
+            timer.start()
+            t0 = time.monotonic()
+            assert ctrl.recv(timeout_s=0.4) is None
+            assert time.monotonic() - t0 >= 0.4
+            timer.join()
+    finally:
+        signal.signal(signal.SIGUSR1, old)
+    assert got == ["handled"]
+
+
 def test_the_poll_window_opens_before_the_next_expected_message():
     """With messages every 30 ms, a receiver that starts waiting long before the next one blocks
     first and still gets every message, each on time."""
