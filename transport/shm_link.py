@@ -235,6 +235,8 @@ class ShmLink(LinkBase):
                 continue
             # outside it: block until a notify, the window's opening, or the deadline
             until = poll_from if now < poll_from else deadline
+            if deadline is not None and until > deadline:  # never past the caller's deadline
+                until = deadline
             wait_s = 1.0 if until is None else min(1.0, until - now)
             try:
                 listener.timed_wait(Duration.from_secs_f64(max(wait_s, 0.0)))

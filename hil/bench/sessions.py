@@ -20,7 +20,14 @@ to answer) and checked to complete, and whether their logs match today's is repo
 required (an older revision may differ in bits). Issue 15's throughput target is measured
 against ``--baseline-rev c451ac8``, the harness before persistent sessions.
 
-Re-run: ``hil bench sessions [--trials 100] [--duration 15] [--link shm] [--baseline-rev c451ac8] [--out FILE]``.
+``--vs-command N`` then flies N trials the way an experiment flies them
+(:func:`hil.experiments.trials.fly_two_process`: this process's shared pair, the link the
+trial resolves, ``hil report``'s metrics) alternating with the same trials as standalone
+``hil run --scenario TRIAL.json`` commands (a new interpreter, Zenoh unless asked, the
+report), and reports the trial's wall time over the command's.
+
+Re-run: ``hil bench sessions [--trials 100] [--duration 15] [--link shm] [--baseline-rev c451ac8]
+[--vs-command 10] [--out FILE]``.
 """
 
 from __future__ import annotations
@@ -47,6 +54,8 @@ def add_arguments(parser) -> None:
                         help="the link of the new and the pair arm (default: shm, both ends on this host)")
     parser.add_argument("--out", help="write the results as JSON here")
     parser.add_argument("--keep", help="keep the run folders under this directory")
+    parser.add_argument("--vs-command", type=int, default=0, metavar="N",
+                        help="also fly N trials as an experiment does against the same as standalone `hil run` commands")
     parser.add_argument("--baseline-rev", metavar="REV",
                         help="also fly every run with the launcher of this git revision (e.g. c451ac8)")
 
@@ -160,13 +169,66 @@ def main(args) -> int:
         rc = 2
     else:
         try:
-            rc = _fly_arms(args, root, settings, params_for(base, progress=True), baseline)
+            params = params_for(base, progress=True)
+            rc = _fly_arms(args, root, settings, params, baseline)
+            if rc == 0 and args.vs_command > 0:
+                rc = trial_vs_command(args, root / "vs-command", params)
         finally:
             if baseline:
                 baseline.close()
     if not args.keep:
         shutil.rmtree(root, ignore_errors=True)
     return rc
+
+
+def trial_vs_command(args, root: Path, params: dict) -> int:
+    """``args.vs_command`` trials flown as an experiment flies them against the same trials as
+    standalone ``hil run`` commands, alternating; prints and returns 0 when every run completed."""
+    import statistics
+
+    from hil.experiments.trials import Trial, fly_two_process, run_config, start_states
+
+    starts = start_states("cargo", args.vs_command, seed=0)
+    walls: dict[str, list[float]] = {"trial": [], "command": []}
+    links = {}
+    for i, x0 in enumerate(starts):
+        trial = Trial(task="cargo", stage="lockstep", policy=args.policy, theta=tuple(params.get("theta", ())), trial=i,
+                      x0=tuple(float(v) for v in x0), seed=i,
+                      horizon_s=args.duration, params=params, realtime_sched=False)
+        extra = {"link": args.link} if args.link else {}
+        for arm in (("trial", "command") if i % 2 == 0 else ("command", "trial")):
+            run_dir = root / arm / f"run-{i:03d}"
+            t0 = time.monotonic()
+            if arm == "trial":
+                row = fly_two_process(trial, run_dir, **extra)
+                ok = row["stopped_by"] == "completed" and not row["error"]
+            else:
+                scenario = root / f"trial-{i:03d}.json"
+                scenario.parent.mkdir(parents=True, exist_ok=True)
+                d = run_config(trial, **extra).to_dict()
+                if not args.link:
+                    d.pop("link")  # not asked: what `hil run` flies then (Zenoh)
+                scenario.write_text(json.dumps(d))
+                (root / "params.json").write_text(json.dumps(params))
+                r = subprocess.run([sys.executable, "-m", "hil", "run", "--scenario", str(scenario), "--params",
+                                    str(root / "params.json"), "--out", str(run_dir)], capture_output=True, text=True)
+                ok = r.returncode == 0
+            walls[arm].append(time.monotonic() - t0)
+            if not ok:
+                print(f"error: trial {i} ({arm}) did not complete; see {run_dir}", file=sys.stderr)
+                return 1
+            links[arm] = json.loads((run_dir / "config.json").read_text())["link"]
+    med = {arm: statistics.median(w) for arm, w in walls.items()}
+    ratio = med["trial"] / med["command"]
+    print(f"a lockstep trial inside an experiment ({links['trial']}, the shared pair, metrics) against the same trial "
+          f"as a standalone `hil run` ({links['command']}, new processes, report), {args.vs_command} each, median wall: "
+          f"{med['trial']:.2f} s vs {med['command']:.2f} s, ratio {ratio:.2f} (target <= 0.2)")
+    args.vs_command_result = {"median_wall_s": med, "ratio": ratio, "links": links, "walls_s": walls}
+    if args.out:
+        out = Path(args.out)
+        data = json.loads(out.read_text()) if out.exists() else {}
+        out.write_text(json.dumps({**data, "trial_vs_command": args.vs_command_result}, indent=2) + "\n")
+    return 0
 
 
 def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker | None) -> int:

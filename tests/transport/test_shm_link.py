@@ -129,6 +129,21 @@ def test_a_waiting_receiver_blocks_after_its_bounded_poll():
     assert cpu[0] < 0.25 * wall[0], f"the wait used {cpu[0]:.3f} s of CPU in {wall[0]:.3f} s"
 
 
+def test_a_wait_ends_at_its_timeout_even_when_the_next_message_is_expected_later():
+    """The poll window opens shortly before the next expected message; a wait whose timeout
+    comes first must still end at its timeout (a realtime plant's tick depends on it)."""
+    cfg = cfg_for()
+    with open_link(cfg, role="plant") as plant, open_link(cfg, role="controller") as ctrl:
+        for k in range(2):  # two arrivals 0.5 s apart: the next is expected 0.5 s after the second
+            plant.send(state(k))
+            assert first(ctrl) is not None
+            if k == 0:
+                time.sleep(0.5)
+        t0 = time.monotonic()
+        assert ctrl.recv(timeout_s=0.02) is None
+        assert time.monotonic() - t0 < 0.3, "the wait ran on towards the expected message, past its timeout"
+
+
 def test_a_signal_during_a_wait_is_not_a_link_failure():
     """A signal (a stop handler's SIGTERM, a debugger attaching) ends the listener's wait early;
     the wait goes on (its handler has run) and ends at its timeout, or with the message."""
