@@ -45,6 +45,9 @@ from transport.zenoh_codec import decode, encode
 log = logging.getLogger(__name__)
 
 SHM_DIR = "/dev/shm"
+# the shortest wait worth blocking for; shorter ones poll. The listener waits on a socket whose
+# receive timeout of zero means no timeout, so a wait that rounds to zero must never reach it.
+MIN_BLOCK_S = 50e-6
 # what one run's four services take in /dev/shm, with room to spare (a run uses well under this)
 SHM_NEEDED_BYTES = 4 << 20
 
@@ -238,8 +241,11 @@ class ShmLink(LinkBase):
             if deadline is not None and until > deadline:  # never past the caller's deadline
                 until = deadline
             wait_s = 1.0 if until is None else min(1.0, until - now)
+            if wait_s < MIN_BLOCK_S:  # too short to block for (and a zero timeout would block for ever)
+                yield_cpu()
+                continue
             try:
-                listener.timed_wait(Duration.from_secs_f64(max(wait_s, 0.0)))
+                listener.timed_wait(Duration.from_secs_f64(wait_s))
             except Exception as exc:
                 if "InterruptSignal" in str(exc):  # a signal arrived (a stop, a debugger): its handler runs now
                     continue

@@ -144,6 +144,26 @@ def test_a_wait_ends_at_its_timeout_even_when_the_next_message_is_expected_later
         assert time.monotonic() - t0 < 0.3, "the wait ran on towards the expected message, past its timeout"
 
 
+def test_waits_of_a_few_microseconds_all_end():
+    """A wait whose time left rounds to zero must not become the listener's 'no timeout' (it hung
+    a realtime plant): many waits of 0.5-5 µs, some of which reach the listener with less than 1 µs."""
+    cfg = cfg_for(poll_s=0.0)
+    with open_link(cfg, role="controller") as ctrl:
+        done = []
+
+        def waits():
+            for i in range(3000):
+                assert ctrl.recv(timeout_s=0.5e-6 + (i % 10) * 0.5e-6) is None
+            done.append(True)
+
+        t = threading.Thread(target=waits, daemon=True)
+        t.start()
+        t.join(20.0)
+        assert done == [True], "a recv with a timeout of a few µs never returned"
+        if t.is_alive():
+            ctrl.interrupt()  # let the stuck thread go before the link closes
+
+
 def test_a_signal_during_a_wait_is_not_a_link_failure():
     """A signal (a stop handler's SIGTERM, a debugger attaching) ends the listener's wait early;
     the wait goes on (its handler has run) and ends at its timeout, or with the message."""
