@@ -16,15 +16,17 @@ service. iceoryx2 removes a dead node's segments (a ``kill -9``) when the next n
 the host is created (its ``cleanup_dead_nodes_on_creation``); :func:`remove_stale` does
 the same on demand.
 
-Waiting: a receiver polls ``Subscriber.receive()`` only inside a bounded window, then
-blocks on the event ``Listener`` (``timed_wait``), which the sender's notify ends. The
-window opens ``poll_s`` before the next expected message (the last arrival plus the
-last inter-arrival gap; at once when none is known or it is already due) and lasts
-``2 * poll_s``; outside it the wait blocks, so no wait spins longer than that whatever
-its timeout. Each poll yields the core (``sched_yield``): on a loaded two-core machine a
-poll that does not yield keeps the sender it waits for off the core and costs more than it
-saves. Polling is what makes a wake-up cheap (a blocked listener takes tens of µs to wake;
-the figures: docs/benchmarks.md).
+Waiting: a receiver polls ``Subscriber.receive()`` only inside a bounded window and
+sleeps outside it. The window opens ``poll_s`` before the next expected message (the last
+arrival plus the last inter-arrival gap; at once when none is known or it is already due)
+and lasts ``2 * poll_s``, so no wait spins longer than that whatever its timeout. Each
+poll yields the core (``sched_yield``): on a loaded two-core machine a poll that does not
+yield keeps the sender it waits for off the core and costs more than it saves. Outside
+the window a wait of 2 ms or more blocks in an iceoryx2 ``WaitSet`` on the event
+``Listener``, which the sender's notify ends; the WaitSet's timeout has a resolution of
+1 ms (epoll) and the listener's own ``timed_wait`` one of the kernel's socket timeouts
+(4-8 ms here), so a shorter wait sleeps in slices of ``SLICE_S`` instead (a message that
+comes then waits for the slice's end). The figures: docs/benchmarks.md.
 
 A payload longer than the segment is refused on send (``MessageError``) and counted as
 ``oversize_refused``; nothing is ever truncated.
@@ -45,9 +47,12 @@ from transport.zenoh_codec import decode, encode
 log = logging.getLogger(__name__)
 
 SHM_DIR = "/dev/shm"
-# the shortest wait worth blocking for; shorter ones poll. The listener waits on a socket whose
-# receive timeout of zero means no timeout, so a wait that rounds to zero must never reach it.
+# the shortest wait worth sleeping for; shorter ones poll
 MIN_BLOCK_S = 50e-6
+# waits shorter than this sleep in slices (the WaitSet's timeout rounds up to whole ms) ...
+WAITSET_MIN_S = 2e-3
+# ... of at most this long
+SLICE_S = 100e-6
 # what one run's four services take in /dev/shm, with room to spare (a run uses well under this)
 SHM_NEEDED_BYTES = 4 << 20
 
@@ -116,6 +121,7 @@ class ShmLink(LinkBase):
         self._poll_s = cfg.shm.poll_s
         self.counts.update(bytes_transmitted=0, oversize_refused=0)
         self._pub = self._sub = self._notifier = self._listener = self._waker = None
+        self._waitset = self._guard = None
         self._direct = False  # send() may skip LinkBase: set once open, sending and unfaulted
         self._interrupted = False
         self._last_arrival: float | None = None
@@ -137,6 +143,9 @@ class ShmLink(LinkBase):
                     ev = self._event(names[recv_key])
                     self._listener = ev.listener_builder().create()
                     self._waker = ev.notifier_builder().create()  # interrupt(): our own listener's notifier
+                    self._waitset = (iox.WaitSetBuilder.new().signal_handling_mode(iox.SignalHandlingMode.Disabled)
+                                     .create(iox.ServiceType.Ipc))
+                    self._guard = self._waitset.attach_notification(self._listener)
             except Exception as exc:  # iceoryx2's own errors name what failed
                 raise ConnectionError(f"shm link ({role}, service hil/{cfg.rig}) cannot open: "
                                       f"{type(exc).__name__}: {exc}") from None
@@ -214,7 +223,6 @@ class ShmLink(LinkBase):
         if self._gap_s is not None and self._last_arrival is not None:
             poll_from = max(start, self._last_arrival + self._gap_s - self._poll_s)
         poll_until = poll_from + 2 * self._poll_s
-        listener, Duration = self._listener, self._iox.Duration
         while True:
             payload = self._take()
             if payload is not None:
@@ -236,20 +244,29 @@ class ShmLink(LinkBase):
             if poll_from <= now < poll_until:
                 yield_cpu()  # inside the bounded window: poll, giving the core to whoever is runnable
                 continue
-            # outside it: block until a notify, the window's opening, or the deadline
+            # outside it: sleep until a notify, the window's opening, or the deadline
             until = poll_from if now < poll_from else deadline
             if deadline is not None and until > deadline:  # never past the caller's deadline
                 until = deadline
-            wait_s = 1.0 if until is None else min(1.0, until - now)
-            if wait_s < MIN_BLOCK_S:  # too short to block for (and a zero timeout would block for ever)
-                yield_cpu()
-                continue
+            self._sleep(1.0 if until is None else min(1.0, until - now))
+
+    def _sleep(self, wait_s: float) -> None:
+        """Wait about ``wait_s`` (never much longer), ending early on a notify when the wait is long
+        enough to block for (see the module docstring)."""
+        if wait_s < MIN_BLOCK_S:
+            yield_cpu()
+        elif wait_s < WAITSET_MIN_S:
+            time.sleep(min(wait_s, SLICE_S))
+        else:
+            whole_ms = int(wait_s * 1000) - 1  # epoll rounds a timeout up to the next ms
             try:
-                listener.timed_wait(Duration.from_secs_f64(wait_s))
+                woke, _ = self._waitset.wait_and_process_with_timeout(self._iox.Duration.from_millis(whole_ms))
+                if woke:
+                    self._listener.try_wait()  # consume the notifications, or the WaitSet stays ready
             except Exception as exc:
-                if "InterruptSignal" in str(exc):  # a signal arrived (a stop, a debugger): its handler runs now
-                    continue
-                raise ConnectionError(f"shm listener failed: {exc}") from None
+                if "Interrupt" in str(exc):  # a signal arrived (a stop, a debugger): its handler runs now
+                    return
+                raise ConnectionError(f"shm wait failed: {exc}") from None
 
     def interrupt(self) -> None:
         """See :meth:`LinkBase.interrupt`: a notify on our own listener ends the wait."""
@@ -267,6 +284,8 @@ class ShmLink(LinkBase):
 
     def _close(self) -> None:
         self._direct = False
+        self._guard = None  # detached before the listener goes
+        self._waitset = None
         for name in ("_waker", "_listener", "_sub", "_notifier", "_pub"):
             port = getattr(self, name, None)
             if port is not None:
