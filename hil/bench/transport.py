@@ -624,7 +624,10 @@ class _ShmFloor(_Row):
         self.sem_ping = posix_ipc.Semaphore(self.key + "-ping", posix_ipc.O_CREX)
         self.sem_pong = posix_ipc.Semaphore(self.key + "-pong", posix_ipc.O_CREX)
         self.ping = bytes(range(SHM_PING))
-        self._spawn(_floor_echo, self.key)
+        try:
+            self._spawn(_floor_echo, self.key)
+        finally:  # both ends have them open (or the echo failed): the names can go, nothing leaks
+            self._unlink()
 
     def roundtrip(self, k: int) -> None:
         self.buf[:SHM_PING] = self.ping
@@ -637,6 +640,8 @@ class _ShmFloor(_Row):
         self.sem_ping.release()
         super().stop()
         self.buf.close()
+
+    def _unlink(self) -> None:
         for unlink, name in ((self.ipc.unlink_shared_memory, self.key), (self.ipc.unlink_semaphore, self.key + "-ping"),
                              (self.ipc.unlink_semaphore, self.key + "-pong")):
             try:

@@ -27,7 +27,7 @@ def harness_overhead(run: Run) -> pd.DataFrame | None:
       + (``apply_ns`` − ``quantisation_ns``).
 
     ``wire_*``: the message's frames on the CAN wire (:func:`transport.can_wire.frame_bits`
-    of each frame as the codec lays it out, over the bus bitrate; 0 over Zenoh).
+    of each frame as the codec lays it out, over the bus bitrate; 0 over Zenoh or shm).
     ``injected_*``: the latency the run's fault injector gave that message (its seeded
     decision replayed: latency plus the drawn jitter, never earlier than the message
     before it, a reorder hold until the next message); 0 without faults.

@@ -51,3 +51,13 @@ def test_a_bad_policy_exits_2_in_one_line(capsys):
     assert main(["bench", "sessions", "--trials", "1", "--policy", "bogus"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: policy='bogus'")
+
+
+def test_sessions_fly_shm_and_a_trial_is_timed_against_a_standalone_command(tmp_path):
+    out = tmp_path / "sessions.json"
+    assert main(["bench", "sessions", "--trials", "1", "--duration", "0.5", "--vs-command", "1", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["link"] == "shm"  # both ends are the bench's own: shared memory unless --link says
+    v = r["trial_vs_command"]
+    assert v["links"] == {"trial": "shm", "command": "zenoh"}  # a standalone `hil run` shows Zenoh
+    assert v["ratio"] == v["median_wall_s"]["trial"] / v["median_wall_s"]["command"] > 0

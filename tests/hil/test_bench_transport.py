@@ -22,6 +22,21 @@ def test_zenoh_rows_after_an_idle_gap_each_measure_n_round_trips(tmp_path):
     assert r["rows"]["zenoh raw"]["min_us"] < 2000
 
 
+def test_shm_rows_stand_beside_the_floor(tmp_path):
+    out = tmp_path / "transport.json"
+    assert main(["bench", "transport", "--rows", "shm", "--n", "30", "--warmup", "5", "--block", "10",
+                 "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert set(rows) == {"shm floor", "shm raw", "shm link"}
+    for name, row in rows.items():
+        assert row["n"] == 30 and 0 < row["min_us"] <= row["p50_us"] <= row["max_us"]
+        assert row["x_floor_p50"] == row["p50_us"] / rows["shm floor"]["p50_us"]
+    assert rows["shm link"]["baseline"] == "shm floor" and rows["shm link"]["link_rejected"] == 0
+    import os
+
+    assert not [f for f in os.listdir("/dev/shm") if f.startswith(f"hil-bench-floor-{os.getpid()}")]  # unlinked
+
+
 @pytest.mark.parametrize("argv", [["--gap-ms", "-1"], ["--gap-ms", "5000"], ["--n", "3"], ["--rows", "bogus"],
                                   ["--rows", "codec", "--gap-ms", "20"]])
 def test_bad_options_exit_2_with_one_line(argv, capsys):
