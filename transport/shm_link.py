@@ -13,8 +13,8 @@ direction, ``hil/<rig>/state`` and ``hil/<rig>/cmd``, whose samples are byte sli
 most ``ShmConfig.segment_bytes``, and one event service beside each that the sender
 notifies after every sample. The rig names a run, so two runs at once never share a
 service. iceoryx2 removes a dead node's segments (a ``kill -9``) when the next node on
-the host is created (its ``cleanup_dead_nodes_on_creation``); :func:`remove_stale` does
-the same on demand.
+the host is created (its ``cleanup_dead_nodes_on_creation``, on in the default config this
+link passes): the next run on the host, or the launcher's next run, leaves none behind.
 
 Waiting: a receiver polls ``Subscriber.receive()`` only inside a bounded window and
 sleeps outside it. The window opens ``poll_s`` before the next expected message (the last
@@ -92,20 +92,6 @@ def _node(iox):
     return (iox.NodeBuilder.new().config(iox.config.default())
             .signal_handling_mode(iox.SignalHandlingMode.Disabled)  # the processes handle their own signals
             .create(iox.ServiceType.Ipc))
-
-
-def remove_stale() -> int:
-    """Remove what dead iceoryx2 nodes on this host left (a killed run's segments); returns how many nodes."""
-    iox = _iox()
-    removed = 0
-    for node in iox.Node.list(iox.ServiceType.Ipc, iox.config.default()):
-        if isinstance(node, iox.DeadNodeView):
-            try:
-                node.try_remove_stale_resources()
-                removed += 1
-            except Exception as exc:  # another process removed it first, or no permission
-                log.debug("stale iceoryx2 node not removed: %s", exc)
-    return removed
 
 
 class ShmLink(LinkBase):
