@@ -43,7 +43,7 @@ HELP = "highest control rate each link sustains in realtime; lockstep real-time 
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--links", default="zenoh,can,both")
+    parser.add_argument("--links", default="zenoh,can,both,shm")
     parser.add_argument("--rates", default="100,250,500,1000", help="control rates to try, Hz, ascending")
     parser.add_argument("--seconds", type=float, default=20.0, help="wall seconds per realtime run")
     parser.add_argument("--max-miss", type=float, default=0.001,
