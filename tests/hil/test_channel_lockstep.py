@@ -80,7 +80,9 @@ def test_each_state_fault_shows_with_the_count_its_seed_implies(tmp_path, kind, 
     elif kind == "duplicate":
         n = sum(d.duplicate for d in ds)
         assert ch["fault_duplicated"] == n > 0
-        assert ctrl_link["duplicates"] == n and acted == set(range(TICKS))
+        # and the start-up re-sends of state 0 that reached the controller (how many is the wall clock's)
+        resends = run.meta["plant_header"]["summary"]["handshake_resends"]
+        assert n <= ctrl_link["duplicates"] <= n + resends and acted == set(range(TICKS))
     else:  # reorder: held back, sent after the next state, so the controller finds it old
         swapped = {i + 1 for i in held(ds) if i + 1 < TICKS - 1}  # the last one held is never followed
         assert ch["fault_reordered"] == len(swapped) > 0
