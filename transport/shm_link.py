@@ -77,14 +77,19 @@ def check_shm(path: str | None = None, needed: int = SHM_NEEDED_BYTES) -> None:
                               f"{needed // 1024} KiB (free some, or use --link zenoh)")
 
 
+_quiet = False
+
+
 def _iox():
-    """iceoryx2, with its own start-up chatter off the terminal (its log level, unless IOX2_LOG_LEVEL says
-    otherwise; and a config given, so it never looks for a file)."""
+    """iceoryx2, with its own start-up chatter off the terminal (its log level Error unless its
+    environment variable says otherwise; and a config given to every node, so it never looks for
+    a config file and says so)."""
+    global _quiet
     import iceoryx2
 
-    if not getattr(iceoryx2, "_hil_quiet", False):
+    if not _quiet:
         iceoryx2.set_log_level_from_env_or(iceoryx2.LogLevel.Error)
-        iceoryx2._hil_quiet = True
+        _quiet = True
     return iceoryx2
 
 
