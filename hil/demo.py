@@ -19,7 +19,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--overwrite", action="store_true",
                         help="OUT may hold an earlier run: remove that run's files first (other files are left)")
     parser.add_argument("--mode", choices=("realtime", "lockstep"), help="override the demo's realtime mode")
-    parser.add_argument("--link", choices=("zenoh", "can", "both"), help="override the demo's link (both)")
+    parser.add_argument("--link", choices=("zenoh", "can", "both", "shm"), help="override the demo's link (both)")
 
 
 def main(args) -> int:

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from hil import rundir
-from hil.config import FIELDS, RunConfig, from_mapping, load_scenario
+from hil.config import FIELDS, RunConfig, from_mapping, load_scenario, resolve_link
 from hil.pair import ProcessPair, RunResult, free_port, launch, plant_info  # noqa: F401  (hil.launch.launch is the API)
 from hil.plan import preflight
 from hil.session import Ends
@@ -42,7 +42,8 @@ def add_run_options(parser) -> None:
     parser.add_argument("--mode", choices=("realtime", "lockstep"))
     parser.add_argument("--rate", dest="rate_hz", type=float, help="control rate, Hz")
     parser.add_argument("--duration", dest="duration_s", type=float, help="simulated seconds")
-    parser.add_argument("--link", choices=("zenoh", "can", "both"), help="both: state over Zenoh, commands over CAN")
+    parser.add_argument("--link", choices=("zenoh", "can", "both", "shm"),
+                        help="both: state over Zenoh, commands over CAN; shm: shared memory on this host (default zenoh)")
     parser.add_argument("--fault", dest="faults", help="e.g. latency=2ms,jitter=1ms,drop=0.01")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--deadline", dest="deadline_s", type=float, help="controller deadline, s (default: one period)")
@@ -117,7 +118,7 @@ def main(args) -> int:
             raise ValueError(f"--repeat {args.repeat}: expected a positive number of runs")
         if args.resume and args.repeat == 1:
             raise ValueError("--resume: continues a --repeat series; expected --repeat N with N > 1")
-        cfg = config_from_args(args)
+        cfg = resolve_link(config_from_args(args), same_host_harness=False)  # a run that shows the transport
         out = Path(args.out)
         if args.repeat > 1:
             series = rundir.claim_series(out, args.repeat, cfg.to_dict(), overwrite=args.overwrite, resume=args.resume)

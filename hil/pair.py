@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil import rundir
-from hil.config import ConfigError, RunConfig
+from hil.config import ConfigError, RunConfig, resolve_link
 from hil.plan import Session, needs_vbus, preflight
 from hil.session import Channel, Endpoint, Ends, SessionError, connect, new_key, read_key
 from hil.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
@@ -177,6 +177,7 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     the returned result says how the run ended. Raises :class:`~hil.config.ConfigError`
     before starting anything if ``cfg`` cannot run.
     """
+    cfg = resolve_link(cfg, same_host_harness=False)  # a run that shows the transport: Zenoh unless asked
     pair = ProcessPair(ends=Ends.of(cfg))  # its nodes start once the run is checked
     try:
         return pair.run(cfg, run_dir, params=params, progress=progress, report=report, plots=plots,
@@ -634,6 +635,8 @@ class ProcessPair:
             kill_controller_after_s: float | None = None, checked: bool = False):
         """Fly one run into ``run_dir`` with this pair's nodes; see :func:`hil.launch.launch`.
         ``cfg`` is checked first (:func:`hil.plan.preflight`) unless the caller has (``checked``)."""
+        # both ends this pair's, on this host: shared memory unless a link was asked for
+        cfg = resolve_link(cfg, same_host_harness=not self.ends.remote)
         if not checked:
             preflight(cfg)
         if Ends.of(cfg) != self.ends:
@@ -883,7 +886,7 @@ def preload(role: str) -> None:
     import importlib
 
     names = ["numpy", "pyarrow.parquet", "zenoh", "can", "transport.links", "transport.zenoh_link", "transport.can_link",
-             "transport.tick_log", "hil.plan"]
+             "transport.shm_link", "transport.tick_log", "hil.plan"]
     names += ["plant._bullet", "plant", "plant.process", "plant.tasks"] if role == "plant" else \
         ["controller.process", "controller.cafvi", "controller.policies", "hil.builtin", "plant.tasks"]
     for name in names:

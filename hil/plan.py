@@ -153,6 +153,19 @@ def preflight(cfg: RunConfig) -> None:
     actuator_config(cfg)
     target_cpu_config(cfg)
     clock_config(cfg)
+    if cfg.link == "shm":
+        if cfg.controller_at or cfg.plant_at:
+            raise _refuse("link", cfg.link, "shared memory joins two processes on one host; an end on another host "
+                          "needs --link zenoh, can or both")
+        if cfg.zenoh_config:
+            raise _refuse("zenoh_config", cfg.zenoh_config, "--link shm keeps both ends on this host; a Zenoh config "
+                          "(another host's endpoints) needs --link zenoh or both")
+        from transport.shm_link import check_shm
+
+        try:
+            check_shm()
+        except ConnectionError as exc:
+            raise ConfigError(f"--link shm: {exc}") from None
     if cfg.link in ("zenoh", "both") and cfg.zenoh_config:
         from transport.links import ZenohConfig
         from transport.zenoh_link import session_config
@@ -266,8 +279,9 @@ class Plan:
 
     def fault_streams(self) -> tuple[str, str]:
         """The fault streams' names as the realtime links name them (sender role / link kind)."""
-        state_kind, cmd_kind = {"zenoh": ("zenoh", "zenoh"), "can": ("can", "can"), "both": ("zenoh", "can")}[self.cfg.link]
-        return f"plant/{state_kind}", f"controller/{cmd_kind}"
+        from transport.links import fault_streams
+
+        return fault_streams(self.cfg.link)
 
     def plant_loop(self):
         from plant.process import PlantLoopConfig

@@ -16,6 +16,8 @@ The runs of a test session are flown by one plant process and one controller pro
 (:class:`hil.pair.ProcessPair`, the ``hil_pair`` fixture), which cuts each short run's cost
 to the run itself and leaves the same logs as new processes would (bit for bit in
 lockstep); ``--hil-fresh-processes`` starts a new pair of processes for every run instead.
+Both ends being on this host, the runs go through shared memory (``link="shm"``) unless the
+options or the scenario name a link (or ``--hil-controller-at`` puts the controller elsewhere).
 Both processes are stopped at the end of the session; a run's folder is deleted after its
 test unless pytest is given ``--hil-keep-runs``.
 
@@ -151,7 +153,7 @@ def hil_pair(request, tmp_path_factory):
 @pytest.fixture
 def hil_run(request, tmp_path_factory, hil_pair):
     """Factory: ``hil_run(scenario=None, **RunConfig options) -> RunOutcome`` (see the module docs)."""
-    from hil.config import RunConfig, from_mapping, load_scenario
+    from hil.config import RunConfig, from_mapping, load_scenario, resolve_link
     from hil.launch import launch
     from hil.learn import params_for
 
@@ -167,6 +169,8 @@ def hil_run(request, tmp_path_factory, hil_pair):
             options["mode"] = default_mode
         options.setdefault("realtime_sched", options.get("mode", base.get("mode")) == "realtime")
         cfg = from_mapping({**base, **remote, **options}, source="hil_run options")
+        # both ends this session's, on this host: shared memory unless a link is asked for
+        cfg = resolve_link(cfg, same_host_harness=not (cfg.controller_at or cfg.plant_at))
         run_dir = tmp_path_factory.mktemp("hil-run")
         made.append(run_dir)
         # a controller on another host: each run pairs with its node (the session's pair is local)

@@ -24,7 +24,7 @@ def task_runs(tmp_path_factory):
         cfg = RunConfig(task=task, policy="zero", mode="lockstep", rate_hz=50.0, duration_s=1.0, link="zenoh", seed=1,
                         realtime_sched=False)
         r = launch(cfg, tmp_path_factory.mktemp(task) / "run", plots=False)
-        assert r.stopped_by == "completed"
+        assert r.ok
         runs[task] = r.run_dir
     return runs
 
@@ -84,7 +84,7 @@ def test_report_md_holds_every_figure_the_summary_prints(task_runs, tmp_path):
     cfg = RunConfig(task="cargo", policy="zero", mode="realtime", rate_hz=50.0, duration_s=1.0, link="both", seed=1,
                     realtime_sched=False)
     r = launch(cfg, tmp_path / "realtime", plots=False)
-    assert r.stopped_by == "completed"
+    assert r.ok
     for task, run_dir in {**task_runs, "cargo, realtime over both": r.run_dir}.items():
         m = report.build(run_dir, plots=False)
         terminal, md = report.summary_text(m), (run_dir / "report.md").read_text()
