@@ -78,7 +78,9 @@ def test_persistent_sessions_fly_shm_unless_asked(tmp_path):
 
 
 @pytest.mark.parametrize("args, named", [
-    (["--link", "shm", "--zenoh-config", "z.json5"], "error: --zenoh-config 'z.json5': --link shm keeps both ends on this host"),
+    (["--link", "shm", "--zenoh-config", "z.json5"], "error: zenoh_config='z.json5' (--zenoh-config): --link shm keeps both ends on this host"),
+    (["--link", "shm", "--controller-at", "tcp/127.0.0.1:7447", "--key", "k"],
+     "error: link='shm': shared memory joins two processes on one host"),
     (["--link", "tcp"], "argument --link: invalid choice: 'tcp' (choose from"),
 ])
 def test_bad_link_options_are_refused_with_one_line(tmp_path, args, named):
