@@ -246,3 +246,15 @@ def write(run_dir: Path, data: RunData) -> Path:
 
 def make_run(run_dir: Path, **options) -> Path:
     return write(run_dir, simulate(**options))
+
+
+def sim(run) -> dict:
+    """Every log column of a loaded run (:func:`hil.logs.load`) that does not hold a wall-clock
+    stamp (nor a stamp kept on the controller's own clock, ``*_local``): what two runs of the
+    same lockstep configuration must share bit for bit, wherever their processes ran."""
+    out = {}
+    for name in ("plant", "plant_rx", "controller"):
+        df = getattr(run, name)
+        out[name] = df[[c for c in df.columns if not c.endswith(("_ns", "_local")) and not (c.startswith("t_") and "sim" not in c)
+                        and c != "compute_ns"]].reset_index(drop=True)
+    return out

@@ -20,6 +20,7 @@ from hil.config import ConfigError, RunConfig
 from hil.launch import launch
 from hil.session import Endpoint, SessionError, connect, new_key, read_key
 from tests.hil.netns import two_hosts
+from tests.hil.runfolder import sim
 from tests.transport.peers import wait_for
 
 PD = "examples.pd_hover:PDHover"
@@ -32,16 +33,6 @@ def cfg(**kw) -> RunConfig:
                 start_state=START, seed=3, realtime_sched=False, faults="drop=0.05,latency=3ms,jitter=1ms")
     base.update(kw)
     return RunConfig(**base)
-
-
-def sim(run) -> dict[str, pd.DataFrame]:
-    """Every log column that does not hold a wall-clock stamp."""
-    out = {}
-    for name in ("plant", "plant_rx", "controller"):
-        df = getattr(run, name)
-        out[name] = df[[c for c in df.columns if not c.endswith(("_ns", "_local")) and not (c.startswith("t_") and "sim" not in c)
-                        and c != "compute_ns"]].reset_index(drop=True)
-    return out
 
 
 class NodeProc:
@@ -252,10 +243,7 @@ def test_a_cut_link_gives_failsafe_for_the_cut_and_the_run_goes_on(tmp_path, key
     node = remote_node()
     out = tmp_path / "cut"
     c = cfg(mode="realtime", rate_hz=100.0, duration_s=4.0, faults="", controller_at=node.at, key_file=str(key))
-    c.write(tmp_path / "cut.json")
-    proc = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(tmp_path / "cut.json"),
-                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = start_in_a(hosts, c, out)
     try:
         assert wait_for(lambda: _ticks(out) >= 150, timeout_s=120)
         hosts.link(up=False)
@@ -282,10 +270,7 @@ def test_a_killed_controller_node_is_named_and_the_run_goes_on(tmp_path, key, ho
     node = remote_node()
     out = tmp_path / "killed"
     c = cfg(mode="realtime", rate_hz=50.0, duration_s=4.0, faults="", controller_at=node.at, key_file=str(key))
-    c.write(tmp_path / "k.json")
-    proc = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(tmp_path / "k.json"),
-                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = start_in_a(hosts, c, out)
     try:
         assert wait_for(lambda: _ticks(out) >= 50, timeout_s=120)
         node.proc.kill()
@@ -303,9 +288,7 @@ def test_a_killed_launcher_leaves_no_run_open_on_the_node_and_its_logs_can_be_fe
     node = remote_node()
     out = tmp_path / "orphan"
     c = cfg(mode="realtime", rate_hz=50.0, duration_s=60.0, faults="", controller_at=node.at, key_file=str(key))
-    c.write(tmp_path / "o.json")
-    proc = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(tmp_path / "o.json"),
-                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = start_in_a(hosts, c, out)
     try:
         assert wait_for(lambda: _ticks(out) >= 50, timeout_s=120)
     finally:
@@ -321,6 +304,14 @@ def test_a_killed_launcher_leaves_no_run_open_on_the_node_and_its_logs_can_be_fe
     again = hil("node", "fetch", "--node", node.at, "--key", str(key), "--out", str(tmp_path / "again"),
                 prefix=hosts.cmd(hosts.a, []))
     assert "keeps no runs" in again.stdout
+
+
+def start_in_a(hosts, c: RunConfig, out: Path) -> subprocess.Popen:
+    """``hil run`` of ``c`` on host A (its scenario written beside ``out``)."""
+    c.write(out.with_suffix(".json"))
+    return subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(out.with_suffix(".json")),
+                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
 
 
 def _ticks(out: Path) -> int:

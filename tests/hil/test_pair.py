@@ -12,6 +12,7 @@ from hil import logs
 from hil.config import ConfigError, RunConfig
 from hil.launch import launch
 from hil.pair import ProcessPair
+from tests.hil.runfolder import sim
 
 PD = "examples.pd_hover:PDHover"
 START = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
@@ -23,16 +24,6 @@ def cfg(**kw) -> RunConfig:
                 start_state=START, seed=3, realtime_sched=False, faults=FAULTS)
     base.update(kw)
     return RunConfig(**base)
-
-
-def sim(run) -> dict[str, pd.DataFrame]:
-    """Every log column that does not hold a wall-clock stamp."""
-    out = {}
-    for name in ("plant", "plant_rx", "controller"):
-        df = getattr(run, name)
-        out[name] = df[[c for c in df.columns if not c.endswith("_ns") and not (c.startswith("t_") and "sim" not in c)
-                        and c != "compute_ns"]].reset_index(drop=True)
-    return out
 
 
 @pytest.fixture(scope="module")
