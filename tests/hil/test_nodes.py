@@ -209,7 +209,7 @@ def remote_node(tmp_path, key, hosts):
         n.stop()
 
 
-@pytest.mark.parametrize("link", ["zenoh", "both"])
+@pytest.mark.parametrize("link", ["zenoh", "can", "both"])
 def test_lockstep_across_hosts_equals_the_same_run_on_one_host(tmp_path, key, hosts, remote_node, link):
     node = remote_node()
     local = logs.load(launch(cfg(link=link), tmp_path / "local", plots=False).run_dir)
@@ -227,8 +227,8 @@ def test_lockstep_across_hosts_equals_the_same_run_on_one_host(tmp_path, key, ho
     # every loss was the channel model's own drop: the real network lost nothing
     assert m["messages"]["state"]["lost_by_network"] == m["messages"]["command"]["lost_by_network"] == 0
     assert m["messages"]["state"]["lost"] > 0
-    if link == "both":
-        assert m["bus"]["frames_ours"] == m["bus"]["frames"] > 0 and m["bus"]["frames_foreign"] == 0
+    if link != "zenoh":
+        assert m["bus"]["frames_ours"] > 0 and m["bus"]["frames_foreign"] == 0
 
 
 def test_an_unreachable_node_fails_within_10_s_naming_it(tmp_path, key, hosts):
@@ -346,3 +346,42 @@ def test_the_hosts_clocks_are_measured_before_and_during_a_run(tmp_path, local_n
     c = r.metrics["realism"]["clock_session"]
     assert c["exchanges"] == len(samples) and abs(c["offset_s"]) < 0.01  # one host here: the same clock
     assert r.metrics["realism"]["clock_fit"]["round_trips_used"] > 0  # and the logs were put on the plant's clock
+
+
+def test_a_plant_node_on_another_host_flies_the_same_run(tmp_path, key, hosts, remote_node):
+    """The plant end remote (its world on host B, which describes its own plant), the controller here."""
+    node = remote_node("plant")
+    local = logs.load(launch(cfg(), tmp_path / "local", plots=False).run_dir)
+    out = tmp_path / "remote-plant"
+    r = hil("run", "--scenario", str(_written(cfg(plant_at=node.at, key_file=str(key)), tmp_path / "p.json")),
+            "--out", str(out), prefix=hosts.cmd(hosts.a, []))
+    assert r.returncode == 0, r.stderr
+    got = logs.load(out)
+    for name, want in sim(local).items():
+        pd.testing.assert_frame_equal(sim(got)[name], want, check_exact=True)
+    assert json.loads((out / "ports.json").read_text())["zenoh_host"] == hosts.addr_b  # the plant listens on its host
+
+
+def test_a_netem_delay_on_the_veth_shows_in_the_measured_latency(tmp_path, key, hosts, remote_node):
+    """2 ms of netem delay on each end of the veth: the round trip a tick pays grows by about 4 ms."""
+    for ns, dev in ((hosts.a, hosts.veth_a), (hosts.b, hosts.veth_b)):
+        r = subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root", "netem", "delay", "2ms"],
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            pytest.skip(f"this kernel has no netem qdisc ({r.stderr.strip()}): the delay case needs it")
+    node = remote_node()
+    c = cfg(mode="realtime", rate_hz=50.0, duration_s=5.0, faults="", controller_at=node.at, key_file=str(key))
+    delayed = hil("run", "--scenario", str(_written(c, tmp_path / "d.json")), "--out", str(tmp_path / "d"),
+                  prefix=hosts.cmd(hosts.a, []))
+    for ns, dev in ((hosts.a, hosts.veth_a), (hosts.b, hosts.veth_b)):
+        subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "del", "dev", dev, "root"], capture_output=True)
+    plain = hil("run", "--scenario", str(_written(c, tmp_path / "p.json")), "--out", str(tmp_path / "p"),
+                prefix=hosts.cmd(hosts.a, []))
+    assert delayed.returncode == plain.returncode == 0
+    p50 = {k: json.loads((tmp_path / k / "metrics.json").read_text())["latency_us"]["p50"] for k in ("d", "p")}
+    assert 2500 <= p50["d"] - p50["p"] <= 6000  # 4 ms added, give or take the loaded machine
+
+
+def _written(c: RunConfig, path: Path) -> Path:
+    c.write(path)
+    return path
