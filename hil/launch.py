@@ -127,6 +127,11 @@ def main(args) -> int:
         preflight(cfg)
         params = params_for(cfg, progress=True)
         pair = ProcessPair(ends=Ends.of(cfg)).start()  # a remote node that refuses this launcher: refused here
+        for role, node in pair.remote_nodes():
+            if node.kept:
+                print(f"the {role} node at {node.endpoint} keeps {len(node.kept)} run(s) whose launcher went away "
+                      f"({', '.join(node.kept[:3])}{', ...' if len(node.kept) > 3 else ''}): "
+                      f"hil node fetch --node {node.endpoint} --key {cfg.key_file} --out DIR", file=sys.stderr)
     except ValueError as exc:  # ConfigError, or a params file that is not what it should be
         print(f"error: {with_option(str(exc), options)}", file=sys.stderr)
         return 2

@@ -593,6 +593,9 @@ class ProcessPair:
                 self.starts[role] += 1
         return self
 
+    def remote_nodes(self) -> list[tuple[str, NodeClient]]:
+        return [(role, n) for role, n in self._nodes.items() if n.remote]
+
     def pids(self) -> dict[str, int | None]:
         return {role: n.pid for role, n in self._nodes.items()}
 

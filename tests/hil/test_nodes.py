@@ -301,6 +301,9 @@ def test_a_killed_launcher_leaves_no_run_open_on_the_node_and_its_logs_can_be_fe
     run = next(fetched.glob("*/controller.parquet")).parent
     assert len(pd.read_parquet(run / "controller.parquet")) > 0 and (run / "config.json").exists()
     assert node.proc.poll() is None  # and it serves the next launcher
+    r = hil(*RUN, "--out", str(tmp_path / "next"), "--controller-at", node.at, "--key", str(key),
+            prefix=hosts.cmd(hosts.a, []))
+    assert r.returncode == 0 and "keeps" not in r.stderr  # fetched: nothing kept any more
     again = hil("node", "fetch", "--node", node.at, "--key", str(key), "--out", str(tmp_path / "again"),
                 prefix=hosts.cmd(hosts.a, []))
     assert "keeps no runs" in again.stdout
