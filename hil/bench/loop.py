@@ -106,7 +106,22 @@ def main(args) -> int:
     if flights and not lockstep_links:
         print("hil bench loop: --lockstep-links '': the lockstep flights need a link (or --flights '')", file=sys.stderr)
         return 2
-    rates = sorted(float(r) for r in args.rates.split(","))
+    try:
+        rates = sorted(float(r) for r in args.rates.split(","))
+    except ValueError:
+        rates = []
+    if not rates or any(not 0 < r <= 5000 for r in rates):
+        print(f"hil bench loop: --rates {args.rates!r}: expected control rates in Hz, each in (0, 5000], e.g. 100,500",
+              file=sys.stderr)
+        return 2
+    for option, value in (("--seconds", args.seconds), ("--lockstep-duration", args.lockstep_duration),
+                          ("--repeat", args.repeat), ("--max-latency-periods", args.max_latency_periods)):
+        if not value > 0:
+            print(f"hil bench loop: {option} {value!r}: expected a number > 0", file=sys.stderr)
+            return 2
+    if not 0 <= args.max_miss <= 1:
+        print(f"hil bench loop: --max-miss {args.max_miss!r}: expected a rate in [0, 1]", file=sys.stderr)
+        return 2
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hil-bench-loop-"))
     try:
         return _run(args, links, rates, root, flights, lockstep_links)

@@ -62,7 +62,10 @@ def test_bad_flight_or_link_names_are_refused(tmp_path):
     import sys
 
     for args, named in ((["--flights", "loop-the-loop"], "--flights loop-the-loop: expected some of convex-sum, pd-hover"),
-                        (["--lockstep-links", "tcp"], "--lockstep-links tcp: expected some of zenoh, can, both, shm")):
+                        (["--lockstep-links", "tcp"], "--lockstep-links tcp: expected some of zenoh, can, both, shm"),
+                        (["--rates", "x"], "--rates 'x': expected control rates in Hz"),
+                        (["--rates", "0"], "--rates '0': expected control rates in Hz"),
+                        (["--seconds", "-1"], "--seconds -1.0: expected a number > 0")):
         r = subprocess.run([sys.executable, "-m", "hil", "bench", "loop", "--links", "", *args], cwd=tmp_path,
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and named in r.stderr, r.stderr
