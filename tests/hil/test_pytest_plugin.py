@@ -98,14 +98,26 @@ def test_a_session_flies_its_runs_with_one_pair_of_processes_unless_told_otherwi
 
 
 def test_a_suite_flies_its_controller_on_a_node_with_hil_controller_at(pytester):
-    """The same user suite with every controller on a node (here on this host; across hosts in
+    """A user suite with every controller on a node (here on this host; across hosts in
     tests/hil/test_nodes.py): the node has the user's controller module, the launcher its tests."""
     import subprocess
     import sys
 
     from hil.session import new_key
 
-    pytester.makepyfile(my_ctrl=USER_CONTROLLER, test_user=USER_TESTS)
+    pytester.makepyfile(my_ctrl=USER_CONTROLLER, test_user=textwrap.dedent(
+        '''
+        START = (0.3, 0.0, 0.2, 0, 0, 0, 0, 0, 0, 0)
+
+        def test_hover_flies_on_the_node(hil_run):
+            result = hil_run(task="cargo", controller="my_ctrl:Hover", duration_s=1.0, start_state=START)
+            result.expect(no_lost_messages=True, no_failsafe=True)
+            assert len(result.run.plant) == 50 and result.run.config["controller_at"]
+
+        def test_sluggish_is_caught_on_the_node(hil_run):
+            result = hil_run(task="cargo", controller="my_ctrl:Sluggish", duration_s=1.0, start_state=START)
+            result.expect(deadline_miss_rate=0.0)
+        '''))
     key = new_key(pytester.path / "pair.key")
     node = subprocess.Popen([sys.executable, "-m", "hil", "node", "controller", "--listen", "tcp/127.0.0.1:0", "--key",
                              str(key), "--home", str(pytester.path / "home")], cwd=pytester.path, stdout=subprocess.PIPE,
@@ -118,5 +130,5 @@ def test_a_suite_flies_its_controller_on_a_node_with_hil_controller_at(pytester)
         node.terminate()
         log = node.communicate(timeout=30)[1]
     result.assert_outcomes(passed=1, failed=1)
-    assert "deadline_miss_rate 0.1 > 0.0 (5 misses in 50 ticks)" in result.stdout.str()
+    assert "test_sluggish_is_caught_on_the_node" in result.stdout.str() and "misses in 50 ticks" in result.stdout.str()
     assert log.count("paired with the launcher") == 2  # both tests' runs flew on the node

@@ -35,7 +35,7 @@ def test_a_command_prints_only_its_own_lines(tmp_path):
                            "--duration", "0.2", "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert BANNER not in done.stdout + done.stderr and done.stderr == ""
-    assert done.stdout.startswith("run folder: ") and "task: completed" in done.stdout
+    assert done.stdout.startswith("run folder: ") and "task: not completed" in done.stdout  # a zero policy stays put
     for log in ("plant.log", "controller.log"):  # the children import it too
         assert BANNER not in (out / log).read_text()
 
