@@ -20,6 +20,7 @@ from hil.config import ConfigError, RunConfig
 from hil.launch import launch
 from hil.session import Endpoint, SessionError, connect, new_key, read_key
 from tests.hil.netns import two_hosts
+from tests.hil.runfolder import sim
 from tests.transport.peers import wait_for
 
 PD = "examples.pd_hover:PDHover"
@@ -32,16 +33,6 @@ def cfg(**kw) -> RunConfig:
                 start_state=START, seed=3, realtime_sched=False, faults="drop=0.05,latency=3ms,jitter=1ms")
     base.update(kw)
     return RunConfig(**base)
-
-
-def sim(run) -> dict[str, pd.DataFrame]:
-    """Every log column that does not hold a wall-clock stamp."""
-    out = {}
-    for name in ("plant", "plant_rx", "controller"):
-        df = getattr(run, name)
-        out[name] = df[[c for c in df.columns if not c.endswith(("_ns", "_local")) and not (c.startswith("t_") and "sim" not in c)
-                        and c != "compute_ns"]].reset_index(drop=True)
-    return out
 
 
 class NodeProc:
@@ -218,7 +209,7 @@ def remote_node(tmp_path, key, hosts):
         n.stop()
 
 
-@pytest.mark.parametrize("link", ["zenoh", "both"])
+@pytest.mark.parametrize("link", ["zenoh", "can", "both"])
 def test_lockstep_across_hosts_equals_the_same_run_on_one_host(tmp_path, key, hosts, remote_node, link):
     node = remote_node()
     local = logs.load(launch(cfg(link=link), tmp_path / "local", plots=False).run_dir)
@@ -236,8 +227,8 @@ def test_lockstep_across_hosts_equals_the_same_run_on_one_host(tmp_path, key, ho
     # every loss was the channel model's own drop: the real network lost nothing
     assert m["messages"]["state"]["lost_by_network"] == m["messages"]["command"]["lost_by_network"] == 0
     assert m["messages"]["state"]["lost"] > 0
-    if link == "both":
-        assert m["bus"]["frames_ours"] == m["bus"]["frames"] > 0 and m["bus"]["frames_foreign"] == 0
+    if link != "zenoh":
+        assert m["bus"]["frames_ours"] > 0 and m["bus"]["frames_foreign"] == 0
 
 
 def test_an_unreachable_node_fails_within_10_s_naming_it(tmp_path, key, hosts):
@@ -252,10 +243,7 @@ def test_a_cut_link_gives_failsafe_for_the_cut_and_the_run_goes_on(tmp_path, key
     node = remote_node()
     out = tmp_path / "cut"
     c = cfg(mode="realtime", rate_hz=100.0, duration_s=4.0, faults="", controller_at=node.at, key_file=str(key))
-    c.write(tmp_path / "cut.json")
-    proc = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(tmp_path / "cut.json"),
-                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = start_in_a(hosts, c, out)
     try:
         assert wait_for(lambda: _ticks(out) >= 150, timeout_s=120)
         hosts.link(up=False)
@@ -282,10 +270,7 @@ def test_a_killed_controller_node_is_named_and_the_run_goes_on(tmp_path, key, ho
     node = remote_node()
     out = tmp_path / "killed"
     c = cfg(mode="realtime", rate_hz=50.0, duration_s=4.0, faults="", controller_at=node.at, key_file=str(key))
-    c.write(tmp_path / "k.json")
-    proc = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(tmp_path / "k.json"),
-                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = start_in_a(hosts, c, out)
     try:
         assert wait_for(lambda: _ticks(out) >= 50, timeout_s=120)
         node.proc.kill()
@@ -303,9 +288,7 @@ def test_a_killed_launcher_leaves_no_run_open_on_the_node_and_its_logs_can_be_fe
     node = remote_node()
     out = tmp_path / "orphan"
     c = cfg(mode="realtime", rate_hz=50.0, duration_s=60.0, faults="", controller_at=node.at, key_file=str(key))
-    c.write(tmp_path / "o.json")
-    proc = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(tmp_path / "o.json"),
-                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = start_in_a(hosts, c, out)
     try:
         assert wait_for(lambda: _ticks(out) >= 50, timeout_s=120)
     finally:
@@ -318,9 +301,20 @@ def test_a_killed_launcher_leaves_no_run_open_on_the_node_and_its_logs_can_be_fe
     run = next(fetched.glob("*/controller.parquet")).parent
     assert len(pd.read_parquet(run / "controller.parquet")) > 0 and (run / "config.json").exists()
     assert node.proc.poll() is None  # and it serves the next launcher
+    r = hil(*RUN, "--out", str(tmp_path / "next"), "--controller-at", node.at, "--key", str(key),
+            prefix=hosts.cmd(hosts.a, []))
+    assert r.returncode == 0 and "keeps" not in r.stderr  # fetched: nothing kept any more
     again = hil("node", "fetch", "--node", node.at, "--key", str(key), "--out", str(tmp_path / "again"),
                 prefix=hosts.cmd(hosts.a, []))
     assert "keeps no runs" in again.stdout
+
+
+def start_in_a(hosts, c: RunConfig, out: Path) -> subprocess.Popen:
+    """``hil run`` of ``c`` on host A (its scenario written beside ``out``)."""
+    c.write(out.with_suffix(".json"))
+    return subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "run", "--scenario", str(out.with_suffix(".json")),
+                                                "--out", str(out)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
 
 
 def _ticks(out: Path) -> int:
@@ -355,3 +349,42 @@ def test_the_hosts_clocks_are_measured_before_and_during_a_run(tmp_path, local_n
     c = r.metrics["realism"]["clock_session"]
     assert c["exchanges"] == len(samples) and abs(c["offset_s"]) < 0.01  # one host here: the same clock
     assert r.metrics["realism"]["clock_fit"]["round_trips_used"] > 0  # and the logs were put on the plant's clock
+
+
+def test_a_plant_node_on_another_host_flies_the_same_run(tmp_path, key, hosts, remote_node):
+    """The plant end remote (its world on host B, which describes its own plant), the controller here."""
+    node = remote_node("plant")
+    local = logs.load(launch(cfg(), tmp_path / "local", plots=False).run_dir)
+    out = tmp_path / "remote-plant"
+    r = hil("run", "--scenario", str(_written(cfg(plant_at=node.at, key_file=str(key)), tmp_path / "p.json")),
+            "--out", str(out), prefix=hosts.cmd(hosts.a, []))
+    assert r.returncode == 0, r.stderr
+    got = logs.load(out)
+    for name, want in sim(local).items():
+        pd.testing.assert_frame_equal(sim(got)[name], want, check_exact=True)
+    assert json.loads((out / "ports.json").read_text())["zenoh_host"] == hosts.addr_b  # the plant listens on its host
+
+
+def test_a_netem_delay_on_the_veth_shows_in_the_measured_latency(tmp_path, key, hosts, remote_node):
+    """2 ms of netem delay on each end of the veth: the round trip a tick pays grows by about 4 ms."""
+    for ns, dev in ((hosts.a, hosts.veth_a), (hosts.b, hosts.veth_b)):
+        r = subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root", "netem", "delay", "2ms"],
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            pytest.skip(f"this kernel has no netem qdisc ({r.stderr.strip()}): the delay case needs it")
+    node = remote_node()
+    c = cfg(mode="realtime", rate_hz=50.0, duration_s=5.0, faults="", controller_at=node.at, key_file=str(key))
+    delayed = hil("run", "--scenario", str(_written(c, tmp_path / "d.json")), "--out", str(tmp_path / "d"),
+                  prefix=hosts.cmd(hosts.a, []))
+    for ns, dev in ((hosts.a, hosts.veth_a), (hosts.b, hosts.veth_b)):
+        subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "del", "dev", dev, "root"], capture_output=True)
+    plain = hil("run", "--scenario", str(_written(c, tmp_path / "p.json")), "--out", str(tmp_path / "p"),
+                prefix=hosts.cmd(hosts.a, []))
+    assert delayed.returncode == plain.returncode == 0
+    p50 = {k: json.loads((tmp_path / k / "metrics.json").read_text())["latency_us"]["p50"] for k in ("d", "p")}
+    assert 2500 <= p50["d"] - p50["p"] <= 6000  # 4 ms added, give or take the loaded machine
+
+
+def _written(c: RunConfig, path: Path) -> Path:
+    c.write(path)
+    return path
