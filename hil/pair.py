@@ -679,8 +679,9 @@ class ProcessPair:
                         if not (run_dir / "progress").exists():
                             log.error("the controller failed before the run started; see %s", run_dir / "controller.log")
                             return "controller_failed_to_start"
+                        gone = nodes["controller"].gone
                         log.warning("the controller %s; the plant keeps running (failsafe)",
-                                    nodes["controller"].gone or f"ended its run with {codes['controller']}")
+                                    f"node went away: {gone}" if gone else f"ended its run with {codes['controller']}")
                     elif nodes["controller"].remote:
                         clock.maybe_ping(nodes["controller"])
                 if kill_controller_after_s is not None and kill_at is None and (run_dir / "progress").exists():
