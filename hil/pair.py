@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import atexit
 import base64
+import concurrent.futures
 import contextlib
 import json
 import logging
@@ -583,14 +584,28 @@ class ProcessPair:
     # -- nodes
     def start(self) -> "ProcessPair":
         """Start (or pair with) whichever node is not there (``run`` does this itself)."""
+        missing = []
         for role in ROLES:
             node = self._nodes.get(role)
             if node is None or not node.alive():
                 if node is not None:
                     node.kill()
                     node.close()
-                self._nodes[role] = NodeClient(role, self.log_dir / f"{role}.log", self.ends.endpoints[role], self.ends.key)
+                    del self._nodes[role]
+                missing.append(role)
+        # both at once: each imports the stack before it listens
+        with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
+            made = {role: pool.submit(NodeClient, role, self.log_dir / f"{role}.log", self.ends.endpoints[role],
+                                      self.ends.key) for role in missing}
+        errors = []
+        for role, future in made.items():
+            try:
+                self._nodes[role] = future.result()
                 self.starts[role] += 1
+            except Exception as exc:  # each node's own failure
+                errors.append(exc)
+        if errors:
+            raise errors[0]
         return self
 
     def remote_nodes(self) -> list[tuple[str, NodeClient]]:
