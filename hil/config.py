@@ -57,6 +57,8 @@ class RunConfig:
     start_state: tuple[float, ...] | None = None  # None: the task's start sampler with ``seed``
     zenoh_port: int = 0  # 0: pick a free port
     zenoh_config: str | None = None  # a user's Zenoh JSON5 file, overriding the loopback default
+    zenoh_protocol: str = "tcp"  # the Zenoh link's transport: "tcp" or "udp" (transport.link.ZenohConfig)
+    zenoh_lease_ms: int | None = None  # the Zenoh session's lease; None: Zenoh's 10 s over tcp, 1000 ms over udp
     can_interface: str = "socketcand"  # "socketcand" with no can_port starts the virtual bus
     can_channel: str = "vcan0"
     can_port: int = 0
@@ -93,6 +95,10 @@ class RunConfig:
         if self.link is not None:
             _one_of("link", self.link, LINKS)
         _one_of("overrun", self.overrun, OVERRUNS)
+        _one_of("zenoh_protocol", self.zenoh_protocol, ("tcp", "udp"))
+        if self.zenoh_lease_ms is not None and (isinstance(self.zenoh_lease_ms, bool) or
+                                                not isinstance(self.zenoh_lease_ms, int) or not 100 <= self.zenoh_lease_ms <= 600_000):
+            raise ConfigError(f"zenoh_lease_ms={self.zenoh_lease_ms!r}: expected milliseconds, 100..600000 (or none)")
         _one_of("fallback_policy", self.fallback_policy, ("zero",) + CAFVI_POLICIES)
         _one_of("out_of_range", self.out_of_range, ("clamp", "withhold"))
         _one_of("can_profile", self.can_profile, CAN_PROFILES)

@@ -51,6 +51,10 @@ def add_run_options(parser) -> None:
     parser.add_argument("--stop-on-success", dest="stop_on_success", action="store_const", const=True)
     parser.add_argument("--gui", action="store_const", const=True)
     parser.add_argument("--zenoh-config", dest="zenoh_config", help="Zenoh JSON5 config overriding the loopback default")
+    parser.add_argument("--zenoh-protocol", dest="zenoh_protocol", choices=("tcp", "udp"),
+                        help="the Zenoh link's transport (udp: a cut link loses, but never delivers stale; docs/deploy.md)")
+    parser.add_argument("--zenoh-lease-ms", dest="zenoh_lease_ms", type=int, metavar="MS",
+                        help="the Zenoh session's lease (default: 10 s over tcp, 1000 ms over udp)")
     parser.add_argument("--sensor", help="what the controller is sent, e.g. preset=mocap or preset=mocap,latency=10ms "
                                          "(default: the true state; docs/realism.md)")
     parser.add_argument("--actuator", help="commanded -> realised input, e.g. preset=hummingbird or tau=50ms "

@@ -269,7 +269,7 @@ class Node:
             session = dict(msg["session"])
             session["key"] = self._channel.unwrap(msg["run_key"]).hex()
             if self.role == "plant":
-                session["zenoh_port"] = session.get("zenoh_port") or self._free_port()
+                session["zenoh_port"] = session.get("zenoh_port") or self._free_port(msg["config"].get("zenoh_protocol") == "udp")
                 session["zenoh_host"] = session.get("zenoh_host") or self.endpoint.host
             files = {"config.json": msg["config"], "plant_info.json": msg["plant_info"], "ports.json": session}
             if msg.get("params") is not None:
@@ -284,7 +284,7 @@ class Node:
             return
         stop = threading.Event()
         self._current = (run_id, stop)
-        self.send({"started": run_id, "zenoh": f"tcp/{session.get('zenoh_host', '127.0.0.1')}:{session['zenoh_port']}"
+        self.send({"started": run_id, "zenoh": f"{session.get('zenoh_host', '127.0.0.1')}:{session['zenoh_port']}"
                    if self.role == "plant" else None})
         self.runs.put((run_id, run_dir, stop, bool(in_place)))
 
@@ -297,10 +297,10 @@ class Node:
         cfg = from_mapping(json.loads((run_dir / "config.json").read_text()), source="the launcher's run")
         check_end(cfg, self.role)
 
-    def _free_port(self) -> int:
+    def _free_port(self, udp: bool = False) -> int:
         from hil.pair import free_port
 
-        port = free_port(self.endpoint.host, self.ports)
+        port = free_port(self.endpoint.host, self.ports, udp=udp)
         if port is None:
             raise ValueError(f"no free port in --ports {self.ports[0]}-{self.ports[1]} on {self.endpoint.host}")
         return port

@@ -56,12 +56,12 @@ CLOCK_EVERY_S = 1.0  # a clock exchange with a remote node this often during a r
 
 
 # -- one run's folder and how it ends --------------------------------------------------------
-def free_port(host: str = "127.0.0.1", ports: tuple[int, int] = (0, 0)) -> int | None:
-    """A TCP port free on ``host`` now: any, or the first free one in ``ports`` (LO, HI); None if none is."""
+def free_port(host: str = "127.0.0.1", ports: tuple[int, int] = (0, 0), udp: bool = False) -> int | None:
+    """A TCP (or UDP) port free on ``host`` now: any, or the first free one in ``ports`` (LO, HI); None if none is."""
     lo, hi = ports
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     for port in range(lo, hi + 1) if lo else [0]:
-        with socket.socket(family, socket.SOCK_STREAM) as s:
+        with socket.socket(family, socket.SOCK_DGRAM if udp else socket.SOCK_STREAM) as s:
             try:
                 s.bind((host, port))
             except OSError:
@@ -733,7 +733,7 @@ class ProcessPair:
         # a plant node on this host listens where a remote controller reaches it; a remote one, on its own address
         zenoh_port = cfg.zenoh_port
         if not zenoh_port and cfg.link_ports and not self._nodes["plant"].remote:  # this host's range for the plant's Zenoh
-            zenoh_port = free_port(self._bus_host(), _ports(cfg))
+            zenoh_port = free_port(self._bus_host(), _ports(cfg), udp=cfg.zenoh_protocol == "udp")
             if zenoh_port is None:
                 raise ConfigError(f"link_ports={cfg.link_ports!r}: no free port left on {self._bus_host()} for Zenoh")
         session = Session.new("", zenoh_port, bus.port if bus else 0, live.telemetry_port if live else 0,
@@ -745,7 +745,7 @@ class ProcessPair:
             started = self._send_run(plant, cfg, run_dir, run_id, params, info, session)
         except _Refused as exc:
             raise ConfigError(str(exc)) from None
-        host, _, port = started["zenoh"].removeprefix("tcp/").rpartition(":")
+        host, _, port = started["zenoh"].rpartition(":")
         session = session.replace(zenoh_host=host, zenoh_port=int(port))
         session.write(run_dir)
         ctrl = self._nodes["controller"]

@@ -166,6 +166,12 @@ def preflight(cfg: RunConfig) -> None:
             check_shm()
         except ConnectionError as exc:
             raise ConfigError(f"--link shm: {exc}") from None
+    if (cfg.zenoh_protocol != "tcp" or cfg.zenoh_lease_ms is not None) and cfg.link not in ("zenoh", "both"):
+        field = "zenoh_protocol" if cfg.zenoh_protocol != "tcp" else "zenoh_lease_ms"
+        raise _refuse(field, getattr(cfg, field), f"this run's --link {cfg.link} has no Zenoh session (use --link zenoh or both)")
+    if cfg.zenoh_config and (cfg.zenoh_protocol != "tcp" or cfg.zenoh_lease_ms is not None):
+        raise _refuse("zenoh_config", cfg.zenoh_config, "the file names its own endpoints and lease: set them there, "
+                      "not with --zenoh-protocol / --zenoh-lease-ms")
     if cfg.link in ("zenoh", "both") and cfg.zenoh_config:
         from transport.links import ZenohConfig
         from transport.zenoh_link import session_config
@@ -268,7 +274,9 @@ class Plan:
         return LinkConfig(
             kind=cfg.link,
             rig=s.rig,
-            zenoh=ZenohConfig(port=s.zenoh_port, config_file=cfg.zenoh_config, host=s.zenoh_host),
+            zenoh=ZenohConfig(port=s.zenoh_port, config_file=cfg.zenoh_config, host=s.zenoh_host, protocol=cfg.zenoh_protocol,
+                              lease_ms=cfg.zenoh_lease_ms if cfg.zenoh_lease_ms is not None else
+                              (1000 if cfg.zenoh_protocol == "udp" else 0)),
             can=CanConfig(interface=cfg.can_interface, channel=cfg.can_channel, host=s.can_host,
                           port=s.can_port or cfg.can_port or CanConfig.port,  # socketcand's usual 29536
                           profile=cfg.can_profile, plant_node_id=cfg.plant_node_id,

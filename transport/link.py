@@ -55,10 +55,17 @@ def _check_port(name: str, port: object, lo: int) -> None:
 class ZenohConfig:
     """Zenoh session settings.
 
-    port:         the plant listens on ``tcp/HOST:port``; the controller connects there.
+    port:         the plant listens on ``PROTOCOL/HOST:port``; the controller connects there.
                   Multicast and gossip scouting are off, so nothing reaches another address.
     host:         the plant's address: 127.0.0.1, or the address its node listens on when
                   the controller runs on another host (hil.node).
+    protocol:     ``"tcp"`` (nothing lost on a cut link, the queued samples then arrive late,
+                  after TCP's retransmission backoff) or ``"udp"`` (best effort: what a cut
+                  loses is lost, and the stream resumes as soon as the link is back).
+    lease_ms:     the session's lease (how long a silent link lives); 0: Zenoh's default
+                  (10 s). With UDP a dead link is only noticed when the lease runs out, and a
+                  lease shorter than a cut ends the session: 1000 ms recovered a 200 ms cut
+                  at once across a veth (benchmarks/zenoh_link_cut.py).
     config_file:  a Zenoh JSON5 config file used *instead* of the loopback default (for
                   example to listen on / connect to another host). Each process passes
                   its own file; both must agree on the transport settings (the default
@@ -68,6 +75,8 @@ class ZenohConfig:
     port: int = 7447
     config_file: str | Path | None = None
     host: str = "127.0.0.1"
+    protocol: str = "tcp"
+    lease_ms: int = 0
 
     def __post_init__(self) -> None:
         _check_port("zenoh.port", self.port, 1)

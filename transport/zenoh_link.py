@@ -41,11 +41,12 @@ from transport.zenoh_codec import decode, encode
 
 log = logging.getLogger(__name__)
 
-def loopback_config(port: int, listen: bool, host: str = "127.0.0.1") -> dict:
+def loopback_config(port: int, listen: bool, host: str = "127.0.0.1", protocol: str = "tcp", lease_ms: int = 0) -> dict:
     """The peer configuration with one explicit endpoint (as a dict for ``zenoh.Config.from_json5``):
-    on loopback by default, or the plant's address when the controller is on another host."""
-    endpoint = f"tcp/[{host}]:{port}" if ":" in host else f"tcp/{host}:{port}"
-    return {
+    on loopback by default, or the plant's address when the controller is on another host;
+    over ``protocol`` (tcp or udp) with the session's lease ``lease_ms`` (0: Zenoh's default)."""
+    endpoint = f"{protocol}/[{host}]:{port}" if ":" in host else f"{protocol}/{host}:{port}"
+    cfg = {
         "mode": "peer",
         "listen": {"endpoints": [endpoint] if listen else []},
         # Zenoh retries a refused connect after 1 s by default; the controller usually starts
@@ -55,6 +56,11 @@ def loopback_config(port: int, listen: bool, host: str = "127.0.0.1") -> dict:
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}, "delay": 0},
         "transport": {"unicast": {"lowlatency": True, "qos": {"enabled": False}}},
     }
+    if lease_ms:
+        cfg["transport"]["link"] = {"tx": {"lease": int(lease_ms), "keep_alive": 4}}
+    if protocol == "udp":  # a session the lease ended is connected again soon after the link is back
+        cfg["connect"]["retry"]["period_max_ms"] = 200
+    return cfg
 
 
 def session_config(cfg: ZenohConfig, listen: bool):
@@ -69,7 +75,7 @@ def session_config(cfg: ZenohConfig, listen: bool):
             return zenoh.Config.from_file(str(path))
         except Exception as exc:  # zenoh raises its own ZError for bad JSON5 / unknown keys
             raise ValueError(f"zenoh.config_file={str(path)!r}: not a valid Zenoh config ({exc})") from None
-    return zenoh.Config.from_json5(json.dumps(loopback_config(cfg.port, listen, cfg.host)))
+    return zenoh.Config.from_json5(json.dumps(loopback_config(cfg.port, listen, cfg.host, cfg.protocol, cfg.lease_ms)))
 
 
 def keys(rig: str) -> dict[str, str]:
@@ -163,7 +169,7 @@ class ZenohLink(LinkBase):
             try:
                 self._session = zenoh.open(conf)
             except Exception as exc:
-                where = cfg.zenoh.config_file or f"tcp/{cfg.zenoh.host}:{cfg.zenoh.port}"
+                where = cfg.zenoh.config_file or f"{cfg.zenoh.protocol}/{cfg.zenoh.host}:{cfg.zenoh.port}"
                 raise ConnectionError(f"Zenoh session ({role}, {where}) cannot open: {exc}") from None
             if tx:
                 self._pub = self._session.declare_publisher(self._keys[send_key], express=True,
@@ -178,7 +184,7 @@ class ZenohLink(LinkBase):
             self._close()
             raise
         self._direct = tx and not self._faulty
-        log.info("zenoh link %s: %s -> %s, <- %s", role, cfg.zenoh.config_file or f"port {cfg.zenoh.port}",
+        log.info("zenoh link %s: %s -> %s, <- %s", role, cfg.zenoh.config_file or f"{cfg.zenoh.protocol}/{cfg.zenoh.host}:{cfg.zenoh.port}",
                  self._keys[send_key] if tx else "-", self._keys[recv_key] if rx else "-")
 
     # -- the hot path ------------------------------------------------------------------

@@ -239,10 +239,12 @@ def test_an_unreachable_node_fails_within_10_s_naming_it(tmp_path, key, hosts):
     assert time.monotonic() - t0 < 60  # the connect gives up after 5 s; the rest is the interpreter's start-up
 
 
-def test_a_cut_link_gives_failsafe_for_the_cut_and_the_run_goes_on(tmp_path, key, hosts, remote_node):
+@pytest.mark.parametrize("protocol", ["tcp", "udp"])
+def test_a_cut_link_gives_failsafe_for_the_cut_and_the_run_goes_on(tmp_path, key, hosts, remote_node, protocol):
     node = remote_node()
     out = tmp_path / "cut"
-    c = cfg(mode="realtime", rate_hz=100.0, duration_s=4.0, faults="", controller_at=node.at, key_file=str(key))
+    c = cfg(mode="realtime", rate_hz=100.0, duration_s=4.0, faults="", controller_at=node.at, key_file=str(key),
+            zenoh_protocol=protocol)
     proc = start_in_a(hosts, c, out)
     try:
         assert wait_for(lambda: _ticks(out) >= 150, timeout_s=120)
@@ -262,7 +264,12 @@ def test_a_cut_link_gives_failsafe_for_the_cut_and_the_run_goes_on(tmp_path, key
     # comes back (TCP's retransmission backoff stretches a 200 ms cut: docs/deploy.md) and the
     # run flies on its commands again to the end
     window = fs[: next((i for i in range(1, len(fs)) if fs[i] != fs[i - 1] + 1), len(fs))]  # the first one
-    assert 20 - c.failsafe_silence_ticks - 2 <= len(window) <= 150
+    # over UDP (lease 1000 ms) the stream resumes when the link is back: the window, with room
+    # for a loaded machine; over TCP the retransmission backoff may stretch it
+    assert 20 - c.failsafe_silence_ticks - 2 <= len(window) <= (40 if protocol == "udp" else 150)
+    if protocol == "udp":  # what the cut lost stays lost: no burst of stale states answered late
+        rx = pd.read_parquet(out / "plant_rx.parquet")
+        assert (rx["status"] == "stale").sum() <= 2
     assert window[-1] < 399 - 50 and plant.loc[plant["tick"] > window[-1], "new_cmds"].gt(0).mean() > 0.9
 
 
@@ -388,3 +395,20 @@ def test_a_netem_delay_on_the_veth_shows_in_the_measured_latency(tmp_path, key, 
 def _written(c: RunConfig, path: Path) -> Path:
     c.write(path)
     return path
+
+
+def test_udp_flies_the_same_lockstep_run_as_tcp(tmp_path):
+    tcp = logs.load(launch(cfg(), tmp_path / "tcp", plots=False).run_dir)
+    udp = launch(cfg(zenoh_protocol="udp"), tmp_path / "udp", plots=False)
+    assert udp.ok, udp.child_error
+    for name, want in sim(tcp).items():
+        pd.testing.assert_frame_equal(sim(logs.load(udp.run_dir))[name], want, check_exact=True)
+    assert "zenoh link plant: udp/127.0.0.1:" in (tmp_path / "udp" / "plant.log").read_text()
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--zenoh-protocol", "udp", "--link", "can"], "zenoh_protocol='udp' (--zenoh-protocol): this run's --link can has no Zenoh"),
+    (["--zenoh-lease-ms", "5"], "zenoh_lease_ms=5 (--zenoh-lease-ms): expected milliseconds, 100..600000"),
+])
+def test_zenoh_transport_options_a_run_cannot_honour_are_refused(tmp_path, args, named):
+    assert named in one_error_line(hil(*RUN, "--out", str(tmp_path / "run"), *args))
