@@ -62,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sensor", default=SETUPS["hardware"]["sensor"], help="the hardware rows' sensor (default: %(default)s)")
     parser.add_argument("--actuator", default=SETUPS["hardware"]["actuator"], help="the hardware rows' actuator (default: %(default)s)")
     parser.add_argument("--no-simulation", action="store_true", help="fly only the hardware rows")
+    parser.add_argument("--controller-at", metavar="tcp/ADDR:PORT",
+                        help="fly every controller on this node, on the robot's computer (docs/deploy.md)")
+    parser.add_argument("--key", metavar="FILE", help="the pairing key of --controller-at's node")
     parser.add_argument("--quick", action="store_true", help="CI version: convex-sum, 1 trial, lockstep, 12 s")
 
 
@@ -93,7 +96,7 @@ def fly(policy: str, setup: dict, trial: int, start, params: dict, args, run_dir
     flight = Trial(task="cargo", stage=args.mode, policy=policy, theta=tuple(params["theta"]), trial=trial,
                    x0=tuple(float(v) for v in start), seed=args.seed + trial, horizon_s=args.duration, params=params,
                    realtime_sched=args.mode == "realtime")
-    fly_two_process(flight, run_dir, link=args.link, **setup)
+    fly_two_process(flight, run_dir, link=args.link, controller_at=args.controller_at, key_file=args.key, **setup)
     row = {"policy": policy, "trial": trial, "seed": flight.seed, "run_dir": str(run_dir)}
     try:
         m = json.loads((run_dir / "metrics.json").read_text())
@@ -176,7 +179,8 @@ def main(args) -> int:
         from hil.config import RunConfig
         from hil.plan import preflight
 
-        preflight(RunConfig(task="cargo", sensor=args.sensor, actuator=args.actuator, mode=args.mode, link=args.link))
+        preflight(RunConfig(task="cargo", sensor=args.sensor, actuator=args.actuator, mode=args.mode, link=args.link,
+                            controller_at=args.controller_at, key_file=args.key))
         params = {p: _params(p, args.params_from) for p in policies}
     except ValueError as exc:
         print(f"hil experiment hardware: {exc}")

@@ -291,8 +291,8 @@ def _trajectory(task, t_s, X, U) -> dict:
 
 def run_config(trial: Trial, **options):
     """The :class:`hil.config.RunConfig` of a lockstep/realtime trial; ``options`` are further
-    RunConfig fields (``link``, ``sensor``, ...). Both processes are the harness's own on this
-    host, so a trial goes through shared memory unless ``link`` is given."""
+    RunConfig fields (``link``, ``sensor``, ``controller_at``, ...). When both processes are the
+    harness's own on this host, a trial goes through shared memory unless ``link`` is given."""
     from hil.config import RunConfig, resolve_link
     from plant.tasks import get_task
 
@@ -310,7 +310,7 @@ def run_config(trial: Trial, **options):
         physics_hz=trial.physics_hz,
         realtime_sched=trial.realtime_sched,
         **options,
-    ), same_host_harness=True)
+    ), same_host_harness=not (options.get("controller_at") or options.get("plant_at")))
 
 
 def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:

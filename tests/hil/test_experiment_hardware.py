@@ -56,3 +56,28 @@ def test_the_results_page_takes_the_table_iv_stage_under_its_own_heading(tmp_pat
     assert any(ln.startswith("| convex-sum | hardware | 1 |") for ln in lines)
     with pytest.raises(ValueError, match="no hardware.md"):
         hardware_section(tmp_path / "runs")
+
+
+def test_the_flights_can_fly_their_controller_on_a_node(tmp_path):
+    """--controller-at: every flight's controller on a controller node (here on this host)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from hil.session import new_key
+
+    key = new_key(tmp_path / "k")
+    node = subprocess.Popen([sys.executable, "-m", "hil", "node", "controller", "--listen", "tcp/127.0.0.1:0", "--key",
+                             str(key), "--home", str(tmp_path / "home")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        at = node.stdout.readline().split("listening on ", 1)[1].split()[0]
+        assert main(["experiment", "hardware", "--quick", "--no-simulation", "--out", str(tmp_path / "out"),
+                     "--controller-at", at, "--key", str(key)]) == 0
+    finally:
+        node.terminate()
+        log = node.communicate(timeout=30)[1]
+    rows = list(csv.DictReader((tmp_path / "out" / "hardware.csv").open()))
+    assert len(rows) == 1 and "paired with the launcher" in log
+    assert json.loads((Path(rows[0]["run_dir"]) / "config.json").read_text())["controller_at"] == at
