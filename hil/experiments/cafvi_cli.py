@@ -48,9 +48,18 @@ class CafviSettings:
     learning: LearnOptions
     progress: bool = True
     command: str | None = None
+    controller_at: str | None = None  # the two-process trials' controllers on this node (docs/deploy.md)
+    key_file: str | None = None
 
     def __post_init__(self) -> None:
         positive_int("--trials", self.trials)
+        if self.controller_at or self.key_file:
+            from hil.session import Ends
+
+            Ends(self.controller_at, None, self.key_file)  # a malformed endpoint or a bad key: refused here
+            if self.workers > 1:  # the trials would take turns being refused as "busy"
+                raise ValueError(f"--workers {self.workers}: a controller node flies one run at a time; with "
+                                 "--controller-at expected --workers 1 (the default then)")
         subset("--plants", self.stages, STAGES)
         subset("--policies", self.policies, self.POLICIES)
         check_executor(self.executor)
@@ -71,13 +80,15 @@ class CafviSettings:
             stages=parse_list("--plants", args.plants, STAGES),
             policies=parse_list("--policies", args.policies, cls.POLICIES),
             executor=args.executor,
-            workers=args.workers if args.workers is not None else default_workers(),
+            workers=args.workers if args.workers is not None else 1 if args.controller_at else default_workers(),
             faults=args.faults,
             seed=args.seed,
             horizon_s=positive_duration("--horizon", args.horizon if args.horizon is not None else get_task(cls.TASK).horizon_s),
             learn_seeds=parse_seeds("--learn-seeds", args.learn_seeds),
             learning=LearnOptions.from_args(args),
             progress=not args.no_progress,
+            controller_at=args.controller_at,
+            key_file=args.key,
             command=command_line(cls.EXPERIMENT),
         )
 

@@ -66,6 +66,8 @@ class Trial:
     physics_hz: float = 1000.0
     realtime_sched: bool = True
     store: str | None = field(default=None, compare=False)
+    controller_at: str | None = field(default=None, compare=False)  # its controller on a node elsewhere (the same
+    key_file: str | None = field(default=None, compare=False)  # lockstep outcome: not part of key())
 
     def key(self) -> str:
         """What determines the trial's outcome (not where it is written): a short hash.
@@ -114,7 +116,8 @@ def run_trial(trial: Trial) -> dict:
     elif trial.stage in ("lockstep", "realtime"):
         if trial.run_dir is None:
             raise ValueError(f"trial {trial.trial} on {trial.stage!r}: run_dir is required")
-        row = fly_two_process(trial, Path(trial.run_dir))
+        remote = {"controller_at": trial.controller_at, "key_file": trial.key_file} if trial.controller_at else {}
+        row = fly_two_process(trial, Path(trial.run_dir), **remote)
     else:
         raise ValueError(f"stage={trial.stage!r}: expected one of {', '.join(STAGES)}")
     path = trial.store_path()

@@ -232,6 +232,8 @@ def test_a_missing_distributed_engine_is_named_with_how_to_install_it(engine, tm
     (["--eval-every", "0"], "--eval-every=0: expected an integer >= 1"),
     (["--faults", "latency=soon"], "--faults='latency=soon'"),
     (["--lockstep-faults", "drop=2"], "--lockstep-faults='drop=2'"),
+    (["--controller-at", "10.254.0.2:7447", "--key", "k"], "--controller-at '10.254.0.2:7447': expected tcp/ADDR:PORT"),
+    (["--controller-at", "tcp/127.0.0.1:7447"], "--key: a remote end needs the pairing key file"),
 ])
 def test_bad_options_are_named(argv, needle, tmp_path, capsys):
     assert hil_main(["experiment", "cargo", "--out", str(tmp_path), "--no-progress", *argv]) == 2
@@ -260,3 +262,37 @@ def test_every_policy_flies_each_shared_theta_and_its_own_matches_table3(tmp_pat
     assert "Every policy flying Convex Sum's θ" in md and "Every policy flying Manhattan's θ" in md
     summary = json.loads((out / "cargo.json").read_text())
     assert {r["theta_of"] for r in summary["table3_shared_theta"]} == {"convex-sum", "manhattan"}
+
+
+def test_the_lockstep_trials_fly_their_controllers_on_a_node(tmp_path, monkeypatch):
+    """--controller-at: the two-process trials' controllers on a controller node (here on this host)."""
+    import subprocess
+    import sys
+
+    from hil.session import new_key
+
+    monkeypatch.setenv("HIL_CACHE", str(tmp_path / "cache"))
+    key = new_key(tmp_path / "k")
+    node = subprocess.Popen([sys.executable, "-m", "hil", "node", "controller", "--listen", "tcp/127.0.0.1:0", "--key",
+                             str(key), "--home", str(tmp_path / "home")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        at = node.stdout.readline().split("listening on ", 1)[1].split()[0]
+        code = hil_main(["experiment", "cargo", "--out", str(tmp_path / "out"), "--trials", "1", "--plants", "lockstep",
+                         "--policies", "convex-sum", "--learn-seeds", "0", "--no-progress", "--controller-at", at,
+                         "--key", str(key), *SHORT])
+    finally:
+        node.terminate()
+        log = node.communicate(timeout=30)[1]
+    assert code == 0 and "paired with the launcher" in log
+    run = next((tmp_path / "out" / "runs" / "lockstep" / "convex-sum").glob("trial-*"))
+    assert json.loads((run / "config.json").read_text())["controller_at"] == at
+
+
+def test_a_node_flies_one_trial_at_a_time(tmp_path, capsys):
+    from hil.session import new_key
+
+    key = new_key(tmp_path / "k")
+    assert hil_main(["experiment", "cargo", "--out", str(tmp_path / "out"), "--no-progress", "--controller-at",
+                     "tcp/127.0.0.1:7447", "--key", str(key), "--workers", "2"]) == 2
+    assert "--workers 2: a controller node flies one run at a time" in capsys.readouterr().err

@@ -57,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime-workers", type=int, default=2,
                         help="realtime trials at once (default 2: they mostly wait on the clock)")
     parser.add_argument("--faults", default=REALTIME_FAULTS, help=f"link faults of the realtime plant (default {REALTIME_FAULTS!r})")
+    parser.add_argument("--controller-at", metavar="tcp/ADDR:PORT",
+                        help="fly the lockstep / realtime trials' controllers on this node (docs/deploy.md)")
+    parser.add_argument("--key", metavar="FILE", help="the pairing key of --controller-at's node")
     parser.add_argument("--lockstep-faults", default="", help="link faults of the lockstep plant, in simulated time (default none)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the trials' start states and link faults")
     parser.add_argument("--horizon", type=float, default=None, help="longest trajectory, s (default: the task's, 30 s)")

@@ -78,6 +78,7 @@ def fly(stage: str, settings: CargoSettings, params: dict, starts, say) -> tuple
                 run_dir=str(settings.out / "runs" / stage / policy / f"trial-{i:03d}") if two_process else None,
                 faults={"realtime": settings.faults, "lockstep": settings.lockstep_faults}.get(stage, ""),
                 params=_flight_params(p) if two_process else None, store=str(settings.out / "trials"),
+                controller_at=settings.controller_at, key_file=settings.key_file,
             ))
     workers = settings.stage_workers(stage)
     say(f"{stage}: {len(jobs)} trials ({len(settings.policies)} policies x {len(starts)} start states) "

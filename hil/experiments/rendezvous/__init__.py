@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--executor", default="process", choices=EXECUTORS)
     parser.add_argument("--workers", type=int, default=None, help="parallel jobs (default: one per core)")
     parser.add_argument("--faults", default=REALTIME_FAULTS, help=f"link faults of the realtime plant (default {REALTIME_FAULTS!r})")
+    parser.add_argument("--controller-at", metavar="tcp/ADDR:PORT",
+                        help="fly the lockstep / realtime trials' controllers on this node (docs/deploy.md)")
+    parser.add_argument("--key", metavar="FILE", help="the pairing key of --controller-at's node")
     parser.add_argument("--seed", type=int, default=0, help="seed of the start states")
     parser.add_argument("--horizon", type=float, default=None, help="longest trajectory, s (default: the task's, 30 s)")
     parser.add_argument("--learn-seeds", default="0", help="Convex Sum learning seeds; the first one's θ is flown")

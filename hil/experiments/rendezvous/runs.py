@@ -41,7 +41,7 @@ def fly(stage: str, settings: RendezvousSettings, params: dict, starts, say) -> 
                 keep=True, run_dir=str(settings.out / "runs" / stage / policy / f"trial-{i:03d}") if two_process else None,
                 faults=settings.faults if stage == "realtime" else "",
                 params={k: v for k, v in params.items() if k != "history"} if two_process else None,
-                store=str(settings.out / "trials"),
+                store=str(settings.out / "trials"), controller_at=settings.controller_at, key_file=settings.key_file,
             ))
     order = sorted(range(len(jobs)), key=lambda k: jobs[k].policy == "convex-sum")
     say(f"{stage}: {len(jobs)} trajectories; discrete and HOOT take minutes each (13^5 and 3 x 11^5 inputs per decision)")
