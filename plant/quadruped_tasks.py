@@ -36,6 +36,14 @@ Choices made here (the paper gives none of these numbers):
   "Decision notes" (q), has the shares measured with both values. Since the CPG sets the
   walking speed, the time to the landmark row hardly depends on the policy and q has
   little to select.
+* **Layouts** (:data:`LAYOUTS`). "paper": :data:`plant.quadruped.DEFAULT_LANDMARKS_M`, where the
+  CPG alone already ends near the composite target (exp(-g') about 0.9 at its mean end point),
+  so composite policies have little to gain. "headroom": the same row moved to the right
+  (-y) by :data:`HEADROOM_SHIFT_M`, chosen by the rule of :func:`headroom_shift`: the smallest
+  shift, in steps of 0.05 m, at which the CPG's mean end point earns at most half the
+  composite's peak desirability (exp(-g') <= 0.5 there), which puts the composite target
+  about two passive end-point spreads from the CPG's end point (the spreads measured:
+  ``docs/quadruped.md``).
 * **Distance to the target** (the learning curves' y axis): to landmark i for primitive i,
   to the weighted mean of the landmarks, Σ w_i l_i / Σ w_i, for a composite (the point
   halfway between landmarks 1 and 2).
@@ -58,6 +66,10 @@ __all__ = [
     "PAPER_Q_PER_S",
     "COMPOSITE_WEIGHTS",
     "NavigationTask",
+    "LAYOUTS",
+    "HEADROOM_SHIFT_M",
+    "headroom_shift",
+    "shifted_landmarks",
     "primitive_terminal_costs",
     "primitive_tasks",
     "composite_task",
@@ -69,6 +81,11 @@ TERMINAL_WIDTH_M = 0.144
 Q_PER_S = 0.1
 PAPER_Q_PER_S = 0.95
 COMPOSITE_WEIGHTS = (0.86, 0.86, 0.0)
+#: The CPG's mean end point at the landmark row with the experiment's exploration noise, y in m
+#: (the walks drift 0.03 m left: ``docs/quadruped.md``, Decision notes, Landmarks).
+CPG_MEAN_END_Y_M = 0.03
+#: The lateral shift of the "headroom" layout (:func:`headroom_shift` of the defaults).
+HEADROOM_SHIFT_M = 0.15
 
 
 def _landmarks(landmarks_m) -> np.ndarray:
@@ -87,6 +104,26 @@ def _positions(P) -> tuple[np.ndarray, bool]:
     if not np.all(np.isfinite(arr2[:, :2])):
         raise ValueError("P: expected finite positions")
     return arr2[:, :2], single
+
+
+def shifted_landmarks(dy_m: float, landmarks_m=DEFAULT_LANDMARKS_M) -> tuple[tuple[float, float], ...]:
+    """The landmark row moved by ``dy_m`` across the walking direction (+y: left)."""
+    return tuple((float(x), round(float(y) + float(dy_m), 9)) for x, y in _landmarks(landmarks_m))
+
+
+def headroom_shift(cpg_end_y_m: float = CPG_MEAN_END_Y_M, weights=COMPOSITE_WEIGHTS, landmarks_m=DEFAULT_LANDMARKS_M,
+                   width_m: float = TERMINAL_WIDTH_M, step_m: float = 0.05, level: float = 0.5) -> float:
+    """The "headroom" layout's rule: the smallest shift of the row to the right (-y, away from
+    the CPG's drift), in steps of ``step_m``, at which exp(-g') of the composite task at the
+    CPG's mean end point (x of the row, y ``cpg_end_y_m``) is at most ``level`` times its peak.
+    Returns the shift in m (>= 0; 0 if the layout already meets the rule)."""
+    x_row = float(min(x for x, _ in _landmarks(landmarks_m)))
+    for k in range(0, 41):
+        L = shifted_landmarks(-k * step_m, landmarks_m)
+        task = NavigationTask("composite", tuple(weights), L, width_m)
+        if math.exp(-task.terminal_cost(np.array([x_row, cpg_end_y_m]))) <= level * composite_peak(task):
+            return round(k * step_m, 10)
+    raise ValueError(f"no shift up to {40 * step_m} m brings exp(-g') at the CPG's end point to {level} of its peak")
 
 
 def primitive_terminal_costs(P, landmarks_m=DEFAULT_LANDMARKS_M, width_m: float = TERMINAL_WIDTH_M) -> np.ndarray:
@@ -209,3 +246,7 @@ def task_metrics(p_end, weights=COMPOSITE_WEIGHTS, landmarks_m=DEFAULT_LANDMARKS
         "terminal_cost_composite": comp.terminal_cost(p),
         "reached_row": comp.reached(p),
     }
+
+
+#: The landmark layouts of the experiment (see the module docstring).
+LAYOUTS = {"paper": tuple(DEFAULT_LANDMARKS_M), "headroom": shifted_landmarks(-HEADROOM_SHIFT_M)}

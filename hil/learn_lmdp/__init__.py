@@ -1,7 +1,8 @@
 """LMDP learning for the quadruped: what ``hil learn --task quadruped`` and ``hil run --policy lmdp-*`` fly.
 
 One run of the LMDP paper's protocol (Sec. IV; :mod:`hil.learn_lmdp.runs`) without its
-measuring episodes: passive walks -> the three primitives (eq. 20-21) and B (eq. 22); the
+measuring episodes: each primitive learned on its own task (eq. 20-21, its first episodes
+passive walks, from which B comes, eq. 22); the
 exhaustive search of the value-weighted weights (eq. 18); the composite task learned from the
 composite (u'*_z) and from scratch (u*_z). Every episode flies through the runtime loops in
 this process (:mod:`hil.learn_lmdp.episodes`). The result is every LMDP policy's parameters
@@ -31,7 +32,7 @@ __all__ = ["LMDP_POLICIES", "ExperimentConfig", "learn", "learn_quadruped_params
            "episodes_flown"]
 
 #: The small budget of ``hil learn --task quadruped --quick`` (seconds instead of a minute, for a try and for tests).
-QUICK = dict(passive_episodes=12, composite_episodes=4, final_episodes=2, eval_episodes=2,
+QUICK = dict(primitive_episodes=4, hold_episodes=2, composite_episodes=4, eval_episodes=2, checkpoints=(2, 4),
              value_grid=((0.0, 1.0), (0.0, 1.0), (0.0,)), value_search_episodes=1, heldout_folds=2)
 
 
@@ -49,7 +50,7 @@ def episodes_flown(cfg: ExperimentConfig) -> int:
 def learn_quadruped_params(settings: ExperimentConfig, seed: int, progress=None) -> dict:
     """Learn every LMDP policy of the quadruped and return the params dict (:func:`hil.learn_lmdp.params.params_dict`).
 
-    ``settings``: an :class:`ExperimentConfig` (its ``passive_episodes``,
+    ``settings``: an :class:`ExperimentConfig` (its ``primitive_episodes``,
     ``composite_episodes``, ``value_grid`` / ``value_search_episodes`` set the budget; its
     ``seed`` is replaced by ``seed``). ``progress``: called with no argument
     :func:`episodes_flown` times (or None). With the same settings the result equals the

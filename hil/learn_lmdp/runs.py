@@ -1,7 +1,9 @@
-"""One run of the quadruped's LMDP protocol (LMDP paper Sec. IV): learn the primitives from passive walks,
-search the value-weighted weights, then fly the four composite-task policies, the two learning ones
-learning as they go. ``evaluate=False`` flies only the episodes the learned parameters depend on
-(what ``hil learn --task quadruped`` does); ``hil experiment quadruped`` flies the measuring ones too."""
+"""One run of the quadruped's LMDP protocol (LMDP paper Sec. IV): learn each primitive on its own task,
+search the value-weighted weights, then learn the composite task from the composite (u'*_z) and
+from scratch (u*_z). ``evaluate=False`` flies only the episodes the learned parameters depend on
+(what ``hil learn --task quadruped`` does); ``hil experiment quadruped`` flies the measuring ones
+too: the primitives' evaluation (Fig. 7) and the paired evaluation set of the composite task
+(Fig. 8-9), the same starts and noise seeds for every policy and checkpoint."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from controller.lmdp_learning import (Transitions, add_episode, episode_cost, fi
                                      importance_ratios, learner_for, transitions)
 from hil.learn_lmdp.episodes import Episode, EpisodeSpec, ExperimentError, InprocRunner
 from hil.learn_lmdp.params import params_dict
-from hil.learn_lmdp.settings import POLICIES, ExperimentConfig
+from hil.learn_lmdp.settings import LEARNING, ExperimentConfig
 
 log = logging.getLogger(__name__)
 
@@ -29,18 +31,15 @@ def _ints(ss: np.random.SeedSequence, n: int) -> list[int]:
     return [int(v) for v in ss.generate_state(n, dtype=np.uint32)]
 
 
-def checkpoints(cfg: ExperimentConfig) -> list[int]:
-    """The passive-episode counts after which the primitives are solved (and, when evaluating, flown)."""
-    return sorted(set(range(cfg.eval_every, cfg.passive_episodes + 1, cfg.eval_every)) | {cfg.passive_episodes})
-
-
 def progress_ticks(cfg: ExperimentConfig, evaluate: bool = True) -> int:
-    """How many times :func:`run_one` calls ``progress``: once per episode, once per value-weight
-    candidate (its ``value_search_episodes`` count as one); at most this many when a checkpoint
-    cannot evaluate yet (too few episodes for B)."""
-    n = cfg.passive_episodes + len(cfg.value_candidates()) + 2 * cfg.composite_episodes
+    """How many times :func:`run_one` calls ``progress`` at most: once per episode flown, once per
+    value-weight candidate (its ``value_search_episodes`` count as one). A paired evaluation of
+    a learner whose correction is still held is not flown (it is its base's, copied), so it
+    counts nothing; fewer ticks also come when a fit is degenerate."""
+    n = 3 * cfg.primitive_episodes + len(cfg.value_candidates()) + len(LEARNING) * cfg.composite_episodes
     if evaluate:
-        n += 3 * cfg.eval_episodes * len(checkpoints(cfg)) + 2 * cfg.composite_episodes
+        flown = [c for c in cfg.eval_checkpoints() if c >= cfg.hold_episodes and c > 0]
+        n += 3 * cfg.eval_episodes + cfg.paired_episodes * (4 + len(LEARNING) * len(flown))
     return n
 
 
@@ -48,9 +47,9 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None, *, evaluate: bool = 
     """One complete run (all phases); returns plain records (lists of dicts) and numbers.
 
     ``out["params"]``: the learned policies as a params dict (``controller.lmdp_controller``).
-    ``evaluate=False`` skips the episodes that only measure (the primitives' evaluations and
-    the fixed composite-task policies); the learned params are the same either way, because
-    every phase draws its seeds from its own branch of the run's seed sequence.
+    ``evaluate=False`` skips the episodes that only measure (the primitives' evaluation and the
+    paired evaluation set); the learned params are the same either way, because every phase
+    draws its seeds from its own branch of the run's seed sequence.
     ``progress``: called with no argument once per episode flown (or None).
     ``make_runner(cfg)``: what flies the episodes (``run(EpisodeSpec) -> Episode``, ``close()``);
     default :class:`~hil.learn_lmdp.episodes.InprocRunner`. ``cfg.two_process`` needs the
@@ -60,9 +59,10 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None, *, evaluate: bool = 
             raise ValueError("two_process=True: pass make_runner (hil.experiments.quadruped.episodes.make_runner); "
                              "the in-process runner flies both loops in this process")
         make_runner = InprocRunner
-    ss_passive, ss_eval, ss_search, ss_comp = _seeds(cfg, run).spawn(4)
+    ss_passive, ss_eval, ss_search, ss_comp, ss_paired = _seeds(cfg, run).spawn(5)
     inner = make_runner(cfg)
-    out: dict[str, Any] = {"run": run, "primitive_curves": [], "primitive_positions": [], "episodes": [], "final_positions": []}
+    out: dict[str, Any] = {"run": run, "layout": cfg.layout, "primitive_curves": [], "primitive_positions": [],
+                           "episodes": [], "paired": []}
     tick = progress or (lambda: None)
     walls: list[float] = []
 
@@ -77,7 +77,7 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None, *, evaluate: bool = 
     try:
         W, B = learn_primitives(cfg, run, runner, ss_passive, ss_eval, out, tick, evaluate)
         value_w = search_value_weights(cfg, run, runner, W, B, ss_search, out, tick)
-        fits = fly_composite_task(cfg, run, runner, W, B, value_w, ss_comp, out, tick, evaluate)
+        fits = fly_composite_task(cfg, run, runner, W, B, value_w, ss_comp, ss_paired, out, tick, evaluate)
         out["params"] = params_dict(cfg, basis, B, W, value_w, fits["composite+learning"], fits["scratch"],
                                     seed=cfg.seed, run=run)
     finally:
@@ -87,78 +87,88 @@ def run_one(cfg: ExperimentConfig, run: int, progress=None, *, evaluate: bool = 
     return out
 
 
+def _policy_with(base: WalkerPolicy, lrn, n_done: int, hold: int) -> WalkerPolicy:
+    """``base`` with the learner's correction, once it has ``hold`` episodes and a fit (else ``base``)."""
+    if n_done < hold or lrn.fit is None:
+        return base
+    return base.with_correction(PolicyTerm("primitive", lrn.fit.w[0]))
+
+
 def learn_primitives(cfg: ExperimentConfig, run: int, runner, ss_passive, ss_eval, out: dict, tick, evaluate: bool):
-    """Phase 1: passive episodes -> the three primitives (shared A, eq. 20-21) and B (eq. 22),
-    evaluated every ``eval_every`` episodes (Fig. 6-7). Returns (W (3, N_z), B)."""
+    """Phase 1: each primitive learned on its own task (LMDP paper Sec. IV-B), ``primitive_episodes``
+    each, the three in turn: its own LSTD statistics (eq. 20-21) from its own episodes, flown
+    with the CPG plus its current correction (held for the first ``hold_episodes``, which are
+    passive walks) and reweighted to the CPG's dynamics by ρ. B (eq. 22) is estimated from the
+    passive episodes of all three once they are flown, before any correction is. Afterwards each
+    primitive is evaluated on ``eval_episodes`` episodes (Fig. 7). Returns (W (3, N_z), B)."""
     walker = cfg.spec
     basis = cfg.basis()
     prims, comp = cfg.tasks()
-    passive_seeds = np.array(_ints(ss_passive, 2 * cfg.passive_episodes)).reshape(-1, 2)
+    P, hold = cfg.primitive_episodes, cfg.hold_episodes
+    seeds = np.array(_ints(ss_passive, 2 * P * len(prims))).reshape(P, len(prims), 2)
     t0 = time.perf_counter()
-    learner = learner_for(basis, prims, cfg.ridge)
-    samples: list[Transitions] = []
-    checks = checkpoints(cfg)
-    eval_ss = ss_eval.spawn(len(checks))
-    dyn = None
+    learners = [learner_for(basis, [task], cfg.ridge) for task in prims]
+    passive: list[Transitions] = []
+    base = None
     learn_s = 0.0
-    for n, (start, noise) in enumerate(passive_seeds, start=1):
-        t_learn = time.perf_counter()
-        ep = runner.run(EpisodeSpec(None, int(start), int(noise), cfg.noise_std))
-        tick()
-        tr = transitions(ep, walker)
-        samples.append(tr)
-        add_episode(learner, basis, prims, tr)
-        learn_s += time.perf_counter() - t_learn
+    for n in range(1, P + 1):
         for i, task in enumerate(prims):
-            out["primitive_curves"].append({"run": run, "primitive": i + 1, "passive_episodes": 0, "eval": n - 1,
-                                            "distance_m": task.distance_m(ep.end_position), "source": "passive"})
-        if n not in checks or (not evaluate and n != cfg.passive_episodes):
-            continue
-        t_learn = time.perf_counter()
-        fit = learner.solve()
-        try:
-            dyn = fit_input_matrix(samples, walker.h_s)
-        except ValueError as exc:  # too few full-length steps yet, or a degenerate design
-            if n == cfg.passive_episodes:
-                raise ExperimentError(f"run {run}: B (eq. 22) cannot be estimated from {n} passive episodes: {exc}") from None
-            log.warning("run %d: B not estimable after %d passive episodes (%s); primitives not evaluated", run, n, exc)
-            continue
-        learn_s += time.perf_counter() - t_learn
-        if fit is None:
-            log.warning("run %d: A is still degenerate after %d passive episodes; primitives not evaluated", run, n)
-            continue
-        final = n == cfg.passive_episodes
-        if not evaluate:
-            continue
-        seeds = np.array(_ints(eval_ss[checks.index(n)], 2 * cfg.eval_episodes * len(prims))).reshape(len(prims), -1, 2)
+            t_learn = time.perf_counter()
+            policy = None if base is None else _policy_with(base, learners[i], n - 1, hold)
+            if policy is not None and policy.correction is None:
+                policy = None  # the CPG alone: the same episode as a WalkerPolicy without terms
+            ep = runner.run(EpisodeSpec(policy, int(seeds[n - 1, i, 0]), int(seeds[n - 1, i, 1]), cfg.noise_std))
+            tick()
+            tr = transitions(ep, walker)
+            rho = None if policy is None else importance_ratios(tr, cfg.sigma, walker.h_s, walker.a_max)
+            add_episode(learners[i], basis, [task], tr, rho=rho)
+            learners[i].solve()
+            if n <= hold:
+                passive.append(tr)
+            learn_s += time.perf_counter() - t_learn
+            out["primitive_curves"].append({"run": run, "primitive": i + 1, "episode": n, "distance_m": task.distance_m(ep.end_position),
+                                            "source": "held" if policy is None else "learning"})
+        if n == hold:
+            try:
+                dyn = fit_input_matrix(passive, walker.h_s)
+            except ValueError as exc:  # too few full-length steps, or a degenerate design
+                raise ExperimentError(f"run {run}: B (eq. 22) cannot be estimated from {len(passive)} passive episodes: {exc}") from None
+            base = WalkerPolicy(basis, dyn.B, cfg.sigma)
+    out["primitive_learning_s"] = learn_s  # the primitives' episodes, LSTD updates and solves, B: no evaluation episodes
+    if any(lrn.fit is None for lrn in learners):
+        raise ExperimentError(f"run {run}: a primitive could not be learned from {P} episodes "
+                              "(A degenerate: add episodes or set ridge > 0)")
+    W = np.vstack([lrn.fit.w[0] for lrn in learners])
+    if evaluate and cfg.eval_episodes:
+        ev_seeds = np.array(_ints(ss_eval, 2 * cfg.eval_episodes * len(prims))).reshape(len(prims), -1, 2)
         for i, task in enumerate(prims):
-            policy = WalkerPolicy(basis, dyn.B, cfg.sigma, base=(PolicyTerm("primitive", fit.w[i]),))
-            for e, (start, noise) in enumerate(seeds[i]):
+            policy = base.with_correction(PolicyTerm("primitive", W[i]))
+            for e, (start, noise) in enumerate(ev_seeds[i]):
                 ev = runner.run(EpisodeSpec(policy, int(start), int(noise), cfg.noise_std))
                 tick()
-                out["primitive_curves"].append({"run": run, "primitive": i + 1, "passive_episodes": n, "eval": e,
-                                                "distance_m": task.distance_m(ev.end_position), "source": "policy"})
-                if final:
-                    out["primitive_positions"].append({"run": run, "primitive": i + 1, "eval": e,
-                                                       "x_m": float(ev.end_position[0]), "y_m": float(ev.end_position[1]),
-                                                       "reached": ev.reached})
-    out["primitive_learning_s"] = learn_s  # passive episodes, LSTD updates and solves, B: no evaluation episodes
+                out["primitive_curves"].append({"run": run, "primitive": i + 1, "episode": P, "distance_m": task.distance_m(ev.end_position),
+                                                "source": "eval"})
+                out["primitive_positions"].append({"run": run, "primitive": i + 1, "eval": e,
+                                                   "x_m": float(ev.end_position[0]), "y_m": float(ev.end_position[1]),
+                                                   "reached": ev.reached})
     out["primitive_episodes_s"] = time.perf_counter() - t0
-    if learner.fit is None or dyn is None:
-        raise ExperimentError(f"run {run}: the primitives could not be learned from {cfg.passive_episodes} passive episodes "
-                              "(A degenerate: add episodes or set ridge > 0)")
-    W = learner.fit.w
-    out["B"] = dyn.B.tolist()
+    out["B"] = base.B.tolist()
     out["B_condition"] = dyn.condition_number
-    out["A_condition"] = learner.fit.condition_number
+    out["A_condition"] = float(max(lrn.fit.condition_number for lrn in learners))
     out["W"] = W.tolist()
-    out["heldout"] = heldout_error(basis, samples, tuple(prims) + (comp,), cfg.ridge, cfg.heldout_folds)
-    return W, dyn.B
+    try:
+        out["heldout"] = heldout_error(basis, passive, tuple(prims) + (comp,), cfg.ridge, cfg.heldout_folds)
+    except ValueError as exc:  # too few passive episodes for a fold's fit
+        log.warning("run %d: no held-out error from %d passive episodes (%s)", run, len(passive), exc)
+        out["heldout"] = None
+    return W, base.B
 
 
 def search_value_weights(cfg: ExperimentConfig, run: int, runner, W, B, ss_search, out: dict, tick) -> np.ndarray:
-    """Phase 2: the value-weighted weights of eq. (18) by exhaustive search over ``cfg.value_grid``
-    on the composite task's cost. Returns the chosen weights (3,)."""
+    """Phase 2: the value-weighted weights of eq. (18) by exhaustive search over ``cfg.value_grid``.
+    Criterion: the lowest mean task cost of the composite task over ``value_search_episodes``
+    episodes from the search's own starts and noise seeds (the paired evaluation set it is
+    judged on is a different branch of the seeds). Returns the chosen weights (3,)."""
     walker = cfg.spec
     basis = cfg.basis()
     comp = cfg.tasks()[1]
@@ -180,57 +190,86 @@ def search_value_weights(cfg: ExperimentConfig, run: int, runner, W, B, ss_searc
     return value_w
 
 
-def fly_composite_task(cfg: ExperimentConfig, run: int, runner, W, B, value_w, ss_comp, out: dict, tick,
+def _record(cfg: ExperimentConfig, ep: Episode, comp, run: int, policy: str, **extra) -> dict:
+    walker = cfg.spec
+    tr = transitions(ep, walker)
+    dec = ep.decisions
+    some = len(dec["tick"]) > 0
+    cost = episode_cost(tr, comp, cfg.noise_std, walker.h_s, walker.a_max)
+    return {"run": run, "policy": policy, **extra, "cost": cost["total"], "cost_state": cost["state"],
+            "cost_control": cost["control"], "cost_terminal": cost["terminal"],
+            "cost_control_unclipped": cost["control_unclipped"],
+            "distance_m": comp.distance_m(ep.end_position),
+            "x_m": float(ep.end_position[0]), "y_m": float(ep.end_position[1]), "reached": ep.reached,
+            "t_end_s": (len(ep.X) - 1) / cfg.rate_hz,
+            "fallback_share": float(np.mean(dec["fallbacks"] > 0)) if some else 0.0,
+            "mean_abs_policy_a": float(np.mean(np.abs(dec["base"] + dec["correction"]))) if some else 0.0}
+
+
+def fly_composite_task(cfg: ExperimentConfig, run: int, runner, W, B, value_w, ss_comp, ss_paired, out: dict, tick,
                        evaluate: bool) -> dict:
-    """Phase 3: the four policies on the composite task, ``composite_episodes`` each, the two
-    learning ones learning as they go (Fig. 8-9). Returns the learned corrections' weights
-    {"composite+learning": (N_z,) or None, "scratch": ...}."""
+    """Phase 3: the composite task. The two learners fly ``composite_episodes`` learning episodes
+    each, from the composite u'_z (u'*_z) and from the CPG (u*_z), both holding their correction
+    for ``hold_episodes``; with ``evaluate``, every policy is flown on the paired evaluation set
+    (``paired_episodes`` starts and noise seeds, the same for all): the CPG, the composite, the
+    value-weighted with the searched weights and with eq. 14's, and the learners after every
+    checkpoint of :meth:`ExperimentConfig.eval_checkpoints` (Fig. 8-9). A learner still
+    holding its correction flies its base, and so would fly the base's episodes exactly
+    (lockstep, same seeds): those rows are copied, marked ``copied``. Returns the learned
+    corrections' weights {"composite+learning": (N_z,) or None, "scratch": ...}."""
     walker = cfg.spec
     basis = cfg.basis()
     comp = cfg.tasks()[1]
-    w_mix = np.asarray(cfg.weights, dtype=float)
-    composite = PolicyTerm("composite", W, w_mix)
+    composite = PolicyTerm("composite", W, np.asarray(cfg.weights, dtype=float))
+    bases = {"cpg": None, "composite": WalkerPolicy(basis, B, cfg.sigma, base=(composite,))}
     fixed = {
-        "composite": WalkerPolicy(basis, B, cfg.sigma, base=(composite,)),
         "value-weighted": WalkerPolicy(basis, B, cfg.sigma, base=(PolicyTerm("value_weighted", W, value_w),)),
+        "value-weighted-eq14": WalkerPolicy(basis, B, cfg.sigma, base=(PolicyTerm("value_weighted", W, np.asarray(cfg.weights)),)),
     }
     learners = {
-        "composite+learning": (WalkerPolicy(basis, B, cfg.sigma, base=(composite,)), learner_for(basis, [comp], cfg.ridge)),
-        "scratch": (WalkerPolicy(basis, B, cfg.sigma), learner_for(basis, [comp], cfg.ridge)),
+        "composite+learning": ("composite", bases["composite"], learner_for(basis, [comp], cfg.ridge)),
+        "scratch": ("cpg", WalkerPolicy(basis, B, cfg.sigma), learner_for(basis, [comp], cfg.ridge)),
     }
     comp_seeds = np.array(_ints(ss_comp, 2 * cfg.composite_episodes)).reshape(-1, 2)
-    for name in POLICIES:
-        if not evaluate and name in fixed:
-            continue
+    paired_seeds = np.array(_ints(ss_paired, 2 * cfg.paired_episodes)).reshape(-1, 2)
+    base_rows: dict[str, list[dict]] = {}
+
+    def paired(name: str, checkpoint: int, policy) -> list[dict]:
+        rows = []
+        for e, (start, noise) in enumerate(paired_seeds):
+            ep = runner.run(EpisodeSpec(policy, int(start), int(noise), cfg.noise_std))
+            tick()
+            rows.append(_record(cfg, ep, comp, run, name, checkpoint=checkpoint, eval=e, copied=False))
+        out["paired"].extend(rows)
+        return rows
+
+    def copied(name: str, checkpoint: int, base_name: str) -> None:
+        out["paired"].extend(dict(r, policy=name, checkpoint=checkpoint, copied=True) for r in base_rows[base_name])
+
+    if evaluate:
+        for name, pol in bases.items():
+            base_rows[name] = paired(name, 0, pol)
+        for name, pol in fixed.items():
+            paired(name, 0, pol)
+    checks = cfg.eval_checkpoints()
+    for name, (base_name, policy0, lrn) in learners.items():
+        if evaluate:
+            copied(name, 0, base_name)
         for e, (start, noise) in enumerate(comp_seeds):
-            if name in fixed:
-                policy = fixed[name]
-            else:
-                policy0, lrn = learners[name]
-                corr = None if lrn.fit is None else PolicyTerm("primitive", lrn.fit.w[0])
-                policy = policy0.with_correction(corr)
+            policy = _policy_with(policy0, lrn, e, cfg.hold_episodes)
             ep = runner.run(EpisodeSpec(policy, int(start), int(noise), cfg.noise_std))
             tick()
             tr = transitions(ep, walker)
-            if name in learners:
-                lrn = learners[name][1]
-                add_episode(lrn, basis, [comp], tr, rho=importance_ratios(tr, cfg.sigma, walker.h_s, walker.a_max))
-                lrn.solve()
-            dec = ep.decisions
-            some = len(dec["tick"]) > 0
-            cost = episode_cost(tr, comp, cfg.noise_std, walker.h_s, walker.a_max)
-            row = {"run": run, "policy": name, "episode": e + 1, "cost": cost["total"], "cost_state": cost["state"],
-                   "cost_control": cost["control"], "cost_terminal": cost["terminal"],
-                   "cost_control_unclipped": cost["control_unclipped"],
-                   "distance_m": comp.distance_m(ep.end_position),
-                   "x_m": float(ep.end_position[0]), "y_m": float(ep.end_position[1]), "reached": ep.reached,
-                   "t_end_s": (len(ep.X) - 1) / cfg.rate_hz,
-                   "fallback_share": float(np.mean(dec["fallbacks"] > 0)) if some else 0.0,
-                   "mean_abs_policy_a": float(np.mean(np.abs(dec["base"] + dec["correction"]))) if some else 0.0}
-            out["episodes"].append(row)
-            if e >= cfg.composite_episodes - cfg.final_episodes:
-                out["final_positions"].append({k: row[k] for k in ("run", "policy", "episode", "x_m", "y_m", "distance_m", "cost", "reached")})
-    for name, (_, lrn) in learners.items():
+            add_episode(lrn, basis, [comp], tr, rho=importance_ratios(tr, cfg.sigma, walker.h_s, walker.a_max))
+            lrn.solve()
+            out["episodes"].append(_record(cfg, ep, comp, run, name, episode=e + 1, held=policy.correction is None))
+            if evaluate and e + 1 in checks:
+                pol = _policy_with(policy0, lrn, e + 1, cfg.hold_episodes)
+                if pol.correction is None:
+                    copied(name, e + 1, base_name)
+                else:
+                    paired(name, e + 1, pol)
+    for name, (_, _, lrn) in learners.items():
         out[f"{name}_A_condition"] = None if lrn.fit is None else lrn.fit.condition_number
         out[f"{name}_failed_solves"] = lrn.failed_solves
-    return {name: (None if lrn.fit is None else lrn.fit.w[0]) for name, (_, lrn) in learners.items()}
+    return {name: (None if lrn.fit is None else lrn.fit.w[0]) for name, (_, _, lrn) in learners.items()}

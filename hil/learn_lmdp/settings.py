@@ -21,14 +21,20 @@ import numpy as np
 from controller import lmdp
 from controller.lmdp_quadruped import WalkerSpec
 from plant.quadruped import HopfConfig
-from plant.quadruped_tasks import COMPOSITE_WEIGHTS, Q_PER_S, TERMINAL_WIDTH_M, NavigationTask, composite_task, primitive_tasks
+from plant.quadruped_tasks import (COMPOSITE_WEIGHTS, LAYOUTS, Q_PER_S, TERMINAL_WIDTH_M, NavigationTask, composite_task,
+                                   primitive_tasks)
 
-POLICIES = ("composite", "composite+learning", "scratch", "value-weighted")
+#: The policies of the composite task: the paper's four, and eq. (14)'s weights in eq. (18) as a reference row.
+POLICIES = ("composite", "composite+learning", "scratch", "value-weighted", "value-weighted-eq14")
+#: The two that learn on the composite task (the others are fixed once the primitives are learned).
+LEARNING = ("composite+learning", "scratch")
 LABEL = {
+    "cpg": "CPG only",
     "composite": "composite u'_z (eq. 16)",
     "composite+learning": "composite + learning u'*_z",
     "scratch": "from scratch u*_z",
-    "value-weighted": "value-weighted u'_v (eq. 18)",
+    "value-weighted": "value-weighted u'_v (eq. 18), searched weights",
+    "value-weighted-eq14": "value-weighted u'_v (eq. 18), eq. 14's weights",
 }
 
 
@@ -45,10 +51,26 @@ class ExperimentConfig:
     between p_y centres; ``basis_study`` compares it with other grids by held-out error.
     ``ridge``: added to A before solving (bases the data have not reached get z ≈ 0, and
     the policy falls back to its base there).
+    ``primitive_episodes``: episodes each primitive task learns from, on its own task (LMDP
+    paper Sec. IV-B: "the Spring Dog learns to approach one of landmarks in the primitive
+    task"): its own A and b (eq. 20-21), its own episodes, flown with its current policy and
+    reweighted to the CPG's dynamics; B (eq. 22) from the passive (held) episodes of all three.
+    ``hold_episodes``: a learner flies its base (the CPG, or the composite for u'*_z) until it
+    has this many episodes; only then does its correction enter the policy it flies and the
+    one it is evaluated with. Why: the LSTD solve w = A⁻¹b has no prior, and a correction fitted
+    from 5 episodes made episodes 6-10 worse than the base (issue 28); the held episodes are
+    samples of the base itself (ρ = 1).
+    ``checkpoints``: the learning episodes after which the two composite-task learners are
+    evaluated on the paired set (0, the base, is always evaluated; checkpoints beyond
+    ``composite_episodes`` are dropped, the last episode is always one);
+    ``paired_episodes``: the paired evaluation set, the same starts and noise seeds for every
+    policy and checkpoint of a run (Fig. 8-9 are drawn from these episodes).
+    ``layout``: the landmarks (``plant.quadruped_tasks.LAYOUTS``: "paper", or "headroom" with
+    the CPG's end point far from the composite target).
     ``value_grid``: the exhaustive search of the value-weighted weights (eq. 18): every
     (w_1, w_2, w_3) with w_i from ``value_grid[i]``, except all zero, each flown
-    ``value_search_episodes`` times (the same starts and noise for every candidate); the
-    lowest mean cost of the composite task wins. ``heldout_folds``: folds of the
+    ``value_search_episodes`` times on the search's own starts and noise (not the paired
+    set it is judged on); the lowest mean task cost of the composite task wins. ``heldout_folds``: folds of the
     cross-validation that reports the desirability fits' held-out error.
     ``bootstrap_samples``: resamples of the runs for the confidence intervals.
     ``physics_hz``: 250 Hz, 4x faster than the plant's default 1 kHz and above its
@@ -56,13 +78,15 @@ class ExperimentConfig:
     """
 
     runs: int = 10
-    passive_episodes: int = 60
-    eval_every: int = 20
-    eval_episodes: int = 5
+    primitive_episodes: int = 20
+    hold_episodes: int = 10
+    eval_episodes: int = 3
     composite_episodes: int = 40
-    final_episodes: int = 10
-    value_grid: tuple[tuple[float, ...], ...] = ((0.0, 0.5, 1.0, 2.0), (0.0, 0.5, 1.0, 2.0), (0.0, 0.5))
-    value_search_episodes: int = 2
+    checkpoints: tuple[int, ...] = (5, 10, 20, 40)
+    paired_episodes: int = 8
+    value_grid: tuple[tuple[float, ...], ...] = ((0.0, 0.5, 1.0, 2.0), (0.0, 0.5, 1.0, 2.0), (0.0,))
+    value_search_episodes: int = 3
+    layout: str = "paper"
     heldout_folds: int = 5
     bootstrap_samples: int = 2000
     rate_hz: float = WalkerSpec.rate_hz
@@ -86,10 +110,20 @@ class ExperimentConfig:
     jobs: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("runs", "passive_episodes", "eval_every", "eval_episodes", "composite_episodes", "final_episodes",
+        for name in ("runs", "primitive_episodes", "composite_episodes", "paired_episodes",
                      "value_search_episodes", "strides_per_step", "jobs", "ramp_ticks",
                      "bootstrap_samples"):
             _int_at_least(name, getattr(self, name), 1)
+        _int_at_least("eval_episodes", self.eval_episodes, 0)
+        _int_at_least("hold_episodes", self.hold_episodes, 1)
+        if self.hold_episodes > self.primitive_episodes:
+            raise ValueError(f"hold_episodes={self.hold_episodes}: expected at most primitive_episodes={self.primitive_episodes} "
+                             "(B is estimated from the held, passive, episodes)")
+        if (not isinstance(self.checkpoints, tuple) or not self.checkpoints
+                or any(isinstance(c, bool) or not isinstance(c, int) or c < 1 for c in self.checkpoints)):
+            raise ValueError(f"checkpoints={self.checkpoints!r}: expected episode counts >= 1")
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"layout={self.layout!r}: expected one of {', '.join(LAYOUTS)}")
         if self.stride_ticks is not None:
             _int_at_least("stride_ticks", self.stride_ticks, 1)
         _int_at_least("seed", self.seed, 0)
@@ -100,8 +134,6 @@ class ExperimentConfig:
         ratio = self.physics_hz / self.rate_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError(f"physics_hz={self.physics_hz} / rate_hz={self.rate_hz} = {ratio:g}: expected a whole number of physics steps per tick")
-        if self.final_episodes > self.composite_episodes:
-            raise ValueError(f"final_episodes={self.final_episodes}: expected at most composite_episodes={self.composite_episodes}")
         if (len(self.value_grid) != 3 or any(not axis for axis in self.value_grid)
                 or any(not (math.isfinite(c) and c >= 0) for axis in self.value_grid for c in axis)
                 or not self.value_candidates()):
@@ -140,9 +172,15 @@ class ExperimentConfig:
         return lmdp.grid_basis(self.basis_lo, self.basis_hi, np.array(self.basis_n, dtype=int))
 
     def tasks(self) -> tuple[tuple[NavigationTask, ...], NavigationTask]:
-        """(the three primitives, the composite) with this configuration's q and width."""
-        return (primitive_tasks(width_m=self.terminal_width_m, q_per_s=self.q_per_s),
-                composite_task(self.weights, width_m=self.terminal_width_m, q_per_s=self.q_per_s))
+        """(the three primitives, the composite) with this configuration's layout, q and width."""
+        L = LAYOUTS[self.layout]
+        return (primitive_tasks(L, width_m=self.terminal_width_m, q_per_s=self.q_per_s),
+                composite_task(self.weights, L, width_m=self.terminal_width_m, q_per_s=self.q_per_s))
+
+    def eval_checkpoints(self) -> list[int]:
+        """The learning episodes after which the learners are evaluated: 0 (the base), the
+        ``checkpoints`` within ``composite_episodes``, and ``composite_episodes``."""
+        return sorted({0, self.composite_episodes} | {c for c in self.checkpoints if c <= self.composite_episodes})
 
     def value_candidates(self) -> list[tuple[float, float, float]]:
         """Every weight vector of ``value_grid`` except all zero, in grid order."""

@@ -14,7 +14,8 @@ from hil.learn_lmdp.episodes import InprocRunner
 from hil.learn_lmdp.runs import run_one
 from hil.learn_lmdp.settings import ExperimentConfig
 
-TINY = ExperimentConfig(runs=1, passive_episodes=5, eval_every=5, eval_episodes=1, composite_episodes=2, final_episodes=1,
+TINY = ExperimentConfig(runs=1, primitive_episodes=3, hold_episodes=2, eval_episodes=1, composite_episodes=2,
+                        checkpoints=(2,), paired_episodes=1,
                         value_grid=((0.5, 1.0), (1.0,), (0.0,)), value_search_episodes=1, bootstrap_samples=10)
 
 
@@ -43,7 +44,9 @@ def test_the_experiment_learns_the_same_params(params):
     measuring episodes: the measuring phases draw from their own seeds."""
     out = run_one(dataclasses.replace(TINY, seed=3), 0)
     assert out["params"] == {k: v for k, v in params.items() if k != "diagnostics"}
-    assert len(out["episodes"]) == 4 * TINY.composite_episodes  # and it did fly the fixed policies too
+    assert len(out["episodes"]) == 2 * TINY.composite_episodes  # the two learners' learning episodes
+    # and it flew the paired evaluation: CPG, composite, both value-weighted, the learners at 0 (copied) and 2
+    assert len(out["paired"]) == TINY.paired_episodes * 8 and sum(r["copied"] for r in out["paired"]) == 2
 
 
 def test_every_lmdp_policy_flies_in_lockstep(params):

@@ -1,66 +1,54 @@
-"""``hil experiment quadruped``: LMDP primitives and composites on the walking robot (LMDP paper Sec. IV).
+"""``hil experiment quadruped``: LMDP primitives and composites on the walking robot (LMDP paper Sec. IV, Fig. 6-9).
 
-What it does, per run (``--runs``, default 10, each with its own seeds):
+What it does, per landmark layout (``--layouts``: "paper", and "headroom", where the CPG's end
+point is far from the composite target; ``plant.quadruped_tasks.LAYOUTS``) and per run
+(``--runs``, each with its own seeds), one run of :func:`hil.learn_lmdp.runs.run_one`:
 
-1. **Primitives from passive dynamics.** ``--passive-episodes`` episodes of the CPG alone plus
-   exploration noise (a = ε, the paper's uncontrolled dynamics). After each, the LSTD
-   statistics of eq. (20)-(21) are updated; A is shared by the three primitive tasks (only
-   b_i depends on the task), so one set of episodes learns all three. B is estimated from
-   the same samples by eq. (22). Every ``--eval-every`` episodes each primitive policy
-   (eq. 13) is evaluated on ``--eval-episodes`` episodes: the learning curves of Fig. 6,
-   and the final positions of Fig. 7.
-2. **Composite task** (w = (0.86, 0.86, 0), eq. 14), four policies, ``--composite-episodes``
-   episodes each, the same start and noise seeds for all four (paired):
+1. **Primitives, each learned on its own task** (the paper's Sec. IV-B): ``--primitive-episodes``
+   episodes per primitive, the first ``--hold-episodes`` the CPG alone plus exploration noise
+   (the passive dynamics; B of eq. 22 comes from these), then its own policy plus noise, its
+   samples reweighted to the CPG by the likelihood ratio ρ, its own A and b (eq. 20-21). So the
+   composite (eq. 16) is not the LSTD fit of the composite task on shared data (with one
+   shared A, z' = Σ w_i z_i would be exactly that fit). Each primitive is then evaluated on
+   ``--eval-episodes`` episodes (Fig. 6-7).
+2. **Value-weighted weights** (eq. 18) by exhaustive search on the task cost, on the search's
+   own starts and noise seeds.
+3. **Composite task** (w = (0.86, 0.86, 0), eq. 14): u'*_z (learning from the composite) and
+   u*_z (from scratch, from the CPG) learn for ``--composite-episodes`` episodes each, their
+   correction held for the first ``--hold-episodes``; the **paired evaluation set**
+   (``--paired-episodes`` starts and noise seeds per run) is flown by the CPG, u'_z, u'_v
+   (searched weights and eq. 14's) and by both learners after every ``--checkpoints`` count:
+   Fig. 8's curves and Fig. 9's end points, judged by the statistics named in
+   :mod:`hil.experiments.quadruped.statistics`.
 
-   - ``composite``: u'_z of eq. (16)-(17) from the three primitives, no further learning;
-   - ``composite+learning``: u'*_z, the composite replaces the CPG-only base and a correction
-     desirability is learned on the composite cost from the episodes it runs;
-   - ``scratch``: u*_z, learned on the composite cost from the CPG-only base;
-   - ``value-weighted``: u'_v of eq. (18), its weights chosen by an exhaustive search over
-     the grid ``ExperimentConfig.value_grid`` on the composite task's cost, as the paper did.
+Every episode runs through the runtime: the plant loop and the controller loop in lockstep,
+joined in this process by ``transport.inproc`` (default), or, with ``--two-process``, as a full
+``hil run`` (plant and controller processes over Zenoh). The learner never sees the
+controller's internals: it takes the plant's log and replays the controller to recover the
+LMDP decisions, checking that the replayed commands equal the logged ones.
 
-   Learning policies run their current policy plus exploration noise; their samples are
-   reweighted to their base's dynamics with the per-step likelihood ratio ρ
-   (``controller.lmdp.passive_likelihood_ratio``), the LSTD form of "redefine the passive
-   dynamics as the base controller". The task cost of every episode (the paper's measure)
-   and the distance of its end point to the target (ours) give Fig. 8; the end positions
-   of the last ``--final-episodes``, compared with u*_z's by the energy distance, Fig. 9.
+Outputs in ``--out DIR``: ``curves.csv``, ``paired_episodes.csv``, ``learning_episodes.csv``,
+``primitive_curves.csv``, ``primitive_final_positions.csv``, ``value_search.csv``, ``runs.csv``,
+``params_run0.json``, ``summary.json``, ``quadruped.md``, ``results.json`` (the raw records, for
+``--report-only``) and per layout ``fig6_primitive_learning_<layout>.png``,
+``fig7_primitive_positions_<layout>.png``, ``fig8_composite_learning_<layout>.png``,
+``fig9_composite_positions_<layout>.png``.
 
-Every episode runs through the runtime: the plant loop (``plant.process.run_plant``) and the
-controller loop (``controller.process.run_controller``) in lockstep, joined in this process by
-``transport.inproc`` (default), or, with ``--two-process``, as a full ``hil run`` (plant and
-controller processes over Zenoh, ``hil.launch.launch``). The learner never sees the
-controller's internals: it takes the plant's log (observations and applied commands) and
-replays the controller (deterministic in its observations and seed) to recover the LMDP
-decisions, checking that the replayed commands equal the logged ones. Lockstep makes both
-modes give the same numbers for the same seed.
-
-The LMDP state, action and task choices (heading estimate, turn action and its ramp, landmarks and terminal width,
-first exit at the landmark row) are explained in ``controller.lmdp_quadruped`` and
-``plant.quadruped_tasks``.
-
-Outputs in ``--out DIR``: ``primitive_curves.csv``, ``primitive_final_positions.csv``,
-``learning_curves.csv`` (every composite-task episode), ``final_positions.csv``,
-``summary.json``, ``quadruped.md``, and the figures ``fig6_primitive_learning.png``,
-``fig7_primitive_positions.png``, ``fig8_composite_learning.png``,
-``fig9_composite_positions.png``.
-
-The learning itself is the product's (:mod:`hil.learn_lmdp`: the settings, an episode through
-the runtime loops, one run of the protocol; :mod:`controller.lmdp_learning`: LMDP data from
-episodes), which ``hil learn --task quadruped`` runs without the measuring episodes. Modules
-here: ``episodes`` (the ``--two-process`` runner), ``statistics`` (the numbers), ``figures``
-and ``outputs`` (the figures, CSV and Markdown), ``basis_study`` (held-out error of other bases).
+Modules here: ``episodes`` (the ``--two-process`` runner), ``statistics`` (the numbers and the
+verdicts), ``figures`` and ``outputs`` (the figures, CSV and Markdown), ``basis_study``
+(held-out error of other bases).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import multiprocessing
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -70,27 +58,34 @@ from hil.experiments.quadruped.episodes import make_runner
 from hil.experiments.quadruped.figures import write_figures
 from hil.experiments.quadruped.statistics import summarise
 from hil.learn_lmdp.runs import progress_ticks, run_one
-from hil.learn_lmdp.settings import POLICIES, ExperimentConfig
+from hil.learn_lmdp.settings import ExperimentConfig
+from plant.quadruped_tasks import LAYOUTS
 
-__all__ = ["HELP", "QUICK", "add_arguments", "main", "command_line", "config_from_args", "run_experiment"]
+__all__ = ["HELP", "QUICK", "add_arguments", "main", "command_line", "config_from_args", "layouts_from_args", "run_experiment"]
 
-#: ``--quick``: a few episodes and 2 runs (for CI); explicit options override it.
-QUICK = dict(runs=2, passive_episodes=5, eval_every=5, eval_episodes=1, composite_episodes=3, final_episodes=1,
-             value_grid=((0.5, 1.0), (1.0,), (0.0,)), value_search_episodes=1, bootstrap_samples=200)
+#: ``--quick``: a few episodes and 2 runs per layout (for CI); explicit options override it.
+QUICK = dict(runs=2, primitive_episodes=2, hold_episodes=1, eval_episodes=0, composite_episodes=2, checkpoints=(2,),
+             paired_episodes=1, value_grid=((1.0,), (1.0,), (0.0,)), value_search_episodes=1, bootstrap_samples=200,
+             heldout_folds=2)
 
-HELP = "LMDP on the quadruped: learn three primitives, compare four composite policies (LMDP paper Fig. 6-9)"
+HELP = "LMDP on the quadruped: learn three primitives, compare the composite policies (LMDP paper Fig. 6-9)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     d = ExperimentConfig()
     parser.add_argument("--out", type=Path, required=True, help="directory for the CSV, PNG and Markdown outputs")
-    parser.add_argument("--quick", action="store_true", help="a few episodes and 2 runs (for CI); explicit options override it")
-    parser.add_argument("--runs", type=int, help=f"independent runs (default {d.runs}; --quick: {QUICK['runs']})")
-    parser.add_argument("--passive-episodes", type=int, help=f"passive episodes the primitives learn from (default {d.passive_episodes})")
-    parser.add_argument("--eval-every", type=int, help=f"evaluate the primitives every N passive episodes (default {d.eval_every})")
-    parser.add_argument("--eval-episodes", type=int, help=f"episodes per primitive evaluation (default {d.eval_episodes})")
-    parser.add_argument("--composite-episodes", type=int, help=f"episodes per composite-task policy (default {d.composite_episodes})")
-    parser.add_argument("--final-episodes", type=int, help=f"last episodes counted as final (default {d.final_episodes})")
+    parser.add_argument("--quick", action="store_true", help="a few episodes and 2 runs per layout (for CI); explicit options override it")
+    parser.add_argument("--layouts", help=f"comma-separated landmark layouts, of {', '.join(LAYOUTS)} (default all)")
+    parser.add_argument("--runs", type=int, help=f"independent runs per layout (default {d.runs}; --quick: {QUICK['runs']})")
+    parser.add_argument("--primitive-episodes", type=int, help=f"episodes each primitive learns from (default {d.primitive_episodes})")
+    parser.add_argument("--hold-episodes", type=int,
+                        help=f"episodes a learner flies its base before its correction is used (default {d.hold_episodes})")
+    parser.add_argument("--eval-episodes", type=int, help=f"episodes per learned primitive's evaluation (default {d.eval_episodes})")
+    parser.add_argument("--composite-episodes", type=int, help=f"learning episodes per composite-task learner (default {d.composite_episodes})")
+    parser.add_argument("--checkpoints", help=f"comma-separated learning-episode counts evaluated on the paired set "
+                                              f"(default {','.join(map(str, d.checkpoints))})")
+    parser.add_argument("--paired-episodes", type=int, help=f"episodes of the paired evaluation set per run (default {d.paired_episodes})")
+    parser.add_argument("--value-search-episodes", type=int, help=f"episodes per value-weight candidate (default {d.value_search_episodes})")
     parser.add_argument("--noise", dest="noise_std", type=float, help=f"exploration std per LMDP step, σ/√h (default {d.noise_std})")
     parser.add_argument("--q", dest="q_per_s", type=float, help=f"state cost rate q per s (default {d.q_per_s})")
     parser.add_argument("--seed", type=int, help="base seed (default 0)")
@@ -101,10 +96,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="rewrite the tables, figures and Markdown from DIR/results.json of an earlier run (no episodes)")
 
 
-_OPTIONS = (("runs", "--runs"), ("passive_episodes", "--passive-episodes"), ("eval_every", "--eval-every"),
+_OPTIONS = (("runs", "--runs"), ("primitive_episodes", "--primitive-episodes"), ("hold_episodes", "--hold-episodes"),
             ("eval_episodes", "--eval-episodes"), ("composite_episodes", "--composite-episodes"),
-            ("final_episodes", "--final-episodes"), ("noise_std", "--noise"), ("q_per_s", "--q"), ("seed", "--seed"),
-            ("jobs", "--jobs"))
+            ("paired_episodes", "--paired-episodes"), ("value_search_episodes", "--value-search-episodes"),
+            ("noise_std", "--noise"), ("q_per_s", "--q"), ("seed", "--seed"), ("jobs", "--jobs"))
 
 
 def command_line(args: argparse.Namespace) -> str:
@@ -112,10 +107,25 @@ def command_line(args: argparse.Namespace) -> str:
     parts = ["hil experiment quadruped", f"--out {args.out}"]
     if args.quick:
         parts.append("--quick")
+    if getattr(args, "layouts", None):
+        parts.append(f"--layouts {args.layouts}")
+    if getattr(args, "checkpoints", None):
+        parts.append(f"--checkpoints {args.checkpoints}")
     parts += [f"{flag} {getattr(args, name)}" for name, flag in _OPTIONS if getattr(args, name, None) is not None]
     if args.two_process:
         parts.append("--two-process")
     return " ".join(parts)
+
+
+def layouts_from_args(args: argparse.Namespace) -> tuple[str, ...]:
+    """``--layouts`` as a tuple of names (all of ``LAYOUTS`` when not given); ValueError names the option."""
+    text = getattr(args, "layouts", None)
+    if text is None:
+        return tuple(LAYOUTS)
+    names = tuple(v.strip() for v in text.split(","))
+    if not names or any(n not in LAYOUTS for n in names) or len(set(names)) != len(names):
+        raise ValueError(f"--layouts {text!r}: expected distinct names of {', '.join(LAYOUTS)}, comma-separated")
+    return names
 
 
 def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
@@ -124,10 +134,14 @@ def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
         v = getattr(args, name, None)
         if v is not None:
             values[name] = v
+    text = getattr(args, "checkpoints", None)
+    if text is not None:
+        try:
+            values["checkpoints"] = tuple(int(v) for v in text.split(","))
+        except ValueError:
+            raise ValueError(f"--checkpoints {text!r}: expected comma-separated whole numbers of episodes >= 1") from None
     if args.two_process:
         values["two_process"] = True
-    if "final_episodes" not in values and "composite_episodes" in values:
-        values["final_episodes"] = max(1, min(ExperimentConfig.final_episodes, values["composite_episodes"] // 4))
     return ExperimentConfig(**values)
 
 
@@ -137,40 +151,59 @@ def _run_worker(args: tuple[dict, int]) -> dict:
     return run_one(ExperimentConfig.from_dict(cfg_d), run, make_runner=make_runner)
 
 
-def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experiment quadruped", progress: bool = False) -> dict:
-    """All runs, then the CSV, figures, ``summary.json`` and ``quadruped.md`` in ``out``; returns the summary.
+def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experiment quadruped", progress: bool = False,
+                   layouts: tuple[str, ...] = tuple(LAYOUTS)) -> dict:
+    """All runs of every layout, then the CSV, figures, ``summary.json`` and ``quadruped.md`` in ``out``;
+    returns the summary. ``cfg.layout`` is replaced by each of ``layouts`` in turn.
 
     ``progress``: a bar of the episodes flown on stderr when it is a terminal (and the runs
     are flown here), else a line when the episodes start (the CLI prints the end)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    total = progress_ticks(cfg) * cfg.runs
-    parallel = cfg.jobs > 1 and cfg.runs > 1
+    cfgs = {name: dataclasses.replace(cfg, layout=name) for name in layouts}
+    jobs = [(name, r) for r in range(cfg.runs) for name in layouts]  # interleaved: an interrupted run keeps both layouts
+    total = progress_ticks(cfg) * len(jobs)
+    parallel = cfg.jobs > 1 and len(jobs) > 1
     bar = None
     if progress and sys.stderr.isatty() and not parallel:
         from tqdm import tqdm
 
         bar = tqdm(total=total, unit="episode", desc="quadruped", file=sys.stderr)
     elif progress:
-        how = f"{min(cfg.jobs, cfg.runs)} worker processes" if parallel else "in this process"
-        print(f"hil experiment quadruped: {cfg.runs} runs, at most {total} episodes "
+        how = f"{min(cfg.jobs, len(jobs))} worker processes" if parallel else "in this process"
+        print(f"hil experiment quadruped: {cfg.runs} runs x {len(layouts)} layouts, at most {total} episodes "
               f"({'two processes per episode' if cfg.two_process else 'both loops in process'}, lockstep; {how})...",
               file=sys.stderr, flush=True)
+    partial = out / "partial"
+    partial.mkdir(exist_ok=True)
+    for old in partial.glob("*.json"):
+        old.unlink()
+    (partial / "meta.json").write_text(json.dumps({"config": cfg.to_dict(), "layouts": list(layouts), "command": command,
+                                                   "started_unix_s": time.time()}) + "\n")
+
+    def keep(job, res) -> None:  # every finished run at once, so that an interrupted experiment keeps them
+        (partial / f"{job[0]}_run{job[1]}.json").write_text(json.dumps(res, default=_json_default) + "\n")
+
+    done: dict = {}
     if parallel:
-        with ProcessPoolExecutor(max_workers=min(cfg.jobs, cfg.runs), mp_context=multiprocessing.get_context("spawn")) as pool:
-            results = list(pool.map(_run_worker, [(cfg.to_dict(), r) for r in range(cfg.runs)]))
+        with ProcessPoolExecutor(max_workers=min(cfg.jobs, len(jobs)), mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(_run_worker, (cfgs[name].to_dict(), r)): (name, r) for name, r in jobs}
+            for f in as_completed(futures):
+                done[futures[f]] = f.result()
+                keep(futures[f], done[futures[f]])
     else:
-        results = []
         try:
-            for r in range(cfg.runs):
-                results.append(run_one(cfg, r, progress=(bar.update if bar is not None else None), make_runner=make_runner))
+            for job in jobs:
+                done[job] = run_one(cfgs[job[0]], job[1], progress=(bar.update if bar is not None else None), make_runner=make_runner)
+                keep(job, done[job])
         finally:
             if bar is not None:
                 bar.close()
+    results = {name: [done[(name, r)] for r in range(cfg.runs)] for name in layouts}
     elapsed = time.perf_counter() - t0
-    (out / "results.json").write_text(json.dumps({"config": cfg.to_dict(), "elapsed_s": elapsed, "command": command,
-                                                  "results": results}, default=_json_default) + "\n")
+    (out / "results.json").write_text(json.dumps({"config": cfg.to_dict(), "layouts": list(layouts), "elapsed_s": elapsed,
+                                                  "command": command, "results": results}, default=_json_default) + "\n")
     return write_report(cfg, results, out, command, elapsed)
 
 
@@ -182,48 +215,69 @@ def _json_default(v):
     raise TypeError(f"{type(v).__name__} is not JSON-able")
 
 
-def write_report(cfg: ExperimentConfig, results: list[dict], out: Path, command: str, elapsed: float) -> dict:
-    """The CSV, figures, ``summary.json`` and ``quadruped.md`` from the runs' records."""
+def write_report(cfg: ExperimentConfig, results: dict[str, list[dict]], out: Path, command: str, elapsed: float) -> dict:
+    """The CSV, figures, ``summary.json`` and ``quadruped.md`` from the runs' records ({layout: runs})."""
     from hil.experiments.quadruped.outputs import write_markdown, write_tables  # pandas: kept out of `hil --help`
 
-    summary = summarise(cfg, results)
-    summary["elapsed_s"] = elapsed
-    summary["config"] = cfg.to_dict()
-    write_tables(cfg, results, out)
-    summary["figures"] = write_figures(cfg, results, out)
+    layouts = {}
+    for name, res in results.items():
+        c = dataclasses.replace(cfg, layout=name)
+        s = summarise(c, res)
+        s["figures"] = write_figures(c, res, out, s)
+        layouts[name] = (c, res, s)
+    write_tables(layouts, out)
+    summary = {"elapsed_s": elapsed, "command": command, "config": cfg.to_dict(),
+               "episodes_total": int(sum(v[2]["episodes_total"] for v in layouts.values())),
+               "layouts": {name: v[2] for name, v in layouts.items()}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    write_markdown(cfg, summary, out, command, elapsed)
+    write_markdown(layouts, out, command, elapsed)
     return summary
 
 
-def main(args: argparse.Namespace) -> int:
-    from hil.experiments.quadruped.outputs import _pm
+def _from_partial(partial: Path) -> dict:
+    """The records of the runs an interrupted experiment finished (``DIR/partial``), as results.json lays them
+    out; the elapsed time is from the start to the last finished run, and the command says how many runs."""
+    meta = json.loads((partial / "meta.json").read_text())
+    results: dict[str, list] = {name: [] for name in meta["layouts"]}
+    last = meta["started_unix_s"]
+    for f in sorted(partial.glob("*_run*.json"), key=lambda p: (p.stem.rsplit("_run", 1)[0], int(p.stem.rsplit("_run", 1)[1]))):
+        results[f.stem.rsplit("_run", 1)[0]].append(json.loads(f.read_text()))
+        last = max(last, f.stat().st_mtime)
+    n = {k: len(v) for k, v in results.items()}
+    if not all(n.values()):
+        raise ValueError(f"{partial} holds no finished run for every layout ({n})")
+    cfg = dict(meta["config"], runs=min(n.values()))
+    results = {k: v[: cfg["runs"]] for k, v in results.items()}
+    return {"config": cfg, "elapsed_s": last - meta["started_unix_s"], "results": results,
+            "command": meta["command"], "partial": f"{cfg['runs']} of {meta['config']['runs']} runs per layout, from {partial}"}
 
+
+def main(args: argparse.Namespace) -> int:
     if args.report_only:
         path = Path(args.out) / "results.json"
         try:
-            d = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            print(f"error: --report-only needs {path} from an earlier run ({exc})", file=sys.stderr)
+            d = json.loads(path.read_text()) if path.exists() else _from_partial(Path(args.out) / "partial")
+            cfg = ExperimentConfig.from_dict(d["config"])
+            results = d["results"]
+            if not isinstance(results, dict):
+                raise ValueError("results.json is from an earlier version of this experiment (no layouts)")
+        except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            print(f"error: --report-only needs {path} from an earlier run of this version ({exc})", file=sys.stderr)
             return 2
-        summary = write_report(ExperimentConfig.from_dict(d["config"]), d["results"], Path(args.out), d["command"], d["elapsed_s"])
+        command = d["command"] if "partial" not in d else f"{d['command']}` (report of {d['partial']}; the command asks for more)`"
+        summary = write_report(cfg, results, Path(args.out), command, d["elapsed_s"])
     else:
         try:
             cfg = config_from_args(args)
+            layouts = layouts_from_args(args)
         except ValueError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-        summary = run_experiment(cfg, args.out, command=command_line(args), progress=True)
-    P = summary["policies"]
-    print(f"wrote {args.out}/quadruped.md (+ CSV, PNG, summary.json) in {summary['elapsed_s']:.0f} s, {summary['mode']}")
-    for name in POLICIES:
-        c = P[name]["cost"]
-        n = c["episodes_to_level"]
-        print(f"  {P[name]['label']:30s} task cost first {_pm(c['initial'], '')}  last {_pm(c['final'], '')}  "
-              f"episodes before the from-scratch final level: {'never' if n is None else n}")
-    for c in summary["claims"]:
-        verdict = "undecided" if c["verdict"] is None else ("holds" if c["verdict"] else "does not hold")
-        print(f"  [{c['measure']}] {c['claim']}: {verdict}")
-    lw = summary["primitive_learning_wall_s"]
-    print(f"  primitives learned in {lw['mean']:.1f} s per run (max {lw['max']:.1f} s) from {lw['passive_episodes']} passive episodes")
+        summary = run_experiment(cfg, args.out, command=command_line(args), progress=True, layouts=layouts)
+    print(f"wrote {args.out}/quadruped.md (+ CSV, PNG, summary.json) in {summary['elapsed_s']:.0f} s, "
+          f"{summary['episodes_total']} episodes")
+    for name, s in summary["layouts"].items():
+        for c in s["claims"]:
+            verdict = "undecided" if c["verdict"] is None else ("supported" if c["verdict"] else "not supported")
+            print(f"  [{name}] {c['claim']}: {verdict}")
     return 0

@@ -1,4 +1,4 @@
-"""The experiment's tables (CSV) and its Markdown page."""
+"""The experiment's tables (CSV) and its Markdown page, for every landmark layout run."""
 
 from __future__ import annotations
 
@@ -10,206 +10,211 @@ import numpy as np
 import pandas as pd
 
 from controller.lmdp_quadruped import STATE_NAMES
-from hil.experiments.quadruped.statistics import MEASURES, _iv as _ci
-from hil.learn_lmdp.settings import POLICIES, ExperimentConfig
+from hil.experiments.quadruped.statistics import EQUIVALENCE_M, EVALUATED, FASTER_AT, FIG9, MEASURES, _iv as _ci
+from hil.learn_lmdp.settings import LABEL, LEARNING, ExperimentConfig
 
-def write_tables(cfg: ExperimentConfig, results: list[dict], out: Path) -> list[str]:
-    names = cfg.spec.action_names
-    tables = {
-        "primitive_curves.csv": [r for res in results for r in res["primitive_curves"]],
-        "primitive_final_positions.csv": [r for res in results for r in res["primitive_positions"]],
-        "learning_curves.csv": [r for res in results for r in res["episodes"]],
-        "final_positions.csv": [r for res in results for r in res["final_positions"]],
-        "value_search.csv": [r for res in results for r in res["value_search"]],
-    }
+
+def _rows(results: list[dict], key: str, layout: str) -> list[dict]:
+    return [dict(r, layout=layout) for res in results for r in res[key]]
+
+
+def write_tables(layouts: dict, out: Path) -> list[str]:
+    """``layouts``: {layout: (cfg, results, summary)}. Writes the CSV tables (a ``layout`` column
+    in each) and ``params_run0.json`` (run 0 of the first layout); returns the file names."""
+    tables: dict[str, list[dict]] = {k: [] for k in ("curves.csv", "paired_episodes.csv", "learning_episodes.csv",
+                                                     "primitive_curves.csv", "primitive_final_positions.csv",
+                                                     "value_search.csv", "runs.csv")}
+    for layout, (cfg, results, summary) in layouts.items():
+        names = cfg.spec.action_names
+        for name, by_c in summary["curves"].items():
+            for c, m in by_c.items():
+                row = {"layout": layout, "policy": name, "checkpoint": int(c), "copied_from_base": m["copied"],
+                       "runs": summary["runs"], "paired_episodes": cfg.paired_episodes}
+                for col in MEASURES:
+                    ci = m[col]["ci"] or [math.nan, math.nan]
+                    row.update({f"{col}_mean": m[col]["mean"], f"{col}_std": m[col]["std"],
+                                f"{col}_ci_lo": ci[0], f"{col}_ci_hi": ci[1]})
+                tables["curves.csv"].append(row)
+        tables["paired_episodes.csv"] += _rows(results, "paired", layout)
+        tables["learning_episodes.csv"] += _rows(results, "episodes", layout)
+        tables["primitive_curves.csv"] += _rows(results, "primitive_curves", layout)
+        tables["primitive_final_positions.csv"] += _rows(results, "primitive_positions", layout)
+        tables["value_search.csv"] += _rows(results, "value_search", layout)
+        tables["runs.csv"] += [{
+            "layout": layout, "run": r["run"], "primitive_learning_s": r["primitive_learning_s"],
+            **{f"value_w{i + 1}": w for i, w in enumerate(r["value_weights"])},
+            "A_condition": r["A_condition"], "B_condition": r["B_condition"], "episodes": r["episode_count"],
+            "episode_wall_s": r["episode_wall_s"],
+            **{f"B_{STATE_NAMES[i]}_{names[j]}": r["B"][i][j] for i in range(3) for j in range(len(names))},
+        } for r in results]
     for name, rows in tables.items():
         pd.DataFrame(rows).to_csv(out / name, index=False)
-    runs = pd.DataFrame([{
-        "run": r["run"], "primitive_learning_s": r["primitive_learning_s"], **{f"value_w{i + 1}": w for i, w in enumerate(r["value_weights"])},
-        "A_condition": r["A_condition"], "B_condition": r["B_condition"], "episodes": r["episode_count"],
-        "episode_wall_s": r["episode_wall_s"],
-        **{f"B_{STATE_NAMES[i]}_{names[j]}": r["B"][i][j] for i in range(3) for j in range(len(names))},
-    } for r in results])
-    runs.to_csv(out / "runs.csv", index=False)
-    (out / "params_run0.json").write_text(json.dumps(results[0]["params"]) + "\n")
-    return list(tables) + ["runs.csv", "params_run0.json"]
+    first = next(iter(layouts.values()))[1]
+    (out / "params_run0.json").write_text(json.dumps(first[0]["params"]) + "\n")
+    return list(tables) + ["params_run0.json"]
 
 
 def _pm(d: dict, unit: str = " m") -> str:
     return f"{d['mean']:.3f} ± {d['std']:.3f}{unit}"
 
 
-def _diff(d: dict) -> str:
-    se = d.get("se", math.nan)
-    return f"{d['mean']:+.3f} m (SE {se:.3f})" if math.isfinite(se) else f"{d['mean']:+.3f} m"
+def _mci(d: dict, unit: str = "", fmt: str = "{:.3f}") -> str:
+    return f"{fmt.format(d['mean'])}{unit} {_ci(d['ci'], fmt)}"
 
 
 def _verdict(v) -> str:
-    return "undecided" if v is None else ("**holds**" if v else "**does not hold**")
+    return "undecided" if v is None else ("**supported**" if v else "**not supported**")
 
 
-def _count(n) -> str:
-    return "never" if n is None else str(n)
-
-
-def write_markdown(cfg: ExperimentConfig, summary: dict, out: Path, command: str, elapsed_s: float) -> None:
-    P = summary["policies"]
-    k = cfg.final_episodes
+def write_markdown(layouts: dict, out: Path, command: str, elapsed_s: float) -> None:
+    """``quadruped.md``: the verdicts of both layouts side by side, then each layout's curves and tables."""
+    cfgs = {k: v[0] for k, v in layouts.items()}
+    sums = {k: v[2] for k, v in layouts.items()}
+    cfg = next(iter(cfgs.values()))
+    total = sum(s["episodes_total"] for s in sums.values())
+    wall = np.mean([s["episode_wall_s_mean"] for s in sums.values()])
     lines = [
-        "# LMDP on the quadruped: primitives and composite policies",
+        "# LMDP on the quadruped: primitives and composite policies (LMDP paper Fig. 6-9)",
         "",
-        f"Reproduce: `{command}` ({elapsed_s:.0f} s wall on a shared 2-core machine; {summary['episodes_total']} "
-        f"episodes, {summary['episode_wall_s_mean']:.2f} s each). Mode: {summary['mode']}.",
+        f"Reproduce: `{command}` ({elapsed_s:.0f} s wall on a shared 2-core machine; {total} episodes, "
+        f"{wall:.2f} s each). Mode: {next(iter(sums.values()))['mode']}. Layouts: "
+        + "; ".join(f"**{k}** ({s['runs']} runs, landmarks {', '.join(f'({x:.2f}, {y:.2f})' for x, y in s['landmarks_m'])} m)"
+                    for k, s in sums.items()) + ".",
         "",
-        f"{summary['runs']} runs; primitives learned from {cfg.passive_episodes} passive episodes (CPG + exploration noise "
-        f"σ/√h = {cfg.noise_std} on the {cfg.spec.action} action per LMDP step of {cfg.spec.h_s:g} s); composite task "
-        f"w = {tuple(cfg.weights)} (eq. 14), target ({summary['composite_target_m'][0]:.2f}, "
-        f"{summary['composite_target_m'][1]:.2f}) m, exp(-g') there = {summary['composite_peak_exp_minus_g']:.3f}; "
-        f"{cfg.composite_episodes} episodes per policy; q = {cfg.q_per_s}/s, terminal width {cfg.terminal_width_m} m.",
+        f"Per run: each primitive learned on its own task from {cfg.primitive_episodes} episodes (the first "
+        f"{cfg.hold_episodes} CPG only, from which B comes, eq. 22; then its own policy plus noise, reweighted to the CPG by ρ); "
+        f"the value-weighted weights searched (eq. 18, {cfg.value_search_episodes} episodes per candidate, lowest mean "
+        f"task cost, on the search's own seeds); u'*_z and u*_z each learn for {cfg.composite_episodes} episodes, their "
+        f"correction held (they fly their base) for the first {cfg.hold_episodes}. **Paired evaluation set**: "
+        f"{cfg.paired_episodes} starts and noise seeds per run, the same for every policy and checkpoint "
+        f"(learners after {', '.join(str(c) for c in next(iter(sums.values()))['checkpoints'])} episodes; a checkpoint at "
+        "which a learner still flies its base repeats the base's episodes exactly and is copied). Exploration noise "
+        f"σ/√h = {cfg.noise_std} on the {cfg.spec.action} action per LMDP step of {cfg.spec.h_s:g} s; composite "
+        f"w = {tuple(cfg.weights)} (eq. 14); q = {cfg.q_per_s}/s, terminal width {cfg.terminal_width_m} m.",
         "",
-        "Three measures per composite-task episode: the **task cost** the LMDP minimises, the paper's measure "
-        "(Σ q·dt + Σ ‖a‖²/(2(σ/√h)²)·dt/h + g'(p_end), g' of eq. 14, the policy's action a clipped to ±a_max as "
-        "applied; dimensionless), its terminal part **g'** alone (what the composite task asks of the end point), "
-        "and ours, the **distance** of the end point to the composite target. Intervals (in brackets): 95 % over runs, Student-t for means of per-run "
-        "values and paired per-run differences, the percentile interval of a bootstrap over runs "
-        f"({cfg.bootstrap_samples} resamples, a run's episodes of all policies together) for episode counts and "
-        "energy distances.",
+        "Measures (on the paired set, a run's value its mean over those episodes): the **distance** of the end point "
+        "to the composite target, where exp(-g') peaks (the paper's measure, Fig. 6 and 8), which decides the Fig. 8 "
+        "claims; beside it the **task cost** (Σ q·dt + Σ ‖a‖²/(2(σ/√h)²)·dt/h + g'(p_end)) and its terminal part "
+        "**g'**. Intervals in brackets: 95 %, Student-t over runs for means and paired differences; bootstrap over runs "
+        f"({cfg.bootstrap_samples} resamples) for energy distances.",
+        "",
+        "Statistics named before the run (`hil/experiments/quadruped/statistics.py`): **learns faster**: "
+        f"from scratch minus composite + learning, distance, after {' and '.join(str(c) for c in FASTER_AT)} episodes: "
+        f"supported if every interval > 0, not supported if one is < 0 or all lie within ±{EQUIVALENCE_M} m. **The same "
+        f"eventually**: their difference at the last checkpoint within ±{EQUIVALENCE_M} m (supported) or excluding 0 "
+        "(not supported). **Fig. 9**: the energy distance 2E‖X−Y‖ − E‖X−X'‖ − E‖Y−Y'‖ of each policy's end points to "
+        "u*_z's (learners at the last checkpoint); \"quite differently, more than u'*_z\": the bootstrap interval of "
+        "ED(u'_v) − ED(u'*_z) > 0.",
         "",
         "## The paper's claims, judged",
         "",
-        "| claim | measure | verdict | numbers |",
-        "|---|---|---|---|",
+        "| claim | " + " | ".join(f"{k} layout" for k in sums) + " |",
+        "|---|" + "---|" * len(sums),
     ]
-    for c in summary["claims"]:
-        lines.append(f"| {c['claim']} | {c.get('measure_label', c['measure'])} | {_verdict(c['verdict'])} | {c['why']} |")
-    lines += ["", "\"Undecided\": the interval does not decide it.", ""]
-    for col, (label, unit) in MEASURES.items():
-        L = summary["learning"][col]
-        lines += [
-            f"## Composite task by {label} (Fig. 8)",
-            "",
-            f"| policy | first {k} episodes | last {k} episodes | improvement [interval] | "
-            "episodes before the from-scratch final level [interval] | mean policy abs(a) | base fallback |",
-            "|---|---|---|---|---|---|---|",
-        ]
-        for name in POLICIES:
-            p = P[name][col]
-            lines.append(
-                f"| {P[name]['label']} | {_pm(p['initial'], unit)} | {_pm(p['final'], unit)} | "
-                f"{p['improvement']['mean']:+.3f}{unit} {_ci(p['improvement']['ci'])} | "
-                f"{_count(p['episodes_to_level'])} {_ci(p['episodes_to_level_ci'], '{:.0f}')} | "
-                f"{P[name]['mean_abs_policy_a']:.3f} | {100 * P[name]['fallback_share']:.0f} % |")
-        fd = L["final_differences"]
-        lines += [
-            "",
-            f"From-scratch final level: {L['scratch_final_level']:.3f}{unit} (mean over runs of the last {k} episodes). "
-            f"\"Episodes before\": the episodes flown before the mean over runs of the next {k} is at or below it "
-            "(0: from the first episode on; it cannot exceed "
-            f"{cfg.composite_episodes - k} for the from-scratch policy). From scratch minus composite + learning: "
-            f"{'n/a (composite + learning never got there)' if L['scratch_minus_composite_learning_episodes'] is None else L['scratch_minus_composite_learning_episodes']} episodes "
-            f"{_ci(L['scratch_minus_composite_learning_ci'], '{:.0f}')}.",
-            "",
-            "Final differences (paired per run): " + "; ".join(
-                f"{name}: {d['mean']:+.3f}{unit} {_ci(d['ci'])}" for name, d in fd.items()) + ".",
-            "",
-        ]
-    F = summary["final_positions"]
+    first = next(iter(sums.values()))
+    for i, c in enumerate(first["claims"]):
+        cells = [f"{_verdict(s['claims'][i]['verdict'])}: {s['claims'][i]['why']}" for s in sums.values()]
+        lines.append(f"| {c['claim']} | " + " | ".join(cells) + " |")
+    lines += ["", "Task cost and g' beside the distance (same differences, same intervals):", ""]
+    for k, s in sums.items():
+        for c in s["claims"]:
+            lines.append(f"- {k}: {c['claim']}: {c['beside']}")
+    lines += [""]
+    for k, s in sums.items():
+        lines += _layout_section(cfgs[k], s)
     lines += [
-        "## Final positions against the from-scratch optimum u*_z (Fig. 9)",
-        "",
-        f"Last {k} episodes of every run; u*_z's mean final position "
-        f"({F['scratch_mean_position_m'][0]:.3f}, {F['scratch_mean_position_m'][1]:.3f}) m. Energy distance "
-        "2E‖X−Y‖ − E‖X−X'‖ − E‖Y−Y'‖ (unbiased form: 0 for equal distributions, may come out slightly negative), "
-        "permutation p-value from 999 label swaps within the paired episodes (same start and noise).",
-        "",
-        "| policy | mean final position | energy distance to u*_z [interval] | p (same distribution) | "
-        "distance between mean positions [interval] |",
-        "|---|---|---|---|---|",
-    ]
-    for name in POLICIES:
-        if name == "scratch":
-            continue
-        f = F[name]
-        lines.append(f"| {f['label']} | ({f['mean_position_m'][0]:.3f}, {f['mean_position_m'][1]:.3f}) m | "
-                     f"{f['energy_distance_m']:.4f} m {_ci(f['energy_distance_ci'], '{:.4f}')} | {f['p_permutation']:.3f} | "
-                     f"{f['mean_shift_m']:.3f} m {_ci(f['mean_shift_ci'], '{:.3f}')} |")
-    chosen = summary["value_weights_chosen"]
-    H = summary["heldout_error"]
-    lines += [
-        "",
-        "## Value-weighted weights (eq. 18)",
-        "",
-        f"Exhaustive search per run over the grid w_1 ∈ {list(cfg.value_grid[0])}, w_2 ∈ {list(cfg.value_grid[1])}, "
-        f"w_3 ∈ {list(cfg.value_grid[2])} ({summary['value_candidates']} weight vectors, all zero excluded), each flown "
-        f"{cfg.value_search_episodes} episodes from the same starts with the same noise; the lowest mean task cost wins "
-        f"(scores: `value_search.csv`). Chosen: {', '.join(str(tuple(w)) for w in chosen)}.",
-        "",
-        "## Desirability fits",
-        "",
-        f"Basis: {int(np.prod(cfg.basis_n))} unnormalised Gaussians (Sec. IV-A) on the grid {list(cfg.basis_n)} over "
-        f"s = [p_x, p_y, ψ̂] in [{list(cfg.basis_lo)}, {list(cfg.basis_hi)}], diagonal precision 1/spacing², ridge "
-        f"{cfg.ridge}. Held-out error ({H['folds']}-fold cross-validation over each run's passive episodes): the "
-        "fraction of the variance of the Monte-Carlo desirability exp(-Σq·dt)·exp(-g(s_N)) at every decision state "
-        "that the fit leaves unexplained; the regression column fits the same bases directly to those targets, "
-        "i.e. what this basis can do with these episodes (the targets are noisy, so neither reaches 0).",
-        "",
-        "| task | LSTD (eq. 20-21), mean over runs | worst run | direct regression, same basis |",
-        "|---|---|---|---|",
-    ]
-    for i, t in enumerate(H["tasks"]):
-        lines.append(f"| {t} | {H['lstd_mean'][i]:.3f} | {H['lstd_max'][i]:.3f} | {H['regression_mean'][i]:.3f} |")
-    lines += [
-        "",
-        "## Primitive tasks (Fig. 6 and 7)",
-        "",
-        "| landmark | CPG only (+ noise) | learned primitive | improvement |",
-        "|---|---|---|---|",
-    ]
-    for i, p in summary["primitives"].items():
-        lines.append(f"| {i} | {_pm(p['cpg_only_m'])} | {_pm(p['learned_m'])} | {_diff(p['improvement_m'])} |")
-    lw = summary["primitive_learning_wall_s"]
-    lines += [
-        "",
-        f"Learning the primitives ({lw['passive_episodes']} passive episodes, the LSTD solves and B; A is shared, so this "
-        f"learns all three at once) took {lw['mean']:.1f} s per run on average, at most {lw['max']:.1f} s "
-        f"(target: under 300 s for one primitive).",
-        "",
-        f"B (eq. 22, mean over runs; rows {', '.join(STATE_NAMES)}, columns {', '.join(cfg.spec.action_names)}, per s): "
-        f"{np.round(summary['B_mean'], 3).tolist()}; largest condition numbers: A {summary['A_condition_max']:.3g}, "
-        f"design of B {summary['B_condition_max']:.3g}.",
-        "",
-        "## Figures",
-        "",
-        "![primitive learning](fig6_primitive_learning.png)",
-        "![primitive positions](fig7_primitive_positions.png)",
-        "![composite learning](fig8_composite_learning.png)",
-        "![composite positions](fig9_composite_positions.png)",
-        "",
         "## How this differs from the paper",
         "",
         "Why each choice was made, with the measurements behind it: the dated decision notes in `docs/quadruped.md`.",
         "",
-        "- **State** s = [p_x, p_y, ψ̂] (ψ̂: walking direction over the last stride), not [θ_hip, p]: where the robot "
-        "ends depends on its heading, which [θ_hip, p] does not contain (`controller/lmdp_quadruped.py`).",
-        f"- **Action**: one number a per LMDP step of {cfg.spec.h_s:g} s, the turn pattern "
-        f"u = {cfg.spec.turn_scale_rad} rad·a·[+1, -1, -1, +1], ramped over {cfg.spec.ramp_ticks} ticks, not four free "
-        "hip offsets: its heading response is odd in a, which eq. (22)'s linear B can describe.",
-        f"- **Exploration noise** σ/√h = {cfg.noise_std}: the LMDP's optimal end point is the passive one reweighted by "
-        "exp(-g) (eq. 8-13), so a policy can only steer as far as the passive walks spread.",
-        f"- **Landmarks** 0.3 m apart, landmark 1 on the right, terminal width {cfg.terminal_width_m} m = "
-        "(0.3/2)/√(2 ln 1.72), so that 0.86·(exp(-g_1) + exp(-g_2)) = 1 at the composite target (`plant/quadruped_tasks.py`).",
-        f"- Episodes end at the landmark row (first exit), so z needs no time dependence; q = {cfg.q_per_s}/s instead "
-        "of the paper's 0.95.",
-        "- Learning policies run their current policy plus noise and reweight the samples to their base dynamics with "
-        "per-step likelihood ratios ρ (actions clipped at ±a_max count as censored samples); a solve that fails keeps "
-        "the previous fit. The primitives learn from passive episodes only.",
-        "- Reading the distances: the composite's terminal cost g' (eq. 14) is nearly flat between landmarks 1 and 2 "
-        "(exp(-g') >= 0.86 from one to the other), so the policies learned on it are not asked to end at the midpoint "
-        "the distance is measured to; the task cost is what they minimise.",
+        "- **State** s = [p_x, p_y, ψ̂] (ψ̂: walking direction over the last stride), not [θ_hip, p].",
+        f"- **Action**: one turn command a per LMDP step of {cfg.spec.h_s:g} s, u = {cfg.spec.turn_scale_rad} rad·a·[+1, -1, -1, +1], "
+        f"ramped over {cfg.spec.ramp_ticks} ticks.",
+        f"- **Exploration noise** σ/√h = {cfg.noise_std}; **landmarks** 0.3 m apart, terminal width {cfg.terminal_width_m} m; "
+        f"episodes end at the landmark row (first exit); q = {cfg.q_per_s}/s instead of 0.95.",
+        f"- **Hold**: a learner's correction enters its policy only after {cfg.hold_episodes} episodes (the LSTD solve has no "
+        "prior; corrections fitted from 5 episodes made episodes 6-10 worse than the base).",
+        "- **Headroom layout**: the row moved right until the CPG's mean end point earns at most half the composite's "
+        "peak exp(-g') (`plant.quadruped_tasks.headroom_shift`).",
         "",
-        "Data: `learning_curves.csv`, `final_positions.csv`, `primitive_curves.csv`, `primitive_final_positions.csv`, "
-        "`value_search.csv`, `runs.csv`, `summary.json`; `params_run0.json` holds run 0's learned policies in the format "
-        "`controller.lmdp_controller` flies.",
+        "Data: `curves.csv` (Fig. 8's points), `paired_episodes.csv`, `learning_episodes.csv`, `primitive_curves.csv`, "
+        "`primitive_final_positions.csv`, `value_search.csv`, `runs.csv`, `summary.json`; `params_run0.json` holds run 0's "
+        "learned policies in the format `controller.lmdp_controller` flies.",
         "",
     ]
     (out / "quadruped.md").write_text("\n".join(lines))
+
+
+def _layout_section(cfg: ExperimentConfig, s: dict) -> list[str]:
+    k = s["layout"]
+    H = s["headroom"]
+    checks = s["checkpoints"]
+    lines = [
+        f"## {k} layout",
+        "",
+        f"Composite target ({s['composite_target_m'][0]:.2f}, {s['composite_target_m'][1]:.2f}) m. CPG alone on the paired set: "
+        f"mean end point ({H['cpg_mean_end_m'][0]:.3f}, {H['cpg_mean_end_m'][1]:.3f}) m, {H['cpg_distance_to_target_m']:.3f} m "
+        f"from the target, lateral spread (std) {H['cpg_end_y_std_m']:.3f} m (ratio {H['cpg_distance_to_target_m'] / H['cpg_end_y_std_m']:.2f}), "
+        f"exp(-g') at its mean end point {H['exp_minus_g_at_cpg_mean_end']:.3f} (peak {s['composite_peak_exp_minus_g']:.3f}).",
+        "",
+        "### Learning curves on the paired set (Fig. 8)",
+        "",
+    ]
+    for col, (label, unit) in MEASURES.items():
+        lines += [f"**{label}**", "", "| policy | " + " | ".join(f"after {c}" for c in checks) + " |",
+                  "|---|" + "---|" * len(checks)]
+        for name in EVALUATED:
+            by_c = s["curves"][name]
+            if name in LEARNING:
+                cells = [_mci(by_c[str(c)][col]) + (" (base)" if by_c[str(c)]["copied"] else "") for c in checks]
+            else:
+                cells = [_mci(by_c["0"][col])] + ["" for _ in checks[1:]]
+            lines.append(f"| {LABEL[name]} | " + " | ".join(cells) + " |")
+        D = s["differences"][col]
+        lines += ["", "From scratch minus composite + learning (paired per run): " + "; ".join(
+            f"after {c}: {_mci(D[f'scratch - composite+learning @{c}'], unit, '{:+.3f}')}" for c in checks) + ". "
+            f"Composite minus CPG: {_mci(D['composite - cpg'], unit, '{:+.3f}')}; from scratch after {checks[-1]} minus CPG: "
+            f"{_mci(D['scratch @last - cpg'], unit, '{:+.3f}')}; value-weighted (searched) minus composite: "
+            f"{_mci(D['value-weighted - composite'], unit, '{:+.3f}')}; (eq. 14) minus composite: "
+            f"{_mci(D['value-weighted-eq14 - composite'], unit, '{:+.3f}')}.", ""]
+    F = s["final_positions"]
+    lines += [
+        "### End points against u*_z (Fig. 9)",
+        "",
+        f"u*_z's mean end point ({F['scratch_mean_position_m'][0]:.3f}, {F['scratch_mean_position_m'][1]:.3f}) m; "
+        "p: permutation test (999 swaps within matched episodes).",
+        "",
+        "| policy | mean end point | energy distance to u*_z | minus u'*_z's | p (same distribution) | shift of the mean |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in FIG9:
+        f = F[name]
+        m = f.get("minus_composite_learning")
+        minus = "" if m is None else _mci(m, " m", "{:+.4f}")
+        lines.append(f"| {f['label']} | ({f['mean_position_m'][0]:.3f}, {f['mean_position_m'][1]:.3f}) m | "
+                     f"{f['energy_distance_m']:.4f} m {_ci(f['energy_distance_ci'], '{:.4f}')} | "
+                     f"{minus} | {f['p_permutation']:.3f} | "
+                     f"{f['mean_shift_m']:.3f} m {_ci(f['mean_shift_ci'], '{:.3f}')} |")
+    chosen = s["value_weights_chosen"]
+    lines += ["", f"Value-weighted weights: search criterion {s['value_search_criterion']}; grid w_1 ∈ {list(cfg.value_grid[0])}, "
+              f"w_2 ∈ {list(cfg.value_grid[1])}, w_3 ∈ {list(cfg.value_grid[2])} ({s['value_candidates']} candidates). Chosen: "
+              f"{', '.join(str(tuple(w)) for w in chosen)}. Reference row: eq. 14's weights {tuple(cfg.weights)}.", "",
+              "### Primitives (Fig. 6-7)", "", "| landmark | CPG only (held episodes) | learned primitive (evaluation) | improvement |",
+              "|---|---|---|---|"]
+    for i, p in s["primitives"].items():
+        lines.append(f"| {i} | {_pm(p['cpg_only_m'])} | {'n/a' if p['learned_m'] is None else _pm(p['learned_m'])} | "
+                     f"{'n/a' if p['improvement_m'] is None else _pm(p['improvement_m'])} |")
+    Hd = s["heldout_error"]
+    lw = s["primitive_learning_wall_s"]
+    lines += ["", f"Learning the three primitives ({lw['episodes']} episodes, the LSTD solves and B) took {lw['mean']:.1f} s per run "
+              f"(at most {lw['max']:.1f} s). B (eq. 22, mean over runs; rows {', '.join(STATE_NAMES)}, per s): "
+              f"{np.round(s['B_mean'], 3).tolist()}; largest condition numbers: A {s['A_condition_max']:.3g}, design of B "
+              f"{s['B_condition_max']:.3g}. Base fallback share while learning: "
+              + ", ".join(f"{n} {100 * v:.1f} %" for n, v in s["learning_fallback_share"].items()) + "."]
+    if Hd is not None:
+        lines += ["", f"Held-out error of the desirability fits on the passive episodes ({Hd['folds']}-fold; unexplained share of the "
+                  "Monte-Carlo desirability's variance, LSTD / direct regression): "
+                  + "; ".join(f"{t} {a:.3f} / {b:.3f}" for t, a, b in zip(Hd["tasks"], Hd["lstd_mean"], Hd["regression_mean"])) + "."]
+    lines += ["", f"![primitive learning](fig6_primitive_learning_{k}.png)", f"![primitive positions](fig7_primitive_positions_{k}.png)",
+              f"![composite learning](fig8_composite_learning_{k}.png)", f"![composite positions](fig9_composite_positions_{k}.png)", ""]
+    return lines

@@ -1,15 +1,34 @@
 """The headline numbers from the runs' records (pure functions of the records).
 
-Three measures of each composite-task episode: the paper's, the **task cost** of the LMDP
-(state + control + terminal cost g' of eq. 14; ``learning.episode_cost``) and its terminal
-part g' alone (what the composite task asks of the end point, the paper's Fig. 4), and
-ours, the distance of the end point to the composite target (the midpoint of landmarks 1
-and 2).
-Intervals are 95 %, over runs (runs are independent; the episodes within a run are not,
-and the policies of one run share starts and noise): Student-t intervals for means of
-per-run values and of paired per-run differences; percentile intervals of a bootstrap over
-runs for the episode counts and the energy distances, which have no closed form (every
-resample keeps a run's episodes of all policies together). With few runs a bootstrap
+Every policy is judged on the **paired evaluation set** (:func:`hil.learn_lmdp.runs.fly_composite_task`):
+the same ``paired_episodes`` starts and noise seeds for every policy and checkpoint of a run, so
+differences between policies are paired within a run, and a run's value is its mean over
+those episodes. Measures of an episode: the **distance** of its end point to the composite
+target, where exp(-g') peaks (the paper's measure, Fig. 6 and 8), and beside it the LMDP's
+**task cost** (state + control + terminal cost) and its terminal part **g'** (eq. 14).
+
+Statistics named before the full run (docs/quadruped.md):
+
+- *learns faster* (Fig. 8): the paired difference of distance, from scratch minus composite +
+  learning, at :data:`FASTER_AT` learning episodes, its 95 % Student-t interval over runs.
+  Supported if both intervals are above 0; not supported if either is below 0, or both lie
+  within ±:data:`EQUIVALENCE_M`; otherwise undecided.
+- *the same eventually*: composite + learning minus from scratch at the last checkpoint:
+  supported if the interval lies within ±:data:`EQUIVALENCE_M`, not supported if it excludes
+  0, else undecided.
+- *further learning improves u'_z*: composite + learning at the last checkpoint minus the
+  composite: supported if the interval is below 0, not supported if above, else undecided.
+- *u'_v performs poorly*: value-weighted minus from scratch at the last checkpoint: supported
+  if above 0, not supported if below, else undecided.
+- Fig. 9: the **energy distance** (m) of each policy's end-point distribution (the paired
+  set, learners at the last checkpoint) to u*_z's, with a bootstrap interval over runs.
+  *u'_v ends quite differently from u*_z, more than u'*_z*: the bootstrap interval of
+  ED(u'_v) - ED(u'*_z) above 0 (supported), below 0 (not supported), else undecided; the
+  same for u'_z against u'*_z (*u'_z slightly different, u'*_z similar*).
+
+Intervals are 95 %: Student-t over runs for means of per-run values and paired per-run
+differences; percentile intervals of a bootstrap over runs (a resample keeps a run's
+episodes of all policies together) for energy distances. With few runs a bootstrap
 interval is too narrow; the t-interval is not.
 """
 
@@ -19,31 +38,19 @@ import math
 
 import numpy as np
 
-from hil.learn_lmdp.settings import LABEL, POLICIES, ExperimentConfig
+from hil.learn_lmdp.settings import LABEL, LEARNING, POLICIES, ExperimentConfig
 from plant.quadruped_tasks import composite_peak
 
-#: The measures of a composite-task episode: column, label, unit.
-#: Short names of the measures for the claims table.
-MEASURE_NAMES = {"cost": "task cost (paper)", "cost_terminal": "g' (paper)", "distance_m": "distance (ours)",
-                 "final positions": "final positions (paper, Fig. 9)"}
-MEASURES = {"cost": ("task cost (state + control + terminal cost g')", ""),
-            "cost_terminal": ("terminal cost g' (eq. 14)", ""),
-            "distance_m": ("distance to the composite target", " m")}
-
-
-def episodes_before_level(curve, level: float, window: int) -> int | None:
-    """Episodes flown before the mean of the next ``window`` episodes is at or below ``level``.
-
-    The first e >= 0 with mean(curve[e : e + window]) <= level; 0 means the policy was at the
-    level from its first episode on (no learning needed), None that it never got there. The
-    window looks ahead, so the count is not floored by it (a trailing window cannot report
-    fewer than ``window`` episodes)."""
-    y = np.asarray(curve, dtype=float)
-    window = max(1, min(int(window), len(y)))
-    c = np.cumsum(np.r_[0.0, y])
-    means = (c[window:] - c[:-window]) / window
-    hit = np.flatnonzero(means <= level + 1e-12)
-    return int(hit[0]) if hit.size else None
+#: The measures of a composite-task episode: column -> (label, unit).
+MEASURES = {"distance_m": ("distance to the composite target (where exp(-g') peaks)", " m"),
+            "cost": ("task cost (state + control + terminal cost g')", ""),
+            "cost_terminal": ("terminal cost g' (eq. 14)", "")}
+#: Checkpoints (learning episodes) of the named "learns faster" statistic.
+FASTER_AT = (5, 10)
+#: Half-width (m) within which two end-point distances count as the same.
+EQUIVALENCE_M = 0.02
+#: What the paired set holds besides the learners: the bases and the fixed policies.
+EVALUATED = ("cpg",) + POLICIES
 
 
 def energy_distance(D: np.ndarray, x: np.ndarray, y: np.ndarray, ids_x: np.ndarray | None = None,
@@ -97,119 +104,101 @@ def _ci(samples) -> list[float] | None:
     return [float(np.percentile(s, 2.5, method="nearest")), float(np.percentile(s, 97.5, method="nearest"))] if s.size else None
 
 
-def summarise(cfg: ExperimentConfig, results: list[dict]) -> dict:
-    """The headline numbers from the runs' records (pure; used by the report and tests).
+def _per_run(pr, policy: str, checkpoint: int, col: str, runs) -> np.ndarray:
+    sel = pr[(pr.policy == policy) & (pr.checkpoint == checkpoint)]
+    return sel.groupby("run")[col].mean().reindex(runs).to_numpy()
 
-    Per policy and measure (``cost``, ``distance_m``): ``initial`` and ``final`` are each
-    run's mean over its first and last ``final_episodes`` episodes, then mean / std / SE over
-    runs and a bootstrap interval of the mean; ``improvement`` is the per-run initial - final
-    (paired), ``improved`` whether its interval excludes 0. ``episodes_to_level``: the
-    episodes flown before the policy's next ``final_episodes`` episodes (mean over runs) are
-    at or below the from-scratch policy's final level (:func:`episodes_before_level`), with an
-    interval. ``final_positions``: the energy distance of every policy's final positions to
-    the from-scratch optimum u*_z's, with an interval and a permutation p-value, and the
-    distance between their mean positions. ``claims``: the paper's claims, judged.
-    """
+
+def _stat(v) -> dict:
+    v = np.asarray(v, dtype=float)
+    return dict(_mean_std_se(v), ci=t_interval(v))
+
+
+def summarise(cfg: ExperimentConfig, results: list[dict]) -> dict:
+    """The headline numbers of one layout's runs (pure; used by the report and tests).
+
+    ``curves[policy][checkpoint][measure]``: mean / std / SE / t-interval over runs of the
+    per-run means on the paired set (fixed policies at checkpoint 0 only); ``differences``:
+    the paired per-run differences the claims use; ``final_positions``: the Fig. 9 energy
+    distances; ``claims``: the verdicts (module docstring)."""
     import pandas as pd
 
-    ep = pd.DataFrame([r for res in results for r in res["episodes"]])
-    pc = pd.DataFrame([r for res in results for r in res["primitive_curves"]])
-    runs = sorted(ep.run.unique())
-    n_runs = len(runs)
-    k = cfg.final_episodes
-    n_ep = cfg.composite_episodes
-    rng = np.random.default_rng([cfg.seed, 17])
-    boot_runs = [rng.choice(n_runs, n_runs, replace=True) for _ in range(cfg.bootstrap_samples)]
+    pr = pd.DataFrame([r for res in results for r in res["paired"]])
+    runs = sorted(pr.run.unique())
+    checks = cfg.eval_checkpoints()
+    last = checks[-1]
+    curves: dict = {}
+    for name in EVALUATED:
+        curves[name] = {}
+        for c in (checks if name in LEARNING else [0]):
+            curves[name][str(c)] = {col: _stat(_per_run(pr, name, c, col, runs)) for col in MEASURES}
+            curves[name][str(c)]["copied"] = bool(pr[(pr.policy == name) & (pr.checkpoint == c)].copied.all())
 
-    def per_run(col, sel):
-        return ep[sel].groupby(["policy", "run"])[col].mean().unstack(0).reindex(runs)
+    def d(a, ca, b, cb, col):
+        return _stat(_per_run(pr, a, ca, col, runs) - _per_run(pr, b, cb, col, runs))
 
-    policies = {name: {"label": LABEL[name]} for name in POLICIES}
-    levels, learning = {}, {}
+    differences: dict = {col: {} for col in MEASURES}
     for col in MEASURES:
-        init = per_run(col, ep.episode <= k)
-        fin = per_run(col, ep.episode > n_ep - k)
-        # curves[r, e, p]: run r's episode e of policy p
-        curves = np.stack([ep[ep.policy == name].pivot(index="run", columns="episode", values=col).reindex(runs).to_numpy()
-                           for name in POLICIES], axis=2)
-        level = float(fin["scratch"].mean())
-        levels[col] = level
-
-        def counts(idx):
-            m = curves[idx].mean(axis=0)
-            lv = m[n_ep - k:, POLICIES.index("scratch")].mean()
-            return [episodes_before_level(m[:, j], lv, k) for j in range(len(POLICIES))]
-
-        n_obs = counts(np.arange(n_runs))
-        n_boot = [counts(b) for b in boot_runs]
-        for j, name in enumerate(POLICIES):
-            imp = init[name] - fin[name]
-            ci_imp = t_interval(imp)
-            policies[name][col] = {
-                "initial": dict(_mean_std_se(init[name]), ci=t_interval(init[name])),
-                "final": dict(_mean_std_se(fin[name]), ci=t_interval(fin[name])),
-                "improvement": dict(_mean_std_se(imp), ci=ci_imp),
-                "improved": bool(n_runs > 1 and ci_imp is not None and ci_imp[0] > 0),
-                "episodes_to_level": n_obs[j],
-                "episodes_to_level_ci": _ci([nb[j] if nb[j] is not None else math.inf for nb in n_boot]),
-                "episodes_to_level_never_share": float(np.mean([nb[j] is None for nb in n_boot])),
-            }
-        i_cl, i_s = POLICIES.index("composite+learning"), POLICIES.index("scratch")
-        # composite + learning never at the level: it is the slower one (-inf); the from-scratch
-        # policy always reaches its own final level (its last window is that level)
-        diff_boot = [None if nb[i_s] is None else (-math.inf if nb[i_cl] is None else nb[i_s] - nb[i_cl]) for nb in n_boot]
-        final_diff = {f"{other} - scratch": dict(_mean_std_se(fin[other] - fin["scratch"]), ci=t_interval(fin[other] - fin["scratch"]))
-                      for other in POLICIES if other != "scratch"}
-        d_cl = fin["composite+learning"] - fin["composite"]
-        final_diff["composite+learning - composite"] = dict(_mean_std_se(d_cl), ci=t_interval(d_cl))
-        learning[col] = {
-            "scratch_final_level": level,
-            "window_episodes": k,
-            "scratch_minus_composite_learning_episodes": (None if n_obs[i_cl] is None or n_obs[i_s] is None
-                                                          else n_obs[i_s] - n_obs[i_cl]),
-            "scratch_minus_composite_learning_ci": _ci(diff_boot),
-            "final_differences": final_diff,
-        }
-    for name in POLICIES:
-        sub = ep[ep.policy == name]
-        policies[name].update(reached_share=float(sub.reached.mean()), fallback_share=float(sub.fallback_share.mean()),
-                              mean_abs_policy_a=float(sub.mean_abs_policy_a.mean()))
-
-    final_positions = compare_final_positions(cfg, results, runs, boot_runs, rng)
-    claims = judge_claims(policies, learning, final_positions)
-
-    # primitives: per-run mean at each checkpoint, then mean/std over runs
-    per_run_p = pc.groupby(["primitive", "passive_episodes", "run"]).distance_m.mean()
+        D = differences[col]
+        for c in checks:
+            D[f"scratch - composite+learning @{c}"] = d("scratch", c, "composite+learning", c, col)
+        D["composite+learning - scratch @last"] = d("composite+learning", last, "scratch", last, col)
+        D["composite+learning @last - composite"] = d("composite+learning", last, "composite", 0, col)
+        D["composite - cpg"] = d("composite", 0, "cpg", 0, col)
+        D["scratch @last - cpg"] = d("scratch", last, "cpg", 0, col)
+        for vw in ("value-weighted", "value-weighted-eq14"):
+            D[f"{vw} - scratch @last"] = d(vw, 0, "scratch", last, col)
+            D[f"{vw} - composite"] = d(vw, 0, "composite", 0, col)
+    rng = np.random.default_rng([cfg.seed, 17])
+    boot_runs = [rng.choice(len(runs), len(runs), replace=True) for _ in range(cfg.bootstrap_samples)]
+    fp = compare_final_positions(pr, runs, last, boot_runs, rng)
+    claims = judge_claims(cfg, differences, fp, last)
+    pc = pd.DataFrame([r for res in results for r in res["primitive_curves"]])
     primitives = {}
     for i in sorted(pc.primitive.unique()):
-        c = per_run_p.loc[i]
-        checkpoints = sorted(c.index.get_level_values(0).unique())
-        first, last = c.loc[checkpoints[0]], c.loc[checkpoints[-1]]
-        primitives[str(int(i))] = {
-            "cpg_only_m": _mean_std_se(first),
-            "learned_m": _mean_std_se(last),
-            "improvement_m": _mean_std_se(first - last.reindex(first.index)),
-            "checkpoints": [int(v) for v in checkpoints],
-        }
-    held = np.array([[r["heldout"]["lstd"], r["heldout"]["regression"]] for r in results])  # (runs, 2, tasks)
-    learn_s = [r["primitive_learning_s"] for r in results]
+        sub = pc[pc.primitive == i]
+        held = sub[sub.source == "held"].groupby("run").distance_m.mean()
+        ev = sub[sub.source == "eval"].groupby("run").distance_m.mean()
+        primitives[str(int(i))] = {"cpg_only_m": _mean_std_se(held),
+                                   "learned_m": _mean_std_se(ev) if len(ev) else None,
+                                   "improvement_m": _mean_std_se((held - ev).dropna()) if len(ev) else None}
+    held = [r["heldout"] for r in results if r["heldout"] is not None]
     comp = cfg.tasks()[1]
+    tr = pd.DataFrame([r for res in results for r in res["episodes"]])
+    passive_y = pc[pc.source == "held"]
+    cpg_end = pr[(pr.policy == "cpg")][["x_m", "y_m"]].to_numpy()
     return {
-        "runs": n_runs,
+        "layout": cfg.layout,
+        "landmarks_m": [list(v) for v in comp.landmarks_m],
+        "runs": len(runs),
         "mode": "two-process (plant and controller processes over Zenoh, lockstep)" if cfg.two_process
         else "in-process (plant and controller loops over transport.inproc, lockstep)",
-        "policies": policies,
-        "learning": learning,
-        "final_positions": final_positions,
+        "checkpoints": checks,
+        "curves": curves,
+        "differences": differences,
+        "final_positions": fp,
         "claims": claims,
         "primitives": primitives,
-        "heldout_error": {"tasks": ["landmark 1", "landmark 2", "landmark 3", "composite"],
-                          "lstd_mean": held[:, 0].mean(axis=0).tolist(), "lstd_max": held[:, 0].max(axis=0).tolist(),
-                          "regression_mean": held[:, 1].mean(axis=0).tolist(), "folds": cfg.heldout_folds},
-        "primitive_learning_wall_s": {"mean": float(np.mean(learn_s)), "max": float(np.max(learn_s)),
-                                      "passive_episodes": cfg.passive_episodes},
+        "headroom": {
+            "cpg_mean_end_m": cpg_end.mean(axis=0).tolist(),
+            "cpg_end_y_std_m": float(cpg_end[:, 1].std(ddof=1)) if len(cpg_end) > 1 else math.nan,
+            "cpg_distance_to_target_m": float(np.linalg.norm(cpg_end.mean(axis=0) - comp.target_m)),
+            "exp_minus_g_at_cpg_mean_end": float(math.exp(-comp.terminal_cost(cpg_end.mean(axis=0)))),
+            "passive_episodes": int(len(passive_y)),
+        },
+        "learning_fallback_share": {name: float(tr[tr.policy == name].fallback_share.mean()) for name in LEARNING} if len(tr) else {},
+        "heldout_error": None if not held else {
+            "tasks": ["landmark 1", "landmark 2", "landmark 3", "composite"],
+            "lstd_mean": np.mean([h["lstd"] for h in held], axis=0).tolist(),
+            "lstd_max": np.max([h["lstd"] for h in held], axis=0).tolist(),
+            "regression_mean": np.mean([h["regression"] for h in held], axis=0).tolist(), "folds": cfg.heldout_folds},
+        "primitive_learning_wall_s": {"mean": float(np.mean([r["primitive_learning_s"] for r in results])),
+                                      "max": float(np.max([r["primitive_learning_s"] for r in results])),
+                                      "episodes": 3 * cfg.primitive_episodes},
         "value_weights_chosen": [r["value_weights"] for r in results],
         "value_candidates": len(cfg.value_candidates()),
+        "value_search_criterion": (f"lowest mean task cost over {cfg.value_search_episodes} episodes per candidate, "
+                                   "on the search's own starts and noise seeds (not the paired set)"),
         "B_mean": np.mean([r["B"] for r in results], axis=0).tolist(),
         "B_condition_max": float(max(r["B_condition"] for r in results)),
         "A_condition_max": float(max(r["A_condition"] for r in results)),
@@ -220,31 +209,33 @@ def summarise(cfg: ExperimentConfig, results: list[dict]) -> dict:
     }
 
 
-def compare_final_positions(cfg: ExperimentConfig, results: list[dict], runs, boot_runs, rng, permutations: int = 999) -> dict:
-    """Fig. 9 by numbers: every policy's final positions against the from-scratch optimum u*_z's.
+FIG9 = ("composite", "composite+learning", "value-weighted", "value-weighted-eq14")
 
-    Per policy: ``energy_distance`` (m) of the pooled final positions (last ``final_episodes``
-    of every run) to u*_z's, its bootstrap interval over runs, and a permutation p-value
-    (episode e of a run is flown from the same start with the same noise by every policy, so
-    the permutation swaps the two policies' labels within each such pair, and the matched pairs
-    are left out of the between-sample mean); ``mean_shift_m``:
-    the distance between the two mean final positions, with its interval."""
-    import pandas as pd
 
-    fp = pd.DataFrame([r for res in results for r in res["final_positions"]])
-    ref = fp[fp.policy == "scratch"].sort_values(["run", "episode"])
-    out = {}
-    for name in POLICIES:
-        if name == "scratch":
-            continue
-        oth = fp[fp.policy == name].sort_values(["run", "episode"])
-        P = np.vstack([oth[["x_m", "y_m"]].to_numpy(), ref[["x_m", "y_m"]].to_numpy()])
-        n = len(oth)
+def compare_final_positions(pr, runs, last: int, boot_runs, rng, permutations: int = 999) -> dict:
+    """Fig. 9 by numbers: the end points on the paired set of u'_z, u'*_z (at the last checkpoint),
+    u'_v (searched and eq. 14's weights) against u*_z's (at the last checkpoint).
+
+    Per policy: ``energy_distance_m`` of the end-point distributions (:func:`energy_distance`,
+    matched pairs, episode e of a run from the same start and noise, left out of the between
+    mean), its bootstrap interval over runs, a permutation p-value (labels swapped within
+    matched pairs), and ``mean_shift_m``; ``differences``: ED(policy) - ED(u'*_z) with its
+    bootstrap interval (the same resamples)."""
+    def points(name, c):
+        sel = pr[(pr.policy == name) & (pr.checkpoint == c)].sort_values(["run", "eval"])
+        return sel[["x_m", "y_m"]].to_numpy(), sel.run.to_numpy()
+
+    ref, ref_runs = points("scratch", last)
+    n = len(ref)
+    by_run = {r: np.flatnonzero(ref_runs == r) for r in runs}
+    out: dict = {}
+    boots: dict = {}
+    for name in FIG9:
+        P0, _ = points(name, last if name in LEARNING else 0)
+        P = np.vstack([P0, ref])
         D = np.linalg.norm(P[:, None] - P[None], axis=2)
-        run_of = oth.run.to_numpy()
         x_all, y_all = np.arange(n), np.arange(n, 2 * n)
-        ed = energy_distance(D, x_all, y_all, x_all, x_all)  # pair ids: episode e of both policies
-        by_run = {r: np.flatnonzero(run_of == r) for r in runs}
+        ed = energy_distance(D, x_all, y_all, x_all, x_all)
         boot_ed, boot_shift = [], []
         for b in boot_runs:
             ix = np.concatenate([by_run[runs[i]] for i in b])
@@ -253,20 +244,18 @@ def compare_final_positions(cfg: ExperimentConfig, results: list[dict], runs, bo
         exceed = 0
         for _ in range(permutations):
             swap = rng.random(n) < 0.5
-            xs = np.where(swap, y_all, x_all)
-            ys = np.where(swap, x_all, y_all)
-            exceed += energy_distance(D, xs, ys, x_all, x_all) >= ed - 1e-15
-        out[name] = {
-            "label": LABEL[name],
-            "energy_distance_m": ed,
-            "energy_distance_ci": _ci(boot_ed),
-            "p_permutation": (1 + exceed) / (1 + permutations),
-            "mean_shift_m": float(np.linalg.norm(P[:n].mean(axis=0) - P[n:].mean(axis=0))),
-            "mean_shift_ci": _ci(boot_shift),
-            "mean_position_m": P[:n].mean(axis=0).tolist(),
-            "n": int(n),
-        }
-    out["scratch_mean_position_m"] = ref[["x_m", "y_m"]].to_numpy().mean(axis=0).tolist()
+            exceed += energy_distance(D, np.where(swap, y_all, x_all), np.where(swap, x_all, y_all), x_all, x_all) >= ed - 1e-15
+        boots[name] = np.array(boot_ed)
+        out[name] = {"label": LABEL[name], "energy_distance_m": ed, "energy_distance_ci": _ci(boot_ed),
+                     "p_permutation": (1 + exceed) / (1 + permutations),
+                     "mean_shift_m": float(np.linalg.norm(P0.mean(axis=0) - ref.mean(axis=0))),
+                     "mean_shift_ci": _ci(boot_shift), "mean_position_m": P0.mean(axis=0).tolist(), "n": int(n)}
+    for name in FIG9:
+        if name != "composite+learning":
+            diff = boots[name] - boots["composite+learning"]
+            out[name]["minus_composite_learning"] = {"mean": out[name]["energy_distance_m"] - out["composite+learning"]["energy_distance_m"],
+                                                     "ci": _ci(diff)}
+    out["scratch_mean_position_m"] = ref.mean(axis=0).tolist()
     return out
 
 
@@ -282,53 +271,77 @@ def _excludes_zero(ci) -> bool | None:
     return None if ci is None else bool(ci[0] > 0 or ci[1] < 0)
 
 
-def judge_claims(policies: dict, learning: dict, fp: dict) -> list[dict]:
-    """The paper's claims (Sec. IV-B, Fig. 8-9), each judged under the task cost (the paper's
-    measure) and the distance to the composite target (ours): verdict True / False / None
-    (the interval does not decide)."""
+def _above(ci) -> bool | None:
+    """True if the interval is above 0, False if below, None if it contains 0 (or is missing)."""
+    if ci is None:
+        return None
+    return True if ci[0] > 0 else (False if ci[1] < 0 else None)
+
+
+def _within(ci, margin: float) -> bool:
+    return ci is not None and -margin < ci[0] and ci[1] < margin
+
+
+def judge_claims(cfg: ExperimentConfig, differences: dict, fp: dict, last: int) -> list[dict]:
+    """The paper's claims (Sec. IV-B, Fig. 8-9) by the statistics named in the module docstring:
+    verdict True (supported) / False (not supported) / None (undecided by the interval).
+    Each Fig. 8 claim is judged by distance, its task cost and g' differences reported beside."""
+    D = differences["distance_m"]
+
+    def beside(key: str) -> str:
+        return "; ".join(f"{MEASURES[col][0].split(' (')[0]} {differences[col][key]['mean']:+.3f} {_iv(differences[col][key]['ci'])}"
+                         for col in ("cost", "cost_terminal"))
+
     claims = []
-    for col, (label, unit) in MEASURES.items():
-        L = learning[col]
-        d = L["scratch_minus_composite_learning_episodes"]
-        ci = L["scratch_minus_composite_learning_ci"]
-        if not policies["scratch"][col]["improved"]:
-            v, why = None, "the from-scratch policy did not improve measurably, so its final level says nothing"
-        elif d is None:
-            v, why = None, "a learning curve never reached the from-scratch final level"
+    at = [c for c in FASTER_AT if f"scratch - composite+learning @{c}" in D]
+    stats = [D[f"scratch - composite+learning @{c}"] for c in at]
+    if not at:
+        v, why = None, f"no checkpoint among {FASTER_AT} in this run"
+    else:
+        lows = [s["ci"] for s in stats]
+        if any(ci is None for ci in lows):
+            v = None
+        elif all(ci[0] > 0 for ci in lows):
+            v = True
+        elif any(ci[1] < 0 for ci in lows) or all(_within(ci, EQUIVALENCE_M) for ci in lows):
+            v = False
         else:
-            v = False if d <= 0 else (True if ci is not None and ci[0] > 0 else None)
-            why = (f"composite + learning reached the from-scratch final level after "
-                   f"{policies['composite+learning'][col]['episodes_to_level']} episodes, from scratch after "
-                   f"{policies['scratch'][col]['episodes_to_level']}; difference {d} episodes {_iv(ci, '{:.0f}')}")
-        claims.append({"claim": "composite + learning u'*_z learns faster than from scratch u*_z (Fig. 8)", "measure": col,
-                       "verdict": v, "why": why})
-        diff = L["final_differences"]["composite+learning - composite"]
-        v = None if diff["ci"] is None else (True if diff["ci"][1] < 0 else (False if diff["ci"][0] >= 0 else None))
-        claims.append({"claim": "further learning improves the composite u'_z (u'_z not optimal; Fig. 8)", "measure": col,
-                       "verdict": v, "why": f"final composite+learning - composite = {diff['mean']:+.3f}{unit} {_iv(diff['ci'])}"})
-        diff = L["final_differences"]["composite+learning - scratch"]
-        v = None if diff["ci"] is None else (not _excludes_zero(diff["ci"]))
-        claims.append({"claim": "u'*_z and u*_z eventually perform the same (Fig. 8)", "measure": col, "verdict": v,
-                       "why": f"final composite+learning - scratch = {diff['mean']:+.3f}{unit} {_iv(diff['ci'])} "
-                              "(holds if the interval contains 0, which is no proof of equality)"})
-        diff = L["final_differences"]["value-weighted - scratch"]
-        v = None if diff["ci"] is None else bool(diff["ci"][0] > 0)
-        claims.append({"claim": "the value-weighted composite u'_v performs poorly (worse than u*_z)", "measure": col,
-                       "verdict": v, "why": f"final value-weighted - scratch = {diff['mean']:+.3f}{unit} {_iv(diff['ci'])}"})
-    cl, vw, co = fp["composite+learning"], fp["value-weighted"], fp["composite"]
-    claims.append({"claim": "u'*_z ends in similar areas as u*_z (Fig. 9)", "measure": "final positions",
-                   "verdict": bool(cl["p_permutation"] > 0.05),
-                   "why": f"energy distance {cl['energy_distance_m']:.4f} m, permutation p = {cl['p_permutation']:.3f} "
-                          "(holds if p > 0.05)"})
-    claims.append({"claim": "u'_v ends quite differently from u*_z, more than u'*_z does (Fig. 9)", "measure": "final positions",
-                   "verdict": bool(vw["p_permutation"] <= 0.05 and vw["energy_distance_ci"] is not None
-                                   and vw["energy_distance_ci"][0] > cl["energy_distance_m"]),
-                   "why": f"energy distance {vw['energy_distance_m']:.4f} m {_iv(vw['energy_distance_ci'], '{:.4f}')}, "
-                          f"p = {vw['p_permutation']:.3f}, against {cl['energy_distance_m']:.4f} m for u'*_z"})
-    claims.append({"claim": "u'_z ends slightly differently from u*_z (Fig. 9)", "measure": "final positions",
-                   "verdict": None,
-                   "why": f"energy distance {co['energy_distance_m']:.4f} m {_iv(co['energy_distance_ci'], '{:.4f}')}, "
-                          f"p = {co['p_permutation']:.3f}; \"slightly\" has no threshold, so this is reported, not judged"})
-    for c in claims:
-        c["measure_label"] = MEASURE_NAMES[c["measure"]]
+            v = None
+        why = "; ".join(f"scratch - composite+learning after {c} episodes {s['mean']:+.3f} m {_iv(s['ci'])}" for c, s in zip(at, stats))
+    claims.append({"claim": "composite + learning u'*_z learns faster than from scratch u*_z (Fig. 8)", "verdict": v,
+                   "why": why + " (supported if every interval > 0)",
+                   "beside": "; ".join(f"@{c}: {beside(f'scratch - composite+learning @{c}')}" for c in at)})
+    s = D["composite+learning - scratch @last"]
+    v = True if _within(s["ci"], EQUIVALENCE_M) else (False if _above(s["ci"]) is not None else None)
+    claims.append({"claim": "u'*_z and u*_z eventually perform the same (Fig. 8)", "verdict": v,
+                   "why": f"composite+learning - scratch after {last} episodes {s['mean']:+.3f} m {_iv(s['ci'])} "
+                          f"(supported if within ±{EQUIVALENCE_M} m, not if it excludes 0)",
+                   "beside": beside("composite+learning - scratch @last")})
+    s = D["composite+learning @last - composite"]
+    a = _above(s["ci"])
+    claims.append({"claim": "further learning improves the composite u'_z (u'_z not optimal; Fig. 8)",
+                   "verdict": None if a is None else (not a),
+                   "why": f"composite+learning after {last} episodes - composite {s['mean']:+.3f} m {_iv(s['ci'])} (supported if < 0)",
+                   "beside": beside("composite+learning @last - composite")})
+    for vw, label in (("value-weighted", "searched weights"), ("value-weighted-eq14", "eq. 14's weights")):
+        s = D[f"{vw} - scratch @last"]
+        claims.append({"claim": f"the value-weighted composite u'_v ({label}) performs poorly (worse than u*_z)",
+                       "verdict": _above(s["ci"]),
+                       "why": f"{vw} - scratch after {last} episodes {s['mean']:+.3f} m {_iv(s['ci'])} (supported if > 0)",
+                       "beside": beside(f"{vw} - scratch @last")})
+    cl = fp["composite+learning"]
+    for vw, label in (("value-weighted", "searched weights"), ("value-weighted-eq14", "eq. 14's weights")):
+        s = fp[vw]["minus_composite_learning"]
+        claims.append({"claim": f"u'_v ({label}) ends quite differently from u*_z, more than u'*_z does (Fig. 9)",
+                       "verdict": _above(s["ci"]),
+                       "why": f"energy distance to u*_z {fp[vw]['energy_distance_m']:.4f} m against {cl['energy_distance_m']:.4f} m "
+                              f"for u'*_z; difference {s['mean']:+.4f} m {_iv(s['ci'], '{:+.4f}')} (supported if > 0)",
+                       "beside": f"p (u'_v = u*_z, permutation) = {fp[vw]['p_permutation']:.3f}"})
+    s = fp["composite"]["minus_composite_learning"]
+    claims.append({"claim": "u'_z ends slightly differently from u*_z, u'*_z in similar areas (Fig. 9)",
+                   "verdict": _above(s["ci"]),
+                   "why": f"energy distance to u*_z {fp['composite']['energy_distance_m']:.4f} m for u'_z against "
+                          f"{cl['energy_distance_m']:.4f} m for u'*_z; difference {s['mean']:+.4f} m {_iv(s['ci'], '{:+.4f}')} "
+                          "(supported if > 0)",
+                   "beside": f"p (u'*_z = u*_z, permutation) = {cl['p_permutation']:.3f}"})
     return claims
