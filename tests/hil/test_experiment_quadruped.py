@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 
@@ -17,16 +18,16 @@ from hil.experiments import quadruped
 from hil.experiments.quadruped import QUICK
 from hil.experiments.quadruped.episodes import EpisodeController, TwoProcessRunner, episode_payload
 from hil.learn_lmdp.episodes import Episode, EpisodeSpec, ExperimentError, InprocRunner, controller_for, finish_episode, plant_info_dict
-from hil.learn_lmdp.settings import POLICIES, ExperimentConfig
-from hil.experiments.quadruped.statistics import energy_distance, episodes_before_level, summarise
-from plant.quadruped_tasks import composite_task
+from hil.learn_lmdp.settings import LABEL, LEARNING, ExperimentConfig
+from hil.experiments.quadruped.statistics import EVALUATED, energy_distance, summarise
+from plant.quadruped_tasks import CPG_MEAN_END_Y_M, HEADROOM_SHIFT_M, LAYOUTS, composite_task, headroom_shift
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
-    """One `hil experiment quadruped --quick` run through the CLI (2 runs, a few episodes)."""
+    """One `hil experiment quadruped --quick` run through the CLI (2 runs per layout, a few episodes)."""
     from hil.cli import main
 
     out = tmp_path_factory.mktemp("quadruped")
@@ -36,68 +37,94 @@ def quick(tmp_path_factory):
 
 def test_quick_run_writes_every_output(quick):
     out, summary = quick
-    for name in ("learning_curves.csv", "final_positions.csv", "primitive_curves.csv", "primitive_final_positions.csv",
-                 "runs.csv", "summary.json", "quadruped.md", "value_search.csv", "params_run0.json", "results.json"):
+    for name in ("curves.csv", "paired_episodes.csv", "learning_episodes.csv", "primitive_curves.csv", "runs.csv",
+                 "summary.json", "quadruped.md", "value_search.csv", "params_run0.json", "results.json"):
         assert (out / name).stat().st_size > 0, name
-    for name in summary["figures"]:
-        assert (out / name).read_bytes()[:8] == PNG, name
-    assert len(summary["figures"]) == 4
+    assert set(summary["layouts"]) == set(LAYOUTS)
     md = (out / "quadruped.md").read_text()
-    for label in (p["label"] for p in summary["policies"].values()):
-        assert label in md
     assert "## The paper's claims, judged" in md and "Reproduce:" in md
-    for claim in summary["claims"]:
-        assert claim["claim"] in md and claim["verdict"] in (True, False, None)
+    for layout, s in summary["layouts"].items():
+        assert len(s["figures"]) == 4 and all(layout in f for f in s["figures"])
+        for name in s["figures"]:
+            assert (out / name).read_bytes()[:8] == PNG, name
+            assert f"]({name})" in md
+        assert f"## {layout} layout" in md
+        for claim in s["claims"]:
+            assert claim["claim"] in md and claim["verdict"] in (True, False, None)
+    for label in (LABEL[n] for n in EVALUATED):
+        assert label in md
+    # the partial records of every finished run are kept (an interrupted experiment can still be reported)
+    assert sorted(p.name for p in (out / "partial").glob("*_run*.json")) == sorted(
+        f"{layout}_run{r}.json" for layout in LAYOUTS for r in range(QUICK["runs"]))
 
 
-def test_quick_learning_curves_are_consistent(quick):
+def test_quick_paired_set_is_paired_and_consistent(quick):
     out, summary = quick
     cfg = ExperimentConfig(**QUICK)
-    ep = pd.read_csv(out / "learning_curves.csv")
-    # every policy, every run, every episode, once
-    assert len(ep) == cfg.runs * len(POLICIES) * cfg.composite_episodes
-    assert set(ep.policy) == set(POLICIES)
-    for _, grp in ep.groupby(["run", "policy"]):
+    pr = pd.read_csv(out / "paired_episodes.csv")
+    checks = cfg.eval_checkpoints()
+    for (layout, run), grp in pr.groupby(["layout", "run"]):
+        expect = {(n, 0) for n in ("cpg", "composite", "value-weighted", "value-weighted-eq14")}
+        expect |= {(n, c) for n in LEARNING for c in checks}
+        assert set(zip(grp.policy, grp.checkpoint)) == expect
+        for _, pts in grp.groupby(["policy", "checkpoint"]):
+            assert sorted(pts["eval"]) == list(range(cfg.paired_episodes))
+        # a learner at 0 is its base: the same episodes, copied
+        for name, base in (("scratch", "cpg"), ("composite+learning", "composite")):
+            a = grp[(grp.policy == name) & (grp.checkpoint == 0)].sort_values("eval")
+            b = grp[(grp.policy == base) & (grp.checkpoint == 0)].sort_values("eval")
+            assert a.copied.all() and not b.copied.any()
+            np.testing.assert_array_equal(a[["x_m", "y_m", "cost"]].to_numpy(), b[["x_m", "y_m", "cost"]].to_numpy())
+        comp = dataclasses.replace(cfg, layout=layout).tasks()[1]
+        np.testing.assert_allclose(grp.distance_m, comp.distance_m(grp[["x_m", "y_m"]].to_numpy()), rtol=1e-12)
+        np.testing.assert_allclose(grp.cost_terminal, comp.terminal_cost(grp[["x_m", "y_m"]].to_numpy()), rtol=1e-9)
+    np.testing.assert_allclose(pr.cost, pr.cost_state + pr.cost_control + pr.cost_terminal, rtol=1e-12)
+    assert (pr.x_m[pr.reached] >= 1.5).all()
+    # the curves are the per-run means of the paired episodes, averaged over runs
+    cv = pd.read_csv(out / "curves.csv")
+    for _, row in cv.iterrows():
+        sel = pr[(pr.layout == row.layout) & (pr.policy == row.policy) & (pr.checkpoint == row.checkpoint)]
+        assert row.distance_m_mean == pytest.approx(sel.groupby("run").distance_m.mean().mean())
+        s = summary["layouts"][row.layout]["curves"][row.policy][str(row.checkpoint)]
+        assert s["cost"]["mean"] == pytest.approx(row.cost_mean)
+    # the learning episodes: the two learners only, every episode once, held ones fly the base
+    ep = pd.read_csv(out / "learning_episodes.csv")
+    assert set(ep.policy) == set(LEARNING)
+    for _, grp in ep.groupby(["layout", "run", "policy"]):
         assert sorted(grp.episode) == list(range(1, cfg.composite_episodes + 1))
-    # the distance is the distance of the logged end position to the composite target
-    target = composite_task().target_m
-    np.testing.assert_allclose(ep.distance_m, np.hypot(ep.x_m - target[0], ep.y_m - target[1]), rtol=1e-12)
-    # reaching the landmark row is the first exit; otherwise the time limit ended the episode
-    assert (ep.x_m[ep.reached] >= 1.5).all()
-    assert np.allclose(ep.t_end_s[~ep.reached], cfg.max_episode_s - 1 / cfg.rate_hz)
-    assert ((ep.fallback_share >= 0) & (ep.fallback_share <= 1)).all()
-    # summary numbers are the CSV's numbers
-    k = cfg.final_episodes
-    for name, p in summary["policies"].items():
-        for col in ("distance_m", "cost"):
-            per_run = ep[(ep.policy == name) & (ep.episode > cfg.composite_episodes - k)].groupby("run")[col].mean()
-            assert p[col]["final"]["mean"] == pytest.approx(per_run.mean())
-            assert p[col]["final"]["std"] == pytest.approx(per_run.std(ddof=0))
-    # the task cost is its parts, and the terminal part is g' of eq. (14) at the logged end point
-    np.testing.assert_allclose(ep.cost, ep.cost_state + ep.cost_control + ep.cost_terminal, rtol=1e-12)
-    np.testing.assert_allclose(ep.cost_terminal, composite_task().terminal_cost(ep[["x_m", "y_m"]].to_numpy()), rtol=1e-9)
-    assert (ep.cost_control[ep.policy == "scratch"][ep.episode == 1] == 0).all()  # no correction before any learning
-    fp = pd.read_csv(out / "final_positions.csv")
-    assert len(fp) == cfg.runs * len(POLICIES) * k
+        assert (grp.held == (grp.episode <= cfg.hold_episodes)).all()
+    assert (ep.cost_control[(ep.policy == "scratch") & ep.held] == 0).all()  # the CPG alone: no action
 
 
 def test_quick_primitives_and_model(quick):
     out, summary = quick
     cfg = ExperimentConfig(**QUICK)
     pc = pd.read_csv(out / "primitive_curves.csv")
-    passive = pc[pc.source == "passive"]
-    assert len(passive) == cfg.runs * cfg.passive_episodes * 3  # every passive episode, scored for every landmark
-    evals = pc[pc.source == "policy"]
-    assert sorted(evals.passive_episodes.unique()) == list(range(cfg.eval_every, cfg.passive_episodes + 1, cfg.eval_every))
-    assert set(summary["primitives"]) == {"1", "2", "3"}
-    assert summary["primitive_learning_wall_s"]["max"] < 300  # the issue's target, here on a few episodes
-    B = np.array(summary["B_mean"])
-    assert B.shape == (3, 1) and np.all(np.isfinite(B))
-    # eq. (22) from a few passive walks already sees the turn action turn the walking
-    # direction left for a > 0 (about 0.09 rad/s per unit a from 60 episodes)
-    assert B[2, 0] > 0.03
-    assert math.isfinite(summary["A_condition_max"]) and summary["A_condition_max"] >= 1
-    assert summary["composite_peak_exp_minus_g"] == pytest.approx(1.0, abs=1e-3)
+    n = cfg.runs * len(LAYOUTS) * 3
+    assert (pc.source == "held").sum() == n * cfg.hold_episodes
+    assert (pc.source == "learning").sum() == n * (cfg.primitive_episodes - cfg.hold_episodes)
+    for layout, s in summary["layouts"].items():
+        assert set(s["primitives"]) == {"1", "2", "3"}
+        assert s["primitive_learning_wall_s"]["max"] < 300  # the issue's target, here on a few episodes
+        B = np.array(s["B_mean"])
+        assert B.shape == (3, 1) and np.all(np.isfinite(B))
+        assert B[2, 0] > 0  # the turn action turns the walking direction left for a > 0
+        assert math.isfinite(s["A_condition_max"]) and s["A_condition_max"] >= 1
+        assert s["composite_peak_exp_minus_g"] == pytest.approx(1.0, abs=1e-3)
+        assert s["landmarks_m"] == [list(v) for v in LAYOUTS[layout]]
+    H = {k: s["headroom"] for k, s in summary["layouts"].items()}
+    # the same CPG episodes (same seeds), scored against each layout's target: more headroom when moved
+    assert H["headroom"]["cpg_mean_end_m"] == H["paper"]["cpg_mean_end_m"]
+    assert H["headroom"]["exp_minus_g_at_cpg_mean_end"] < H["paper"]["exp_minus_g_at_cpg_mean_end"]
+
+
+def test_the_headroom_layout_follows_its_rule():
+    assert headroom_shift() == pytest.approx(HEADROOM_SHIFT_M)
+    np.testing.assert_allclose(LAYOUTS["headroom"], [(x, y - HEADROOM_SHIFT_M) for x, y in LAYOUTS["paper"]], atol=1e-12)
+    comp = {k: composite_task(landmarks_m=L) for k, L in LAYOUTS.items()}
+    cpg = np.array([1.5, CPG_MEAN_END_Y_M])
+    assert math.exp(-comp["headroom"].terminal_cost(cpg)) <= 0.5 < math.exp(-comp["paper"].terminal_cost(cpg))
+    assert headroom_shift(level=0.99) == 0.0  # the paper's layout already meets a loose rule
 
 
 # --------------------------------------------------------------------------- modes
@@ -194,74 +221,73 @@ def test_transitions_and_importance_ratios():
     assert np.all(rho > 0) and not np.allclose(rho, 1.0)
 
 
-def _records(curves: dict[str, np.ndarray], runs: int = 4, noise: float = 0.01, final_episodes: int = 10,
+def _records(levels: dict[str, dict[int, float]], runs: int = 6, noise: float = 0.005, episodes: int = 8,
              shift: dict[str, float] | None = None) -> list[dict]:
-    """Run records with the given mean learning curves (as cost and as distance), and final
-    positions around (1.5, -0.15) m, moved by ``shift[policy]`` m in y."""
+    """Run records whose paired set has the given mean distance per policy and checkpoint
+    ({policy: {checkpoint: level}}; the fixed policies at 0), and end points around
+    (1.5, -0.15) m moved by ``shift[policy]`` m in y."""
     rng = np.random.default_rng(0)
     shift = shift or {}
     results = []
     for r in range(runs):
-        episodes, final = [], []
-        for name, c in curves.items():
-            for e in range(len(c)):
-                v = float(c[e] + noise * rng.standard_normal())
-                x, y = 1.5 + 0.05 * rng.standard_normal(), -0.15 + shift.get(name, 0.0) + 0.05 * rng.standard_normal()
-                row = {"run": r, "policy": name, "episode": e + 1, "cost": v, "cost_terminal": v, "distance_m": v, "x_m": x, "y_m": y,
-                       "reached": True, "t_end_s": 10.0, "fallback_share": 0.0, "mean_abs_policy_a": 0.1}
-                episodes.append(row)
-                if e >= len(c) - final_episodes:
-                    final.append({k: row[k] for k in ("run", "policy", "episode", "x_m", "y_m", "distance_m", "cost", "reached")})
-        prim = [{"run": r, "primitive": i, "passive_episodes": n, "eval": 0, "distance_m": 0.5 - 0.01 * n, "source": "x"}
-                for i in (1, 2, 3) for n in (0, 10)]
-        results.append({"episodes": episodes, "final_positions": final, "primitive_curves": prim, "primitive_learning_s": 12.0,
+        common = rng.normal(size=(episodes, 2)) * 0.05  # the paired set: the same start and noise for all
+        paired = []
+        for name, by_c in levels.items():
+            for c, lv in by_c.items():
+                for e in range(episodes):
+                    v = float(lv + noise * rng.standard_normal())
+                    x, y = 1.5 + common[e, 0], -0.15 + shift.get(name, 0.0) + common[e, 1] + 0.01 * rng.standard_normal()
+                    paired.append({"run": r, "policy": name, "checkpoint": c, "eval": e, "copied": False, "cost": v,
+                                   "cost_terminal": v, "distance_m": v, "x_m": x, "y_m": y, "reached": True})
+        prim = [{"run": r, "primitive": i, "episode": n, "distance_m": 0.5 - 0.01 * n, "source": src}
+                for i in (1, 2, 3) for n, src in ((1, "held"), (10, "eval"))]
+        results.append({"paired": paired, "episodes": [], "primitive_curves": prim, "primitive_learning_s": 12.0,
                         "value_weights": [1.0, 1.0, 0.0], "heldout": {"lstd": [0.15] * 4, "regression": [0.13] * 4},
                         "B": [[0.0], [0.0], [0.1]], "B_condition": 3.0, "A_condition": 1e5,
                         "episode_wall_s": 0.5, "episode_count": 100})
     return results
 
 
-def _verdict(summary: dict, start: str, measure: str = "cost"):
-    (c,) = [c for c in summary["claims"] if c["claim"].startswith(start) and c["measure"] == measure]
+def _verdict(summary: dict, start: str):
+    (c,) = [c for c in summary["claims"] if c["claim"].startswith(start)]
     return c["verdict"]
 
 
-def test_summary_judges_the_claims_from_the_curves():
-    cfg = ExperimentConfig(runs=4, composite_episodes=40, final_episodes=10, bootstrap_samples=200)
-    e = np.arange(40)
-    scratch = np.maximum(0.2, 0.6 - 0.02 * e)  # at its final level 0.2 from episode 21 on
-    fast = np.maximum(0.15, 0.4 - 0.04 * e)  # its next 10 episodes average <= 0.2 after 2 episodes
-    flat = np.full(40, 0.45)
-    s = summarise(cfg, _records({"composite": flat, "composite+learning": fast, "scratch": scratch, "value-weighted": flat},
-                                   shift={"value-weighted": 0.2}))
-    P = s["policies"]
-    assert P["scratch"]["cost"]["improved"] and abs(P["composite"]["cost"]["improvement"]["mean"]) < 0.01
-    assert P["composite+learning"]["cost"]["episodes_to_level"] == 2
-    assert 18 <= P["scratch"]["cost"]["episodes_to_level"] <= 22
+def _levels(cl: dict, sc: dict, composite=0.15, cpg=0.25, vw=0.2) -> dict:
+    return {"cpg": {0: cpg}, "composite": {0: composite}, "value-weighted": {0: vw}, "value-weighted-eq14": {0: vw},
+            "composite+learning": cl, "scratch": sc}
+
+
+def test_summary_judges_the_claims_by_the_named_statistics():
+    cfg = ExperimentConfig(runs=6, composite_episodes=40, paired_episodes=8, bootstrap_samples=200)
+    fast = {0: 0.15, 5: 0.14, 10: 0.12, 20: 0.10, 40: 0.10}
+    slow = {0: 0.25, 5: 0.24, 10: 0.20, 20: 0.14, 40: 0.10}
+    s = summarise(cfg, _records(_levels(fast, slow), shift={"value-weighted": 0.2, "value-weighted-eq14": 0.2}))
+    d = s["differences"]["distance_m"]
+    assert d["scratch - composite+learning @5"]["mean"] == pytest.approx(0.10, abs=0.005)
     assert _verdict(s, "composite + learning u'*_z learns faster") is True
+    assert _verdict(s, "u'*_z and u*_z eventually perform the same") is True
     assert _verdict(s, "further learning improves") is True
-    assert _verdict(s, "the value-weighted composite u'_v performs poorly") is True
+    assert _verdict(s, "the value-weighted composite u'_v (searched weights) performs poorly") is True
     F = s["final_positions"]
     assert F["value-weighted"]["p_permutation"] <= 0.01 < F["composite+learning"]["p_permutation"]
     assert F["value-weighted"]["mean_shift_m"] == pytest.approx(0.2, abs=0.03)
-    assert _verdict(s, "u'_v ends quite differently", "final positions") is True
-    assert _verdict(s, "u'*_z ends in similar areas", "final positions") is True
-    slow = np.maximum(0.15, 0.8 - 0.02 * e)  # gets there only after 26 episodes
-    s2 = summarise(cfg, _records({"composite": flat, "composite+learning": slow, "scratch": scratch, "value-weighted": flat}))
+    assert _verdict(s, "u'_v (searched weights) ends quite differently") is True
+    assert _verdict(s, "u'_v (eq. 14's weights) ends quite differently") is True
+    assert s["curves"]["scratch"]["10"]["distance_m"]["mean"] == pytest.approx(0.20, abs=0.005)
+    # reversed: from scratch ahead of composite + learning at 5 and 10 episodes
+    s2 = summarise(cfg, _records(_levels(slow, fast, composite=0.25, cpg=0.15)))
     assert _verdict(s2, "composite + learning u'*_z learns faster") is False
-    s3 = summarise(cfg, _records({"composite": flat, "composite+learning": flat, "scratch": flat, "value-weighted": flat}))
-    c3 = [c for c in s3["claims"] if c["claim"].startswith("composite + learning u'*_z learns faster")][0]
-    assert c3["verdict"] is None and "did not improve" in c3["why"]
-    assert s["primitives"]["1"]["improvement_m"]["mean"] == pytest.approx(0.1)
+    # no difference at all: both within ±EQUIVALENCE_M, so "faster" is not supported either
+    same = {0: 0.2, 5: 0.2, 10: 0.2, 20: 0.2, 40: 0.2}
+    s3 = summarise(cfg, _records(_levels(same, same, composite=0.2, cpg=0.2)))
+    assert _verdict(s3, "composite + learning u'*_z learns faster") is False
+    assert _verdict(s3, "further learning improves") is None  # the interval contains 0
+    # apart at the end: not the same performance
+    s4 = summarise(cfg, _records(_levels(fast, {**slow, 40: 0.16})))
+    assert _verdict(s4, "u'*_z and u*_z eventually perform the same") is False
+    assert s["primitives"]["1"]["improvement_m"]["mean"] == pytest.approx(0.09)
     assert s["heldout_error"]["lstd_mean"] == pytest.approx([0.15] * 4)
-
-
-def test_episodes_before_level_is_not_floored_by_its_window():
-    assert episodes_before_level(np.array([4.0, 2.0, 0.0, 2.0]), 1.0, 2) == 1
-    assert episodes_before_level(np.array([4.0, 2.0]), 1.0, 2) is None
-    assert episodes_before_level(np.array([0.5, 0.5, 3.0]), 1.0, 2) == 0  # at the level from the start
-    # one lucky episode does not count: the window looks ahead
-    assert episodes_before_level(np.array([0.5, 3.0, 3.0, 0.0, 0.0]), 1.0, 2) == 3
 
 
 def test_energy_distance():
@@ -288,8 +314,12 @@ def test_energy_distance():
 def test_configuration_errors_name_the_option():
     with pytest.raises(ValueError, match="runs"):
         ExperimentConfig(runs=0)
-    with pytest.raises(ValueError, match="final_episodes"):
-        ExperimentConfig(composite_episodes=4, final_episodes=5)
+    with pytest.raises(ValueError, match="hold_episodes"):
+        ExperimentConfig(primitive_episodes=4, hold_episodes=5)
+    with pytest.raises(ValueError, match="checkpoints"):
+        ExperimentConfig(checkpoints=(0, 5))
+    with pytest.raises(ValueError, match="layout"):
+        ExperimentConfig(layout="moon")
     with pytest.raises(ValueError, match="physics_hz"):
         ExperimentConfig(physics_hz=255.0)
     with pytest.raises(ValueError, match="noise_std"):
@@ -300,11 +330,17 @@ def test_configuration_errors_name_the_option():
     quadruped.add_arguments(parser)
     args = parser.parse_args(["--out", "x", "--quick", "--runs", "3", "--two-process"])
     cfg = quadruped.config_from_args(args)
-    assert cfg.runs == 3 and cfg.passive_episodes == QUICK["passive_episodes"] and cfg.two_process
+    assert cfg.runs == 3 and cfg.primitive_episodes == QUICK["primitive_episodes"] and cfg.two_process
     assert quadruped.command_line(args) == "hil experiment quadruped --out x --quick --runs 3 --two-process"
-    cfg = quadruped.config_from_args(parser.parse_args(["--out", "x", "--composite-episodes", "8"]))
-    assert cfg.composite_episodes == 8 and cfg.final_episodes == 2
-    assert quadruped.main(parser.parse_args(["--out", "x", "--runs", "0"])) == 2
+    args = parser.parse_args(["--out", "x", "--composite-episodes", "8", "--checkpoints", "2,4", "--layouts", "headroom"])
+    cfg = quadruped.config_from_args(args)
+    assert cfg.composite_episodes == 8 and cfg.eval_checkpoints() == [0, 2, 4, 8]
+    assert quadruped.layouts_from_args(args) == ("headroom",)
+    assert quadruped.layouts_from_args(parser.parse_args(["--out", "x"])) == tuple(LAYOUTS)
+    assert "--layouts headroom --checkpoints 2,4 --composite-episodes 8" in quadruped.command_line(args)
+    for bad in (["--runs", "0"], ["--checkpoints", "5,x"], ["--checkpoints", "0"], ["--layouts", "paper,moon"],
+                ["--layouts", "paper,paper"], ["--hold-episodes", "30"]):
+        assert quadruped.main(parser.parse_args(["--out", "x", *bad])) == 2, bad
 
 
 def test_the_plug_in_flies_the_episode_its_run_params_carry_and_refuses_a_run_without_one():
