@@ -271,7 +271,11 @@ def main(args: argparse.Namespace) -> int:
             cfg = config_from_args(args)
             layouts = layouts_from_args(args)
         except ValueError as exc:
-            print(f"error: {exc}", file=sys.stderr)
+            msg = str(exc)
+            for name, flag in _OPTIONS + (("checkpoints", "--checkpoints"),):
+                if msg.startswith(f"{name}="):  # the option the user typed, not the setting's name
+                    msg = f"{flag} {msg[len(name) + 1:]}"
+            print(f"error: {msg}", file=sys.stderr)
             return 2
         summary = run_experiment(cfg, args.out, command=command_line(args), progress=True, layouts=layouts)
     print(f"wrote {args.out}/quadruped.md (+ CSV, PNG, summary.json) in {summary['elapsed_s']:.0f} s, "
