@@ -58,6 +58,22 @@ def test_quick_run_writes_every_output(quick):
         f"{layout}_run{r}.json" for layout in LAYOUTS for r in range(QUICK["runs"]))
 
 
+def test_an_interrupted_run_is_reported_from_the_runs_it_finished(quick, tmp_path):
+    """--report-only without results.json reads DIR/partial: the runs finished for every layout, said so."""
+    import shutil
+
+    from hil.cli import main
+
+    out, summary = quick
+    shutil.copytree(out / "partial", tmp_path / "partial")
+    (tmp_path / "partial" / "headroom_run1.json").unlink()  # the second headroom run never finished
+    assert main(["experiment", "quadruped", "--out", str(tmp_path), "--report-only"]) == 0
+    again = json.loads((tmp_path / "summary.json").read_text())
+    assert {k: s["runs"] for k, s in again["layouts"].items()} == {"paper": 1, "headroom": 1}
+    assert "1 of 2 runs per layout" in again["note"] and "an interrupted run" in (tmp_path / "quadruped.md").read_text()
+    assert main(["experiment", "quadruped", "--out", str(tmp_path / "nothing"), "--report-only"]) == 2
+
+
 def test_quick_paired_set_is_paired_and_consistent(quick):
     out, summary = quick
     cfg = ExperimentConfig(**QUICK)

@@ -215,8 +215,10 @@ def _json_default(v):
     raise TypeError(f"{type(v).__name__} is not JSON-able")
 
 
-def write_report(cfg: ExperimentConfig, results: dict[str, list[dict]], out: Path, command: str, elapsed: float) -> dict:
-    """The CSV, figures, ``summary.json`` and ``quadruped.md`` from the runs' records ({layout: runs})."""
+def write_report(cfg: ExperimentConfig, results: dict[str, list[dict]], out: Path, command: str, elapsed: float,
+                 note: str | None = None) -> dict:
+    """The CSV, figures, ``summary.json`` and ``quadruped.md`` from the runs' records ({layout: runs}).
+    ``note``: said beside the command (a report of an interrupted run: how many runs it has)."""
     from hil.experiments.quadruped.outputs import write_markdown, write_tables  # pandas: kept out of `hil --help`
 
     layouts = {}
@@ -226,11 +228,11 @@ def write_report(cfg: ExperimentConfig, results: dict[str, list[dict]], out: Pat
         s["figures"] = write_figures(c, res, out, s)
         layouts[name] = (c, res, s)
     write_tables(layouts, out)
-    summary = {"elapsed_s": elapsed, "command": command, "config": cfg.to_dict(),
+    summary = {"elapsed_s": elapsed, "command": command, "note": note, "config": cfg.to_dict(),
                "episodes_total": int(sum(v[2]["episodes_total"] for v in layouts.values())),
                "layouts": {name: v[2] for name, v in layouts.items()}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    write_markdown(layouts, out, command, elapsed)
+    write_markdown(layouts, out, command, elapsed, note)
     return summary
 
 
@@ -264,8 +266,7 @@ def main(args: argparse.Namespace) -> int:
         except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
             print(f"error: --report-only needs {path} from an earlier run of this version ({exc})", file=sys.stderr)
             return 2
-        command = d["command"] if "partial" not in d else f"{d['command']}` (report of {d['partial']}; the command asks for more)`"
-        summary = write_report(cfg, results, Path(args.out), command, d["elapsed_s"])
+        summary = write_report(cfg, results, Path(args.out), d["command"], d["elapsed_s"], note=d.get("partial"))
     else:
         try:
             cfg = config_from_args(args)

@@ -66,7 +66,7 @@ def _verdict(v) -> str:
     return "undecided" if v is None else ("**supported**" if v else "**not supported**")
 
 
-def write_markdown(layouts: dict, out: Path, command: str, elapsed_s: float) -> None:
+def write_markdown(layouts: dict, out: Path, command: str, elapsed_s: float, note: str | None = None) -> None:
     """``quadruped.md``: the verdicts of both layouts side by side, then each layout's curves and tables."""
     cfgs = {k: v[0] for k, v in layouts.items()}
     sums = {k: v[2] for k, v in layouts.items()}
@@ -76,7 +76,8 @@ def write_markdown(layouts: dict, out: Path, command: str, elapsed_s: float) -> 
     lines = [
         "# LMDP on the quadruped: primitives and composite policies (LMDP paper Fig. 6-9)",
         "",
-        f"Reproduce: `{command}` ({elapsed_s:.0f} s wall on a shared 2-core machine; {total} episodes, "
+        f"Reproduce: `{command}` ({'' if note is None else f'this page reports {note}, an interrupted run; '}"
+        f"{elapsed_s:.0f} s wall on a shared 2-core machine; {total} episodes, "
         f"{wall:.2f} s each). Mode: {next(iter(sums.values()))['mode']}. Layouts: "
         + "; ".join(f"**{k}** ({s['runs']} runs, landmarks {', '.join(f'({x:.2f}, {y:.2f})' for x, y in s['landmarks_m'])} m)"
                     for k, s in sums.items()) + ".",
