@@ -114,7 +114,10 @@ def test_a_foreign_publisher_cannot_steer_the_plant(tmp_path, link, attacker):
         assert m["messages"]["state"]["rejected_total"] == 0
     else:  # every node hears every frame: the controller refuses the attacker's frames too
         assert refused.get("foreign", 0) > 0 and refused.get("unknown_id", 0) > 0
-        assert set(m["messages"]["state"]["rejected"]) <= {"unknown_id", "wrong_direction"}
+        state = m["messages"]["state"]
+        assert set(state["rejected"]) <= {"unknown_id", "wrong_direction", "incomplete"}
+        # a state cut short is only ever one of state 0's start-up re-sends, joined part-way
+        assert state["rejected"].get("incomplete", 0) <= state["handshake_resends"] + 1
     applied = a.plant_rx[a.plant_rx["status"] == "applied"]
     assert (applied["state_seq"] <= a.plant["state_seq"].max()).all()
     stats = a.meta["plant_header"]["link_stats"]
