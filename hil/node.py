@@ -25,6 +25,7 @@ after a lost launcher), ``exit``. Node -> launcher: ``started`` (with the ports 
 
 from __future__ import annotations
 
+import argparse
 import base64
 import contextlib
 import json
@@ -57,19 +58,13 @@ def add_arguments(parser) -> None:
         p.add_argument("--home", metavar="DIR", help="where runs are flown and kept (default: ~/.local/share/hil/node-ROLE)")
         p.add_argument("--ports", default="0", metavar="LO-HI",
                        help="the range the run's own link ports are taken from, for a firewall (default: any free)")
-        p.add_argument("--with-parent", action="store_true", help=argparse_hidden())
+        p.add_argument("--with-parent", action="store_true", help=argparse.SUPPRESS)  # a launcher's own local node
         p.set_defaults(_role=role)
     f = sub.add_parser("fetch", help="fetch the runs a node kept after it lost its launcher")
     f.add_argument("--node", required=True, metavar="tcp/ADDR:PORT")
     f.add_argument("--key", required=True, metavar="FILE")
     f.add_argument("--out", required=True, metavar="DIR", help="one folder per kept run is made here")
     f.set_defaults(_role="fetch")
-
-
-def argparse_hidden():
-    import argparse
-
-    return argparse.SUPPRESS
 
 
 def port_range(text: str) -> tuple[int, int]:
@@ -312,9 +307,7 @@ class Node:
 
         done = threading.Event()
         if not in_place:  # in the launcher's own folder the launcher reads the progress file itself
-            watcher = threading.Thread(target=self._progress, args=(run_dir, stop), name="progress", daemon=True)
-            watcher.done = done
-            watcher.start()
+            threading.Thread(target=self._progress, args=(run_dir, done), name="progress", daemon=True).start()
         try:
             with output_to(run_dir / f"{self.role}.log"), process_state_kept():
                 rc = run_one(self.role, run_dir, stop, session_file=f"ports-{self.role}.json" if in_place else None)
@@ -331,9 +324,9 @@ class Node:
         else:
             log.warning("run %s ended with no launcher to take its logs: kept in %s", run_id, run_dir)
 
-    def _progress(self, run_dir: Path, stop: threading.Event) -> None:
+    def _progress(self, run_dir: Path, done: threading.Event) -> None:
+        """Send the run's progress to the launcher while it flies (until ``done``)."""
         last = None
-        done = threading.current_thread().done
         while not done.wait(PROGRESS_EVERY_S):
             try:
                 text = (run_dir / "progress").read_text().split()
@@ -418,8 +411,6 @@ def fetch_run(channel: Channel, run_id: str, run_dir: Path) -> list[str]:
 
 
 if __name__ == "__main__":  # python -m hil.node ROLE ... (how a launcher starts its local nodes)
-    import argparse
-
     parser = argparse.ArgumentParser(prog="python -m hil.node")
     add_arguments(parser)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s node %(name)s %(levelname)s: %(message)s")

@@ -248,13 +248,18 @@ def make_run(run_dir: Path, **options) -> Path:
     return write(run_dir, simulate(**options))
 
 
+WALL_CLOCK_VERDICTS = ("deadline_met", "action")  # a compute that overran on a loaded machine: late, not wrong
+
+
 def sim(run) -> dict:
     """Every log column of a loaded run (:func:`hil.logs.load`) that does not hold a wall-clock
-    stamp (nor a stamp kept on the controller's own clock, ``*_local``): what two runs of the
-    same lockstep configuration must share bit for bit, wherever their processes ran."""
+    stamp (nor a stamp kept on the controller's own clock, ``*_local``) or a verdict on one
+    (a deadline is kept or missed on the wall clock, in lockstep too; with the default overrun
+    policy a late command is sent all the same): what two runs of the same lockstep
+    configuration must share bit for bit, wherever their processes ran."""
     out = {}
     for name in ("plant", "plant_rx", "controller"):
         df = getattr(run, name)
         out[name] = df[[c for c in df.columns if not c.endswith(("_ns", "_local")) and not (c.startswith("t_") and "sim" not in c)
-                        and c != "compute_ns"]].reset_index(drop=True)
+                        and c != "compute_ns" and c not in WALL_CLOCK_VERDICTS]].reset_index(drop=True)
     return out
