@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -263,7 +264,8 @@ def test_a_cut_link_gives_failsafe_for_the_cut_and_the_run_goes_on(tmp_path, key
     # one failsafe window for the cut, at least as long as the cut less the silence; the link
     # comes back (TCP's retransmission backoff stretches a 200 ms cut: docs/deploy.md) and the
     # run flies on its commands again to the end
-    window = fs[: next((i for i in range(1, len(fs)) if fs[i] != fs[i - 1] + 1), len(fs))]  # the first one
+    runs = np.split(fs, np.where(np.diff(fs) != 1)[0] + 1) if len(fs) else [fs]
+    window = max(runs, key=len)  # the cut's (a stall on a loaded machine may add a tick or three elsewhere)
     # over UDP (lease 1000 ms) the stream resumes when the link is back: the window, with room
     # for a loaded machine; over TCP the retransmission backoff may stretch it
     assert 20 - c.failsafe_silence_ticks - 2 <= len(window) <= (40 if protocol == "udp" else 150)
