@@ -590,10 +590,15 @@ def _plot_path(run, m, plt):
     ax.plot(x[:1], y[:1], "o", color="tab:green", label="start")
     ax.plot(x[-1:], y[-1:], "s", color="tab:red", label="end")
     ax.plot([0], [0], "*", ms=14, color="k", label="goal")
+    return _plan_view(fig, ax, f"ground robot's path to the goal (final distance {sig(_times(m.get('final_distance_m'), 100))} cm)")
+
+
+def _plan_view(fig, ax, title: str):
+    """A path seen from above: equal axes in metres, ``title``, the legend and a grid."""
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"ground robot's path to the goal (final distance {sig(_times(m.get('final_distance_m'), 100))} cm)")
+    ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -658,14 +663,7 @@ def _plot_landmarks(run, m, plt):
     if extra.get("composite_target_m"):
         tx, ty = extra["composite_target_m"]
         ax.plot([tx], [ty], "*", ms=14, color="k", label="composite target")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(f"position toward the landmarks (end {sig(_times(m.get('final_distance_m'), 100))} cm from the target)")
-    ax.legend(loc="best", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return fig
+    return _plan_view(fig, ax, f"position toward the landmarks (end {sig(_times(m.get('final_distance_m'), 100))} cm from the target)")
 
 
 def _plot_hips(run, m, plt):

@@ -141,10 +141,7 @@ class ShmLink(LinkBase):
                 raise ConnectionError(f"shm link ({role}, service hil/{cfg.rig}) cannot open: "
                                       f"{type(exc).__name__}: {exc}") from None
         except BaseException:
-            self._closed = True
-            if self._injector is not None:
-                self._injector.close()
-            self._close()
+            self.close()  # what did open, closed again
             raise
         self._direct = tx and not self._faulty
         log.info("shm link %s: -> %s, <- %s", role, names[send_key] if tx else "-", names[recv_key] if rx else "-")

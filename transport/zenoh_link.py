@@ -178,10 +178,7 @@ class ZenohLink(LinkBase):
                 self._sub = self._session.declare_subscriber(self._keys[recv_key])
                 self._waker = _Waker(self._session, self._keys[recv_key])
         except BaseException:
-            self._closed = True
-            if self._injector is not None:
-                self._injector.close()
-            self._close()
+            self.close()  # what did open, closed again
             raise
         self._direct = tx and not self._faulty
         log.info("zenoh link %s: %s -> %s, <- %s", role, cfg.zenoh.config_file or f"{cfg.zenoh.protocol}/{cfg.zenoh.host}:{cfg.zenoh.port}",

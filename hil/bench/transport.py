@@ -123,18 +123,16 @@ def raw_zenoh_round_trips_ns(n: int = 1000, warmup: int = 200) -> list[int]:
     """``n`` round trips of a State-sized payload over plain zenoh (the ``zenoh raw`` row: the
     same session configuration as the link, no harness), each in ns: the floor any two-process
     loop over Zenoh pays per tick on this machine."""
-    row = _ZenohRaw()
-    row.start()
-    try:
-        return _measure(row.roundtrip, n, warmup)
-    finally:
-        row.stop()
+    return _raw_round_trips_ns(_ZenohRaw(), n, warmup)
 
 
 def raw_shm_round_trips_ns(n: int = 1000, warmup: int = 200) -> list[int]:
     """``n`` round trips of the State's and Command's byte counts through iceoryx2 (the ``shm raw``
     row: the shm link's bytes' path, no harness), each in ns."""
-    row = _ShmRaw()
+    return _raw_round_trips_ns(_ShmRaw(), n, warmup)
+
+
+def _raw_round_trips_ns(row, n: int, warmup: int) -> list[int]:
     row.start()
     try:
         return _measure(row.roundtrip, n, warmup)

@@ -266,27 +266,21 @@ def test_every_policy_flies_each_shared_theta_and_its_own_matches_table3(tmp_pat
 
 def test_the_lockstep_trials_fly_their_controllers_on_a_node(tmp_path, monkeypatch):
     """--controller-at: the two-process trials' controllers on a controller node (here on this host)."""
-    import subprocess
-    import sys
-
     from hil.session import new_key
+    from tests.hil.nodes import NodeProc
 
     monkeypatch.setenv("HIL_CACHE", str(tmp_path / "cache"))
     key = new_key(tmp_path / "k")
-    node = subprocess.Popen([sys.executable, "-m", "hil", "node", "controller", "--listen", "tcp/127.0.0.1:0", "--key",
-                             str(key), "--home", str(tmp_path / "home")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    node = NodeProc("controller", "tcp/127.0.0.1:0", key, tmp_path / "home")
     try:
-        at = node.stdout.readline().split("listening on ", 1)[1].split()[0]
         code = hil_main(["experiment", "cargo", "--out", str(tmp_path / "out"), "--trials", "1", "--plants", "lockstep",
-                         "--policies", "convex-sum", "--learn-seeds", "0", "--no-progress", "--controller-at", at,
+                         "--policies", "convex-sum", "--learn-seeds", "0", "--no-progress", "--controller-at", node.at,
                          "--key", str(key), *SHORT])
     finally:
-        node.terminate()
-        log = node.communicate(timeout=30)[1]
+        log = node.stop()
     assert code == 0 and "paired with the launcher" in log
     run = next((tmp_path / "out" / "runs" / "lockstep" / "convex-sum").glob("trial-*"))
-    assert json.loads((run / "config.json").read_text())["controller_at"] == at
+    assert json.loads((run / "config.json").read_text())["controller_at"] == node.at
 
 
 def test_a_node_flies_one_trial_at_a_time(tmp_path, capsys):

@@ -61,23 +61,19 @@ def test_the_results_page_takes_the_table_iv_stage_under_its_own_heading(tmp_pat
 def test_the_flights_can_fly_their_controller_on_a_node(tmp_path):
     """--controller-at: every flight's controller on a controller node (here on this host)."""
     import json
-    import subprocess
-    import sys
     from pathlib import Path
 
     from hil.session import new_key
+    from tests.hil.nodes import NodeProc
 
     key = new_key(tmp_path / "k")
-    node = subprocess.Popen([sys.executable, "-m", "hil", "node", "controller", "--listen", "tcp/127.0.0.1:0", "--key",
-                             str(key), "--home", str(tmp_path / "home")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    node = NodeProc("controller", "tcp/127.0.0.1:0", key, tmp_path / "home")
+    at = node.at
     try:
-        at = node.stdout.readline().split("listening on ", 1)[1].split()[0]
         assert main(["experiment", "hardware", "--quick", "--no-simulation", "--out", str(tmp_path / "out"),
                      "--controller-at", at, "--key", str(key)]) == 0
     finally:
-        node.terminate()
-        log = node.communicate(timeout=30)[1]
+        log = node.stop()
     rows = list(csv.DictReader((tmp_path / "out" / "hardware.csv").open()))
     assert len(rows) == 1 and "paired with the launcher" in log
     assert json.loads((Path(rows[0]["run_dir"]) / "config.json").read_text())["controller_at"] == at

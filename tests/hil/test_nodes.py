@@ -21,6 +21,7 @@ from hil.config import ConfigError, RunConfig
 from hil.launch import launch
 from hil.session import Endpoint, SessionError, connect, new_key, read_key
 from tests.hil.netns import two_hosts
+from tests.hil.nodes import NodeProc
 from tests.hil.runfolder import sim
 from tests.transport.peers import wait_for
 
@@ -34,27 +35,6 @@ def cfg(**kw) -> RunConfig:
                 start_state=START, seed=3, realtime_sched=False, faults="drop=0.05,latency=3ms,jitter=1ms")
     base.update(kw)
     return RunConfig(**base)
-
-
-class NodeProc:
-    """A `hil node` process (in a namespace when ``prefix`` says so), stopped at the end."""
-
-    def __init__(self, role: str, listen: str, key: Path, home: Path, prefix: list[str] = ()) -> None:
-        self.proc = subprocess.Popen([*prefix, sys.executable, "-m", "hil", "node", role, "--listen", listen, "--key", str(key),
-                                      "--home", str(home)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = self.proc.stdout.readline()
-        assert "listening on " in line, (line, self.proc.stderr.read() if self.proc.poll() is not None else "")
-        self.at = line.split("listening on ", 1)[1].split()[0]
-
-    def stop(self) -> str:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        return self.proc.stderr.read()
 
 
 @pytest.fixture

@@ -100,10 +100,8 @@ def test_a_session_flies_its_runs_with_one_pair_of_processes_unless_told_otherwi
 def test_a_suite_flies_its_controller_on_a_node_with_hil_controller_at(pytester):
     """A user suite with every controller on a node (here on this host; across hosts in
     tests/hil/test_nodes.py): the node has the user's controller module, the launcher its tests."""
-    import subprocess
-    import sys
-
     from hil.session import new_key
+    from tests.hil.nodes import NodeProc
 
     pytester.makepyfile(my_ctrl=USER_CONTROLLER, test_user=textwrap.dedent(
         '''
@@ -119,16 +117,12 @@ def test_a_suite_flies_its_controller_on_a_node_with_hil_controller_at(pytester)
             result.expect(deadline_miss_rate=0.0)
         '''))
     key = new_key(pytester.path / "pair.key")
-    node = subprocess.Popen([sys.executable, "-m", "hil", "node", "controller", "--listen", "tcp/127.0.0.1:0", "--key",
-                             str(key), "--home", str(pytester.path / "home")], cwd=pytester.path, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    node = NodeProc("controller", "tcp/127.0.0.1:0", key, pytester.path / "home", cwd=pytester.path)
     try:
-        at = node.stdout.readline().split("listening on ", 1)[1].split()[0]
-        result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--hil-controller-at", at, "--hil-key", str(key),
+        result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--hil-controller-at", node.at, "--hil-key", str(key),
                                                timeout=300)
     finally:
-        node.terminate()
-        log = node.communicate(timeout=30)[1]
+        log = node.stop()
     result.assert_outcomes(passed=1, failed=1)
     assert "test_sluggish_is_caught_on_the_node" in result.stdout.str() and "misses in 50 ticks" in result.stdout.str()
     assert log.count("paired with the launcher") == 2  # both tests' runs flew on the node
