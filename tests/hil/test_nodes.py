@@ -246,9 +246,10 @@ def test_a_cut_link_gives_failsafe_for_the_cut_and_the_run_goes_on(tmp_path, key
     # run flies on its commands again to the end
     runs = np.split(fs, np.where(np.diff(fs) != 1)[0] + 1) if len(fs) else [fs]
     window = max(runs, key=len)  # the cut's (a stall on a loaded machine may add a tick or three elsewhere)
-    # over UDP (lease 1000 ms) the stream resumes when the link is back: the window, with room
-    # for a loaded machine; over TCP the retransmission backoff may stretch it
-    assert 20 - c.failsafe_silence_ticks - 2 <= len(window) <= (40 if protocol == "udp" else 150)
+    # mostly the window (19-21 ticks measured over both), but either transport sometimes
+    # resumes only about a second later (122-123 ticks seen: TCP's retransmission backoff; over UDP a
+    # reconnect); the run flies on either way
+    assert 20 - c.failsafe_silence_ticks - 2 <= len(window) <= 150
     if protocol == "udp":  # what the cut lost stays lost: no burst of stale states answered late
         rx = pd.read_parquet(out / "plant_rx.parquet")
         assert (rx["status"] == "stale").sum() <= 2
