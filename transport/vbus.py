@@ -510,6 +510,9 @@ class VirtualCanBus:
         # Frames due on every channel are delivered in end-of-frame order, so a capture's
         # timestamps never go backwards, across channels too.
         wires = list(self._wires.values())
+        # a joining node's held frames go out before any frame delivered now: a loop that
+        # wakes late (a loaded machine) must not let a later frame overtake them
+        self._release_held(now)
         for wire in wires:
             if wire.in_flight is None:
                 wire.start_next()
@@ -521,6 +524,8 @@ class VirtualCanBus:
             self._deliver(wire, wire.in_flight, wire.in_flight_end, now)
             wire.in_flight = None
             wire.start_next()
+
+    def _release_held(self, now: float) -> None:
         for client in list(self._clients.values()):
             if client.held and now >= client.deliver_after:
                 for line in client.held:
@@ -541,7 +546,7 @@ class VirtualCanBus:
         for node in list(wire.nodes):
             if node is frame.sender or node.state != "raw":
                 continue
-            if now < node.deliver_after:
+            if now < node.deliver_after or node.held:
                 node.held.append(line)
             else:
                 self._queue_out(node, line)

@@ -116,6 +116,38 @@ def test_frames_reach_every_other_node_of_the_channel_only():
     assert stats["channels"]["vcan0"]["bits"] == frame_bits(0x123, b"\x01\x02").total
 
 
+def test_frames_held_for_a_joining_node_keep_their_order_when_the_bus_loop_wakes_late():
+    """A frame that ends during a node's join grace is held for it; the next one may be
+    delivered by a loop pass that wakes after the grace (a stall on a loaded machine). It
+    must not overtake the held one: a DroneCAN transfer whose first frame came second was
+    lost that way (the plant heard an ArrayCommand's end before its start). The loop's
+    passes are driven here with chosen times, so the late wake-up is certain."""
+    from transport.vbus import _Client, _Frame, _NodeStats, _Wire
+
+    vbus = VirtualCanBus(port=0, join_grace_s=0.05)
+    t0 = time.monotonic()
+    wire = vbus._wires["vcan0"] = _Wire("vcan0", vbus.bitrate, t0, t0)
+    a_sock, _a_peer = socket.socketpair()
+    b_sock, b_peer = socket.socketpair()
+    sender = _Client(sock=a_sock, name="a", state="raw", wire=wire, node=_NodeStats())
+    joiner = _Client(sock=b_sock, name="b", state="raw", wire=wire, node=_NodeStats(), deliver_after=t0 + 0.05)
+    wire.nodes += [sender, joiner]
+    vbus._clients.update({a_sock: sender, b_sock: joiner})
+    try:
+        for data, t_submit, wakes_at in ((b"\x01", t0 + 0.01, t0 + 0.02), (b"\x02", t0 + 0.04, t0 + 0.07)):
+            sender.txq.append(_Frame(0x123, False, data, t_submit, sender))
+            vbus._advance(t_submit)  # read: the frame goes on the wire
+            vbus._advance(wakes_at)  # the pass after its last bit (the second one after the grace)
+        b_peer.settimeout(2.0)
+        got = b""
+        while got.count(b"< frame ") < 2:
+            got += b_peer.recv(4096)
+        assert [line.split()[4] for line in got.decode().split(">") if "frame" in line] == ["01", "02"]
+    finally:
+        for sock in (a_sock, _a_peer, b_sock, b_peer):
+            sock.close()
+
+
 def test_back_to_back_frames_take_at_least_their_wire_time():
     bitrate = 100_000
     n = 25
