@@ -19,6 +19,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
     "demo": "hil.demo",
     "run": "hil.launch",
     "learn": "hil.learn",
+    "tasks": "hil.tasks_cmd",
     "report": "hil.report",
     "export": "hil.export",
     "vbus": "hil.vbus_cmd",

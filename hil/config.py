@@ -14,12 +14,12 @@ from typing import Any
 
 from transport.link import check_node_ids
 
-TASKS = ("cargo", "ground", "rendezvous", "quadruped")
 CAFVI_POLICIES = ("convex-sum", "manhattan", "axial-sum", "discrete", "hoot")
 LMDP_POLICIES = ("lmdp-primitive-1", "lmdp-primitive-2", "lmdp-primitive-3", "lmdp-composite", "lmdp-composite-learning",
                  "lmdp-scratch", "lmdp-value-weighted")  # controller.lmdp_controller.LMDP_POLICIES (a test keeps them equal)
 POLICIES = CAFVI_POLICIES + LMDP_POLICIES + ("zero",)
-POLICY_TASKS = {**{p: ("cargo", "rendezvous") for p in CAFVI_POLICIES}, **{p: ("quadruped",) for p in LMDP_POLICIES}}
+POLICY_LEARNER = {**{p: "cafvi" for p in CAFVI_POLICIES}, **{p: "lmdp" for p in LMDP_POLICIES}}
+"""The learner (``plant.tasks.Task.learner``) a task must declare for a built-in policy to fly it."""
 MODES = ("realtime", "lockstep")
 LINKS = ("zenoh", "can", "both", "shm")
 OVERRUNS = ("late", "skip", "fallback")
@@ -28,6 +28,18 @@ CAN_PROFILES = ("dbc", "dronecan")  # transport.can_codec.PROFILES (a test keeps
 
 class ConfigError(ValueError):
     """A scenario or command-line option is invalid."""
+
+
+def declared_task(name: object):
+    """The task declaration ``name`` names (:func:`plant.registry.get_task`: a registered task or
+    ``package.module:name``); :class:`ConfigError` naming it if there is none or it is broken."""
+    from plant.registry import get_task
+    from plant.tasks import TaskError
+
+    try:
+        return get_task(name)
+    except TaskError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -82,15 +94,15 @@ class RunConfig:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        _one_of("task", self.task, TASKS)
+        task = declared_task(self.task)
         if self.controller is None:
             _one_of("policy", self.policy, POLICIES)
-            if self.policy != "zero" and self.task not in POLICY_TASKS[self.policy]:
-                hint = ("an LMDP policy (lmdp-composite, ...)" if self.task == "quadruped" else
-                        "a CAFVI policy (convex-sum, ...)" if self.task in ("cargo", "rendezvous") else
-                        "--policy zero or your own --controller package.module:Name")
-                raise ConfigError(f"policy={self.policy!r} is not defined for task={self.task!r} "
-                                  f"(it flies {', '.join(POLICY_TASKS[self.policy])}): use {hint}")
+            if self.policy != "zero" and task.learner != POLICY_LEARNER[self.policy]:
+                hint = {"lmdp": "an LMDP policy (lmdp-composite, ...)", "cafvi": "a CAFVI policy (convex-sum, ...)"}.get(
+                    task.learner, "--policy zero or your own --controller package.module:Name")
+                raise ConfigError(f"policy={self.policy!r} is not defined for task={self.task!r} (it flies tasks "
+                                  f"learned with {POLICY_LEARNER[self.policy].upper()}; this one "
+                                  f"{'with ' + task.learner.upper() if task.learner else 'declares no learner'}): use {hint}")
         _one_of("mode", self.mode, MODES)
         if self.link is not None:
             _one_of("link", self.link, LINKS)

@@ -35,7 +35,8 @@ HELP = "run a plant process and a controller process over Zenoh / CAN, then writ
 # -- CLI -------------------------------------------------------------------------------
 def add_run_options(parser) -> None:
     parser.add_argument("--scenario", help="TOML scenario (or a run's config.json); options below override it")
-    parser.add_argument("--task", choices=("cargo", "ground", "rendezvous", "quadruped"))
+    parser.add_argument("--task", metavar="TASK", help="a registered task (hil tasks lists them: cargo, ground, rendezvous, "
+                        "quadruped and any installed package's) or 'package.module:name'")
     parser.add_argument("--policy", help="built-in policy: convex-sum, manhattan, axial-sum, discrete, hoot, zero")
     parser.add_argument("--controller", help="plug-in controller 'package.module:Name'")
     parser.add_argument("--params", help="learned parameters (JSON from `hil learn`); default: learn or use the cache")

@@ -31,14 +31,26 @@ from controller.lmdp_controller import LMDP_POLICIES, PARAMS_FORMAT as LMDP_FORM
 from hil import learn_lmdp
 from hil.builtin import policy_controller, policy_name  # noqa: F401  (hil.learn.policy_controller: the API)
 from hil.config import CAFVI_POLICIES  # the one list of the built-in CAFVI policies
-from plant import models, tasks
+from plant import models, registry, tasks
 from plant.tasks import get_task
 
 log = logging.getLogger(__name__)
 
 HELP = "learn a controller's parameters with CAFVI on the task's generative model"
 
-LEARNABLE_TASKS = ("cargo", "rendezvous")
+def learner_of(task_name: str) -> str | None:
+    """How ``task_name`` learns its built-in policies: its declaration's ``learner`` ("cafvi",
+    "lmdp") or None. The LMDP learner is the quadruped's (its primitives, :mod:`hil.learn_lmdp`)."""
+    return get_task(task_name).learner
+
+
+def _is_lmdp(task_name: str) -> bool:
+    if learner_of(task_name) != "lmdp":
+        return False
+    if get_task(task_name).name != "quadruped":
+        raise ValueError(f"task={task_name!r}: declares learner='lmdp', which learns the quadruped's primitives "
+                         "(hil.learn_lmdp) only; fly it with your own --controller")
+    return True
 
 
 @dataclass(frozen=True)
@@ -109,8 +121,9 @@ def learn_params(task_name: str, policy: str, settings: LearnSettings = LearnSet
     reward is stored in ``history[i]["accumulated_reward"]`` (None where not evaluated).
     The roll-outs draw no random numbers, so θ is the same with or without them.
     """
-    if task_name not in LEARNABLE_TASKS:
-        raise ValueError(f"task={task_name!r}: CAFVI learning is defined for {', '.join(LEARNABLE_TASKS)}")
+    if learner_of(task_name) != "cafvi":
+        raise ValueError(f"task={task_name!r}: declares no CAFVI learner (Task.learner='cafvi' with its generative "
+                         "model, reward and basis)")
     if policy not in CAFVI_POLICIES:
         raise ValueError(f"policy={policy!r}: expected one of {', '.join(CAFVI_POLICIES)}")
     task = get_task(task_name)
@@ -150,10 +163,13 @@ def cache_dir() -> Path:
     return Path(os.environ.get("HIL_CACHE", Path.home() / ".cache" / "hil"))
 
 
-def code_version() -> str:
+def code_version(task_name: str | None = None) -> str:
     """A hash of the code learned parameters depend on: the learner, the policies, and the
-    task (reward, basis, samplers) and its generative model."""
+    task: its declaration and the code of its reward, basis, samplers and generative model
+    (:func:`plant.registry.fingerprint`), so editing a task never reuses stale parameters."""
     blob = b"".join(Path(m.__file__).read_bytes() for m in (cafvi, policies, tasks, models))
+    if task_name is not None:
+        blob += registry.fingerprint(get_task(task_name)).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
@@ -162,9 +178,9 @@ def cache_path(task_name: str, policy: str, settings=LearnSettings()) -> Path:
     settings and the version of the code they depend on, hashed. The quadruped learns every
     LMDP policy at once, so its file is the same for every ``lmdp-*`` policy (``settings``: a
     :class:`hil.learn_lmdp.ExperimentConfig`, e.g. :func:`hil.learn_lmdp.learn_settings`)."""
-    policy, version = ("lmdp", learn_lmdp.code_version()) if task_name == "quadruped" else (policy, code_version())
+    policy, version = ("lmdp", learn_lmdp.code_version()) if _is_lmdp(task_name) else (policy, code_version(task_name))
     key = hashlib.sha256(f"{task_name}|{policy}|{settings.key()}|{version}".encode()).hexdigest()[:16]
-    return cache_dir() / f"{task_name}-{policy}-{key}.json"
+    return cache_dir() / f"{get_task(task_name).name}-{policy}-{key}.json"
 
 
 def store_params(path: Path, params: dict) -> None:
@@ -187,7 +203,7 @@ def cached_params(task_name: str, policy: str, settings=LearnSettings(), progres
     path = cache_path(task_name, policy, settings)
     say = _teller(announce)
     key = path.stem.rsplit("-", 1)[1]
-    what = "every LMDP policy (lmdp-*)" if task_name == "quadruped" else policy
+    what = "every LMDP policy (lmdp-*)" if _is_lmdp(task_name) else policy
     if path.exists():
         params = json.loads(path.read_text())
         say(f"using cached parameters: task {task_name}, policy {what}, key {key}: {path}")
@@ -199,7 +215,7 @@ def cached_params(task_name: str, policy: str, settings=LearnSettings(), progres
 
 def _learn(task_name: str, policy: str, settings, progress: bool, say, where: str) -> dict:
     """Learn (LMDP for the quadruped, CAFVI otherwise), saying so before and after, with a bar when asked."""
-    if task_name == "quadruped":
+    if _is_lmdp(task_name):
         total = learn_lmdp.episodes_flown(settings)
         say(f"learning every LMDP policy (lmdp-*) for quadruped: {total} episodes through the runtime loops "
             f"({where})...")
@@ -313,8 +329,9 @@ class _Progress:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--task", default="cargo", choices=LEARNABLE_TASKS + ("quadruped",),
-                        help="cargo / rendezvous: CAFVI for --policy; quadruped: every LMDP policy at once (hil.learn_lmdp)")
+    parser.add_argument("--task", default="cargo", metavar="TASK",
+                        help="a task that declares a learner (hil tasks lists them) or package.module:name: CAFVI for "
+                             "--policy (cargo, rendezvous, ...); quadruped: every LMDP policy at once (hil.learn_lmdp)")
     parser.add_argument("--policy", default="convex-sum", choices=CAFVI_POLICIES, action=_Given)
     parser.add_argument("--quick", action="store_true", help="quadruped: a small learning budget (seconds, for a try)")
     parser.add_argument("--out", help="parameters file to write (default: the cache)")
@@ -338,7 +355,20 @@ class _Given(argparse.Action):
 
 
 def main(args) -> int:
-    if args.task == "quadruped":
+    from plant.tasks import TaskError
+
+    try:
+        learner = learner_of(args.task)
+        if learner == "lmdp":
+            _is_lmdp(args.task)
+    except (TaskError, ValueError) as exc:
+        print(f"error: --task {args.task}: {exc}", file=sys.stderr)
+        return 2
+    if learner is None:
+        print(f"error: --task {args.task}: declares no learner (plant.tasks.Task.learner); nothing to learn: fly it "
+              "with your own --controller", file=sys.stderr)
+        return 2
+    if learner == "lmdp":
         given = list(getattr(args, "given", ()))
         if given:  # the quadruped learns with LMDP: a CAFVI option would be silently ignored
             print(f"error: {', '.join(given)}: CAFVI options; --task quadruped learns every LMDP policy "

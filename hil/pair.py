@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil import rundir
-from hil.config import ConfigError, RunConfig, resolve_link
+from hil.config import ConfigError, RunConfig, declared_task, resolve_link
 from hil.plan import Session, needs_vbus, preflight
 from hil.session import Channel, Endpoint, Ends, SessionError, connect, new_key, read_key
 from hil.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
@@ -71,12 +71,9 @@ def free_port(host: str = "127.0.0.1", ports: tuple[int, int] = (0, 0), udp: boo
 
 
 def plant_info(cfg: RunConfig) -> dict:
-    """The plant's declared interface (:class:`plant.world.PlantInterface`) and the control rate."""
-    from plant import make_world
-    from plant.world import PlantInterface
-
-    with make_world(cfg.task, physics_hz=cfg.physics_hz) as world:
-        return {**PlantInterface.of(world, cfg.task).as_dict(), "rate_hz": cfg.rate_hz}
+    """The plant's declared interface (:meth:`plant.tasks.Task.interface`, from the task's
+    declaration: no world is built) and the control rate."""
+    return {**declared_task(cfg.task).interface(cfg.physics_hz), "task": cfg.task, "rate_hz": cfg.rate_hz}
 
 
 @dataclass(frozen=True)

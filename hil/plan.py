@@ -18,7 +18,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.config import ConfigError, RunConfig
+from hil.config import ConfigError, RunConfig, declared_task
 from hil.session import Ends
 
 SESSION_FILE = "ports.json"
@@ -220,10 +220,16 @@ def check_end(cfg: RunConfig, role: str) -> None:
     plug-in (importable from the current folder, as its process will import it) and the
     core its ``--target-cpu`` pins it to. Raises :class:`~hil.config.ConfigError`."""
     if role == "plant":
-        from plant import WORLDS
+        import importlib.util
 
-        if cfg.task not in WORLDS:
-            raise _refuse("task", cfg.task, f"expected one of {', '.join(WORLDS)}")
+        world = declared_task(cfg.task).world
+        module = world.partition(":")[0]
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            raise _refuse("task", cfg.task, f"its world {world!r} cannot be found here (module {module!r})")
         return
     if cfg.controller:
         import sys
@@ -246,13 +252,9 @@ def check_end(cfg: RunConfig, role: str) -> None:
 
 
 def command_box(task: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """The task's declared command box (``plant.tasks``), which DroneCAN's unitless actuator
-    commands scale to; empty for a task that declares none."""
-    from plant.tasks import TASK_NAMES, get_task
-
-    if task not in TASK_NAMES:
-        return (), ()
-    t = get_task(task)
+    """The task's declared command box (:class:`plant.tasks.Task`), which DroneCAN's unitless
+    actuator commands scale to."""
+    t = declared_task(task)
     return tuple(float(v) for v in t.cmd_lo), tuple(float(v) for v in t.cmd_hi)
 
 

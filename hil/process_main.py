@@ -25,27 +25,20 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.config import RunConfig, from_mapping
+from hil.config import RunConfig, declared_task, from_mapping
 from hil.plan import Plan, Session
 
 log = logging.getLogger("hil.process_main")
 
 
 def start_state(cfg: RunConfig, task) -> np.ndarray | None:
+    """The run's start: the configured state, else the task's sampler with the run's seed; None
+    for a task whose world draws its own (then ``World.reset(seed=...)``)."""
     if cfg.start_state is not None:
         return np.asarray(cfg.start_state, dtype=float)
-    if task is None:
+    if task.sample_start is None:
         return None
     return np.asarray(task.sample_start(np.random.default_rng(cfg.seed), 1)[0], dtype=float)
-
-
-def get_task(name: str):
-    from plant.tasks import get_task as _get
-
-    try:
-        return _get(name)
-    except (KeyError, ValueError):
-        return None
 
 
 def _write_progress(run_dir: Path, k: int, n: int) -> None:
@@ -133,7 +126,7 @@ def plant_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> i
 
     cfg = p.cfg
     rt = try_realtime(cfg.realtime_sched and cfg.mode == "realtime")
-    task = get_task(cfg.task)
+    task = declared_task(cfg.task)
     with contextlib.ExitStack() as stack:  # on any way out: everything opened is closed, the world kept or closed
         world = _worlds.take(cfg, make_world)
         in_order = []
@@ -153,15 +146,8 @@ def plant_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> i
             "realtime": rt.as_dict(),
             "started_unix_s": time.time(),
         }
-        done = None
-        if task is not None and hasattr(task, "success"):
-            done = lambda obs: bool(task.success(np.asarray(obs)[None, :])[0])  # noqa: E731
-        elif cfg.task == "quadruped":  # the navigation task ends at the landmark row (plant.quadruped_tasks)
-            from plant.quadruped import OBS_NAMES
-            from plant.quadruped_tasks import composite_task
-
-            row, ix = composite_task(), [OBS_NAMES.index("p_x_m"), OBS_NAMES.index("p_y_m")]
-            done = lambda obs: bool(row.reached(np.asarray(obs)[ix]))  # noqa: E731
+        # the task's success set ends a run that asks to stop on it (the quadruped's: its landmark row)
+        done = lambda obs: bool(task.success(np.asarray(obs)[None, :])[0])  # noqa: E731
         sender = _telemetry(p)
         if sender is not None:
             stack.callback(sender.close)

@@ -5,7 +5,7 @@ writes into the run folder
 
 - ``metrics.json``: the figures below (NaN and missing values as null);
 - ``trajectory.png``: observations grouped by unit, and the inputs, against simulated time;
-- each task's own plots (:data:`TASK_PLOTS`): ``swing.png``, the load's angles in degrees
+- each task's own plots (its declaration's ``plots``, :data:`TASK_PLOT_NAMES`): ``swing.png``, the load's angles in degrees
   (cargo, rendezvous); ``path.png``, the ground robot's path to the goal; ``rendezvous.png``,
   both robots' paths and the load's distance to the hand-over point; ``landmarks.png``, the
   quadruped's position toward its landmarks; ``hips.png``, its hip angles;
@@ -21,12 +21,15 @@ dict (:func:`metrics`), whose keys they all read; the analysis behind it lives i
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 from pathlib import Path
 from typing import Any
 
 from hil.fmt import si, sig
+
+log = logging.getLogger(__name__)
 
 HELP = "summarise a run folder: metrics.json, plots and report.md"
 
@@ -458,22 +461,45 @@ def markdown(m: dict) -> str:
 # -- plots -----------------------------------------------------------------------------
 
 
-TASK_PLOTS: dict[str, tuple[str, ...]] = {
-    "cargo": ("trajectory.png", "swing.png", "latency.png", "compute.png"),
-    "ground": ("trajectory.png", "path.png", "latency.png", "compute.png"),
-    "rendezvous": ("trajectory.png", "swing.png", "rendezvous.png", "latency.png", "compute.png"),
-    "quadruped": ("trajectory.png", "landmarks.png", "hips.png", "latency.png", "compute.png"),
-}
-"""Each task's plots, its own quantities between the common ones: the load's swing (cargo,
-rendezvous), the ground robot's path to the goal, the two robots closing in (rendezvous),
-the quadruped's position toward its landmarks and its hip angles."""
 COMMON_PLOTS = ("trajectory.png", "latency.png", "compute.png")
-"""The plots of a run whose task is not in :data:`TASK_PLOTS` (or names none)."""
+"""Every run's plots; a task's own (its declaration's ``plots``) go between the first and the others."""
+TASK_PLOT_NAMES = ("swing", "path", "rendezvous", "landmarks", "hips")
+"""The report's plots a task can name in its ``plots``: the load's swing (cargo, rendezvous),
+a planar path to the goal (ground), two robots closing in (rendezvous), the quadruped's
+position toward its landmarks and its hip angles."""
 
 
 def plot_names(task: str | None) -> tuple[str, ...]:
-    """The plots a run of ``task`` gets (a plot whose data the run lacks is left out when drawn)."""
-    return TASK_PLOTS.get(task, COMMON_PLOTS) if isinstance(task, str) else COMMON_PLOTS
+    """The plots a run of ``task`` gets (a plot whose data the run lacks is left out when drawn):
+    the common ones with the task's own between them; only the common ones for a task that
+    names none or cannot be loaded."""
+    decl = _declaration(task)
+    if decl is None:
+        return COMMON_PLOTS
+    own = tuple(p if ":" in p else f"{p}.png" for p in decl.plots)
+    return COMMON_PLOTS[:1] + own + COMMON_PLOTS[1:]
+
+
+def _declaration(task):
+    if not isinstance(task, str):
+        return None
+    from plant.registry import get_task
+    from plant.tasks import TaskError
+
+    try:
+        return get_task(task)
+    except TaskError as exc:
+        log.warning("report: %s; only the common plots", exc)
+        return None
+
+
+def _task_plot(spec: str):
+    """A task's own plot ``"module:function"`` as a drawing function and its file name."""
+    import importlib
+
+    module, _, name = spec.partition(":")
+    fn = getattr(importlib.import_module(module), name)
+    return f"{name}.png", lambda run, m, plt: fn(run, m, plt)
 
 
 def figures(run, m: dict):
@@ -485,7 +511,15 @@ def figures(run, m: dict):
     import matplotlib.pyplot as plt
 
     for name in plot_names(run.config.get("task")):
-        fig = _DRAW[name](run, m, plt)
+        if ":" in name:  # the task's own plot
+            try:
+                name, draw = _task_plot(name)
+                fig = draw(run, m, plt)
+            except Exception as exc:  # the report still draws everything else
+                log.warning("report: the task's plot %s failed: %s: %s", name, type(exc).__name__, exc)
+                continue
+        else:
+            fig = _DRAW[name](run, m, plt)
         if fig is not None:
             yield name, fig
 

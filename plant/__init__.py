@@ -6,10 +6,12 @@
         result = world.step([0.5, 0.0, 0.0], 0.02)   # hold 20 ms = 20 physics steps
         x = world.observe()
 
-Worlds (all follow :class:`plant.world.World`): ``"cargo"`` (quadrotor with a suspended
-load, :mod:`plant.quadrotor`), ``"ground"`` (:mod:`plant.ground`), ``"rendezvous"``
-(:mod:`plant.rendezvous`), ``"quadruped"`` (:mod:`plant.quadruped`). Models and tasks
-for learning: :mod:`plant.models`, :mod:`plant.tasks` (numpy only).
+A task's declaration (:class:`plant.tasks.Task`, found by :mod:`plant.registry` through the
+``hil.tasks`` entry points) names its world (all follow :class:`plant.world.World`): the
+built-ins ``"cargo"`` (quadrotor with a suspended load, :mod:`plant.quadrotor`),
+``"ground"`` (:mod:`plant.ground`), ``"rendezvous"`` (:mod:`plant.rendezvous`) and
+``"quadruped"`` (:mod:`plant.quadruped`). Models and tasks for learning:
+:mod:`plant.models`, :mod:`plant.tasks` (numpy only).
 
 Importing ``plant`` registers the Gymnasium environments ``hil/CargoDelivery-v0``,
 ``hil/GroundRobot-v0``, ``hil/Rendezvous-v0`` and ``hil/SpringDog-v0`` (lazily, by
@@ -22,39 +24,61 @@ import importlib
 
 from plant.world import StepResult, World
 
-__all__ = ["WORLDS", "StepResult", "World", "make_world"]
+__all__ = ["StepResult", "World", "make_world"]
 
-# task -> "module:class"; modules are imported on first use (they import pybullet).
-WORLDS: dict[str, str] = {
-    "cargo": "plant.quadrotor:QuadrotorWorld",
-    "ground": "plant.ground:GroundWorld",
-    "rendezvous": "plant.rendezvous:RendezvousWorld",
-    "quadruped": "plant.quadruped:QuadrupedWorld",
-}
-
+# Gymnasium ids whose env is not a plant.envs.PlantEnv over a task (the tasks' own ids are
+# declared with them, plant.tasks.Task.gym_id)
 ENVS: dict[str, tuple[str, int | None]] = {  # id -> (entry point, max_episode_steps)
-    "hil/CargoDelivery-v0": ("plant.envs:CargoDeliveryEnv", 1500),  # 30 s at 50 Hz
-    "hil/GroundRobot-v0": ("plant.envs:GroundRobotEnv", 1500),
-    "hil/Rendezvous-v0": ("plant.envs:RendezvousEnv", 1500),
     "hil/SpringDog-v0": ("plant.quadruped:SpringDogEnv", None),
 }
 
+_INTERFACE = ("obs_names", "obs_units", "cmd_names", "cmd_units", "cmd_lo", "cmd_hi")
+
 
 def world_class(task: str) -> type[World]:
-    """The World subclass for ``task`` (imports its module)."""
-    if not isinstance(task, str) or task not in WORLDS:
-        raise ValueError(f"task={task!r}: expected one of {', '.join(WORLDS)}")
-    module, _, name = WORLDS[task].partition(":")
-    return getattr(importlib.import_module(module), name)
+    """The World subclass ``task``'s declaration names (imports its module: pybullet)."""
+    from plant.registry import get_task
+    from plant.tasks import TaskError
+
+    decl = get_task(task)
+    module, _, name = decl.world.partition(":")
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise TaskError(f"task {decl.name!r}: world={decl.world!r}: cannot be imported: {type(exc).__name__}: {exc}") from None
+    if not (isinstance(cls, type) and issubclass(cls, World)):
+        raise TaskError(f"task {decl.name!r}: world={decl.world!r} is not a plant.world.World subclass")
+    return cls
 
 
 def make_world(task: str, *, physics_hz: float = 1000.0, gui: bool = False, **options) -> World:
     """A new world for ``task`` with its own physics client (DIRECT unless ``gui``).
 
     ``options`` go to the world's constructor (e.g. ``body_kg`` for "cargo"); an
-    unknown option raises TypeError naming it.
+    unknown option raises TypeError naming it. A world that leaves its interface
+    (``obs_names`` ... ``cmd_hi``) empty gets it from the task's declaration; one that
+    declares it must agree with the declaration (:class:`~plant.tasks.TaskError` otherwise).
     """
-    return world_class(task)(physics_hz=physics_hz, gui=gui, **options)
+    import numpy as np
+
+    from plant.registry import get_task
+    from plant.tasks import TaskError
+
+    decl = get_task(task)
+    world = world_class(task)(physics_hz=physics_hz, gui=gui, **options)
+    for field in _INTERFACE:
+        declared = getattr(decl, field)
+        has = getattr(world, field, ())
+        if len(has) == 0:
+            setattr(world, field, np.array(declared, dtype=float) if field in ("cmd_lo", "cmd_hi") else tuple(declared))
+        elif (list(np.asarray(has, dtype=float)) != list(np.asarray(declared, dtype=float)) if field in ("cmd_lo", "cmd_hi")
+              else tuple(has) != tuple(declared)):
+            world.close()
+            raise TaskError(f"task {decl.name!r}: its world {decl.world} has {field}={list(has)}, "
+                            f"the declaration {list(declared)}")
+    if decl.failsafe is not None:
+        world.failsafe = decl.failsafe_input()
+    return world
 
 
 def _register_envs() -> None:
@@ -65,6 +89,10 @@ def _register_envs() -> None:
     for env_id, (entry_point, max_steps) in ENVS.items():
         if env_id not in gymnasium.registry:
             gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps)
+    from plant import registry, tasks
+
+    for task in (tasks.cargo, tasks.ground, tasks.rendezvous):  # the built-ins' ids, without scanning entry points
+        registry._register_gym(task.name, task)
 
 
 _register_envs()

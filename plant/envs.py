@@ -71,8 +71,11 @@ class PlantEnv(WorldEnv):
 
     task_name: str = ""
 
-    def __init__(self, *, physics_hz: float = 1000.0, render_mode: str | None = None, **world_options: Any) -> None:
+    def __init__(self, *, task_name: str | None = None, physics_hz: float = 1000.0, render_mode: str | None = None,
+                 **world_options: Any) -> None:
         super().__init__(render_mode)
+        if task_name is not None:  # a registered task's env (plant.registry registers its gym_id with it)
+            self.task_name = task_name
         self.task = get_task(self.task_name)
         self.dt_s = self.task.control_dt_s
         substeps_for(self.dt_s, physics_hz)  # whole physics steps, checked before the world is built
@@ -92,7 +95,8 @@ class PlantEnv(WorldEnv):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         result = self.world.step(action, self.dt_s)
         obs = self.world.observe()
-        reward = float(self.task.reward(obs))
+        # a task without a reward (no CAFVI learner) is scored by its distance to the goal
+        reward = float(self.task.reward(obs)) if self.task.reward is not None else -float(self.task.distance_m(obs))
         terminated = bool(self.task.success(obs))
         return obs, reward, terminated, False, {"clipped": result.clipped, "t_sim_s": result.t_sim_s}
 
@@ -113,3 +117,11 @@ class RendezvousEnv(PlantEnv):
     """Quadrotor-load and ground robot meeting to hand the load over (CAFVI IV-C)."""
 
     task_name = "rendezvous"
+
+
+def register_tasks() -> dict[str, str]:
+    """Load every registered task, registering the Gymnasium id each declares; returns the
+    tasks that did not load (name -> why), which are left out."""
+    from plant.registry import load_all
+
+    return load_all()[1]

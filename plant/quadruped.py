@@ -68,30 +68,15 @@ import numpy as np
 from gymnasium import spaces
 
 from plant.envs import RENDER_MODES, WorldEnv
+from plant.quadruped_tasks import (CMD_NAMES, CMD_UNITS, DEFAULT_LANDMARKS_M, LEGS, OBS_NAMES, OBS_UNITS,  # noqa: F401
+                                   U_MAX_RAD)
 from plant.world import World, readonly
 
 log = logging.getLogger(__name__)
 
-LEGS = ("fl", "fr", "hl", "hr")
-
-OBS_NAMES = tuple(f"theta_hip_{leg}_rad" for leg in LEGS) + ("p_x_m", "p_y_m")
-OBS_UNITS = ("rad",) * 4 + ("m", "m")
-CMD_NAMES = tuple(f"u_hip_{leg}_rad" for leg in LEGS)
-CMD_UNITS = ("rad",) * 4
-U_MAX_RAD = 0.35  # |u_i| bound (20°): keeps |θ_hip| <= A + U_MAX = 0.75 rad inside the hip limits
-
 # u = s * TURN_PATTERN turns the robot left for s > 0 (see the module docstring).
 TURN_PATTERN = (1.0, -1.0, -1.0, 1.0)
 
-# Landmarks (x, y) in m: a row across the robot's path 1.5 m ahead, 0.3 m apart,
-# landmark 2 straight ahead as in the paper's Fig. 3, 1 to the right, 3 to the left. The
-# paper does not say on which side its landmark 1 stands; here it is on the side the walks
-# do not drift to, so that the composite task "between landmarks 1 and 2" needs steering,
-# as it did in the paper. 0.3 m, not wider: an LMDP can only steer the robot about as far as
-# its passive dynamics explore, and the walks with the LMDP's exploration noise spread about
-# that far across the row (plant.quadruped_tasks says why; the measured drift and spread are
-# in docs/quadruped.md, "Decision notes": Landmarks, Noise).
-DEFAULT_LANDMARKS_M = ((1.5, -0.3), (1.5, 0.0), (1.5, 0.3))
 LANDMARK_RGBA = ((0.1, 0.7, 0.1, 1.0), (0.1, 0.2, 0.9, 1.0), (0.9, 0.1, 0.1, 1.0))
 
 

@@ -58,7 +58,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant.quadruped import DEFAULT_LANDMARKS_M
+# The quadruped's declared interface (plant.quadruped's world has the same): numpy-free, so
+# the declaration imports on a controller host with neither pybullet nor gymnasium.
+LEGS = ("fl", "fr", "hl", "hr")
+
+OBS_NAMES = tuple(f"theta_hip_{leg}_rad" for leg in LEGS) + ("p_x_m", "p_y_m")
+OBS_UNITS = ("rad",) * 4 + ("m", "m")
+CMD_NAMES = tuple(f"u_hip_{leg}_rad" for leg in LEGS)
+CMD_UNITS = ("rad",) * 4
+U_MAX_RAD = 0.35  # |u_i| bound (20°): keeps |θ_hip| <= A + U_MAX = 0.75 rad inside the hip limits
+
+# Landmarks (x, y) in m: a row across the robot's path 1.5 m ahead, 0.3 m apart,
+# landmark 2 straight ahead as in the paper's Fig. 3, 1 to the right, 3 to the left. The
+# paper does not say on which side its landmark 1 stands; here it is on the side the walks
+# do not drift to, so that the composite task "between landmarks 1 and 2" needs steering,
+# as it did in the paper. 0.3 m, not wider: an LMDP can only steer the robot about as far as
+# its passive dynamics explore, and the walks with the LMDP's exploration noise spread about
+# that far across the row (the module docstring says why; the measured drift and spread are
+# in docs/quadruped.md, "Decision notes": Landmarks, Noise).
+DEFAULT_LANDMARKS_M = ((1.5, -0.3), (1.5, 0.0), (1.5, 0.3))
+
 
 __all__ = [
     "TERMINAL_WIDTH_M",
@@ -250,3 +269,55 @@ def task_metrics(p_end, weights=COMPOSITE_WEIGHTS, landmarks_m=DEFAULT_LANDMARKS
 
 #: The landmark layouts of the experiment (see the module docstring).
 LAYOUTS = {"paper": tuple(DEFAULT_LANDMARKS_M), "headroom": shifted_landmarks(-HEADROOM_SHIFT_M)}
+
+
+# ----------------------------------------------------------------------------- the declaration
+
+_XY = [OBS_NAMES.index("p_x_m"), OBS_NAMES.index("p_y_m")]
+
+
+def _reached_row(x) -> np.ndarray:
+    """The composite task's terminal set, batched: p_x at or past the landmark row."""
+    x = np.asarray(x, dtype=float)
+    return x[..., _XY[0]] >= composite_task().goal_line_x_m
+
+
+def _distance_to_target(x) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    return np.linalg.norm(x[..., _XY] - composite_task().target_m, axis=-1)
+
+
+def _judge(t_s, X) -> dict:
+    """The navigation task's numbers at the last tick (:func:`task_metrics`): ``completed`` is
+    whether it reached the landmark row, ``final_distance_m`` the distance to the composite
+    target (eq. 14's weighted landmarks); times to goal and swings do not apply (None)."""
+    m = task_metrics(np.asarray(X)[-1, _XY], landmarks_m=DEFAULT_LANDMARKS_M)
+    return {"completed": bool(m["reached_row"]), "time_to_goal_s": None,
+            "final_distance_m": float(m["distance_to_composite_target_m"]), "final_swing_deg": None,
+            "max_swing_deg": None, "landmarks_m": [list(xy) for xy in DEFAULT_LANDMARKS_M], **m}
+
+
+def _quadruped_task():
+    from plant.tasks import Task
+
+    return Task(
+        name="quadruped",
+        description="a CPG-driven quadruped walks between landmarks with composed LMDP primitives (LMDP IV-A)",
+        obs_names=OBS_NAMES,
+        obs_units=OBS_UNITS,
+        cmd_names=CMD_NAMES,
+        cmd_units=CMD_UNITS,
+        cmd_lo=np.full(4, -U_MAX_RAD),
+        cmd_hi=np.full(4, U_MAX_RAD),
+        world="plant.quadruped:QuadrupedWorld",
+        sample_start=None,  # the world draws its own start (a CPG phase, a heading and a position)
+        success=_reached_row,
+        distance_m=_distance_to_target,
+        judge=_judge,
+        learner="lmdp",
+        plots=("landmarks", "hips"),
+    )
+
+
+quadruped = _quadruped_task()
+"""The quadruped's navigation task, registered as ``quadruped`` (pyproject.toml's ``hil.tasks``)."""

@@ -1,11 +1,16 @@
-"""Task definitions for learning and for judging runs: cargo delivery, ground robot, rendezvous.
+"""The task declaration, and the built-in tasks: cargo delivery, ground robot, rendezvous.
+
+A task is one :class:`Task`: every part of the product reads it (the plant process, the
+controller side, configuration and the CLI, the CAN bus's DBC, the report, the MCAP export,
+Gymnasium and learning). Tasks are found through the ``hil.tasks`` entry-point group
+(:mod:`plant.registry`); the built-ins are registered there the same way as a user's.
 
 A :class:`Task` bundles what a learner may use (the generative model as a black box
 ``model_step(x, u) -> x'``, the reward ρ(x), the value basis F(x), a state sampler)
 with what a run is judged by (start states, the goal test, Table III's metrics).
 Everything here is pure numpy and batched over leading dimensions: ``x`` has shape
 ``(..., n)`` and per-state results have shape ``(...)``. This module does not import
-pybullet.
+pybullet: the PyBullet world is named as ``"module:Class"`` and imported by the plant alone.
 
 Numbers follow CAFVI Section IV-B/C and the recipe in DESIGN.md ("Facts measured"):
 Δt = 0.02 s, ρ = −‖p‖² − c‖η‖² with c = 5 (3 to 10 worked), learning states uniform
@@ -60,49 +65,109 @@ START_DISTANCE_M = 3.0
 HORIZON_S = 30.0
 
 
+LEARNERS = ("cafvi", "lmdp")
+"""How a task's built-in policies are learned: CAFVI (the generative model, reward and basis
+below; ``hil learn``) or LMDP (the quadruped's primitives, :mod:`hil.learn_lmdp`)."""
+
+
 @dataclass(frozen=True, eq=False, kw_only=True)
 class Task:
-    """One control task: model, reward, basis, samplers, goal test, metrics.
+    """One control task, declared once: what it is, what a learner may use, how a run of it
+    is judged, and where its PyBullet world is.
 
-    name:          "cargo", "ground" or "rendezvous".
-    obs_names:     state components, in order (the world's ``obs_names``).
-    obs_units:     their units.
-    cmd_names:     input components; ``cmd_lo`` / ``cmd_hi`` bound them (box).
-    control_dt_s:  the control period, s; ``model_step`` advances by exactly this (CAFVI's 0.02 s).
+    What it is (the plant's declared interface, :meth:`interface`; the CAN bus's DBC):
+
+    name:          the name runs use (``--task NAME``); a registered entry point's name.
+    obs_names:     state components, in order, with ``obs_units``.
+    cmd_names:     input components with ``cmd_units``; ``cmd_lo`` / ``cmd_hi`` bound them (box).
+    control_dt_s:  the control period, s (the default rate is its inverse); ``model_step``
+                   advances by exactly this (CAFVI's 0.02 s).
     horizon_s:     longest trajectory a run should fly before giving up, s.
+    failsafe:      the input the plant holds when commands stop; None: zero.
+    description:   one line for ``hil tasks``.
+
+    The controller side (numpy only, imported on the controller's host without pybullet; a
+    task without a CAFVI learner leaves them None):
+
     model_step:    generative model ``(x (..., n), u (..., d)) -> x' (..., n)`` (black box).
     reward:        ρ(x), ``(..., n) -> (...)``.
     features:      value basis F(x), ``(..., n) -> (..., k)``, named by ``feature_names``.
     sample_states: ``(rng, count) -> (count, n)``, states to learn on.
-    sample_start:  ``(rng, count) -> (count, n)``, start states of trials.
-    success:       goal test, ``(..., n) -> bool (...)``.
-    distance_m:    distance to the goal, ``(..., n) -> (...)``, for Table III's final distance.
-    swing_rad:     the load's swing ‖η‖, ``(..., n) -> (...)``; None for a task without a load.
     next_features: the basis at the model's next state, for one state under many inputs:
                    ``next_features(x (n,)) -> phi_x`` with ``phi_x(U (m, d)) -> (m, k)`` equal,
                    bit for bit, to ``features(model_step(broadcast_to(x, (m, n)), U))``; what
                    depends on x alone is computed once (a controller's fast path, see
                    ``controller.cafvi.make_policy``); cargo and rendezvous have it, None elsewhere.
+    learner:       "cafvi", "lmdp" (:data:`LEARNERS`) or None (fly your own ``--controller``).
+
+    How a run is judged (the plant process and the report):
+
+    sample_start:  ``(rng, count) -> (count, n)``, start states of trials; None: the world
+                   draws its own (``World.reset(seed=...)``).
+    success:       goal test, ``(..., n) -> bool (...)`` (``--stop-on-success`` ends a run on it).
+    distance_m:    distance to the goal, ``(..., n) -> (...)``, for Table III's final distance.
+    swing_rad:     the load's swing ‖η‖, ``(..., n) -> (...)``; None for a task without a load.
+    judge:         a task's own metrics ``(t_s, X) -> dict`` in place of :meth:`metrics`'s
+                   Table III columns (the quadruped's landmarks); None: those columns.
+    plots:         the task's own plots in the report, between the common ones: names of the
+                   report's plots (``swing``, ``path``, ``rendezvous``, ``landmarks``,
+                   ``hips``) or ``"module:function"`` drawing one (``function(run, metrics,
+                   plt) -> figure or None``, saved as ``function.png``).
+
+    The plant side (named, imported where it is used):
+
+    world:         ``"module:Class"``, a :class:`plant.world.World` subclass; a world that
+                   leaves its ``obs_names`` ... ``cmd_hi`` empty gets them from here, one that
+                   sets them must agree (:func:`plant.make_world`).
+    gym_id:        a Gymnasium id to register (``plant.envs.PlantEnv`` over the world); None: none.
     """
 
     name: str
     obs_names: tuple[str, ...]
     obs_units: tuple[str, ...]
     cmd_names: tuple[str, ...]
+    cmd_units: tuple[str, ...]
     cmd_lo: np.ndarray
     cmd_hi: np.ndarray
-    model_step: Callable[[np.ndarray, np.ndarray], np.ndarray]
-    reward: Callable[[np.ndarray], np.ndarray]
-    features: Callable[[np.ndarray], np.ndarray]
-    feature_names: tuple[str, ...]
-    sample_states: Callable[[np.random.Generator, int], np.ndarray]
-    sample_start: Callable[[np.random.Generator, int], np.ndarray]
+    world: str
+    sample_start: Callable[[np.random.Generator, int], np.ndarray] | None
     success: Callable[[np.ndarray], np.ndarray]
     distance_m: Callable[[np.ndarray], np.ndarray]
-    swing_rad: Callable[[np.ndarray], np.ndarray] | None
+    swing_rad: Callable[[np.ndarray], np.ndarray] | None = None
+    model_step: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    reward: Callable[[np.ndarray], np.ndarray] | None = None
+    features: Callable[[np.ndarray], np.ndarray] | None = None
+    feature_names: tuple[str, ...] = ()
+    sample_states: Callable[[np.random.Generator, int], np.ndarray] | None = None
     next_features: Callable[[np.ndarray], Callable[[np.ndarray], np.ndarray]] | None = None
+    learner: str | None = None
+    judge: Callable[[np.ndarray, np.ndarray], dict] | None = None
+    plots: tuple[str, ...] = ()
+    failsafe: tuple[float, ...] | None = None
+    gym_id: str | None = None
+    description: str = ""
     control_dt_s: float = models.CARGO_DT_S
     horizon_s: float = HORIZON_S
+
+    def __post_init__(self) -> None:
+        check_declaration(self)
+
+    @property
+    def rate_hz(self) -> float:
+        """The default control rate, Hz (the inverse of ``control_dt_s``)."""
+        return 1.0 / self.control_dt_s
+
+    def interface(self, physics_hz: float) -> dict:
+        """The plant's declared interface (:class:`plant.world.PlantInterface`'s fields) at
+        ``physics_hz``: what ``plant_info.json`` and the controller's ``reset(info)`` get."""
+        return {"task": self.name, "obs_names": list(self.obs_names), "obs_units": list(self.obs_units),
+                "cmd_names": list(self.cmd_names), "cmd_units": list(self.cmd_units),
+                "cmd_lo": [float(v) for v in self.cmd_lo], "cmd_hi": [float(v) for v in self.cmd_hi],
+                "physics_hz": float(physics_hz)}
+
+    def failsafe_input(self) -> np.ndarray:
+        """The input the plant holds when commands stop (``failsafe``, else zero)."""
+        return np.zeros(self.cmd_dim) if self.failsafe is None else np.array(self.failsafe, dtype=float)
 
     @property
     def obs_dim(self) -> int:
@@ -120,7 +185,8 @@ class Task:
                          ``t_s[0]``; NaN if never.
         final_distance_m, final_swing_deg: at the last state.
         max_swing_deg:   largest ‖η‖ along the trajectory.
-        Swing entries are NaN for a task without a load.
+        Swing entries are NaN for a task without a load. A task with its own ``judge``
+        returns what that gives (the keys above, None where one does not apply, and more).
         """
         n, task = self.obs_dim, self.name
         t = np.asarray(t_s, dtype=float)
@@ -131,6 +197,8 @@ class Task:
             raise ValueError(f"{task} metrics: X has shape {Xa.shape}: expected ({t.size}, {n}) to match t_s")
         if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
             raise ValueError(f"{task} metrics: t_s must be finite and strictly increasing")
+        if self.judge is not None:
+            return self.judge(t, Xa)
         inside = np.flatnonzero(self.success(Xa))
         completed = bool(inside.size)
         swing = self.swing_rad(Xa) / DEG if self.swing_rad is not None else np.full(t.size, math.nan)
@@ -141,6 +209,61 @@ class Task:
             "final_swing_deg": float(swing[-1]),
             "max_swing_deg": float(np.max(swing)) if self.swing_rad is not None else math.nan,
         }
+
+
+class TaskError(ValueError):
+    """A task declaration that cannot be used, or a task name that names none."""
+
+
+_CALLABLES = ("sample_start", "success", "distance_m", "swing_rad", "model_step", "reward", "features",
+              "sample_states", "next_features", "judge")
+
+
+def check_declaration(t: "Task") -> None:
+    """Refuse a declaration the product could not use, with one line naming the task and the
+    field (raises :class:`TaskError`)."""
+    def bad(field: str, why: str) -> TaskError:
+        return TaskError(f"task {t.name!r}: {field}: {why}")
+
+    if not isinstance(t.name, str) or not t.name.isidentifier():
+        raise TaskError(f"task name {t.name!r}: expected an identifier (letters, digits, _)")
+    for names, units in (("obs_names", "obs_units"), ("cmd_names", "cmd_units")):
+        nv, uv = getattr(t, names), getattr(t, units)
+        if not isinstance(nv, tuple) or not nv or not all(isinstance(v, str) and v for v in nv):
+            raise bad(names, f"{nv!r}: expected a non-empty tuple of names")
+        if len(set(nv)) != len(nv):
+            raise bad(names, f"{nv!r}: names repeat")
+        if not isinstance(uv, tuple) or len(uv) != len(nv) or not all(isinstance(v, str) for v in uv):
+            raise bad(units, f"{uv!r}: expected one unit string per name of {names} ({len(nv)})")
+    lo, hi = np.asarray(t.cmd_lo, dtype=float), np.asarray(t.cmd_hi, dtype=float)
+    if lo.shape != (len(t.cmd_names),) or hi.shape != lo.shape or not (np.isfinite(lo).all() and np.isfinite(hi).all()
+                                                                       and (lo < hi).all()):
+        raise bad("cmd_lo/cmd_hi", f"expected {len(t.cmd_names)} finite bounds each, lo < hi; got {lo.tolist()} / {hi.tolist()}")
+    if not isinstance(t.world, str) or t.world.count(":") != 1 or not all(t.world.split(":")):
+        raise bad("world", f"{t.world!r}: expected 'module:Class'")
+    for field in _CALLABLES:
+        fn = getattr(t, field)
+        if fn is not None and not callable(fn):
+            raise bad(field, f"{fn!r} is not callable")
+    for field in ("success", "distance_m"):
+        if getattr(t, field) is None:
+            raise bad(field, "required")
+    if t.learner is not None and t.learner not in LEARNERS:
+        raise bad("learner", f"{t.learner!r}: expected one of {', '.join(LEARNERS)} or None")
+    if t.learner == "cafvi":
+        missing = [f for f in ("model_step", "reward", "features", "sample_states") if getattr(t, f) is None]
+        if missing or not t.feature_names:
+            raise bad("learner", f"'cafvi' learns on the generative model: declare {', '.join(missing or ['feature_names'])}")
+    if not isinstance(t.plots, tuple) or not all(isinstance(p, str) and p for p in t.plots):
+        raise bad("plots", f"{t.plots!r}: expected a tuple of plot names or 'module:function'")
+    if t.failsafe is not None:
+        u = np.asarray(t.failsafe, dtype=float)
+        if u.shape != lo.shape or not ((lo <= u) & (u <= hi)).all():
+            raise bad("failsafe", f"{t.failsafe!r}: expected {len(t.cmd_names)} values inside the command box")
+    if not (isinstance(t.control_dt_s, (int, float)) and t.control_dt_s > 0 and t.horizon_s > 0):
+        raise bad("control_dt_s/horizon_s", f"{t.control_dt_s!r} / {t.horizon_s!r}: expected positive seconds")
+    if t.gym_id is not None and (not isinstance(t.gym_id, str) or "-v" not in t.gym_id):
+        raise bad("gym_id", f"{t.gym_id!r}: expected a Gymnasium id such as 'hil/Crane-v0'")
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -282,9 +405,15 @@ def _cargo_task() -> Task:
     lim = np.full(3, QUADROTOR_ACCEL_MPS2)
     return Task(
         name="cargo",
+        description="a quadrotor delivers a suspended load swing-free to the origin (CAFVI IV-B)",
         obs_names=CARGO_OBS,
         obs_units=CARGO_UNITS,
         cmd_names=CARGO_CMD,
+        cmd_units=("m/s^2",) * 3,
+        world="plant.quadrotor:QuadrotorWorld",
+        learner="cafvi",
+        plots=("swing",),
+        gym_id="hil/CargoDelivery-v0",
         cmd_lo=_readonly(-lim),
         cmd_hi=_readonly(lim),
         model_step=functools.partial(models.cargo_step, dt_s=models.CARGO_DT_S),
@@ -339,9 +468,14 @@ def _ground_task() -> Task:
     lim = np.full(2, GROUND_ACCEL_MPS2)
     return Task(
         name="ground",
+        description="a planar ground robot comes to rest at the origin",
         obs_names=GROUND_OBS,
         obs_units=GROUND_UNITS,
         cmd_names=GROUND_CMD,
+        cmd_units=("m/s^2",) * 2,
+        world="plant.ground:GroundWorld",
+        plots=("path",),
+        gym_id="hil/GroundRobot-v0",
         cmd_lo=_readonly(-lim),
         cmd_hi=_readonly(lim),
         model_step=functools.partial(models.ground_step, dt_s=models.CARGO_DT_S),
@@ -461,9 +595,15 @@ def _rendezvous_task() -> Task:
     lim = np.array([QUADROTOR_ACCEL_MPS2] * 3 + [GROUND_ACCEL_MPS2] * 2)
     return Task(
         name="rendezvous",
+        description="the quadrotor hands its load over to a moving ground robot (CAFVI IV-C)",
         obs_names=RENDEZVOUS_OBS,
         obs_units=RENDEZVOUS_UNITS,
         cmd_names=RENDEZVOUS_CMD,
+        cmd_units=("m/s^2",) * 5,
+        world="plant.rendezvous:RendezvousWorld",
+        learner="cafvi",
+        plots=("swing", "rendezvous"),
+        gym_id="hil/Rendezvous-v0",
         cmd_lo=_readonly(-lim),
         cmd_hi=_readonly(lim),
         model_step=functools.partial(models.rendezvous_step, dt_s=models.CARGO_DT_S),
@@ -479,21 +619,16 @@ def _rendezvous_task() -> Task:
     )
 
 
-_TASKS: dict[str, Callable[[], Task]] = {
-    "cargo": _cargo_task,
-    "ground": _ground_task,
-    "rendezvous": _rendezvous_task,
-}
-TASK_NAMES = tuple(_TASKS)
-
-
-@functools.cache
-def _build(name: str) -> Task:
-    return _TASKS[name]()
+# The built-ins, registered under the ``hil.tasks`` entry-point group (pyproject.toml) as a
+# user's tasks are: plant.registry finds them there.
+cargo = _cargo_task()
+ground = _ground_task()
+rendezvous = _rendezvous_task()
 
 
 def get_task(name: str) -> Task:
-    """The task called ``name`` (one of :data:`TASK_NAMES`)."""
-    if not isinstance(name, str) or name not in _TASKS:
-        raise ValueError(f"task={name!r}: expected one of {', '.join(TASK_NAMES)}")
-    return _build(name)
+    """The task called ``name``: a registered name or ``"package.module:attribute"``
+    (:func:`plant.registry.get_task`)."""
+    from plant.registry import get_task as _get
+
+    return _get(name)

@@ -238,9 +238,12 @@ class World(abc.ABC):
             self._check_open()
         return self._read()
 
+    failsafe: np.ndarray | None = None  # the task's declared failsafe input (plant.make_world sets it)
+
     def failsafe_command(self) -> np.ndarray:
-        """The input applied when commands stop arriving (zero acceleration by default)."""
-        return np.zeros(self.cmd_dim)
+        """The input applied when commands stop arriving: the task's declared ``failsafe``, else
+        zero (zero acceleration for the built-ins)."""
+        return np.zeros(self.cmd_dim) if self.failsafe is None else np.array(self.failsafe, dtype=float)
 
     def close(self) -> None:
         """Release the physics client. Idempotent."""

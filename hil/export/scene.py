@@ -39,7 +39,7 @@ from foxglove.messages import (
 )
 
 WORLD_FRAME = "world"
-SCENE_TASKS = ("cargo", "ground", "rendezvous", "quadruped")
+SCENE_TASKS = ("cargo", "ground", "rendezvous", "quadruped")  # the tasks this module draws a 3-D scene of
 
 # Drawing choices (not physics): sizes of markers that have no body in the worlds.
 GOAL_MARKER_M = 0.10  # diameter of the goal sphere
@@ -101,11 +101,10 @@ def geometry(task: str) -> dict | None:
 
 
 def observation_names(task: str) -> tuple[str, ...]:
-    """The observation the scene of ``task`` is drawn from (the world's ``obs_names``)."""
-    from plant import quadruped, tasks
+    """The observation the scene of ``task`` is drawn from (its declaration's ``obs_names``)."""
+    from plant.registry import get_task
 
-    return {"cargo": tasks.CARGO_OBS, "ground": tasks.GROUND_OBS, "rendezvous": tasks.RENDEZVOUS_OBS,
-            "quadruped": quadruped.OBS_NAMES}[task]
+    return get_task(task).obs_names
 
 
 def _ground_geometry() -> dict:

@@ -47,13 +47,13 @@ from hil.logs.schema import (
     Run,
     load,
 )
-from hil.logs.tasks import TASK_METRIC_KEYS, QuadrupedNavigation, task_metrics
+from hil.logs.tasks import TASK_METRIC_KEYS, task_metrics
 from hil.logs.timing import controller_t_s, deadline_misses, dropout_summary, dropouts, latency_percentiles
 
 __all__ = [
     "CONFIG_FILE", "CONTROLLER_CLOCK_COLUMNS", "CONTROLLER_COLUMNS", "CONTROLLER_FILE", "LOST_STATUSES",
     "NOT_RECEIVED_STATUSES", "OVERHEAD_COLUMNS", "PLANT_COLUMNS", "PLANT_FILE", "PLANT_RX_COLUMNS", "PLANT_RX_FILE",
-    "RUN_FILE", "STAGES", "TASK_METRIC_KEYS", "LogError", "LostMessages", "QuadrupedNavigation", "Run",
+    "RUN_FILE", "STAGES", "TASK_METRIC_KEYS", "LogError", "LostMessages", "Run",
     "bus_capture", "bus_figures", "controller_t_s", "deadline_misses", "dropout_summary", "dropouts",
     "harness_overhead", "latency_percentiles", "load", "lost_messages", "message_accounting", "task_metrics",
 ]

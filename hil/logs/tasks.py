@@ -16,8 +16,8 @@ TASK_METRIC_KEYS = ("completed", "time_to_goal_s", "final_distance_m", "final_sw
 def task_metrics(run: Run, task: Any = None) -> dict:
     """The task's own metrics of the run plus ``compute_s`` (total controller compute time).
 
-    ``task``: an object with ``metrics(t_s, X) -> dict``; by default
-    ``plant.tasks.get_task(config["task"])``. ``X`` holds the observations in
+    ``task``: an object with ``metrics(t_s, X) -> dict``; by default the declaration of
+    ``config["task"]`` (:func:`plant.registry.get_task`; a task's own ``judge`` gives its metrics). ``X`` holds the observations in
     ``obs_names`` order, ``t_s`` their simulated times. Returns the keys of
     :data:`TASK_METRIC_KEYS` (None when unavailable), ``compute_s``, ``task_extra``
     (any further keys the task returned) and ``task_metrics_note`` (None, or why the
@@ -64,37 +64,16 @@ def task_metrics(run: Run, task: Any = None) -> dict:
     return out
 
 
-class QuadrupedNavigation:
-    """The quadruped's navigation task as a report sees it (``plant.quadruped_tasks.task_metrics``
-    at the last tick): ``completed`` is whether it reached the landmark row, ``final_distance_m``
-    the distance to the composite target (eq. 14's weighted landmarks); the landmarks, the
-    per-landmark distances, terminal costs g_i and g' go to ``task_extra``. Times to goal and
-    swings do not apply (None)."""
-
-    name = "quadruped"
-
-    def metrics(self, t_s, X) -> dict:
-        from plant.quadruped import OBS_NAMES
-        from plant.quadruped_tasks import DEFAULT_LANDMARKS_M, task_metrics
-
-        p = X[-1, [OBS_NAMES.index("p_x_m"), OBS_NAMES.index("p_y_m")]]
-        m = task_metrics(p, landmarks_m=DEFAULT_LANDMARKS_M)
-        return {"completed": bool(m["reached_row"]), "time_to_goal_s": None,
-                "final_distance_m": float(m["distance_to_composite_target_m"]), "final_swing_deg": None,
-                "max_swing_deg": None, "landmarks_m": [list(xy) for xy in DEFAULT_LANDMARKS_M], **m}
-
-
 def _find_task(config: dict) -> tuple[Any, str | None]:
     name = config.get("task")
     if not isinstance(name, str) or not name:
         return None, f"{CONFIG_FILE} names no task (task={name!r})"
-    if name == "quadruped":
-        return QuadrupedNavigation(), None
     try:
-        from plant.tasks import get_task
+        from plant.registry import get_task
+        from plant.tasks import TaskError
     except ImportError as exc:
-        return None, f"task metrics unavailable: cannot import plant.tasks.get_task ({exc})"
+        return None, f"task metrics unavailable: cannot import plant.registry ({exc})"
     try:
         return get_task(name), None
-    except (KeyError, ValueError, LookupError) as exc:
+    except TaskError as exc:
         return None, f"unknown task {name!r}: {exc}"

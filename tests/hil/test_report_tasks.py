@@ -29,16 +29,22 @@ def task_runs(tmp_path_factory):
     return runs
 
 
+EXPECTED_PLOTS = {  # what each built-in declares (plant.tasks, plant.quadruped_tasks), between the common plots
+    "cargo": ("trajectory.png", "swing.png", "latency.png", "compute.png"),
+    "ground": ("trajectory.png", "path.png", "latency.png", "compute.png"),
+    "rendezvous": ("trajectory.png", "swing.png", "rendezvous.png", "latency.png", "compute.png"),
+    "quadruped": ("trajectory.png", "landmarks.png", "hips.png", "latency.png", "compute.png"),
+}
+
+
 def test_each_task_gets_its_own_plots(task_runs):
     for task, run_dir in task_runs.items():
         m = report.build(run_dir)
-        assert m["plots"] == list(report.TASK_PLOTS[task]), task
+        assert m["plots"] == list(EXPECTED_PLOTS[task]) == list(report.plot_names(task)), task
         md = (run_dir / "report.md").read_text()
         for name in report._DRAW:
             assert (run_dir / name).exists() == (name in m["plots"]), (task, name)
             assert (f"]({name})" in md) == (name in m["plots"]), (task, name)
-    assert "swing.png" in report.TASK_PLOTS["cargo"] and "swing.png" in report.TASK_PLOTS["rendezvous"]
-    assert "swing.png" not in report.TASK_PLOTS["quadruped"] and "swing.png" not in report.TASK_PLOTS["ground"]
     assert report.plot_names("no-such-task") == report.plot_names(None) == report.COMMON_PLOTS
 
 

@@ -16,13 +16,16 @@ DEG = math.pi / 180
 
 
 def test_names_and_bad_name():
-    assert tasks.TASK_NAMES == ("cargo", "ground", "rendezvous")
-    for name in tasks.TASK_NAMES:
+    from plant.registry import task_names
+
+    assert task_names() == ("cargo", "ground", "quadruped", "rendezvous")
+    for name in task_names():
         task = get_task(name)
         assert task.name == name and len(task.obs_names) == len(task.obs_units) == task.obs_dim
         assert task.cmd_lo.shape == task.cmd_hi.shape == (task.cmd_dim,)
         assert task.control_dt_s == 0.02
-    with pytest.raises(ValueError, match="task='boat': expected one of cargo, ground, rendezvous"):
+    with pytest.raises(tasks.TaskError, match="task='boat': not a registered task; expected one of cargo, ground, quadruped, "
+                                              "rendezvous"):
         get_task("boat")
     with pytest.raises(ValueError, match="task="):
         get_task(["cargo"])
