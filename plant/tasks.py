@@ -157,13 +157,16 @@ class Task:
         """The default control rate, Hz (the inverse of ``control_dt_s``)."""
         return 1.0 / self.control_dt_s
 
-    def interface(self, physics_hz: float) -> dict:
+    def interface(self, physics_hz: float | None = None) -> dict:
         """The plant's declared interface (:class:`plant.world.PlantInterface`'s fields) at
-        ``physics_hz``: what ``plant_info.json`` and the controller's ``reset(info)`` get."""
-        return {"task": self.name, "obs_names": list(self.obs_names), "obs_units": list(self.obs_units),
-                "cmd_names": list(self.cmd_names), "cmd_units": list(self.cmd_units),
-                "cmd_lo": [float(v) for v in self.cmd_lo], "cmd_hi": [float(v) for v in self.cmd_hi],
-                "physics_hz": float(physics_hz)}
+        ``physics_hz`` (left out when None): what ``plant_info.json`` and the controller's
+        ``reset(info)`` get."""
+        out = {"task": self.name, "obs_names": list(self.obs_names), "obs_units": list(self.obs_units),
+               "cmd_names": list(self.cmd_names), "cmd_units": list(self.cmd_units),
+               "cmd_lo": [float(v) for v in self.cmd_lo], "cmd_hi": [float(v) for v in self.cmd_hi]}
+        if physics_hz is not None:
+            out["physics_hz"] = float(physics_hz)
+        return out
 
     def failsafe_input(self) -> np.ndarray:
         """The input the plant holds when commands stop (``failsafe``, else zero)."""

@@ -215,8 +215,7 @@ def inprocess_loop(start, duration_s: float, cfg, params: dict | None = None) ->
     env = gymnasium.make("hil/CargoDelivery-v0")
     try:
         world, task = env.unwrapped.world, env.unwrapped.task
-        info = {"obs_names": list(world.obs_names), "cmd_names": list(world.cmd_names),
-                "cmd_lo": list(task.cmd_lo), "cmd_hi": list(task.cmd_hi), "rate_hz": 1.0 / task.control_dt_s}
+        info = {**task.interface(world.physics_hz), "rate_hz": task.rate_hz}
         if params is not None:
             info["params"] = params
         ctrl = build_controller(cfg, info, params)

@@ -20,7 +20,8 @@ import numpy as np
 
 from controller.lmdp_quadruped import WalkerController, WalkerPolicy, WalkerSpec, decision_arrays, replay
 from hil.learn_lmdp.settings import ExperimentConfig
-from plant.quadruped import CMD_NAMES, CMD_UNITS, OBS_NAMES, OBS_UNITS, U_MAX_RAD, QuadrupedWorld
+from plant.quadruped import QuadrupedWorld
+from plant.registry import get_task
 from plant.quadruped_tasks import primitive_tasks
 
 
@@ -60,30 +61,14 @@ class Episode:
 
 
 def plant_info_dict(rate_hz: float = WalkerSpec.rate_hz) -> dict:
-    """The quadruped's declared interface (what ``plant_info.json`` holds), without a physics client."""
-    return {
-        "task": "quadruped",
-        "obs_names": list(OBS_NAMES),
-        "obs_units": list(OBS_UNITS),
-        "cmd_names": list(CMD_NAMES),
-        "cmd_units": list(CMD_UNITS),
-        "cmd_lo": [-float(U_MAX_RAD)] * len(CMD_NAMES),
-        "cmd_hi": [float(U_MAX_RAD)] * len(CMD_NAMES),
-        "rate_hz": rate_hz,
-    }
+    """The quadruped's declared interface (what ``plant_info.json`` holds, from its declaration
+    in :mod:`plant.quadruped_tasks`), without a physics client."""
+    return {**get_task("quadruped").interface(), "rate_hz": rate_hz}
 
 
 def plant_info(cfg: ExperimentConfig, world) -> dict:
-    return {
-        "task": "quadruped",
-        "obs_names": list(world.obs_names),
-        "obs_units": list(world.obs_units),
-        "cmd_names": list(world.cmd_names),
-        "cmd_units": list(world.cmd_units),
-        "cmd_lo": [float(v) for v in world.cmd_lo],
-        "cmd_hi": [float(v) for v in world.cmd_hi],
-        "rate_hz": cfg.rate_hz,
-    }
+    """The interface of ``world`` (which agrees with the declaration, :func:`plant.make_world`)."""
+    return plant_info_dict(cfg.rate_hz)
 
 
 def controller_for(spec: EpisodeSpec, walker: WalkerSpec) -> WalkerController:

@@ -150,13 +150,12 @@ def test_docs_name_every_metric(tmp_path):
 def test_report_on_logs_written_by_the_real_loops(tmp_path):
     """The plant and controller loops write the logs (in one process, lockstep, the real
     cargo world); the plant's simulated link drops 10% of the commands."""
-    import numpy as np
-
     from controller.api import ZeroController
     from controller.process import ControllerLoopConfig
     from hil.runtime import fly_in_process
     from plant import make_world
     from plant.process import PlantLoopConfig
+    from plant.registry import get_task
     from transport.faults import ChannelFaults, FaultConfig
 
     run_dir = tmp_path / "run"
@@ -165,16 +164,14 @@ def test_report_on_logs_written_by_the_real_loops(tmp_path):
            "seed": 3, "deadline_s": 0.5, "failsafe_silence_ticks": 3}
     (run_dir / "config.json").write_text(json.dumps(cfg))
     world = make_world("cargo")
-    names = {"obs_names": list(world.obs_names), "obs_units": list(world.obs_units),
-             "cmd_names": list(world.cmd_names), "cmd_units": list(world.cmd_units)}
-    info = {**names, "cmd_lo": np.asarray(world.cmd_lo).tolist(), "cmd_hi": np.asarray(world.cmd_hi).tolist(), "rate_hz": 50.0}
+    info = {**get_task("cargo").interface(), "rate_hz": 50.0}
     try:
         summary = fly_in_process(
             world, ZeroController(),
             PlantLoopConfig(rate_hz=50.0, duration_s=2.0, mode="lockstep",
                             faults=ChannelFaults(command=FaultConfig(drop=0.1, seed=3))),
             ControllerLoopConfig(rate_hz=50.0, deadline_s=0.5, mode="lockstep"), info, run_dir,
-            plant_header={**names, "config": cfg}, controller_header={**names, "config": cfg}).plant
+            plant_header={**info, "config": cfg}, controller_header={**info, "config": cfg}).plant
     finally:
         world.close()
     dropped = summary["kept_from_input"]["dropped"]
