@@ -123,6 +123,7 @@ def main(args) -> int:
         if args.resume and args.repeat == 1:
             raise ValueError("--resume: continues a --repeat series; expected --repeat N with N > 1")
         cfg = resolve_link(config_from_args(args), same_host_harness=False)  # a run that shows the transport
+        ends = Ends.of(cfg)  # a malformed --controller-at / --plant-at, a bad key: refused before anything
         out = Path(args.out)
         if args.repeat > 1:
             series = rundir.claim_series(out, args.repeat, cfg.to_dict(), overwrite=args.overwrite, resume=args.resume)
@@ -130,12 +131,8 @@ def main(args) -> int:
             left = rundir.claim(out, overwrite=args.overwrite)
         preflight(cfg)
         params = params_for(cfg, progress=True)
-        pair = ProcessPair(ends=Ends.of(cfg)).start()  # a remote node that refuses this launcher: refused here
-        for role, node in pair.remote_nodes():
-            if node.kept:
-                print(f"the {role} node at {node.endpoint} keeps {len(node.kept)} run(s) whose launcher went away "
-                      f"({', '.join(node.kept[:3])}{', ...' if len(node.kept) > 3 else ''}): "
-                      f"hil node fetch --node {node.endpoint} --key {cfg.key_file} --out DIR", file=sys.stderr)
+        # a remote node that refuses this launcher: refused here; the runs it kept are taken (a line each)
+        pair = ProcessPair(ends=ends).start()
     except ValueError as exc:  # ConfigError, or a params file that is not what it should be
         print(f"error: {with_option(str(exc), options)}", file=sys.stderr)
         return 2

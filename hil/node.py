@@ -12,8 +12,10 @@ has the project and the task's package installed, and a run it cannot fly (a tas
 policy or controller it lacks) is refused with one line naming it.
 
 A node that loses its launcher mid-run ends that run, keeps what it logged in its own
-folder (``hil node fetch`` gets it, as does the next launcher's ``fetch``), and goes back to
-listening. One launcher at a time: another is told the node is busy. A node a launcher
+folder, with where the launcher's run folder was (``origin.json``), and goes back to
+listening. The next launcher that pairs with it is offered the kept runs (``kept_runs`` in
+``ready``) and takes each one whose folder it still holds (:meth:`hil.pair.ProcessPair.start`);
+``hil node fetch`` gets the others. One launcher at a time: another is told the node is busy. A node a launcher
 started for a local run (``--with-parent``) ends with that launcher.
 
 Messages, launcher -> node: ``run`` (the run's files and session), ``stop`` (end the run
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import base64
 import contextlib
+import hashlib
 import json
 import logging
 import os
@@ -45,7 +48,8 @@ log = logging.getLogger("hil.node")
 
 HELP = "serve runs on this host: the plant or the controller end, for a launcher on another (docs/deploy.md)"
 ROLES = ("plant", "controller")
-INPUTS = ("config.json", "plant_info.json", "params.json", "ports.json")  # what the launcher sends, never sent back
+INPUTS = ("config.json", "plant_info.json", "params.json", "ports.json", "origin.json")  # never sent back as a log
+IDLE_WAIT_S = 30.0  # a new launcher waits this long for a run whose launcher went away to finish ending
 PROGRESS_EVERY_S = 0.25
 
 
@@ -129,6 +133,8 @@ class Node:
         self._busy_with: str | None = None
         self._current: tuple[str, threading.Event] | None = None
         self._closing = threading.Event()
+        self._idle = threading.Event()  # no run in flight, or being ended, here
+        self._idle.set()
 
     # -- the session ---------------------------------------------------------------------
     def serve(self) -> int:
@@ -182,9 +188,12 @@ class Node:
                 self._busy_with = None
             return
         self._busy_with = f"the launcher at {addr[0]} (pid {channel.peer.get('pid')})"
+        if not self._idle.wait(IDLE_WAIT_S):  # the last launcher's run is still ending: its logs are not kept yet
+            log.warning("a run is still ending after %.0f s; the launcher at %s is not offered it", IDLE_WAIT_S, addr[0])
         self._channel = channel
         log.info("paired with the launcher at %s, pid %s", addr[0], channel.peer.get("pid"))
-        self.send({"ready": os.getpid(), "kept": self.kept()})
+        kept = self.kept_runs()
+        self.send({"ready": os.getpid(), "kept": [k["run"] for k in kept], "kept_runs": kept})
         try:
             while True:
                 msg = channel.recv()
@@ -193,7 +202,8 @@ class Node:
         except (SessionError, OSError, ValueError) as exc:
             log.warning("the session with %s ended: %s", addr[0], exc)
         finally:
-            self._channel = None
+            if self._channel is channel:
+                self._channel = None
             self._busy_with = None
             current = self._current
             if current is not None:  # the launcher is gone: end its run, keep the logs
@@ -202,9 +212,11 @@ class Node:
                 current[1].set()
             channel.close()
 
-    def send(self, msg: dict) -> bool:
+    def send(self, msg: dict, to: Channel | None = None) -> bool:
+        """Send ``msg`` to the launcher paired now (only if that is ``to``, when given: a run's
+        messages go to the launcher that sent the run, never to the next one); False if none."""
         channel = self._channel
-        if channel is None:
+        if channel is None or (to is not None and to is not channel):
             return False
         try:
             with self._send_lock:
@@ -266,7 +278,11 @@ class Node:
             if self.role == "plant":
                 session["zenoh_port"] = session.get("zenoh_port") or self._free_port(msg["config"].get("zenoh_protocol") == "udp")
                 session["zenoh_host"] = session.get("zenoh_host") or self.endpoint.host
-            files = {"config.json": msg["config"], "plant_info.json": msg["plant_info"], "ports.json": session}
+            files = {"config.json": msg["config"], "plant_info.json": msg["plant_info"], "ports.json": session,
+                     # which launcher run folder this run belongs to: the next launcher takes it there if lost
+                     "origin.json": {"folder": msg.get("origin"), "rig": session.get("rig"),
+                                     "key_sha256": hashlib.sha256(bytes.fromhex(session["key"])).hexdigest(),
+                                     "launcher": self._busy_with}}
             if msg.get("params") is not None:
                 files["params.json"] = msg["params"]
             if in_place:  # the launcher wrote the run's files; this end's session is its own
@@ -279,9 +295,10 @@ class Node:
             return
         stop = threading.Event()
         self._current = (run_id, stop)
+        self._idle.clear()
         self.send({"started": run_id, "zenoh": f"{session.get('zenoh_host', '127.0.0.1')}:{session['zenoh_port']}"
                    if self.role == "plant" else None})
-        self.runs.put((run_id, run_dir, stop, bool(in_place)))
+        self.runs.put((run_id, run_dir, stop, bool(in_place), self._channel))
 
     def check(self, run_dir: Path) -> None:
         """Refuse, with one line, a run this node cannot fly: a task, policy or controller
@@ -300,14 +317,21 @@ class Node:
             raise ValueError(f"no free port in --ports {self.ports[0]}-{self.ports[1]} on {self.endpoint.host}")
         return port
 
-    def _fly(self, run_id: str, run_dir: Path, stop: threading.Event, in_place: bool) -> None:
-        """Fly one run in this (the main) thread, its output in its own log, progress to the launcher."""
+    def _fly(self, run_id: str, run_dir: Path, stop: threading.Event, in_place: bool, channel: Channel | None) -> None:
+        """Fly one run in this (the main) thread, its output in its own log, progress to the
+        launcher that sent it (``channel``); its logs are sent to that launcher, or kept here."""
+        try:
+            self._fly_one(run_id, run_dir, stop, in_place, channel)
+        finally:
+            self._idle.set()
+
+    def _fly_one(self, run_id: str, run_dir: Path, stop: threading.Event, in_place: bool, channel: Channel | None) -> None:
         from hil.pair import output_to, process_state_kept
         from hil.process_main import run_one
 
         done = threading.Event()
         if not in_place:  # in the launcher's own folder the launcher reads the progress file itself
-            threading.Thread(target=self._progress, args=(run_dir, done), name="progress", daemon=True).start()
+            threading.Thread(target=self._progress, args=(run_dir, done, channel), name="progress", daemon=True).start()
         try:
             with output_to(run_dir / f"{self.role}.log"), process_state_kept():
                 rc = run_one(self.role, run_dir, stop, session_file=f"ports-{self.role}.json" if in_place else None)
@@ -317,14 +341,17 @@ class Node:
             if in_place:
                 (run_dir / f"ports-{self.role}.json").unlink(missing_ok=True)
         if in_place:
-            self.send({"done": run_id, "rc": rc})
-        elif self._send_files(run_id):
-            self.send({"done": run_id, "rc": rc})
+            self.send({"done": run_id, "rc": rc}, to=channel)
+        elif self._send_files(run_id, to=channel) and self.send({"done": run_id, "rc": rc}, to=channel):
             shutil.rmtree(run_dir, ignore_errors=True)
         else:
-            log.warning("run %s ended with no launcher to take its logs: kept in %s", run_id, run_dir)
+            origin = _read_json(run_dir / "origin.json")
+            _write_private(run_dir / "origin.json", dict(origin, rc=rc))
+            log.warning("run %s ended with no launcher to take its logs: kept in %s (the next launcher to pair takes "
+                        "them into %s if it still holds that run, or `hil node fetch`)", run_id, run_dir,
+                        origin.get("folder") or "its run folder")
 
-    def _progress(self, run_dir: Path, done: threading.Event) -> None:
+    def _progress(self, run_dir: Path, done: threading.Event, channel: Channel | None) -> None:
         """Send the run's progress to the launcher while it flies (until ``done``)."""
         last = None
         while not done.wait(PROGRESS_EVERY_S):
@@ -334,28 +361,41 @@ class Node:
                 continue
             if text != last and len(text) == 2:
                 last = text
-                self.send({"progress": [int(text[0]), int(text[1])]})
+                self.send({"progress": [int(text[0]), int(text[1])]}, to=channel)
 
-    def _send_files(self, run_id: str, kept: bool = False) -> bool:
-        """Send every file of the run's folder but its inputs; False if the launcher is gone."""
+    def _send_files(self, run_id: str, kept: bool = False, to: Channel | None = None) -> bool:
+        """Send every file of the run's folder but its inputs; False if the launcher (``to``) is gone."""
         try:
             run_dir = self._run_dir(run_id)
         except ValueError:
             return False
         if not run_dir.is_dir():
-            return self.send({"file": None, "run": run_id, "error": f"no run {run_id!r} kept here"})
+            return self.send({"file": None, "run": run_id, "error": f"no run {run_id!r} kept here"}, to=to)
         for path in sorted(run_dir.iterdir()):
             if path.name in INPUTS or not path.is_file():
                 continue
-            if not self.send({"file": path.name, "run": run_id, "data": base64.b64encode(path.read_bytes()).decode()}):
+            if not self.send({"file": path.name, "run": run_id, "data": base64.b64encode(path.read_bytes()).decode()}, to=to):
                 return False
         if kept:
-            self.send({"file": None, "run": run_id, "config": json.loads((run_dir / "config.json").read_text())})
+            self.send({"file": None, "run": run_id, "config": json.loads((run_dir / "config.json").read_text())}, to=to)
         return True
 
-    def kept(self) -> list[str]:
-        """Runs flown here whose launcher went away before it took their logs."""
-        return sorted(p.name for p in (self.home / "runs").iterdir() if p.is_dir())
+    def kept_runs(self) -> list[dict]:
+        """Runs flown here whose launcher went away before it took their logs: ``run`` (its id),
+        and from ``origin.json`` the launcher's ``folder`` for it, the run's ``rig``, the
+        SHA-256 of its run key (``key_sha256``: the launcher matches its folder's ports.json
+        against it, so a folder that holds another run now is never written into) and ``rc``."""
+        current = self._current
+        return [dict(_read_json(p / "origin.json"), run=p.name) for p in sorted((self.home / "runs").iterdir())
+                if p.is_dir() and (current is None or current[0] != p.name)]
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return d if isinstance(d, dict) else {}
 
 
 def _write_private(path: Path, content) -> None:
@@ -392,8 +432,10 @@ def fetch_main(endpoint: Endpoint, key: bytes, out: Path) -> int:
     return 0
 
 
-def fetch_run(channel: Channel, run_id: str, run_dir: Path) -> list[str]:
-    """Ask for a kept run and write its files into ``run_dir``."""
+def fetch_run(channel: Channel, run_id: str, run_dir: Path, *, keep_existing: bool = False) -> list[str]:
+    """Ask for a kept run and write its files into ``run_dir``: every file, or with
+    ``keep_existing`` only those ``run_dir`` does not hold yet (the config, the plant's logs
+    of a launcher's own folder stay as they are). Returns the names written."""
     run_dir.mkdir(parents=True, exist_ok=True)
     channel.send({"fetch": run_id})
     got = []
@@ -404,9 +446,11 @@ def fetch_run(channel: Channel, run_id: str, run_dir: Path) -> list[str]:
         if msg.get("fetched") == run_id:
             return got
         if msg.get("file"):
-            (run_dir / Path(msg["file"]).name).write_bytes(base64.b64decode(msg["data"]))
-            got.append(msg["file"])
-        elif msg.get("config") is not None:
+            path = run_dir / Path(msg["file"]).name
+            if not (keep_existing and path.exists()):
+                path.write_bytes(base64.b64decode(msg["data"]))
+                got.append(path.name)
+        elif msg.get("config") is not None and not (keep_existing and (run_dir / "config.json").exists()):
             (run_dir / "config.json").write_text(json.dumps(msg["config"], indent=2) + "\n")
 
 

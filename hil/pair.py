@@ -459,7 +459,7 @@ class NodeClient:
             self.kill()
             raise ConfigError(f"--{role}-at {str(endpoint)!r}: expected a {role} node, found a {got} node")
         self.pid = ready["ready"]
-        self.kept = ready.get("kept", [])
+        self.kept = ready.get("kept_runs", [])  # runs it kept after their launcher went away (hil.node)
 
     def _start_local(self, log_path: Path) -> tuple[Endpoint, bytes]:
         self._tmp = Path(tempfile.mkdtemp(prefix=f"hil-node-{self.role}-"))
@@ -562,6 +562,50 @@ def _read_line(proc: subprocess.Popen, timeout_s: float) -> str:
     return buf.split(b"\n", 1)[0].decode(errors="replace")
 
 
+def take_kept(node: NodeClient, kept: dict, key_file: str | None) -> str:
+    """Take a run ``node`` kept after its launcher went away (``kept``: the node's record,
+    :meth:`hil.node.Node.kept_runs`) into the run folder it belongs to, if that folder is on
+    this host and still holds that run: its ``ports.json`` has the run's rig and the run key
+    whose SHA-256 the node kept. The node's logs are then written beside the plant's (none
+    over a file already there), the unclosed logs recovered and ``run.json`` written (how the
+    run ended: its launcher went away), and the node forgets the run. A run whose folder is
+    gone, or holds another run now, stays on the node. Returns the terminal's one line."""
+    from hil.node import fetch_run
+
+    run_id, folder = str(kept.get("run")), kept.get("folder")
+    run_dir = Path(folder) if folder else None
+    if run_dir is not None and _holds_run(run_dir, kept):
+        try:
+            got = fetch_run(node.channel, run_id, run_dir, keep_existing=True)
+        except (SessionError, OSError, AttributeError) as exc:
+            return (f"{run_dir}: could not take the {node.role} node's logs of its run {run_id} ({exc}); "
+                    f"hil node fetch --node {node.endpoint} --key {key_file or 'FILE'} --out DIR")
+        node.send({"forget": run_id})
+        _recover_logs(run_dir)
+        if not (run_dir / "run.json").exists():
+            _write_run_json(run_dir, {"stopped_by": "launcher_lost", "ended": describe("launcher_lost"),
+                                      "exit": {node.role: kept.get("rc")}, "controller_died": False,
+                                      "taken_later": f"{', '.join(got) or 'no files'} from the {node.role} node at "
+                                                     f"{node.endpoint}, by the next launcher that paired with it"})
+        return (f"{run_dir}: took the {node.role} node's logs of the run its launcher left mid-run ({', '.join(got)}); "
+                f"`hil report {run_dir}` writes its report")
+    where = f"{run_dir}, which holds another run now or is not on this host" if run_dir else "no run folder recorded"
+    return (f"the {node.role} node at {node.endpoint} keeps run {run_id} whose launcher went away ({where}): "
+            f"hil node fetch --node {node.endpoint} --key {key_file or 'FILE'} --out DIR")
+
+
+def _holds_run(run_dir: Path, kept: dict) -> bool:
+    """True if ``run_dir`` holds the run ``kept`` records (its session: the same rig and run key)."""
+    import hashlib
+
+    try:
+        session = Session.read(run_dir)
+    except (OSError, ValueError, KeyError):
+        return False
+    return (bool(kept.get("rig")) and session.rig == kept.get("rig")
+            and hashlib.sha256(session.key).hexdigest() == kept.get("key_sha256"))
+
+
 class ProcessPair:
     """A plant node and a controller node that fly many runs in a row (module docs).
 
@@ -580,6 +624,7 @@ class ProcessPair:
         self._nodes: dict[str, NodeClient] = {}
         self._info: dict[tuple, dict] = {}
         self.starts = {role: 0 for role in ROLES}  # nodes started or paired with, per role (restarts included)
+        self.kept_notes: list[str] = []  # one line per run a remote node kept: taken into its folder, or where it is
 
     # -- nodes
     def start(self) -> "ProcessPair":
@@ -606,6 +651,13 @@ class ProcessPair:
                 errors.append(exc)
         if errors:
             raise errors[0]
+        for role in missing:
+            node = self._nodes[role]
+            for kept in node.kept:
+                note = take_kept(node, kept, self.ends.key_file)
+                log.warning("%s", note)
+                self.kept_notes.append(note)
+            node.kept = []
         return self
 
     def remote_nodes(self) -> list[tuple[str, NodeClient]]:
@@ -763,7 +815,7 @@ class ProcessPair:
         its ``started`` answer, or :class:`_Refused` with its one line."""
         node.send({"run": run_id, "config": cfg.to_dict(), "params": params, "plant_info": info,
                    "session": session.public(), "run_key": node.channel.wrap(session.key),
-                   "folder": None if node.remote else str(run_dir)})
+                   "folder": None if node.remote else str(run_dir), "origin": str(run_dir) if node.remote else None})
         deadline = time.monotonic() + READY_TIMEOUT_S
         while time.monotonic() < deadline:
             msg = node.recv(1.0)

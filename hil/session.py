@@ -39,7 +39,7 @@ from pathlib import Path
 
 from hil.config import ConfigError, RunConfig
 
-PROTOCOL = 2  # the session protocol's version: raise it whenever a message changes
+PROTOCOL = 3  # the session protocol's version: raise it whenever a message changes
 KEY_BYTES = 32
 MAX_FRAME = 256 * 1024 * 1024  # a run's logs travel in frames; larger than any run's files
 TAG = 32
@@ -62,30 +62,48 @@ def package_version() -> str:
 # -- endpoints and keys ------------------------------------------------------------------
 @dataclass(frozen=True)
 class Endpoint:
-    """``tcp/ADDR:PORT``: where a node listens (ADDR an IPv4 address or ``[IPv6]``)."""
+    """``tcp/ADDR:PORT``: where a node listens (ADDR an IPv4 address, or a host name resolved
+    to one when parsed)."""
 
     host: str
     port: int
 
     @classmethod
     def parse(cls, text: str, option: str, *, listen: bool = False) -> "Endpoint":
-        """Refuses, naming ``option``, anything but ``tcp/ADDR:PORT`` with a literal address;
-        a listening node must name its address (not a wildcard), a connection a port."""
-        proto, sep, rest = str(text).partition("/")
+        """Refuses, with one line naming ``option``, the value and what was expected, anything
+        but ``tcp/ADDR:PORT``: another scheme (``udp/``, ``tls/``, ``tcp://``), an IPv6 address
+        (the run's links are IPv4), a host name that does not resolve, no port, a port out of
+        range; a listening node must name its address (not a wildcard), a connection a port."""
+        text = str(text)
+        expected = "expected tcp/ADDR:PORT, e.g. tcp/10.0.0.2:7447"
+        scheme, sep, rest = text.partition("/")
+        if not sep:
+            raise ConfigError(f"{option} {text!r}: no scheme; {expected}")
+        if rest.startswith("/"):
+            raise ConfigError(f"{option} {text!r}: one slash after the scheme, as Zenoh writes endpoints; {expected}")
+        if scheme == "udp":
+            raise ConfigError(f"{option} {text!r}: a node's session runs over TCP (for a UDP Zenoh link: "
+                              f"--zenoh-protocol udp); {expected}")
+        if scheme in ("tls", "quic", "ws", "unixsock-stream"):
+            raise ConfigError(f"{option} {text!r}: a node's session is TCP, authenticated by the pairing key; for "
+                              f"encryption put both hosts in a tunnel (docs/deploy.md); {expected}")
+        if scheme != "tcp":
+            raise ConfigError(f"{option} {text!r}: unknown scheme {scheme!r}; {expected}")
+        if rest.startswith("[") or rest.count(":") > 1:
+            raise ConfigError(f"{option} {text!r}: IPv6 is not supported (the run's links are IPv4); "
+                              "expected tcp/ADDR:PORT with an IPv4 address or a host name")
         host, colon, port = rest.rpartition(":")
-        if proto != "tcp" or not sep or not colon:
-            raise ConfigError(f"{option} {text!r}: expected tcp/ADDR:PORT, e.g. tcp/127.0.0.1:7447")
-        host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
-        try:
-            addr = ipaddress.ip_address(host)
-        except ValueError:
-            raise ConfigError(f"{option} {text!r}: {host!r} is not an IP address; expected tcp/ADDR:PORT") from None
-        if not port.isdigit() or not 0 <= int(port) <= 65535:
-            raise ConfigError(f"{option} {text!r}: port {port!r}: expected 0..65535")
+        if not colon:
+            raise ConfigError(f"{option} {text!r}: no port; expected tcp/ADDR:PORT, e.g. tcp/{rest or '10.0.0.2'}:7447")
+        if not host:
+            raise ConfigError(f"{option} {text!r}: no address; {expected}")
+        lowest = 0 if listen else 1
+        if not port.isdigit() or not lowest <= int(port) <= 65535:
+            raise ConfigError(f"{option} {text!r}: port {port!r}: expected {lowest}..65535"
+                              + ("" if listen else " (the port the node printed: `listening on tcp/ADDR:PORT`)"))
+        addr = _ipv4(host, option, text)
         if listen and addr.is_unspecified:
             raise ConfigError(f"{option} {text!r}: a node listens on the address you name, not on every interface")
-        if not listen and int(port) == 0:
-            raise ConfigError(f"{option} {text!r}: expected the node's port, not 0")
         return cls(str(addr), int(port))
 
     @property
@@ -94,6 +112,24 @@ class Endpoint:
 
     def __str__(self) -> str:
         return f"tcp/[{self.host}]:{self.port}" if ":" in self.host else f"tcp/{self.host}:{self.port}"
+
+
+def _ipv4(host: str, option: str, text: str) -> ipaddress.IPv4Address:
+    """``host`` as an IPv4 address: a literal one, or a host name this host resolves to one."""
+    try:
+        return ipaddress.IPv4Address(host)
+    except ValueError:
+        pass
+    if not all(part and part.replace("-", "").isalnum() for part in host.split(".")) or host.replace(".", "").isdigit():
+        raise ConfigError(f"{option} {text!r}: {host!r} is neither an IPv4 address nor a host name; "
+                          "expected tcp/ADDR:PORT, e.g. tcp/10.0.0.2:7447")
+    try:
+        infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        why = exc.strerror if isinstance(exc, socket.gaierror) else str(exc)
+        raise ConfigError(f"{option} {text!r}: host name {host!r} does not resolve ({why}); expected an IPv4 "
+                          "address, or a name this host resolves (/etc/hosts, DNS)") from None
+    return ipaddress.IPv4Address(infos[0][4][0])
 
 
 def new_key(path: Path, *, force: bool = False) -> Path:
@@ -323,8 +359,9 @@ class Ends:
 
     def __init__(self, controller_at: str | None = None, plant_at: str | None = None, key_file: str | None = None) -> None:
         self.at = {"controller": controller_at, "plant": plant_at}
-        self.endpoints = {role: Endpoint.parse(a, f"--{role}-at") if a else None for role, a in self.at.items()}
+        self.endpoints = {role: Endpoint.parse(a, f"--{role}-at") if a is not None else None for role, a in self.at.items()}
         self.key = None
+        self.key_file = key_file
         if any(self.at.values()):
             if not key_file:
                 raise ConfigError("--key: a remote end needs the pairing key file its node was started with")

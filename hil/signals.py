@@ -32,6 +32,7 @@ ENDINGS = {
     "controller_failed_to_start": "the controller process failed before the run started",
     "no_controller": "no controller answered the first state",
     "state_unsendable": "stopped: the plant's state could not be sent (diverged physics)",
+    "launcher_lost": "its launcher went away mid-run (a node's logs were taken later)",
 }
 AS_PLANNED = ("duration", "success")  # the run ended the way its configuration said it would
 BY_SIGNAL = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated", signal.SIGHUP: "hangup"}

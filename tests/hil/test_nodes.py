@@ -138,13 +138,30 @@ def test_protocol_versions_must_match(local_node, key, monkeypatch):
 
 @pytest.mark.parametrize("args, named", [
     (["--controller-at", "10.254.0.2:7000"], "expected tcp/ADDR:PORT"),
-    (["--controller-at", "tcp/somehost:7000"], "is not an IP address"),
-    (["--controller-at", "tcp/127.0.0.1:0"], "expected the node's port"),
+    (["--controller-at", "tcp/127.0.0.1:0"], "port '0': expected 1..65535"),
     (["--controller-at", "tcp/127.0.0.1:7000"], "--key"),
     (["--controller-at", "tcp/127.0.0.1:7000", "--key", "/nonexistent/key"], "cannot read it"),
 ])
 def test_bad_remote_options_are_refused_at_the_edge(tmp_path, args, named):
     assert named in one_error_line(hil(*RUN, "--out", str(tmp_path / "run"), *args))
+
+
+def test_a_node_named_by_a_host_name_is_reached_at_the_address_it_resolves_to(tmp_path, local_node, key):
+    node = local_node()
+    port = node.at.rsplit(":", 1)[1]
+    r = hil(*RUN, "--out", str(tmp_path / "run"), "--controller-at", f"tcp/localhost:{port}", "--key", str(key))
+    assert r.returncode == 0, r.stderr
+    assert Endpoint.parse(f"tcp/localhost:{port}", "--controller-at") == Endpoint("127.0.0.1", int(port))
+
+
+def test_a_host_name_that_does_not_resolve_is_refused_in_one_line(tmp_path, key, hosts):
+    """On host A (no route, so no name server either: nothing leaves the namespace)."""
+    r = hil(*RUN, "--out", str(tmp_path / "run"), "--controller-at", "tcp/no-such-robot.invalid:7447", "--key", str(key),
+            prefix=hosts.cmd(hosts.a, []))
+    line = one_error_line(r)
+    assert line.startswith("error: --controller-at 'tcp/no-such-robot.invalid:7447': host name 'no-such-robot.invalid' "
+                           "does not resolve"), line
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_node_listens_only_where_its_user_says(tmp_path, key):
@@ -278,12 +295,7 @@ def test_a_killed_launcher_leaves_no_run_open_on_the_node_and_its_logs_can_be_fe
     node = remote_node()
     out = tmp_path / "orphan"
     c = cfg(mode="realtime", rate_hz=50.0, duration_s=60.0, faults="", controller_at=node.at, key_file=str(key))
-    proc = start_in_a(hosts, c, out)
-    try:
-        assert wait_for(lambda: _ticks(out) >= 50, timeout_s=120)
-    finally:
-        proc.kill()  # ip netns exec runs the launcher itself: this is `kill -9` of the launcher
-        proc.wait()
+    _kill_launcher_mid_run(hosts, c, out)
     fetched = tmp_path / "fetched"
     assert wait_for(lambda: hil("node", "fetch", "--node", node.at, "--key", str(key), "--out", str(fetched),
                                 prefix=hosts.cmd(hosts.a, [])).returncode == 0 and any(fetched.glob("*/controller.parquet")),
@@ -297,6 +309,65 @@ def test_a_killed_launcher_leaves_no_run_open_on_the_node_and_its_logs_can_be_fe
     again = hil("node", "fetch", "--node", node.at, "--key", str(key), "--out", str(tmp_path / "again"),
                 prefix=hosts.cmd(hosts.a, []))
     assert "keeps no runs" in again.stdout
+
+
+def _kill_launcher_mid_run(hosts, c: RunConfig, out: Path) -> None:
+    proc = start_in_a(hosts, c, out)
+    try:
+        assert wait_for(lambda: _ticks(out) >= 50, timeout_s=120)
+    finally:
+        proc.kill()  # ip netns exec runs the launcher itself: this is `kill -9` of the launcher
+        proc.wait()
+
+
+@pytest.mark.parametrize("role", ["controller", "plant"])
+def test_the_next_launcher_takes_a_kept_run_into_the_folder_it_belongs_to(tmp_path, key, hosts, remote_node, role):
+    """A launcher killed mid-run: the next one that pairs with the node writes the node's logs of
+    that run into the first run's folder (beside the other end's), and `hil report` works on it."""
+    node = remote_node(role)
+    first = tmp_path / "first"
+    at = {f"{role}_at": node.at}
+    c = cfg(mode="realtime", rate_hz=50.0, duration_s=60.0, faults="", key_file=str(key), **at)
+    _kill_launcher_mid_run(hosts, c, first)
+    theirs = {"controller": ["controller.parquet", "controller.log"], "plant": ["plant.parquet", "plant_rx.parquet", "plant.log"]}
+    assert not any((first / name).exists() for name in theirs[role])
+    r = hil(*RUN, "--out", str(tmp_path / "next"), f"--{role}-at", node.at, "--key", str(key), prefix=hosts.cmd(hosts.a, []))
+    assert r.returncode == 0, r.stderr
+    took = [ln for ln in r.stderr.splitlines() if f"took the {role} node's logs" in ln]
+    assert len(took) == 1 and str(first) in took[0] and f"hil report {first}" in took[0], r.stderr
+    assert {*theirs["controller"], *theirs["plant"], "run.json"} <= {p.name for p in first.iterdir()}
+    assert json.loads((first / "run.json").read_text())["stopped_by"] == "launcher_lost"
+    ctrl = pd.read_parquet(first / "controller.parquet")
+    plant = pd.read_parquet(first / "plant.parquet")
+    assert 0 < len(ctrl) and ctrl["state_seq"].max() <= plant["tick"].max() + 1  # this run's controller, answering its states
+    rep = hil("report", str(first), "--no-plots", prefix=hosts.cmd(hosts.a, []))
+    assert rep.returncode == 0, rep.stderr
+    m = json.loads((first / "metrics.json").read_text())
+    assert m["ticks"] == len(plant) and m["messages"]["command"]["sent"] == len(ctrl) > 0  # the report joined both ends
+    # taken, so forgotten: the node keeps nothing, and the next run's folder is its own
+    again = hil("node", "fetch", "--node", node.at, "--key", str(key), "--out", str(tmp_path / "again"),
+                prefix=hosts.cmd(hosts.a, []))
+    assert "keeps no runs" in again.stdout
+    assert json.loads((tmp_path / "next" / "run.json").read_text())["stopped_by"] == "duration"
+
+
+def test_a_kept_run_whose_folder_holds_another_run_now_stays_on_the_node(tmp_path, key, hosts, remote_node):
+    """The user flew the folder again (--overwrite) before the node's logs were taken: nothing is
+    written over the new run's files; the line says where the kept run can be fetched from."""
+    node = remote_node()
+    out = tmp_path / "run"
+    c = cfg(mode="realtime", rate_hz=50.0, duration_s=60.0, faults="", controller_at=node.at, key_file=str(key))
+    _kill_launcher_mid_run(hosts, c, out)
+    r = hil(*RUN, "--out", str(out), "--overwrite", "--controller-at", node.at, "--key", str(key),
+            prefix=hosts.cmd(hosts.a, []))
+    assert r.returncode == 0, r.stderr
+    line = [ln for ln in r.stderr.splitlines() if "keeps run" in ln]
+    assert len(line) == 1 and "holds another run now" in line[0] and f"hil node fetch --node {node.at}" in line[0], r.stderr
+    assert json.loads((out / "run.json").read_text())["stopped_by"] == "duration"  # the new run, untouched
+    assert len(pd.read_parquet(out / "plant.parquet")) == 50  # 1 s at 50 Hz: not the killed 60 s run's
+    fetched = tmp_path / "fetched"
+    f = hil("node", "fetch", "--node", node.at, "--key", str(key), "--out", str(fetched), prefix=hosts.cmd(hosts.a, []))
+    assert f.returncode == 0 and len(list(fetched.glob("*/controller.parquet"))) == 1, f.stdout + f.stderr
 
 
 def start_in_a(hosts, c: RunConfig, out: Path) -> subprocess.Popen:
@@ -395,3 +466,52 @@ def test_udp_flies_the_same_lockstep_run_as_tcp(tmp_path):
 ])
 def test_zenoh_transport_options_a_run_cannot_honour_are_refused(tmp_path, args, named):
     assert named in one_error_line(hil(*RUN, "--out", str(tmp_path / "run"), *args))
+
+
+# -- experiments with a remote controller -------------------------------------------------------------
+def test_the_quadruped_experiment_flies_its_episodes_on_a_controller_node(tmp_path, local_node, key):
+    """`hil experiment quadruped --controller-at ... --key ...`: the options reach the episode runner,
+    whose episode flies its controller on the node and equals the same episode in one process."""
+    from hil.experiments import quadruped
+    from hil.experiments.quadruped.episodes import TwoProcessRunner, make_runner
+    from hil.learn_lmdp.episodes import EpisodeSpec, InprocRunner
+    from hil.learn_lmdp.settings import ExperimentConfig
+
+    node = local_node()
+    parser = __import__("argparse").ArgumentParser()
+    quadruped.add_arguments(parser)
+    args = parser.parse_args(["--out", str(tmp_path / "q"), "--quick", "--controller-at", node.at, "--key", str(key)])
+    remote = quadruped.remote_from_args(args)
+    assert remote == {"controller_at": node.at, "key_file": str(key)} and quadruped.config_from_args(args).two_process
+    assert f"--controller-at {node.at} --key {key}" in quadruped.command_line(args)
+
+    cfg = ExperimentConfig(max_episode_s=1.0)
+    spec = EpisodeSpec(None, 3, 4, cfg.noise_std)
+    runner = make_runner(cfg, **remote)
+    assert isinstance(runner, TwoProcessRunner) and runner.remote == remote
+    runner.close()
+    runner = TwoProcessRunner(cfg, keep_dir=tmp_path, **remote)  # the same, keeping the episode's run folder
+    try:
+        got = runner.run(spec)
+    finally:
+        runner.close()
+    inproc = InprocRunner(cfg)
+    try:
+        want = inproc.run(spec)
+    finally:
+        inproc.close()
+    assert np.array_equal(got.X, want.X) and np.array_equal(got.U, want.U)
+    assert (tmp_path / "ep0" / "clock_sync.json").exists()  # a remote node's clock was measured: it flew there
+    assert node.proc.poll() is None
+
+
+@pytest.mark.parametrize("extra, named", [
+    (["--controller-at", "tcp/127.0.0.1:7447", "--key", "KEY", "--jobs", "2"], "--jobs 2: a controller node flies one run"),
+    (["--key", "KEY"], "expected --controller-at tcp/ADDR:PORT with it"),
+    (["--controller-at", "tcp/127.0.0.1:7447"], "--key: a remote end needs the pairing key"),
+    (["--controller-at", "udp/127.0.0.1:7447", "--key", "KEY"], "--controller-at 'udp/127.0.0.1:7447'"),
+])
+def test_the_quadruped_experiment_refuses_bad_remote_options(tmp_path, key, extra, named):
+    r = hil("experiment", "quadruped", "--out", str(tmp_path / "q"), "--quick", *[str(key) if a == "KEY" else a for a in extra])
+    assert named in one_error_line(r)
+    assert not (tmp_path / "q").exists()

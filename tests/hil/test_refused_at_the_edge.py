@@ -92,3 +92,57 @@ def test_the_hardware_stage_never_learns_behind_a_params_folder(tmp_path):
     r = hil("experiment", "hardware", "--policies", "convex-sum", "--params-from", str(tmp_path), "--out",
             str(tmp_path / "out"), cwd=tmp_path)
     assert r.returncode == 2 and "no convex-sum.json" in r.stdout
+
+
+REMOTE_KEY = "00" * 32
+
+
+@pytest.fixture
+def key_file(tmp_path):
+    path = tmp_path / "pair.key"
+    path.write_text(REMOTE_KEY + "\n")
+    path.chmod(0o600)
+    return str(path)
+
+
+# a node's address a user gets wrong: what is wrong with it and what is expected, never a traceback
+@pytest.mark.parametrize("value, named", [
+    ("10.0.0.2:7447", "no scheme; expected tcp/ADDR:PORT"),
+    ("tcp://10.0.0.2:7447", "one slash after the scheme"),
+    ("udp/10.0.0.2:7447", "a node's session runs over TCP (for a UDP Zenoh link: --zenoh-protocol udp)"),
+    ("tls/10.0.0.2:7447", "authenticated by the pairing key; for encryption put both hosts in a tunnel"),
+    ("zenoh/10.0.0.2:7447", "unknown scheme 'zenoh'"),
+    ("tcp/[::1]:7447", "IPv6 is not supported"),
+    ("tcp/::1:7447", "IPv6 is not supported"),
+    ("tcp/[::1]", "IPv6 is not supported"),
+    ("tcp/10.0.0.2", "no port; expected tcp/ADDR:PORT, e.g. tcp/10.0.0.2:7447"),
+    ("tcp/:7447", "no address"),
+    ("tcp/10.0.0.2:0", "port '0': expected 1..65535"),
+    ("tcp/10.0.0.2:65536", "port '65536': expected 1..65535"),
+    ("tcp/10.0.0.2:http", "port 'http': expected 1..65535"),
+    ("tcp/300.1.1.1:7447", "'300.1.1.1' is neither an IPv4 address nor a host name"),
+    ("tcp/my_robot!:7447", "is neither an IPv4 address nor a host name"),
+    ("", "no scheme"),
+])
+@pytest.mark.parametrize("option", ["--controller-at", "--plant-at"])
+def test_a_wrong_node_address_is_refused_naming_the_option_and_the_value(tmp_path, key_file, option, value, named):
+    out = tmp_path / "run"
+    r = hil("run", "--task", "cargo", "--policy", "zero", "--mode", "lockstep", "--duration", "1", option, value,
+            "--key", key_file, "--out", str(out), cwd=tmp_path)
+    lines = error_lines(r)
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"error: {option} {value!r}: ") and named in lines[0], lines[0]
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["node", "controller", "--listen", "udp/127.0.0.1:0"], "--listen"),
+    (["node", "plant", "--listen", "tcp/127.0.0.1"], "--listen"),
+    (["node", "fetch", "--node", "tcp/[::1]:7447", "--out", "x"], "--node"),
+    (["node", "fetch", "--node", "tcp/127.0.0.1:0", "--out", "x"], "--node"),
+    (["experiment", "cargo", "--controller-at", "tls/127.0.0.1:7447", "--out", "x"], "--controller-at"),
+])
+def test_the_node_commands_refuse_a_wrong_address_in_one_line(tmp_path, key_file, argv, option):
+    r = hil(*argv, "--key", key_file, cwd=tmp_path)
+    lines = [ln for ln in error_lines(r) + r.stdout.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and f"{option} '" in lines[0] and "Traceback" not in r.stderr, (r.stdout, r.stderr)

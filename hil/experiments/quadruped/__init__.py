@@ -23,7 +23,9 @@ point is far from the composite target; ``plant.quadruped_tasks.LAYOUTS``) and p
 
 Every episode runs through the runtime: the plant loop and the controller loop in lockstep,
 joined in this process by ``transport.inproc`` (default), or, with ``--two-process``, as a full
-``hil run`` (plant and controller processes over Zenoh). The learner never sees the
+``hil run`` (plant and controller processes over Zenoh); ``--controller-at tcp/ADDR:PORT --key
+FILE`` flies every episode's controller on that node, on the robot's computer (docs/deploy.md;
+two processes per episode, one run at a time). The learner never sees the
 controller's internals: it takes the plant's log and replays the controller to recover the
 LMDP decisions, checking that the replayed commands equal the logged ones.
 
@@ -43,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import logging
 import multiprocessing
@@ -61,7 +64,8 @@ from hil.learn_lmdp.runs import progress_ticks, run_one
 from hil.learn_lmdp.settings import ExperimentConfig
 from plant.quadruped_tasks import LAYOUTS
 
-__all__ = ["HELP", "QUICK", "add_arguments", "main", "command_line", "config_from_args", "layouts_from_args", "run_experiment"]
+__all__ = ["HELP", "QUICK", "add_arguments", "main", "command_line", "config_from_args", "layouts_from_args",
+           "remote_from_args", "run_experiment"]
 
 #: ``--quick``: a few episodes and 2 runs per layout (for CI); explicit options override it.
 QUICK = dict(runs=2, primitive_episodes=2, hold_episodes=1, eval_episodes=0, composite_episodes=2, checkpoints=(2,),
@@ -92,6 +96,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--two-process", action="store_true",
                         help="run every episode as a plant process and a controller process over Zenoh (hil run, lockstep)")
     parser.add_argument("--jobs", type=int, help="runs in parallel worker processes (default 1)")
+    parser.add_argument("--controller-at", metavar="tcp/ADDR:PORT",
+                        help="fly every episode's controller on this node, on the robot's computer (implies --two-process; "
+                             "docs/deploy.md)")
+    parser.add_argument("--key", metavar="FILE", help="the pairing key of --controller-at's node")
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite the tables, figures and Markdown from DIR/results.json of an earlier run (no episodes)")
 
@@ -114,7 +122,27 @@ def command_line(args: argparse.Namespace) -> str:
     parts += [f"{flag} {getattr(args, name)}" for name, flag in _OPTIONS if getattr(args, name, None) is not None]
     if args.two_process:
         parts.append("--two-process")
+    if getattr(args, "controller_at", None):
+        parts.append(f"--controller-at {args.controller_at} --key {args.key}")
     return " ".join(parts)
+
+
+def remote_from_args(args: argparse.Namespace) -> dict:
+    """``--controller-at`` / ``--key`` as the episode runner's keyword arguments ({} without a
+    remote end); ValueError naming the option for a malformed endpoint, a bad key, a key
+    without a node, or ``--jobs`` > 1 (a node flies one run at a time)."""
+    at, key = getattr(args, "controller_at", None), getattr(args, "key", None)
+    if not at and not key:
+        return {}
+    if not at:
+        raise ValueError(f"--key {key!r}: is the pairing key of a remote node; expected --controller-at tcp/ADDR:PORT with it")
+    from hil.session import Ends
+
+    Ends(at, None, key)  # a malformed endpoint or a bad key: refused here (ConfigError is a ValueError)
+    jobs = getattr(args, "jobs", None)
+    if jobs is not None and jobs > 1:
+        raise ValueError(f"--jobs {jobs}: a controller node flies one run at a time; with --controller-at expected --jobs 1")
+    return {"controller_at": at, "key_file": key}
 
 
 def layouts_from_args(args: argparse.Namespace) -> tuple[str, ...]:
@@ -140,21 +168,22 @@ def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
             values["checkpoints"] = tuple(int(v) for v in text.split(","))
         except ValueError:
             raise ValueError(f"--checkpoints {text!r}: expected comma-separated whole numbers of episodes >= 1") from None
-    if args.two_process:
+    if args.two_process or getattr(args, "controller_at", None):
         values["two_process"] = True
     return ExperimentConfig(**values)
 
 
-def _run_worker(args: tuple[dict, int]) -> dict:
+def _run_worker(args: tuple[dict, int]) -> dict:  # --jobs > 1: never with a remote end
     cfg_d, run = args
     logging.basicConfig(level=logging.WARNING)
     return run_one(ExperimentConfig.from_dict(cfg_d), run, make_runner=make_runner)
 
 
 def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experiment quadruped", progress: bool = False,
-                   layouts: tuple[str, ...] = tuple(LAYOUTS)) -> dict:
+                   layouts: tuple[str, ...] = tuple(LAYOUTS), remote: dict | None = None) -> dict:
     """All runs of every layout, then the CSV, figures, ``summary.json`` and ``quadruped.md`` in ``out``;
-    returns the summary. ``cfg.layout`` is replaced by each of ``layouts`` in turn.
+    returns the summary. ``cfg.layout`` is replaced by each of ``layouts`` in turn. ``remote``
+    (:func:`remote_from_args`): every episode's controller on that node, one run at a time.
 
     ``progress``: a bar of the episodes flown on stderr when it is a terminal (and the runs
     are flown here), else a line when the episodes start (the CLI prints the end)."""
@@ -164,6 +193,9 @@ def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experim
     cfgs = {name: dataclasses.replace(cfg, layout=name) for name in layouts}
     jobs = [(name, r) for r in range(cfg.runs) for name in layouts]  # interleaved: an interrupted run keeps both layouts
     total = progress_ticks(cfg) * len(jobs)
+    if remote and cfg.jobs > 1:
+        raise ValueError(f"--jobs {cfg.jobs}: a controller node flies one run at a time; with --controller-at expected --jobs 1")
+    runner = functools.partial(make_runner, **remote) if remote else make_runner
     parallel = cfg.jobs > 1 and len(jobs) > 1
     bar = None
     if progress and sys.stderr.isatty() and not parallel:
@@ -195,7 +227,7 @@ def run_experiment(cfg: ExperimentConfig, out: Path, command: str = "hil experim
     else:
         try:
             for job in jobs:
-                done[job] = run_one(cfgs[job[0]], job[1], progress=(bar.update if bar is not None else None), make_runner=make_runner)
+                done[job] = run_one(cfgs[job[0]], job[1], progress=(bar.update if bar is not None else None), make_runner=runner)
                 keep(job, done[job])
         finally:
             if bar is not None:
@@ -271,6 +303,7 @@ def main(args: argparse.Namespace) -> int:
         try:
             cfg = config_from_args(args)
             layouts = layouts_from_args(args)
+            remote = remote_from_args(args)
         except ValueError as exc:
             msg = str(exc)
             for name, flag in _OPTIONS + (("checkpoints", "--checkpoints"),):
@@ -278,7 +311,7 @@ def main(args: argparse.Namespace) -> int:
                     msg = f"{flag} {msg[len(name) + 1:]}"
             print(f"error: {msg}", file=sys.stderr)
             return 2
-        summary = run_experiment(cfg, args.out, command=command_line(args), progress=True, layouts=layouts)
+        summary = run_experiment(cfg, args.out, command=command_line(args), progress=True, layouts=layouts, remote=remote)
     print(f"wrote {args.out}/quadruped.md (+ CSV, PNG, summary.json) in {summary['elapsed_s']:.0f} s, "
           f"{summary['episodes_total']} episodes")
     for name, s in summary["layouts"].items():

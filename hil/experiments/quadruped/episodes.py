@@ -27,10 +27,22 @@ class TwoProcessRunner:
     through this worker's persistent pair (:func:`hil.pair.shared`), or new processes per
     episode with ``HIL_FRESH_PROCESSES=1`` (:func:`hil.launch.launch`), the same logs either
     way. The controller process loads :class:`EpisodeController`; the episode's policy is the
-    run's parameters (``params.json``, handed to the plug-in in ``reset(info)``)."""
+    run's parameters (``params.json``, handed to the plug-in in ``reset(info)``).
 
-    def __init__(self, cfg: ExperimentConfig, keep_dir: Path | None = None) -> None:
+    ``controller_at`` (``tcp/ADDR:PORT``, with the pairing ``key_file``): every episode's
+    controller flies on that node, on another host (docs/deploy.md), through one pair kept
+    for all of this runner's episodes (its plant node started here)."""
+
+    def __init__(self, cfg: ExperimentConfig, keep_dir: Path | None = None, *, controller_at: str | None = None,
+                 key_file: str | None = None) -> None:
         self.cfg = cfg
+        self.remote = {"controller_at": controller_at, "key_file": key_file} if controller_at else {}
+        self._pair = None
+        if controller_at:
+            from hil.pair import ProcessPair
+            from hil.session import Ends
+
+            self._pair = ProcessPair(ends=Ends(controller_at, None, key_file))
         with QuadrupedWorld(physics_hz=cfg.physics_hz) as world:
             self.info = plant_info(cfg, world)
         self.goal_x = primitive_tasks()[0].goal_line_x_m
@@ -49,10 +61,10 @@ class TwoProcessRunner:
         run_cfg = RunConfig(
             task="quadruped", controller=CONTROLLER_SPEC, mode="lockstep", rate_hz=cfg.rate_hz, physics_hz=cfg.physics_hz,
             duration_s=cfg.max_episode_s, seed=spec.start_seed, realtime_sched=False, deadline_s=1.0,
-            lockstep_timeout_s=10.0,
+            lockstep_timeout_s=10.0, **self.remote,
         )
-        result = fly(run_cfg, run_dir, params=episode_payload(spec, cfg.spec), report=False,
-                     timeout_s=120.0 + 20 * cfg.max_episode_s)
+        options = dict(params=episode_payload(spec, cfg.spec), report=False, timeout_s=120.0 + 20 * cfg.max_episode_s)
+        result = self._pair.run(run_cfg, run_dir, **options) if self._pair is not None else fly(run_cfg, run_dir, **options)
         if not result.ok or result.controller_died:
             raise ExperimentError(f"two-process episode in {run_dir} ended with {result.stopped_by} (exit codes {result.exit_codes}); see its plant.log / controller.log")
         plant = pd.read_parquet(run_dir / "plant.parquet")
@@ -63,6 +75,8 @@ class TwoProcessRunner:
         return finish_episode(cfg, spec, X, U, self.info, self.goal_x, time.perf_counter() - t0)
 
     def close(self) -> None:
+        if self._pair is not None:
+            self._pair.close()
         if self._keep is None:
             shutil.rmtree(self._tmp, ignore_errors=True)
 
@@ -100,6 +114,9 @@ class EpisodeController:
         return self._ctrl.act(observation, t_s)
 
 
-def make_runner(cfg: ExperimentConfig):
-    """The episode runner ``cfg`` asks for: two processes per episode, or both loops in this process."""
+def make_runner(cfg: ExperimentConfig, controller_at: str | None = None, key_file: str | None = None):
+    """The episode runner ``cfg`` asks for: two processes per episode (their controller on the
+    node at ``controller_at``, when given), or both loops in this process."""
+    if controller_at:
+        return TwoProcessRunner(cfg, controller_at=controller_at, key_file=key_file)
     return TwoProcessRunner(cfg) if cfg.two_process else InprocRunner(cfg)
