@@ -15,14 +15,16 @@ A node that loses its launcher mid-run ends that run, keeps what it logged in it
 folder, with where the launcher's run folder was (``origin.json``), and goes back to
 listening. The next launcher that pairs with it is offered the kept runs (``kept_runs`` in
 ``ready``) and takes each one whose folder it still holds (:meth:`hil.pair.ProcessPair.start`);
-``hil node fetch`` gets the others. One launcher at a time: another is told the node is busy. A node a launcher
-started for a local run (``--with-parent``) ends with that launcher.
+``hil node fetch`` gets the others. A run's messages go only to the launcher that sent it.
+One launcher at a time: another is told the node is busy. A node a launcher started for a
+local run (``--with-parent``) ends with that launcher.
 
-Messages, launcher -> node: ``run`` (the run's files and session), ``stop`` (end the run
-in flight), ``clock`` (a four-timestamp clock exchange), ``fetch`` / ``forget`` (runs kept
-after a lost launcher), ``exit``. Node -> launcher: ``started`` (with the ports it chose),
-``refused``, ``progress``, ``file`` (one log file), ``done`` (the run's exit status),
-``clock``, ``kept``.
+Messages, launcher -> node: ``run`` (the run's files and session, and the launcher's run
+folder for it, ``origin``), ``stop`` (end the run in flight), ``clock`` (a four-timestamp
+clock exchange), ``info`` (describe the plant), ``fetch`` / ``forget`` (runs kept after a
+lost launcher), ``exit``. Node -> launcher: ``ready`` (its pid and the runs it keeps),
+``started`` (with the ports it chose), ``refused``, ``progress``, ``file`` (one log file),
+``done`` (the run's exit status), ``clock``, ``info``, ``fetched``.
 """
 
 from __future__ import annotations
