@@ -13,6 +13,9 @@ A :class:`ProcessPair` with no addresses starts both nodes itself, on 127.0.0.1,
 end with it; ``controller_at`` / ``plant_at`` (``tcp/ADDR:PORT`` with the pairing key
 file) use nodes already running on other hosts (``hil node controller --listen ...``).
 A local node that dies is started again before the next run; a remote one is reported.
+A remote node that kept runs after their launcher went away offers them when a pair pairs
+with it, and :func:`take_kept` writes each into the run folder it belongs to (or says where
+it stays), one line each on the terminal.
 :func:`hil.launch.launch` is one run through a new pair; a pair kept from run to run
 (persistent sessions, ``hil run --repeat``, the experiments, the pytest fixture) saves
 starting the processes. What is carried into the next run: what was imported, and the
@@ -624,7 +627,6 @@ class ProcessPair:
         self._nodes: dict[str, NodeClient] = {}
         self._info: dict[tuple, dict] = {}
         self.starts = {role: 0 for role in ROLES}  # nodes started or paired with, per role (restarts included)
-        self.kept_notes: list[str] = []  # one line per run a remote node kept: taken into its folder, or where it is
 
     # -- nodes
     def start(self) -> "ProcessPair":
@@ -653,10 +655,8 @@ class ProcessPair:
             raise errors[0]
         for role in missing:
             node = self._nodes[role]
-            for kept in node.kept:
-                note = take_kept(node, kept, self.ends.key_file)
-                log.warning("%s", note)
-                self.kept_notes.append(note)
+            for kept in node.kept:  # one line each on the terminal: taken into its folder, or where it is
+                log.warning("%s", take_kept(node, kept, self.ends.key_file))
             node.kept = []
         return self
 

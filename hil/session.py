@@ -108,10 +108,10 @@ class Endpoint:
 
     @property
     def family(self) -> int:
-        return socket.AF_INET6 if ":" in self.host else socket.AF_INET
+        return socket.AF_INET
 
     def __str__(self) -> str:
-        return f"tcp/[{self.host}]:{self.port}" if ":" in self.host else f"tcp/{self.host}:{self.port}"
+        return f"tcp/{self.host}:{self.port}"
 
 
 def _ipv4(host: str, option: str, text: str) -> ipaddress.IPv4Address:
