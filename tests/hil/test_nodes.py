@@ -370,6 +370,32 @@ def test_a_kept_run_whose_folder_holds_another_run_now_stays_on_the_node(tmp_pat
     assert f.returncode == 0 and len(list(fetched.glob("*/controller.parquet"))) == 1, f.stdout + f.stderr
 
 
+def test_a_runs_messages_go_only_to_the_launcher_that_sent_it_and_a_run_in_flight_is_not_offered(tmp_path, key):
+    """A run that ends after its launcher went away, with the next launcher already paired: its
+    logs are not sent to that one (which would drop them as another run's), they are kept."""
+    from hil.node import Node, _write_private
+
+    node = Node("controller", Endpoint("127.0.0.1", 0), read_key(key), tmp_path / "home")
+    try:
+        sent = []
+
+        class Launcher:
+            def send(self, msg):
+                sent.append((self, msg))
+
+        first, second = Launcher(), Launcher()
+        node._channel = second
+        assert not node.send({"done": "r1"}, to=first) and sent == []
+        assert node.send({"progress": [1, 2]}, to=second) and node.send({"ready": 1}) and len(sent) == 2
+        for run in ("r1", "r2"):
+            (node.home / "runs" / run).mkdir()
+            _write_private(node.home / "runs" / run / "origin.json", {"folder": f"/x/{run}", "rig": run})
+        node._current = ("r2", None)  # still flying (or ending): not kept yet
+        assert [k["run"] for k in node.kept_runs()] == ["r1"] and node.kept_runs()[0]["folder"] == "/x/r1"
+    finally:
+        node.sock.close()
+
+
 def start_in_a(hosts, c: RunConfig, out: Path) -> subprocess.Popen:
     """``hil run`` of ``c`` on host A (its scenario written beside ``out``)."""
     c.write(out.with_suffix(".json"))
