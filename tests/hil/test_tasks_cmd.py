@@ -8,11 +8,11 @@ import json
 import os
 import subprocess
 import sys
-import textwrap
 
 import pytest
 
 from tests.hil.test_refused_at_the_edge import error_lines
+from tests.user_package import write_user_package
 
 PLUGIN = '''
 import dataclasses
@@ -26,19 +26,8 @@ TASK = dataclasses.replace(ground, name="skid", description="the ground robot, r
 def user_site(tmp_path):
     """A folder on PYTHONPATH holding a user's package ``skidbot`` and its distribution's entry
     points (as pip leaves them): one good task and one whose module fails to import."""
-    site = tmp_path / "site"
-    (site / "skidbot").mkdir(parents=True)
-    (site / "skidbot" / "__init__.py").write_text(PLUGIN)
-    (site / "skidbot" / "broken.py").write_text("import no_such_dependency\n")
-    info = site / "skidbot-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: skidbot\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(textwrap.dedent("""\
-        [hil.tasks]
-        skid = skidbot:TASK
-        wreck = skidbot.broken:TASK
-        """))
-    return site
+    return write_user_package(tmp_path / "site", "skidbot", {"__init__.py": PLUGIN, "broken.py": "import no_such_dependency\n"},
+                              {"skid": "skidbot:TASK", "wreck": "skidbot.broken:TASK"})
 
 
 def hil_with(site, *args, cwd):

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ import pytest
 import plant
 from plant.registry import fingerprint, get_task, load_all, task_names
 from plant.tasks import Task, TaskError
+from tests.user_package import write_user_package
 
 ROBOT = '''
 import numpy as np
@@ -37,20 +37,10 @@ WRONG_NAME = make("other")
 def robot_pkg(tmp_path, monkeypatch):
     """A user's package ``myrobot`` in a folder, registered by an entry point of its own
     distribution (a dist-info folder on sys.path, as pip would leave it)."""
-    (tmp_path / "myrobot").mkdir()
-    (tmp_path / "myrobot" / "__init__.py").write_text(ROBOT)
-    (tmp_path / "myrobot" / "broken.py").write_text("raise RuntimeError('the URDF is missing')\n")
-    info = tmp_path / "myrobot-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: myrobot\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(textwrap.dedent("""\
-        [hil.tasks]
-        slider = myrobot:TASK
-        slider2 = myrobot:make
-        notatask = myrobot:NOT_A_TASK
-        misnamed = myrobot:WRONG_NAME
-        broken = myrobot.broken:TASK
-        """))
+    write_user_package(tmp_path, "myrobot", {"__init__.py": ROBOT,
+                                             "broken.py": "raise RuntimeError('the URDF is missing')\n"},
+                       {"slider": "myrobot:TASK", "slider2": "myrobot:make", "notatask": "myrobot:NOT_A_TASK",
+                        "misnamed": "myrobot:WRONG_NAME", "broken": "myrobot.broken:TASK"})
     monkeypatch.syspath_prepend(str(tmp_path))
     from plant import registry
 
