@@ -1,6 +1,6 @@
 """Benchmark the plant worlds: physics steps per second and real-time factor.
 
-For every world ("cargo", "ground", "rendezvous", "quadruped") at 240 Hz and 1 kHz
+For every registered task's world (the built-ins: "cargo", "ground", "rendezvous", "quadruped") at 240 Hz and 1 kHz
 physics, in two ways:
 
 * ``per-step``: ``step(u, 1/physics_hz)`` then ``observe()`` after *every* physics
@@ -35,7 +35,6 @@ HELP = "physics steps/s and real-time factor of each plant world at 240 Hz and 1
 
 log = logging.getLogger(__name__)
 
-WORLDS = ("cargo", "ground", "rendezvous", "quadruped")
 RATES_HZ = (240.0, 1000.0)
 TARGETS = {"cargo": 50_000.0, "quadruped": 10_000.0}  # steps/s, per-step observation, 1 kHz
 
@@ -43,7 +42,8 @@ TARGETS = {"cargo": 50_000.0, "quadruped": 10_000.0}  # steps/s, per-step observ
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=1.0, help="wall time per measurement, s (default: %(default)s)")
     parser.add_argument("--repeat", type=int, default=3, help="measurements per case; the best is reported (default: %(default)s)")
-    parser.add_argument("--worlds", nargs="+", choices=WORLDS, default=list(WORLDS), help="worlds to measure")
+    parser.add_argument("--worlds", nargs="+", metavar="TASK", help="the tasks whose worlds to measure (default: every "
+                        "registered task, `hil tasks`)")
     parser.add_argument("--json", type=Path, help="also write the results to this JSON file")
 
 
@@ -130,6 +130,15 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(f"--seconds={args.seconds!r}: expected a duration > 0")
     if args.repeat < 1:
         raise SystemExit(f"--repeat={args.repeat!r}: expected >= 1")
+    from plant.registry import get_task, task_names
+    from plant.tasks import TaskError
+
+    worlds = args.worlds or list(task_names())
+    try:
+        for task in worlds:
+            get_task(task)
+    except TaskError as exc:
+        raise SystemExit(f"--worlds: {exc}") from None
     load = os.getloadavg()
     results: dict = {"load_average": load, "cpus": os.cpu_count(), "baseline": {}, "worlds": {}}
     print(f"hil bench plants: best of {args.repeat} x {args.seconds:g} s; load average {load[0]:.2f} on {os.cpu_count()} CPUs")
@@ -138,12 +147,12 @@ def main(args: argparse.Namespace) -> int:
     print("baseline (bare PyBullet loop, quadrotor-load body): "
           + ", ".join(f"{hz} Hz {v:,.0f} steps/s" for hz, v in results["baseline"].items()))
     print(f"{'world':<11} {'physics':>8} {'per-step obs':>14} {'RTF':>6} {'vs bare':>8} {'per-period obs':>16} {'RTF':>6}")
-    for task in args.worlds:
+    for task in worlds:
         results["worlds"][task] = {}
         for hz in RATES_HZ:
             try:
                 r = measure_world(task, hz, args.seconds, args.repeat)
-            except ImportError as exc:  # the quadruped may not exist yet
+            except (ImportError, TaskError) as exc:  # a world that cannot be built here
                 results["worlds"][task] = {"missing": str(exc)}
                 print(f"{task:<11} missing: {exc}")
                 break
