@@ -43,9 +43,10 @@ from pathlib import Path
 
 from hil import rundir
 from hil.config import ConfigError, RunConfig, resolve_link
-from hil.plan import Session, needs_vbus, preflight
+from hil.plan import Session, can_signals, needs_vbus, preflight
 from hil.session import Channel, Endpoint, Ends, SessionError, connect, new_key, read_key
 from hil.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
+from transport.dbc import write_dbc
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +99,8 @@ class RunResult:
 
 def prepare_run_dir(cfg: RunConfig, run_dir: Path, params: dict | None, info: dict | None = None) -> Path:
     """Lay out ``run_dir`` for one run of ``cfg`` (checked by :func:`~hil.plan.preflight`): its
-    config, parameters and the plant's declared interface (``info``, else built here). The
+    config, parameters and the plant's declared interface (``info``, else built here), and for a
+    run of DBC frames on CAN the DBC made from that interface (``bus.dbc``, what both ends use). The
     previous run's files in ``run_dir`` are removed first (:func:`hil.rundir.clear`); the
     command line refuses such a folder unless ``--overwrite`` (:func:`hil.rundir.claim`).
     Raises :class:`~hil.config.ConfigError` for a run folder that is a file."""
@@ -110,7 +112,11 @@ def prepare_run_dir(cfg: RunConfig, run_dir: Path, params: dict | None, info: di
     cfg.write(run_dir / "config.json")
     if params is not None:
         (run_dir / "params.json").write_text(json.dumps(params) + "\n")
-    (run_dir / "plant_info.json").write_text(json.dumps(info if info is not None else plant_info(cfg), indent=2) + "\n")
+    info = info if info is not None else plant_info(cfg)
+    (run_dir / "plant_info.json").write_text(json.dumps(info, indent=2) + "\n")
+    signals = can_signals(cfg, info)
+    if signals is not None:  # the DBC both ends lay their frames out by, for CAN tools
+        write_dbc(signals, run_dir / rundir.BUS_DBC)
     return run_dir
 
 

@@ -51,6 +51,7 @@ class Session:
     telemetry_port: int = 0  # the live view's telemetry receiver (hil.live); 0: none
     zenoh_host: str = "127.0.0.1"
     can_host: str = "127.0.0.1"
+    run_dir: Path | None = dataclasses.field(default=None, compare=False)  # where it was read: the run's other inputs
 
     @classmethod
     def new(cls, rig: str, zenoh_port: int, can_port: int = 0, telemetry_port: int = 0, **hosts) -> "Session":
@@ -74,7 +75,8 @@ class Session:
         d = json.loads((Path(run_dir) / (name or SESSION_FILE)).read_text())
         return cls(rig=d["rig"], zenoh_port=int(d["zenoh_port"]), can_port=int(d.get("can_port") or 0),
                    key=bytes.fromhex(d.get("key", "")), telemetry_port=int(d.get("telemetry_port") or 0),
-                   zenoh_host=d.get("zenoh_host") or "127.0.0.1", can_host=d.get("can_host") or "127.0.0.1")
+                   zenoh_host=d.get("zenoh_host") or "127.0.0.1", can_host=d.get("can_host") or "127.0.0.1",
+                   run_dir=Path(run_dir))
 
     def public(self) -> dict:
         """What may go into logs and reports (everything but the key)."""
@@ -256,6 +258,22 @@ def command_box(task: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
     return tuple(float(v) for v in t.cmd_lo), tuple(float(v) for v in t.cmd_hi)
 
 
+def can_signals(cfg: RunConfig, info: dict | None):
+    """The names, units and command box of the run's DBC (:class:`transport.dbc.CanSignals`)
+    from the plant's declared interface ``info`` (``plant_info.json``) when the run puts DBC
+    frames on a CAN bus; None otherwise (or without ``info``: the generic ``hil.dbc``)."""
+    from transport.dbc import CanSignals
+
+    if info is None or cfg.link not in ("can", "both") or cfg.can_profile != "dbc":
+        return None
+    return CanSignals.of(info)
+
+
+def _plant_info(run_dir: Path | None) -> dict | None:
+    path = run_dir / "plant_info.json" if run_dir is not None else None
+    return json.loads(path.read_text()) if path is not None and path.is_file() else None
+
+
 @dataclass(frozen=True)
 class Plan:
     """Each process's configuration for one run (see :func:`plan`)."""
@@ -280,7 +298,8 @@ class Plan:
             can=CanConfig(interface=cfg.can_interface, channel=cfg.can_channel, host=s.can_host,
                           port=s.can_port or cfg.can_port or CanConfig.port,  # socketcand's usual 29536
                           profile=cfg.can_profile, plant_node_id=cfg.plant_node_id,
-                          controller_node_id=cfg.controller_node_id, cmd_lo=box[0], cmd_hi=box[1]),
+                          controller_node_id=cfg.controller_node_id, cmd_lo=box[0], cmd_hi=box[1],
+                          signals=can_signals(cfg, _plant_info(s.run_dir))),
             faults=faults,
             key=s.key,
         )

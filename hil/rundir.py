@@ -27,8 +27,9 @@ from hil.config import ConfigError
 RUN_FILES = ("config.json", "ports.json", "ports-*.json", "clock_sync.json", "plant_info.json", "params.json", "run.json", "run.json.tmp", "progress",
              "progress.tmp",
              "metrics.json", "metrics.json.tmp", "report.md", "report.md.tmp", "vbus.json", "run.mcap",
-             "plant.log", "controller.log", "bus.log", "*.parquet", "*.arrows", "*.png", "*.prof")
+             "plant.log", "controller.log", "bus.log", "bus.dbc", "*.parquet", "*.arrows", "*.png", "*.prof")
 SERIES_PREFIX = "run-"
+BUS_DBC = "bus.dbc"  # the DBC a CAN run's frames are laid out by (hil.plan.can_signals, transport.dbc)
 
 
 def run_files(run_dir: Path) -> list[Path]:

@@ -1,4 +1,6 @@
-"""Messages as CAN frames, laid out by the DBC file shipped beside this module (``hil.dbc``).
+"""Messages as CAN frames, laid out by the DBC file shipped beside this module (``hil.dbc``),
+or by a task's own DBC made from it (:mod:`transport.dbc`: the same frames and bits, the
+value signals named after the task's components, with units).
 
 The DBC is the contract: it is read once with cantools and the frame IDs and signal
 positions, lengths, signedness and scales used here all come from it (a test checks
@@ -46,11 +48,12 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+from transport import dbc
+from transport.dbc import DBC_PATH, CanSignals, build_database
 from transport.messages import Command, DecodeError, MessageError, State
 
 log = logging.getLogger(__name__)
 
-DBC_PATH = Path(__file__).with_name("hil.dbc")
 FRAME_BYTES = 8
 MAX_PARTIALS = 4  # messages being reassembled at once; older ones are given up as incomplete
 STALE_AFTER = 2  # a partial message is given up once this many others completed after it began
@@ -154,30 +157,47 @@ class MessageLayout:
 
 
 class CanCodec:
-    """The frame layouts of :data:`DBC_PATH`, compiled from cantools' reading of it."""
+    """The frame layouts of a DBC, compiled from cantools' reading of it: the shipped
+    :data:`DBC_PATH` (generic ``X0 .. X15``, ``U0 .. U5``), another DBC file, or a task's
+    DBC made from its :class:`~transport.dbc.CanSignals` (:mod:`transport.dbc`).
 
-    def __init__(self, dbc_path: Path | str = DBC_PATH) -> None:
+    Which frames carry which values is told by position, not by name: the header frames
+    by their names, the value frames are those whose IDs follow ``CMD_REF`` / ``STATE_TSIM``
+    one by one (:func:`transport.dbc.value_frames`), two values each (the last may carry
+    one), in start-bit order. A DBC that breaks the layout is refused with ValueError."""
+
+    def __init__(self, source: Path | str | CanSignals = DBC_PATH) -> None:
         import cantools  # heavy; only links and tests need it
 
-        self.dbc_path = Path(dbc_path)
-        try:
-            db = cantools.database.load_file(str(self.dbc_path))
-        except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
-            raise ValueError(f"DBC file {self.dbc_path}: cannot be read ({exc})") from None
+        if isinstance(source, CanSignals):
+            self.dbc_path = None
+            self.name = f"the DBC of task {source.task}"
+            db = build_database(source)
+        else:
+            self.dbc_path = Path(source)
+            self.name = self.dbc_path.name
+            try:
+                db = cantools.database.load_file(str(self.dbc_path))
+            except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+                raise ValueError(f"DBC file {self.dbc_path}: cannot be read ({exc})") from None
         self.db = db
-        self.command = self._layout(db, Command, "CMD_HDR", "CMD_TMONO", "CMD_REF", "STATE_SEQ", "CMD_U", "U", "N_U")
-        self.state = self._layout(db, State, "STATE_HDR", "STATE_TMONO", "STATE_TSIM", "T_SIM_NS", "STATE_X", "X", "N_X")
+        self.command = self._layout(db, Command, "CMD_HDR", "CMD_TMONO", "CMD_REF", "STATE_SEQ", "N_U")
+        self.state = self._layout(db, State, "STATE_HDR", "STATE_TMONO", "STATE_TSIM", "T_SIM_NS", "N_X")
         self.counter = self._sig(db, "STATE_HDR", "COUNTER")
         self.seq_frag = self._sig(db, "STATE_HDR", "SEQ_FRAG")
         self.crc = self._sig(db, "STATE_HDR", "CRC")
         if (self.counter.start, self.seq_frag.start, self.crc.start) != (48, 52, 56) or self.crc.length != 8:
-            raise ValueError(f"DBC file {self.dbc_path}: COUNTER/SEQ_FRAG/CRC must sit in bytes 6-7 of every frame")
+            raise ValueError(f"DBC {self.name}: COUNTER/SEQ_FRAG/CRC must sit in bytes 6-7 of every frame")
+        laid_out = set(self.command.ids) | set(self.state.ids)
         for frame in db.messages:
             if frame.length != FRAME_BYTES or frame.is_extended_frame:
-                raise ValueError(f"DBC file {self.dbc_path}: frame {frame.name} must be a standard 8-byte frame")
+                raise ValueError(f"DBC {self.name}: frame {frame.name} must be a standard 8-byte frame")
+            if frame.frame_id not in laid_out:
+                raise ValueError(f"DBC {self.name}: frame {frame.name} (0x{frame.frame_id:03X}) is in neither layout; "
+                                 "expected value frames to follow CMD_REF / STATE_TSIM, one ID after the other")
             for name, ref in (("COUNTER", self.counter), ("SEQ_FRAG", self.seq_frag), ("CRC", self.crc)):
                 if self._sig(db, frame.name, name) != ref:
-                    raise ValueError(f"DBC file {self.dbc_path}: {frame.name}.{name} differs from STATE_HDR.{name}")
+                    raise ValueError(f"DBC {self.name}: {frame.name}.{name} differs from STATE_HDR.{name}")
         self.names = {frame.frame_id: frame.name for frame in db.messages}
 
     @staticmethod
@@ -190,20 +210,23 @@ class CanCodec:
             raise ValueError(f"DBC signal {frame_name}.{signal_name}: expected a little-endian integer signal")
         return Sig(s.name, s.start, s.length, s.is_signed, s.scale, s.offset, s.minimum, s.maximum)
 
-    def _layout(self, db, msg_type, hdr, tmono, third, third_sig, value_prefix, value_sig, n_sig) -> MessageLayout:
-        value_frames = sorted((m for m in db.messages if m.name.startswith(value_prefix)), key=lambda m: m.frame_id)
+    def _layout(self, db, msg_type, hdr, tmono, third, third_sig, n_sig) -> MessageLayout:
+        try:
+            value_frames = dbc.value_frames(db, third)
+        except KeyError:
+            raise ValueError(f"DBC {self.name}: has no frame {third}") from None
         values = []
-        for frame in value_frames:
-            sigs = sorted((s for s in frame.signals if s.name.startswith(value_sig) and s.name[len(value_sig):].isdigit()),
-                          key=lambda s: s.start)
+        for k, frame in enumerate(value_frames):
+            sigs = sorted((s for s in frame.signals if s.name not in dbc.TRAILER), key=lambda s: s.start)
+            last = k == len(value_frames) - 1
+            if not (len(sigs) == 2 or (last and len(sigs) == 1)) or any(s.start + s.length > 48 for s in sigs):
+                raise ValueError(f"DBC {self.name}: value frame {frame.name} carries {[s.name for s in sigs]}; expected "
+                                 "two value signals in bytes 0-5 (one in the last value frame)")
             values += [self._sig(db, frame.name, s.name) for s in sigs]
-        expected = [f"{value_sig}{i}" for i in range(len(values))]
-        if [s.name for s in values] != expected or len(values) != 2 * len(value_frames):
-            raise ValueError(f"DBC file {self.dbc_path}: {value_prefix} frames must carry {value_sig}0, {value_sig}1, ... two per frame")
         n = self._sig(db, hdr, n_sig)
         hi, lo = self._sig(db, hdr, "T_MONO_NS_HI"), self._sig(db, tmono, "T_MONO_NS_LO")
         if hi.scale != 2**lo.length or hi.offset or lo.scale != 1 or lo.offset:
-            raise ValueError(f"DBC file {self.dbc_path}: T_MONO_NS_HI must scale by 2**{lo.length} over an unscaled T_MONO_NS_LO")
+            raise ValueError(f"DBC {self.name}: T_MONO_NS_HI must scale by 2**{lo.length} over an unscaled T_MONO_NS_LO")
         max_values = min(len(values), int(n.maximum) if n.maximum is not None else n.raw_hi)
         return MessageLayout(
             msg_type=msg_type,
@@ -242,7 +265,7 @@ class CanCodec:
             values, vec_name, third = msg.u, "u", msg.state_seq
         n = len(values)
         if n > lay.max_values:
-            raise MessageError(f"{vec_name} has {n} values: the CAN layout ({self.dbc_path.name}) carries at most {lay.max_values}")
+            raise MessageError(f"{vec_name} has {n} values: the CAN layout ({self.name}) carries at most {lay.max_values}")
         t_mono = msg.t_mono_ns
         lo_bits = lay.t_mono_lo.length
         if t_mono >> (lo_bits + lay.t_mono_hi.length):
@@ -294,6 +317,13 @@ def default_codec(dbc_path: str = str(DBC_PATH)) -> CanCodec:
     return CanCodec(dbc_path)
 
 
+@lru_cache(maxsize=8)
+def codec_for(signals: CanSignals | None) -> CanCodec:
+    """The codec of a task's DBC (:mod:`transport.dbc`), built once per process; None: the
+    shipped generic DBC."""
+    return default_codec() if signals is None else CanCodec(signals)
+
+
 class Reassembler:
     """Turns received frames back into messages of one type, rejecting bad frames.
 
@@ -341,7 +371,7 @@ class Reassembler:
             if not extended and frame_id in self._other_ids:
                 raise DecodeError("wrong_direction", f"frame 0x{frame_id:03X} ({self.codec.names[frame_id]}) is one this end sends")
             kind = "extended" if extended else "standard"
-            raise DecodeError("unknown_id", f"{kind} frame ID 0x{frame_id:X} is not in {self.codec.dbc_path.name}")
+            raise DecodeError("unknown_id", f"{kind} frame ID 0x{frame_id:X} is not in {self.codec.name}")
         name = self.codec.names[frame_id]
         if len(data) != FRAME_BYTES:
             raise DecodeError("bad_dlc", f"frame 0x{frame_id:03X} ({name}) has DLC {len(data)}, the DBC says {FRAME_BYTES}")
@@ -461,13 +491,16 @@ class ProfileEnd:
 
 
 class DbcEnd(ProfileEnd):
-    """The project's DBC (this module): standard 8-byte frames, CRC keyed with the run's key byte."""
+    """The project's DBC (this module): standard 8-byte frames, CRC keyed with the run's key byte;
+    the task's DBC when ``can_cfg.signals`` names the task's signals (:mod:`transport.dbc`),
+    else the generic ``hil.dbc`` (the same wire either way)."""
 
     name = "dbc"
 
     def __init__(self, role: str, key: bytes, can_cfg=None) -> None:
         super().__init__(role, key, can_cfg)
-        self.codec = default_codec()
+        self.codec = codec_for(getattr(can_cfg, "signals", None))
+        log.info("%s end: frames laid out by %s", role, self.codec.name)
         self._counters: dict[int, int] = {}
         self._key_byte = key_byte(key)
         self._reasm = Reassembler(self.codec, Command if role == "plant" else State, self._key_byte)

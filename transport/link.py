@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
+from transport.dbc import CanSignals
 from transport.faults import FaultConfig, FaultInjector
 from transport.messages import Command, MessageError, State
 from transport.sequence import DUPLICATE, SeqTracker
@@ -107,6 +108,9 @@ class CanConfig:
                 (:mod:`transport.can_codec` ``PROFILES``).
     plant_node_id, controller_node_id: the two DroneCAN nodes (1-127, different).
     cmd_lo, cmd_hi: the command box, which DroneCAN's unitless actuator commands scale to.
+    signals:    the task's names, units and command box for the ``dbc`` profile's DBC
+                (:class:`transport.dbc.CanSignals`; :mod:`transport.dbc` makes the DBC);
+                None: the generic ``hil.dbc``. The wire is the same either way.
     """
 
     interface: str = "socketcand"
@@ -119,9 +123,12 @@ class CanConfig:
     controller_node_id: int = 20
     cmd_lo: tuple[float, ...] = ()
     cmd_hi: tuple[float, ...] = ()
+    signals: CanSignals | None = None
 
     def __post_init__(self) -> None:
         check_node_ids(self.plant_node_id, self.controller_node_id)
+        if self.signals is not None and not isinstance(self.signals, CanSignals):
+            raise ValueError(f"can.signals={self.signals!r}: expected a transport.dbc.CanSignals or None")
         if not isinstance(self.interface, str) or not self.interface:
             raise ValueError(f"can.interface={self.interface!r}: expected a python-can interface name such as 'socketcand'")
         if not isinstance(self.channel, str) or not self.channel:
