@@ -24,6 +24,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
     "vbus": "hil.vbus_cmd",
     "node": "hil.node",
     "key": "hil.key_cmd",
+    "dbc": "hil.dbc_cmd",
     "experiment": {
         "policies": "hil.experiments.policy_comparison",
         "model-gap": "hil.experiments.model_gap",

@@ -18,6 +18,9 @@ topic                     one message per                      from
 ``/controller/cmd``       command sent: ``u`` as sent          ``controller.parquet``
 ``/scene``                plant tick (``foxglove.SceneUpdate``)  :mod:`hil.export.scene`
 ``/tf``                   plant tick (``foxglove.FrameTransforms``)
+``/can/frames``           DBC frame on the bus (runs of the    the bus capture and the run's
+                          DBC profile over CAN): name, ID,     ``bus.dbc``
+                          signals under the task's names       (:func:`hil.logs.bus.dbc_frames`)
 ``/can/transfers``        DroneCAN transfer on the bus (runs   the bus capture
                           under ``--can-profile dronecan``):   (:func:`hil.logs.bus.dronecan_transfers`)
                           type, node, frames and its fields
@@ -29,7 +32,7 @@ The same JSON documents, with the two process logs' ``hil.header`` (the plant's 
 ``summary`` and link statistics), are MCAP metadata records (``hil.config``,
 ``hil.plant_info``, ``hil.run``, ``hil.metrics``, ``hil.plant_header``,
 ``hil.controller_header``, ``hil.scene_geometry``, ``hil.export``: each key's value as JSON
-text) and the files themselves are attachments.
+text) and the files themselves are attachments (with a CAN run's ``bus.dbc``).
 
 Log time (the clock a viewer plays by) is one of the two clocks of the logs:
 
@@ -58,14 +61,15 @@ import numpy as np
 import pandas as pd
 
 from hil import logs
-from hil.logs.bus import dronecan_transfers
+from hil.logs.bus import dbc_frames, dronecan_transfers
 
 log = logging.getLogger(__name__)
 
 CLOCKS = ("sim", "mono")
 DEFAULT_FILE = "run.mcap"
 JSON_FILES = {"config": "config.json", "plant_info": "plant_info.json", "run": "run.json", "metrics": "metrics.json"}
-ATTACHED = ("config.json", "plant_info.json", "run.json", "metrics.json", "report.md")
+ATTACHED = ("config.json", "plant_info.json", "run.json", "metrics.json", "report.md", "bus.dbc")
+_MEDIA = {".json": "application/json", ".md": "text/markdown", ".dbc": "text/plain"}
 
 _JSON_TYPES = {"i": "integer", "u": "integer", "f": "number", "b": "boolean"}
 
@@ -201,6 +205,15 @@ def channels(run: logs.Run, clock: str = "sim") -> list[dict]:
     out.append({"topic": "/controller/cmd", "df": sent, "t_sim": t, "log_ns": _log_ns(t, sent["t_cmd_sent_ns"], clock),
                 "title": "hil.CommandSent", "what": "one command as the controller sent it (tick: the controller tick)"})
 
+    frames = dbc_frames(run)
+    if frames is not None and len(frames[0]):
+        df, can_units = frames
+        t = sim_at(df["t_mono_ns"])
+        out.append({"topic": "/can/frames", "df": df, "t_sim": t, "log_ns": _log_ns(t, df["t_mono_ns"], clock),
+                    "title": "hil.CanFrame", "units": can_units,
+                    "what": "one DBC frame on the bus, decoded with the run's DBC (bus.dbc): its name, ID and "
+                            "signals (x / u: the task's state / command components, in their units)"})
+
     transfers = dronecan_transfers(run)
     if transfers is not None and len(transfers):
         t = sim_at(transfers["t_mono_ns"])
@@ -210,7 +223,7 @@ def channels(run: logs.Run, clock: str = "sim") -> list[dict]:
                             "frames and its fields (u in the command's units, x in the state's)"})
 
     for ch in out:
-        ch["schema"] = _schema(ch.pop("title"), ch["df"], units, ch.pop("what"))
+        ch["schema"] = _schema(ch.pop("title"), ch["df"], ch.pop("units", units), ch.pop("what"))
         ch["docs"] = _records(ch.pop("df"), ch.pop("t_sim"))
     return out
 
@@ -320,7 +333,7 @@ def export_mcap(run_dir: str | Path, out_path: str | Path | None = None, *, cloc
         for name in ATTACHED:
             path = run_dir / name
             if path.is_file():
-                media = "application/json" if name.endswith(".json") else "text/markdown"
+                media = _MEDIA[path.suffix]
                 writer.attach(log_time=first_ns, create_time=first_ns, name=name, media_type=media,
                               data=path.read_bytes())
         done = True

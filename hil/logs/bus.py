@@ -10,6 +10,7 @@ import re
 import pandas as pd
 
 from hil.logs.schema import Run
+from hil.rundir import BUS_DBC
 
 log = logging.getLogger(__package__)  # one logger for the package: its warnings name hil.logs
 
@@ -25,6 +26,23 @@ def _capture_path(run: Run):
     return path if path is not None and path.is_file() else None
 
 
+def run_dbc(run: Run):
+    """The DBC the run's frames were laid out by, as a cantools database: the run folder's
+    ``bus.dbc`` (the task's signal names and units, :mod:`transport.dbc`), else, for a run
+    from before it was written, the generic ``transport/hil.dbc`` (the same wire)."""
+    import cantools
+
+    from transport.dbc import DBC_PATH
+
+    path = run.run_dir / BUS_DBC
+    if path.is_file():
+        try:
+            return cantools.database.load_file(str(path))
+        except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+            log.warning("%s: unreadable (%s); decoding with %s", path, exc, DBC_PATH.name)
+    return cantools.database.load_file(str(DBC_PATH))
+
+
 def _profile(run: Run) -> str:
     return (run.config or {}).get("can_profile") or "dbc"
 
@@ -32,9 +50,10 @@ def _profile(run: Run) -> str:
 def bus_capture(run: Run, decode: bool = False) -> pd.DataFrame | None:
     """The run's CAN bus capture (``config.bus_capture``, written by the virtual bus; any
     python-can log format) as a DataFrame: ``t_s`` (bus time, s), ``can_id``, ``extended``,
-    ``dlc``, ``data`` (hex) and ``message``: under the DBC profile the frame's name in
-    ``transport/hil.dbc`` ("" for an ID the DBC does not define: another node's), and with
-    ``decode`` one column per DBC signal (cantools; NaN where a frame does not carry it);
+    ``dlc``, ``data`` (hex) and ``message``: under the DBC profile the frame's name in the
+    run's DBC (:func:`run_dbc`; "" for an ID the DBC does not define: another node's), and
+    with ``decode`` one column per DBC signal, named as the task names its components
+    (cantools; NaN where a frame does not carry it);
     under DroneCAN the data type's full name ("" for a type neither ``dronecan`` nor our
     vendor DSDL defines, or a standard frame) with ``priority``, ``src`` (node ID) and the
     tail byte's ``start`` / ``end`` / ``transfer_id``. Error and remote frames are left out.
@@ -46,11 +65,7 @@ def bus_capture(run: Run, decode: bool = False) -> pd.DataFrame | None:
         return None
     if _profile(run) == "dronecan":
         return _dronecan_capture(path)
-    import cantools
-
-    from transport.can_codec import DBC_PATH
-
-    db = cantools.database.load_file(str(DBC_PATH))
+    db = run_dbc(run)
     names = {m.frame_id: m.name for m in db.messages}
     rows = []
     for msg in can.LogReader(str(path)):
@@ -92,6 +107,59 @@ def _dronecan_capture(path) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=None if rows else _COLUMNS)
 
 
+def _wall_minus_mono_s(run: Run) -> float | None:
+    try:
+        return float(json.loads((run.run_dir / "vbus.json").read_text())["wall_minus_mono_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def dbc_frames(run: Run) -> tuple[pd.DataFrame, dict[str, dict[str, str]]] | None:
+    """The frames of a DBC run's capture, decoded with the run's DBC (:func:`run_dbc`), one
+    row each, in wire order: ``t_mono_ns`` (the frame's end on the wire, on the processes'
+    CLOCK_MONOTONIC, from ``vbus.json``'s ``wall_minus_mono_s``), ``can_id``, ``message``
+    (the frame's name), its header signals under their DBC names (``SEQ``, ``N_X``, ...) and
+    its value signals as ``x_<name>`` (a State frame's) or ``u_<name>`` (a Command frame's),
+    named as the DBC names them. Returned with the value signals' units, ``{"x": {name:
+    unit}, "u": {...}}``. Frames the DBC does not define are left out. None when the run is
+    not a DBC run over CAN, or has no capture or no clock offset."""
+    import can
+
+    from transport.dbc import DIRECTIONS, TRAILER, value_frames
+
+    path = _capture_path(run)
+    offset_s = _wall_minus_mono_s(run)
+    if _profile(run) != "dbc" or path is None or offset_s is None:
+        return None
+    db = run_dbc(run)
+    values = {f.frame_id: ("x_" if direction == "state" else "u_")
+              for direction, (_, third, _) in DIRECTIONS.items() for f in value_frames(db, third)}
+    units: dict[str, dict[str, str]] = {"x": {}, "u": {}}
+    for m in db.messages:
+        if m.frame_id in values:
+            units[values[m.frame_id][0]].update({s.name: s.unit or "" for s in m.signals if s.name not in TRAILER})
+    names = {m.frame_id: m.name for m in db.messages}
+    rows = []
+    for msg in can.LogReader(str(path)):
+        fid = msg.arbitration_id
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or fid not in names:
+            continue
+        row = {"t_mono_ns": round((msg.timestamp - offset_s) * 1e9), "can_id": fid, "message": names[fid]}
+        try:
+            fields = db.decode_message(fid, bytes(msg.data), decode_choices=False)
+        except Exception:  # cantools raises its own DecodeError, or struct's, for a frame it cannot read
+            rows.append(row)
+            continue
+        prefix = values.get(fid, "")
+        row.update({(prefix + k if prefix and k not in TRAILER else k): v for k, v in fields.items()})
+        rows.append(row)
+    df = pd.DataFrame(rows, columns=None if rows else ["t_mono_ns", "can_id", "message"])
+    for name in df.columns[3:]:
+        if not name.startswith(("x_", "u_")):  # the header and trailer signals are integers (unit scale)
+            df[name] = df[name].astype("Int64")
+    return df, units
+
+
 def dronecan_transfers(run: Run) -> pd.DataFrame | None:
     """The transfers of a DroneCAN run's capture, one row each, in wire order: ``t_mono_ns``
     (its last frame's end on the wire, on the processes' CLOCK_MONOTONIC, from ``vbus.json``'s
@@ -107,11 +175,8 @@ def dronecan_transfers(run: Run) -> pd.DataFrame | None:
     from transport.dronecan.wire import TransferReceiver
 
     path = _capture_path(run)
-    if _profile(run) != "dronecan" or path is None:
-        return None
-    try:
-        offset_s = json.loads((run.run_dir / "vbus.json").read_text())["wall_minus_mono_s"]
-    except (OSError, ValueError, KeyError):
+    offset_s = _wall_minus_mono_s(run)
+    if _profile(run) != "dronecan" or path is None or offset_s is None:
         return None
     lays = {lay.dtid: lay for lay in types().values()}
     rx = TransferReceiver({dtid: lay.crc_seed for dtid, lay in lays.items()})
