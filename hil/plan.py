@@ -42,6 +42,8 @@ class Session:
     can_port:    the virtual CAN bus's port (on ``can_host``), 0 when the run uses none.
     key:         the run's secret (16 random bytes): Zenoh payloads are signed with it and
                  CAN frames sealed with a CRC keyed by it, so nothing else steers the plant.
+    run_dir:     the folder it was read from (None for a new one), which holds the run's other
+                 inputs: ``plant_info.json`` names the signals of the run's DBC (:func:`can_signals`).
     """
 
     rig: str
@@ -51,7 +53,7 @@ class Session:
     telemetry_port: int = 0  # the live view's telemetry receiver (hil.live); 0: none
     zenoh_host: str = "127.0.0.1"
     can_host: str = "127.0.0.1"
-    run_dir: Path | None = dataclasses.field(default=None, compare=False)  # where it was read: the run's other inputs
+    run_dir: Path | None = dataclasses.field(default=None, compare=False)
 
     @classmethod
     def new(cls, rig: str, zenoh_port: int, can_port: int = 0, telemetry_port: int = 0, **hosts) -> "Session":

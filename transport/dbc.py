@@ -166,7 +166,7 @@ def build_database(signals: CanSignals):
     for name in ("CMD_HDR", "CMD_TMONO", "CMD_REF", "STATE_HDR", "STATE_TMONO", "STATE_TSIM"):
         messages.append(copy.deepcopy(template.get_message_by_name(name)))
     used = {s.name for m in messages for s in m.signals}
-    box = dict(zip(signals.command_names, zip(signals.command_lo, signals.command_hi)))
+    box = list(zip(signals.command_lo, signals.command_hi))  # empty: no box declared
     for direction, (_, third, prefix) in DIRECTIONS.items():
         names = signals.state_names if direction == "state" else signals.command_names
         units = signals.state_units if direction == "state" else signals.command_units
@@ -182,8 +182,8 @@ def build_database(signals: CanSignals):
             for i in range(k, min(k + 2, len(names))):
                 slot = slots[i][1]
                 lo, hi = slot.minimum, slot.maximum
-                if direction == "command" and names[i] in box:
-                    lo, hi = max(lo, box[names[i]][0]), min(hi, box[names[i]][1])
+                if direction == "command" and box:
+                    lo, hi = max(lo, box[i][0]), min(hi, box[i][1])
                 label = names[i] if names[i] == idents[i] else f"{idents[i]} ({names[i]})"
                 sigs.append(Signal(name=idents[i], start=slot.start, length=slot.length, byte_order=slot.byte_order,
                                    is_signed=slot.is_signed, conversion=copy.deepcopy(slot.conversion),

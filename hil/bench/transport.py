@@ -779,7 +779,8 @@ def _run_interleaved(rows: list[_Row], n: int, warmup: int, block: int, gap_s: f
 def _codec_rows(n: int = 3000) -> dict:
     """In-process cost of encoding and decoding one cargo State (µs per message)."""
     from transport import zenoh_codec
-    from transport.can_codec import Reassembler, default_codec
+    from hil.dbc_cmd import task_signals
+    from transport.can_codec import Reassembler, codec_for, default_codec
     from transport.messages import State
 
     state, _ = _cargo_messages()
@@ -791,14 +792,18 @@ def _codec_rows(n: int = 3000) -> dict:
         zenoh_codec.decode(zenoh_codec.encode(state))
     zenoh_us = (perf() - t0) / n / 1e3
 
-    counters: dict[int, int] = {}
-    reasm = Reassembler(codec, State)
-    t0 = perf()
-    for k in range(n):
-        msg = State(seq=k, t_mono_ns=state.t_mono_ns, t_sim_ns=k, x=STATE_X)
-        for fid, data in codec.encode(msg, counters):
-            reasm.feed(fid, data)
-    ours_us = (perf() - t0) / n / 1e3
+    def can_us(codec) -> float:
+        counters: dict[int, int] = {}
+        reasm = Reassembler(codec, State)
+        t0 = perf()
+        for k in range(n):
+            msg = State(seq=k, t_mono_ns=state.t_mono_ns, t_sim_ns=k, x=STATE_X)
+            for fid, data in codec.encode(msg, counters):
+                reasm.feed(fid, data)
+        return (perf() - t0) / n / 1e3
+
+    task = codec_for(task_signals("cargo"))  # what a cargo run over CAN uses (bus.dbc)
+    ours_us, task_us = can_us(codec), can_us(task)
 
     frames = codec.encode(state, {})
     db = codec.db
@@ -808,7 +813,8 @@ def _codec_rows(n: int = 3000) -> dict:
         for fid, fields in decoded:
             db.decode_message(fid, db.encode_message(fid, fields))
     cantools_us = (perf() - t0) / (n // 3) / 1e3
-    return {"zenoh_codec_us": zenoh_us, "can_codec_us": ours_us, "cantools_us": cantools_us, "frames": len(frames)}
+    return {"zenoh_codec_us": zenoh_us, "can_codec_us": ours_us, "can_codec_task_dbc_us": task_us,
+            "cantools_us": cantools_us, "frames": len(frames)}
 
 
 def _realtime(enable: bool) -> str:
@@ -940,7 +946,8 @@ def main(args) -> int:
         print()
         print(f"codec, one cargo State encoded + decoded in-process: zenoh {c['zenoh_codec_us']:.1f} us; "
               f"CAN ({c['frames']} frames) {c['can_codec_us']:.1f} us vs cantools {c['cantools_us']:.1f} us "
-              f"({c['cantools_us'] / c['can_codec_us']:.1f}x)")
+              f"({c['cantools_us'] / c['can_codec_us']:.1f}x); with the cargo task's DBC "
+              f"{c['can_codec_task_dbc_us']:.1f} us ({c['can_codec_task_dbc_us'] / c['can_codec_us']:.2f}x hil.dbc's)")
     print("\n(the machine is shared: absolute figures vary between runs; re-run with `hil bench transport`)")
     if args.out:
         with open(args.out, "w") as f:

@@ -22,7 +22,7 @@ from hil.logs.bus import bus_capture, bus_figures, dbc_frames
 from hil.pair import plant_info
 from tests.hil.test_refused_at_the_edge import error_lines, hil
 from transport.can_codec import CanCodec, Reassembler, default_codec, key_byte
-from transport.dbc import build_database
+from transport.dbc import build_database, dbc_text
 from transport.messages import Command, State
 
 PD = "examples.pd_hover:PDHover"
@@ -84,6 +84,7 @@ def test_a_can_run_leaves_its_dbc_and_its_capture_decodes_to_the_tasks_names(can
     for name in run.obs_names:
         assert states[0][name] == pytest.approx(first[f"x_{name}"], abs=1e-4)  # px ≈ the plant's first state
     assert states[0]["px"] == pytest.approx(START[0], abs=1e-4) and states[0]["vx"] == pytest.approx(START[3], abs=1e-4)
+    assert (can_run / "bus.dbc").read_text() == dbc_text(task_signals("cargo"))  # what `hil dbc --task cargo` writes
     # the run's processes laid frames out by it: both ends said so
     for role in ("plant", "controller"):
         assert "frames laid out by the DBC of task cargo" in (can_run / f"{role}.log").read_text()
