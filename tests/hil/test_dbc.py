@@ -84,7 +84,7 @@ def test_a_can_run_leaves_its_dbc_and_its_capture_decodes_to_the_tasks_names(can
     for name in run.obs_names:
         assert states[0][name] == pytest.approx(first[f"x_{name}"], abs=1e-4)  # px ≈ the plant's first state
     assert states[0]["px"] == pytest.approx(START[0], abs=1e-4) and states[0]["vx"] == pytest.approx(START[3], abs=1e-4)
-    assert (can_run / "bus.dbc").read_text() == dbc_text(task_signals("cargo"))  # what `hil dbc --task cargo` writes
+    assert (can_run / "bus.dbc").read_bytes() == dbc_text(task_signals("cargo")).encode()  # what `hil dbc --task cargo` writes
     # the run's processes laid frames out by it: both ends said so
     for role in ("plant", "controller"):
         assert "frames laid out by the DBC of task cargo" in (can_run / f"{role}.log").read_text()
