@@ -258,6 +258,18 @@ def command_box(task: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
     return tuple(float(v) for v in t.cmd_lo), tuple(float(v) for v in t.cmd_hi)
 
 
+def can_signals(cfg: RunConfig, info: dict | None = None):
+    """The names, units and command box of the run's DBC (:class:`transport.dbc.CanSignals`)
+    when the run puts DBC frames on a CAN bus, None otherwise: from the plant's declared
+    interface ``info`` (``plant_info.json``), by default the task's declaration's (each end
+    has the declaration, so both lay out the same frames)."""
+    from transport.dbc import CanSignals
+
+    if cfg.link not in ("can", "both") or cfg.can_profile != "dbc":
+        return None
+    return CanSignals.of(info if info is not None else {**declared_task(cfg.task).interface(), "task": cfg.task})
+
+
 @dataclass(frozen=True)
 class Plan:
     """Each process's configuration for one run (see :func:`plan`)."""
@@ -282,7 +294,8 @@ class Plan:
             can=CanConfig(interface=cfg.can_interface, channel=cfg.can_channel, host=s.can_host,
                           port=s.can_port or cfg.can_port or CanConfig.port,  # socketcand's usual 29536
                           profile=cfg.can_profile, plant_node_id=cfg.plant_node_id,
-                          controller_node_id=cfg.controller_node_id, cmd_lo=box[0], cmd_hi=box[1]),
+                          controller_node_id=cfg.controller_node_id, cmd_lo=box[0], cmd_hi=box[1],
+                          signals=can_signals(cfg)),
             faults=faults,
             key=s.key,
         )
