@@ -169,17 +169,8 @@ def preflight(cfg: RunConfig) -> None:
     if (cfg.zenoh_protocol != "tcp" or cfg.zenoh_lease_ms is not None) and cfg.link not in ("zenoh", "both"):
         field = "zenoh_protocol" if cfg.zenoh_protocol != "tcp" else "zenoh_lease_ms"
         raise _refuse(field, getattr(cfg, field), f"this run's --link {cfg.link} has no Zenoh session (use --link zenoh or both)")
-    if cfg.zenoh_config and (cfg.zenoh_protocol != "tcp" or cfg.zenoh_lease_ms is not None):
-        raise _refuse("zenoh_config", cfg.zenoh_config, "the file names its own endpoints and lease: set them there, "
-                      "not with --zenoh-protocol / --zenoh-lease-ms")
-    if cfg.link in ("zenoh", "both") and cfg.zenoh_config:
-        from transport.links import ZenohConfig
-        from transport.zenoh_link import session_config
-
-        try:
-            session_config(ZenohConfig(config_file=cfg.zenoh_config), listen=True)
-        except ValueError as exc:
-            raise _refuse("zenoh_config", cfg.zenoh_config, str(exc).split(": ", 1)[-1]) from None
+    if cfg.link in ("zenoh", "both") and cfg.zenoh_config:  # read here only: the run carries its content to both ends
+        zenoh_settings(cfg)
     if cfg.bus_capture and not needs_vbus(cfg):
         raise _refuse("bus_capture", cfg.bus_capture, "only the virtual bus the launcher starts can capture; this run "
                       + ("has no CAN link" if cfg.link == "zenoh" else "uses a bus of its own (capture it with its own tools)"))
@@ -204,15 +195,33 @@ def preflight(cfg: RunConfig) -> None:
             raise _refuse("can_interface", cfg.can_interface,
                           f"not a python-can interface; expected one of {', '.join(sorted(can.VALID_INTERFACES))}")
     ends = Ends.of(cfg)  # a malformed endpoint, a missing or world-readable key: refused here
-    if ends.remote and cfg.zenoh_config:
-        raise _refuse("zenoh_config", cfg.zenoh_config, "one file cannot configure both hosts' Zenoh sessions; with a "
-                      "remote end the session gives each its endpoint (docs/deploy.md)")
     if ends.remote and cfg.live:
         raise _refuse("live", cfg.live, "the live view receives telemetry on this host's loopback; it cannot with a "
                       "remote end")
     for role in ("plant", "controller"):
         if ends.endpoints[role] is None:
             check_end(cfg, role)
+
+
+def zenoh_settings(cfg: RunConfig) -> dict | None:
+    """The content of the run's ``--zenoh-config`` file (a JSON object), read on the launcher's
+    host and checked; None without one. The run carries it to both ends, which lay the run's
+    agreed endpoint over it (:func:`transport.zenoh_link.overlay`). Refused, naming the option:
+    a file that is missing, not JSON5 or not a Zenoh config, and a lease set both there and by
+    ``--zenoh-lease-ms``."""
+    if not cfg.zenoh_config or cfg.link not in ("zenoh", "both"):
+        return None
+    from transport.zenoh_link import read_user_config
+
+    try:
+        tree = read_user_config(cfg.zenoh_config)
+    except ValueError as exc:
+        raise _refuse("zenoh_config", cfg.zenoh_config, str(exc).split(": ", 1)[-1]) from None
+    tx = ((tree.get("transport") or {}).get("link") or {}).get("tx") or {}
+    if cfg.zenoh_lease_ms is not None and isinstance(tx, dict) and "lease" in tx:
+        raise _refuse("zenoh_config", cfg.zenoh_config, f"sets transport.link.tx.lease={tx['lease']!r} and --zenoh-lease-ms "
+                      f"{cfg.zenoh_lease_ms}; expected one of the two")
+    return tree
 
 
 def check_end(cfg: RunConfig, role: str) -> None:
@@ -260,10 +269,13 @@ def command_box(task: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
 
 @dataclass(frozen=True)
 class Plan:
-    """Each process's configuration for one run (see :func:`plan`)."""
+    """Each process's configuration for one run (see :func:`plan`). ``zenoh_user``: the content
+    of the run's ``--zenoh-config`` as the run carried it (:func:`zenoh_settings`); None on the
+    launcher's own host reads the file ``cfg`` names."""
 
     cfg: RunConfig
     session: Session
+    zenoh_user: dict | None = None
 
     def link(self, role: str):
         """``role``'s end of the link; in realtime it injects the faults on what ``role`` sends."""
@@ -276,7 +288,8 @@ class Plan:
         return LinkConfig(
             kind=cfg.link,
             rig=s.rig,
-            zenoh=ZenohConfig(port=s.zenoh_port, config_file=cfg.zenoh_config, host=s.zenoh_host, protocol=cfg.zenoh_protocol,
+            zenoh=ZenohConfig(port=s.zenoh_port, host=s.zenoh_host, protocol=cfg.zenoh_protocol,
+                              user_config=self.zenoh_user if self.zenoh_user is not None else zenoh_settings(cfg),
                               lease_ms=cfg.zenoh_lease_ms if cfg.zenoh_lease_ms is not None else
                               (1000 if cfg.zenoh_protocol == "udp" else 0)),
             can=CanConfig(interface=cfg.can_interface, channel=cfg.can_channel, host=s.can_host,

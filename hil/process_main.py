@@ -250,7 +250,7 @@ def run_one(role: str, run_dir: Path, stop: threading.Event | None = None, sessi
     (which the launcher repeats to the user)."""
     try:
         cfg = from_mapping(json.loads((run_dir / "config.json").read_text()), source="config.json")
-        p = Plan(cfg, Session.read(run_dir, session_file))
+        p = Plan(cfg, Session.read(run_dir, session_file), zenoh_user=_zenoh_user(cfg, run_dir, session_file))
         if os.environ.get("HIL_PROFILE"):
             import cProfile
 
@@ -264,6 +264,16 @@ def run_one(role: str, run_dir: Path, stop: threading.Event | None = None, sessi
         log.exception("the %s process failed", role)
         print(f"error: {role}: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)  # the launcher repeats this line
         return 1
+
+
+def _zenoh_user(cfg: RunConfig, run_dir: Path, session_file: str | None) -> dict | None:
+    """The content of the run's ``--zenoh-config``, as the run carried it in its session file
+    (never the file's path: that is on the launcher's host)."""
+    carried = json.loads((run_dir / (session_file or "ports.json")).read_text()).get("zenoh_config")
+    if cfg.zenoh_config and cfg.link in ("zenoh", "both") and carried is None:
+        raise ValueError(f"zenoh_config={cfg.zenoh_config!r}: the run names a Zenoh config, but its content did not "
+                         "come with the run")
+    return carried
 
 
 def keep_worlds() -> None:

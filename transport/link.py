@@ -28,6 +28,7 @@ seen) is dropped and counted (:mod:`transport.sequence`).
 from __future__ import annotations
 
 import collections
+from collections.abc import Mapping
 import logging
 import re
 import time
@@ -66,10 +67,15 @@ class ZenohConfig:
                   (10 s). With UDP a dead link is only noticed when the lease runs out, and a
                   lease shorter than a cut ends the session: 1000 ms recovered a 200 ms cut
                   at once across a veth (benchmarks/zenoh_link_cut.py).
-    config_file:  a Zenoh JSON5 config file used *instead* of the loopback default (for
-                  example to listen on / connect to another host). Each process passes
-                  its own file; both must agree on the transport settings (the default
-                  enables ``transport.unicast.lowlatency`` with QoS off).
+    user_config:  a run's user configuration (a parsed Zenoh JSON5 file, ``hil run
+                  --zenoh-config``), laid under this endpoint: its settings are kept, the
+                  loopback defaults fill in what it does not set, and its endpoints are
+                  replaced by ``PROTOCOL/HOST:port`` (:func:`transport.zenoh_link.overlay`).
+                  Both ends get the same content, so they agree on the transport settings.
+    config_file:  a Zenoh JSON5 config file used *instead* of all of the above (a library
+                  user's: it names its own endpoints). Each process passes its own file;
+                  both must agree on the transport settings (the default enables
+                  ``transport.unicast.lowlatency`` with QoS off).
     """
 
     port: int = 7447
@@ -77,11 +83,16 @@ class ZenohConfig:
     host: str = "127.0.0.1"
     protocol: str = "tcp"
     lease_ms: int = 0
+    user_config: Mapping | None = None
 
     def __post_init__(self) -> None:
         _check_port("zenoh.port", self.port, 1)
         if self.config_file is not None and not isinstance(self.config_file, (str, Path)):
             raise ValueError(f"zenoh.config_file={self.config_file!r}: expected a path to a JSON5 file or None")
+        if self.user_config is not None and not isinstance(self.user_config, Mapping):
+            raise ValueError(f"zenoh.user_config={self.user_config!r}: expected a Zenoh configuration as a mapping or None")
+        if self.user_config is not None and self.config_file is not None:
+            raise ValueError("zenoh.user_config and zenoh.config_file: expected one (the file replaces everything)")
 
 
 def check_node_ids(plant: object, controller: object) -> None:

@@ -4,9 +4,12 @@ Sessions are peers on loopback by default: the plant listens on
 ``tcp/127.0.0.1:PORT``, the controller connects to it and listens on nothing;
 multicast and gossip scouting are off and ``scouting.delay`` is 0 (without it
 ``open()`` can block 500 ms). The unicast transport runs in low-latency mode with
-QoS off, which shortens a round trip (docs/decisions/2026-12-17-transport-waits.md). A user's JSON5 config
-file replaces all of this (``ZenohConfig.config_file``). Either side may start first:
-the connecting side retries in the background.
+QoS off, which shortens a round trip (docs/decisions/2026-12-17-transport-waits.md). A run's
+user configuration (``hil run --zenoh-config FILE``, :attr:`ZenohConfig.user_config`) is laid
+under the run's endpoint (:func:`overlay`): its settings are kept, the defaults above fill
+in only what it does not set, and its endpoints are replaced by the run's. A library user's
+``ZenohConfig.config_file`` replaces all of this instead. Either side may start first: the
+connecting side retries in the background.
 
 Key expressions: ``hil/<rig>/state`` (plant -> controller) and ``hil/<rig>/cmd``
 (controller -> plant). Any peer that reaches the session can publish on them, so
@@ -27,11 +30,13 @@ Sending and receiving without faults are the hot path of every control tick, so
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import os
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 from transport.link import LinkBase, LinkConfig, ZenohConfig
@@ -63,10 +68,100 @@ def loopback_config(port: int, listen: bool, host: str = "127.0.0.1", protocol: 
     return cfg
 
 
-def session_config(cfg: ZenohConfig, listen: bool):
-    """The ``zenoh.Config`` for one side: the user's file, or the loopback default."""
+def _fill(tree: dict, defaults: dict, path: str = "") -> None:
+    """Put into ``tree`` what ``defaults`` sets and ``tree`` does not (recursively), but
+    ``transport.unicast``'s ``lowlatency`` and ``qos`` as one: a file that sets either keeps
+    both as it says (Zenoh refuses low-latency mode with QoS on)."""
+    for key, value in defaults.items():
+        here = f"{path}/{key}" if path else key
+        if here == "transport/unicast" and isinstance(tree.get(key), dict) and (
+                {"lowlatency", "qos"} & set(tree[key])):
+            value = {k: v for k, v in value.items() if k not in ("lowlatency", "qos")}
+        if key not in tree:
+            tree[key] = copy.deepcopy(value)
+        elif isinstance(tree[key], dict) and isinstance(value, dict):
+            _fill(tree[key], value, here)
+
+
+def overlay(user: Mapping, port: int, listen: bool, host: str = "127.0.0.1", protocol: str = "tcp",
+            lease_ms: int = 0) -> dict:
+    """A run's session configuration from the user's (``user``, a parsed Zenoh JSON5 file): the
+    user's settings are kept; what it does not set comes from :func:`loopback_config` (peer
+    mode, multicast and gossip scouting off, the connect retry, low-latency mode with QoS off,
+    the run's lease); and ``listen.endpoints`` / ``connect.endpoints`` are the run's, whatever
+    the file says: the plant listens on the agreed endpoint, the controller connects to it."""
+    run = loopback_config(port, listen, host, protocol, lease_ms)
+    tree = copy.deepcopy(dict(user))
+    _fill(tree, run)
+    for side in ("listen", "connect"):
+        if not isinstance(tree.get(side), dict):
+            tree[side] = {}
+        tree[side]["endpoints"] = run[side]["endpoints"]
+    return tree
+
+
+def _leaves(tree: Mapping, path: str = ""):
+    for key, value in tree.items():
+        here = f"{path}/{key}" if path else str(key)
+        if isinstance(value, Mapping) and value:
+            yield from _leaves(value, here)
+        else:
+            yield here
+
+
+def kept_settings(user: Mapping, conf) -> str:
+    """The user's settings as the session's configuration ``conf`` holds them (read back from
+    it), but the endpoints the run replaced: ``transport/link/tx/lease=4321, ...``."""
+    out = []
+    for path in _leaves(user):
+        if path in ("listen/endpoints", "connect/endpoints"):
+            continue
+        try:
+            out.append(f"{path}={conf.get_json(path)}")
+        except Exception:  # a key Zenoh reads back only as part of its parent
+            continue
+    return ", ".join(out)
+
+
+def read_user_config(path: str | Path) -> dict:
+    """The user's Zenoh JSON5 file (``--zenoh-config``) as a JSON object, checked: a file that
+    cannot be read, is not JSON5, or that Zenoh refuses (an unknown key, a bad value) under
+    the run's endpoint raises ValueError naming it. Only the launcher reads it; the run
+    carries its content to both ends."""
+    import json5
     import zenoh
 
+    path = Path(path)
+    name = f"zenoh.config_file={str(path)!r}"
+    if not path.is_file():
+        raise ValueError(f"{name}: no such file")
+    try:
+        tree = json5.loads(path.read_text())
+    except OSError as exc:
+        raise ValueError(f"{name}: cannot read it ({exc.strerror})") from None
+    except ValueError as exc:
+        raise ValueError(f"{name}: not JSON5 ({exc})") from None
+    if not isinstance(tree, dict):
+        raise ValueError(f"{name}: expected a JSON5 object {{...}}, found {type(tree).__name__}")
+    for listen in (True, False):
+        try:
+            zenoh.Config.from_json5(json.dumps(overlay(tree, 7447, listen)))
+        except Exception as exc:  # zenoh raises its own ZError for unknown keys / bad values
+            raise ValueError(f"{name}: not a valid Zenoh config ({exc})") from None
+    return tree
+
+
+def session_config(cfg: ZenohConfig, listen: bool):
+    """The ``zenoh.Config`` for one side: the user's configuration under the run's endpoint
+    (:func:`overlay`), a library user's whole file, or the loopback default."""
+    import zenoh
+
+    if cfg.user_config is not None:
+        tree = overlay(cfg.user_config, cfg.port, listen, cfg.host, cfg.protocol, cfg.lease_ms)
+        try:
+            return zenoh.Config.from_json5(json.dumps(tree))
+        except Exception as exc:
+            raise ValueError(f"zenoh.user_config: not a valid Zenoh config ({exc})") from None
     if cfg.config_file is not None:
         path = Path(cfg.config_file)
         if not path.is_file():
@@ -166,10 +261,11 @@ class ZenohLink(LinkBase):
         self._interrupted = False
         try:
             conf = session_config(cfg.zenoh, listen=(role == "plant"))
+            where = (cfg.zenoh.config_file if cfg.zenoh.user_config is None else None) or \
+                f"{cfg.zenoh.protocol}/{cfg.zenoh.host}:{cfg.zenoh.port}"
             try:
                 self._session = zenoh.open(conf)
             except Exception as exc:
-                where = cfg.zenoh.config_file or f"{cfg.zenoh.protocol}/{cfg.zenoh.host}:{cfg.zenoh.port}"
                 raise ConnectionError(f"Zenoh session ({role}, {where}) cannot open: {exc}") from None
             if tx:
                 self._pub = self._session.declare_publisher(self._keys[send_key], express=True,
@@ -181,8 +277,12 @@ class ZenohLink(LinkBase):
             self.close()  # what did open, closed again
             raise
         self._direct = tx and not self._faulty
-        log.info("zenoh link %s: %s -> %s, <- %s", role, cfg.zenoh.config_file or f"{cfg.zenoh.protocol}/{cfg.zenoh.host}:{cfg.zenoh.port}",
-                 self._keys[send_key] if tx else "-", self._keys[recv_key] if rx else "-")
+        log.info("zenoh link %s: %s -> %s, <- %s", role, where, self._keys[send_key] if tx else "-",
+                 self._keys[recv_key] if rx else "-")
+        if cfg.zenoh.user_config is not None:  # what the session opened with, read back from its configuration
+            log.info("zenoh link %s: %s the agreed endpoint, under the run's Zenoh config: %s", role,
+                     "listening on" if role == "plant" else "connecting to", kept_settings(cfg.zenoh.user_config, conf)
+                     or "(it sets nothing but endpoints)")
 
     # -- the hot path ------------------------------------------------------------------
     def send(self, msg: State | Command) -> None:

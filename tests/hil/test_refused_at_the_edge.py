@@ -146,3 +146,23 @@ def test_the_node_commands_refuse_a_wrong_address_in_one_line(tmp_path, key_file
     r = hil(*argv, "--key", key_file, cwd=tmp_path)
     lines = [ln for ln in error_lines(r) + r.stdout.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1 and f"{option} '" in lines[0] and "Traceback" not in r.stderr, (r.stdout, r.stderr)
+
+
+@pytest.mark.parametrize("text, named", [
+    ('{ mode: "peer", no_such_key: 1 }', "not a valid Zenoh config"),
+    ("{ mode: 'peer',, }", "not JSON5"),
+    ("{ transport: { link: { tx: { lease: 4000 } } } }", "sets transport.link.tx.lease=4000 and --zenoh-lease-ms 500"),
+])
+def test_a_zenoh_config_is_read_and_refused_on_the_launchers_host_also_with_a_remote_end(tmp_path, key_file, text, named):
+    """The launcher reads --zenoh-config (a remote node gets its content with the run): a bad one
+    is refused before any node is reached (none listens at the address given here)."""
+    path = tmp_path / "zenoh.json5"
+    path.write_text(text)
+    out = tmp_path / "run"
+    r = hil("run", "--task", "cargo", "--policy", "zero", "--mode", "lockstep", "--duration", "1", "--zenoh-config",
+            str(path), "--zenoh-lease-ms", "500", "--controller-at", "tcp/127.0.0.1:9", "--key", key_file, "--out", str(out),
+            cwd=tmp_path)
+    lines = error_lines(r)
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"error: zenoh_config={str(path)!r} (--zenoh-config): ") and named in lines[0], lines[0]
+    assert not out.exists()
