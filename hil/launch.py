@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from hil import rundir
-from hil.config import FIELDS, RunConfig, from_mapping, load_scenario, resolve_link
+from hil.config import FIELDS, ConfigError, RunConfig, from_mapping, load_scenario, resolve_link
 from hil.pair import ProcessPair, RunResult, free_port, launch, plant_info  # noqa: F401  (hil.launch.launch is the API)
 from hil.plan import preflight
 from hil.session import Ends
@@ -51,7 +51,7 @@ def add_run_options(parser) -> None:
     parser.add_argument("--overrun", choices=("late", "skip", "fallback"))
     parser.add_argument("--stop-on-success", dest="stop_on_success", action="store_const", const=True)
     parser.add_argument("--gui", action="store_const", const=True)
-    parser.add_argument("--zenoh-config", dest="zenoh_config", help="Zenoh JSON5 config overriding the loopback default")
+    parser.add_argument("--zenoh-config", dest="zenoh_config", help="Zenoh JSON5 settings for both ends, under the run's endpoints (docs/deploy.md)")
     parser.add_argument("--zenoh-protocol", dest="zenoh_protocol", choices=("tcp", "udp"),
                         help="the Zenoh link's transport (udp: a cut link loses, but never delivers stale; docs/deploy.md)")
     parser.add_argument("--zenoh-lease-ms", dest="zenoh_lease_ms", type=int, metavar="MS",
@@ -137,12 +137,16 @@ def main(args) -> int:
     except ValueError as exc:  # ConfigError, or a params file that is not what it should be
         print(f"error: {with_option(str(exc), options)}", file=sys.stderr)
         return 2
-    with pair:
-        if args.repeat > 1:
-            _say_left(series.left, out)
-            return _repeat(pair, cfg, series, args.repeat, params, report=not args.no_report)
-        _say_left(left, out)
-        result = pair.run(cfg, out, params=params, progress=True, report=not args.no_report, reraise=False, checked=True)
+    try:
+        with pair:
+            if args.repeat > 1:
+                _say_left(series.left, out)
+                return _repeat(pair, cfg, series, args.repeat, params, report=not args.no_report)
+            _say_left(left, out)
+            result = pair.run(cfg, out, params=params, progress=True, report=not args.no_report, reraise=False, checked=True)
+    except ConfigError as exc:  # a node that cannot fly the run refused it before either end started it
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print_result(result)
     code = exit_code(result.stopped_by)
     return code if code is not None else 0 if result.ok else 1

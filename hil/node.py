@@ -19,12 +19,20 @@ listening. The next launcher that pairs with it is offered the kept runs (``kept
 One launcher at a time: another is told the node is busy. A node a launcher started for a
 local run (``--with-parent``) ends with that launcher.
 
-Messages, launcher -> node: ``run`` (the run's files and session, and the launcher's run
-folder for it, ``origin``), ``stop`` (end the run in flight), ``clock`` (a four-timestamp
-clock exchange), ``info`` (describe the plant), ``fetch`` / ``forget`` (runs kept after a
-lost launcher), ``exit``. Node -> launcher: ``ready`` (its pid and the runs it keeps),
-``started`` (with the ports it chose), ``refused``, ``progress``, ``file`` (one log file),
-``done`` (the run's exit status), ``clock``, ``info``, ``fetched``.
+Before a run flies on either end, the launcher asks both nodes whether they can fly it
+(``check``: the config, parameters, the plant's declared interface and the content of the
+run's ``--zenoh-config``); a node that cannot (a task, world, policy, controller or core it
+lacks, a Zenoh configuration its Zenoh refuses) answers with one line naming itself and
+what it lacks, and the launcher sends no run to either (``hil run`` exits 2 with that line).
+
+Messages, launcher -> node: ``check`` (could this node fly this run?), ``run`` (the run's
+files and session, the content of its Zenoh configuration, and the launcher's run folder
+for it, ``origin``), ``stop`` (end the run in flight), ``clock`` (a four-timestamp clock
+exchange), ``info`` (describe the plant), ``fetch`` / ``forget`` (runs kept after a lost
+launcher), ``exit``. Node -> launcher: ``ready`` (its pid and the runs it keeps),
+``checked`` (None, or why not), ``started`` (with the ports it chose), ``refused``,
+``progress``, ``file`` (one log file), ``done`` (the run's exit status), ``clock``,
+``info``, ``fetched``.
 """
 
 from __future__ import annotations
@@ -228,7 +236,12 @@ class Node:
             return False
 
     def _handle(self, msg: dict) -> bool:
-        if "run" in msg:
+        if "check" in msg:
+            why = self.check_run(msg)
+            if why:
+                log.warning("refused run %s: %s", msg["check"], why)
+            self.send({"checked": msg["check"], "error": why})
+        elif "run" in msg:
             self._prepare(msg)
         elif "stop" in msg:
             current = self._current
@@ -277,6 +290,7 @@ class Node:
                 run_dir.mkdir(parents=True)
             session = dict(msg["session"])
             session["key"] = self._channel.unwrap(msg["run_key"]).hex()
+            session["zenoh_config"] = msg.get("zenoh_config")  # its content: this host never reads the launcher's path
             if self.role == "plant":
                 session["zenoh_port"] = session.get("zenoh_port") or self._free_port(msg["config"].get("zenoh_protocol") == "udp")
                 session["zenoh_host"] = session.get("zenoh_host") or self.endpoint.host
@@ -298,9 +312,42 @@ class Node:
         stop = threading.Event()
         self._current = (run_id, stop)
         self._idle.clear()
+        log.info("run %s: flying the %s end", run_id, self.role)
         self.send({"started": run_id, "zenoh": f"{session.get('zenoh_host', '127.0.0.1')}:{session['zenoh_port']}"
                    if self.role == "plant" else None})
         self.runs.put((run_id, run_dir, stop, bool(in_place), self._channel))
+
+    def check_run(self, msg: dict) -> str | None:
+        """Why this node cannot fly the run ``msg`` (a ``check``) describes, in one line naming
+        the node and what it lacks; None if it can. Nothing is written, started or kept: the
+        config is read, the checks of :func:`hil.plan.check_end` run, a controller node builds
+        the run's controller and fallback from the parameters and the plant's interface, and
+        the run's Zenoh configuration is built as this end would open it."""
+        from hil.config import ConfigError, from_mapping
+        from hil.plan import check_end
+
+        try:
+            cfg = from_mapping(msg["config"], source="the launcher's run")
+            check_end(cfg, self.role)
+            if self.role == "controller":
+                from hil.process_main import build_controller, builtin_policy
+
+                params = msg.get("params")
+                info = dict(msg["plant_info"], **({"params": params} if params is not None else {}))
+                if not cfg.controller:  # a plug-in was built by check_end
+                    build_controller(cfg, info, params)
+                builtin_policy(cfg.fallback_policy, cfg.task, params)
+            if cfg.link in ("zenoh", "both"):
+                from transport.links import ZenohConfig
+                from transport.zenoh_link import session_config
+
+                session_config(ZenohConfig(protocol=cfg.zenoh_protocol, user_config=msg.get("zenoh_config")),
+                               listen=self.role == "plant")
+        except (ConfigError, ValueError, KeyError, TypeError) as exc:
+            return f"the {self.role} node at {self.endpoint}: {exc}"
+        except Exception as exc:  # whatever building its end raised: still one line, naming it
+            return f"the {self.role} node at {self.endpoint}: {type(exc).__name__}: {exc}"
+        return None
 
     def check(self, run_dir: Path) -> None:
         """Refuse, with one line, a run this node cannot fly: a task, policy or controller

@@ -2,10 +2,13 @@
 
 Every run, local or across hosts, one-shot or one of many, goes the same way. The
 launcher holds a session with a plant node and a controller node (:mod:`hil.node`,
-paired by :mod:`hil.session`). For each run it lays out the run folder (config,
-parameters, the plant's declared interface), starts the virtual CAN bus when the run
-needs one, sends the plant node the run (the plant node chooses the port its Zenoh
-session listens on), then the controller node (with that endpoint), watches progress,
+paired by :mod:`hil.session`). For each run it first asks both nodes whether they can
+fly it (:meth:`ProcessPair._check_ends`: a node that cannot refuses with one line, and
+nothing flies on either end), then lays out the run folder (config, parameters, the
+plant's declared interface), starts the virtual CAN bus when the run needs one, sends the
+plant node the run (the plant node chooses the port its Zenoh session listens on), then
+the controller node (with that endpoint), both with the content of the run's
+``--zenoh-config`` (read here, never its path), watches progress,
 ends the run on both ends, and writes the logs each node sends back into the run folder,
 so that it holds the same files whether the processes ran here or elsewhere.
 
@@ -46,7 +49,7 @@ from pathlib import Path
 
 from hil import rundir
 from hil.config import ConfigError, RunConfig, declared_task, resolve_link
-from hil.plan import Session, needs_vbus, preflight
+from hil.plan import Session, needs_vbus, preflight, zenoh_settings
 from hil.session import Channel, Endpoint, Ends, SessionError, connect, new_key, read_key
 from hil.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
 
@@ -712,11 +715,13 @@ class ProcessPair:
         if kill_controller_after_s is not None and self.ends.remote:
             raise ConfigError("kill_controller_after_s: only a controller node started here can be killed")
         self.start()
-        run_dir = prepare_run_dir(cfg, run_dir, params, self._plant_info(cfg)).resolve()
+        zenoh_user = zenoh_settings(cfg)  # the --zenoh-config file's content: read here, carried to both ends
+        run_id = f"{Path(run_dir).resolve().name}-{os.getpid()}-{time.monotonic_ns() % 10**9}"
+        info = self._check_ends(cfg, run_id, params, zenoh_user)  # a node that cannot fly it: refused, nothing flies
+        run_dir = prepare_run_dir(cfg, run_dir, params, info).resolve()
         if timeout_s is None:
             timeout_s = default_timeout_s(cfg)
         nodes = self._nodes
-        run_id = f"{run_dir.name}-{os.getpid()}-{time.monotonic_ns() % 10**9}"
         t_start = time.monotonic()
         codes: dict[str, int | None] = {"plant": None, "controller": None}
         deaths = Deaths(run_dir)
@@ -724,7 +729,7 @@ class ProcessPair:
         with contextlib.ExitStack() as stack:
             live = open_live(cfg, stack)
             bus = open_bus(cfg, run_dir, stack, host=self._bus_host())
-            session = self._start_ends(cfg, run_dir, run_id, params, bus, live, clock)
+            session = self._start_ends(cfg, run_dir, run_id, params, bus, live, clock, zenoh_user)
             kill_at = None
 
             def step() -> str | None:
@@ -774,7 +779,32 @@ class ProcessPair:
                 return node.channel.sock.getsockname()[0]
         return "127.0.0.1"
 
-    def _start_ends(self, cfg, run_dir: Path, run_id: str, params, bus, live, clock) -> bool:
+    def _check_ends(self, cfg: RunConfig, run_id: str, params, zenoh_user: dict | None) -> dict:
+        """Ask both nodes whether they can fly this run, before either flies it: the plant node
+        (the config: its task's world), then, with the plant's declared interface, the controller
+        node (the config, the parameters, the interface: its task, policy, controller, cores),
+        each with the run's Zenoh configuration. Returns the plant's interface; raises
+        :class:`~hil.config.ConfigError` with the first refusing node's one line."""
+        msg = {"check": run_id, "config": cfg.to_dict(), "params": None, "plant_info": None, "zenoh_config": zenoh_user}
+        self._ask_check(self._nodes["plant"], msg)
+        info = self._plant_info(cfg)
+        self._ask_check(self._nodes["controller"], dict(msg, params=params, plant_info=info))
+        return info
+
+    @staticmethod
+    def _ask_check(node: NodeClient, msg: dict) -> None:
+        node.send(msg)
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while time.monotonic() < deadline:
+            answer = node.recv(1.0)
+            if answer is not None and answer.get("checked") == msg["check"]:
+                if answer.get("error"):
+                    raise ConfigError(answer["error"])
+                return
+        raise NodeGone(f"the {node.role} node at {node.endpoint} did not check run {msg['check']} within "
+                       f"{READY_TIMEOUT_S:.0f} s")
+
+    def _start_ends(self, cfg, run_dir: Path, run_id: str, params, bus, live, clock, zenoh_user: dict | None = None) -> bool:
         """Send the run to the plant node, then (with the plant's Zenoh endpoint) to the
         controller node; write the run's session into ``run_dir``. False if the controller
         node refused the run (its line is in controller.log)."""
@@ -791,7 +821,7 @@ class ProcessPair:
         session = session.replace(rig=f"r{os.getpid()}x{time.monotonic_ns() % 100000}")
         plant = self._nodes["plant"]
         try:
-            started = self._send_run(plant, cfg, run_dir, run_id, params, info, session)
+            started = self._send_run(plant, cfg, run_dir, run_id, params, info, session, zenoh_user)
         except _Refused as exc:
             raise ConfigError(str(exc)) from None
         host, _, port = started["zenoh"].rpartition(":")
@@ -801,17 +831,19 @@ class ProcessPair:
         if ctrl.remote:
             clock.exchange(ctrl, 16)
         try:
-            self._send_run(ctrl, cfg, run_dir, run_id, params, info, session)
+            self._send_run(ctrl, cfg, run_dir, run_id, params, info, session, zenoh_user)
         except _Refused as exc:
             (run_dir / "controller.log").write_text(f"error: {exc}\n")
             return False
         return True
 
-    def _send_run(self, node: NodeClient, cfg, run_dir: Path, run_id: str, params, info: dict, session) -> dict:
-        """Send ``node`` its end of the run (a node on this host flies in ``run_dir`` itself);
-        its ``started`` answer, or :class:`_Refused` with its one line."""
+    def _send_run(self, node: NodeClient, cfg, run_dir: Path, run_id: str, params, info: dict, session,
+                  zenoh_user: dict | None = None) -> dict:
+        """Send ``node`` its end of the run (a node on this host flies in ``run_dir`` itself), with
+        the content of the run's Zenoh configuration (every node alike, never its path); its
+        ``started`` answer, or :class:`_Refused` with its one line."""
         node.send({"run": run_id, "config": cfg.to_dict(), "params": params, "plant_info": info,
-                   "session": session.public(), "run_key": node.channel.wrap(session.key),
+                   "session": session.public(), "run_key": node.channel.wrap(session.key), "zenoh_config": zenoh_user,
                    "folder": None if node.remote else str(run_dir), "origin": str(run_dir) if node.remote else None})
         deadline = time.monotonic() + READY_TIMEOUT_S
         while time.monotonic() < deadline:

@@ -39,7 +39,7 @@ from pathlib import Path
 
 from hil.config import ConfigError, RunConfig
 
-PROTOCOL = 3  # the session protocol's version: raise it whenever a message changes
+PROTOCOL = 4  # the session protocol's version: raise it whenever a message changes
 KEY_BYTES = 32
 MAX_FRAME = 256 * 1024 * 1024  # a run's logs travel in frames; larger than any run's files
 TAG = 32

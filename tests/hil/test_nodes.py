@@ -186,6 +186,65 @@ def test_a_run_through_a_remote_node_on_this_host_equals_a_local_run(tmp_path, l
     assert "zenoh link controller" in (r.run_dir / "controller.log").read_text()
 
 
+# -- a node that cannot fly a run refuses it before anything flies (loopback) ---------------------------
+MYTASK = """import dataclasses
+from plant.tasks import ground
+TASK = dataclasses.replace(ground, name="myground", gym_id=None{world})
+"""
+
+
+@pytest.mark.parametrize("lacks", ["controller_task", "plant_world"])
+def test_a_node_that_cannot_fly_a_run_refuses_it_before_either_end_starts_it(tmp_path, key, lacks):
+    """The controller node's host lacks the run's task module (the plant's, the launcher's own
+    node, has it); or the plant node's host lacks the task's world. Either way the launcher exits
+    2 with the refusing node's one line, no run starts on either node and no run folder is made."""
+    launcher, elsewhere = tmp_path / "launcher", tmp_path / "elsewhere"
+    for d in (launcher, elsewhere):
+        d.mkdir()
+    world = ', world="no_such_world_module:World"' if lacks == "plant_world" else ""
+    (launcher / "mytask.py").write_text(MYTASK.format(world=world))
+    nodes = {}
+    try:
+        if lacks == "controller_task":  # started where `mytask` is not importable; the plant is the launcher's
+            nodes["controller"] = NodeProc("controller", "tcp/127.0.0.1:0", key, tmp_path / "home-c", cwd=elsewhere)
+        else:  # both nodes where the task is, but not its world
+            for role in ("plant", "controller"):
+                nodes[role] = NodeProc(role, "tcp/127.0.0.1:0", key, tmp_path / f"home-{role[0]}", cwd=launcher)
+        out = launcher / "R"
+        at = [a for role, n in nodes.items() for a in (f"--{role}-at", n.at)]
+        r = hil("run", "--task", "mytask:TASK", "--policy", "zero", "--mode", "lockstep", "--duration", "2", "--out", "R",
+                *at, "--key", str(key), cwd=launcher)
+        line = one_error_line(r)
+        refusing = nodes["controller" if lacks == "controller_task" else "plant"]
+        assert line.startswith(f"error: the {'controller' if lacks == 'controller_task' else 'plant'} node at {refusing.at}: ")
+        assert ("cannot import 'mytask'" if lacks == "controller_task" else
+                "its world 'no_such_world_module:World' cannot be found here") in line, line
+        assert not out.exists() and r.stdout == ""  # no run folder presented as a run
+        assert all(n.proc.poll() is None for n in nodes.values())  # and they keep serving
+    finally:
+        logs_ = {role: n.stop() for role, n in nodes.items()}
+    assert "refused run" in logs_["controller" if lacks == "controller_task" else "plant"]
+    for role, text in logs_.items():  # no run flew, or was even sent, on either node
+        assert "flying the" not in text, (role, text)
+        assert not any((tmp_path / f"home-{role[0]}" / "runs").iterdir())
+
+
+def test_a_run_a_node_can_fly_is_checked_and_flown(tmp_path, key):
+    """The same task module on the node's host too: the check passes and the run flies there."""
+    launcher = tmp_path / "launcher"
+    launcher.mkdir()
+    (launcher / "mytask.py").write_text(MYTASK.format(world=""))
+    node = NodeProc("controller", "tcp/127.0.0.1:0", key, tmp_path / "home", cwd=launcher)
+    try:
+        r = hil("run", "--task", "mytask:TASK", "--policy", "zero", "--mode", "lockstep", "--duration", "1", "--out", "R",
+                "--controller-at", node.at, "--key", str(key), cwd=launcher)
+        assert r.returncode == 0, r.stderr
+    finally:
+        text = node.stop()
+    assert "flying the controller end" in text and "refused" not in text
+    assert json.loads((launcher / "R" / "run.json").read_text())["stopped_by"] == "duration"
+
+
 # -- across hosts (network namespaces) -------------------------------------------------------------
 @pytest.fixture
 def hosts():
@@ -227,6 +286,48 @@ def test_lockstep_across_hosts_equals_the_same_run_on_one_host(tmp_path, key, ho
     assert m["messages"]["state"]["lost"] > 0
     if link != "zenoh":
         assert m["bus"]["frames_ours"] > 0 and m["bus"]["frames_foreign"] == 0
+
+
+ZENOH_USER = """// the user's Zenoh settings for the rig
+{
+  namespace: "%s",                                         // both ends must share it, or nothing arrives
+  transport: { link: { tx: { lease: 4321, keep_alive: 3 } } },
+  connect: { endpoints: ["tcp/10.254.0.9:1"] },            // replaced by the run's agreed endpoint
+}
+"""
+
+
+def test_a_zenoh_config_reaches_the_remote_node_as_content_under_the_agreed_endpoint(tmp_path, key, hosts):
+    """--zenoh-config FILE with the controller node on host B. The launcher reads the file (a
+    relative path, from its own folder); the node, started in another folder that holds a file of
+    the same name with another namespace, gets its content with the run. Both ends open their
+    sessions with its namespace (without it on both, no state would reach the controller:
+    tests/transport/test_zenoh_user_config.py) and its lease, read back from the configuration
+    each session opened with; the endpoints are the run's, not the file's."""
+    launcher, node_dir = tmp_path / "launcher", tmp_path / "node"
+    for d, namespace in ((launcher, "rig7"), (node_dir, "decoy")):
+        d.mkdir()
+        (d / "zenoh.json5").write_text(ZENOH_USER % namespace)
+    node = NodeProc("controller", f"tcp/{hosts.addr_b}:0", key, tmp_path / "home-b", prefix=hosts.cmd(hosts.b, []), cwd=node_dir)
+    try:
+        r = hil("run", "--task", "cargo", "--policy", "zero", "--mode", "lockstep", "--duration", "1", "--link", "zenoh",
+                "--zenoh-config", "zenoh.json5", "--controller-at", node.at, "--key", str(key), "--out", "R",
+                cwd=launcher, prefix=hosts.cmd(hosts.a, []))
+        assert r.returncode == 0, r.stderr
+    finally:
+        node.stop()
+    out = launcher / "R"
+    ports = json.loads((out / "ports.json").read_text())
+    assert ports["zenoh_host"] == hosts.addr_a
+    agreed = f"tcp/{hosts.addr_a}:{ports['zenoh_port']}"
+    for role in ("plant", "controller"):
+        text = (out / f"{role}.log").read_text()
+        assert f"zenoh link {role}: {agreed} -> " in text, text
+        kept = [ln for ln in text.splitlines() if "under the run's Zenoh config" in ln]
+        assert len(kept) == 1 and 'namespace="rig7"' in kept[0] and "transport/link/tx/lease=4321" in kept[0], text
+        assert "10.254.0.9" not in text and "decoy" not in text
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["ticks"] == 50 and m["messages"]["command"]["sent"] == 50 and m["lost_messages"] == 0
 
 
 def test_an_unreachable_node_fails_within_10_s_naming_it(tmp_path, key, hosts):
