@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hil.config import RunConfig  # noqa: E402
-from hil.session import new_key  # noqa: E402
+from hil.lifecycle.session import new_key  # noqa: E402
 from tests.hil.netns import two_hosts  # noqa: E402
 
 

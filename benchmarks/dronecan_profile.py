@@ -23,7 +23,7 @@ from pathlib import Path
 
 from hil.config import RunConfig
 from hil.learn import params_for
-from hil.pair import ProcessPair
+from hil.lifecycle.pair import ProcessPair
 
 
 def flights(seeds: int, out: Path, duration_s: float) -> list[dict]:

@@ -16,16 +16,16 @@ import sys
 
 # name -> module, or name -> {subname -> module} for command groups.
 COMMANDS: dict[str, str | dict[str, str]] = {
-    "demo": "hil.demo",
-    "run": "hil.launch",
+    "demo": "hil.commands.demo",
+    "run": "hil.commands.run",
     "learn": "hil.learn",
-    "tasks": "hil.tasks_cmd",
+    "tasks": "hil.commands.tasks",
     "report": "hil.report",
     "export": "hil.export",
-    "vbus": "hil.vbus_cmd",
-    "node": "hil.node",
-    "key": "hil.key_cmd",
-    "dbc": "hil.dbc_cmd",
+    "vbus": "hil.commands.vbus",
+    "node": "hil.lifecycle.node",
+    "key": "hil.commands.key",
+    "dbc": "hil.commands.dbc",
     "experiment": {
         "policies": "hil.experiments.policy_comparison",
         "model-gap": "hil.experiments.model_gap",
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_main", None):
         parser.print_help()
         return 2
-    from hil.signals import Stopped, as_exceptions, describe
+    from hil.lifecycle.signals import Stopped, as_exceptions, describe
 
     try:
         with as_exceptions():  # SIGTERM and SIGHUP end a command as Ctrl-C does

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil.config import ConfigError, RunConfig, declared_task
-from hil.session import Ends
+from hil.lifecycle.session import Ends
 
 SESSION_FILE = "ports.json"
 # robot-model presets and the tasks whose hardware they model (docs/realism.md); "ideal" fits every task

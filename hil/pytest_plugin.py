@@ -13,7 +13,7 @@ TOML/JSON scenario file they override) and returns a :class:`RunOutcome`. Runs a
 **lockstep** by default, so the outcome is deterministic for a seed; pass
 ``mode="realtime"`` or run pytest with ``--hil-realtime`` to fly against the wall clock.
 The runs of a test session are flown by one plant process and one controller process
-(:class:`hil.pair.ProcessPair`, the ``hil_pair`` fixture), which cuts each short run's cost
+(:class:`hil.lifecycle.pair.ProcessPair`, the ``hil_pair`` fixture), which cuts each short run's cost
 to the run itself and leaves the same logs as new processes would (bit for bit in
 lockstep); ``--hil-fresh-processes`` starts a new pair of processes for every run instead.
 Both ends being on this host, the runs go through shared memory (``link="shm"``) unless the
@@ -41,7 +41,7 @@ from typing import Any
 
 import pytest
 
-from hil.signals import describe
+from hil.lifecycle.signals import describe
 
 
 @dataclass
@@ -140,11 +140,11 @@ def pytest_addoption(parser) -> None:
 
 @pytest.fixture(scope="session")
 def hil_pair(request, tmp_path_factory):
-    """The session's :class:`hil.pair.ProcessPair` (None with ``--hil-fresh-processes``)."""
+    """The session's :class:`hil.lifecycle.pair.ProcessPair` (None with ``--hil-fresh-processes``)."""
     if request.config.getoption("--hil-fresh-processes"):
         yield None
         return
-    from hil.pair import ProcessPair
+    from hil.lifecycle.pair import ProcessPair
 
     with ProcessPair(tmp_path_factory.mktemp("hil-pair")) as pair:
         yield pair
@@ -154,7 +154,7 @@ def hil_pair(request, tmp_path_factory):
 def hil_run(request, tmp_path_factory, hil_pair):
     """Factory: ``hil_run(scenario=None, **RunConfig options) -> RunOutcome`` (see the module docs)."""
     from hil.config import RunConfig, from_mapping, load_scenario, resolve_link
-    from hil.launch import launch
+    from hil.commands.run import launch
     from hil.learn import params_for
 
     keep = request.config.getoption("--hil-keep-runs")

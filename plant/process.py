@@ -6,7 +6,7 @@ Time is owned here, never by a policy.
 controller may still be starting, or its subscription not yet known to the plant's side,
 and a state sent before then reaches no one): 2 ms after the first send, then at doubling
 gaps up to ``handshake_resend_s``, so a controller that is up within milliseconds (a
-persistent pair, :mod:`hil.pair`) is not kept waiting for a fixed interval. The re-sends
+persistent pair, :mod:`hil.lifecycle.pair`) is not kept waiting for a fixed interval. The re-sends
 are counted in the log header (``handshake_resends``) since the link sees them as
 duplicates.
 

@@ -60,7 +60,7 @@ class ZenohConfig:
     port:         the plant listens on ``PROTOCOL/HOST:port``; the controller connects there.
                   Multicast and gossip scouting are off, so nothing reaches another address.
     host:         the plant's address: 127.0.0.1, or the address its node listens on when
-                  the controller runs on another host (hil.node).
+                  the controller runs on another host (hil.lifecycle.node).
     protocol:     ``"tcp"`` (nothing lost on a cut link, the queued samples then arrive late,
                   after TCP's retransmission backoff) or ``"udp"`` (best effort: what a cut
                   loses is lost, and the stream resumes as soon as the link is back).

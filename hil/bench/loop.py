@@ -40,7 +40,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.signals import AS_PLANNED, describe
+from hil.lifecycle.signals import AS_PLANNED, describe
 
 HELP = "highest control rate each link sustains in realtime; lockstep real-time factor"
 
@@ -132,7 +132,7 @@ def main(args) -> int:
 
 def _run(args, links: list[str], rates: list[float], root: Path, flights: list[str], lockstep_links: list[str]) -> int:
     from hil.config import RunConfig
-    from hil.launch import launch
+    from hil.commands.run import launch
 
     start = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
     results = {"realtime": {}, "lockstep": None}
@@ -210,7 +210,7 @@ def inprocess_loop(start, duration_s: float, cfg, params: dict | None = None) ->
     import numpy as np
 
     import plant  # noqa: F401  (registers the environments)
-    from hil.process_main import build_controller
+    from hil.lifecycle.process_main import build_controller
 
     env = gymnasium.make("hil/CargoDelivery-v0")
     try:
@@ -236,7 +236,7 @@ def lockstep_loop(root: Path, cfg, params: dict | None = None) -> dict:
     """The same flight through ``hil run --mode lockstep --link cfg.link``: its plant tick loop from tick 1."""
     import pandas as pd
 
-    from hil.launch import launch
+    from hil.commands.run import launch
 
     duration_s = cfg.duration_s
     t0 = time.monotonic()

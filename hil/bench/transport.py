@@ -779,7 +779,7 @@ def _run_interleaved(rows: list[_Row], n: int, warmup: int, block: int, gap_s: f
 def _codec_rows(n: int = 3000) -> dict:
     """In-process cost of encoding and decoding one cargo State (µs per message)."""
     from transport import zenoh_codec
-    from hil.dbc_cmd import task_signals
+    from hil.commands.dbc import task_signals
     from transport.can_codec import Reassembler, codec_for, default_codec
     from transport.messages import State
 

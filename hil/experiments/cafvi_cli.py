@@ -54,7 +54,7 @@ class CafviSettings:
     def __post_init__(self) -> None:
         positive_int("--trials", self.trials)
         if self.controller_at or self.key_file:
-            from hil.session import Ends
+            from hil.lifecycle.session import Ends
 
             Ends(self.controller_at, None, self.key_file)  # a malformed endpoint or a bad key: refused here
             if self.workers > 1:  # the trials would take turns being refused as "busy"

@@ -7,7 +7,7 @@ Stages (``--plants``; rows and output tables name a trial's stage in their ``pla
   control period, and ends at the first state in the success set or at the horizon;
 - ``lockstep``: the PyBullet world in a plant process and the policy in a controller
   process over the transport links, the plant advancing one period per answered state
-  (:func:`hil.launch.launch` with ``mode="lockstep"``);
+  (:func:`hil.commands.run.launch` with ``mode="lockstep"``);
 - ``realtime``: the same two processes paced by the wall clock, with link faults
   injected (default :data:`REALTIME_FAULTS`).
 
@@ -320,9 +320,9 @@ def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:
     """A trial on the PyBullet plant through the harness, its run folder in ``run_dir``; returns its row.
 
     The one place the experiments fly a plant process and a controller process: each worker
-    process keeps one persistent pair for all its trials (:func:`hil.pair.shared`; the same
+    process keeps one persistent pair for all its trials (:func:`hil.lifecycle.pair.shared`; the same
     logs as new processes per trial, bit for bit in lockstep), or starts new ones per trial
-    with ``HIL_FRESH_PROCESSES=1`` in the environment (:func:`hil.launch.launch`). They talk
+    with ``HIL_FRESH_PROCESSES=1`` in the environment (:func:`hil.commands.run.launch`). They talk
     over the transport links, the run stops at the
     first state in the success set (or after ``horizon_s``), ``hil report`` writes the run's
     ``metrics.json`` (and its plots for kept trials), and the logs give the row. ``options``
@@ -331,7 +331,7 @@ def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:
     exception and the processes' last log lines.
     """
     from hil import logs
-    from hil.pair import fly
+    from hil.lifecycle.pair import fly
     from hil.report import build
     from plant.tasks import get_task
 

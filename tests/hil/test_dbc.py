@@ -16,10 +16,10 @@ import pytest
 
 from hil import logs
 from hil.config import RunConfig
-from hil.dbc_cmd import task_signals
-from hil.launch import launch
+from hil.commands.dbc import task_signals
+from hil.commands.run import launch
 from hil.logs.bus import bus_capture, bus_figures, dbc_frames
-from hil.pair import plant_info
+from hil.lifecycle.pair import plant_info
 from tests.hil.test_refused_at_the_edge import error_lines, hil
 from transport.can_codec import CanCodec, Reassembler, default_codec, key_byte
 from transport.dbc import build_database, dbc_text

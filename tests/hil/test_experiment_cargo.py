@@ -266,7 +266,7 @@ def test_every_policy_flies_each_shared_theta_and_its_own_matches_table3(tmp_pat
 
 def test_the_lockstep_trials_fly_their_controllers_on_a_node(tmp_path, monkeypatch):
     """--controller-at: the two-process trials' controllers on a controller node (here on this host)."""
-    from hil.session import new_key
+    from hil.lifecycle.session import new_key
     from tests.hil.nodes import NodeProc
 
     monkeypatch.setenv("HIL_CACHE", str(tmp_path / "cache"))
@@ -284,7 +284,7 @@ def test_the_lockstep_trials_fly_their_controllers_on_a_node(tmp_path, monkeypat
 
 
 def test_a_node_flies_one_trial_at_a_time(tmp_path, capsys):
-    from hil.session import new_key
+    from hil.lifecycle.session import new_key
 
     key = new_key(tmp_path / "k")
     assert hil_main(["experiment", "cargo", "--out", str(tmp_path / "out"), "--no-progress", "--controller-at",

@@ -63,7 +63,7 @@ def test_the_flights_can_fly_their_controller_on_a_node(tmp_path):
     import json
     from pathlib import Path
 
-    from hil.session import new_key
+    from hil.lifecycle.session import new_key
     from tests.hil.nodes import NodeProc
 
     key = new_key(tmp_path / "k")

@@ -22,11 +22,11 @@ class _Result:
 @pytest.mark.parametrize("error", [ValueError("metrics: no ticks"), KeyError("t_sim_s"), OSError("disk full")])
 def test_a_logless_trial_names_the_error_it_met(error, tmp_path, monkeypatch):
     """The row of a run whose logs could not be read names the exception's own type."""
-    import hil.pair
+    import hil.lifecycle.pair
     import hil.report
 
-    monkeypatch.setenv("HIL_FRESH_PROCESSES", "1")  # through hil.pair.launch, which this test stands in for
-    monkeypatch.setattr(hil.pair, "launch", lambda cfg, run_dir, **kw: _Result())
+    monkeypatch.setenv("HIL_FRESH_PROCESSES", "1")  # through hil.lifecycle.pair.launch, which this test stands in for
+    monkeypatch.setattr(hil.lifecycle.pair, "launch", lambda cfg, run_dir, **kw: _Result())
 
     def build(run_dir, plots=False):
         raise error

@@ -67,7 +67,7 @@ def test_the_pytest_fixture_flies_shm_unless_asked(hil_run):
 
 
 def test_persistent_sessions_fly_shm_unless_asked(tmp_path):
-    from hil.pair import ProcessPair
+    from hil.lifecycle.pair import ProcessPair
 
     with ProcessPair(tmp_path / "logs") as pair:
         a = pair.run(RunConfig(**ZERO), tmp_path / "a", report=False)

@@ -8,7 +8,7 @@ import pytest
 from controller.lmdp_controller import LMDP_POLICIES
 from hil import config
 from hil.config import ConfigError, RunConfig
-from hil.launch import launch
+from hil.commands.run import launch
 
 
 @pytest.fixture(scope="module")

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from hil.pair import launch
+from hil.lifecycle.pair import launch
 from hil.config import RunConfig
-from hil.session import new_key
+from hil.lifecycle.session import new_key
 
 ROOT = Path(__file__).resolve().parents[2]
 

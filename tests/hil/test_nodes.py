@@ -1,4 +1,4 @@
-"""Nodes (hil.node) and the session (hil.session): pairing, a controller on its own host, and
+"""Nodes (hil.lifecycle.node) and the session (hil.lifecycle.session): pairing, a controller on its own host, and
 what the run folder holds afterwards. Cross-host cases run in two network namespaces made by
 the test (tests/hil/netns.py); the pairing cases on loopback."""
 
@@ -18,8 +18,8 @@ import pytest
 
 from hil import logs
 from hil.config import ConfigError, RunConfig
-from hil.launch import launch
-from hil.session import Endpoint, SessionError, connect, new_key, read_key
+from hil.commands.run import launch
+from hil.lifecycle.session import Endpoint, SessionError, connect, new_key, read_key
 from tests.hil.netns import two_hosts
 from tests.hil.nodes import NodeProc
 from tests.hil.runfolder import sim
@@ -99,7 +99,7 @@ def test_a_recorded_pairing_replayed_is_refused(local_node, key):
     ep = Endpoint.parse(node.at, "node")
     with socket.create_connection((ep.host, ep.port), timeout=10) as s:
         hello = json.loads(s.recv(65536)[4:])
-    from hil.session import _hello, _proof, _recv_plain, _send_plain
+    from hil.lifecycle.session import _hello, _proof, _recv_plain, _send_plain
 
     for _ in range(100):  # until the node has seen the first connection end (it is busy until then)
         s = socket.create_connection((ep.host, ep.port), timeout=10)
@@ -129,7 +129,7 @@ def test_a_busy_node_says_so(local_node, key):
 
 def test_protocol_versions_must_match(local_node, key, monkeypatch):
     node = local_node()
-    import hil.session as session
+    import hil.lifecycle.session as session
 
     monkeypatch.setattr(session, "PROTOCOL", session.PROTOCOL + 1)
     with pytest.raises(SessionError, match="protocol"):
@@ -474,7 +474,7 @@ def test_a_kept_run_whose_folder_holds_another_run_now_stays_on_the_node(tmp_pat
 def test_a_runs_messages_go_only_to_the_launcher_that_sent_it_and_a_run_in_flight_is_not_offered(tmp_path, key):
     """A run that ends after its launcher went away, with the next launcher already paired: its
     logs are not sent to that one (which would drop them as another run's), they are kept."""
-    from hil.node import Node, _write_private
+    from hil.lifecycle.node import Node, _write_private
 
     node = Node("controller", Endpoint("127.0.0.1", 0), read_key(key), tmp_path / "home")
     try:

@@ -1,4 +1,4 @@
-"""Persistent sessions (hil.pair): one plant process and one controller process fly many runs,
+"""Persistent sessions (hil.lifecycle.pair): one plant process and one controller process fly many runs,
 each leaving the run folder a new pair of processes would, bit for bit in lockstep."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import pytest
 
 from hil import logs
 from hil.config import ConfigError, RunConfig
-from hil.launch import launch
-from hil.pair import ProcessPair
+from hil.commands.run import launch
+from hil.lifecycle.pair import ProcessPair
 from tests.hil.runfolder import sim
 
 PD = "examples.pd_hover:PDHover"

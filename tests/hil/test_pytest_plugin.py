@@ -100,7 +100,7 @@ def test_a_session_flies_its_runs_with_one_pair_of_processes_unless_told_otherwi
 def test_a_suite_flies_its_controller_on_a_node_with_hil_controller_at(pytester):
     """A user suite with every controller on a node (here on this host; across hosts in
     tests/hil/test_nodes.py): the node has the user's controller module, the launcher its tests."""
-    from hil.session import new_key
+    from hil.lifecycle.session import new_key
     from tests.hil.nodes import NodeProc
 
     pytester.makepyfile(my_ctrl=USER_CONTROLLER, test_user=textwrap.dedent(

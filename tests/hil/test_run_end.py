@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from hil.config import RunConfig
-from hil.launch import launch
+from hil.commands.run import launch
 from tests.transport.peers import sigint_as_from_a_terminal, wait_for
 
 PD = "examples.pd_hover:PDHover"
@@ -38,7 +38,7 @@ def children_of_run(launcher: int) -> list[int]:
             ppid = int((entry / "stat").read_text().rsplit(") ", 1)[1].split()[1])
         except (OSError, ValueError, IndexError):
             continue
-        if b"hil.node" in cmd and ppid == launcher:
+        if b"hil.lifecycle.node" in cmd and ppid == launcher:
             pids.append(int(entry.name))
     return pids
 

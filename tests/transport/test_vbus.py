@@ -289,7 +289,7 @@ def test_port_in_use_is_a_clear_error():
 
 
 def test_hil_vbus_cli_serves_until_interrupted():
-    proc = subprocess.Popen([sys.executable, "-c", "import sys; from hil.vbus_cmd import main, add_arguments; "
+    proc = subprocess.Popen([sys.executable, "-c", "import sys; from hil.commands.vbus import main, add_arguments; "
                              "import argparse; p = argparse.ArgumentParser(); add_arguments(p); "
                              "sys.exit(main(p.parse_args(sys.argv[1:])))", "--port", "0", "--bitrate", "500000"],
                             stdout=subprocess.PIPE, text=True, preexec_fn=sigint_as_from_a_terminal)

@@ -136,7 +136,7 @@ def remote_from_args(args: argparse.Namespace) -> dict:
         return {}
     if not at:
         raise ValueError(f"--key {key!r}: is the pairing key of a remote node; expected --controller-at tcp/ADDR:PORT with it")
-    from hil.session import Ends
+    from hil.lifecycle.session import Ends
 
     Ends(at, None, key)  # a malformed endpoint or a bad key: refused here (ConfigError is a ValueError)
     jobs = getattr(args, "jobs", None)

@@ -14,7 +14,7 @@ from controller.lmdp_quadruped import WalkerController, WalkerPolicy, WalkerSpec
 from hil.config import RunConfig
 from hil.learn_lmdp.episodes import Episode, EpisodeSpec, ExperimentError, InprocRunner, finish_episode, plant_info
 from hil.learn_lmdp.settings import ExperimentConfig
-from hil.pair import fly
+from hil.lifecycle.pair import fly
 from plant.quadruped import QuadrupedWorld
 from plant.quadruped_tasks import primitive_tasks
 
@@ -24,8 +24,8 @@ CONTROLLER_SPEC = "hil.experiments.quadruped.episodes:EpisodeController"
 
 class TwoProcessRunner:
     """Episodes as full two-process runs (plant and controller processes over Zenoh, lockstep):
-    through this worker's persistent pair (:func:`hil.pair.shared`), or new processes per
-    episode with ``HIL_FRESH_PROCESSES=1`` (:func:`hil.launch.launch`), the same logs either
+    through this worker's persistent pair (:func:`hil.lifecycle.pair.shared`), or new processes per
+    episode with ``HIL_FRESH_PROCESSES=1`` (:func:`hil.commands.run.launch`), the same logs either
     way. The controller process loads :class:`EpisodeController`; the episode's policy is the
     run's parameters (``params.json``, handed to the plug-in in ``reset(info)``).
 
@@ -39,8 +39,8 @@ class TwoProcessRunner:
         self.remote = {"controller_at": controller_at, "key_file": key_file} if controller_at else {}
         self._pair = None
         if controller_at:
-            from hil.pair import ProcessPair
-            from hil.session import Ends
+            from hil.lifecycle.pair import ProcessPair
+            from hil.lifecycle.session import Ends
 
             self._pair = ProcessPair(ends=Ends(controller_at, None, key_file))
         with QuadrupedWorld(physics_hz=cfg.physics_hz) as world:
@@ -93,7 +93,7 @@ def episode_payload(spec: EpisodeSpec, walker: WalkerSpec) -> dict:
 class EpisodeController:
     """The plug-in the two-process controller loads ("hil.experiments.quadruped.episodes:EpisodeController").
 
-    ``hil.process_main`` builds plug-ins with no arguments; the episode (its policy, the walker,
+    ``hil.lifecycle.process_main`` builds plug-ins with no arguments; the episode (its policy, the walker,
     the exploration noise and its seed, as :func:`episode_payload` lays them out) comes as the
     run's parameters in ``reset(info)``, so one controller process can fly episode after episode.
     """

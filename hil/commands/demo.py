@@ -23,11 +23,11 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
-    from hil import rundir
+    from hil.lifecycle import rundir
     from hil.config import ConfigError, builtin_scenario, load_scenario
-    from hil.launch import launch, print_result
+    from hil.commands.run import launch, print_result
     from hil.learn import params_for
-    from hil.signals import exit_code
+    from hil.lifecycle.signals import exit_code
 
     cfg = load_scenario(builtin_scenario("demo"))
     if args.mode:

@@ -1,10 +1,10 @@
 """``hil node plant|controller``: a long-lived process that flies the runs a launcher sends it.
 
 A node is given no run folder. It listens on the address its user names (``--listen
-tcp/ADDR:PORT``), pairs with a launcher that holds the same key (:mod:`hil.session`), and
+tcp/ADDR:PORT``), pairs with a launcher that holds the same key (:mod:`hil.lifecycle.session`), and
 then, for each run, receives the run's configuration, learned parameters, the plant's
 declared interface, the run key and the links' endpoints; it writes them into a folder of
-its own (``--home``), flies its end of the run there (:func:`hil.process_main.run_one`,
+its own (``--home``), flies its end of the run there (:func:`hil.lifecycle.process_main.run_one`,
 as a local run does), and sends its logs back at the end, so the launcher's run folder
 holds the same files as a run whose processes it started itself. It then waits for the
 next run. The launcher sends configuration and parameters, never code: the node's host
@@ -14,7 +14,7 @@ policy or controller it lacks) is refused with one line naming it.
 A node that loses its launcher mid-run ends that run, keeps what it logged in its own
 folder, with where the launcher's run folder was (``origin.json``), and goes back to
 listening. The next launcher that pairs with it is offered the kept runs (``kept_runs`` in
-``ready``) and takes each one whose folder it still holds (:meth:`hil.pair.ProcessPair.start`);
+``ready``) and takes each one whose folder it still holds (:meth:`hil.lifecycle.pair.ProcessPair.start`);
 ``hil node fetch`` gets the others. A run's messages go only to the launcher that sent it.
 One launcher at a time: another is told the node is busy. A node a launcher started for a
 local run (``--with-parent``) ends with that launcher.
@@ -52,9 +52,9 @@ import threading
 import time
 from pathlib import Path
 
-from hil.session import Channel, Endpoint, SessionError, pair_as_node, read_key
+from hil.lifecycle.session import Channel, Endpoint, SessionError, pair_as_node, read_key
 
-log = logging.getLogger("hil.node")
+log = logging.getLogger("hil.lifecycle.node")
 
 HELP = "serve runs on this host: the plant or the controller end, for a launcher on another (docs/deploy.md)"
 ROLES = ("plant", "controller")
@@ -115,7 +115,7 @@ def main(args) -> int:
         return 2
     print(f"hil node {args._role}: listening on {node.endpoint} (home {home})", flush=True)
     if args.with_parent:
-        from hil.signals import end_with_parent
+        from hil.lifecycle.signals import end_with_parent
 
         end_with_parent(on_gone=node.end)  # the launcher killed -9: end the run in flight, flushing its logs
         os.dup2(2, 1)  # the launcher read the line above; anything else goes to the node's log
@@ -149,8 +149,8 @@ class Node:
     # -- the session ---------------------------------------------------------------------
     def serve(self) -> int:
         """Accept launchers (one at a time) in a thread; fly runs in this (the main) thread."""
-        from hil.pair import preload
-        from hil.process_main import keep_worlds
+        from hil.lifecycle.pair import preload
+        from hil.lifecycle.process_main import keep_worlds
 
         keep_worlds()
         preload(self.role)
@@ -253,7 +253,7 @@ class Node:
         elif "info" in msg:  # the plant's declared interface, for a launcher that has no world of its own
             try:
                 from hil.config import from_mapping
-                from hil.launch import plant_info
+                from hil.commands.run import plant_info
 
                 self.send({"info": plant_info(from_mapping(msg["info"], source="the launcher's run"))})
             except (ValueError, KeyError, TypeError) as exc:
@@ -330,7 +330,7 @@ class Node:
             cfg = from_mapping(msg["config"], source="the launcher's run")
             check_end(cfg, self.role)
             if self.role == "controller":
-                from hil.process_main import build_controller, builtin_policy
+                from hil.lifecycle.process_main import build_controller, builtin_policy
 
                 params = msg.get("params")
                 info = dict(msg["plant_info"], **({"params": params} if params is not None else {}))
@@ -359,7 +359,7 @@ class Node:
         check_end(cfg, self.role)
 
     def _free_port(self, udp: bool = False) -> int:
-        from hil.pair import free_port
+        from hil.lifecycle.pair import free_port
 
         port = free_port(self.endpoint.host, self.ports, udp=udp)
         if port is None:
@@ -375,8 +375,8 @@ class Node:
             self._idle.set()
 
     def _fly_one(self, run_id: str, run_dir: Path, stop: threading.Event, in_place: bool, channel: Channel | None) -> None:
-        from hil.pair import output_to, process_state_kept
-        from hil.process_main import run_one
+        from hil.lifecycle.pair import output_to, process_state_kept
+        from hil.lifecycle.process_main import run_one
 
         done = threading.Event()
         if not in_place:  # in the launcher's own folder the launcher reads the progress file itself
@@ -460,7 +460,7 @@ def _write_private(path: Path, content) -> None:
 
 def fetch_main(endpoint: Endpoint, key: bytes, out: Path) -> int:
     """``hil node fetch``: copy every run the node kept into ``out/RUN`` and let it forget them."""
-    from hil.session import connect
+    from hil.lifecycle.session import connect
 
     try:
         channel = connect(endpoint, key)
@@ -503,8 +503,8 @@ def fetch_run(channel: Channel, run_id: str, run_dir: Path, *, keep_existing: bo
             (run_dir / "config.json").write_text(json.dumps(msg["config"], indent=2) + "\n")
 
 
-if __name__ == "__main__":  # python -m hil.node ROLE ... (how a launcher starts its local nodes)
-    parser = argparse.ArgumentParser(prog="python -m hil.node")
+if __name__ == "__main__":  # python -m hil.lifecycle.node ROLE ... (how a launcher starts its local nodes)
+    parser = argparse.ArgumentParser(prog="python -m hil.lifecycle.node")
     add_arguments(parser)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s node %(name)s %(levelname)s: %(message)s")
     sys.exit(main(parser.parse_args()))

@@ -1,4 +1,4 @@
-"""``hil key new FILE``: a pairing key for a launcher and its nodes (:mod:`hil.session`)."""
+"""``hil key new FILE``: a pairing key for a launcher and its nodes (:mod:`hil.lifecycle.session`)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
-    from hil.session import new_key
+    from hil.lifecycle.session import new_key
 
     if args.key_command != "new":
         print("error: hil key: expected `hil key new FILE`", file=sys.stderr)

@@ -1,8 +1,8 @@
 """The run lifecycle: a launcher and two nodes, local or on other hosts, fly runs.
 
 Every run, local or across hosts, one-shot or one of many, goes the same way. The
-launcher holds a session with a plant node and a controller node (:mod:`hil.node`,
-paired by :mod:`hil.session`). For each run it first asks both nodes whether they can
+launcher holds a session with a plant node and a controller node (:mod:`hil.lifecycle.node`,
+paired by :mod:`hil.lifecycle.session`). For each run it first asks both nodes whether they can
 fly it (:meth:`ProcessPair._check_ends`: a node that cannot refuses with one line, and
 nothing flies on either end), then lays out the run folder (config, parameters, the
 plant's declared interface), starts the virtual CAN bus when the run needs one, sends the
@@ -19,10 +19,10 @@ A local node that dies is started again before the next run; a remote one is rep
 A remote node that kept runs after their launcher went away offers them when a pair pairs
 with it, and :func:`take_kept` writes each into the run folder it belongs to (or says where
 it stays), one line each on the terminal.
-:func:`hil.launch.launch` is one run through a new pair; a pair kept from run to run
+:func:`hil.commands.run.launch` is one run through a new pair; a pair kept from run to run
 (persistent sessions, ``hil run --repeat``, the experiments, the pytest fixture) saves
 starting the processes. What is carried into the next run: what was imported, and the
-plant's PyBullet world when the next run builds the same one (``hil.process_main``), reset
+plant's PyBullet world when the next run builds the same one (``hil.lifecycle.process_main``), reset
 to that run's start state. In lockstep a run leaves the same logs, bit for bit, through a
 new pair, a kept pair, or across hosts (``tests/hil/test_pair.py``, ``tests/hil/test_nodes.py``).
 """
@@ -47,11 +47,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil import rundir
+from hil.lifecycle import rundir
 from hil.config import ConfigError, RunConfig, declared_task, resolve_link
 from hil.plan import Session, can_signals, needs_vbus, preflight, zenoh_settings
-from hil.session import Channel, Endpoint, Ends, SessionError, connect, new_key, read_key
-from hil.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
+from hil.lifecycle.session import Channel, Endpoint, Ends, SessionError, connect, new_key, read_key
+from hil.lifecycle.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
 from transport.dbc import write_dbc
 
 log = logging.getLogger(__name__)
@@ -87,7 +87,7 @@ def plant_info(cfg: RunConfig) -> dict:
 class RunResult:
     run_dir: Path
     exit_codes: dict
-    stopped_by: str  # how the run ended: a key of hil.signals.ENDINGS
+    stopped_by: str  # how the run ended: a key of hil.lifecycle.signals.ENDINGS
     controller_died: bool
     wall_s: float
     metrics: dict | None
@@ -104,8 +104,8 @@ def prepare_run_dir(cfg: RunConfig, run_dir: Path, params: dict | None, info: di
     """Lay out ``run_dir`` for one run of ``cfg`` (checked by :func:`~hil.plan.preflight`): its
     config, parameters and the plant's declared interface (``info``, else built here), and for a
     run of DBC frames on CAN the DBC made from that interface (``bus.dbc``, what both ends use). The
-    previous run's files in ``run_dir`` are removed first (:func:`hil.rundir.clear`); the
-    command line refuses such a folder unless ``--overwrite`` (:func:`hil.rundir.claim`).
+    previous run's files in ``run_dir`` are removed first (:func:`hil.lifecycle.rundir.clear`); the
+    command line refuses such a folder unless ``--overwrite`` (:func:`hil.lifecycle.rundir.claim`).
     Raises :class:`~hil.config.ConfigError` for a run folder that is a file."""
     run_dir = Path(run_dir)
     if run_dir.exists() and not run_dir.is_dir():
@@ -177,13 +177,13 @@ def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack, host: s
 def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False, report: bool = True,
            plots: bool = True, kill_controller_after_s: float | None = None, timeout_s: float | None = None,
            reraise: bool = True) -> RunResult:
-    """Fly one run into ``run_dir`` with a new pair of nodes (:class:`hil.pair.ProcessPair`):
+    """Fly one run into ``run_dir`` with a new pair of nodes (:class:`hil.lifecycle.pair.ProcessPair`):
     started here for a local run, or the remote ones ``cfg.controller_at`` / ``cfg.plant_at``
     name. ``kill_controller_after_s`` SIGKILLs a local controller that long after the plant
     starts ticking (to test the failsafe); ``timeout_s`` bounds the run's wall time. Ctrl-C,
-    SIGTERM and SIGHUP (under :func:`hil.signals.as_exceptions`) stop both ends in order and
+    SIGTERM and SIGHUP (under :func:`hil.lifecycle.signals.as_exceptions`) stop both ends in order and
     complete the run folder; the report is then left for ``hil report``. With ``reraise``
-    the KeyboardInterrupt or :class:`~hil.signals.Stopped` goes on up after that; without,
+    the KeyboardInterrupt or :class:`~hil.lifecycle.signals.Stopped` goes on up after that; without,
     the returned result says how the run ended. Raises :class:`~hil.config.ConfigError`
     before starting anything if ``cfg`` cannot run.
     """
@@ -281,7 +281,7 @@ def watch(step, run_dir: Path, t_start: float, timeout_s: float, progress: bool)
     """Call ``step()`` until it says how the run ended (it returns None while the run goes
     on, and waits a little each call), the run exceeds ``timeout_s`` of wall time
     (``"timeout"``) or a signal stops it (``"interrupted"``, ``"terminated"``, ``"hangup"``:
-    :mod:`hil.signals`); with ``progress``, a progress bar from ``run_dir/progress`` meanwhile."""
+    :mod:`hil.lifecycle.signals`); with ``progress``, a progress bar from ``run_dir/progress`` meanwhile."""
     bar = _progress_bar(progress and sys.stderr.isatty())
     try:
         while True:
@@ -468,14 +468,14 @@ class NodeClient:
             self.kill()
             raise ConfigError(f"--{role}-at {str(endpoint)!r}: expected a {role} node, found a {got} node")
         self.pid = ready["ready"]
-        self.kept = ready.get("kept_runs", [])  # runs it kept after their launcher went away (hil.node)
+        self.kept = ready.get("kept_runs", [])  # runs it kept after their launcher went away (hil.lifecycle.node)
 
     def _start_local(self, log_path: Path) -> tuple[Endpoint, bytes]:
         self._tmp = Path(tempfile.mkdtemp(prefix=f"hil-node-{self.role}-"))
         key_file = new_key(self._tmp / "key")
         self._log = open(log_path, "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hil.node", self.role, "--listen", "tcp/127.0.0.1:0", "--key", str(key_file),
+            [sys.executable, "-m", "hil.lifecycle.node", self.role, "--listen", "tcp/127.0.0.1:0", "--key", str(key_file),
              "--home", str(self._tmp / "home"), "--with-parent"],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._log,
             env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=os.getcwd(),
@@ -573,13 +573,13 @@ def _read_line(proc: subprocess.Popen, timeout_s: float) -> str:
 
 def take_kept(node: NodeClient, kept: dict, key_file: str | None) -> str:
     """Take a run ``node`` kept after its launcher went away (``kept``: the node's record,
-    :meth:`hil.node.Node.kept_runs`) into the run folder it belongs to, if that folder is on
+    :meth:`hil.lifecycle.node.Node.kept_runs`) into the run folder it belongs to, if that folder is on
     this host and still holds that run: its ``ports.json`` has the run's rig and the run key
     whose SHA-256 the node kept. The node's logs are then written beside the plant's (none
     over a file already there), the unclosed logs recovered and ``run.json`` written (how the
     run ended: its launcher went away), and the node forgets the run. A run whose folder is
     gone, or holds another run now, stays on the node. Returns the terminal's one line."""
-    from hil.node import fetch_run
+    from hil.lifecycle.node import fetch_run
 
     run_id, folder = str(kept.get("run")), kept.get("folder")
     run_dir = Path(folder) if folder else None
@@ -618,8 +618,8 @@ def _holds_run(run_dir: Path, kept: dict) -> bool:
 class ProcessPair:
     """A plant node and a controller node that fly many runs in a row (module docs).
 
-    ``run(cfg, run_dir, ...)`` takes the same arguments as :func:`hil.launch.launch` and
-    returns the same :class:`~hil.launch.RunResult`. Use it as a context manager, or call
+    ``run(cfg, run_dir, ...)`` takes the same arguments as :func:`hil.commands.run.launch` and
+    returns the same :class:`~hil.commands.run.RunResult`. Use it as a context manager, or call
     :meth:`close`. Not for use from several threads at once. ``ends`` says where the nodes
     are (default: both started here); a run whose ``controller_at`` / ``plant_at`` differ
     from the pair's is refused.
@@ -709,7 +709,7 @@ class ProcessPair:
     def run(self, cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False,
             report: bool = True, plots: bool = True, timeout_s: float | None = None, reraise: bool = True,
             kill_controller_after_s: float | None = None, checked: bool = False):
-        """Fly one run into ``run_dir`` with this pair's nodes; see :func:`hil.launch.launch`.
+        """Fly one run into ``run_dir`` with this pair's nodes; see :func:`hil.commands.run.launch`.
         ``cfg`` is checked first (:func:`hil.plan.preflight`) unless the caller has (``checked``)."""
         # both ends this pair's, on this host: shared memory unless a link was asked for
         cfg = resolve_link(cfg, same_host_harness=not self.ends.remote)

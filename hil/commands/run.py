@@ -1,9 +1,9 @@
 """``hil run``: fly a run (or ``--repeat N`` runs) and leave a complete run folder each.
 
-The lifecycle itself is :mod:`hil.pair` (:func:`hil.pair.launch` for one run, a
-:class:`hil.pair.ProcessPair` for many): this module is the command line around it. Before
+The lifecycle itself is :mod:`hil.lifecycle.pair` (:func:`hil.lifecycle.pair.launch` for one run, a
+:class:`hil.lifecycle.pair.ProcessPair` for many): this module is the command line around it. Before
 anything starts, the whole configuration is checked (:func:`hil.plan.preflight`) and the
-run folder claimed (:mod:`hil.rundir`): a bad option raises :class:`~hil.config.ConfigError`
+run folder claimed (:mod:`hil.lifecycle.rundir`): a bad option raises :class:`~hil.config.ConfigError`
 naming it, and ``hil run`` exits 2 with that one line. If a process fails later, the
 result carries that process's own last error line.
 
@@ -22,12 +22,12 @@ import sys
 import time
 from pathlib import Path
 
-from hil import rundir
+from hil.lifecycle import rundir
 from hil.config import FIELDS, ConfigError, RunConfig, from_mapping, load_scenario, resolve_link
-from hil.pair import ProcessPair, RunResult, free_port, launch, plant_info  # noqa: F401  (hil.launch.launch is the API)
+from hil.lifecycle.pair import ProcessPair, RunResult, free_port, launch, plant_info  # noqa: F401  (hil.commands.run.launch is the API)
 from hil.plan import preflight
-from hil.session import Ends
-from hil.signals import AS_PLANNED, describe, exit_code
+from hil.lifecycle.session import Ends
+from hil.lifecycle.signals import AS_PLANNED, describe, exit_code
 
 HELP = "run a plant process and a controller process over Zenoh / CAN, then write the report"
 
@@ -96,7 +96,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-report", action="store_true", help="skip `hil report` at the end")
     parser.add_argument("--repeat", type=int, default=1, metavar="N",
                         help="fly N runs, seeds SEED, SEED+1, ..., into OUT/run-000, OUT/run-001, ... with one "
-                             "plant and one controller process (hil.pair)")
+                             "plant and one controller process (hil.lifecycle.pair)")
     # a RunConfig error names the field ("rate_hz=-5.0: ..."); the CLI adds the option that sets it
     parser.set_defaults(_options={a.dest: a.option_strings[0] for a in parser._actions
                                   if a.option_strings and a.dest != "help"})

@@ -1,4 +1,4 @@
-"""One end of one run, from its run folder: what a node (:mod:`hil.node`) does for each run.
+"""One end of one run, from its run folder: what a node (:mod:`hil.lifecycle.node`) does for each run.
 
 This is the only place that knows both sides: it reads ``RUN_DIR/config.json`` and
 the run's :class:`~hil.plan.Session` (``ports.json``), takes each side's
@@ -28,7 +28,7 @@ import numpy as np
 from hil.config import RunConfig, declared_task, from_mapping
 from hil.plan import Plan, Session
 
-log = logging.getLogger("hil.process_main")
+log = logging.getLogger("hil.lifecycle.process_main")
 
 
 def start_state(cfg: RunConfig, task) -> np.ndarray | None:
@@ -85,7 +85,7 @@ class _Progress:
 
 class _Worlds:
     """Where a plant run gets its world. One-shot (``keep=False``): a new world, closed after
-    the run. Served (:mod:`hil.pair`, ``keep=True``): the last run's world is kept for the next
+    the run. Served (:mod:`hil.lifecycle.pair`, ``keep=True``): the last run's world is kept for the next
     run that builds the same one (task and physics rate, no GUI), saving PyBullet's connect
     and load; ``reset`` then sets every state the run starts from, so its logs are the same
     bits as in a new world (tests/hil/test_pair.py, tests/hil/test_experiment_quadruped.py)."""
