@@ -232,7 +232,7 @@ def test_a_missing_distributed_engine_is_named_with_how_to_install_it(engine, tm
     (["--eval-every", "0"], "--eval-every=0: expected an integer >= 1"),
     (["--faults", "latency=soon"], "--faults='latency=soon'"),
     (["--lockstep-faults", "drop=2"], "--lockstep-faults='drop=2'"),
-    (["--controller-at", "10.254.0.2:7447", "--key", "k"], "--controller-at '10.254.0.2:7447': expected tcp/ADDR:PORT"),
+    (["--controller-at", "10.254.0.2:7447", "--key", "k"], "--controller-at '10.254.0.2:7447': no scheme; expected tcp/ADDR:PORT"),
     (["--controller-at", "tcp/127.0.0.1:7447"], "--key: a remote end needs the pairing key file"),
 ])
 def test_bad_options_are_named(argv, needle, tmp_path, capsys):

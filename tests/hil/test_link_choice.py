@@ -84,7 +84,10 @@ def test_persistent_sessions_fly_shm_unless_asked(tmp_path):
     (["--link", "tcp"], "argument --link: invalid choice: 'tcp' (choose from"),
 ])
 def test_bad_link_options_are_refused_with_one_line(tmp_path, args, named):
+    from hil.lifecycle.session import new_key
+
     (tmp_path / "z.json5").write_text('{ mode: "peer" }')
+    new_key(tmp_path / "k")  # a key that can be read: what is refused is the link
     r = hil("run", "--task", "cargo", "--policy", "zero", "--mode", "lockstep", "--duration", "1", *args,
             "--out", str(tmp_path / "run"), cwd=tmp_path)
     assert r.returncode == 2, r
