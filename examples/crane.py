@@ -259,7 +259,7 @@ crane = Task(
     cmd_hi=np.array([ACCEL_MPS2]),
     control_dt_s=DT_S,
     horizon_s=30.0,
-    world="examples.crane:CraneWorld",
+    world=f"{__name__}:CraneWorld",  # named, not imported: the plant imports it (and pybullet)
     learner="cafvi",
     model_step=crane_step,
     reward=reward,
@@ -270,6 +270,6 @@ crane = Task(
     success=success,
     distance_m=distance_m,
     swing_rad=swing_rad,
-    plots=("examples.crane:swing_plot",),
+    plots=(f"{__name__}:swing_plot",),  # this file under any name: copy it into your package as it is
     gym_id="hil/Crane-v0",
 )
