@@ -56,7 +56,8 @@ def _as_task(obj: object, where: str) -> Task:
         except Exception as exc:
             raise TaskError(f"{where}: building the task failed: {type(exc).__name__}: {exc}") from None
     if not isinstance(obj, Task):
-        raise TaskError(f"{where}: is a {type(obj).__name__}, expected a plant.tasks.Task (or a callable returning one)")
+        what = f"the class {obj.__name__}" if isinstance(obj, type) else f"a {type(obj).__name__}"
+        raise TaskError(f"{where}: is {what}, expected a plant.tasks.Task (or a callable returning one)")
     return obj
 
 
@@ -64,6 +65,10 @@ def _import(spec: str, where: str) -> object:
     module, _, attr = spec.partition(":")
     if not module or not attr:
         raise TaskError(f"{where}: {spec!r}: expected 'package.module:name'")
+    if "/" in module or module.endswith(".py"):  # a file's path typed for its module
+        dotted = module.removesuffix(".py").strip("/").replace("/", ".")
+        raise TaskError(f"{where}: {module!r} is a file path: expected a module name importable from the current "
+                        f"folder, e.g. '{dotted}:{attr}'")
     try:
         mod = importlib.import_module(module)
     except TaskError as exc:

@@ -155,3 +155,16 @@ def test_registered_as_an_entry_point_it_is_found_by_its_name(monkeypatch):
             registry.get_task("grue")
     finally:
         registry._load.cache_clear()
+
+
+@pytest.mark.parametrize("name, match", [
+    ("examples/crane.py:crane", r"is a file path: expected a module name importable from the current folder, "
+                                r"e.g. 'examples.crane:crane'"),
+    ("examples.crane:CraneWorld", r"is the class CraneWorld, expected a plant.tasks.Task"),
+    ("examples.crane:nope", r"module 'examples.crane' has no 'nope'"),
+])
+def test_a_task_named_wrong_is_refused_with_one_line_naming_it(name, match):
+    from plant.tasks import TaskError
+
+    with pytest.raises(TaskError, match=match):
+        get_task(name)
