@@ -87,7 +87,7 @@ def crane_step(x: np.ndarray, u: np.ndarray, dt_s: float = DT_S) -> np.ndarray:
 
     φₘ depends on the state alone, so the step stays affine in ``a`` (what the axial policies
     and CAFVI's stability result need); taking φ̈ at φ instead, as eq. (16) does, predicts the
-    world's swing rate about 100 times worse after 1 s (docs/byo-robot.md). The trolley
+    world's swing rate far worse (measured in docs/byo-robot.md). The trolley
     realises ``a`` exactly (the world's rail force includes the load's pull), so nothing is
     left out but the integration.
     """

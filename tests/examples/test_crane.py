@@ -76,7 +76,7 @@ def test_the_world_is_the_urdf_as_the_model_reads_it_and_agrees_with_the_declara
 def test_the_model_predicts_the_world_one_step_within_what_was_measured():
     """The tolerances are about twice the largest one-step errors measured (docs/byo-robot.md):
     x by the world's semi-implicit Euler, φ and φ̇ by the model's single midpoint step. eq. (16)'s
-    Taylor step (φ̈ at φ) misses φ̇ by 2.2e-3 rad/s on these states and would fail it."""
+    Taylor step (φ̈ at φ) misses φ̇ by more than this bound and would fail it."""
     t = get_task(TASK)
     rng = np.random.default_rng(7)
     X = t.sample_states(rng, 60)
