@@ -40,7 +40,7 @@ import numpy as np
 
 from plant.models import G_MPS2
 from plant.tasks import Task
-from plant.world import World
+from plant.world import World, readonly
 
 DEG = math.pi / 180.0
 
@@ -116,7 +116,9 @@ def features(x: np.ndarray) -> np.ndarray:
     return x * x
 
 
-# What CAFVI learns on: uniform over the region a delivery passes through.
+# What CAFVI learns on: uniform over the region a delivery passes through, and wider; with a
+# swing range tight around a delivery's, or a velocity range below it, learning diverged on
+# some seeds (docs/byo-robot.md, section 4).
 LEARN_HALF_WIDTHS = (2.0, 2.0, 15 * DEG, 45 * DEG)
 
 
@@ -255,8 +257,8 @@ crane = Task(
     obs_units=UNITS,
     cmd_names=("a",),
     cmd_units=("m/s^2",),
-    cmd_lo=np.array([-ACCEL_MPS2]),
-    cmd_hi=np.array([ACCEL_MPS2]),
+    cmd_lo=readonly([-ACCEL_MPS2]),
+    cmd_hi=readonly([ACCEL_MPS2]),
     control_dt_s=DT_S,
     horizon_s=30.0,
     world=f"{__name__}:CraneWorld",  # named, not imported: the plant imports it (and pybullet)
