@@ -130,7 +130,7 @@ def test_it_flies_in_lockstep_and_the_report_has_its_metrics_and_its_plot(tmp_pa
     assert m["task"] == TASK and m["link"] == link
     assert m["completed"] is True, m
     assert 0.0 < m["time_to_goal_s"] < 20.0
-    assert m["stopped_by"] != "duration"  # --stop-on-success ended it
+    assert m["stopped_by"] == "success"  # --stop-on-success ended it
     assert m["final_distance_m"] <= example.GOAL_POSITION_M and m["final_swing_deg"] <= 1.0
     assert 1.0 < m["max_swing_deg"] < 10.0  # it swings on the way, and is stopped swing-free
     assert "swing_plot.png" in m["plots"] and (run_dir / "swing_plot.png").stat().st_size > 0
