@@ -12,6 +12,7 @@ import argparse
 import importlib
 import importlib.util
 import logging
+import os
 import sys
 
 # name -> module, or name -> {subname -> module} for command groups.
@@ -117,6 +118,10 @@ def main(argv: list[str] | None = None) -> int:
     except Stopped as exc:
         print(describe(exc.ending), file=sys.stderr)
         return exc.exit_code
+    except BrokenPipeError:  # `hil tasks | head`: the reader has gone; say nothing more, as a Unix tool does
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # Python's own flush at exit would fail again
+        return 141  # 128 + SIGPIPE
 
 
 if __name__ == "__main__":

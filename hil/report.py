@@ -336,7 +336,10 @@ def _reasons(m: dict) -> str:
 
 def _bus_text(bus: dict) -> str:
     ours, foreign = bus.get("frames_ours"), bus.get("frames_foreign")
-    who = f" ({ours} ours, {foreign} from {bus.get('foreign_nodes', 0)} foreign node(s))" if ours is not None else ""
+    repeated, corrupt = bus.get("frames_replayed") or 0, bus.get("frames_corrupt") or 0
+    # every frame is one of these: ours, our repeats (a start-up re-send, a replay), corrupt, foreign
+    extra = (f", {repeated} repeated" if repeated else "") + (f", {corrupt} corrupt" if corrupt else "")
+    who = f" ({ours} ours{extra}, {foreign} from {bus.get('foreign_nodes', 0)} foreign node(s))" if ours is not None else ""
     load = "n/a" if bus.get("load_pct") is None else f"{sig(bus['load_pct'])}%"
     return (f"CAN bus {bus['channel']} at {bus['bitrate_bps'] / 1e3:g} kbit/s: load {load}, "
             f"{bus['frames']} frames{who}; arbitration contests {bus['arbitrations_contested']}, "

@@ -185,9 +185,18 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     complete the run folder; the report is then left for ``hil report``. With ``reraise``
     the KeyboardInterrupt or :class:`~hil.lifecycle.signals.Stopped` goes on up after that; without,
     the returned result says how the run ended. Raises :class:`~hil.config.ConfigError`
-    before starting anything if ``cfg`` cannot run.
+    before starting anything if ``cfg`` cannot run. ``params`` None: the parameters ``cfg``
+    names (its ``params`` file, else the cache, learning them once), as ``hil run`` gets them
+    (:func:`hil.learn.params_for`).
     """
     cfg = resolve_link(cfg, same_host_harness=False)  # a run that shows the transport: Zenoh unless asked
+    if params is None:
+        from hil.learn import params_for  # here, not above: a node's host (no gymnasium) imports this module
+
+        try:
+            params = params_for(cfg, progress=progress)
+        except ValueError as exc:  # an unreadable params file, or one for another task
+            raise ConfigError(str(exc)) from None
     pair = ProcessPair(ends=Ends.of(cfg))  # its nodes start once the run is checked
     try:
         return pair.run(cfg, run_dir, params=params, progress=progress, report=report, plots=plots,
