@@ -173,6 +173,22 @@ def swing_plot(run, metrics: dict, plt):
     return fig
 
 
+def scene(x: dict) -> list[dict]:
+    """The 3-D scene of one tick for ``hil export`` / ``--live`` (plain shapes, see
+    :mod:`hil.export.scene`): the rail, the trolley, the pole swinging by φ from hanging, and
+    the goal below the origin where the load comes to rest."""
+    px, phi = x["x"], x["phi"]
+    tip = [px + 2 * POLE_COM_M * math.sin(phi), 0.0, -2 * POLE_COM_M * math.cos(phi)]
+    return [
+        {"id": "rail", "kind": "line", "points": [[-3.0, 0.0, 0.0], [3.0, 0.0, 0.0]], "thickness": 0.02},
+        {"id": "trolley", "kind": "cube", "at": [px, 0.0, 0.0], "size": [0.5, 0.5, 0.2], "rgba": [0.2, 0.3, 0.8, 1.0]},
+        {"id": "pole", "kind": "line", "points": [[px, 0.0, 0.0], tip], "thickness": POLE_BOX_M[0]},
+        {"id": "load", "kind": "sphere", "at": tip, "diameter": 0.1, "rgba": [0.9, 0.5, 0.1, 1.0]},
+        {"id": "goal", "kind": "sphere", "at": [0.0, 0.0, -2 * POLE_COM_M], "diameter": 0.12,
+         "rgba": [0.1, 0.8, 0.2, 0.35]},
+    ]
+
+
 # ----------------------------------------------------------------------------- the plant side (PyBullet)
 
 
@@ -273,5 +289,6 @@ crane = Task(
     distance_m=distance_m,
     swing_rad=swing_rad,
     plots=(f"{__name__}:swing_plot",),  # this file under any name: copy it into your package as it is
+    scene=f"{__name__}:scene",
     gym_id="hil/Crane-v0",
 )

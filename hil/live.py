@@ -43,7 +43,7 @@ class LiveView:
     def __init__(self, port: int, task: str) -> None:
         import foxglove
 
-        from hil.export.scene import SCENE_TASKS, geometry
+        from hil.export.scene import geometry
 
         if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
             raise ValueError(f"--live {port!r}: expected a TCP port in [1, 65535]")
@@ -56,7 +56,7 @@ class LiveView:
         self.port = port
         self._channels = {t: foxglove.Channel(t, schema={"title": f"hil{t.replace('/', '.')}", "type": "object"},
                                               message_encoding="json", context=self._ctx) for t in TOPICS}
-        self._geo = geometry(task) if task in SCENE_TASKS else None
+        self._geo = geometry(task)  # None: a task without a scene
         self._scene = self._tf = None
         if self._geo is not None:
             from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel

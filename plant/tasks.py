@@ -120,6 +120,9 @@ class Task:
                    leaves its ``obs_names`` ... ``cmd_hi`` empty gets them from here, one that
                    sets them must agree (:func:`plant.make_world`).
     gym_id:        a Gymnasium id to register (``plant.envs.PlantEnv`` over the world); None: none.
+    scene:         ``"module:function"`` drawing the 3-D scene of one tick for the MCAP export and
+                   the live view (``function(x: dict name -> value) -> list of shapes``, plain dicts
+                   described in :mod:`hil.export.scene`); None: the built-ins' own scenes, or none.
     """
 
     name: str
@@ -145,6 +148,7 @@ class Task:
     plots: tuple[str, ...] = ()
     failsafe: tuple[float, ...] | None = None
     gym_id: str | None = None
+    scene: str | None = None
     description: str = ""
     control_dt_s: float = models.CARGO_DT_S
     horizon_s: float = HORIZON_S
@@ -265,6 +269,8 @@ def check_declaration(t: "Task") -> None:
             raise bad("failsafe", f"{t.failsafe!r}: expected {len(t.cmd_names)} values inside the command box")
     if not (isinstance(t.control_dt_s, (int, float)) and t.control_dt_s > 0 and t.horizon_s > 0):
         raise bad("control_dt_s/horizon_s", f"{t.control_dt_s!r} / {t.horizon_s!r}: expected positive seconds")
+    if t.scene is not None and (not isinstance(t.scene, str) or t.scene.count(":") != 1 or not all(t.scene.split(":"))):
+        raise bad("scene", f"{t.scene!r}: expected 'module:function'")
     if t.gym_id is not None and (not isinstance(t.gym_id, str) or "-v" not in t.gym_id):
         raise bad("gym_id", f"{t.gym_id!r}: expected a Gymnasium id such as 'hil/Crane-v0'")
 

@@ -63,8 +63,12 @@ def geometry(task: str) -> dict | None:
     follows them: tether length, load and body sizes (``plant.quadrotor.QuadrotorParams``),
     the ground robot's deck (``plant.ground.GroundParams``), the quadruped's body and legs
     (``plant.quadruped.SpringDogConfig``), its landmarks and the composite task's target
-    (``plant.quadruped_tasks``).
+    (``plant.quadruped_tasks``). A task that declares its own ``scene`` (``plant.tasks.Task``)
+    gets ``{"declared_scene": "module:function"}``: :func:`tick` draws it with that function.
     """
+    if task not in SCENE_TASKS:
+        declared = _declared_scene(task)
+        return {"declared_scene": declared} if declared else None
     if task in ("cargo", "rendezvous"):
         from plant.quadrotor import QuadrotorParams
 
@@ -241,8 +245,66 @@ def timestamp(ns: int) -> Timestamp:
 def tick(task: str, geo: dict, x: dict, log_time_ns: int) -> tuple[SceneUpdate, FrameTransforms]:
     """The scene and the frames of one tick, stamped ``log_time_ns``."""
     ts = timestamp(log_time_ns)
-    entities, frames = _BUILDERS[task](ts, geo, x)
+    if "declared_scene" in geo:
+        entities, frames = _shapes(ts, _scene_function(geo["declared_scene"])(x))
+    else:
+        entities, frames = _BUILDERS[task](ts, geo, x)
     transforms = [FrameTransform(timestamp=ts, parent_frame_id=WORLD_FRAME, child_frame_id=name,
                                  translation=_v3(at), rotation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
                   for name, at in frames.items()]
     return SceneUpdate(entities=entities), FrameTransforms(transforms=transforms)
+
+
+# -- a task's own scene ---------------------------------------------------------------
+# A task declared elsewhere draws its scene as plain data (its module needs no Foxglove): a
+# list of shapes, each a dict with an ``id`` and one ``kind``:
+#   {"id": "trolley", "kind": "cube", "at": [x, y, z], "size": [sx, sy, sz], "rgba": [r, g, b, a]}
+#   {"id": "load", "kind": "sphere", "at": [x, y, z], "diameter": d, "rgba": [...]}
+#   {"id": "rope", "kind": "line", "points": [[x, y, z], ...], "thickness": t, "rgba": [...]}
+#   {"id": "goal_label", "kind": "text", "at": [x, y, z], "text": "goal"}
+# in m, in the world frame; ``rgba`` defaults to grey. Cubes and spheres are also frames, by id.
+
+_GREY = (0.6, 0.6, 0.6, 1.0)
+SHAPE_KINDS = ("cube", "sphere", "line", "text")
+
+
+def _declared_scene(task) -> str | None:
+    from plant.registry import get_task
+    from plant.tasks import TaskError
+
+    try:
+        return get_task(task).scene
+    except TaskError:
+        return None
+
+
+def _scene_function(spec: str):
+    import importlib
+
+    module, _, name = spec.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _shapes(ts: Timestamp, shapes) -> tuple[list[SceneEntity], dict]:
+    """Entities and frames from a task's shapes (see above); ValueError naming a bad one."""
+    entities, frames = [], {}
+    for shape in shapes:
+        ident, kind = shape.get("id"), shape.get("kind")
+        rgba = shape.get("rgba", _GREY)
+        try:
+            if kind == "cube":
+                entities.append(_cube(ts, ident, shape["at"], shape["size"], rgba))
+                frames[ident] = shape["at"]
+            elif kind == "sphere":
+                entities.append(_sphere(ts, ident, shape["at"], float(shape["diameter"]), rgba))
+                frames[ident] = shape["at"]
+            elif kind == "line":
+                entities.append(_line(ts, ident, shape["points"], float(shape.get("thickness", 0.01)), rgba))
+            elif kind == "text":
+                entities.append(_label(ts, ident, shape["at"], str(shape["text"])))
+            else:
+                raise ValueError(f"kind={kind!r}: expected one of {', '.join(SHAPE_KINDS)}")
+        except (KeyError, TypeError, IndexError, ValueError) as exc:
+            why = f"no {exc.args[0]!r}" if isinstance(exc, KeyError) else str(exc)
+            raise ValueError(f"scene shape {ident!r} ({kind}): {why}") from None
+    return entities, frames

@@ -280,7 +280,14 @@ def export_mcap(run_dir: str | Path, out_path: str | Path | None = None, *, cloc
             geo, scene_note = None, (f"observation {run.obs_names} is not the {task} world's {expected}: "
                                      "no 3-D scene")
     elif task is not None:
-        scene_note = f"task {task!r} has no 3-D scene (scenes: {', '.join(scene.SCENE_TASKS)})"
+        scene_note = (f"task {task!r} has no 3-D scene (the exporter draws {', '.join(scene.SCENE_TASKS)}; a task "
+                      "draws its own through its declaration's scene)")
+    if geo is not None and "declared_scene" in geo and len(run.X):
+        try:  # a task's own scene function: a broken one costs the scene, not the export
+            scene.tick(task, geo, dict(zip(run.obs_names, run.X[0].tolist())), 0)
+        except Exception as exc:
+            geo, scene_note = None, f"task {task!r}: its scene {geo['declared_scene']} failed: {type(exc).__name__}: {exc}"
+            log.warning("hil export: %s", scene_note)
     if scene_note:
         log.info("hil export: %s", scene_note)
 

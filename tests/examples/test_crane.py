@@ -16,7 +16,7 @@ from examples import crane as example
 from hil import logs
 from hil.config import RunConfig
 from hil.lifecycle.pair import launch
-from hil.learn import LearnSettings, learn_params, params_for
+from hil.learn import LearnSettings, learn_params
 from plant import make_world
 from plant.registry import fingerprint, get_task
 
@@ -120,11 +120,11 @@ def test_a_short_cafvi_learn_is_stable_and_delivers_on_the_model(params_file):
 
 
 @pytest.mark.parametrize("link", ["zenoh", "can"])
-def test_it_flies_in_lockstep_and_the_report_has_its_metrics_and_its_plot(tmp_path, params_file, link):
+def test_it_flies_in_lockstep_and_the_report_has_its_metrics_and_its_plot(tmp_path, params_file, link, monkeypatch):
     run_dir = tmp_path / link
     cfg = RunConfig(task=TASK, policy="convex-sum", params=str(params_file), mode="lockstep", link=link,
                     duration_s=20.0, stop_on_success=True, seed=0, realtime_sched=False)
-    r = launch(cfg, run_dir, params=params_for(cfg), plots=True)  # as `hil run --params FILE` does
+    r = launch(cfg, run_dir, plots=True)  # the params file the config names, as `hil run --params FILE`
     assert r.ok, r
     m = json.loads((run_dir / "metrics.json").read_text())
     assert m["task"] == TASK and m["link"] == link
@@ -137,6 +137,30 @@ def test_it_flies_in_lockstep_and_the_report_has_its_metrics_and_its_plot(tmp_pa
     run = logs.load(run_dir)
     assert list(run.obs_names) == ["x", "xdot", "phi", "phidot"]
     assert math.isclose(run.plant["x_x"].iloc[0], 1.0, abs_tol=1e-3)
+    if link == "zenoh":
+        _its_own_scene_is_exported(run_dir, run, monkeypatch)
+
+
+def _its_own_scene_is_exported(run_dir, run, monkeypatch):
+    """The declaration's ``scene`` draws the MCAP's 3-D scene: one update per plant tick, the
+    trolley's frame where the plant says the trolley was. A scene that draws a shape the
+    exporter does not know costs the scene, not the export, and the export says why."""
+    from hil.export import export_mcap
+    from tests.hil.test_export import read_mcap
+
+    messages = read_mcap(export_mcap(run_dir))["messages"]
+    scenes = [m for _, m in messages["/scene"]]
+    frames = [m for _, m in messages["/tf"]]
+    assert len(scenes) == len(frames) == len(run.plant)
+    assert {e.id for e in scenes[0].entities} == {"rail", "trolley", "pole", "load", "goal"}
+    trolley = [t for t in frames[-1].transforms if t.child_frame_id == "trolley"][0]
+    assert math.isclose(trolley.translation.x, run.plant["x_x"].iloc[-1], abs_tol=1e-9)
+    monkeypatch.setattr(example, "scene", lambda x: [{"id": "hook", "kind": "blob"}])
+    out = read_mcap(export_mcap(run_dir, out_path=run_dir / "broken.mcap"))
+    assert "/scene" not in out["messages"]
+    note = out["messages"]["/run/info"][0][1]["scene_note"]
+    assert note == ("task 'examples.crane:crane': its scene examples.crane:scene failed: ValueError: scene shape 'hook' "
+                    "(blob): kind='blob': expected one of cube, sphere, line, text")
 
 
 def test_registered_as_an_entry_point_it_is_found_by_its_name(monkeypatch):
