@@ -16,7 +16,7 @@ import threading
 from pathlib import Path
 
 from hil.config import RunConfig
-from hil.commands.run import free_port, launch
+from hil.lifecycle.pair import free_port, launch
 from hil.live import watch as live_watch
 
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from controller.api import CallableController
 from controller.cafvi import make_policy
-from plant.tasks import get_task
+from plant.registry import get_task
 
 
 def policy_name(policy: str) -> str:

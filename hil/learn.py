@@ -32,7 +32,7 @@ from hil import learn_lmdp
 from hil.builtin import policy_controller, policy_name  # noqa: F401  (hil.learn.policy_controller: the API)
 from hil.config import CAFVI_POLICIES  # the one list of the built-in CAFVI policies
 from plant import models, registry, tasks
-from plant.tasks import get_task
+from plant.registry import get_task
 
 log = logging.getLogger(__name__)
 

@@ -154,7 +154,7 @@ def hil_pair(request, tmp_path_factory):
 def hil_run(request, tmp_path_factory, hil_pair):
     """Factory: ``hil_run(scenario=None, **RunConfig options) -> RunOutcome`` (see the module docs)."""
     from hil.config import RunConfig, from_mapping, load_scenario, resolve_link
-    from hil.commands.run import launch
+    from hil.lifecycle.pair import launch
     from hil.learn import params_for
 
     keep = request.config.getoption("--hil-keep-runs")

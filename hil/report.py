@@ -66,7 +66,7 @@ def build(run_dir: str | Path, plots: bool = True, task: Any = None) -> dict:
     report.md into it, and return the metrics (as written: NaN -> None).
 
     ``task`` overrides the task object whose ``metrics(t_s, X)`` is used (default:
-    ``plant.tasks.get_task(config["task"])``). Raises :class:`hil.logs.LogError` for a
+    ``plant.registry.get_task(config["task"])``). Raises :class:`hil.logs.LogError` for a
     bad run folder.
     """
     from hil import logs
@@ -664,7 +664,7 @@ def _plot_rendezvous(run, m, plt):
     top.grid(alpha=0.3)
     t = plant["t_sim_s"].to_numpy()
     try:
-        from plant.tasks import get_task
+        from plant.registry import get_task
 
         d = get_task("rendezvous").distance_m(run.X)
     except (ImportError, ValueError):

@@ -32,7 +32,7 @@ import numpy as np
 from gymnasium import spaces
 
 from plant import make_world
-from plant.tasks import get_task
+from plant.registry import get_task
 from plant.world import World, substeps_for
 
 # "human" (the PyBullet GUI) needs a display; declaring it only when there is one lets

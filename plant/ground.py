@@ -116,7 +116,7 @@ class GroundWorld(World):
         self.reset(np.zeros(4))
 
     def _sample_start(self, rng: np.random.Generator) -> np.ndarray:
-        return tasks.get_task("ground").sample_start(rng, 1)[0]
+        return tasks.ground.sample_start(rng, 1)[0]
 
     def _write(self, x: np.ndarray) -> None:
         self.robot.write(x)

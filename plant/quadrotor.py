@@ -180,7 +180,7 @@ class QuadrotorWorld(World):
         self.reset(np.zeros(10))
 
     def _sample_start(self, rng: np.random.Generator) -> np.ndarray:
-        return tasks.get_task("cargo").sample_start(rng, 1)[0]
+        return tasks.cargo.sample_start(rng, 1)[0]
 
     def _write(self, x: np.ndarray) -> None:
         self.quad.write(x)

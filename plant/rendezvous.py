@@ -62,10 +62,10 @@ class RendezvousWorld(World):
         self._cid = _bullet.connect(self.gui, self.physics_hz)
         self.quad = QuadrotorLoad(self._cid, self.quad_params)
         self.robot = GroundRobot(self._cid, self.ground_params)
-        self.reset(tasks.get_task("rendezvous").sample_start(np.random.default_rng(0), 1)[0])
+        self.reset(tasks.rendezvous.sample_start(np.random.default_rng(0), 1)[0])
 
     def _sample_start(self, rng: np.random.Generator) -> np.ndarray:
-        return tasks.get_task("rendezvous").sample_start(rng, 1)[0]
+        return tasks.rendezvous.sample_start(rng, 1)[0]
 
     def _check_state(self, x: np.ndarray) -> None:
         z = self.ground_params.handover_z_m

@@ -634,10 +634,3 @@ cargo = _cargo_task()
 ground = _ground_task()
 rendezvous = _rendezvous_task()
 
-
-def get_task(name: str) -> Task:
-    """The task called ``name``: a registered name or ``"package.module:attribute"``
-    (:func:`plant.registry.get_task`)."""
-    from plant.registry import get_task as _get
-
-    return _get(name)

@@ -185,7 +185,7 @@ def _concave_quadratic():
 def bench(args: argparse.Namespace, say=lambda msg: None) -> dict:
     from controller import policies as P
     from hil.learn import policy_controller, policy_name
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     ref = load_reference(args.reference)
     task = get_task("cargo")

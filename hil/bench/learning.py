@@ -79,7 +79,7 @@ def load_baseline(revision: str):
 
 def _learn(module, policy: str, seed: int, gamma: float, **settings) -> dict:
     from hil.learn import policy_name
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     task = get_task("cargo")
     t0, c0 = time.perf_counter(), time.process_time()
@@ -134,7 +134,7 @@ def record_iterates(policy: str, states: int, seed: int, iterations: int, folder
     average, never what the iterates are, so every rule can then be judged on them."""
     from controller import cafvi
     from hil.learn import LearnSettings, code_version, policy_name, store_params
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     path = folder / f"{policy}-n{states}-s{seed}-i{iterations}-{code_version()}.json"
     if path.exists():

@@ -132,7 +132,7 @@ def main(args) -> int:
 
 def _run(args, links: list[str], rates: list[float], root: Path, flights: list[str], lockstep_links: list[str]) -> int:
     from hil.config import RunConfig
-    from hil.commands.run import launch
+    from hil.lifecycle.pair import launch
 
     start = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
     results = {"realtime": {}, "lockstep": None}
@@ -236,7 +236,7 @@ def lockstep_loop(root: Path, cfg, params: dict | None = None) -> dict:
     """The same flight through ``hil run --mode lockstep --link cfg.link``: its plant tick loop from tick 1."""
     import pandas as pd
 
-    from hil.commands.run import launch
+    from hil.lifecycle.pair import launch
 
     duration_s = cfg.duration_s
     t0 = time.monotonic()

@@ -5,7 +5,7 @@ The runs are cargo deliveries flown by Convex Sum with its learned θ (learned f
 cache has none), each from the start state its seed gives, in lockstep over shared memory
 (both ends are the bench's own, on this host; ``--link`` picks another), without
 a report (``--report`` adds one to every run of both arms). The two arms alternate run by
-run so that the machine's load falls on both alike: run ``i`` is flown by ``hil.commands.run.launch``
+run so that the machine's load falls on both alike: run ``i`` is flown by ``hil.lifecycle.pair.launch``
 (two new processes) and by one :class:`~hil.lifecycle.pair.ProcessPair` kept for the whole bench.
 Reported: each arm's runs per minute (runs over the sum of their wall times, launcher
 side, from the call to its return; the pair's arm also pays for starting the pair), the ratio pair / new, and whether every run's logs are
@@ -68,7 +68,7 @@ _BASELINE_WORKER = r"""
 import json, sys
 from pathlib import Path
 from hil.config import RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 params = json.loads(sys.stdin.readline())
 print(json.dumps({"ready": True}), flush=True)
 for line in sys.stdin:
@@ -236,7 +236,7 @@ def trial_vs_command(args, root: Path, params: dict) -> int:
 
 def _fly_arms(args, root: Path, settings: dict, params, baseline: BaselineWorker | None) -> int:
     from hil.config import RunConfig
-    from hil.commands.run import launch
+    from hil.lifecycle.pair import launch
     from hil.lifecycle.pair import ProcessPair
 
     if baseline:

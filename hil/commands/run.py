@@ -24,7 +24,7 @@ from pathlib import Path
 
 from hil.lifecycle import rundir
 from hil.config import FIELDS, ConfigError, RunConfig, from_mapping, load_scenario, resolve_link
-from hil.lifecycle.pair import ProcessPair, RunResult, free_port, launch, plant_info  # noqa: F401  (hil.commands.run.launch is the API)
+from hil.lifecycle.pair import ProcessPair, RunResult
 from hil.plan import preflight
 from hil.lifecycle.session import Ends
 from hil.lifecycle.signals import AS_PLANNED, describe, exit_code

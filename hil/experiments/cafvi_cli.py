@@ -72,7 +72,7 @@ class CafviSettings:
         """This class's fields from the parsed command line, as keyword arguments: ``workers``
         defaults to one per core, ``horizon_s`` to the task's, ``policies`` are checked against
         :attr:`POLICIES`."""
-        from plant.tasks import get_task
+        from plant.registry import get_task
 
         return dict(
             out=Path(args.out),

@@ -166,7 +166,7 @@ def main(args) -> int:
     """``hil experiment hardware``: 2 for bad options (before anything flies), else 0."""
     from hil.experiments.cargo.settings import POLICIES
     from hil.experiments.options import parse_list
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     if args.quick:
         args.policies, args.trials, args.mode, args.duration = "convex-sum", 1, "lockstep", 12.0

@@ -23,7 +23,7 @@ import numpy as np
 
 from hil.experiments.options import non_negative_int, positive_int
 from hil.learn import LearnSettings, cache_dir, cache_path, code_version, learn_params, store_params
-from plant.tasks import get_task
+from plant.registry import get_task
 
 log = logging.getLogger(__name__)
 

@@ -96,7 +96,7 @@ def compare(
     from plant import models, tasks
     from plant.quadrotor import QuadrotorWorld
 
-    task = tasks.get_task("cargo")
+    task = tasks.cargo
     dt = task.control_dt_s
     n = int(round(seconds / dt))
     rng = np.random.default_rng(seed)

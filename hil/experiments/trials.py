@@ -7,7 +7,7 @@ Stages (``--plants``; rows and output tables name a trial's stage in their ``pla
   control period, and ends at the first state in the success set or at the horizon;
 - ``lockstep``: the PyBullet world in a plant process and the policy in a controller
   process over the transport links, the plant advancing one period per answered state
-  (:func:`hil.commands.run.launch` with ``mode="lockstep"``);
+  (:func:`hil.lifecycle.pair.launch` with ``mode="lockstep"``);
 - ``realtime``: the same two processes paced by the wall clock, with link faults
   injected (default :data:`REALTIME_FAULTS`).
 
@@ -91,7 +91,7 @@ class Trial:
 def start_states(task_name: str, n: int, seed: int) -> np.ndarray:
     """The ``n`` trial start states of an experiment: ``task.sample_start`` with ``seed``
     (for cargo: 3 m from the goal in a uniform random direction, at rest)."""
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     return get_task(task_name).sample_start(np.random.default_rng(seed), positive_int("trials", n))
 
@@ -100,7 +100,7 @@ def start_states(task_name: str, n: int, seed: int) -> np.ndarray:
 def _policy(task_name: str, policy: str, theta: tuple[float, ...]):
     from controller.cafvi import make_policy
     from hil.learn import policy_name
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     task = get_task(task_name)
     return make_policy(task.model_step, task.features, np.asarray(theta), policy_name(policy), task.cmd_lo, task.cmd_hi,
@@ -179,7 +179,7 @@ def model_trial(trial: Trial) -> dict:
     or after ``horizon_s``. ``compute_s`` is the summed decision time (the paper's
     "time to compute the trajectory"), wall clock; ``compute_cpu_s`` the same in CPU time of
     the deciding thread, which neighbours on a shared machine do not inflate."""
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     task = get_task(trial.task)
     act = _policy(trial.task, trial.policy, tuple(trial.theta))
@@ -231,7 +231,7 @@ def model_completion(task_name: str, policy: str, theta, starts, horizon_s: floa
     from controller.cafvi import select_inputs
     from controller.policies import NonFiniteValueError
     from hil.learn import policy_name
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     task = get_task(task_name)
     X = np.array(starts, dtype=float, ndmin=2)
@@ -297,7 +297,7 @@ def run_config(trial: Trial, **options):
     RunConfig fields (``link``, ``sensor``, ``controller_at``, ...). When both processes are the
     harness's own on this host, a trial goes through shared memory unless ``link`` is given."""
     from hil.config import RunConfig, resolve_link
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     task = get_task(trial.task)
     return resolve_link(RunConfig(
@@ -322,7 +322,7 @@ def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:
     The one place the experiments fly a plant process and a controller process: each worker
     process keeps one persistent pair for all its trials (:func:`hil.lifecycle.pair.shared`; the same
     logs as new processes per trial, bit for bit in lockstep), or starts new ones per trial
-    with ``HIL_FRESH_PROCESSES=1`` in the environment (:func:`hil.commands.run.launch`). They talk
+    with ``HIL_FRESH_PROCESSES=1`` in the environment (:func:`hil.lifecycle.pair.launch`). They talk
     over the transport links, the run stops at the
     first state in the success set (or after ``horizon_s``), ``hil report`` writes the run's
     ``metrics.json`` (and its plots for kept trials), and the logs give the row. ``options``
@@ -333,7 +333,7 @@ def fly_two_process(trial: Trial, run_dir: Path, **options) -> dict:
     from hil import logs
     from hil.lifecycle.pair import fly
     from hil.report import build
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     if trial.params is None:
         raise ValueError(f"trial {trial.trial} on {trial.stage!r}: params (learned θ) are required")

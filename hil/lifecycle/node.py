@@ -253,7 +253,7 @@ class Node:
         elif "info" in msg:  # the plant's declared interface, for a launcher that has no world of its own
             try:
                 from hil.config import from_mapping
-                from hil.commands.run import plant_info
+                from hil.lifecycle.pair import plant_info
 
                 self.send({"info": plant_info(from_mapping(msg["info"], source="the launcher's run"))})
             except (ValueError, KeyError, TypeError) as exc:
@@ -460,6 +460,7 @@ def _write_private(path: Path, content) -> None:
 
 def fetch_main(endpoint: Endpoint, key: bytes, out: Path) -> int:
     """``hil node fetch``: copy every run the node kept into ``out/RUN`` and let it forget them."""
+    from hil.lifecycle.pair import fetch_run  # the launcher's side of the session
     from hil.lifecycle.session import connect
 
     try:
@@ -479,28 +480,6 @@ def fetch_main(endpoint: Endpoint, key: bytes, out: Path) -> int:
     finally:
         channel.close()
     return 0
-
-
-def fetch_run(channel: Channel, run_id: str, run_dir: Path, *, keep_existing: bool = False) -> list[str]:
-    """Ask for a kept run and write its files into ``run_dir``: every file, or with
-    ``keep_existing`` only those ``run_dir`` does not hold yet (the config, the plant's logs
-    of a launcher's own folder stay as they are). Returns the names written."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    channel.send({"fetch": run_id})
-    got = []
-    while True:
-        msg = channel.recv(60)
-        if msg is None:
-            raise SessionError(f"the node sent no more of run {run_id} within 60 s")
-        if msg.get("fetched") == run_id:
-            return got
-        if msg.get("file"):
-            path = run_dir / Path(msg["file"]).name
-            if not (keep_existing and path.exists()):
-                path.write_bytes(base64.b64decode(msg["data"]))
-                got.append(path.name)
-        elif msg.get("config") is not None and not (keep_existing and (run_dir / "config.json").exists()):
-            (run_dir / "config.json").write_text(json.dumps(msg["config"], indent=2) + "\n")
 
 
 if __name__ == "__main__":  # python -m hil.lifecycle.node ROLE ... (how a launcher starts its local nodes)

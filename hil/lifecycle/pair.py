@@ -19,7 +19,7 @@ A local node that dies is started again before the next run; a remote one is rep
 A remote node that kept runs after their launcher went away offers them when a pair pairs
 with it, and :func:`take_kept` writes each into the run folder it belongs to (or says where
 it stays), one line each on the terminal.
-:func:`hil.commands.run.launch` is one run through a new pair; a pair kept from run to run
+:func:`hil.lifecycle.pair.launch` is one run through a new pair; a pair kept from run to run
 (persistent sessions, ``hil run --repeat``, the experiments, the pytest fixture) saves
 starting the processes. What is carried into the next run: what was imported, and the
 plant's PyBullet world when the next run builds the same one (``hil.lifecycle.process_main``), reset
@@ -588,7 +588,6 @@ def take_kept(node: NodeClient, kept: dict, key_file: str | None) -> str:
     over a file already there), the unclosed logs recovered and ``run.json`` written (how the
     run ended: its launcher went away), and the node forgets the run. A run whose folder is
     gone, or holds another run now, stays on the node. Returns the terminal's one line."""
-    from hil.lifecycle.node import fetch_run
 
     run_id, folder = str(kept.get("run")), kept.get("folder")
     run_dir = Path(folder) if folder else None
@@ -627,8 +626,8 @@ def _holds_run(run_dir: Path, kept: dict) -> bool:
 class ProcessPair:
     """A plant node and a controller node that fly many runs in a row (module docs).
 
-    ``run(cfg, run_dir, ...)`` takes the same arguments as :func:`hil.commands.run.launch` and
-    returns the same :class:`~hil.commands.run.RunResult`. Use it as a context manager, or call
+    ``run(cfg, run_dir, ...)`` takes the same arguments as :func:`hil.lifecycle.pair.launch` and
+    returns the same :class:`~hil.lifecycle.pair.RunResult`. Use it as a context manager, or call
     :meth:`close`. Not for use from several threads at once. ``ends`` says where the nodes
     are (default: both started here); a run whose ``controller_at`` / ``plant_at`` differ
     from the pair's is refused.
@@ -718,7 +717,7 @@ class ProcessPair:
     def run(self, cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progress: bool = False,
             report: bool = True, plots: bool = True, timeout_s: float | None = None, reraise: bool = True,
             kill_controller_after_s: float | None = None, checked: bool = False):
-        """Fly one run into ``run_dir`` with this pair's nodes; see :func:`hil.commands.run.launch`.
+        """Fly one run into ``run_dir`` with this pair's nodes; see :func:`hil.lifecycle.pair.launch`.
         ``cfg`` is checked first (:func:`hil.plan.preflight`) unless the caller has (``checked``)."""
         # both ends this pair's, on this host: shared memory unless a link was asked for
         cfg = resolve_link(cfg, same_host_harness=not self.ends.remote)
@@ -1046,3 +1045,25 @@ def process_state_kept():
         if affinity is not None:
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, affinity)
+
+
+def fetch_run(channel: Channel, run_id: str, run_dir: Path, *, keep_existing: bool = False) -> list[str]:
+    """Ask for a kept run and write its files into ``run_dir``: every file, or with
+    ``keep_existing`` only those ``run_dir`` does not hold yet (the config, the plant's logs
+    of a launcher's own folder stay as they are). Returns the names written."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    channel.send({"fetch": run_id})
+    got = []
+    while True:
+        msg = channel.recv(60)
+        if msg is None:
+            raise SessionError(f"the node sent no more of run {run_id} within 60 s")
+        if msg.get("fetched") == run_id:
+            return got
+        if msg.get("file"):
+            path = run_dir / Path(msg["file"]).name
+            if not (keep_existing and path.exists()):
+                path.write_bytes(base64.b64decode(msg["data"]))
+                got.append(path.name)
+        elif msg.get("config") is not None and not (keep_existing and (run_dir / "config.json").exists()):
+            (run_dir / "config.json").write_text(json.dumps(msg["config"], indent=2) + "\n")

@@ -10,7 +10,7 @@ writes (:data:`RUN_FILES`) are removed; anything else is left where it is and na
 with ``--resume``: the runs that finished (their ``run.json`` is there) are kept, the
 others flown again (:func:`claim_series`).
 
-Programs that fly runs through :func:`hil.commands.run.launch` or a :class:`hil.lifecycle.pair.ProcessPair`
+Programs that fly runs through :func:`hil.lifecycle.pair.launch` or a :class:`hil.lifecycle.pair.ProcessPair`
 (experiments, the pytest fixture) reuse their own folders: each run clears the previous
 run's files first (:func:`clear`), so the two never mix.
 """

@@ -260,7 +260,7 @@ def test_q_function_and_make_policy_check_their_arguments():
 
 
 def _cargo():
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     return get_task("cargo")
 
@@ -334,7 +334,7 @@ def test_make_policy_passes_options_and_checks_next_features():
 
 
 def _rendezvous_states(rng, n):
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     X = get_task("rendezvous").sample_states(rng, n)
     X[: n // 4, :10] *= 3.0  # beyond the learning box
@@ -345,7 +345,7 @@ def _rendezvous_states(rng, n):
 
 @pytest.mark.parametrize("policy", ["manhattan", "convex_sum", "axial_sum", "axial_composition", "hoot"])
 def test_rendezvous_make_policy_act_is_the_policy_on_q_function_bit_for_bit(policy):
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     task = get_task("rendezvous")
     rng = np.random.default_rng(sum(map(ord, policy)) + 16)

@@ -11,7 +11,7 @@ import pytest
 from controller import cafvi
 from hil import cli
 from hil.bench.learning import BASELINE_REVISION, load_baseline, stop_on
-from plant.tasks import get_task
+from plant.registry import get_task
 
 
 @pytest.fixture(autouse=True)

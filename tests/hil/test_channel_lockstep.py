@@ -16,7 +16,7 @@ import pytest
 
 from hil import logs
 from hil.config import RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 from transport.faults import FaultConfig, FaultModel
 
 PD = "examples.pd_hover:PDHover"

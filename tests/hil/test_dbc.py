@@ -17,7 +17,7 @@ import pytest
 from hil import logs
 from hil.config import RunConfig
 from hil.commands.dbc import task_signals
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 from hil.logs.bus import bus_capture, bus_figures, dbc_frames
 from hil.lifecycle.pair import plant_info
 from tests.hil.test_refused_at_the_edge import error_lines, hil

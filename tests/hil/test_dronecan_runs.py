@@ -19,7 +19,7 @@ import pytest
 
 from hil import logs
 from hil.config import RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 from tests.hil.test_refused_at_the_edge import error_lines, hil
 from transport.dronecan import load_dsdl
 from transport.dronecan.profile import ARRAY_COMMAND, COMMAND_REF, NODE_STATUS, STATE
@@ -237,7 +237,7 @@ def test_hil_vbus_reads_its_capture_as_dronecan_nodes(tmp_path):
 @pytest.mark.parametrize("task", ["cargo", "ground", "rendezvous"])
 def test_the_box_the_profile_scales_to_is_the_world_s_declared_box(task):
     """The links take the box from plant.tasks (no world needed); the controller clamps to the world's."""
-    from hil.commands.run import plant_info
+    from hil.lifecycle.pair import plant_info
     from hil.plan import command_box
     from transport.dronecan.profile import MAPPINGS
 

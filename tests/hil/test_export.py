@@ -20,7 +20,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from hil import cli, logs
 from hil.config import RunConfig
 from hil.export import export_mcap
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 from plant.models import TETHER_M
 from plant.quadruped import DEFAULT_LANDMARKS_M
 from tests.hil import runfolder as rf

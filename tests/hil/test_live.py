@@ -8,7 +8,7 @@ import threading
 import pytest
 
 from hil.config import RunConfig
-from hil.commands.run import free_port, launch
+from hil.lifecycle.pair import free_port, launch
 from hil.live import watch as live_watch
 
 pytest.importorskip("websockets.sync.client")

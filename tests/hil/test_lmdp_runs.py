@@ -8,7 +8,7 @@ import pytest
 from controller.lmdp_controller import LMDP_POLICIES
 from hil import config
 from hil.config import ConfigError, RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ import pytest
 
 from hil import logs
 from hil.config import ConfigError, RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 from hil.lifecycle.session import Endpoint, SessionError, connect, new_key, read_key
 from tests.hil.netns import two_hosts
 from tests.hil.nodes import NodeProc

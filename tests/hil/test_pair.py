@@ -10,7 +10,7 @@ import pytest
 
 from hil import logs
 from hil.config import ConfigError, RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 from hil.lifecycle.pair import ProcessPair
 from tests.hil.runfolder import sim
 

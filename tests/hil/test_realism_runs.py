@@ -9,7 +9,7 @@ import pytest
 
 from hil import logs
 from hil.config import ConfigError, RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 
 PD = "examples.pd_hover:PDHover"
 START = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)

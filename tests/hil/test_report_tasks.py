@@ -11,7 +11,7 @@ import pytest
 
 from hil import logs, report
 from hil.config import RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 
 TASKS = ("cargo", "ground", "rendezvous", "quadruped")
 NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[+-]\d+)?")

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from hil.config import ConfigError, RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 from tests.transport.peers import sigint_as_from_a_terminal
 from transport.tick_log import read_header
 

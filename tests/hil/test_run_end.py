@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from hil.config import RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 from tests.transport.peers import sigint_as_from_a_terminal, wait_for
 
 PD = "examples.pd_hover:PDHover"

@@ -19,7 +19,7 @@ import pytest
 
 from hil import logs
 from hil.config import RunConfig
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 from transport.messages import Command
 
 PD = "examples.pd_hover:PDHover"

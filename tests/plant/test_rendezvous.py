@@ -25,7 +25,7 @@ def test_state_and_input_layout():
 
 def test_each_robot_moves_as_it_does_alone():
     rng = np.random.default_rng(2)
-    x0 = tasks.get_task("rendezvous").sample_states(rng, 1)[0]
+    x0 = tasks.rendezvous.sample_states(rng, 1)[0]
     inputs = rng.uniform(-4, 4, size=(40, 5))
     with RendezvousWorld() as both, QuadrotorWorld() as quad, GroundWorld() as ground:
         both.reset(x0)

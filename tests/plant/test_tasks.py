@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from plant import models, tasks
-from plant.tasks import get_task
+from plant.registry import get_task
 
 DEG = math.pi / 180
 

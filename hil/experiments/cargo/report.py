@@ -30,7 +30,7 @@ def write_outputs(settings: CargoSettings, params: dict, rows: list[dict], sprea
     (plus ``harness`` and ``text``, the terminal summary)."""
     import pandas as pd
 
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     out = settings.out
     stage_times = stage_times or {}
@@ -128,7 +128,7 @@ def table3_markdown(table, stages: tuple[str, ...], faults: str) -> str:
 def learning_markdown(spread_df) -> str:
     """One row per policy and learning seed: θ, the all-negative verdict, iterations, time to
     learn and how the seed's θ flies on the model."""
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     rows = []
     for _, r in spread_df.iterrows():

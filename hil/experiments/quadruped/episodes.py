@@ -25,7 +25,7 @@ CONTROLLER_SPEC = "hil.experiments.quadruped.episodes:EpisodeController"
 class TwoProcessRunner:
     """Episodes as full two-process runs (plant and controller processes over Zenoh, lockstep):
     through this worker's persistent pair (:func:`hil.lifecycle.pair.shared`), or new processes per
-    episode with ``HIL_FRESH_PROCESSES=1`` (:func:`hil.commands.run.launch`), the same logs either
+    episode with ``HIL_FRESH_PROCESSES=1`` (:func:`hil.lifecycle.pair.launch`), the same logs either
     way. The controller process loads :class:`EpisodeController`; the episode's policy is the
     run's parameters (``params.json``, handed to the plug-in in ``reset(info)``).
 

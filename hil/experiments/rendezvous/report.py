@@ -19,7 +19,7 @@ def write_outputs(settings: RendezvousSettings, learned: list[dict], rows: list[
     (plus ``text``, the terminal summary)."""
     import pandas as pd
 
-    from plant.tasks import get_task
+    from plant.registry import get_task
 
     out = settings.out
     task = get_task(TASK)
