@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_main", None):
         parser.print_help()
         return 2
-    from hil.lifecycle.signals import Stopped, as_exceptions, describe
+    from hil.signals import Stopped, as_exceptions, describe
 
     try:
         with as_exceptions():  # SIGTERM and SIGHUP end a command as Ctrl-C does

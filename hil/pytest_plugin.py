@@ -41,7 +41,7 @@ from typing import Any
 
 import pytest
 
-from hil.lifecycle.signals import describe
+from hil.signals import describe
 
 
 @dataclass

@@ -236,8 +236,8 @@ def _jitter_us(sent_ns, period_s: float | None) -> dict | None:
 
 
 def _ended(m: dict) -> str:
-    """How the run ended, in hil.lifecycle.signals' words (not whether the task was completed)."""
-    from hil.lifecycle.signals import describe
+    """How the run ended, in hil.signals' words (not whether the task was completed)."""
+    from hil.signals import describe
 
     if not m.get("stopped_by"):
         return "unknown (no run.json: the launcher did not finish)"

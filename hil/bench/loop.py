@@ -40,7 +40,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.lifecycle.signals import AS_PLANNED, describe
+from hil.signals import AS_PLANNED, describe
 
 HELP = "highest control rate each link sustains in realtime; lockstep real-time factor"
 

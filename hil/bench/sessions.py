@@ -42,7 +42,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.lifecycle.signals import AS_PLANNED
+from hil.signals import AS_PLANNED
 
 PLANNED = AS_PLANNED + ("completed",)  # an older revision's launcher said "completed" for both
 HELP = "throughput of many short lockstep runs: a new pair of processes per run vs one persistent pair"

@@ -1,6 +1,6 @@
 """``hil dbc --task NAME [--out FILE]``: the DBC a task's CAN runs lay their frames out by.
 
-The same file a CAN run leaves in its folder as ``bus.dbc`` (:func:`hil.plan.can_signals`,
+The same file a CAN run leaves in its folder as ``bus.dbc`` (:func:`hil.lifecycle.plan.can_signals`,
 :mod:`transport.dbc`): ``transport/hil.dbc``'s frames and bits, with the value signals
 named after the task's components, in their units, the command signals bounded by the
 command box. Open a run's capture with it in any CAN tool (docs/viewing.md).

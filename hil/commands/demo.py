@@ -23,12 +23,12 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
-    from hil.lifecycle import rundir
+    from hil import rundir
     from hil.config import ConfigError, builtin_scenario, load_scenario
     from hil.commands.run import print_result
     from hil.lifecycle.pair import launch
     from hil.learn import params_for
-    from hil.lifecycle.signals import exit_code
+    from hil.signals import exit_code
 
     cfg = load_scenario(builtin_scenario("demo"))
     if args.mode:

@@ -2,8 +2,8 @@
 
 The lifecycle itself is :mod:`hil.lifecycle.pair` (:func:`hil.lifecycle.pair.launch` for one run, a
 :class:`hil.lifecycle.pair.ProcessPair` for many): this module is the command line around it. Before
-anything starts, the whole configuration is checked (:func:`hil.plan.preflight`) and the
-run folder claimed (:mod:`hil.lifecycle.rundir`): a bad option raises :class:`~hil.config.ConfigError`
+anything starts, the whole configuration is checked (:func:`hil.lifecycle.plan.preflight`) and the
+run folder claimed (:mod:`hil.rundir`): a bad option raises :class:`~hil.config.ConfigError`
 naming it, and ``hil run`` exits 2 with that one line. If a process fails later, the
 result carries that process's own last error line.
 
@@ -22,12 +22,12 @@ import sys
 import time
 from pathlib import Path
 
-from hil.lifecycle import rundir
+from hil import rundir
 from hil.config import FIELDS, ConfigError, RunConfig, from_mapping, load_scenario, resolve_link
 from hil.lifecycle.pair import ProcessPair, RunResult
-from hil.plan import preflight
+from hil.lifecycle.plan import preflight
 from hil.lifecycle.session import Ends
-from hil.lifecycle.signals import AS_PLANNED, describe, exit_code
+from hil.signals import AS_PLANNED, describe, exit_code
 
 HELP = "run a plant process and a controller process over Zenoh / CAN, then write the report"
 

@@ -177,7 +177,7 @@ def main(args) -> int:
         if args.duration <= 0:
             raise ValueError(f"--duration {args.duration}: expected seconds > 0")
         from hil.config import RunConfig
-        from hil.plan import preflight
+        from hil.lifecycle.plan import preflight
 
         preflight(RunConfig(task="cargo", sensor=args.sensor, actuator=args.actuator, mode=args.mode, link=args.link,
                             controller_at=args.controller_at, key_file=args.key))

@@ -1,6 +1,6 @@
 """One episode through the runtime: the plant loop and the controller loop in lockstep.
 
-:class:`InprocRunner` flies both runtime loops in this process (:func:`hil.lifecycle.runtime.fly_in_process`,
+:class:`InprocRunner` flies both runtime loops in this process (:func:`hil.runtime.fly_in_process`,
 over ``transport.inproc``); the experiment's ``--two-process`` runner
 (``hil.experiments.quadruped.episodes``) runs a full ``hil run`` instead. Either way the
 learner sees only the plant's log: :func:`finish_episode` replays the controller
@@ -119,7 +119,7 @@ class InprocRunner:
         import pandas as pd  # pandas and the loops (pyarrow) stay out of `hil --help`
 
         from controller.process import ControllerLoopConfig
-        from hil.lifecycle.runtime import ControllerLoopFailed, fly_in_process
+        from hil.runtime import ControllerLoopFailed, fly_in_process
         from plant.process import PlantLoopConfig
 
         cfg = self.cfg

@@ -115,7 +115,7 @@ def main(args) -> int:
         return 2
     print(f"hil node {args._role}: listening on {node.endpoint} (home {home})", flush=True)
     if args.with_parent:
-        from hil.lifecycle.signals import end_with_parent
+        from hil.signals import end_with_parent
 
         end_with_parent(on_gone=node.end)  # the launcher killed -9: end the run in flight, flushing its logs
         os.dup2(2, 1)  # the launcher read the line above; anything else goes to the node's log
@@ -320,11 +320,11 @@ class Node:
     def check_run(self, msg: dict) -> str | None:
         """Why this node cannot fly the run ``msg`` (a ``check``) describes, in one line naming
         the node and what it lacks; None if it can. Nothing is written, started or kept: the
-        config is read, the checks of :func:`hil.plan.check_end` run, a controller node builds
+        config is read, the checks of :func:`hil.lifecycle.plan.check_end` run, a controller node builds
         the run's controller and fallback from the parameters and the plant's interface, and
         the run's Zenoh configuration is built as this end would open it."""
         from hil.config import ConfigError, from_mapping
-        from hil.plan import check_end
+        from hil.lifecycle.plan import check_end
 
         try:
             cfg = from_mapping(msg["config"], source="the launcher's run")
@@ -353,7 +353,7 @@ class Node:
         """Refuse, with one line, a run this node cannot fly: a task, policy or controller
         this host lacks, or an option that cannot act here."""
         from hil.config import from_mapping
-        from hil.plan import check_end
+        from hil.lifecycle.plan import check_end
 
         cfg = from_mapping(json.loads((run_dir / "config.json").read_text()), source="the launcher's run")
         check_end(cfg, self.role)

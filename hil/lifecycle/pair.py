@@ -47,11 +47,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.lifecycle import rundir
+from hil import rundir
 from hil.config import ConfigError, RunConfig, declared_task, resolve_link
-from hil.plan import Session, can_signals, needs_vbus, preflight, zenoh_settings
+from hil.lifecycle.plan import Session, can_signals, needs_vbus, preflight, zenoh_settings
 from hil.lifecycle.session import Channel, Endpoint, Ends, SessionError, connect, new_key, read_key
-from hil.lifecycle.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
+from hil.signals import AS_PLANNED, Stopped, deferred, describe, ending_of, exit_code
 from transport.dbc import write_dbc
 
 log = logging.getLogger(__name__)
@@ -87,7 +87,7 @@ def plant_info(cfg: RunConfig) -> dict:
 class RunResult:
     run_dir: Path
     exit_codes: dict
-    stopped_by: str  # how the run ended: a key of hil.lifecycle.signals.ENDINGS
+    stopped_by: str  # how the run ended: a key of hil.signals.ENDINGS
     controller_died: bool
     wall_s: float
     metrics: dict | None
@@ -101,11 +101,11 @@ class RunResult:
 
 
 def prepare_run_dir(cfg: RunConfig, run_dir: Path, params: dict | None, info: dict | None = None) -> Path:
-    """Lay out ``run_dir`` for one run of ``cfg`` (checked by :func:`~hil.plan.preflight`): its
+    """Lay out ``run_dir`` for one run of ``cfg`` (checked by :func:`~hil.lifecycle.plan.preflight`): its
     config, parameters and the plant's declared interface (``info``, else built here), and for a
     run of DBC frames on CAN the DBC made from that interface (``bus.dbc``, what both ends use). The
-    previous run's files in ``run_dir`` are removed first (:func:`hil.lifecycle.rundir.clear`); the
-    command line refuses such a folder unless ``--overwrite`` (:func:`hil.lifecycle.rundir.claim`).
+    previous run's files in ``run_dir`` are removed first (:func:`hil.rundir.clear`); the
+    command line refuses such a folder unless ``--overwrite`` (:func:`hil.rundir.claim`).
     Raises :class:`~hil.config.ConfigError` for a run folder that is a file."""
     run_dir = Path(run_dir)
     if run_dir.exists() and not run_dir.is_dir():
@@ -146,7 +146,7 @@ def open_live(cfg: RunConfig, stack: contextlib.ExitStack):
 
 
 def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack, host: str = "127.0.0.1"):
-    """The virtual CAN bus the run needs (:func:`~hil.plan.needs_vbus`), listening on ``host``
+    """The virtual CAN bus the run needs (:func:`~hil.lifecycle.plan.needs_vbus`), listening on ``host``
     (loopback, or this host's address toward a remote node) on a port of ``cfg.link_ports``,
     stopped with ``stack`` after its statistics are written to ``vbus.json``; None when the
     run needs none."""
@@ -181,9 +181,9 @@ def launch(cfg: RunConfig, run_dir: Path, *, params: dict | None = None, progres
     started here for a local run, or the remote ones ``cfg.controller_at`` / ``cfg.plant_at``
     name. ``kill_controller_after_s`` SIGKILLs a local controller that long after the plant
     starts ticking (to test the failsafe); ``timeout_s`` bounds the run's wall time. Ctrl-C,
-    SIGTERM and SIGHUP (under :func:`hil.lifecycle.signals.as_exceptions`) stop both ends in order and
+    SIGTERM and SIGHUP (under :func:`hil.signals.as_exceptions`) stop both ends in order and
     complete the run folder; the report is then left for ``hil report``. With ``reraise``
-    the KeyboardInterrupt or :class:`~hil.lifecycle.signals.Stopped` goes on up after that; without,
+    the KeyboardInterrupt or :class:`~hil.signals.Stopped` goes on up after that; without,
     the returned result says how the run ended. Raises :class:`~hil.config.ConfigError`
     before starting anything if ``cfg`` cannot run. ``params`` None: the parameters ``cfg``
     names (its ``params`` file, else the cache, learning them once), as ``hil run`` gets them
@@ -290,7 +290,7 @@ def watch(step, run_dir: Path, t_start: float, timeout_s: float, progress: bool)
     """Call ``step()`` until it says how the run ended (it returns None while the run goes
     on, and waits a little each call), the run exceeds ``timeout_s`` of wall time
     (``"timeout"``) or a signal stops it (``"interrupted"``, ``"terminated"``, ``"hangup"``:
-    :mod:`hil.lifecycle.signals`); with ``progress``, a progress bar from ``run_dir/progress`` meanwhile."""
+    :mod:`hil.signals`); with ``progress``, a progress bar from ``run_dir/progress`` meanwhile."""
     bar = _progress_bar(progress and sys.stderr.isatty())
     try:
         while True:
@@ -718,7 +718,7 @@ class ProcessPair:
             report: bool = True, plots: bool = True, timeout_s: float | None = None, reraise: bool = True,
             kill_controller_after_s: float | None = None, checked: bool = False):
         """Fly one run into ``run_dir`` with this pair's nodes; see :func:`hil.lifecycle.pair.launch`.
-        ``cfg`` is checked first (:func:`hil.plan.preflight`) unless the caller has (``checked``)."""
+        ``cfg`` is checked first (:func:`hil.lifecycle.plan.preflight`) unless the caller has (``checked``)."""
         # both ends this pair's, on this host: shared memory unless a link was asked for
         cfg = resolve_link(cfg, same_host_harness=not self.ends.remote)
         if not checked:
@@ -1000,7 +1000,7 @@ def preload(role: str) -> None:
     import importlib
 
     names = ["numpy", "pyarrow.parquet", "zenoh", "can", "transport.links", "transport.zenoh_link", "transport.can_link",
-             "transport.shm_link", "transport.tick_log", "hil.plan"]
+             "transport.shm_link", "transport.tick_log", "hil.lifecycle.plan"]
     names += ["plant._bullet", "plant", "plant.process", "plant.tasks"] if role == "plant" else \
         ["controller.process", "controller.cafvi", "controller.policies", "hil.builtin", "plant.tasks"]
     for name in names:

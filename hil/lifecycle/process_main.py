@@ -1,8 +1,8 @@
 """One end of one run, from its run folder: what a node (:mod:`hil.lifecycle.node`) does for each run.
 
 This is the only place that knows both sides: it reads ``RUN_DIR/config.json`` and
-the run's :class:`~hil.plan.Session` (``ports.json``), takes each side's
-configuration from :mod:`hil.plan`, builds the world (plant side) or the controller
+the run's :class:`~hil.lifecycle.plan.Session` (``ports.json``), takes each side's
+configuration from :mod:`hil.lifecycle.plan`, builds the world (plant side) or the controller
 (controller side), and hands them to the loops in ``plant.process`` and
 ``controller.process``, which only meet through ``transport`` links. A failure is
 logged as one ``error:`` line that the launcher repeats to the user.
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.config import RunConfig, declared_task, from_mapping
-from hil.plan import Plan, Session
+from hil.lifecycle.plan import Plan, Session
 
 log = logging.getLogger("hil.lifecycle.process_main")
 

@@ -10,7 +10,7 @@ import re
 import pandas as pd
 
 from hil.logs.schema import Run
-from hil.lifecycle.rundir import BUS_DBC
+from hil.rundir import BUS_DBC
 
 log = logging.getLogger(__package__)  # one logger for the package: its warnings name hil.logs
 

@@ -238,7 +238,7 @@ def test_hil_vbus_reads_its_capture_as_dronecan_nodes(tmp_path):
 def test_the_box_the_profile_scales_to_is_the_world_s_declared_box(task):
     """The links take the box from plant.tasks (no world needed); the controller clamps to the world's."""
     from hil.lifecycle.pair import plant_info
-    from hil.plan import command_box
+    from hil.lifecycle.plan import command_box
     from transport.dronecan.profile import MAPPINGS
 
     assert task in MAPPINGS

@@ -12,7 +12,7 @@ import pytest
 
 from hil.config import ConfigError, RunConfig, resolve_link
 from hil.experiments.trials import Trial, run_config
-from hil.plan import preflight
+from hil.lifecycle.plan import preflight
 
 ZERO = {"task": "cargo", "policy": "zero", "mode": "lockstep", "duration_s": 0.2, "realtime_sched": False}
 

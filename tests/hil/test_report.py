@@ -152,7 +152,7 @@ def test_report_on_logs_written_by_the_real_loops(tmp_path):
     cargo world); the plant's simulated link drops 10% of the commands."""
     from controller.api import ZeroController
     from controller.process import ControllerLoopConfig
-    from hil.lifecycle.runtime import fly_in_process
+    from hil.runtime import fly_in_process
     from plant import make_world
     from plant.process import PlantLoopConfig
     from plant.registry import get_task

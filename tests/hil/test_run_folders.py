@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.lifecycle import rundir
+from hil import rundir
 from hil.config import ConfigError, RunConfig
 
 PD = "examples.pd_hover:PDHover"

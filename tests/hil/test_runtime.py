@@ -1,4 +1,4 @@
-"""hil.lifecycle.runtime: both loops in one process, and what it reports when the controller's fails."""
+"""hil.runtime: both loops in one process, and what it reports when the controller's fails."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import time
 import pytest
 
 from controller.process import ControllerLoopConfig
-from hil.lifecycle.runtime import ControllerLoopFailed, fly_in_process
+from hil.runtime import ControllerLoopFailed, fly_in_process
 from plant import make_world
 from plant.process import PlantLoopConfig
 from transport.inproc import inproc_pair

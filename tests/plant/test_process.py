@@ -1,4 +1,4 @@
-"""The plant and controller loops, joined in one process by the in-process link (hil.lifecycle.runtime).
+"""The plant and controller loops, joined in one process by the in-process link (hil.runtime).
 
 The world here is an exact 1-D double integrator (numpy, no physics engine), so every
 effect of the loop (when a command takes effect, the zero-order hold, the failsafe,
@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from controller.process import ControllerLoopConfig
-from hil.lifecycle.runtime import fly_in_process
+from hil.runtime import fly_in_process
 from plant.process import PlantLoopConfig
 from plant.world import World
 from transport.faults import ChannelFaults, FaultConfig

@@ -29,7 +29,7 @@ RUN_FILES = ("config.json", "ports.json", "ports-*.json", "clock_sync.json", "pl
              "metrics.json", "metrics.json.tmp", "report.md", "report.md.tmp", "vbus.json", "run.mcap",
              "plant.log", "controller.log", "bus.log", "bus.dbc", "*.parquet", "*.arrows", "*.png", "*.prof")
 SERIES_PREFIX = "run-"
-BUS_DBC = "bus.dbc"  # the DBC a CAN run's frames are laid out by (hil.plan.can_signals, transport.dbc)
+BUS_DBC = "bus.dbc"  # the DBC a CAN run's frames are laid out by (hil.lifecycle.plan.can_signals, transport.dbc)
 
 
 def run_files(run_dir: Path) -> list[Path]:
