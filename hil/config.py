@@ -68,7 +68,7 @@ class RunConfig:
     gui: bool = False
     start_state: tuple[float, ...] | None = None  # None: the task's start sampler with ``seed``
     zenoh_port: int = 0  # 0: pick a free port
-    zenoh_config: str | None = None  # a user's Zenoh JSON5 file, overriding the loopback default
+    zenoh_config: str | None = None  # a user's Zenoh JSON5 file, read on the launcher's host; each end lays the run's endpoint over it
     zenoh_protocol: str = "tcp"  # the Zenoh link's transport: "tcp" or "udp" (transport.link.ZenohConfig)
     zenoh_lease_ms: int | None = None  # the Zenoh session's lease; None: Zenoh's 10 s over tcp, 1000 ms over udp
     can_interface: str = "socketcand"  # "socketcand" with no can_port starts the virtual bus
