@@ -74,6 +74,7 @@ class RunConfig:
     can_interface: str = "socketcand"  # "socketcand" with no can_port starts the virtual bus
     can_channel: str = "vcan0"
     can_port: int = 0
+    can_host: str = ""  # where a socketcand bus the launcher does not run listens (with can_port); "": 127.0.0.1
     can_bitrate: int = 1_000_000
     can_profile: str = "dbc"  # how messages become CAN frames: the project's DBC, or DroneCAN transfers
     plant_node_id: int = 10  # DroneCAN node IDs (1..127, different) of the plant and the controller
@@ -138,6 +139,11 @@ class RunConfig:
                 raise ConfigError(f"{name}={getattr(self, name)!r}: expected a TCP port 0..65535")
         if self.link_ports:
             port_range("link_ports", self.link_ports)
+        if not isinstance(self.can_host, str) or any(c in self.can_host for c in " /:@"):
+            raise ConfigError(f"can_host={self.can_host!r}: expected an IPv4 address or host name (the socketcand bus's), or ''")
+        if self.can_host and not self.can_port:
+            raise ConfigError(f"can_host={self.can_host!r}: names a socketcand bus the launcher does not run; "
+                              "expected can_port too (the launcher's own virtual bus listens on its own address)")
         if self.start_state is not None:
             object.__setattr__(self, "start_state", tuple(float(v) for v in self.start_state))
         if self.bus_capture is not None and not isinstance(self.bus_capture, str):

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil.config import ConfigError, RunConfig, declared_task
+from hil.lifecycle.rundir import end_record
 from hil.lifecycle.session import Ends
 
 SESSION_FILE = "ports.json"
@@ -289,8 +290,10 @@ class Plan:
     session: Session
     zenoh_user: dict | None = None
 
-    def link(self, role: str):
-        """``role``'s end of the link; in realtime it injects the faults on what ``role`` sends."""
+    def link(self, role: str, run_dir: Path | None = None):
+        """``role``'s end of the link; in realtime it injects the faults on what ``role`` sends.
+        On a CAN bus the launcher does not run (no capture) the end records its frames into
+        ``run_dir``'s ``bus-ROLE.log`` (:func:`hil.lifecycle.rundir.end_record`)."""
         from transport.faults import FaultConfig
         from transport.links import CanConfig, LinkConfig, ZenohConfig
 
@@ -308,7 +311,9 @@ class Plan:
                           port=s.can_port or cfg.can_port or CanConfig.port,  # socketcand's usual 29536
                           profile=cfg.can_profile, plant_node_id=cfg.plant_node_id,
                           controller_node_id=cfg.controller_node_id, cmd_lo=box[0], cmd_hi=box[1],
-                          signals=can_signals(cfg)),
+                          signals=can_signals(cfg),
+                          record=str(Path(run_dir) / end_record(role)) if run_dir is not None and cfg.link in ("can", "both")
+                          and not needs_vbus(cfg) else ""),
             faults=faults,
             key=s.key,
         )

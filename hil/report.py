@@ -334,7 +334,24 @@ def _reasons(m: dict) -> str:
     return f" ({', '.join(f'{r} {k}' for r, k in by.items())})" if by else ""
 
 
+def _ends_bus_text(bus: dict) -> str:
+    """A bus the launcher did not run: its figures come from both ends' logs (hil.logs.bus.ends_figures)."""
+    files = " and ".join(bus.get("files", {}).values()) or "none"
+    load = "n/a" if bus.get("load_pct") is None else f"{sig(bus['load_pct'])}%"
+    judged = "" if bus.get("frames_ours") is None else (
+        f" ({bus['frames_ours']} ours, {bus['frames_foreign']} foreign, {bus['frames_replayed']} replayed, "
+        f"{bus['frames_corrupt']} corrupt)")
+    seen = bus.get("seen_by", {})
+    why = ", ".join(f"{n} {k}" for k, n in sorted(bus.get("one_end_why", {}).items()))
+    return (f"CAN bus {bus['channel']} at {bus['bitrate_bps'] / 1e3:g} kbit/s, built from both ends' logs ({files}), "
+            f"not from a bus capture: load {load}, {bus['frames']} frames{judged}; seen by both ends {seen.get('both', 0)}, "
+            f"by the plant only {seen.get('plant', 0)}, by the controller only {seen.get('controller', 0)}"
+            + (f" ({why})" if why else "") + "; arbitration and delivery times are the wire's, not seen from the ends")
+
+
 def _bus_text(bus: dict) -> str:
+    if bus.get("source") == "ends' logs":
+        return _ends_bus_text(bus)
     ours, foreign = bus.get("frames_ours"), bus.get("frames_foreign")
     who = f" ({ours} ours, {foreign} from {bus.get('foreign_nodes', 0)} foreign node(s))" if ours is not None else ""
     load = "n/a" if bus.get("load_pct") is None else f"{sig(bus['load_pct'])}%"

@@ -122,6 +122,9 @@ class CanConfig:
     signals:    the task's names, units and command box for the ``dbc`` profile's DBC
                 (:class:`transport.dbc.CanSignals`; :mod:`transport.dbc` makes the DBC);
                 None: the generic ``hil.dbc``. The wire is the same either way.
+    record:     a python-can log file (``.log``, candump -L) this end writes every frame it
+                sends and receives into, stamped with its own CLOCK_MONOTONIC
+                (:mod:`transport.can_link`); "" none.
     """
 
     interface: str = "socketcand"
@@ -135,6 +138,7 @@ class CanConfig:
     cmd_lo: tuple[float, ...] = ()
     cmd_hi: tuple[float, ...] = ()
     signals: CanSignals | None = None
+    record: str = ""
 
     def __post_init__(self) -> None:
         check_node_ids(self.plant_node_id, self.controller_node_id)

@@ -822,7 +822,7 @@ class ProcessPair:
             if zenoh_port is None:
                 raise ConfigError(f"link_ports={cfg.link_ports!r}: no free port left on {self._bus_host()} for Zenoh")
         session = Session.new("", zenoh_port, bus.port if bus else 0, live.telemetry_port if live else 0,
-                              can_host=bus.host if bus else "127.0.0.1",
+                              can_host=bus.host if bus else (cfg.can_host or "127.0.0.1"),  # a bus run by others: where it is
                               zenoh_host="" if self._nodes["plant"].remote else self._bus_host())
         session = session.replace(rig=f"r{os.getpid()}x{time.monotonic_ns() % 100000}")
         plant = self._nodes["plant"]

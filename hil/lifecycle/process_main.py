@@ -151,7 +151,7 @@ def plant_main(run_dir: Path, p: Plan, stop: threading.Event | None = None) -> i
         sender = _telemetry(p)
         if sender is not None:
             stack.callback(sender.close)
-        link = open_link(p.link("plant"), role="plant")
+        link = open_link(p.link("plant", run_dir), role="plant")
         stack.callback(link.close)
         progress = _Progress(run_dir)
         stack.callback(progress.close)
@@ -231,7 +231,7 @@ def controller_main(run_dir: Path, p: Plan, stop: threading.Event | None = None)
         "started_unix_s": time.time(),
     }
     sender = _telemetry(p)
-    link = open_link(p.link("controller"), role="controller")
+    link = open_link(p.link("controller", run_dir), role="controller")
     try:
         summary = run_controller(main_ctrl, fallback, link, loop_cfg, info, run_dir / "controller", header, stop=stop,
                                  telemetry=(lambda row: sender.put("/controller/tick", row, urgent=not row["deadline_met"]))

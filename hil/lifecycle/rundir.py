@@ -27,9 +27,15 @@ from hil.config import ConfigError
 RUN_FILES = ("config.json", "ports.json", "ports-*.json", "clock_sync.json", "plant_info.json", "params.json", "run.json", "run.json.tmp", "progress",
              "progress.tmp",
              "metrics.json", "metrics.json.tmp", "report.md", "report.md.tmp", "vbus.json", "run.mcap",
-             "plant.log", "controller.log", "bus.log", "bus.dbc", "*.parquet", "*.arrows", "*.png", "*.prof")
+             "plant.log", "controller.log", "bus.log", "bus-plant.log", "bus-controller.log", "bus.dbc", "*.parquet", "*.arrows", "*.png", "*.prof")
 SERIES_PREFIX = "run-"
 BUS_DBC = "bus.dbc"  # the DBC a CAN run's frames are laid out by (hil.plan.can_signals, transport.dbc)
+
+
+def end_record(role: str) -> str:
+    """The file an end records its CAN frames into when the launcher runs no bus (so there is
+    no capture): ``bus-plant.log`` / ``bus-controller.log`` (candump -L, python-can's writer)."""
+    return f"bus-{role}.log"
 
 
 def run_files(run_dir: Path) -> list[Path]:

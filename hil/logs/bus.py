@@ -1,5 +1,11 @@
 """The run's CAN bus: the virtual bus's figures (``vbus.json``) and its frame capture, under
-the run's CAN profile (``config.can_profile``: the DBC, or DroneCAN transfers)."""
+the run's CAN profile (``config.can_profile``: the DBC, or DroneCAN transfers).
+
+On a bus the launcher does not run (a real rig's ``socketcan`` adapters, or a socketcand bus
+someone else serves) there is no capture: each end recorded what it sent and received
+(``bus-plant.log``, ``bus-controller.log``, :mod:`transport.can_link`), each on its own
+host's clock, and :func:`merged_wire` makes one view of the wire from the two
+(:func:`bus_figures` then says so in ``source``)."""
 
 from __future__ import annotations
 
@@ -17,6 +23,10 @@ log = logging.getLogger(__package__)  # one logger for the package: its warnings
 # what a CAN link logs when it opens (transport.can_link): read even when the process died before its header
 _NODE_LINE = re.compile(r"can link (plant|controller) on .* as node (\S+)")
 _COLUMNS = ["t_s", "can_id", "extended", "dlc", "data", "message"]
+# what a recording CAN link logs when it opens and closes (transport.can_link)
+_REC_OPEN = re.compile(r"can link (plant|controller) recording the frames .* from t_mono ([0-9.]+) s")
+_REC_CLOSE = re.compile(r"can link (plant|controller) recorded (\d+) frames into \S+ until t_mono ([0-9.]+) s \((\d+) dropped\)")
+MATCH_WINDOW_S = 1.0  # a frame one end saw and the other: their stamps (on one clock) differ by less
 
 
 def _capture_path(run: Run):
@@ -272,10 +282,13 @@ def bus_figures(run: Run) -> dict | None:
     type, and ``nodestatus`` {by_node, frames, load_pct (their share of the wire's time)}.
     A key the bus did not report is None. None when ``vbus.json`` is missing, unreadable
     (logged as a warning) or has no entry for the run's channel.
+
+    A run on a bus the launcher did not run has no ``vbus.json``: its figures are built from
+    both ends' logs instead (:func:`ends_figures`, ``source`` says so).
     """
     path = run.run_dir / "vbus.json"
     if not path.is_file():
-        return None
+        return ends_figures(run)
     try:
         stats = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -286,7 +299,7 @@ def bus_figures(run: Run) -> dict | None:
     if ch is None:
         return None
     profile = _profile(run)
-    out = {"channel": channel, "bitrate_bps": stats.get("bitrate_bps"), "profile": profile}
+    out = {"source": "bus capture", "channel": channel, "bitrate_bps": stats.get("bitrate_bps"), "profile": profile}
     for key in ("load_pct", "frames", "arbitrations_contested", "arbitration_losses", "delivery_late_mean_us",
                 "delivery_late_max_us", "tx_overflow", "rx_overflow"):
         out[key] = ch.get(key)
@@ -303,7 +316,8 @@ def bus_figures(run: Run) -> dict | None:
     capture = _capture_path(run)
     key = _run_key(run)
     if capture is not None and key is not None:
-        out.update(_judged(run, capture, key, profile, stats))
+        ch_stats = (stats.get("channels") or {}).get(channel, {})
+        out.update(_judged(run, list(_frames(capture)), key, profile, ch_stats.get("elapsed_s"), stats.get("bitrate_bps")))
     frames = bus_capture(run)
     if frames is not None:
         label = "(not in the DBC)" if profile == "dbc" else "(not a known DroneCAN type)"
@@ -313,28 +327,253 @@ def bus_figures(run: Run) -> dict | None:
     return out
 
 
-def _judged(run: Run, capture, key: bytes, profile: str, stats: dict) -> dict:
-    """frames_ours / _foreign / _replayed / _corrupt of the capture, judged by the run's key."""
+def _judged(run: Run, frames: list, key: bytes, profile: str, wire_s: float | None, bitrate: int | None) -> dict:
+    """frames_ours / _foreign / _replayed / _corrupt of ``frames`` ((id, extended, data) in
+    wire order), judged by the run's key; under DroneCAN also the transfers and NodeStatus's
+    share of ``wire_s`` seconds of a ``bitrate`` wire."""
     if profile == "dronecan":
         from transport.can_wire import frame_bits
         from transport.dronecan.profile import NODE_STATUS, account
         from transport.dronecan.dsdl import types
 
         cfg = run.config or {}
-        a = account(_frames(capture), key, (cfg.get("plant_node_id", 10), cfg.get("controller_node_id", 20)))
+        a = account(iter(frames), key, (cfg.get("plant_node_id", 10), cfg.get("controller_node_id", 20)))
         status = types()[NODE_STATUS].dtid
         bits = n = 0
-        for can_id, extended, data in _frames(capture):
+        for can_id, extended, data in frames:
             if extended and not can_id & 0x80 and (can_id >> 8) & 0xFFFF == status:
                 bits += frame_bits(can_id, data, True).total
                 n += 1
-        ch = (stats.get("channels") or {}).get(cfg.get("can_channel", "vcan0"), {})
-        wire_s = ch.get("elapsed_s") or 0.0
-        load = 100 * bits / stats["bitrate_bps"] / wire_s if wire_s and stats.get("bitrate_bps") else None
+        load = 100 * bits / bitrate / wire_s if wire_s and bitrate else None
         return {**{f"frames_{k}": a[k] for k in ("ours", "foreign", "replayed", "corrupt")},
                 "transfers": a["transfers"], "frames_per_transfer": a["frames_per_transfer"],
                 "nodestatus": {"by_node": a["nodestatus"], "frames": n, "load_pct": load}}
     from transport.can_codec import account
 
-    a = account(_frames(capture), key)
+    a = account(iter(frames), key)
     return {f"frames_{k}": a[k] for k in ("ours", "foreign", "replayed", "corrupt")}
+
+
+# -- a bus the launcher did not run: one view of the wire from both ends' logs ------------------
+ROLES = ("plant", "controller")
+
+
+def end_logs(run: Run) -> dict:
+    """The ends' own recordings in the run folder (``bus-plant.log``, ``bus-controller.log``), by role."""
+    from hil.lifecycle.rundir import end_record
+
+    return {role: run.run_dir / end_record(role) for role in ROLES if (run.run_dir / end_record(role)).is_file()}
+
+
+def _same_clock(t: float) -> float:
+    return t
+
+
+def _to_launcher(run: Run, role: str):
+    """``role``'s host CLOCK_MONOTONIC (s) onto the launcher's, from the session's clock
+    exchanges with that node (``clock_sync.json``: offset θ = node - launcher, fitted over
+    time on the quarter with the shortest round trips, as :func:`hil.logs.clocks.session_clock`
+    does); unchanged for a node on the launcher's host (it has no exchanges)."""
+    import numpy as np
+
+    try:
+        samples = json.loads((run.run_dir / "clock_sync.json").read_text())
+    except (OSError, ValueError):
+        samples = []
+    rows = [r for r in samples if isinstance(r, dict) and r.get("node") == role]
+    if len(rows) < 2:
+        return _same_clock
+    t1, t2, t3, t4 = (np.array([r[k] for r in rows], dtype=np.float64) / 1e9 for k in ("t1_ns", "t2_ns", "t3_ns", "t4_ns"))
+    theta, delta = ((t2 - t1) + (t3 - t4)) / 2.0, (t4 - t1) - (t3 - t2)
+    best = np.argsort(delta)[: max(2, len(rows) // 4)]
+    x0 = float(t1[0])
+    x = t1[best] - x0
+    if np.ptp(x) > 1.0:
+        drift, offset = (float(v) for v in np.polyfit(x, theta[best], 1))
+    else:
+        drift, offset = 0.0, float(np.median(theta[best]))
+    return lambda t: t - (offset + drift * (t - offset - x0))
+
+
+def _spans(run: Run, convert: dict) -> dict:
+    """Each end's recording span (open, close) on the launcher's clock, from its process log
+    (:mod:`transport.can_link` logs both); a side it did not log is None."""
+    out = {}
+    for role in ROLES:
+        try:
+            text = (run.run_dir / f"{role}.log").read_text(errors="replace")
+        except OSError:
+            text = ""
+        opened = [float(t) for who, t in _REC_OPEN.findall(text) if who == role]
+        closed = [(float(t), int(d)) for who, _, t, d in _REC_CLOSE.findall(text) if who == role]
+        f = convert.get(role, _same_clock)
+        out[role] = {"open": f(opened[-1]) if opened else None, "close": f(closed[-1][0]) if closed else None,
+                     "dropped": closed[-1][1] if closed else None}
+    return out
+
+
+def _read_end(path, convert) -> list[tuple]:
+    import can
+
+    return [(convert(m.timestamp), m.arbitration_id, m.is_extended_id, bytes(m.data), bool(m.is_rx))
+            for m in can.LogReader(str(path)) if not (m.is_error_frame or m.is_remote_frame)]
+
+
+def _residual_shift(p: list, c: list) -> float:
+    """What is left of the clock offset (controller minus plant, s) after the session's
+    estimate (asked only when an end is on another host): the median stamp difference of the frames of an ID and data each end saw once
+    (at least 5 of them; else 0). One end's send and the other's receipt straddle the
+    frame's time on the wire, so the median over both directions leaves out most of the delay."""
+    import collections
+    import statistics
+
+    once_p = collections.Counter((r[1], r[2], r[3]) for r in p)
+    once_c = collections.Counter((r[1], r[2], r[3]) for r in c)
+    tc = {(r[1], r[2], r[3]): r[0] for r in c if once_c[(r[1], r[2], r[3])] == 1}
+    d = [tc[k] - r[0] for r in p if once_p[(k := (r[1], r[2], r[3]))] == 1 and k in tc and abs(tc[k] - r[0]) < 5.0]
+    return statistics.median(d) if len(d) >= 5 else 0.0
+
+
+def _pairs(p: list, c: list) -> dict[int, int]:
+    """Which of the controller's rows (index in ``c``) is the same wire frame as which of the
+    plant's (index in ``p``): the frames of one ID and data are paired in the order each end
+    saw them, each to the nearest of the other's within :data:`MATCH_WINDOW_S`; two sends
+    are never one frame. The stamps only choose among frames of equal ID and data."""
+    import collections
+
+    keys_p: dict = collections.defaultdict(list)
+    keys_c: dict = collections.defaultdict(list)
+    for i, r in enumerate(p):
+        keys_p[(r[1], r[2], r[3])].append(i)
+    for j, r in enumerate(c):
+        keys_c[(r[1], r[2], r[3])].append(j)
+    out: dict[int, int] = {}
+    for k, pi in keys_p.items():
+        ci = keys_c.get(k)
+        if not ci:
+            continue
+        i = j = 0
+        while i < len(pi) and j < len(ci):
+            a, b = p[pi[i]], c[ci[j]]
+            d = abs(b[0] - a[0])
+            if d > MATCH_WINDOW_S or not (a[4] or b[4]):
+                if a[0] <= b[0]:
+                    i += 1
+                else:
+                    j += 1
+                continue
+            if i + 1 < len(pi) and abs(b[0] - p[pi[i + 1]][0]) < d:
+                i += 1
+                continue
+            if j + 1 < len(ci) and abs(c[ci[j + 1]][0] - a[0]) < d:
+                j += 1
+                continue
+            out[pi[i]] = ci[j]
+            i += 1
+            j += 1
+    return out
+
+
+_WIRE_COLUMNS = ["t_s", "can_id", "extended", "dlc", "data", "sender", "seen_by", "why"]
+
+
+def merged_wire(run: Run) -> pd.DataFrame | None:
+    """One view of the wire from both ends' recordings (:func:`end_logs`), for a run whose
+    bus the launcher did not run: a row per frame, in wire order: ``t_s`` (on the launcher's
+    CLOCK_MONOTONIC, each end's stamps mapped by the session's clock estimate, then by the
+    residual of :func:`_residual_shift`), ``can_id``, ``extended``, ``dlc``, ``data`` (hex),
+    ``sender`` ("plant", "controller", or "" for another node's), ``seen_by`` ("both",
+    "plant", "controller") and, for a frame one end alone saw, ``why`` the other did not:
+    "before the other attached", "after the other left", "the other only sends" (the
+    controller on ``--link both`` reads nothing) or "lost on the wire" (both were attached).
+    A frame one end sent and the other received is one row (:func:`_pairs`). None without
+    either log."""
+    paths = end_logs(run)
+    if not paths:
+        return None
+    convert = {role: _to_launcher(run, role) for role in ROLES}
+    seen = {role: _read_end(paths[role], convert[role]) if role in paths else [] for role in ROLES}
+    p, c = seen["plant"], seen["controller"]
+    shift = _residual_shift(p, c) if any(f is not _same_clock for f in convert.values()) else 0.0
+    if shift:
+        c = [(r[0] - shift, *r[1:]) for r in c]
+    pairs = _pairs(p, c)
+    spans = _spans(run, convert)
+    for role, rows in (("plant", p), ("controller", c)):
+        span = spans[role]
+        if role == "controller" and shift:
+            span.update({k: span[k] - shift for k in ("open", "close") if span[k] is not None})
+        if rows:  # a log line missing (the process was killed): its first and last frame bound it
+            span["open"] = span["open"] if span["open"] is not None else rows[0][0]
+            span["close"] = span["close"] if span["close"] is not None else rows[-1][0]
+    only_sends = {"controller": (run.config or {}).get("link") == "both", "plant": False}
+
+    def why(t: float, other: str, received: bool) -> str:
+        span = spans[other]
+        if other not in paths or span["open"] is None or t < span["open"]:
+            return "before the other attached"
+        if span["close"] is not None and t > span["close"]:
+            return "after the other left"
+        if only_sends[other] and received:
+            return "the other only sends"
+        return "lost on the wire"
+
+    rows = []
+    for i, (t, cid, ext, data, rx) in enumerate(p):
+        j = pairs.get(i)
+        if j is None:
+            rows.append((t, cid, ext, len(data), data.hex(), "" if rx else "plant", "plant", why(t, "controller", rx)))
+        else:
+            sender = "plant" if not rx else ("controller" if not c[j][4] else "")
+            rows.append((min(t, c[j][0]), cid, ext, len(data), data.hex(), sender, "both", ""))
+    paired = set(pairs.values())
+    for j, (t, cid, ext, data, rx) in enumerate(c):
+        if j not in paired:
+            rows.append((t, cid, ext, len(data), data.hex(), "" if rx else "controller", "controller", why(t, "plant", rx)))
+    rows.sort(key=lambda r: r[0])
+    df = pd.DataFrame(rows, columns=_WIRE_COLUMNS)
+    df.attrs.update(spans=spans, shift_s=shift, files={role: path.name for role, path in paths.items()})
+    return df
+
+
+def ends_figures(run: Run) -> dict | None:
+    """The run's CAN bus from both ends' logs (:func:`merged_wire`), for a bus the launcher did
+    not run; None without them. ``source`` "ends' logs" (never a bus capture), ``files``;
+    ``frames`` (one per frame on the wire, a frame one end sent and the other received once)
+    judged by the run's key exactly as a capture is (``frames_ours`` / ``_foreign`` /
+    ``_replayed`` / ``_corrupt``); ``seen_by`` {both, plant, controller} and ``one_end_why``
+    (why the other end has no record of a frame one end saw); ``by_sender`` {plant,
+    controller, others}; ``load_pct``: the frames' bits (stuff bits and intermission
+    included, :func:`transport.can_wire.frame_bits`) at ``can_bitrate`` over ``duration_s``,
+    from the first end's attach to the last end's close; ``clock_shift_ms``: the residual
+    clock offset the frames showed beyond the session's estimate. What only the wire knows
+    (arbitration, how late delivery was, which node sent a foreign frame) is None."""
+    from transport.can_wire import frame_bits
+
+    wire = merged_wire(run)
+    if wire is None:
+        return None
+    cfg = run.config or {}
+    profile = _profile(run)
+    bitrate = int(cfg.get("can_bitrate") or 1_000_000)
+    frames = [(int(i), bool(e), bytes.fromhex(d)) for i, e, d in zip(wire["can_id"], wire["extended"], wire["data"])]
+    spans = wire.attrs["spans"]
+    opens = [s["open"] for s in spans.values() if s["open"] is not None]
+    closes = [s["close"] for s in spans.values() if s["close"] is not None]
+    duration = (max(closes) - min(opens)) if opens and closes else None
+    bits = sum(frame_bits(i, d, e).total for i, e, d in frames)
+    out = {"source": "ends' logs", "files": wire.attrs["files"], "channel": cfg.get("can_channel", "vcan0"),
+           "bitrate_bps": bitrate, "profile": profile, "frames": len(frames), "duration_s": duration,
+           "load_pct": 100.0 * bits / bitrate / duration if duration else None,
+           "seen_by": {k: int((wire["seen_by"] == k).sum()) for k in ("both", *ROLES)},
+           "one_end_why": {str(k): int(v) for k, v in wire.loc[wire["seen_by"] != "both", "why"].value_counts().items()},
+           "by_sender": {"plant": int((wire["sender"] == "plant").sum()), "controller": int((wire["sender"] == "controller").sum()),
+                         "others": int((wire["sender"] == "").sum())},
+           "recording_dropped": {role: s["dropped"] for role, s in spans.items() if role in wire.attrs["files"]},
+           "clock_shift_ms": 1e3 * wire.attrs["shift_s"],
+           "arbitrations_contested": None, "arbitration_losses": None, "delivery_late_mean_us": None,
+           "delivery_late_max_us": None, "foreign_nodes": None}
+    key = _run_key(run)
+    if key is not None:
+        out.update(_judged(run, frames, key, profile, duration, bitrate))
+    return out

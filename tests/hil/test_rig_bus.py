@@ -1,0 +1,195 @@
+"""A real rig's CAN bus, as far as this machine can show it: a bus the launcher does not run.
+
+On a rig both hosts sit on one physical bus, each with its own adapter (``socketcan`` on
+``can0``); the launcher then starts no virtual bus, there is no capture, and the bus report
+is built from both ends' own recordings (``bus-plant.log``, ``bus-controller.log``,
+:mod:`transport.can_link`, :func:`hil.logs.bus.merged_wire`). This kernel has no vcan or
+vxcan, so a socketcan bus cannot be made here (:func:`test_a_socketcan_rig`, skipped with the
+reason). The same path is flown with a socketcand bus someone else runs (``can_port``): a
+:class:`~transport.vbus.VirtualCanBus` the test starts stands for the physical bus, both ends
+attach to it as their own adapters, and its own capture is what the ends' merged view must
+equal. A foreign python-can node on that bus sends frames the whole time both ends listen.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from hil import logs
+from hil.commands.run import launch
+from hil.config import RunConfig
+from hil.logs.bus import merged_wire
+from transport.can_codec import account, default_codec, frame_crc
+from transport.vbus import VirtualCanBus
+
+PD = "examples.pd_hover:PDHover"
+START = (1.0, -0.5, 0.5, 0, 0, 0, 0, 0, 0, 0)
+UNKNOWN_ID = 0x7A0  # an ID the run's DBC does not define
+
+
+def cfg(**kw) -> RunConfig:
+    base = dict(task="cargo", controller=PD, mode="lockstep", rate_hz=50.0, duration_s=4.0, link="can", start_state=START,
+                seed=3, realtime_sched=False)
+    base.update(kw)
+    return RunConfig(**base)
+
+
+def foreign_frames() -> list[can.Message]:
+    """30 frames of another node: 10 on an ID the DBC does not define, and 10 State headers
+    and 10 Command headers laid out by the DBC with a valid CRC that no run key sealed (what
+    a second rig or a replaying tool would send)."""
+    codec = default_codec()
+    out = [can.Message(arbitration_id=UNKNOWN_ID, data=bytes([0xF0, k, 0, 0, 0, 0, 0, 0]), is_extended_id=False)
+           for k in range(10)]
+    for hdr in (codec.state.hdr_id, codec.command.hdr_id):
+        for k in range(10):
+            first7 = bytes([k, 0x10 + k, 0, 0, 0, 0, k & 0x0F])
+            out.append(can.Message(arbitration_id=hdr, data=first7 + bytes([frame_crc(hdr, first7)]), is_extended_id=False))
+    return out
+
+
+class ForeignNode(threading.Thread):
+    """A python-can client of the bus at ``host:port`` that, once the run's two ends have
+    joined (three nodes on the channel, bounded wait), sends :func:`foreign_frames`."""
+
+    def __init__(self, host: str, port: int, nodes, wait_s: float = 120.0) -> None:
+        super().__init__(name="foreign-node", daemon=True)
+        self.bus = can.Bus(interface="socketcand", host=host, port=port, channel="vcan0", tcp_tune=True)
+        self.nodes, self.wait_s = nodes, wait_s
+        self.sent = 0
+        self.error: str | None = None
+        self.ends_stopped_first = False
+
+    def run(self) -> None:
+        try:
+            deadline = time.monotonic() + self.wait_s
+            while self.nodes() < 3:
+                if time.monotonic() > deadline:
+                    self.error = "the run's two ends never joined the bus"
+                    return
+                time.sleep(0.005)
+            time.sleep(0.1)  # past the bus's join grace for the ends
+            for msg in foreign_frames():
+                if self.nodes() < 3:
+                    self.ends_stopped_first = True
+                    return
+                self.bus.send(msg)
+                self.sent += 1
+        finally:
+            time.sleep(0.2)
+            self.bus.shutdown()
+
+
+def capture_frames(path: Path) -> list[tuple[int, bool, bytes]]:
+    return [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in can.LogReader(str(path))
+            if not (m.is_error_frame or m.is_remote_frame)]
+
+
+def check_against_the_bus(out: Path, wire_frames: list, wire_stats_frames: int, foreign_sent: int) -> dict:
+    """The run folder's bus report (from both ends' logs) against the bus's own capture."""
+    assert not (out / "bus.log").exists() and not (out / "vbus.json").exists()  # the launcher ran no bus
+    assert (out / "bus-plant.log").is_file() and (out / "bus-controller.log").is_file()
+    m = json.loads((out / "metrics.json").read_text())["bus"]
+    assert m["source"] == "ends' logs"
+    assert m["frames"] == len(wire_frames) == wire_stats_frames
+    run = logs.load(out)
+    merged = merged_wire(run)
+    got = collections.Counter(zip(merged["can_id"], merged["extended"], merged["data"]))
+    assert got == collections.Counter((i, e, d.hex()) for i, e, d in wire_frames)
+    key = bytes.fromhex(json.loads((out / "ports.json").read_text())["key"])
+    judged = account(wire_frames, key)  # the bus's own capture, judged as a capture is
+    for k in ("ours", "foreign", "replayed", "corrupt"):
+        assert m[f"frames_{k}"] == judged[k], k
+    assert m["frames_foreign"] == foreign_sent == 30 and m["frames_ours"] > 0
+    # both ends were attached while the foreign node sent: a frame one end alone saw came
+    # before the other attached or after it left, never lost on the wire
+    assert sum(m["seen_by"].values()) == m["frames"]
+    assert set(m["one_end_why"]) <= {"before the other attached", "after the other left"}, m["one_end_why"]
+    assert m["by_sender"]["others"] == foreign_sent
+    # the keyed CRCs refused the foreign node's frames at both ends, and nothing else
+    for role in ("plant", "controller"):
+        stats = run.meta[f"{role}_header"]["link_stats"]
+        assert stats["rejected"].get("foreign") == 10, (role, stats["rejected"])
+        assert stats["record"]["dropped"] == 0 and stats["record"]["file"] == f"bus-{role}.log"
+    text = (out / "report.md").read_text()
+    assert "built from both ends' logs (bus-plant.log and bus-controller.log), not from a bus capture" in text
+    return m
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_bus_the_launcher_does_not_run_is_reported_from_both_ends_logs(tmp_path, mode):
+    wire = tmp_path / "wire.log"
+    with VirtualCanBus(port=0, capture=wire) as vbus:  # "the physical bus": someone else's
+        foreign = ForeignNode("127.0.0.1", vbus.port, lambda: vbus.stats()["channels"].get("vcan0", {}).get("nodes", 0))
+        foreign.start()
+        r = launch(cfg(mode=mode, can_port=vbus.port), tmp_path / "run", plots=False)
+        foreign.join(30)
+    assert r.ok, r.child_error
+    assert foreign.error is None and not foreign.ends_stopped_first and foreign.sent == 30
+    stats = vbus.stats()["channels"]["vcan0"]
+    check_against_the_bus(tmp_path / "run", capture_frames(wire), stats["frames"], foreign.sent)
+
+
+def test_a_lockstep_run_on_a_bus_of_its_own_flies_as_on_the_launchers(tmp_path):
+    """Recording changes nothing the run does: the same lockstep run, on the launcher's own
+    virtual bus and on one someone else runs, leaves the same states and inputs."""
+    from tests.hil.runfolder import sim
+    import pandas as pd
+
+    own = logs.load(launch(cfg(), tmp_path / "own", plots=False).run_dir)
+    with VirtualCanBus(port=0) as vbus:
+        other = logs.load(launch(cfg(can_port=vbus.port), tmp_path / "other", plots=False).run_dir)
+    for name, want in sim(own).items():
+        pd.testing.assert_frame_equal(sim(other)[name], want, check_exact=True)
+    assert (tmp_path / "own" / "bus.log").is_file() and not (tmp_path / "own" / "bus-plant.log").exists()
+    # the same frames on both wires, judged the same way
+    a = json.loads((tmp_path / "own" / "metrics.json").read_text())["bus"]
+    b = json.loads((tmp_path / "other" / "metrics.json").read_text())["bus"]
+    assert a["source"] == "bus capture" and b["source"] == "ends' logs"
+    assert a["frames_ours"] == b["frames_ours"] and a["frames_foreign"] == b["frames_foreign"] == 0
+
+
+def test_a_frame_only_one_end_saw_is_said_so(tmp_path):
+    """A foreign frame sent after the controller left is on the plant's log alone: the merged
+    view keeps it once and says why the other end has none."""
+    with VirtualCanBus(port=0) as vbus:
+        out = tmp_path / "run"
+        launch(cfg(duration_s=1.0, can_port=vbus.port), out, plots=False, report=False)
+    run = logs.load(out)
+    wire = merged_wire(run)
+    n = len(wire)
+    # what a plant that stayed on the bus after the controller left would have logged
+    late = max(wire["t_s"]) + 5.0
+    with open(out / "bus-plant.log", "a") as f:
+        f.write(f"({late:.6f}) vcan0 {UNKNOWN_ID:03X}#0102030405060708 R\n")
+    wire = merged_wire(logs.load(out))
+    assert len(wire) == n + 1
+    row = wire.iloc[-1]
+    assert row["seen_by"] == "plant" and row["sender"] == "" and row["why"] == "after the other left"
+    assert (wire.iloc[:-1]["seen_by"] == "both").all()
+
+
+def test_a_socketcan_rig():
+    """Two adapters on one physical bus need a socketcan interface: a kernel vcan (or a vxcan
+    pair across two namespaces). This kernel has neither."""
+    r = subprocess.run(["ip", "link", "add", "hilvcan0", "type", "vcan"], capture_output=True, text=True, timeout=10)
+    if r.returncode != 0:
+        pytest.skip("no socketcan bus here: `ip link add ... type vcan` says " + (r.stderr.strip() or f"exit {r.returncode}")
+                    + "; a socketcan rig is flown the same way as the socketcand bus of the other tests")
+    try:
+        out = Path("/tmp") / f"hil-socketcan-{time.monotonic_ns()}"
+        subprocess.run(["ip", "link", "set", "hilvcan0", "up"], check=True, timeout=10)
+        r = launch(cfg(can_interface="socketcan", can_channel="hilvcan0"), out, plots=False)
+        assert r.ok, r.child_error
+        m = json.loads((out / "metrics.json").read_text())["bus"]
+        assert m["source"] == "ends' logs" and m["frames_ours"] > 0 and m["seen_by"]["both"] == m["frames"]
+    finally:
+        subprocess.run(["ip", "link", "del", "hilvcan0"], capture_output=True, timeout=10)
