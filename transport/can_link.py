@@ -46,6 +46,7 @@ from transport.link import LinkBase, LinkConfig
 log = logging.getLogger(__name__)
 
 RECORD_MAX_PENDING = 65536  # frames waiting for the writer; more are dropped and counted
+RECORD_CHUNK = 32  # frames the writer formats between handing the GIL back (~3 µs each)
 RECORD_DRAIN_MAX = 100_000  # frames read from the adapter at close, at most
 
 
@@ -87,6 +88,11 @@ class _Recorder:
                     write(message(timestamp=t, arbitration_id=can_id, is_extended_id=extended, data=data,
                                   channel=self._channel, is_rx=rx))
                     self.frames += 1
+                    # hand the GIL back every RECORD_CHUNK frames: the link's thread, back from
+                    # its socket, waits at most one chunk (not a switch interval, 5 ms) for
+                    # this thread, and the two do not trade the GIL at every frame
+                    if self.frames % RECORD_CHUNK == 0:
+                        time.sleep(0)
                 except Exception:  # a full disk: count it, say it once, keep draining
                     self.errors += 1
                     if self.errors == 1:

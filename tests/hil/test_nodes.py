@@ -642,3 +642,51 @@ def test_the_quadruped_experiment_refuses_bad_remote_options(tmp_path, key, extr
     r = hil("experiment", "quadruped", "--out", str(tmp_path / "q"), "--quick", *[str(key) if a == "KEY" else a for a in extra])
     assert named in one_error_line(r)
     assert not (tmp_path / "q").exists()
+
+
+# -- a CAN bus the launcher does not run, across hosts (tests/hil/test_rig_bus.py for one host) ----
+def test_a_bus_someone_else_runs_is_reported_from_both_ends_logs_across_hosts(tmp_path, key, hosts, remote_node):
+    """The controller node on host B attaches over the veth to a socketcand bus that neither
+    the launcher nor the node runs (``hil vbus`` on host A, standing for a rig's physical bus;
+    a socketcan bus cannot be made in this kernel): the launcher starts no bus, each end
+    records its frames, the controller node sends its recording back, and the report built
+    from both equals the bus's own capture, a foreign node on it counted foreign and refused."""
+    from tests.hil.test_rig_bus import capture_frames, check_against_the_bus
+
+    node = remote_node()
+    wire = tmp_path / "wire.log"
+    vbus = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-m", "hil", "vbus", "--host", hosts.addr_a, "--port", "0",
+                                                "--log", str(wire)]), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    foreign = None
+    try:
+        line = vbus.stdout.readline()
+        assert "vbus listening on " in line, (line, vbus.stderr.read() if vbus.poll() is not None else "")
+        port = int(line.split("vbus listening on ", 1)[1].split()[0].rsplit(":", 1)[1])
+        foreign = subprocess.Popen(hosts.cmd(hosts.a, [sys.executable, "-c", "import sys; from tests.hil.test_rig_bus import "
+                                                       f"foreign_main; sys.exit(foreign_main({hosts.addr_a!r}, {port}))"]),
+                                   cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        out = tmp_path / "across"
+        c = cfg(link="can", duration_s=4.0, faults="", controller_at=node.at, key_file=str(key), can_port=port,
+                can_host=hosts.addr_a)
+        c.write(tmp_path / "across.json")
+        r = hil("run", "--scenario", str(tmp_path / "across.json"), "--out", str(out), prefix=hosts.cmd(hosts.a, []))
+        assert r.returncode == 0, r.stderr
+        said, err = foreign.communicate(timeout=60)
+        assert "foreign node sent 30" in said, (said, err)
+    finally:
+        for p in (foreign, vbus):
+            if p is not None and p.poll() is None:
+                p.send_signal(2)  # hil vbus prints its statistics and closes its capture on Ctrl-C
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+    stats = vbus.stdout.read()
+    frames = int(stats.split("frames ", 1)[1].split()[0])
+    assert json.loads((out / "ports.json").read_text())["can_host"] == hosts.addr_a
+    assert (out / "clock_sync.json").is_file()  # the controller's stamps are on its own host's clock
+    m = check_against_the_bus(out, capture_frames(wire), frames, 30)
+    assert "10.254.0.2" in (out / "controller.log").read_text()  # its adapter was the node's, over the veth
+    assert m["files"] == {"plant": "bus-plant.log", "controller": "bus-controller.log"}

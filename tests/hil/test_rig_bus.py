@@ -88,6 +88,31 @@ class ForeignNode(threading.Thread):
             self.bus.shutdown()
 
 
+def foreign_main(host: str, port: int, wait_s: float = 120.0) -> int:
+    """A foreign node as a process of its own (``python -c``, e.g. in a network namespace):
+    once it has seen a State and a Command frame (both ends are flying), it sends
+    :func:`foreign_frames`; prints how many it sent."""
+    codec = default_codec()
+    bus = can.Bus(interface="socketcand", host=host, port=port, channel="vcan0", tcp_tune=True)
+    try:
+        seen: set[int] = set()
+        deadline = time.monotonic() + wait_s
+        while not {codec.state.hdr_id, codec.command.hdr_id} <= seen and time.monotonic() < deadline:
+            msg = bus.recv(0.5)
+            if msg is not None:
+                seen.add(msg.arbitration_id)
+        sent = 0
+        if {codec.state.hdr_id, codec.command.hdr_id} <= seen:
+            for msg in foreign_frames():
+                bus.send(msg)
+                sent += 1
+        print(f"foreign node sent {sent}", flush=True)
+        time.sleep(0.2)
+    finally:
+        bus.shutdown()
+    return 0
+
+
 def capture_frames(path: Path) -> list[tuple[int, bool, bytes]]:
     return [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in can.LogReader(str(path))
             if not (m.is_error_frame or m.is_remote_frame)]
