@@ -29,7 +29,8 @@ waited for); a writer thread of its own does python-can's formatting and the dis
 close the frames the adapter still holds are read and recorded, so frames that arrived
 after this end's last read are in the file too; an end that only sends (the controller on
 ``--link both``) never reads the bus and records only what it sends. The open and the close each log one line
-with the recording's span, which the bus report reads (:mod:`hil.logs.bus`).
+with the recording's span (from when the end began to attach, and when it had attached, to
+its close), which the bus report reads (:mod:`hil.logs.bus`).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ class _Recorder:
     """This end's frames into a python-can log file, written by a thread of its own (see
     the module docstring). :meth:`put` is all the link's thread does per frame."""
 
-    def __init__(self, path: str, channel: str, role: str) -> None:
+    def __init__(self, path: str, channel: str, role: str, t_open: float) -> None:
         import can
 
         self.path = path
@@ -63,7 +64,8 @@ class _Recorder:
         self._channel = channel
         self._pending: collections.deque = collections.deque()
         self.frames = self.dropped = self.errors = 0
-        self.t_open = time.monotonic()
+        self.t_open = t_open  # when the end began to attach: a frame ending later may be read later
+        self.t_attached = time.monotonic()  # attached: every frame ending later reaches this end
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"can-record:{role}", daemon=True)
         self._thread.start()
@@ -133,6 +135,7 @@ class CanLink(LinkBase):
         self._send_lock = threading.Lock()
         self.counts.update(frames_transmitted=0)
         where = f"{c.interface}:{c.channel}" + (f" at {c.host}:{c.port}" if c.interface == "socketcand" else "")
+        t_attach = time.monotonic()  # frames that end on the wire from now on may reach this end
         try:
             self._bus = can.Bus(interface=c.interface, channel=c.channel, **c.bus_kwargs())
         except Exception as exc:  # python-can raises CanError, OSError, TimeoutError, ImportError...
@@ -155,15 +158,15 @@ class CanLink(LinkBase):
         self._rec = None
         if c.record:
             try:
-                self._rec = _Recorder(c.record, c.channel, role)
+                self._rec = _Recorder(c.record, c.channel, role, t_attach)
             except Exception as exc:  # python-can's writer could not open the file
                 self._closed = True
                 self._bus.shutdown()
                 if self._injector is not None:
                     self._injector.close()
                 raise ConnectionError(f"CAN link {role}: cannot record into {c.record!r}: {exc}") from None
-            log.info("can link %s recording the frames it sends and receives into %s from t_mono %.6f s",
-                     role, os.path.basename(c.record), self._rec.t_open)
+            log.info("can link %s recording the frames it sends and receives into %s from t_mono %.6f s "
+                     "(attached at t_mono %.6f s)", role, os.path.basename(c.record), self._rec.t_open, self._rec.t_attached)
         self._beat_stop = threading.Event()
         self._beat = None
         if self._profile.heartbeat_period_s:

@@ -24,9 +24,11 @@ log = logging.getLogger(__package__)  # one logger for the package: its warnings
 _NODE_LINE = re.compile(r"can link (plant|controller) on .* as node (\S+)")
 _COLUMNS = ["t_s", "can_id", "extended", "dlc", "data", "message"]
 # what a recording CAN link logs when it opens and closes (transport.can_link)
-_REC_OPEN = re.compile(r"can link (plant|controller) recording the frames .* from t_mono ([0-9.]+) s")
+_REC_OPEN = re.compile(r"can link (plant|controller) recording the frames .* from t_mono ([0-9.]+) s"
+                       r"(?: \(attached at t_mono ([0-9.]+) s\))?")
 _REC_CLOSE = re.compile(r"can link (plant|controller) recorded (\d+) frames into \S+ until t_mono ([0-9.]+) s \((\d+) dropped\)")
 MATCH_WINDOW_S = 1.0  # a frame one end saw and the other: their stamps (on one clock) differ by less
+SPAN_SLACK_S = 0.005  # an end's recording span, widened by this for the other host's stamps (clock error)
 
 
 def _capture_path(run: Run):
@@ -396,19 +398,21 @@ def _to_launcher(run: Run, role: str):
 
 
 def _spans(run: Run, convert: dict) -> dict:
-    """Each end's recording span (open, close) on the launcher's clock, from its process log
-    (:mod:`transport.can_link` logs both); a side it did not log is None."""
+    """Each end's recording span on the launcher's clock, from its process log
+    (:mod:`transport.can_link` logs it): ``open`` (it began to attach: no frame that ended
+    before reached it), ``attached`` (every frame that ended later reached it), ``close``;
+    a side it did not log is None."""
     out = {}
     for role in ROLES:
         try:
             text = (run.run_dir / f"{role}.log").read_text(errors="replace")
         except OSError:
             text = ""
-        opened = [float(t) for who, t in _REC_OPEN.findall(text) if who == role]
+        opened = [(float(t), float(a or t)) for who, t, a in _REC_OPEN.findall(text) if who == role]
         closed = [(float(t), int(d)) for who, _, t, d in _REC_CLOSE.findall(text) if who == role]
         f = convert.get(role, _same_clock)
-        out[role] = {"open": f(opened[-1]) if opened else None, "close": f(closed[-1][0]) if closed else None,
-                     "dropped": closed[-1][1] if closed else None}
+        out[role] = {"open": f(opened[-1][0]) if opened else None, "attached": f(opened[-1][1]) if opened else None,
+                     "close": f(closed[-1][0]) if closed else None, "dropped": closed[-1][1] if closed else None}
     return out
 
 
@@ -434,19 +438,30 @@ def _residual_shift(p: list, c: list) -> float:
     return statistics.median(d) if len(d) >= 5 else 0.0
 
 
-def _pairs(p: list, c: list) -> dict[int, int]:
+def _pairs(p: list, c: list, spans: dict, slack_s: float = 0.0) -> dict[int, int]:
     """Which of the controller's rows (index in ``c``) is the same wire frame as which of the
-    plant's (index in ``p``): the frames of one ID and data are paired in the order each end
-    saw them, each to the nearest of the other's within :data:`MATCH_WINDOW_S`; two sends
-    are never one frame. The stamps only choose among frames of equal ID and data."""
+    plant's (index in ``p``). A frame one end saw before the other attached or after it left
+    (``spans``, give or take ``slack_s``: :data:`SPAN_SLACK_S` across hosts) has no partner. The others of one ID and
+    data are paired in the order each end saw them (a bus delivers every frame to every
+    node in one order), the earlier of the two passed over when they are more than
+    :data:`MATCH_WINDOW_S` apart; so the counts are exact, and a frame lost on the wire in a
+    burst of equal frames may be named one of that burst later. Two sends are never one
+    frame. The stamps only bound the pairing; they never pair frames of different ID or data."""
     import collections
+
+    def inside(t: float, role: str) -> bool:
+        span = spans.get(role) or {}
+        lo, hi = span.get("open"), span.get("close")
+        return (lo is None or t >= lo - slack_s) and (hi is None or t <= hi + slack_s)
 
     keys_p: dict = collections.defaultdict(list)
     keys_c: dict = collections.defaultdict(list)
     for i, r in enumerate(p):
-        keys_p[(r[1], r[2], r[3])].append(i)
+        if inside(r[0], "controller"):
+            keys_p[(r[1], r[2], r[3])].append(i)
     for j, r in enumerate(c):
-        keys_c[(r[1], r[2], r[3])].append(j)
+        if inside(r[0], "plant"):
+            keys_c[(r[1], r[2], r[3])].append(j)
     out: dict[int, int] = {}
     for k, pi in keys_p.items():
         ci = keys_c.get(k)
@@ -461,12 +476,6 @@ def _pairs(p: list, c: list) -> dict[int, int]:
                     i += 1
                 else:
                     j += 1
-                continue
-            if i + 1 < len(pi) and abs(b[0] - p[pi[i + 1]][0]) < d:
-                i += 1
-                continue
-            if j + 1 < len(ci) and abs(c[ci[j + 1]][0] - a[0]) < d:
-                j += 1
                 continue
             out[pi[i]] = ci[j]
             i += 1
@@ -494,23 +503,25 @@ def merged_wire(run: Run) -> pd.DataFrame | None:
     convert = {role: _to_launcher(run, role) for role in ROLES}
     seen = {role: _read_end(paths[role], convert[role]) if role in paths else [] for role in ROLES}
     p, c = seen["plant"], seen["controller"]
-    shift = _residual_shift(p, c) if any(f is not _same_clock for f in convert.values()) else 0.0
+    two_clocks = any(f is not _same_clock for f in convert.values())
+    shift = _residual_shift(p, c) if two_clocks else 0.0
     if shift:
         c = [(r[0] - shift, *r[1:]) for r in c]
-    pairs = _pairs(p, c)
     spans = _spans(run, convert)
     for role, rows in (("plant", p), ("controller", c)):
         span = spans[role]
         if role == "controller" and shift:
-            span.update({k: span[k] - shift for k in ("open", "close") if span[k] is not None})
+            span.update({k: span[k] - shift for k in ("open", "attached", "close") if span[k] is not None})
         if rows:  # a log line missing (the process was killed): its first and last frame bound it
             span["open"] = span["open"] if span["open"] is not None else rows[0][0]
+            span["attached"] = span["attached"] if span["attached"] is not None else span["open"]
             span["close"] = span["close"] if span["close"] is not None else rows[-1][0]
+    pairs = _pairs(p, c, spans, SPAN_SLACK_S if two_clocks else 0.0)
     only_sends = {"controller": (run.config or {}).get("link") == "both", "plant": False}
 
     def why(t: float, other: str, received: bool) -> str:
         span = spans[other]
-        if other not in paths or span["open"] is None or t < span["open"]:
+        if other not in paths or span["attached"] is None or t < span["attached"]:
             return "before the other attached"
         if span["close"] is not None and t > span["close"]:
             return "after the other left"

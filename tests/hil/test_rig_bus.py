@@ -189,17 +189,17 @@ def test_a_frame_only_one_end_saw_is_said_so(tmp_path):
         out = tmp_path / "run"
         launch(cfg(duration_s=1.0, can_port=vbus.port), out, plots=False, report=False)
     run = logs.load(out)
-    wire = merged_wire(run)
-    n = len(wire)
+    before = merged_wire(run)
+    n = len(before)
     # what a plant that stayed on the bus after the controller left would have logged
-    late = max(wire["t_s"]) + 5.0
+    late = max(before["t_s"]) + 5.0
     with open(out / "bus-plant.log", "a") as f:
         f.write(f"({late:.6f}) vcan0 {UNKNOWN_ID:03X}#0102030405060708 R\n")
     wire = merged_wire(logs.load(out))
     assert len(wire) == n + 1
     row = wire.iloc[-1]
     assert row["seen_by"] == "plant" and row["sender"] == "" and row["why"] == "after the other left"
-    assert (wire.iloc[:-1]["seen_by"] == "both").all()
+    assert list(wire.iloc[:-1]["seen_by"]) == list(before["seen_by"])  # the others as they were
 
 
 def test_a_socketcan_rig():
@@ -218,3 +218,77 @@ def test_a_socketcan_rig():
         assert m["source"] == "ends' logs" and m["frames_ours"] > 0 and m["seen_by"]["both"] == m["frames"]
     finally:
         subprocess.run(["ip", "link", "del", "hilvcan0"], capture_output=True, timeout=10)
+
+
+def test_on_link_both_the_controller_end_records_only_what_it_sends(tmp_path):
+    """``--link both``: commands over CAN, states over Zenoh; the controller end never reads
+    the bus, so the foreign node's frames are on the plant's log alone, and said so."""
+    wire = tmp_path / "wire.log"
+    with VirtualCanBus(port=0, capture=wire) as vbus:
+        foreign = ForeignNode("127.0.0.1", vbus.port, lambda: vbus.stats()["channels"].get("vcan0", {}).get("nodes", 0))
+        foreign.start()
+        r = launch(cfg(link="both", can_port=vbus.port), tmp_path / "run", plots=False)
+        foreign.join(30)
+    assert r.ok, r.child_error
+    assert foreign.sent == 30 and not foreign.ends_stopped_first
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())["bus"]
+    frames = capture_frames(wire)
+    assert m["source"] == "ends' logs" and m["frames"] == len(frames) == vbus.stats()["channels"]["vcan0"]["frames"]
+    assert m["by_sender"] == {"plant": 0, "controller": m["frames"] - 30, "others": 30}
+    assert m["seen_by"]["plant"] == 30 and m["one_end_why"] == {"the other only sends": 30}
+    assert m["frames_foreign"] == 30 and m["frames_ours"] == m["frames"] - 30 - m["frames_replayed"]
+    rejected = logs.load(tmp_path / "run").meta["plant_header"]["link_stats"]["can"]["rejected"]
+    assert rejected.get("foreign") == 10  # the unkeyed Command headers; the State ones are the wrong direction
+
+
+def test_a_frame_the_other_end_missed_while_attached_is_lost_on_the_wire(tmp_path):
+    with VirtualCanBus(port=0) as vbus:
+        out = tmp_path / "run"
+        launch(cfg(duration_s=1.0, can_port=vbus.port), out, plots=False, report=False)
+    before = merged_wire(logs.load(out))
+    lines = (out / "bus-controller.log").read_text().splitlines(keepends=True)
+    k = next(i for i, ln in enumerate(lines) if ln.rstrip().endswith(" R") and i > len(lines) // 2)
+    (out / "bus-controller.log").write_text("".join(lines[:k] + lines[k + 1:]))  # the controller never got it
+    wire = merged_wire(logs.load(out))
+    assert len(wire) == len(before)  # the frame is still on the wire: the plant sent it
+    lost = wire[wire["why"] == "lost on the wire"]
+    assert (before["why"] == "lost on the wire").sum() == 0 and len(lost) == 1
+    assert lost.iloc[0]["seen_by"] == "plant" and lost.iloc[0]["sender"] == "plant"
+    assert (wire["seen_by"] == "both").sum() == (before["seen_by"] == "both").sum() - 1
+
+
+@pytest.mark.parametrize("fields, named", [
+    (dict(can_host="10.0.0.5"), "can_host='10.0.0.5': names a socketcand bus the launcher does not run; expected can_port too"),
+    (dict(can_host="tcp/10.0.0.5", can_port=29536), "can_host='tcp/10.0.0.5': expected an IPv4 address or host name"),
+])
+def test_a_bus_host_without_its_port_or_malformed_is_refused(fields, named):
+    from hil.config import ConfigError
+
+    with pytest.raises(ConfigError) as exc:
+        cfg(**fields)
+    assert named in str(exc.value)
+
+
+def test_dronecan_frames_from_both_ends_logs_are_judged_as_a_capture_is(tmp_path):
+    """Under DroneCAN (multi-frame transfers, NodeStatus from both nodes, bursts of equal
+    frames while the controller starts) the merged view is still the bus's capture, and it
+    is judged the same way."""
+    from transport.dronecan.profile import account as dronecan_account
+
+    wire = tmp_path / "wire.log"
+    with VirtualCanBus(port=0, capture=wire) as vbus:
+        r = launch(cfg(policy="zero", controller=None, can_profile="dronecan", mode="realtime", rate_hz=100.0,
+                       duration_s=2.0, can_port=vbus.port), tmp_path / "run", plots=False)
+    assert r.ok, r.child_error
+    out = tmp_path / "run"
+    m = json.loads((out / "metrics.json").read_text())["bus"]
+    frames = capture_frames(wire)
+    assert m["source"] == "ends' logs" and m["frames"] == len(frames) == vbus.stats()["channels"]["vcan0"]["frames"]
+    merged = merged_wire(logs.load(out))
+    assert collections.Counter(zip(merged["can_id"], merged["data"])) == collections.Counter((i, d.hex()) for i, _, d in frames)
+    key = bytes.fromhex(json.loads((out / "ports.json").read_text())["key"])
+    judged = dronecan_account(iter(frames), key, (10, 20))
+    for k in ("ours", "foreign", "replayed", "corrupt"):
+        assert m[f"frames_{k}"] == judged[k], k
+    assert m["frames_corrupt"] == 0 and m["frames_ours"] > 0
+    assert set(m["one_end_why"]) <= {"before the other attached", "after the other left"}, m["one_end_why"]
