@@ -346,7 +346,9 @@ def _ends_bus_text(bus: dict) -> str:
     return (f"CAN bus {bus['channel']} at {bus['bitrate_bps'] / 1e3:g} kbit/s, built from both ends' logs ({files}), "
             f"not from a bus capture: load {load}, {bus['frames']} frames{judged}; seen by both ends {seen.get('both', 0)}, "
             f"by the plant only {seen.get('plant', 0)}, by the controller only {seen.get('controller', 0)}"
-            + (f" ({why})" if why else "") + "; arbitration and delivery times are the wire's, not seen from the ends")
+            + (f" ({why})" if why else "")
+            + "".join(f"; the {role}'s recording dropped {n} frames" for role, n in bus.get("recording_dropped", {}).items() if n)
+            + "; arbitration and delivery times are the wire's, not seen from the ends")
 
 
 def _bus_text(bus: dict) -> str:
