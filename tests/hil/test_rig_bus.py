@@ -292,3 +292,31 @@ def test_dronecan_frames_from_both_ends_logs_are_judged_as_a_capture_is(tmp_path
         assert m[f"frames_{k}"] == judged[k], k
     assert m["frames_corrupt"] == 0 and m["frames_ours"] > 0
     assert set(m["one_end_why"]) <= {"before the other attached", "after the other left"}, m["one_end_why"]
+
+
+def test_the_other_hosts_clock_is_put_on_the_launchers_by_the_session_estimate(tmp_path):
+    """A controller whose host's clock reads 5 s ahead: its recording and its log lines are
+    5 s ahead too, and the session's four-timestamp exchanges (``clock_sync.json``) say so.
+    The merged view pairs the same frames as on one clock; without the exchanges it cannot
+    (5 s is beyond the pairing window), so the estimate is what makes it."""
+    import re
+
+    with VirtualCanBus(port=0) as vbus:
+        out = tmp_path / "run"
+        launch(cfg(duration_s=1.0, can_port=vbus.port), out, plots=False, report=False)
+    one_clock = merged_wire(logs.load(out))
+    ahead = 5.0
+    lines = (out / "bus-controller.log").read_text().splitlines(keepends=True)
+    (out / "bus-controller.log").write_text("".join(re.sub(r"^\(([0-9.]+)\)", lambda m: f"({float(m[1]) + ahead:.6f})", ln)
+                                                    for ln in lines))
+    text = (out / "controller.log").read_text()
+    (out / "controller.log").write_text(re.sub(r"t_mono ([0-9.]+) s", lambda m: f"t_mono {float(m[1]) + ahead:.6f} s", text))
+    t0 = int(one_clock["t_s"].iloc[0] * 1e9)
+    rows = [{"node": "controller", "t1_ns": t0 + k * 10**9, "t2_ns": t0 + k * 10**9 + int(ahead * 1e9) + 50_000,
+             "t3_ns": t0 + k * 10**9 + int(ahead * 1e9) + 60_000, "t4_ns": t0 + k * 10**9 + 110_000} for k in range(8)]
+    (out / "clock_sync.json").write_text(json.dumps(rows))
+    two_clocks = merged_wire(logs.load(out))
+    assert list(two_clocks["seen_by"]) == list(one_clock["seen_by"]) and (two_clocks["seen_by"] == "both").mean() > 0.9
+    assert abs(two_clocks.attrs["shift_s"]) < 0.01
+    (out / "clock_sync.json").unlink()
+    assert (merged_wire(logs.load(out))["seen_by"] == "both").sum() == 0
