@@ -24,13 +24,14 @@ Recording (``CanConfig.record``, set when the launcher does not run the bus, so 
 capture exists): every frame this end sends (``T``) and receives (``R``) goes into a
 python-can log file, stamped with this host's CLOCK_MONOTONIC when the link saw it. The
 link's own thread only appends ``(t, id, extended, data, rx)`` to a bounded buffer
-(:data:`RECORD_MAX_PENDING`; beyond it frames are counted as ``record_dropped``, never
-waited for); a writer thread of its own does python-can's formatting and the disk I/O. On
-close the frames the adapter still holds are read and recorded, so frames that arrived
-after this end's last read are in the file too; an end that only sends (the controller on
-``--link both``) never reads the bus and records only what it sends. The open and the close each log one line
-with the recording's span (from when the end began to attach, and when it had attached, to
-its close), which the bus report reads (:mod:`hil.logs.bus`).
+(:data:`RECORD_MAX_PENDING`; beyond it frames are counted, ``stats()["record"]["dropped"]``,
+never waited for); a writer thread of its own does python-can's formatting and the disk
+I/O. On close the frames the adapter still holds are read and recorded, so frames that
+arrived after this end's last read are in the file too; an end that only sends (the
+controller on ``--link both``) never reads the bus and records only what it sends. The
+open and the close each log one line with the recording's span (from when the end began
+to attach, and when it had attached, to its close), which the bus report reads
+(:mod:`hil.logs.bus`).
 """
 
 from __future__ import annotations
