@@ -149,7 +149,10 @@ def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack, host: s
     """The virtual CAN bus the run needs (:func:`~hil.lifecycle.plan.needs_vbus`), listening on ``host``
     (loopback, or this host's address toward a remote node) on a port of ``cfg.link_ports``,
     stopped with ``stack`` after its statistics are written to ``vbus.json``; None when the
-    run needs none."""
+    run needs none. A CAN run on a bus the launcher does not run (``socketcan`` adapters, or
+    a socketcand bus at ``can_host``:``can_port``) has no capture: each end records its own
+    frames instead (``bus-ROLE.log``, :meth:`hil.plan.Plan.link`) and the report merges the
+    two (:func:`hil.logs.bus.merged_wire`)."""
     if not needs_vbus(cfg):
         return None
     from transport.vbus import VirtualCanBus
@@ -830,7 +833,7 @@ class ProcessPair:
             if zenoh_port is None:
                 raise ConfigError(f"link_ports={cfg.link_ports!r}: no free port left on {self._bus_host()} for Zenoh")
         session = Session.new("", zenoh_port, bus.port if bus else 0, live.telemetry_port if live else 0,
-                              can_host=bus.host if bus else "127.0.0.1",
+                              can_host=bus.host if bus else (cfg.can_host or "127.0.0.1"),  # a bus run by others: where it is
                               zenoh_host="" if self._nodes["plant"].remote else self._bus_host())
         session = session.replace(rig=f"r{os.getpid()}x{time.monotonic_ns() % 100000}")
         plant = self._nodes["plant"]
