@@ -151,7 +151,7 @@ def open_bus(cfg: RunConfig, run_dir: Path, stack: contextlib.ExitStack, host: s
     stopped with ``stack`` after its statistics are written to ``vbus.json``; None when the
     run needs none. A CAN run on a bus the launcher does not run (``socketcan`` adapters, or
     a socketcand bus at ``can_host``:``can_port``) has no capture: each end records its own
-    frames instead (``bus-ROLE.log``, :meth:`hil.plan.Plan.link`) and the report merges the
+    frames instead (``bus-ROLE.log``, :meth:`hil.lifecycle.plan.Plan.link`) and the report merges the
     two (:func:`hil.logs.bus.merged_wire`)."""
     if not needs_vbus(cfg):
         return None

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil.config import ConfigError, RunConfig, declared_task
-from hil.lifecycle.rundir import end_record
+from hil.rundir import end_record
 from hil.lifecycle.session import Ends
 
 SESSION_FILE = "ports.json"
@@ -293,7 +293,7 @@ class Plan:
     def link(self, role: str, run_dir: Path | None = None):
         """``role``'s end of the link; in realtime it injects the faults on what ``role`` sends.
         On a CAN bus the launcher does not run (no capture) the end records its frames into
-        ``run_dir``'s ``bus-ROLE.log`` (:func:`hil.lifecycle.rundir.end_record`)."""
+        ``run_dir``'s ``bus-ROLE.log`` (:func:`hil.rundir.end_record`)."""
         from transport.faults import FaultConfig
         from transport.links import CanConfig, LinkConfig, ZenohConfig
 

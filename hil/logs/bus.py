@@ -362,7 +362,7 @@ ROLES = ("plant", "controller")
 
 def end_logs(run: Run) -> dict:
     """The ends' own recordings in the run folder (``bus-plant.log``, ``bus-controller.log``), by role."""
-    from hil.lifecycle.rundir import end_record
+    from hil.rundir import end_record
 
     return {role: run.run_dir / end_record(role) for role in ROLES if (run.run_dir / end_record(role)).is_file()}
 
