@@ -24,7 +24,7 @@ import can
 import pytest
 
 from hil import logs
-from hil.commands.run import launch
+from hil.lifecycle.pair import launch
 from hil.config import RunConfig
 from hil.logs.bus import merged_wire
 from transport.can_codec import account, default_codec, frame_crc
