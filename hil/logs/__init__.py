@@ -20,7 +20,7 @@ modules behind them each answer one kind of question:
 - :mod:`hil.logs.clocks`: a controller's own clock mapped onto the plant's, as :func:`load` does;
 - :mod:`hil.logs.timing`: latency percentiles per stage, deadline misses, dropouts;
 - :mod:`hil.logs.accounting`: messages sent, delivered, refused and lost;
-- :mod:`hil.logs.bus`: the virtual CAN bus's figures and its capture;
+- :mod:`hil.logs.bus`: the CAN bus's figures, from the virtual bus's capture or, on a bus the launcher does not run, merged from both ends' logs;
 - :mod:`hil.logs.overhead`: what the harness itself adds to a realtime run's latency;
 - :mod:`hil.logs.tasks`: the task's own metrics.
 """
