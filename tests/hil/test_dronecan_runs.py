@@ -199,33 +199,24 @@ def test_a_profile_the_run_cannot_use_is_refused_at_the_edge(tmp_path, args, nam
 
 
 def test_hil_vbus_reads_its_capture_as_dronecan_nodes(tmp_path):
-    import signal
     import subprocess
     import sys
 
+    from tests.transport.peers import hil_vbus
     from transport.dronecan.profile import DroneCanEnd
     from transport.link import CanConfig
     from transport.messages import State
 
     log_file = tmp_path / "bus.log"
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "vbus", "--port", "0", "--log", str(log_file),
-                             "--can-profile", "dronecan"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        first = proc.stdout.readline()
-        port = int(first.split("127.0.0.1:")[1].split()[0])
+    with hil_vbus("--log", str(log_file), "--can-profile", "dronecan") as vbus:
         plant = DroneCanEnd("plant", b"k", CanConfig(profile="dronecan", cmd_lo=(-1.0,), cmd_hi=(1.0,)))
         frames = plant.heartbeat() + plant.frames(plant.prepare(State(seq=0, t_mono_ns=1, t_sim_ns=0, x=[0.5] * 10)))
-        with can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0", tcp_tune=True) as bus:
+        with can.Bus(interface="socketcand", host="127.0.0.1", port=vbus.port, channel="vcan0", tcp_tune=True) as bus:
             for i, d, e in frames:
                 bus.send(can.Message(arbitration_id=i, data=d, is_extended_id=e))
             time.sleep(0.2)  # the wire carries them in about 2 ms
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
-    assert proc.returncode == 0, err
+    out = vbus.out
+    assert vbus.returncode == 0, vbus.err
     assert f"capture {log_file}: {len(frames)} frames" in out
     assert ("dronecan node 10: hil.State=1  uavcan.protocol.NodeStatus=1  (NodeStatus: uptime 0 s, health OK, mode 0)"
             in out.splitlines())

@@ -11,7 +11,10 @@ import os
 import select
 import signal
 import socket
+import subprocess
+import sys
 import time
+from dataclasses import dataclass
 
 SPAWN = mp.get_context("spawn")
 
@@ -20,6 +23,39 @@ def sigint_as_from_a_terminal() -> None:
     """``preexec_fn`` for a child a test stops with SIGINT: a shell starts background jobs
     with SIGINT ignored, and the child would inherit that (``pytest ... &`` or a CI runner)."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@dataclass
+class VbusProcess:
+    """A ``hil vbus`` child (:func:`hil_vbus`): its first line and port; after it stopped, its
+    exit code and what it printed after the first line."""
+
+    proc: subprocess.Popen
+    first: str
+    port: int
+    returncode: int | None = None
+    out: str = ""
+    err: str = ""
+
+
+@contextlib.contextmanager
+def hil_vbus(*args: str):
+    """``hil vbus --port 0 ARGS`` as a child process, stopped with SIGTERM on the way out (and
+    killed if it does not stop): yields a :class:`VbusProcess` whose ``returncode``, ``out``
+    and ``err`` are filled in once it has stopped."""
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "vbus", "--port", "0", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()
+        vbus = VbusProcess(proc, first, int(first.split("127.0.0.1:")[1].split()[0]) if "127.0.0.1:" in first else 0)
+        yield vbus
+        proc.send_signal(signal.SIGTERM)
+        vbus.out, vbus.err = proc.communicate(timeout=20)
+        vbus.returncode = proc.returncode
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
 
 
 def wait_for(pred, timeout_s: float = 10.0, poll_s: float = 0.005) -> bool:

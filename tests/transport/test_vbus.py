@@ -23,7 +23,7 @@ import cantools
 import pytest
 
 import transport
-from tests.transport.peers import (inet_sockets, is_blocked, is_loopback, sigint_as_from_a_terminal, unread_bytes, wait_for,
+from tests.transport.peers import (hil_vbus, inet_sockets, is_blocked, is_loopback, sigint_as_from_a_terminal, unread_bytes, wait_for,
                                    wait_for_line)
 from transport.can_wire import frame_bits
 from transport.vbus import VirtualCanBus
@@ -482,24 +482,15 @@ def test_capture_file_is_checked():
 
 def test_hil_vbus_stops_on_sigterm_with_final_stats_and_a_complete_capture(tmp_path):
     log_file = tmp_path / "bus.log"
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "vbus", "--port", "0", "--log", str(log_file)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        first = proc.stdout.readline()
-        assert "listening on 127.0.0.1:" in first and f"capturing to {log_file}" in first
-        port = int(first.split("127.0.0.1:")[1].split()[0])
-        with client(port) as a, client(port) as b:
+    with hil_vbus("--log", str(log_file)) as vbus:
+        assert "listening on 127.0.0.1:" in vbus.first and f"capturing to {log_file}" in vbus.first
+        with client(vbus.port) as a, client(vbus.port) as b:
             names = local_name(a), local_name(b)
             for i in range(5):
                 a.send(can.Message(arbitration_id=0x7, data=bytes([i]), is_extended_id=False))
             assert len(recv_n(b, 5)) == 5
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
-    assert proc.returncode == 0, err
+    out = vbus.out
+    assert vbus.returncode == 0, vbus.err
     lines = out.splitlines()
     assert "frames 5" in lines[1]
     vcan0 = next(line for line in lines if line.startswith("vcan0: "))
