@@ -516,12 +516,10 @@ def _declaration(task):
 
 
 def _task_plot(spec: str):
-    """A task's own plot ``"module:function"`` as a drawing function and its file name."""
-    import importlib
+    """A task's own plot ``"module:function"``: its file name and its drawing function."""
+    from plant.registry import import_named
 
-    module, _, name = spec.partition(":")
-    fn = getattr(importlib.import_module(module), name)
-    return f"{name}.png", lambda run, m, plt: fn(run, m, plt)
+    return f"{spec.rpartition(':')[2]}.png", import_named(spec, f"plot {spec!r}")
 
 
 def figures(run, m: dict):

@@ -20,9 +20,7 @@ entry-point string: pybullet is imported only when a world or env is made).
 
 from __future__ import annotations
 
-import importlib
-
-from plant.world import StepResult, World
+from plant.world import StepResult, World, readonly
 
 __all__ = ["StepResult", "World", "make_world"]
 
@@ -38,14 +36,15 @@ _INTERFACE = ("obs_names", "obs_units", "cmd_names", "cmd_units", "cmd_lo", "cmd
 def world_class(task: str) -> type[World]:
     """The World subclass ``task``'s declaration names (imports its module: pybullet)."""
     from plant.registry import get_task
+
+    return _world_class(get_task(task))
+
+
+def _world_class(decl) -> type[World]:
+    from plant.registry import import_named
     from plant.tasks import TaskError
 
-    decl = get_task(task)
-    module, _, name = decl.world.partition(":")
-    try:
-        cls = getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError) as exc:
-        raise TaskError(f"task {decl.name!r}: world={decl.world!r}: cannot be imported: {type(exc).__name__}: {exc}") from None
+    cls = import_named(decl.world, f"task {decl.name!r}: world={decl.world!r}")
     if not (isinstance(cls, type) and issubclass(cls, World)):
         raise TaskError(f"task {decl.name!r}: world={decl.world!r} is not a plant.world.World subclass")
     return cls
@@ -59,20 +58,20 @@ def make_world(task: str, *, physics_hz: float = 1000.0, gui: bool = False, **op
     (``obs_names`` ... ``cmd_hi``) empty gets it from the task's declaration; one that
     declares it must agree with the declaration (:class:`~plant.tasks.TaskError` otherwise).
     """
-    import numpy as np
-
     from plant.registry import get_task
     from plant.tasks import TaskError
 
     decl = get_task(task)
-    world = world_class(task)(physics_hz=physics_hz, gui=gui, **options)
+    world = _world_class(decl)(physics_hz=physics_hz, gui=gui, **options)
     for field in _INTERFACE:
-        declared = getattr(decl, field)
-        has = getattr(world, field, ())
-        if len(has) == 0:
-            setattr(world, field, np.array(declared, dtype=float) if field in ("cmd_lo", "cmd_hi") else tuple(declared))
-        elif (list(np.asarray(has, dtype=float)) != list(np.asarray(declared, dtype=float)) if field in ("cmd_lo", "cmd_hi")
-              else tuple(has) != tuple(declared)):
+        declared, has = getattr(decl, field), getattr(world, field, ())
+        if field in ("cmd_lo", "cmd_hi"):
+            declared, has = [float(v) for v in declared], [float(v) for v in has]
+        else:
+            declared, has = tuple(declared), tuple(has)
+        if not has:
+            setattr(world, field, readonly(declared) if field in ("cmd_lo", "cmd_hi") else declared)
+        elif has != declared:
             world.close()
             raise TaskError(f"task {decl.name!r}: its world {decl.world} has {field}={list(has)}, "
                             f"the declaration {list(declared)}")

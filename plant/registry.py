@@ -61,7 +61,9 @@ def _as_task(obj: object, where: str) -> Task:
     return obj
 
 
-def _import(spec: str, where: str) -> object:
+def import_named(spec: str, where: str) -> object:
+    """The object ``"package.module:name"`` names (a task, its world, its plot or scene
+    function); :class:`~plant.tasks.TaskError` beginning with ``where`` if there is none."""
     module, _, attr = spec.partition(":")
     if not module or not attr:
         raise TaskError(f"{where}: {spec!r}: expected 'package.module:name'")
@@ -90,7 +92,7 @@ def _load(name: str) -> Task:
         if added:
             sys.path.insert(0, here)
         try:
-            task = _as_task(_import(name, f"task {name!r}"), f"task {name!r}")
+            task = _as_task(import_named(name, f"task {name!r}"), f"task {name!r}")
         finally:
             if added:
                 sys.path.remove(here)
@@ -101,7 +103,7 @@ def _load(name: str) -> Task:
         known = ", ".join(sorted(eps)) or "none (is the project installed? pip install -e .)"
         raise TaskError(f"task={name!r}: not a registered task; expected one of {known}, or 'package.module:name'")
     where = f"task {name!r} (entry point {ep.value!r} of {ep.dist.name if ep.dist else 'an installed package'})"
-    task = _as_task(_import(ep.value, where), where)
+    task = _as_task(import_named(ep.value, where), where)
     if task.name != name:
         raise TaskError(f"{where}: declares name={task.name!r}; the entry point and the declaration must agree")
     return task

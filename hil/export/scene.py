@@ -279,10 +279,9 @@ def _declared_scene(task) -> str | None:
 
 
 def _scene_function(spec: str):
-    import importlib
+    from plant.registry import import_named
 
-    module, _, name = spec.partition(":")
-    return getattr(importlib.import_module(module), name)
+    return import_named(spec, f"scene {spec!r}")
 
 
 def _shapes(ts: Timestamp, shapes) -> tuple[list[SceneEntity], dict]:
