@@ -26,6 +26,7 @@ import argparse
 import json
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -126,19 +127,23 @@ def measure_world(task: str, physics_hz: float, seconds: float, repeat: int) -> 
 
 
 def main(args: argparse.Namespace) -> int:
-    if not args.seconds > 0:
-        raise SystemExit(f"--seconds={args.seconds!r}: expected a duration > 0")
-    if args.repeat < 1:
-        raise SystemExit(f"--repeat={args.repeat!r}: expected >= 1")
     from plant.registry import get_task, task_names
     from plant.tasks import TaskError
 
     worlds = args.worlds or list(task_names())
     try:
+        if not args.seconds > 0:
+            raise ValueError(f"--seconds={args.seconds!r}: expected a duration > 0")
+        if args.repeat < 1:
+            raise ValueError(f"--repeat={args.repeat!r}: expected >= 1")
         for task in worlds:
-            get_task(task)
-    except TaskError as exc:
-        raise SystemExit(f"--worlds: {exc}") from None
+            try:
+                get_task(task)
+            except TaskError as exc:
+                raise ValueError(f"--worlds: {exc}") from None
+    except ValueError as exc:  # refused before anything is measured: exit 2, one line
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     load = os.getloadavg()
     results: dict = {"load_average": load, "cpus": os.cpu_count(), "baseline": {}, "worlds": {}}
     print(f"hil bench plants: best of {args.repeat} x {args.seconds:g} s; load average {load[0]:.2f} on {os.cpu_count()} CPUs")

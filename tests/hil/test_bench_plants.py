@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from hil.cli import main
 
 
@@ -22,3 +24,13 @@ def test_bench_plants_reports_every_case(tmp_path, capsys):
                 assert case[mode]["real_time_factor"] == case[mode]["steps_per_s"] / float(hz)
     printed = capsys.readouterr().out
     assert "target cargo" in printed and "re-run: hil bench plants" in printed
+
+
+@pytest.mark.parametrize("args, named", [(["--worlds", "nope"], "--worlds: task='nope': not a registered task"),
+                                         (["--seconds", "0"], "--seconds=0.0: expected a duration > 0"),
+                                         (["--repeat", "0"], "--repeat=0: expected >= 1")])
+def test_a_bad_option_exits_2_with_one_line_before_anything_is_measured(args, named, capsys):
+    assert main(["bench", "plants", *args]) == 2
+    got = capsys.readouterr()
+    lines = got.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {named}") and not got.out
