@@ -170,8 +170,12 @@ def preflight(cfg: RunConfig) -> None:
     if (cfg.zenoh_protocol != "tcp" or cfg.zenoh_lease_ms is not None) and cfg.link not in ("zenoh", "both"):
         field = "zenoh_protocol" if cfg.zenoh_protocol != "tcp" else "zenoh_lease_ms"
         raise _refuse(field, getattr(cfg, field), f"this run's --link {cfg.link} has no Zenoh session (use --link zenoh or both)")
+    if cfg.zenoh_config and cfg.link == "can":  # (shm is refused above with its own reason)
+        raise _refuse("zenoh_config", cfg.zenoh_config, "this run's --link can has no Zenoh session (use --link zenoh or both)")
     if cfg.link in ("zenoh", "both") and cfg.zenoh_config:  # read here only: the run carries its content to both ends
         zenoh_settings(cfg)
+    if cfg.can_host and cfg.link not in ("can", "both"):
+        raise _refuse("can_host", cfg.can_host, f"names a CAN bus; this run's --link {cfg.link} has none (use --link can or both)")
     if cfg.bus_capture and not needs_vbus(cfg):
         raise _refuse("bus_capture", cfg.bus_capture, "only the virtual bus the launcher starts can capture; this run "
                       + ("has no CAN link" if cfg.link == "zenoh" else "uses a bus of its own (capture it with its own tools)"))

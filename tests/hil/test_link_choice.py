@@ -82,11 +82,16 @@ def test_persistent_sessions_fly_shm_unless_asked(tmp_path):
     (["--link", "shm", "--controller-at", "tcp/127.0.0.1:7447", "--key", "k"],
      "error: link='shm': shared memory joins two processes on one host"),
     (["--link", "tcp"], "argument --link: invalid choice: 'tcp' (choose from"),
+    (["--link", "can", "--zenoh-config", "z.json5"],
+     "error: zenoh_config='z.json5' (--zenoh-config): this run's --link can has no Zenoh session"),
+    (["--link", "zenoh", "--scenario", "outside-bus.toml"],
+     "error: can_host='10.254.0.9': names a CAN bus; this run's --link zenoh has none"),
 ])
 def test_bad_link_options_are_refused_with_one_line(tmp_path, args, named):
     from hil.lifecycle.session import new_key
 
     (tmp_path / "z.json5").write_text('{ mode: "peer" }')
+    (tmp_path / "outside-bus.toml").write_text('can_host = "10.254.0.9"\ncan_port = 29536\n')  # never reached: refused first
     new_key(tmp_path / "k")  # a key that can be read: what is refused is the link
     r = hil("run", "--task", "cargo", "--policy", "zero", "--mode", "lockstep", "--duration", "1", *args,
             "--out", str(tmp_path / "run"), cwd=tmp_path)
