@@ -31,20 +31,21 @@ import logging
 import sys
 from pathlib import Path
 
-from plant.tasks import Task, TaskError
+from plant.tasks import CALLABLES, Task, TaskError
 
 log = logging.getLogger(__name__)
 
 GROUP = "hil.tasks"
 
 
-def _entry_points() -> dict[str, importlib.metadata.EntryPoint]:
+def entry_points() -> dict[str, importlib.metadata.EntryPoint]:
+    """The registered tasks' entry points by name (loading none of them)."""
     return {ep.name: ep for ep in importlib.metadata.entry_points(group=GROUP)}
 
 
 def task_names() -> tuple[str, ...]:
     """The registered tasks' names, in name order (loading none of them)."""
-    return tuple(sorted(_entry_points()))
+    return tuple(sorted(entry_points()))
 
 
 def _as_task(obj: object, where: str) -> Task:
@@ -97,7 +98,7 @@ def _load(name: str) -> Task:
             if added:
                 sys.path.remove(here)
         return task
-    eps = _entry_points()
+    eps = entry_points()
     ep = eps.get(name)
     if ep is None:
         known = ", ".join(sorted(eps)) or "none (is the project installed? pip install -e .)"
@@ -135,9 +136,7 @@ def fingerprint(task: Task) -> str:
     the learning cache's key (:func:`hil.learn.cache_path`)."""
     h = hashlib.sha256()
     files: set[str] = set()
-    fields = ("sample_start", "success", "distance_m", "swing_rad", "model_step", "reward", "features",
-              "sample_states", "next_features", "judge")
-    for field in fields:
+    for field in CALLABLES:
         fn = getattr(task, field)
         while isinstance(fn, functools.partial):
             fn = fn.func

@@ -29,6 +29,7 @@ from typing import Callable
 import numpy as np
 
 from plant import models
+from plant.world import readonly
 
 DEG = math.pi / 180.0
 _FLOAT64 = np.dtype(np.float64)
@@ -222,7 +223,8 @@ class TaskError(ValueError):
     """A task declaration that cannot be used, or a task name that names none."""
 
 
-_CALLABLES = ("sample_start", "success", "distance_m", "swing_rad", "model_step", "reward", "features",
+# the declaration's functions (what check_declaration checks are callable, what plant.registry.fingerprint hashes)
+CALLABLES = ("sample_start", "success", "distance_m", "swing_rad", "model_step", "reward", "features",
               "sample_states", "next_features", "judge")
 
 
@@ -248,7 +250,7 @@ def check_declaration(t: "Task") -> None:
         raise bad("cmd_lo/cmd_hi", f"expected {len(t.cmd_names)} finite bounds each, lo < hi; got {lo.tolist()} / {hi.tolist()}")
     if not isinstance(t.world, str) or t.world.count(":") != 1 or not all(t.world.split(":")):
         raise bad("world", f"{t.world!r}: expected 'module:Class'")
-    for field in _CALLABLES:
+    for field in CALLABLES:
         fn = getattr(t, field)
         if fn is not None and not callable(fn):
             raise bad(field, f"{fn!r} is not callable")
@@ -289,12 +291,6 @@ def _count(count: int) -> int:
     if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 0:
         raise ValueError(f"count={count!r}: expected an integer >= 0")
     return int(count)
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.setflags(write=False)
-    return a
 
 
 def _sq(x: np.ndarray) -> np.ndarray:
@@ -423,8 +419,8 @@ def _cargo_task() -> Task:
         learner="cafvi",
         plots=("swing",),
         gym_id="hil/CargoDelivery-v0",
-        cmd_lo=_readonly(-lim),
-        cmd_hi=_readonly(lim),
+        cmd_lo=readonly(-lim),
+        cmd_hi=readonly(lim),
         model_step=functools.partial(models.cargo_step, dt_s=models.CARGO_DT_S),
         reward=_cargo_reward,
         features=_cargo_features,
@@ -485,8 +481,8 @@ def _ground_task() -> Task:
         world="plant.ground:GroundWorld",
         plots=("path",),
         gym_id="hil/GroundRobot-v0",
-        cmd_lo=_readonly(-lim),
-        cmd_hi=_readonly(lim),
+        cmd_lo=readonly(-lim),
+        cmd_hi=readonly(lim),
         model_step=functools.partial(models.ground_step, dt_s=models.CARGO_DT_S),
         reward=_ground_reward,
         features=_ground_features,
@@ -613,8 +609,8 @@ def _rendezvous_task() -> Task:
         learner="cafvi",
         plots=("swing", "rendezvous"),
         gym_id="hil/Rendezvous-v0",
-        cmd_lo=_readonly(-lim),
-        cmd_hi=_readonly(lim),
+        cmd_lo=readonly(-lim),
+        cmd_hi=readonly(lim),
         model_step=functools.partial(models.rendezvous_step, dt_s=models.CARGO_DT_S),
         reward=_rendezvous_reward,
         features=_rendezvous_features,

@@ -28,9 +28,9 @@ def _policies(learner: str | None) -> str:
 
 
 def _origin(name: str) -> str:
-    from plant.registry import _entry_points
+    from plant.registry import entry_points
 
-    ep = _entry_points().get(name)
+    ep = entry_points().get(name)
     if ep is None:
         return "named by module"
     dist = ep.dist.name if ep.dist else "an installed package"

@@ -168,8 +168,8 @@ def test_registered_as_an_entry_point_it_is_found_by_its_name(monkeypatch):
 
     from plant import registry
 
-    eps = {**registry._entry_points(), "crane": EntryPoint("crane", TASK, registry.GROUP)}
-    monkeypatch.setattr(registry, "_entry_points", lambda: eps)
+    eps = {**registry.entry_points(), "crane": EntryPoint("crane", TASK, registry.GROUP)}
+    monkeypatch.setattr(registry, "entry_points", lambda: eps)
     registry._load.cache_clear()
     try:
         assert registry.get_task("crane") is example.crane
